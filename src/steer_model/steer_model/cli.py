@@ -1,0 +1,126 @@
+"""``steer-simulate``: simulate the human-vehicle model and write a CSV.
+
+Closed loop (the driver keeps the lane on a scenario)::
+
+    steer-simulate --structure closed --scenario curvy-road --driver smooth \\
+        --duration 50 --dt 0.01 --seed 1 --csv out.csv --plot out.png
+
+Identification structure (torque and wheel angle computed from a recorded
+curvature and lateral error)::
+
+    steer-simulate --structure ident --inputs IN.csv --driver table-2-2 --csv out.csv
+
+Bad input gives one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from .datasets import closed_loop_run, identification_run
+from .io import InputDataError, SignalTable, read_signal_csv, resample_uniform, \
+    write_signal_csv
+from .profiles import driver_names, get_driver, parse_driver, simulator_profile_names
+from .scenarios import SCENARIOS, scenario_names
+
+__all__ = ['main', 'build_parser']
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``steer-simulate``."""
+    drivers = []
+    for name in driver_names():
+        spec = get_driver(name)
+        drivers.append(f'  {name:20s} {spec.model:14s} {spec.description}')
+    scenarios = [f'  {name:20s} {SCENARIOS[name].description}' for name in scenario_names()]
+    epilog = ('drivers (--driver NAME, or explicit K_p=..,K_c=..,T_I=..,T_L=..,tau_p=..'
+              '[,K_r=..,K_t=..]):\n' + '\n'.join(drivers)
+              + '\n\nclosed-loop-stable simulator profiles: '
+              + ', '.join(simulator_profile_names())
+              + '\n\nscenarios (--scenario):\n' + '\n'.join(scenarios)
+              + '\n\nCSV columns: t [s], curvature [1/m], lateral_error [m], torque [N m], '
+              'wheel_angle [rad, steering wheel]; left positive.')
+    parser = argparse.ArgumentParser(
+        prog='steer-simulate', description='Simulate the cybernetic steering model '
+        '(G. Xin, 2016) in closed loop or in the identification structure.',
+        epilog=epilog, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--structure', choices=('closed', 'ident'), default='closed',
+                        help='closed-loop lane keeping, or the identification structure '
+                        'driven by --inputs (default: closed)')
+    parser.add_argument('--scenario', default='curvy-road',
+                        help='closed loop: scenario name (default: curvy-road)')
+    parser.add_argument('--driver', default='smooth',
+                        help='driver name or explicit parameter values (default: smooth)')
+    parser.add_argument('--duration', type=float, default=None,
+                        help='closed loop: seconds to simulate (default: the scenario length)')
+    parser.add_argument('--dt', type=float, default=0.01, help='sample time [s] (default 0.01)')
+    parser.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
+    parser.add_argument('--remnant', type=float, default=0.0, metavar='STD',
+                        help='closed loop: driver remnant torque std [N m] (default 0)')
+    parser.add_argument('--inputs', metavar='IN.csv',
+                        help='ident: CSV with at least t, curvature, lateral_error')
+    parser.add_argument('--csv', required=True, metavar='OUT.csv', help='output CSV')
+    parser.add_argument('--plot', metavar='PNG', help='also draw the four signals to a PNG')
+    return parser
+
+
+def _run(args) -> SignalTable:
+    if not (np.isfinite(args.dt) and args.dt > 0):
+        raise ValueError(f'--dt must be positive, got {args.dt}')
+    driver = parse_driver(args.driver)
+    if args.structure == 'closed':
+        if args.inputs:
+            raise ValueError('--inputs is for --structure ident')
+        if args.duration is not None and not (args.duration > 0):
+            raise ValueError(f'--duration must be positive, got {args.duration}')
+        if args.remnant < 0:
+            raise ValueError(f'--remnant must not be negative, got {args.remnant}')
+        return closed_loop_run(driver, args.scenario, args.duration, args.dt, args.seed,
+                               args.remnant)
+    if not args.inputs:
+        raise ValueError('--structure ident needs --inputs IN.csv')
+    if driver.model == 'salvucci-gray':
+        raise ValueError('the salvucci-gray driver is a closed-loop model; '
+                         'use --structure closed')
+    table = read_signal_csv(args.inputs, required=('t', 'curvature', 'lateral_error'))
+    table, resampled = resample_uniform(table, args.dt)
+    if resampled:
+        print(f'steer-simulate: resampled {args.inputs} to a uniform {args.dt:g} s time base',
+              file=sys.stderr)
+    y = identification_run(driver.values, table.curvature, table.lateral_error, args.dt,
+                           driver.model)
+    return SignalTable(table.t, table.curvature, table.lateral_error, y[:, 0].copy(),
+                       y[:, 1].copy())
+
+
+def main(argv=None) -> int:
+    """Entry point of ``steer-simulate``; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        table = _run(args)
+        if not (np.all(np.isfinite(table.torque)) and np.all(np.isfinite(table.wheel_angle))):
+            raise ValueError('the simulation diverged (the driver parameters give an unstable '
+                             'system for these inputs)')
+        write_signal_csv(args.csv, table)
+        if args.plot:
+            from .plotting import plot_signals
+            plot_signals(args.plot, table, title=f'{args.structure}: driver {args.driver}')
+    except (InputDataError, ValueError, OSError) as error:
+        print(f'steer-simulate: error: {error}', file=sys.stderr)
+        return 2
+    print(f'wrote {args.csv}: {len(table)} samples, {table.duration + args.dt:.2f} s')
+    for name in ('curvature', 'lateral_error', 'torque', 'wheel_angle'):
+        values = getattr(table, name)
+        print(f'  {name:14s} min {values.min():+.4g}  max {values.max():+.4g}  '
+              f'rms {np.sqrt(np.mean(values ** 2)):.4g}')
+    if args.plot:
+        print(f'wrote {args.plot}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
