@@ -1,0 +1,84 @@
+# Steering-model parameters of one driver, identified over one time window
+# (source = SOURCE_ESTIMATE) or the true parameters of a simulated driver
+# (source = SOURCE_GROUND_TRUTH, fit_kind = FIT_NONE).
+#
+# The arrays parameter_names / values / standard_errors / unidentifiable have
+# one entry per model parameter, in the same order; combination_names /
+# combination_values / combination_standard_errors likewise one entry per
+# identifiable parameter combination. Parameter names and their units are
+# defined by the steering model (package steer_model); values are SI.
+
+# Where the profile comes from.
+string SOURCE_ESTIMATE="estimate"
+string SOURCE_GROUND_TRUTH="ground_truth"
+
+# Model structure the parameters belong to.
+string MODEL_FULL="full"
+string MODEL_SIMPLIFIED="simplified"
+
+# How the fit was done.
+# global: global optimisation from scratch; warm_start: local refinement
+# started from the previous window's estimate; none: ground truth, no fit.
+string FIT_GLOBAL="global"
+string FIT_WARM_START="warm_start"
+string FIT_NONE="none"
+
+# Which measured output(s) the parameters were identified from.
+string OUTPUT_TORQUE="torque"
+string OUTPUT_WHEEL_ANGLE="wheel_angle"
+string OUTPUT_BOTH="both"
+
+# stamp: end of the identification window (equals window_end); frame_id unused.
+std_msgs/Header header
+
+# One of the SOURCE_* constants.
+string source
+
+# One of the MODEL_* constants: "full" or "simplified".
+string model
+
+# Parameter names as defined by the model (no units in the names).
+string[] parameter_names
+
+# Parameter values, each in the SI unit the model defines for that parameter.
+float64[] values
+
+# One-sigma standard errors, same unit as the value; NaN when unidentifiable.
+float64[] standard_errors
+
+# True when the parameter cannot be identified from this window's data.
+bool[] unidentifiable
+
+# Names of identifiable parameter combinations (e.g. products or ratios).
+string[] combination_names
+
+# Values of those combinations, in the unit implied by the combination.
+float64[] combination_values
+
+# One-sigma standard errors of the combinations, same unit; NaN if unknown.
+float64[] combination_standard_errors
+
+# Variance accounted for by the fitted model, in percent (100 = perfect fit):
+# for the steering torque output ...
+float64 vaf_torque
+# ... and for the wheel angle output. NaN when that output was not fitted.
+float64 vaf_wheel_angle
+
+# Start and end of the identification window (same clock as header.stamp).
+builtin_interfaces/Time window_start
+builtin_interfaces/Time window_end
+
+# Number of samples in the window (count).
+uint32 sample_count
+
+# True when the input excitation in the window was judged sufficient.
+bool excitation_ok
+
+# Wall-clock time the fit took, in seconds (0 for ground truth).
+float64 fit_wall_time
+
+# One of the FIT_* constants.
+string fit_kind
+
+# One of the OUTPUT_* constants: "torque", "wheel_angle" or "both".
+string identified_output

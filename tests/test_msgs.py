@@ -1,0 +1,196 @@
+"""
+Cross-package tests of steer_msgs: definitions, rclpy round trip, rosbags.
+
+Needs `make build` (which `make test` runs first): steer_msgs is then
+importable from the venv without sourcing anything.
+"""
+
+import math
+import os
+import time
+from pathlib import Path
+
+import domain_coordinator
+import pytest
+import rclpy
+from builtin_interfaces.msg import Time
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
+
+MSG_DIR = Path(__file__).resolve().parents[1] / 'src' / 'steer_msgs' / 'msg'
+MSG_NAMES = ('ScalarStamped', 'DriverProfile', 'EstimatorStatus')
+NAN = float('nan')
+
+
+@pytest.fixture
+def context():
+    """Yield a private, initialised rclpy context on a free domain id."""
+    # discovery only on this host (the Makefile sets this too)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    with domain_coordinator.domain_id() as domain_id:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain_id)
+        try:
+            yield ctx
+        finally:
+            ctx.try_shutdown()
+
+
+def make_profile():
+    """Build a DriverProfile with every field set to a non-default value."""
+    msg = DriverProfile()
+    msg.header.stamp = Time(sec=52, nanosec=500_000_000)
+    msg.header.frame_id = 'driver'
+    msg.source = DriverProfile.SOURCE_ESTIMATE
+    msg.model = DriverProfile.MODEL_SIMPLIFIED
+    msg.parameter_names = ['k_p', 'tau_d', 'omega_nm']
+    msg.values = [1.25, 0.2, 12.0]
+    msg.standard_errors = [0.05, NAN, 0.7]
+    msg.unidentifiable = [False, True, False]
+    msg.combination_names = ['k_p*tau_d']
+    msg.combination_values = [0.25]
+    msg.combination_standard_errors = [0.01]
+    msg.vaf_torque = 93.5
+    msg.vaf_wheel_angle = 88.25
+    msg.window_start = Time(sec=22, nanosec=500_000_000)
+    msg.window_end = Time(sec=52, nanosec=500_000_000)
+    msg.sample_count = 3000
+    msg.excitation_ok = True
+    msg.fit_wall_time = 0.75
+    msg.fit_kind = DriverProfile.FIT_WARM_START
+    msg.identified_output = DriverProfile.OUTPUT_BOTH
+    return msg
+
+
+def make_scalar():
+    """Build a ScalarStamped sample."""
+    msg = ScalarStamped()
+    msg.header.stamp = Time(sec=3, nanosec=250)
+    msg.value = -1.5
+    return msg
+
+
+def assert_profile_equal(got, want):
+    """Compare two DriverProfile-like objects field by field (NaN == NaN)."""
+    assert got.header.stamp.sec == want.header.stamp.sec
+    assert got.header.stamp.nanosec == want.header.stamp.nanosec
+    assert got.header.frame_id == want.header.frame_id
+    for name in ('source', 'model', 'fit_kind', 'identified_output',
+                 'sample_count', 'excitation_ok', 'vaf_torque',
+                 'vaf_wheel_angle', 'fit_wall_time'):
+        assert getattr(got, name) == getattr(want, name), name
+    for name in ('parameter_names', 'unidentifiable', 'combination_names'):
+        assert list(getattr(got, name)) == list(getattr(want, name)), name
+    for name in ('values', 'standard_errors', 'combination_values',
+                 'combination_standard_errors'):
+        got_values = list(getattr(got, name))
+        want_values = list(getattr(want, name))
+        assert len(got_values) == len(want_values), name
+        for g, w in zip(got_values, want_values):
+            assert (math.isnan(g) and math.isnan(w)) or g == w, name
+    for name in ('window_start', 'window_end'):
+        assert getattr(got, name).sec == getattr(want, name).sec
+        assert getattr(got, name).nanosec == getattr(want, name).nanosec
+
+
+def test_constants():
+    """The string constants documented in the .msg files exist."""
+    assert DriverProfile.SOURCE_ESTIMATE == 'estimate'
+    assert DriverProfile.SOURCE_GROUND_TRUTH == 'ground_truth'
+    assert DriverProfile.FIT_GLOBAL == 'global'
+    assert DriverProfile.FIT_WARM_START == 'warm_start'
+    assert DriverProfile.FIT_NONE == 'none'
+    assert (DriverProfile.MODEL_FULL, DriverProfile.MODEL_SIMPLIFIED) == (
+        'full', 'simplified')
+    assert (DriverProfile.OUTPUT_TORQUE, DriverProfile.OUTPUT_WHEEL_ANGLE,
+            DriverProfile.OUTPUT_BOTH) == ('torque', 'wheel_angle', 'both')
+    assert [EstimatorStatus.STATE_WAITING, EstimatorStatus.STATE_BUFFERING,
+            EstimatorStatus.STATE_FITTING, EstimatorStatus.STATE_PUBLISHED,
+            EstimatorStatus.STATE_REJECTED] == [
+        'waiting', 'buffering', 'fitting', 'published', 'rejected']
+
+
+def exchange(ctx, msg_type, topic, outgoing, timeout=10.0):
+    """Publish outgoing on topic until it comes back, return what arrived."""
+    node = rclpy.create_node('steer_msgs_test', context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    received = []
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    try:
+        node.create_subscription(msg_type, topic, received.append, qos)
+        publisher = node.create_publisher(msg_type, topic, qos)
+        deadline = time.monotonic() + timeout
+        next_publish = 0.0
+        while not received and time.monotonic() < deadline:
+            # re-publish until discovery has matched the two endpoints
+            if time.monotonic() >= next_publish:
+                publisher.publish(outgoing)
+                next_publish = time.monotonic() + 0.1
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    assert received, f'nothing received on {topic} within {timeout} s'
+    return received[0]
+
+
+def test_driver_profile_roundtrip(context):
+    """A DriverProfile published in-process arrives with every field intact."""
+    sent = make_profile()
+    got = exchange(context, DriverProfile, '/steer_test/driver_profile', sent)
+    assert isinstance(got, DriverProfile)
+    assert_profile_equal(got, sent)
+
+
+def test_scalar_stamped_roundtrip(context):
+    """A ScalarStamped published in-process arrives intact."""
+    sent = make_scalar()
+    got = exchange(context, ScalarStamped, '/steer_test/scalar', sent)
+    assert (got.header.stamp.sec, got.header.stamp.nanosec) == (3, 250)
+    assert got.value == -1.5
+
+
+def rosbags_store():
+    """Return a Jazzy typestore with the steer_msgs types registered."""
+    types = {}
+    for name in MSG_NAMES:
+        text = (MSG_DIR / f'{name}.msg').read_text()
+        types.update(get_types_from_msg(text, f'steer_msgs/msg/{name}'))
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(types)
+    return store
+
+
+def test_msg_files_parse_with_rosbags():
+    """The .msg files parse with rosbags and give the expected fields."""
+    store = rosbags_store()
+    for name in MSG_NAMES:
+        assert f'steer_msgs/msg/{name}' in store.fielddefs
+    fields = [f[0] for f in store.fielddefs['steer_msgs/msg/DriverProfile'][1]]
+    assert fields == [
+        'header', 'source', 'model', 'parameter_names', 'values',
+        'standard_errors', 'unidentifiable', 'combination_names',
+        'combination_values', 'combination_standard_errors', 'vaf_torque',
+        'vaf_wheel_angle', 'window_start', 'window_end', 'sample_count',
+        'excitation_ok', 'fit_wall_time', 'fit_kind', 'identified_output']
+    consts = dict(
+        (c[0], c[2]) for c in store.fielddefs['steer_msgs/msg/DriverProfile'][0])
+    assert consts['SOURCE_GROUND_TRUTH'] == 'ground_truth'
+    assert consts['FIT_NONE'] == 'none'
+
+
+def test_rclpy_cdr_readable_by_rosbags():
+    """Bytes serialised by rclpy (as a bag would hold them) decode in rosbags."""
+    store = rosbags_store()
+    sent = make_profile()
+    data = serialize_message(sent)
+    got = store.deserialize_cdr(data, 'steer_msgs/msg/DriverProfile')
+    assert_profile_equal(got, sent)
+    scalar = store.deserialize_cdr(
+        serialize_message(make_scalar()), 'steer_msgs/msg/ScalarStamped')
+    assert scalar.value == -1.5 and scalar.header.stamp.nanosec == 250
