@@ -1,4 +1,4 @@
-"""``steer-simulate``: simulate the human-vehicle model and write a CSV.
+r"""``steer-simulate``: simulate the human-vehicle model and write a CSV.
 
 Closed loop (the driver keeps the lane on a scenario)::
 

@@ -74,8 +74,11 @@ def remnant_torque(t: np.ndarray, std: float, bandwidth: float,
 
 @dataclasses.dataclass
 class ScenarioSignals:
-    """Sampled scenario: time [s], curvature [1/m], lateral force [N],
-    remnant torque [N m] and speed [m/s], each of shape (N,)."""
+    """Sampled scenario signals, each of shape (N,).
+
+    Attributes: ``t`` time [s], ``curvature`` [1/m], ``lateral_force`` [N],
+    ``remnant_torque`` [N m], ``speed`` [m/s].
+    """
 
     t: np.ndarray
     curvature: np.ndarray

@@ -63,22 +63,24 @@ def _expm_batched(M: np.ndarray) -> np.ndarray:
     time (about 0.8 ms per 10 x 10 matrix, 160 ms for a population of 200,
     more than the simulation itself).  This is the classic scaling and
     squaring with a degree-18 Taylor polynomial, all in batched matmuls:
-    every member is scaled by ``2**-s`` so that its 1-norm is at most 1/2,
+    every member is scaled by its own ``2**-s`` so that its 1-norm is at most 1/2,
     which bounds the truncation error by ``0.5**19 / 19! < 1e-17``; then
     squared ``s`` times.  ``scipy.linalg.expm`` is the reference in the tests.
     """
     norms = np.abs(M).sum(axis=-2).max(axis=-1)
-    finite = np.isfinite(norms)
-    worst = float(norms[finite].max()) if np.any(finite) else 0.0
-    squarings = max(0, int(np.ceil(np.log2(max(worst, 1e-300) / 0.5)))) if worst > 0.5 else 0
-    X = M / (2.0 ** squarings)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        squarings = np.where(norms > 0.5, np.ceil(np.log2(norms / 0.5)), 0.0)
+    squarings = np.nan_to_num(squarings, nan=0.0, posinf=0.0).astype(int)
+    X = M / (2.0 ** squarings)[..., None, None]
     identity = np.broadcast_to(np.eye(M.shape[-1]), M.shape)
     # Horner evaluation of sum_{j=0}^{18} X^j / j!.
     E = identity + X / 18.0
     for j in range(17, 0, -1):
         E = identity + (X @ E) / j
-    for _ in range(squarings):
-        E = E @ E
+    # Square each member its own number of times, so that a member's result
+    # does not depend on the rest of the batch.
+    for level in range(int(squarings.max(initial=0))):
+        E = np.where((squarings > level)[..., None, None], E @ E, E)
     return E
 
 
