@@ -26,6 +26,8 @@ __all__ = [
     'as_parameter_array',
     'parse_parameter_string',
     'validate_driver_parameters',
+    'COMBINATION_NAMES',
+    'identifiable_combinations',
 ]
 
 #: Names of the seven parameters of the full cybernetic driver (Eq. 2-16 to 2-21).
@@ -218,3 +220,30 @@ def validate_driver_parameters(params, names: Sequence[str] = FULL_PARAMETER_NAM
         elif np.any(values < 0.0):
             raise ValueError(f'driver parameter {name} is a gain and must not be negative, '
                              f'got {values.min()!r}')
+
+
+#: Names of the identifiable combinations of the full model at constant speed.
+COMBINATION_NAMES = ('G*K_p', 'G*K_c', 'K_t')
+
+
+def identifiable_combinations(values, V_x: float) -> dict:
+    """Identifiable combinations of the full model at constant speed.
+
+    The full model's outputs depend on K_p, K_c, K_r and K_t only through
+    ``G K_p``, ``G K_c`` and ``K_t`` with ``G = K_r V_x + K_t`` (the gain of
+    the delayed visual command, Eq. A-11); see ``docs/model.md``.
+
+    Parameters
+    ----------
+    values : mapping
+        Full-model parameters by name.
+    V_x : float
+        Speed [m/s].
+
+    Returns
+    -------
+    dict
+        ``{'G*K_p': ..., 'G*K_c': ..., 'K_t': ...}``.
+    """
+    G = values['K_r'] * V_x + values['K_t']
+    return {'G*K_p': G * values['K_p'], 'G*K_c': G * values['K_c'], 'K_t': values['K_t']}
