@@ -9,10 +9,10 @@ system.  No ROS import.  See ``docs/model.md`` for the equations.
 
 from .io import (SIGNAL_COLUMNS, InputDataError, SignalTable, read_signal_csv,
                  resample_uniform, write_signal_csv)
-from .parameters import (COMBINATION_NAMES, FULL_PARAMETER_NAMES, SIMPLIFIED_PARAMETER_NAMES, T_N_DEFAULT,
-                         VehicleParameters, as_parameter_array, identifiable_combinations,
-                         parameter_names,
-                         parse_parameter_string, thesis_tables, validate_driver_parameters)
+from .parameters import (COMBINATION_NAMES, FULL_PARAMETER_NAMES, SIMPLIFIED_PARAMETER_NAMES,
+                         T_N_DEFAULT, VehicleParameters, as_parameter_array,
+                         identifiable_combinations, parameter_names, parse_parameter_string,
+                         thesis_tables, validate_driver_parameters)
 from .profiles import (DriverSpec, driver_names, get_driver, parse_driver,
                        simulator_profile_names)
 from .scenarios import Scenario, make_scenario, scenario_names
@@ -25,7 +25,8 @@ from .statespace import (CLOSED_INPUTS, CLOSED_OUTPUTS, IDENT_INPUTS, OUTPUTS,
 __all__ = [
     'SIGNAL_COLUMNS', 'InputDataError', 'SignalTable', 'read_signal_csv', 'resample_uniform',
     'write_signal_csv',
-    'COMBINATION_NAMES', 'identifiable_combinations', 'FULL_PARAMETER_NAMES', 'SIMPLIFIED_PARAMETER_NAMES', 'T_N_DEFAULT', 'VehicleParameters',
+    'COMBINATION_NAMES', 'identifiable_combinations', 'FULL_PARAMETER_NAMES',
+    'SIMPLIFIED_PARAMETER_NAMES', 'T_N_DEFAULT', 'VehicleParameters',
     'as_parameter_array', 'parameter_names', 'parse_parameter_string', 'thesis_tables',
     'validate_driver_parameters',
     'DriverSpec', 'driver_names', 'get_driver', 'parse_driver', 'simulator_profile_names',
