@@ -32,12 +32,14 @@ VENV_STAMP := $(VENV)/.steer-deps.stamp
 BUILD_BASE := build
 INSTALL_BASE := install
 LOG_BASE := log
-# list of source files: rewritten only when a file is added or removed
+# The build reruns when a file under src/ changes or is added/removed: the file
+# list is rewritten only when it differs. Test directories (test/, tests/) are
+# not build inputs: editing a test needs no rebuild.
 SRC_LIST := $(BUILD_BASE)/.steer-sources
 BUILD_STAMP := $(INSTALL_BASE)/.steer-build.stamp
 SRC_FILES := $(shell find src \( -name __pycache__ -o -name '*.egg-info' \
-	-o -name '.*' \) -prune -o -type f ! -name '*.pyc' ! -name '*~' -print \
-	2>/dev/null | LC_ALL=C sort)
+	-o -name '.*' -o -name test -o -name tests \) -prune \
+	-o -type f ! -name '*.pyc' ! -name '*~' -print 2>/dev/null | LC_ALL=C sort)
 TOOLS := tools/fix_venv_cmake.py tools/link_workspace.py tools/install_editable.py
 
 COLCON_BUILD_ARGS ?=
@@ -54,9 +56,11 @@ COLCON_CMAKE_ARGS := -DPython3_EXECUTABLE=$(VENV_ABS)/bin/python3
 # The ROS wheels re-exec python once with LD_LIBRARY_PATH set unless this guard
 # is set; never inherit it from a parent process (it would skip our libs).
 unexport _ROS_WHEELS_BOOTSTRAP_COMPLETE
-# headless plots; DDS discovery limited to this host for tests and the demo
+# headless plots; DDS discovery limited to this host; ROS logs in log/ros
+# rather than ~/.ros (rclpy.init fails when HOME is unset and this is not set)
 export MPLBACKEND ?= Agg
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_LOG_DIR ?= $(CURDIR)/$(LOG_BASE)/ros
 
 .PHONY: .venv venv build test demo clean distclean lock help FORCE
 
@@ -105,8 +109,9 @@ demo: $(BUILD_STAMP)
 	@exe='$(firstword $(DEMO_CMD))'; \
 	if ! command -v "$$exe" >/dev/null 2>&1; then \
 	  echo "make demo: '$$exe' does not exist (yet)." >&2; \
-	  echo "  steer-simulate is the console script of the steer_model package;" >&2; \
-	  echo "  'make build' installs it once src/steer_model declares it." >&2; \
+	  echo "  The default DEMO_CMD runs steer-simulate, the console script of the" >&2; \
+	  echo "  steer_model package; 'make build' installs it into .venv/bin once" >&2; \
+	  echo "  src/steer_model declares it (entry_points console_scripts)." >&2; \
 	  echo "  Run something else with: make demo DEMO_CMD='...'" >&2; \
 	  exit 1; \
 	fi
