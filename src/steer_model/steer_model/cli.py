@@ -30,7 +30,7 @@ __all__ = ['main', 'build_parser']
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``steer-simulate``."""
+    """Build the argument parser of ``steer-simulate``."""
     drivers = []
     for name in driver_names():
         spec = get_driver(name)

@@ -76,7 +76,7 @@ def closed_loop_run(driver, scenario: str = 'curvy-road', duration: Optional[flo
 
 def identification_run(params, curvature, lateral_error, dt: float, model: str = 'full',
                        vehicle: Optional[VehicleParameters] = None) -> np.ndarray:
-    """Outputs ``[torque, wheel_angle]`` (N, 2) of the identification structure."""
+    """Simulate the identification structure; return ``[torque, wheel_angle]`` (N, 2)."""
     inputs = np.column_stack([curvature, lateral_error])
     return simulate(params, inputs, dt, model, 'ident', vehicle)
 

@@ -58,13 +58,13 @@ class SignalTable:
         return np.column_stack([self.curvature, self.lateral_error])
 
     def outputs(self) -> np.ndarray:
-        """Outputs ``[torque, wheel_angle]``, (N, 2)."""
+        """Return the outputs ``[torque, wheel_angle]``, (N, 2)."""
         if self.torque is None or self.wheel_angle is None:
             raise InputDataError('the data has no torque and wheel_angle columns')
         return np.column_stack([self.torque, self.wheel_angle])
 
     def slice(self, start: int, stop: int) -> 'SignalTable':
-        """Samples ``start:stop``."""
+        """Return the samples ``start:stop``."""
         def cut(a):
             return None if a is None else a[start:stop]
         return SignalTable(self.t[start:stop], self.curvature[start:stop],

@@ -227,7 +227,7 @@ COMBINATION_NAMES = ('G*K_p', 'G*K_c', 'K_t')
 
 
 def identifiable_combinations(values, V_x: float) -> dict:
-    """Identifiable combinations of the full model at constant speed.
+    """Compute the identifiable combinations of the full model at constant speed.
 
     The full model's outputs depend on K_p, K_c, K_r and K_t only through
     ``G K_p``, ``G K_c`` and ``K_t`` with ``G = K_r V_x + K_t`` (the gain of

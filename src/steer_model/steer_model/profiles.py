@@ -112,7 +112,7 @@ def driver_names() -> list:
 
 
 def simulator_profile_names() -> list:
-    """The closed-loop-stable cybernetic profiles for the simulator."""
+    """List the closed-loop-stable cybernetic profiles for the simulator."""
     return sorted(SIMULATOR_PROFILES)
 
 

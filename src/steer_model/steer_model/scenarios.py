@@ -45,7 +45,7 @@ def bend_curvature(t: np.ndarray, start: float, duration: float, curvature: floa
 
 
 def gust_force(t: np.ndarray, start: float, duration: float, amplitude: float) -> np.ndarray:
-    """A ``1 - cos`` lateral wind gust [N] at the centre of gravity."""
+    """Return a ``1 - cos`` lateral wind gust [N] at the centre of gravity."""
     phase = np.clip((t - start) / duration, 0.0, 1.0)
     inside = (t >= start) & (t <= start + duration)
     return np.where(inside, amplitude * 0.5 * (1.0 - np.cos(2.0 * np.pi * phase)), 0.0)
@@ -87,7 +87,7 @@ class ScenarioSignals:
     speed: np.ndarray
 
     def closed_loop_inputs(self, assist_torque: Optional[np.ndarray] = None) -> np.ndarray:
-        """Inputs of the closed-loop structure, shape (N, 4)."""
+        """Return the inputs of the closed-loop structure, shape (N, 4)."""
         assist = np.zeros_like(self.t) if assist_torque is None else assist_torque
         return np.column_stack([self.curvature, self.lateral_force, self.remnant_torque,
                                 assist])

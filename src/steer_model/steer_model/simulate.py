@@ -318,7 +318,7 @@ class DiscreteStepper:
         return self.system.dt
 
     def output(self, u) -> np.ndarray:
-        """Outputs ``C x + D u`` at the current state."""
+        """Return the outputs ``C x + D u`` at the current state."""
         return self.system.C @ self.x + self.system.D @ np.asarray(u, float)
 
     def step(self, u) -> np.ndarray:

@@ -41,7 +41,7 @@ def max_real_eigenvalue(params, vehicle: Optional[VehicleParameters] = None,
 
 def is_stable(params, vehicle=None, model='full', structure='ident', margin: float = 0.0,
               **kwargs):
-    """``True`` where every eigenvalue has real part below ``-margin``."""
+    """Return ``True`` where every eigenvalue has real part below ``-margin``."""
     return max_real_eigenvalue(params, vehicle, model, structure, **kwargs) < -margin
 
 
