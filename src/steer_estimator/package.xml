@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>steer_estimator</name>
+  <version>0.1.0</version>
+  <description>Estimation of the parameters of the cybernetic steering model (G. Xin, 2016) from a window of driving data: vectorized genetic algorithm plus Levenberg-Marquardt, parameter uncertainty, identifiability and persistent-excitation checks, cross-validation, and the steer-fit command. Core modules import no ROS.</description>
+  <maintainer email="steer@example.com">steer developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>steer_model</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

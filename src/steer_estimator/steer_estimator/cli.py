@@ -1,0 +1,279 @@
+"""``steer-fit``: estimate the steering model's parameters from a recorded window.
+
+::
+
+    steer-fit INPUT.csv [--model full|simplified] [--output torque|wheel_angle|both]
+              [--repetitions N] [--seed S] [--population P] [--generations G]
+              [--truth K_p=..,...|SETNAME] [--json OUT.json] [--plot OUT.png]
+
+INPUT has the columns ``t, curvature, lateral_error, torque, wheel_angle``
+(SI units, t in seconds).  A non-uniform time base (or another step than the
+model's 0.01 s) is resampled by linear interpolation, with a note on stderr.
+Progress bars go to stderr, the summary table to stdout.  ``--json`` writes
+the result (schema in the package README), ``--plot`` a PNG of the data with
+the fitted model's outputs plus ``<OUT>_parameters.png`` with the estimates of
+every repetition.  Bad input gives one line on stderr and exit code 2; output
+files are written to a temporary name and renamed, never half-written.
+
+Input formats are pluggable: :func:`load_input` dispatches on the file
+suffix (or ``'directory'`` for a directory) through :data:`INPUT_LOADERS`;
+:func:`register_input_loader` adds a format (e.g. rosbag2 ``.mcap``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from typing import Callable, Dict, Optional
+
+import numpy as np
+from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, read_signal_csv
+from steer_model.parameters import parse_parameter_string
+from steer_model.profiles import get_driver
+
+from .estimation import (MODEL_CHOICES, OUTPUT_CHOICES, EstimateResult, FitSettings, estimate,
+                         predict, prepare_window, truth_for_model)
+
+__all__ = [
+    'INPUT_LOADERS',
+    'register_input_loader',
+    'load_input',
+    'parse_truth',
+    'build_parser',
+    'main',
+]
+
+PROG = 'steer-fit'
+
+
+def _load_csv(path: str) -> SignalTable:
+    return read_signal_csv(path, required=SIGNAL_COLUMNS)
+
+
+#: Loaders by lower-case file suffix (``'.csv'``) or ``'directory'``; each
+#: takes a path and returns a :class:`~steer_model.io.SignalTable` with all
+#: five signals, raising :class:`~steer_model.io.InputDataError` for bad input.
+INPUT_LOADERS: Dict[str, Callable[[str], SignalTable]] = {'.csv': _load_csv}
+
+
+def register_input_loader(key: str, loader: Callable[[str], SignalTable]) -> None:
+    """Register a loader for a file suffix (e.g. ``'.mcap'``) or ``'directory'``."""
+    INPUT_LOADERS[key.lower()] = loader
+
+
+def load_input(path) -> SignalTable:
+    """Read a window from ``path``, choosing the loader by suffix (or directory).
+
+    Raises
+    ------
+    InputDataError
+        The path does not exist, its format is not supported, or the loader
+        rejects its content.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        key = 'directory'
+    elif os.path.exists(path):
+        key = os.path.splitext(path)[1].lower()
+    else:
+        raise InputDataError(f'{path}: no such file or directory')
+    loader = INPUT_LOADERS.get(key)
+    if loader is None:
+        supported = ', '.join(sorted(INPUT_LOADERS))
+        what = 'a directory' if key == 'directory' else f'a {key or "suffix-less"} file'
+        raise InputDataError(f'{path}: {what} is not a supported input (supported: '
+                             f'{supported})')
+    return loader(path)
+
+
+def parse_truth(text: str, model: str) -> Dict[str, float]:
+    """Parse ``--truth``: ``K_p=..,K_c=..,...`` or a named set.
+
+    Named sets are those of :func:`steer_model.profiles.get_driver`
+    (``table-2-2``, ``table-3-3-set-1`` ... ``set-5``, the simulator
+    profiles); ``set-N`` is short for ``table-3-3-set-N``.  The values are
+    expressed in the parameters of ``model`` (:func:`truth_for_model`).
+
+    Raises
+    ------
+    ValueError
+        Malformed values, unknown names, or a set without parameters of this
+        model.
+    """
+    text = text.strip()
+    if '=' in text:
+        values = parse_parameter_string(text)
+    else:
+        try:
+            spec = get_driver(text)
+        except ValueError:
+            try:
+                spec = get_driver(f'table-3-3-{text}')
+            except ValueError:
+                raise ValueError(f'unknown --truth set {text!r}; use a driver name such as '
+                                 'table-2-2 or table-3-3-set-1 (see steer-simulate --help) '
+                                 'or explicit K_p=..,K_c=..,...') from None
+        if not spec.values:
+            raise ValueError(f'--truth {text!r} is the {spec.model} driver, which has no '
+                             'parameters of the cybernetic model')
+        values = dict(spec.values)
+    try:
+        return truth_for_model(values, model)
+    except ValueError as error:
+        raise ValueError(f'--truth: {error}') from None
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (exit code 2)."""
+
+    def error(self, message):
+        self.exit(2, f'{self.prog}: error: {message} (see --help)\n')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the argument parser of ``steer-fit``."""
+    parser = _Parser(
+        prog=PROG, description='Estimate the parameters of the cybernetic steering model '
+        '(G. Xin, 2016) from a window of data: genetic algorithm + Levenberg-Marquardt, with '
+        'standard errors, an identifiability report and VAF.',
+        epilog='INPUT columns: t [s], curvature [1/m], lateral_error [m], torque [N m], '
+        'wheel_angle [rad, steering wheel]; left positive.  Exit code 2 on bad input.')
+    parser.add_argument('input', metavar='INPUT', help='window to fit (.csv)')
+    parser.add_argument('--model', choices=MODEL_CHOICES, default='full',
+                        help='driver model (default: full)')
+    parser.add_argument('--output', choices=OUTPUT_CHOICES, default='both',
+                        help='identified output(s); both = sum of the normalized errors '
+                        '(default: both)')
+    parser.add_argument('--repetitions', type=int, default=10, metavar='N',
+                        help='global fits with seeds S, S+1, ... (default: 10, as the thesis)')
+    parser.add_argument('--seed', type=int, default=0, metavar='S', help='seed (default 0)')
+    parser.add_argument('--population', type=int, default=200, metavar='P',
+                        help='GA population (default 200)')
+    parser.add_argument('--generations', type=int, default=100, metavar='G',
+                        help='GA generations (default 100)')
+    parser.add_argument('--truth', metavar='K_p=..,...|SETNAME',
+                        help='ground truth: adds the Euclidean distance and relative errors')
+    parser.add_argument('--json', metavar='OUT.json', help='write the result as JSON')
+    parser.add_argument('--plot', metavar='OUT.png',
+                        help='PNG of data vs model (and OUT_parameters.png per repetition)')
+    parser.add_argument('--no-progress', action='store_true',
+                        help='no progress bars on stderr')
+    return parser
+
+
+def _write_json(path: str, document: dict) -> None:
+    directory = os.path.dirname(path)
+    if directory:
+        os.makedirs(directory, exist_ok=True)
+    tmp = f'{path}.tmp{os.getpid()}'
+    try:
+        with open(tmp, 'w') as handle:
+            json.dump(document, handle, indent=2, allow_nan=False)
+            handle.write('\n')
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _parameters_plot_path(path: str) -> str:
+    root, ext = os.path.splitext(path)
+    return f'{root}_parameters{ext or ".png"}'
+
+
+def _fmt(value: Optional[float], digits: int = 4) -> str:
+    if value is None or not np.isfinite(value):
+        return '-'
+    return f'{value:.{digits}g}'
+
+
+def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
+    best = result.best
+    settings = result.settings
+    names = best.parameter_names
+    lines = [f'{PROG}: {source}: {best.n_samples} samples ({best.duration:.2f} s at '
+             f'{best.dt:g} s), {best.model} model, identified output {best.output}, '
+             f'{len(result.repetitions)} repetition(s), GA {settings.population} x '
+             f'{settings.generations}, {result.wall_time:.1f} s']
+    header = f'{"rep":>4} {"seed":>5} {"cost":>10} {"VAF T %":>8} {"VAF w %":>8}  ' + \
+        ' '.join(f'{n:>9}' for n in names)
+    lines += ['', header]
+    for i, r in enumerate(result.repetitions):
+        mark = '*' if i == result.best_index else ' '
+        lines.append(f'{i:>3}{mark} {str(r.seed):>5} {r.cost:>10.3e} {r.vaf["torque"]:>8.3f} '
+                     f'{r.vaf["wheel_angle"]:>8.3f}  '
+                     + ' '.join(f'{r.parameters[n]:>9.4g}' for n in names))
+    lines += ['', f'best repetition {result.best_index} (* above):',
+              f'  {"parameter":<10} {"estimate":>11} {"std":>11}'
+              + (f' {"truth":>9} {"rel.err":>9}' if truth else '') + '  flag']
+    for n in names:
+        flag = 'unidentifiable' if best.identifiability.unidentifiable[n] else (
+            'weak' if best.identifiability.weak[n] else '')
+        row = f'  {n:<10} {best.parameters[n]:>11.5g} {_fmt(best.std[n]):>11}'
+        if truth:
+            row += f' {truth[n]:>9.4g} {best.relative_error[n]:>+9.2%}'
+        lines.append(row + f'  {flag}')
+    if best.combinations:
+        lines.append('  identifiable combinations (G = K_r V_x + K_t):')
+        for combo in best.combinations:
+            row = f'  {combo["name"]:<10} {combo["value"]:>11.5g} {_fmt(combo["std"]):>11}'
+            if truth and best.combination_relative_error:
+                row += f' {"":>9} {best.combination_relative_error[combo["name"]]:>+9.2%}'
+            lines.append(row + f'  [{combo["unit"]}]')
+    lines.append(f'  VAF torque {best.vaf["torque"]:.3f} %, wheel angle '
+                 f'{best.vaf["wheel_angle"]:.3f} %; stable: {best.stable}')
+    lines.append(f'  identifiability: {best.identifiability.summary()}')
+    if truth:
+        lines.append(f'  Euclidean distance to the truth (Eq. 3-5): {best.euclidean_distance:.4g}')
+    return '\n'.join(lines)
+
+
+def main(argv=None) -> int:
+    """Entry point of ``steer-fit``; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        if args.repetitions < 1:
+            raise ValueError(f'--repetitions must be at least 1, got {args.repetitions}')
+        if args.population < 2:
+            raise ValueError(f'--population must be at least 2, got {args.population}')
+        if args.generations < 0:
+            raise ValueError(f'--generations must not be negative, got {args.generations}')
+        truth = None if args.truth is None else parse_truth(args.truth, args.model)
+        settings = FitSettings(model=args.model, output=args.output, population=args.population,
+                               generations=args.generations, seed=args.seed)
+        table = load_input(args.input)
+        table, note = prepare_window(table, settings)
+        if note:
+            print(f'{PROG}: {args.input}: {note}', file=sys.stderr)
+        result = estimate(table, settings, args.repetitions, truth=truth,
+                          progress=not args.no_progress)
+        print(_summary(result, args.input, truth))
+        if args.json:
+            document = result.to_json_dict()
+            document['input'] = os.path.abspath(args.input)
+            document['resampled'] = note
+            _write_json(args.json, document)
+            print(f'wrote {args.json}')
+        if args.plot:
+            from .plotting import plot_fit, plot_repetitions
+            predicted = predict(result.best.parameters, table, settings)
+            plot_fit(args.plot, table, predicted,
+                     title=f'{os.path.basename(args.input)}: {args.model} model fitted on '
+                     f'{args.output}; VAF torque {result.best.vaf["torque"]:.2f} %, wheel '
+                     f'{result.best.vaf["wheel_angle"]:.2f} %')
+            second = _parameters_plot_path(args.plot)
+            plot_repetitions(second, result.best.parameter_names, result.parameter_table(),
+                             truth, result.best_index,
+                             title=f'{args.model} model: estimates per repetition')
+            print(f'wrote {args.plot} and {second}')
+    except (InputDataError, ValueError, OSError) as error:
+        message = ' '.join(str(error).split())
+        print(f'{PROG}: error: {message}', file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,927 @@
+"""Estimation of the steering model's parameters from one window of data.
+
+This is the stable public API of the estimation engine (used by
+``steer-fit``, the experiments runner and the ROS node):
+
+* :class:`FitSettings` -- every setting of a fit, thesis defaults.
+* :func:`fit` -- one fit: genetic algorithm + Levenberg-Marquardt from
+  scratch (``kind='global'``), or Levenberg-Marquardt only from a given start
+  (``kind='warm_start'``).  Returns a :class:`FitResult`.
+* :func:`estimate` -- repeated global fits (the thesis's 10 repetitions);
+  returns an :class:`EstimateResult` with the best one and all of them.
+* :func:`cross_validate` -- thesis section 4-1: fit on the first 2/3, VAF of
+  the last 1/3.
+* :func:`predict` -- the model's outputs for a window's inputs.
+* :func:`validate_window`, :func:`prepare_window` -- data checks and
+  resampling onto the model step.
+
+Units are SI throughout (see :mod:`steer_model.parameters` for the
+parameters' units): time [s], curvature [1/m], lateral error [m], torque
+[N m], steering-wheel angle [rad].
+
+What a fit does (thesis chapter 3, plus what the data can tell):
+
+1. Check the window (finite values, increasing uniform time at the model
+   step, at least ``min_duration`` seconds) and the persistent excitation of
+   its inputs (:mod:`steer_estimator.excitation`); refuse with
+   :class:`~steer_model.io.InputDataError` or
+   :class:`~steer_estimator.excitation.ExcitationError` (both ``ValueError``).
+2. Genetic algorithm (:mod:`steer_estimator.ga`) on the normalized output
+   error (:mod:`steer_estimator.objective`), within the bounds (default
+   thesis Table 3-1, see :func:`default_bounds`), optionally on a decimated
+   copy of the window (``ga_decimation``; exact zero-order hold at the
+   coarser step).
+3. Levenberg-Marquardt (:mod:`steer_estimator.lm`) at the full rate from the
+   best stable member, in log-parameters.
+4. Central-difference Jacobian at the optimum: identifiability report,
+   covariance, standard errors, correlation and identifiable combinations
+   (:mod:`steer_estimator.identifiability`); VAF of both outputs (Eq. 3-4);
+   with a ground truth the Euclidean distance (Eq. 3-5) and relative errors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable, Dict, List, Mapping, Optional, Tuple, Union
+
+import numpy as np
+from steer_model.io import InputDataError, SignalTable, resample_uniform
+from steer_model.parameters import (COMBINATION_NAMES, FULL_PARAMETER_NAMES,
+                                    VehicleParameters, identifiable_combinations,
+                                    parameter_names, thesis_tables)
+from steer_model.statespace import OUTPUTS, to_full_parameters
+
+from .excitation import (DEFAULT_EXCITATION_ORDER, DEFAULT_EXCITATION_RTOL, ExcitationError,
+                         ExcitationReport, excitation_report)
+from .ga import FITNESS_TRANSFORMS, run_ga
+from .identifiability import (DEFAULT_LOADING_THRESHOLD, DEFAULT_UNIDENTIFIABLE_RTOL,
+                              DEFAULT_WEAK_RTOL, IdentifiabilityReport, Uncertainty,
+                              analyze_jacobian)
+from .lm import LMResult, refine_lm
+from .metrics import euclidean_distance, relative_error, vaf
+from .objective import OUTPUT_CHOICES, WindowObjective
+
+__all__ = [
+    'MODEL_CHOICES',
+    'OUTPUT_CHOICES',
+    'FIT_KINDS',
+    'LOWER_BOUND_FLOORS',
+    'default_bounds',
+    'FitSettings',
+    'FitResult',
+    'EstimateResult',
+    'CrossValidationResult',
+    'validate_window',
+    'prepare_window',
+    'truth_for_model',
+    'fit',
+    'estimate',
+    'cross_validate',
+    'predict',
+]
+
+MODEL_CHOICES = ('full', 'simplified')
+#: ``FitResult.kind``: from scratch (GA + LM) or LM from a given start.
+FIT_KINDS = ('global', 'warm_start')
+
+#: Positive floors replacing the zero lower bounds of Table 3-1.  A zero
+#: time constant is not a valid model (T_I, T_L and tau_p divide the state
+#: matrix) and the log-parameterization of Levenberg-Marquardt needs positive
+#: gains; the floors are far below any value reported in the thesis except
+#: its own degenerate tau_p estimates (1e-10 s, meaning "no delay").
+LOWER_BOUND_FLOORS = {'K_p': 1e-3, 'K_c': 1e-3, 'T_I': 1e-2, 'T_L': 1e-2, 'tau_p': 1e-4,
+                      'K_r': 1e-3, 'K_t': 1e-3}
+
+_OUTPUT_NAMES = {'torque': ('torque',), 'wheel_angle': ('wheel_angle',),
+                 'both': ('torque', 'wheel_angle')}
+
+
+def default_bounds(model: str = 'full') -> Dict[str, Dict[str, float]]:
+    """Genetic-algorithm bounds: thesis Table 3-1 with positive lower floors.
+
+    Returns
+    -------
+    dict
+        ``{'lower': {name: value}, 'upper': {name: value}}`` for the
+        parameters of ``model``; lower bounds are ``max(Table 3-1,
+        LOWER_BOUND_FLOORS)``.
+    """
+    table = thesis_tables()['table_3_1_bounds']
+    names = parameter_names(model)
+    return {'lower': {n: max(float(table['lower'][n]), LOWER_BOUND_FLOORS[n]) for n in names},
+            'upper': {n: float(table['upper'][n]) for n in names}}
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSettings:
+    """Settings of a fit; the defaults are the thesis's (sections 3-1, 3-2).
+
+    Attributes
+    ----------
+    model : {'full', 'simplified'}
+        Full cybernetic driver (7 parameters) or the simplified one (5; K_r
+        and K_t fixed at :data:`steer_model.statespace.SIMPLIFIED_NMS_REFERENCE`).
+    output : {'torque', 'wheel_angle', 'both'}
+        Identified output(s).  ``'both'`` minimizes the sum of the two
+        outputs' normalized SSE (thesis recommendation 5-2 C); the VAF of
+        both outputs is reported whichever is identified.
+    population : int
+        GA population size (thesis 200).
+    generations : int
+        GA generations (thesis 100).
+    crossover_probability : float
+        Probability that a pair of parents is crossed (scattered), thesis 0.7.
+    mutation_probability : float
+        Per-gene probability of a uniform mutation within the bounds, thesis 0.01.
+    elite_count : int or None
+        Best members copied unchanged into the next generation (elitism).
+        ``None`` (default): 5 % of the population rounded up, MATLAB ``ga``'s
+        default -- 10 for the thesis's 200.
+    fitness_transform : {'rank', 'inverse'}
+        Cost-to-fitness transform for the fitness-proportionate selection
+        (see :mod:`steer_estimator.ga`).
+    ga_space : {'linear', 'log'}
+        Uniform (thesis) or log-uniform initial population and mutations.
+    ga_decimation : int
+        The GA simulates every ``ga_decimation``-th sample (exact ZOH at
+        ``ga_decimation * dt``); Levenberg-Marquardt and every reported
+        number use the full rate.  See ``bench/README.md`` for why 2.
+    lm_lambda : float
+        The thesis's Levenberg-Marquardt damping 0.01.  Recorded only:
+        scipy's MINPACK ``lm`` computes the damping from its trust region at
+        every iteration and has no argument for it (see :mod:`steer_estimator.lm`).
+    tolerance : float
+        The thesis's stopping tolerance epsilon = 1e-6 on the gradient
+        (Eq. 3-3), passed as MINPACK's scale-free gradient test ``gtol``.
+    lm_ftol, lm_xtol : float
+        MINPACK's relative cost-reduction and step tolerances.
+    lm_max_nfev : int or None
+        Maximum residual evaluations of Levenberg-Marquardt (scipy default
+        ``100 n`` when ``None``).
+    bounds : mapping or None
+        ``{'lower': {...}, 'upper': {...}}`` by parameter name; ``None`` for
+        :func:`default_bounds`.  Lower bounds must be positive.
+    seed : int or None
+        Seed of the GA's ``numpy.random.Generator``; repetition ``i`` of
+        :func:`estimate` uses ``seed + i``.  ``None``: fresh entropy.
+    dt : float or None
+        Model sample time [s]; the window must be uniformly sampled at it
+        (:func:`prepare_window` resamples).  ``None``: the window's own step.
+    vehicle : VehicleParameters
+        Vehicle of the model (thesis Table 2-1).
+    min_duration : float
+        Shortest window accepted [s].
+    check_excitation : bool
+        Refuse windows whose inputs are not persistently exciting.
+    excitation_order : int
+        Required order of persistent excitation (8 = model states).
+    excitation_rtol : float
+        Relative singular-value tolerance of the Hankel rank.
+    unidentifiable_rtol, weak_rtol, loading_threshold : float
+        Identifiability thresholds (see :mod:`steer_estimator.identifiability`).
+    jacobian_step : float
+        Forward-difference step in log-parameters of the LM Jacobian.
+    covariance_step : float
+        Central-difference step in log-parameters of the final Jacobian.
+    """
+
+    model: str = 'full'
+    output: str = 'both'
+    population: int = 200
+    generations: int = 100
+    crossover_probability: float = 0.7
+    mutation_probability: float = 0.01
+    elite_count: Optional[int] = None
+    fitness_transform: str = 'rank'
+    ga_space: str = 'linear'
+    ga_decimation: int = 2
+    lm_lambda: float = 0.01
+    tolerance: float = 1e-6
+    lm_ftol: float = 1e-10
+    lm_xtol: float = 1e-10
+    lm_max_nfev: Optional[int] = None
+    bounds: Optional[Mapping] = None
+    seed: Optional[int] = 0
+    dt: Optional[float] = 0.01
+    vehicle: VehicleParameters = dataclasses.field(default_factory=VehicleParameters)
+    min_duration: float = 5.0
+    check_excitation: bool = True
+    excitation_order: int = DEFAULT_EXCITATION_ORDER
+    excitation_rtol: float = DEFAULT_EXCITATION_RTOL
+    unidentifiable_rtol: float = DEFAULT_UNIDENTIFIABLE_RTOL
+    weak_rtol: float = DEFAULT_WEAK_RTOL
+    loading_threshold: float = DEFAULT_LOADING_THRESHOLD
+    jacobian_step: float = 1e-6
+    covariance_step: float = 1e-4
+
+    def __post_init__(self):
+        if self.model not in MODEL_CHOICES:
+            raise ValueError(f"unknown model {self.model!r}: expected 'full' or 'simplified'")
+        if self.output not in OUTPUT_CHOICES:
+            raise ValueError(f'unknown output {self.output!r}: expected one of '
+                             f'{", ".join(OUTPUT_CHOICES)}')
+        for name in ('population', 'generations', 'elite_count', 'ga_decimation',
+                     'excitation_order'):
+            value = getattr(self, name)
+            if name == 'elite_count' and value is None:
+                continue
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+                raise ValueError(f'{name} must be an integer, got {value!r}')
+        if self.population < 2:
+            raise ValueError(f'population must be at least 2, got {self.population}')
+        if self.generations < 0:
+            raise ValueError(f'generations must not be negative, got {self.generations}')
+        if self.elite_count is not None and not 0 <= self.elite_count < self.population:
+            raise ValueError(f'elite_count must be in [0, population), got {self.elite_count}')
+        if self.ga_decimation < 1:
+            raise ValueError(f'ga_decimation must be at least 1, got {self.ga_decimation}')
+        for name in ('crossover_probability', 'mutation_probability'):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f'{name} must be in [0, 1], got {value!r}')
+        if self.fitness_transform not in FITNESS_TRANSFORMS:
+            raise ValueError(f'unknown fitness_transform {self.fitness_transform!r}')
+        if self.ga_space not in ('linear', 'log'):
+            raise ValueError(f"ga_space must be 'linear' or 'log', got {self.ga_space!r}")
+        for name in ('tolerance', 'lm_ftol', 'lm_xtol', 'min_duration', 'jacobian_step',
+                     'covariance_step', 'excitation_rtol'):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be positive, got {value!r}')
+        if self.dt is not None and not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f'dt must be positive, got {self.dt!r}')
+        self.bounds_arrays()  # validates the bounds
+
+    @property
+    def elites(self) -> int:
+        """Resolved number of elite members (``elite_count`` or 5 % of the population)."""
+        if self.elite_count is not None:
+            return int(self.elite_count)
+        return min(math.ceil(0.05 * self.population), self.population - 1)
+
+    @property
+    def parameter_names(self) -> tuple:
+        """Names of the estimated parameters, in vector order."""
+        return parameter_names(self.model)
+
+    def replace(self, **changes) -> 'FitSettings':
+        """Return a copy with some settings changed."""
+        return dataclasses.replace(self, **changes)
+
+    def bounds_arrays(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Lower and upper GA bounds as vectors in :attr:`parameter_names` order."""
+        bounds = self.bounds if self.bounds is not None else default_bounds(self.model)
+        try:
+            lower = np.array([float(bounds['lower'][n]) for n in self.parameter_names])
+            upper = np.array([float(bounds['upper'][n]) for n in self.parameter_names])
+        except (KeyError, TypeError) as error:
+            raise ValueError(f"bounds must be {{'lower': {{name: value}}, 'upper': {{...}}}} "
+                             f'with every parameter of the {self.model} model '
+                             f'({", ".join(self.parameter_names)}); missing {error}') from None
+        if not np.all(np.isfinite(lower) & np.isfinite(upper)):
+            raise ValueError('bounds must be finite')
+        if np.any(lower <= 0):
+            raise ValueError('lower bounds must be positive (the model has positive gains and '
+                             'time constants; see LOWER_BOUND_FLOORS)')
+        if np.any(upper <= lower):
+            raise ValueError('every upper bound must exceed its lower bound')
+        return lower, upper
+
+    def to_json_dict(self) -> dict:
+        """Plain-``dict`` form for JSON (the vehicle as a dict, the bounds resolved)."""
+        result = dataclasses.asdict(self)
+        result['vehicle'] = self.vehicle.as_dict()
+        result['elite_count'] = self.elites
+        lower, upper = self.bounds_arrays()
+        result['bounds'] = {'lower': dict(zip(self.parameter_names, lower.tolist())),
+                            'upper': dict(zip(self.parameter_names, upper.tolist()))}
+        return result
+
+
+@dataclasses.dataclass
+class FitResult:
+    """Outcome of one fit (see :func:`fit`).
+
+    Attributes
+    ----------
+    model : str
+    output : str
+        Identified output(s).
+    kind : {'global', 'warm_start'}
+    parameter_names : tuple of str
+    parameters : dict
+        Estimated values by name (model units).
+    std : dict
+        One-sigma standard errors by name; ``None`` where unidentifiable.
+    covariance : ndarray, shape (n, n)
+        Parameter covariance (``nan`` rows/columns where unidentifiable).
+    correlation : ndarray, shape (n, n)
+    vaf : dict
+        VAF [%] of ``'torque'`` and ``'wheel_angle'`` over the window (Eq. 3-4).
+    cost : float
+        Normalized SSE of the identified output(s) (sum of ``1 - VAF/100``).
+    identifiability : IdentifiabilityReport
+    uncertainty : Uncertainty
+    excitation : ExcitationReport or None
+        ``None`` when the check was switched off.
+    stable : bool
+        Whether the fitted identification structure is asymptotically stable.
+    max_real_eigenvalue : float
+        Its slowest pole's real part [1/s].
+    truth : dict or None
+        Ground truth compared with (model's parameter names).
+    euclidean_distance : float or None
+        Eq. 3-5 to the truth, over the model's parameters (raw values).
+    relative_error : dict or None
+        ``(estimate - truth) / truth`` by parameter name.
+    combination_relative_error : dict or None
+        Full model: relative error of ``G*K_p``, ``G*K_c``, ``K_t``.
+    wall_time : float
+        Wall-clock time of the fit [s].
+    seed : int or None
+        Seed of the GA (``None`` for a warm start or fresh entropy).
+    ga_history : list of float or None
+        Best GA cost after each generation (at the GA's decimated rate).
+    ga_evaluations : int
+        Simulations run by the GA.
+    ga_cost : float or None
+        GA's best cost (decimated rate).
+    lm : LMResult
+    n_samples : int
+    dt : float
+        Sample time [s].
+    """
+
+    model: str
+    output: str
+    kind: str
+    parameter_names: tuple
+    parameters: Dict[str, float]
+    std: Dict[str, Optional[float]]
+    covariance: np.ndarray
+    correlation: np.ndarray
+    vaf: Dict[str, float]
+    cost: float
+    identifiability: IdentifiabilityReport
+    uncertainty: Uncertainty
+    excitation: Optional[ExcitationReport]
+    stable: bool
+    max_real_eigenvalue: float
+    truth: Optional[Dict[str, float]]
+    euclidean_distance: Optional[float]
+    relative_error: Optional[Dict[str, float]]
+    combination_relative_error: Optional[Dict[str, float]]
+    wall_time: float
+    seed: Optional[int]
+    ga_history: Optional[List[float]]
+    ga_evaluations: int
+    ga_cost: Optional[float]
+    lm: LMResult
+    n_samples: int
+    dt: float
+
+    @property
+    def vector(self) -> np.ndarray:
+        """Parameters as a vector in :attr:`parameter_names` order."""
+        return np.array([self.parameters[n] for n in self.parameter_names])
+
+    @property
+    def combinations(self) -> List[dict]:
+        """Identifiable combinations with standard errors (full model; else empty)."""
+        return self.identifiability.combinations
+
+    @property
+    def duration(self) -> float:
+        """Window length ``n_samples * dt`` [s]."""
+        return self.n_samples * self.dt
+
+    def to_json_dict(self) -> dict:
+        """JSON-ready ``dict`` (``nan`` becomes ``None``); see ``README.md`` for the schema."""
+        return _json_safe({
+            'model': self.model,
+            'output': self.output,
+            'fit_kind': self.kind,
+            'parameter_names': list(self.parameter_names),
+            'parameters': self.parameters,
+            'std': self.std,
+            'unidentifiable': self.identifiability.unidentifiable_names,
+            'weak': self.identifiability.weak_names,
+            'combinations': self.identifiability.combinations,
+            'covariance': self.covariance.tolist(),
+            'correlation': self.correlation.tolist(),
+            'vaf': self.vaf,
+            'cost': self.cost,
+            'stable': self.stable,
+            'max_real_eigenvalue': self.max_real_eigenvalue,
+            'identifiability': self.identifiability.to_json_dict(),
+            'residual_variance': self.uncertainty.residual_variance,
+            'excitation': None if self.excitation is None else self.excitation.to_json_dict(),
+            'truth': self.truth,
+            'euclidean_distance': self.euclidean_distance,
+            'relative_error': self.relative_error,
+            'combination_relative_error': self.combination_relative_error,
+            'wall_time': self.wall_time,
+            'seed': self.seed,
+            'ga': None if self.ga_history is None else {
+                'best_cost_per_generation': self.ga_history,
+                'evaluations': self.ga_evaluations, 'best_cost': self.ga_cost},
+            'lm': self.lm.to_json_dict(),
+            'n_samples': self.n_samples,
+            'dt': self.dt,
+            'duration': self.duration,
+        })
+
+
+@dataclasses.dataclass
+class EstimateResult:
+    """Outcome of :func:`estimate`: repeated global fits of one window.
+
+    Attributes
+    ----------
+    best : FitResult
+        The repetition with the lowest cost.
+    repetitions : list of FitResult
+    best_index : int
+        Index of ``best`` in ``repetitions``.
+    wall_time : float
+        Total wall-clock time [s].
+    settings : FitSettings
+    """
+
+    best: FitResult
+    repetitions: List[FitResult]
+    best_index: int
+    wall_time: float
+    settings: FitSettings
+
+    def parameter_table(self) -> np.ndarray:
+        """Parameters of every repetition, shape (repetitions, n)."""
+        return np.array([r.vector for r in self.repetitions])
+
+    def to_json_dict(self) -> dict:
+        """JSON-ready ``dict``: the best fit's keys plus ``repetitions``, ``settings``."""
+        result = self.best.to_json_dict()
+        result['wall_time_fit'] = result.pop('wall_time')
+        result['wall_time'] = self.wall_time
+        result['best_repetition'] = self.best_index
+        result['repetitions'] = _json_safe([
+            {'index': i, 'seed': r.seed, 'parameters': r.parameters, 'std': r.std,
+             'vaf': r.vaf, 'cost': r.cost, 'combinations': r.combinations,
+             'euclidean_distance': r.euclidean_distance, 'wall_time': r.wall_time}
+            for i, r in enumerate(self.repetitions)])
+        result['settings'] = _json_safe(self.settings.to_json_dict())
+        return result
+
+
+@dataclasses.dataclass
+class CrossValidationResult:
+    """Outcome of :func:`cross_validate` (thesis section 4-1).
+
+    Attributes
+    ----------
+    fit : FitResult
+        Fit on the estimation part (first ``fraction`` of the samples).
+    split_index : int
+        First sample of the validation part.
+    split_time : float
+        Its time stamp [s].
+    vaf_estimation : dict
+        VAF [%] of both outputs over the estimation part.
+    vaf_validation : dict
+        VAF [%] of both outputs over the validation part (the whole window is
+        simulated with the fitted parameters; the VAF is taken over the last
+        part).
+    predicted : SignalTable
+        Model outputs over the whole window.
+    """
+
+    fit: FitResult
+    split_index: int
+    split_time: float
+    vaf_estimation: Dict[str, float]
+    vaf_validation: Dict[str, float]
+    predicted: SignalTable
+
+    def to_json_dict(self) -> dict:
+        """JSON-ready ``dict``."""
+        return _json_safe({'split_index': self.split_index, 'split_time': self.split_time,
+                           'vaf_estimation': self.vaf_estimation,
+                           'vaf_validation': self.vaf_validation,
+                           'fit': self.fit.to_json_dict()})
+
+
+def _json_safe(value):
+    """Recursively convert numpy scalars/arrays and non-finite floats for JSON."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    return value
+
+
+def validate_window(data: SignalTable, settings: Optional[FitSettings] = None) -> float:
+    """Check that a window can be fitted; return its sample time [s].
+
+    Raises
+    ------
+    steer_model.io.InputDataError
+        Missing output columns, arrays of different lengths, NaN or infinite
+        values, time that does not increase, a non-uniform time base or one
+        at another step than ``settings.dt`` (resample with
+        :func:`prepare_window`), fewer than ``settings.min_duration`` seconds,
+        or an identified output that is identically zero.
+    """
+    settings = settings or FitSettings()
+    columns = {}
+    for name in ('t', 'curvature', 'lateral_error', 'torque', 'wheel_angle'):
+        values = getattr(data, name, None)
+        if values is None:
+            raise InputDataError(f'the window has no {name} signal')
+        values = np.asarray(values, dtype=float)
+        if values.ndim != 1:
+            raise InputDataError(f'{name} must be one-dimensional, got shape {values.shape}')
+        columns[name] = values
+    n = columns['t'].size
+    for name, values in columns.items():
+        if values.size != n:
+            raise InputDataError(f'{name} has {values.size} samples, t has {n}')
+        bad = ~np.isfinite(values)
+        if np.any(bad):
+            first = int(np.argmax(bad))
+            raise InputDataError(f'{name} is {values[first]} at sample {first} '
+                                 f'(t = {columns["t"][first]:g} s); NaN or infinite values '
+                                 'are not allowed')
+    if n < 2:
+        raise InputDataError(f'the window has {n} sample(s)')
+    steps = np.diff(columns['t'])
+    if np.any(steps <= 0):
+        first = int(np.argmax(steps <= 0))
+        raise InputDataError(f'time does not increase at sample {first + 1} '
+                             f'(t = {columns["t"][first]:g} then {columns["t"][first + 1]:g} s)')
+    dt = float(np.median(steps)) if settings.dt is None else float(settings.dt)
+    if np.any(np.abs(steps - dt) > 1e-3 * dt):
+        raise InputDataError(f'the time base is not uniform at the model step {dt:g} s '
+                             f'(steps from {steps.min():g} to {steps.max():g} s); '
+                             'resample it (steer_estimator.prepare_window)')
+    duration = n * dt
+    if duration < settings.min_duration:
+        raise InputDataError(f'the window is {duration:.3g} s long ({n} samples); at least '
+                             f'{settings.min_duration:g} s are needed for a fit')
+    for name in _OUTPUT_NAMES[settings.output]:
+        if not np.any(columns[name] != 0):
+            raise InputDataError(f'the measured {name} is identically zero; it cannot be '
+                                 'identified')
+    return dt
+
+
+def prepare_window(data: SignalTable, settings: Optional[FitSettings] = None
+                   ) -> Tuple[SignalTable, Optional[str]]:
+    """Resample a window onto a uniform time base at the model step if needed.
+
+    Linear interpolation (:func:`steer_model.io.resample_uniform`) onto
+    ``t[0] + k * settings.dt``.
+
+    Returns
+    -------
+    (SignalTable, str or None)
+        The window to fit and a note saying what was resampled (``None``
+        when nothing was done).
+    """
+    settings = settings or FitSettings()
+    t = np.asarray(data.t, dtype=float)
+    if t.size < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        return data, None   # validate_window reports the problem
+    steps = np.diff(t)
+    table, resampled = resample_uniform(data, settings.dt)
+    if not resampled:
+        return table, None
+    note = (f'resampled {len(data)} samples (steps {steps.min():g} to {steps.max():g} s) '
+            f'onto a uniform {table.dt if settings.dt is None else settings.dt:g} s time base '
+            f'({len(table)} samples, linear interpolation)')
+    return table, note
+
+
+def truth_for_model(truth: Mapping, model: str) -> Dict[str, float]:
+    """Express a ground-truth parameter set in the parameters of ``model``.
+
+    A simplified-model set (five parameters) compared with the full model
+    gets K_r and K_t of :data:`steer_model.statespace.SIMPLIFIED_NMS_REFERENCE`
+    (the simplified model *is* the full model with those); a full set
+    compared with the simplified model keeps its five shared parameters.
+
+    Raises
+    ------
+    ValueError
+        Unknown names, or parameters missing for ``model``.
+    """
+    values = {str(k): float(v) for k, v in truth.items()}
+    unknown = [k for k in values if k not in FULL_PARAMETER_NAMES]
+    if unknown:
+        raise ValueError(f'unknown parameter(s) {", ".join(unknown)} in the truth '
+                         f'(expected {", ".join(FULL_PARAMETER_NAMES)})')
+    names = parameter_names(model)
+    simplified = parameter_names('simplified')
+    if model == 'full' and all(n in values for n in simplified) \
+            and 'K_r' not in values and 'K_t' not in values:
+        full = to_full_parameters({n: values[n] for n in simplified}, 'simplified')
+        values = dict(zip(FULL_PARAMETER_NAMES, full.tolist()))
+    missing = [n for n in names if n not in values]
+    if missing:
+        raise ValueError(f'the truth lacks {", ".join(missing)} of the {model} model')
+    return {n: values[n] for n in names}
+
+
+def predict(parameters, data: SignalTable, settings: Optional[FitSettings] = None
+            ) -> SignalTable:
+    """Simulate the identification structure with a window's inputs.
+
+    Parameters
+    ----------
+    parameters : mapping or array_like
+        Parameters of ``settings.model`` (by name, or a vector).
+    data : SignalTable
+        Window with ``t``, ``curvature`` and ``lateral_error``, uniformly
+        sampled at ``settings.dt`` (or its own step when ``None``).
+    settings : FitSettings, optional
+
+    Returns
+    -------
+    SignalTable
+        The window's time and inputs with the model's ``torque`` [N m] and
+        ``wheel_angle`` [rad] (``nan`` if the model diverges).
+    """
+    settings = settings or FitSettings()
+    names = settings.parameter_names
+    if isinstance(parameters, Mapping):
+        theta = np.array([float(parameters[n]) for n in names])
+    else:
+        theta = np.asarray(parameters, dtype=float).ravel()
+    dt = settings.dt if settings.dt is not None else data.dt
+    u = np.column_stack([data.curvature, data.lateral_error])
+    objective = WindowObjective(u, np.ones_like(u), dt, settings.model, 'both',
+                                settings.vehicle)
+    y = objective.simulate(theta[None, :])[0]
+    y = np.where(np.isfinite(y), y, np.nan)
+    return SignalTable(np.asarray(data.t, float).copy(), np.asarray(data.curvature).copy(),
+                       np.asarray(data.lateral_error).copy(), y[:, 0].copy(), y[:, 1].copy())
+
+
+def _start_vector(initial, settings: FitSettings) -> np.ndarray:
+    names = settings.parameter_names
+    if isinstance(initial, FitResult):
+        initial = initial.parameters
+    if isinstance(initial, Mapping):
+        values = truth_for_model(initial, settings.model)
+        theta = np.array([values[n] for n in names])
+    else:
+        theta = np.asarray(initial, dtype=float).ravel()
+        if theta.size != len(names):
+            raise ValueError(f'initial has {theta.size} values; the {settings.model} model has '
+                             f'{len(names)} ({", ".join(names)})')
+    if not np.all(np.isfinite(theta)):
+        raise ValueError('initial parameters must be finite')
+    floors = np.array([LOWER_BOUND_FLOORS[n] for n in names])
+    return np.maximum(theta, floors * 1e-3)
+
+
+def _best_stable_member(objective: WindowObjective, population: np.ndarray) -> np.ndarray:
+    worst = objective.max_real_eigenvalue(population)
+    stable = np.flatnonzero(worst < 0)
+    if stable.size == 0:
+        raise ValueError('the genetic algorithm found no stable candidate; check the data '
+                         'and the bounds')
+    return population[stable[0]].copy()
+
+
+def _check_excitation(inputs, settings: FitSettings) -> Optional[ExcitationReport]:
+    if not settings.check_excitation:
+        return None
+    report = excitation_report(inputs, ('curvature', 'lateral_error'),
+                               settings.excitation_order, settings.excitation_rtol)
+    if not report.ok:
+        raise ExcitationError(report.message)
+    return report
+
+
+def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
+        truth: Optional[Mapping] = None,
+        progress: Optional[Callable[[int, int, float], None]] = None) -> FitResult:
+    """Estimate the model's parameters from one window.
+
+    Parameters
+    ----------
+    data : SignalTable
+        Window with ``t`` [s], ``curvature`` [1/m], ``lateral_error`` [m],
+        ``torque`` [N m] and ``wheel_angle`` [rad], uniformly sampled at
+        ``settings.dt`` (see :func:`prepare_window`).
+    settings : FitSettings, optional
+        Defaults: thesis settings, full model, both outputs.
+    initial : mapping, array_like or FitResult, optional
+        ``None``: global fit (GA + LM, ``kind='global'``).  Otherwise
+        Levenberg-Marquardt only, started from these parameters (e.g. the
+        previous window's estimate; ``kind='warm_start'``).
+    truth : mapping, optional
+        Ground-truth parameters (see :func:`truth_for_model`): adds the
+        Euclidean distance and relative errors.
+    progress : callable, optional
+        ``progress(generation, generations, best_cost)`` after every GA
+        generation.
+
+    Returns
+    -------
+    FitResult
+
+    Raises
+    ------
+    steer_model.io.InputDataError
+        The window fails :func:`validate_window`.
+    ExcitationError
+        The inputs are not persistently exciting (``settings.check_excitation``).
+    ValueError
+        Invalid ``initial`` or ``truth``.
+    """
+    start_time = time.perf_counter()
+    settings = settings or FitSettings()
+    dt = validate_window(data, settings)
+    truth_values = None if truth is None else truth_for_model(truth, settings.model)
+    u = np.column_stack([data.curvature, data.lateral_error]).astype(float)
+    y = np.column_stack([data.torque, data.wheel_angle]).astype(float)
+    excitation = _check_excitation(u, settings)
+    objective = WindowObjective(u, y, dt, settings.model, settings.output, settings.vehicle)
+    names = settings.parameter_names
+    ga_history, ga_cost, ga_evaluations, seed = None, None, 0, None
+    if initial is None:
+        kind = 'global'
+        seed = settings.seed
+        rng = np.random.default_rng(seed)
+        lower, upper = settings.bounds_arrays()
+        ga_objective = objective if settings.ga_decimation == 1 else WindowObjective(
+            u, y, dt, settings.model, settings.output, settings.vehicle, settings.ga_decimation)
+        ga = run_ga(ga_objective.costs, lower, upper, rng, settings.population,
+                    settings.generations, settings.crossover_probability,
+                    settings.mutation_probability, settings.elites,
+                    settings.fitness_transform, settings.ga_space, progress)
+        ga_history, ga_cost, ga_evaluations = ga.history.tolist(), ga.best_cost, ga.evaluations
+        start = _best_stable_member(objective, ga.population)
+    else:
+        kind = 'warm_start'
+        start = _start_vector(initial, settings)
+    lm = refine_lm(objective, start, gtol=settings.tolerance, ftol=settings.lm_ftol,
+                   xtol=settings.lm_xtol, max_nfev=settings.lm_max_nfev,
+                   step=settings.jacobian_step)
+    theta = lm.parameters
+    jacobian, residuals, _ = objective.log_jacobian(theta, settings.covariance_step,
+                                                    central=True)
+    report, uncertainty = analyze_jacobian(
+        jacobian, residuals, names, theta, _OUTPUT_NAMES[settings.output], settings.model,
+        settings.vehicle.V_x, settings.unidentifiable_rtol, settings.weak_rtol,
+        settings.loading_threshold)
+    predicted = objective.simulate(theta[None, :])[0]
+    vafs = {name: vaf(y[:, i], predicted[:, i]) for i, name in enumerate(OUTPUTS)}
+    cost = float(residuals @ residuals)
+    worst = float(objective.max_real_eigenvalue(theta[None, :])[0])
+    parameters = dict(zip(names, theta.tolist()))
+    distance = errors = combo_errors = None
+    if truth_values is not None:
+        distance = euclidean_distance(parameters, truth_values, names)
+        errors = relative_error(parameters, truth_values)
+        if settings.model == 'full':
+            combo_errors = relative_error(
+                identifiable_combinations(parameters, settings.vehicle.V_x),
+                identifiable_combinations(truth_values, settings.vehicle.V_x))
+            combo_errors = {n: combo_errors[n] for n in COMBINATION_NAMES}
+    return FitResult(settings.model, settings.output, kind, names, parameters, uncertainty.std,
+                     uncertainty.covariance, uncertainty.correlation, vafs, cost, report,
+                     uncertainty, excitation, worst < 0, worst, truth_values, distance, errors,
+                     combo_errors, time.perf_counter() - start_time, seed, ga_history,
+                     ga_evaluations, ga_cost, lm, objective.n_samples, dt)
+
+
+def _progress_bars(repetitions: int, generations: int):
+    """Make tqdm bars on stderr: repetitions (outer), generations (inner)."""
+    from tqdm import tqdm
+    outer = tqdm(total=repetitions, desc='repetitions', unit='fit', position=0, leave=True)
+    inner = tqdm(total=generations, desc='GA generations', unit='gen', position=1,
+                 leave=False)
+
+    def on_generation(generation, total, best_cost):
+        if generation == 1:
+            inner.reset(total=total)
+        inner.update(1)
+        inner.set_postfix_str(f'best cost {best_cost:.3e}', refresh=False)
+
+    return outer, inner, on_generation
+
+
+def estimate(data: SignalTable, settings: Optional[FitSettings] = None,
+             repetitions: int = 10, truth: Optional[Mapping] = None,
+             progress: Union[bool, Callable[[int, int, int, float], None]] = True
+             ) -> EstimateResult:
+    """Repeat the global fit (GA + LM) with seeds ``seed, seed + 1, ...``.
+
+    Parameters
+    ----------
+    data : SignalTable
+        Window (see :func:`fit`).
+    settings : FitSettings, optional
+    repetitions : int
+        Number of global fits (thesis 10).
+    truth : mapping, optional
+        Ground truth (see :func:`fit`).
+    progress : bool or callable
+        ``True``: tqdm progress bars on stderr over repetitions and GA
+        generations; ``False``: silent; a callable is called as
+        ``progress(repetition, generation, generations, best_cost)``.
+
+    Returns
+    -------
+    EstimateResult
+        The best repetition is the one with the lowest cost.
+    """
+    settings = settings or FitSettings()
+    if not isinstance(repetitions, (int, np.integer)) or repetitions < 1:
+        raise ValueError(f'repetitions must be a positive integer, got {repetitions!r}')
+    start_time = time.perf_counter()
+    # Refuse bad windows before starting any progress bar.
+    validate_window(data, settings)
+    _check_excitation(np.column_stack([data.curvature, data.lateral_error]), settings)
+    results = []
+    bars = None
+    if progress is True:
+        bars = _progress_bars(repetitions, settings.generations)
+    try:
+        for index in range(repetitions):
+            seed = None if settings.seed is None else int(settings.seed) + index
+            if bars is not None:
+                callback = bars[2]
+            elif callable(progress):
+                def callback(generation, total, best_cost, _index=index):
+                    progress(_index, generation, total, best_cost)
+            else:
+                callback = None
+            results.append(fit(data, settings.replace(seed=seed), truth=truth,
+                               progress=callback))
+            if bars is not None:
+                bars[0].update(1)
+                bars[0].set_postfix_str(f'VAF torque {results[-1].vaf["torque"]:.2f} % '
+                                        f'wheel {results[-1].vaf["wheel_angle"]:.2f} %')
+    finally:
+        if bars is not None:
+            bars[1].close()
+            bars[0].close()
+    best_index = int(np.argmin([r.cost for r in results]))
+    return EstimateResult(results[best_index], results, best_index,
+                          time.perf_counter() - start_time, settings)
+
+
+def cross_validate(data: SignalTable, settings: Optional[FitSettings] = None,
+                   fraction: float = 2.0 / 3.0, initial=None, truth: Optional[Mapping] = None,
+                   progress: Optional[Callable[[int, int, float], None]] = None
+                   ) -> CrossValidationResult:
+    """Cross-validation of thesis section 4-1.
+
+    Fits on the first ``fraction`` of the samples, simulates the whole window
+    with the fitted parameters and takes the VAF over the remaining samples.
+
+    Parameters
+    ----------
+    data : SignalTable
+        Whole window.
+    settings : FitSettings, optional
+    fraction : float
+        Share of the samples used for estimation, in (0, 1); thesis 2/3.
+    initial, truth, progress
+        As for :func:`fit`.
+
+    Returns
+    -------
+    CrossValidationResult
+    """
+    settings = settings or FitSettings()
+    if not 0.0 < fraction < 1.0:
+        raise ValueError(f'fraction must be in (0, 1), got {fraction!r}')
+    validate_window(data, settings.replace(min_duration=min(settings.min_duration, 1e-9)))
+    split = int(round(fraction * len(data)))
+    if split < 1 or split >= len(data):
+        raise InputDataError(f'the window of {len(data)} samples cannot be split at '
+                             f'fraction {fraction:g}')
+    result = fit(data.slice(0, split), settings, initial=initial, truth=truth,
+                 progress=progress)
+    predicted = predict(result.parameters, data, settings)
+    measured = {'torque': np.asarray(data.torque), 'wheel_angle': np.asarray(data.wheel_angle)}
+    model = {'torque': predicted.torque, 'wheel_angle': predicted.wheel_angle}
+    vaf_estimation = {n: vaf(measured[n][:split], model[n][:split]) for n in OUTPUTS}
+    vaf_validation = {n: vaf(measured[n][split:], model[n][split:]) for n in OUTPUTS}
+    return CrossValidationResult(result, split, float(data.t[split]), vaf_estimation,
+                                 vaf_validation, predicted)

@@ -1,0 +1,257 @@
+"""A small vectorized real-coded genetic algorithm (thesis sections 3-1-1 and 3-2).
+
+Why not a library.  The cost of a generation here is one compiled
+simulation call for the whole population (~16 ms for 200 members of a 60 s
+window); the genetic operators below are a few vectorized numpy lines (well
+under 1 ms).  PyGAD can hand its fitness function a batch
+(``fitness_batch_size``), but it maximizes a fitness (a cost needs a
+transform anyway), keeps its population bookkeeping in Python lists and runs
+its crossover and mutation as Python loops over the offspring (Python-level
+overhead per generation that this design avoids; not measured here, as
+PyGAD is not a dependency of this workspace).  DEAP evaluates one individual per
+call.  The thesis specifies the operators exactly, and written out they are
+about forty lines that can be read and tested directly.
+
+The algorithm, generation by generation:
+
+1. **Initial population**: ``population_size`` members drawn uniformly
+   within the bounds (``space='linear'``, the thesis) or log-uniformly
+   (``space='log'``).
+2. **Elitism**: the ``elite_count`` best members are copied unchanged into
+   the next generation (and not re-evaluated).  The default 10 is 5 % of the
+   population, MATLAB ``ga``'s default ``EliteCount``.
+3. **Fitness transform** valid for minimization (a cost is not a fitness):
+   ``'rank'`` (default, MATLAB's ``fitscalingrank``): the member of rank
+   ``r`` (1 = lowest cost) gets fitness ``1/sqrt(r)``, insensitive to the
+   scale of the costs and to the finite penalties of diverging members;
+   ``'inverse'``: ``1 / (1 + cost / median(cost))``.
+4. **Fitness-proportionate selection** (roulette wheel): each parent is drawn
+   with probability ``f_i / sum f``.
+5. **Scattered crossover** with probability ``crossover_probability`` per
+   pair of parents: a random binary mask picks each gene of child 1 from
+   parent 1 (mask 1) or parent 2 (mask 0), child 2 the other way; without
+   crossover the children are copies of the parents.
+6. **Uniform mutation**: every gene of every child mutates with probability
+   ``mutation_probability`` to a value drawn uniformly within its bounds
+   (log-uniformly for ``space='log'``).  Children therefore stay within the
+   bounds, as do crossover children (genes are copied, not blended).
+7. Stop after ``generations`` generations.
+
+Evaluations: ``population_size + generations * (population_size -
+elite_count)`` (19,200 for the defaults, about the thesis's 20,000).  All
+randomness comes from one ``numpy.random.Generator``: a seed reproduces a run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Optional
+
+import numpy as np
+
+__all__ = [
+    'GAResult',
+    'FITNESS_TRANSFORMS',
+    'fitness_from_costs',
+    'initial_population',
+    'scattered_crossover',
+    'uniform_mutation',
+    'roulette_select',
+    'run_ga',
+]
+
+FITNESS_TRANSFORMS = ('rank', 'inverse')
+
+
+@dataclasses.dataclass
+class GAResult:
+    """Outcome of :func:`run_ga`.
+
+    Attributes
+    ----------
+    best : ndarray, shape (n,)
+        Lowest-cost member found.
+    best_cost : float
+    history : ndarray, shape (generations + 1,)
+        Best cost of the initial population and after each generation.
+    population : ndarray, shape (population_size, n)
+        Final population, sorted by increasing cost.
+    costs : ndarray, shape (population_size,)
+        Costs of ``population``.
+    evaluations : int
+        Number of cost evaluations (simulations).
+    """
+
+    best: np.ndarray
+    best_cost: float
+    history: np.ndarray
+    population: np.ndarray
+    costs: np.ndarray
+    evaluations: int
+
+
+def _check_bounds(lower, upper, space):
+    lower = np.asarray(lower, dtype=float)
+    upper = np.asarray(upper, dtype=float)
+    if lower.shape != upper.shape or lower.ndim != 1:
+        raise ValueError('lower and upper bounds must be vectors of the same length')
+    if not np.all(np.isfinite(lower) & np.isfinite(upper) & (upper > lower)):
+        raise ValueError('bounds must be finite with upper > lower')
+    if space == 'log' and np.any(lower <= 0):
+        raise ValueError("space='log' needs positive lower bounds")
+    if space not in ('linear', 'log'):
+        raise ValueError(f"unknown space {space!r}: expected 'linear' or 'log'")
+    return lower, upper
+
+
+def _uniform(rng, lower, upper, shape, space):
+    if space == 'log':
+        return np.exp(rng.uniform(np.log(lower), np.log(upper), shape))
+    return rng.uniform(lower, upper, shape)
+
+
+def initial_population(rng: np.random.Generator, lower, upper, size: int,
+                       space: str = 'linear') -> np.ndarray:
+    """Members drawn uniformly (or log-uniformly) within the bounds, shape (size, n)."""
+    lower, upper = _check_bounds(lower, upper, space)
+    return _uniform(rng, lower, upper, (size, lower.size), space)
+
+
+def fitness_from_costs(costs, transform: str = 'rank') -> np.ndarray:
+    """Turn costs (lower is better) into positive fitnesses (higher is better).
+
+    Parameters
+    ----------
+    costs : array_like, shape (P,)
+        Finite costs.
+    transform : {'rank', 'inverse'}
+        See the module docstring.
+    """
+    costs = np.asarray(costs, dtype=float)
+    if transform == 'rank':
+        ranks = np.empty(costs.size)
+        ranks[np.argsort(costs, kind='stable')] = np.arange(1, costs.size + 1)
+        return 1.0 / np.sqrt(ranks)
+    if transform == 'inverse':
+        reference = float(np.median(costs))
+        if reference <= 0:
+            reference = float(np.max(costs)) or 1.0
+        return 1.0 / (1.0 + costs / reference)
+    raise ValueError(f'unknown fitness transform {transform!r}: expected one of '
+                     f'{", ".join(FITNESS_TRANSFORMS)}')
+
+
+def roulette_select(rng: np.random.Generator, fitness, count: int) -> np.ndarray:
+    """Fitness-proportionate selection: ``count`` indices, ``p_i = f_i / sum f``."""
+    fitness = np.asarray(fitness, dtype=float)
+    return rng.choice(fitness.size, size=count, p=fitness / fitness.sum())
+
+
+def scattered_crossover(rng: np.random.Generator, parents_a, parents_b,
+                        probability: float):
+    """Scattered crossover of pairs of parents (thesis section 3-1-1).
+
+    Parameters
+    ----------
+    parents_a, parents_b : ndarray, shape (pairs, n)
+    probability : float
+        Probability that a pair is crossed; otherwise the children are copies.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        The two children of every pair, each of shape (pairs, n).
+    """
+    pairs, n = parents_a.shape
+    crossed = rng.random(pairs) < probability
+    mask = (rng.random((pairs, n)) < 0.5) | ~crossed[:, None]
+    return (np.where(mask, parents_a, parents_b), np.where(mask, parents_b, parents_a))
+
+
+def uniform_mutation(rng: np.random.Generator, members, lower, upper, probability: float,
+                     space: str = 'linear') -> np.ndarray:
+    """Replace each gene with probability ``probability`` by a uniform draw within bounds."""
+    lower, upper = _check_bounds(lower, upper, space)
+    mutate = rng.random(members.shape) < probability
+    draws = _uniform(rng, lower, upper, members.shape, space)
+    return np.where(mutate, draws, members)
+
+
+def run_ga(cost_function: Callable[[np.ndarray], np.ndarray], lower, upper,
+           rng: np.random.Generator, population_size: int = 200, generations: int = 100,
+           crossover_probability: float = 0.7, mutation_probability: float = 0.01,
+           elite_count: int = 10, fitness_transform: str = 'rank', space: str = 'linear',
+           progress: Optional[Callable[[int, int, float], None]] = None) -> GAResult:
+    """Minimize ``cost_function`` with the genetic algorithm of the module docstring.
+
+    Parameters
+    ----------
+    cost_function : callable
+        ``cost_function(members (P, n)) -> costs (P,)``, finite, lower is
+        better; called once per generation with the whole batch of new
+        members.
+    lower, upper : array_like, shape (n,)
+        Bounds of the genes.
+    rng : numpy.random.Generator
+        Source of all randomness.
+    population_size, generations : int
+    crossover_probability, mutation_probability : float
+    elite_count : int
+        Members copied unchanged into the next generation, ``0 <= elite_count
+        < population_size``.
+    fitness_transform : {'rank', 'inverse'}
+    space : {'linear', 'log'}
+        Distribution of the initial population and of mutations.
+    progress : callable, optional
+        ``progress(generation, generations, best_cost)`` after each generation.
+
+    Returns
+    -------
+    GAResult
+    """
+    lower, upper = _check_bounds(lower, upper, space)
+    if population_size < 2:
+        raise ValueError(f'population_size must be at least 2, got {population_size}')
+    if generations < 0:
+        raise ValueError(f'generations must not be negative, got {generations}')
+    if not 0 <= elite_count < population_size:
+        raise ValueError(f'elite_count must be in [0, population_size), got {elite_count}')
+    population = initial_population(rng, lower, upper, population_size, space)
+    costs = _checked_costs(cost_function, population)
+    evaluations = population_size
+    history = [float(costs.min())]
+    n_children = population_size - elite_count
+    n_pairs = (n_children + 1) // 2
+    for generation in range(1, generations + 1):
+        order = np.argsort(costs, kind='stable')
+        elites = population[order[:elite_count]]
+        elite_costs = costs[order[:elite_count]]
+        fitness = fitness_from_costs(costs, fitness_transform)
+        chosen = roulette_select(rng, fitness, 2 * n_pairs)
+        child_a, child_b = scattered_crossover(rng, population[chosen[:n_pairs]],
+                                               population[chosen[n_pairs:]],
+                                               crossover_probability)
+        children = np.concatenate([child_a, child_b])[:n_children]
+        children = uniform_mutation(rng, children, lower, upper, mutation_probability, space)
+        child_costs = _checked_costs(cost_function, children)
+        evaluations += n_children
+        population = np.concatenate([elites, children])
+        costs = np.concatenate([elite_costs, child_costs])
+        history.append(float(costs.min()))
+        if progress is not None:
+            progress(generation, generations, history[-1])
+    order = np.argsort(costs, kind='stable')
+    population, costs = population[order], costs[order]
+    return GAResult(population[0].copy(), float(costs[0]), np.array(history), population,
+                    costs, evaluations)
+
+
+def _checked_costs(cost_function, members):
+    costs = np.asarray(cost_function(members), dtype=float)
+    if costs.shape != (members.shape[0],):
+        raise ValueError(f'cost_function returned shape {costs.shape}, expected '
+                         f'({members.shape[0]},)')
+    if not np.all(np.isfinite(costs)):
+        raise ValueError('cost_function returned non-finite costs; penalize invalid members '
+                         'with a finite cost')
+    return costs
