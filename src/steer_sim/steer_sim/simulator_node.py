@@ -317,24 +317,33 @@ class SimulatorNode(Node):
                 f'({matched} matched)', throttle_duration_sec=5.0)
             return False
         self._started = True
+        self.get_logger().info(f'{matched} subscriber(s) matched: starting')
         if self._realtime_factor > 0.0:
             # real-time stamps start at the node clock when the simulation starts
             self._stamp_origin_ns = self.get_clock().now().nanoseconds
             self._publish_ground_truth()
-        self.get_logger().info(f'{matched} subscriber(s) matched: starting')
         return True
+
+    def _first_tick(self) -> None:
+        """Start the wall-clock bookkeeping at the first simulated sample."""
+        now = time.monotonic()
+        self._wall_start = now
+        self._diag_wall = now
+        self._pace_origin = now
 
     def _on_afap_tick(self) -> None:
         if not self._ready():
             return
+        if self._pace_origin is None:
+            self._first_tick()
         self._step_batch(self._batch_size, time.monotonic() + MAX_TICK_WALL)
 
     def _on_realtime_tick(self) -> None:
         if not self._ready():
             return
-        now = time.monotonic()
         if self._pace_origin is None:
-            self._pace_origin = now
+            self._first_tick()
+        now = time.monotonic()
         due = int((now - self._pace_origin) / self._sample_wall) + 1 - self._pace_index
         if due <= 0:
             return
@@ -393,9 +402,9 @@ class SimulatorNode(Node):
         with self._lock:
             truth = self._sim.ground_truth()
             self._truth_version = self._sim.truth_version
-            now_ns = self.stamp_ns(self._sim.t)
         msg = DriverProfile()
-        msg.header.stamp = _time_msg(now_ns)
+        # stamp = window_start = window_end: the truth from this simulated time on
+        msg.header.stamp = _time_msg(self.stamp_ns(truth.since))
         msg.source = DriverProfile.SOURCE_GROUND_TRUTH
         msg.model = truth.model
         msg.parameter_names = list(truth.parameter_names)
@@ -407,7 +416,7 @@ class SimulatorNode(Node):
         msg.combination_standard_errors = [0.0] * len(truth.combination_values)
         msg.vaf_torque = math.nan
         msg.vaf_wheel_angle = math.nan
-        msg.window_start = _time_msg(self.stamp_ns(truth.since))
+        msg.window_start = msg.header.stamp
         msg.window_end = msg.header.stamp
         msg.sample_count = 0
         msg.excitation_ok = False
