@@ -10,7 +10,8 @@ or ``AMENT_IGNORE`` are skipped, as colcon does). Each is installed with::
 
 so its console scripts land in ``<venv>/bin`` and its code is imported from
 the source tree. A package is reinstalled only when its packaging files
-(setup.py, setup.cfg, pyproject.toml, package.xml) change or its distribution
+(setup.py, setup.cfg, pyproject.toml, package.xml) or its set of Python
+package directories change, or its distribution
 has gone missing from the venv; the hashes live in ``<venv>/.steer-editable/``.
 
 Usage::
@@ -69,6 +70,13 @@ def packaging_hash(path):
         if file.is_file():
             digest.update(name.encode() + b'\0' + file.read_bytes() + b'\0')
     digest.update(str(path.resolve()).encode())
+    # setuptools' editable finder maps the packages that existed at install
+    # time: a package directory that appears later (or an __init__.py added
+    # to it) needs a reinstall too.
+    for init in sorted(path.rglob('__init__.py')):
+        relative = init.parent.relative_to(path)
+        if relative.parts and relative.parts[0] not in ('test', 'build'):
+            digest.update(b'pkg\0' + str(relative).encode() + b'\0')
     return digest.hexdigest()
 
 
