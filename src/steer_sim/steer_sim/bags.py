@@ -1,0 +1,1188 @@
+"""Rosbag2 bags (MCAP storage) of the steering signals, written and read without ROS.
+
+A steer bag is a standard rosbag2 directory (``metadata.yaml`` + one
+``.mcap`` file, format version 9) as ``ros2 bag record -s mcap`` makes it, so
+``ros2 bag play`` plays it on any ROS 2 Jazzy install.  It is written with
+rosbags' :class:`~rosbags.rosbag2.Writer` (the Jazzy typestore plus the
+``steer_msgs`` types registered from their ``.msg`` files) and read with
+rosbags' reader; nothing here imports rclpy.
+
+Topics (defaults; every name is configurable, see :class:`BagTopics`)
+----------------------------------------------------------------------
+``/road/curvature`` [1/m], ``/vehicle/lateral_error`` [m], ``/steering/torque``
+[N m], ``/steering/wheel_angle`` [rad, steering wheel]
+    ``steer_msgs/msg/ScalarStamped``, one message per sample, SI units,
+    left positive.  Offered QoS: best effort, volatile, keep last 1000 (the
+    simulator's ``SIGNAL_QOS``).
+``/driver_profile/ground_truth``
+    ``steer_msgs/msg/DriverProfile`` with ``source = ground_truth``: the
+    parameters of the driver from its stamp on (the simulator's message
+    layout).  Offered QoS: reliable, transient local, keep last 10 (the
+    simulator's ``PROFILE_QOS``).
+
+Time: ``header.stamp`` of a sample is ``start_time_ns + round(t * 1e9)`` and
+the bag's receive (log) time of every message equals its header stamp.
+Reading gives ``t = (stamp - first stamp) / 1e9``, so times round-trip to the
+nanosecond and values exactly.
+
+Integrity: the writer fills in the MCAP CRC-32 checksums (chunks, data
+section, summary) that rosbags leaves at zero, and the reader checks them, so
+a corrupted or truncated file is an error (:class:`BagError`) rather than
+silently wrong data.  Files are written in a temporary directory next to the
+target and renamed, so an interrupted write leaves nothing half-written.
+
+API for the replay node and ``steer-fit``
+------------------------------------------
+- :func:`read_bag` -- the four signals on a common time base as a
+  :class:`steer_model.io.SignalTable`, plus :class:`BagMetadata` (topics,
+  counts, QoS, alignment, ground-truth profiles).
+- :class:`BagReader` / :func:`iter_messages` -- every message in log-time
+  order as :class:`BagMessage` (topic, receive time, decoded message, raw CDR
+  bytes for ``Publisher.publish(bytes)``, header stamp).
+- :func:`bag_info` -- topics, types, counts and offered QoS without decoding.
+- :func:`write_bag` -- write a table (and ground-truth profiles) as a bag.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import os
+import re
+import shutil
+import struct
+import sys
+import tempfile
+import zlib
+from pathlib import Path
+from typing import Any, Dict, Iterable, Iterator, List, Mapping, NamedTuple, Optional, \
+    Sequence, Tuple, Union
+
+import numpy as np
+from rosbags.interfaces import MessageDefinitionFormat, Qos, QosDurability, QosHistory, \
+    QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
+from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestore, Stores
+from steer_model.io import InputDataError, SignalTable
+from steer_model.parameters import identifiable_combinations, parameter_names
+from steer_model.statespace import SIMPLIFIED_NMS_REFERENCE
+
+if sys.version_info >= (3, 14):  # pragma: no cover
+    from compression import zstd as _zstd
+else:
+    from backports import zstd as _zstd
+
+__all__ = [
+    'BagError',
+    'BagInfo',
+    'BagMessage',
+    'BagMetadata',
+    'BagProfile',
+    'BagReader',
+    'BagTopics',
+    'DEFAULT_START_TIME_NS',
+    'PROFILE_QOS',
+    'PROFILE_TYPE',
+    'SCALAR_TYPE',
+    'SIGNAL_NAMES',
+    'SIGNAL_QOS',
+    'TopicInfo',
+    'bag_info',
+    'ground_truth_profile',
+    'iter_messages',
+    'make_typestore',
+    'msg_directory',
+    'parse_topic_overrides',
+    'qos_to_dict',
+    'read_bag',
+    'topic_name',
+    'write_bag',
+]
+
+#: The four signals, in the order of :class:`steer_model.io.SignalTable`.
+SIGNAL_NAMES = ('curvature', 'lateral_error', 'torque', 'wheel_angle')
+SCALAR_TYPE = 'steer_msgs/msg/ScalarStamped'
+PROFILE_TYPE = 'steer_msgs/msg/DriverProfile'
+STATUS_TYPE = 'steer_msgs/msg/EstimatorStatus'
+
+#: Default header stamp of ``t = 0``: 2016-01-01T00:00:00Z (fixed, so bags are reproducible).
+DEFAULT_START_TIME_NS = 1_451_606_400 * 10**9
+
+_MCAP_MAGIC = b'\x89MCAP0\r\n'
+_FOOTER_SIZE = 1 + 8 + 20        # opcode, length, summary_start, summary_offset_start, crc
+_DATA_END_SIZE = 1 + 8 + 4       # opcode, length, data_section_crc
+_INFINITE = QosTime(9223372036, 854775807)   # what rosbag2 records for "no deadline"
+
+
+def _qos(reliability: QosReliability, durability: QosDurability, depth: int) -> Qos:
+    return Qos(QosHistory.KEEP_LAST, depth, reliability, durability, _INFINITE, _INFINITE,
+               QosLiveliness.AUTOMATIC, _INFINITE, False)
+
+
+#: Offered QoS of the signal topics (as steer_sim.qos.SIGNAL_QOS).
+SIGNAL_QOS = _qos(QosReliability.BEST_EFFORT, QosDurability.VOLATILE, 1000)
+#: Offered QoS of the profile topic (as steer_sim.qos.PROFILE_QOS).
+PROFILE_QOS = _qos(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, 10)
+
+
+class BagError(InputDataError):
+    """A bag that cannot be written or read, with a message saying why.
+
+    A :class:`ValueError` (via :class:`steer_model.io.InputDataError`), so
+    the CLIs' handlers of bad input data catch it.
+    """
+
+
+# ---------------------------------------------------------------------------- topics
+
+_TOPIC_RE = re.compile(r'^/?[A-Za-z_~{][A-Za-z0-9_/{}~]*$')
+
+
+def topic_name(name: str) -> str:
+    """Normalize a topic name to the absolute form stored in bags (``/road/curvature``)."""
+    if not isinstance(name, str) or not _TOPIC_RE.match(name.strip()) \
+            or '//' in name or name.strip().endswith('/'):
+        raise BagError(f'invalid topic name {name!r}')
+    name = name.strip()
+    return name if name.startswith('/') else '/' + name
+
+
+@dataclasses.dataclass(frozen=True)
+class BagTopics:
+    """Topic names of the four signals and of the ground-truth profiles.
+
+    Names are normalized to the absolute form (leading slash).
+    """
+
+    curvature: str = '/road/curvature'
+    lateral_error: str = '/vehicle/lateral_error'
+    torque: str = '/steering/torque'
+    wheel_angle: str = '/steering/wheel_angle'
+    ground_truth: str = '/driver_profile/ground_truth'
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            object.__setattr__(self, field.name, topic_name(getattr(self, field.name)))
+        names = [getattr(self, f.name) for f in dataclasses.fields(self)]
+        if len(set(names)) != len(names):
+            raise BagError(f'topic names must differ: {", ".join(names)}')
+
+    @classmethod
+    def coerce(cls, topics: Union[None, 'BagTopics', Mapping[str, str]]) -> 'BagTopics':
+        """``None`` (defaults), a :class:`BagTopics`, or a mapping of overrides."""
+        if topics is None:
+            return cls()
+        if isinstance(topics, cls):
+            return topics
+        known = [f.name for f in dataclasses.fields(cls)]
+        unknown = [k for k in topics if k not in known]
+        if unknown:
+            raise BagError(f'unknown signal name(s) {", ".join(map(repr, unknown))} '
+                           f'(known: {", ".join(known)})')
+        return cls(**dict(topics))
+
+    def signals(self) -> Dict[str, str]:
+        """Signal name -> topic of the four signals."""
+        return {name: getattr(self, name) for name in SIGNAL_NAMES}
+
+
+def parse_topic_overrides(items: Iterable[str]) -> Dict[str, str]:
+    """Parse ``NAME=TOPIC`` strings (``torque=/my/torque``) into :class:`BagTopics` overrides."""
+    result = {}
+    for item in items:
+        name, sep, topic = item.partition('=')
+        if not sep or not name.strip() or not topic.strip():
+            known = ', '.join(f.name for f in dataclasses.fields(BagTopics))
+            raise BagError(f'topic override {item!r} is not NAME=TOPIC (NAME one of {known})')
+        result[name.strip()] = topic.strip()
+    BagTopics.coerce(result)  # validate names and topics
+    return result
+
+
+def qos_to_dict(qos: Qos) -> Dict[str, Any]:
+    """Convert a rosbags QoS profile to a plain dict (the v9 ``metadata.yaml`` form)."""
+    def duration(value):
+        return {'sec': value.sec, 'nsec': value.nsec}
+    return {'history': qos.history.name.lower(), 'depth': qos.depth,
+            'reliability': qos.reliability.name.lower(),
+            'durability': qos.durability.name.lower(),
+            'deadline': duration(qos.deadline), 'lifespan': duration(qos.lifespan),
+            'liveliness': qos.liveliness.name.lower(),
+            'liveliness_lease_duration': duration(qos.liveliness_lease_duration),
+            'avoid_ros_namespace_conventions': qos.avoid_ros_namespace_conventions}
+
+
+# ---------------------------------------------------------------------------- types
+
+def msg_directory() -> Path:
+    """Find the directory holding ``ScalarStamped.msg`` etc. of steer_msgs.
+
+    The installed package's share directory (ament index) first, then the
+    source tree next to this package (``src/steer_msgs/msg``).
+    """
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory('steer_msgs')) / 'msg')
+    except Exception:  # not installed, no ament index, or no ament_index_python
+        pass
+    here = Path(__file__).resolve()
+    candidates.append(here.parents[2] / 'steer_msgs' / 'msg')
+    for candidate in candidates:
+        if (candidate / 'ScalarStamped.msg').is_file():
+            return candidate
+    raise BagError('cannot find the steer_msgs message definitions (ScalarStamped.msg); '
+                   'looked in ' + ', '.join(str(c) for c in candidates))
+
+
+@functools.lru_cache(maxsize=None)
+def _steer_types(directory: str) -> dict:
+    types = {}
+    for path in sorted(Path(directory).glob('*.msg')):
+        types.update(get_types_from_msg(path.read_text(encoding='utf-8'),
+                                        f'steer_msgs/msg/{path.stem}'))
+    return types
+
+
+def make_typestore():
+    """Make a new rosbags typestore: ROS 2 Jazzy plus the steer_msgs types."""
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    typestore.register(_steer_types(str(msg_directory())))
+    return typestore
+
+
+# ---------------------------------------------------------------------------- profiles
+
+@dataclasses.dataclass(frozen=True)
+class BagProfile:
+    """A ``DriverProfile`` message from a bag (or to be written into one).
+
+    Attributes
+    ----------
+    time : float
+        Time [s] on the signal table's time base (``None`` before reading).
+    stamp_ns : int
+        ``header.stamp`` [ns].
+    source, model : str
+        As in the message (``ground_truth``; ``full``, ``simplified`` or
+        ``salvucci-gray``, whose parameter lists are empty).
+    parameter_names, values, combination_names, combination_values : tuple
+    """
+
+    time: Optional[float]
+    stamp_ns: int
+    source: str
+    model: str
+    parameter_names: Tuple[str, ...]
+    values: Tuple[float, ...]
+    combination_names: Tuple[str, ...] = ()
+    combination_values: Tuple[float, ...] = ()
+
+    @property
+    def parameters(self) -> Dict[str, float]:
+        """Parameter values by name."""
+        return dict(zip(self.parameter_names, self.values))
+
+    @property
+    def combinations(self) -> Dict[str, float]:
+        """Identifiable combinations by name."""
+        return dict(zip(self.combination_names, self.combination_values))
+
+
+def ground_truth_profile(driver, speed: float = 25.0) -> BagProfile:
+    """Make the ground-truth profile of a driver (no time yet), as the simulator publishes it.
+
+    Parameters
+    ----------
+    driver
+        A :class:`steer_model.profiles.DriverSpec`, a
+        ``steer_sim.simulation.GroundTruth``, a :class:`BagProfile`, or a
+        mapping of parameter values (seven names: full model, five:
+        simplified).
+    speed : float
+        V_x [m/s] for the identifiable combinations (``G*K_p, G*K_c, K_t``;
+        a simplified driver's are those of the equivalent full driver with
+        the tuned reference K_r, K_t).
+    """
+    if isinstance(driver, BagProfile):
+        return driver
+    if hasattr(driver, 'combination_names') and hasattr(driver, 'parameter_names'):
+        return BagProfile(None, 0, 'ground_truth', driver.model,
+                          tuple(driver.parameter_names), tuple(map(float, driver.values)),
+                          tuple(driver.combination_names),
+                          tuple(map(float, driver.combination_values)))
+    if hasattr(driver, 'model') and hasattr(driver, 'values'):
+        model, values = driver.model, dict(driver.values)
+    elif isinstance(driver, Mapping):
+        values = dict(driver)
+        model = 'full' if ('K_r' in values or 'K_t' in values) else 'simplified'
+    else:
+        raise BagError(f'cannot make a driver profile from {driver!r}')
+    if model == 'salvucci-gray':
+        return BagProfile(None, 0, 'ground_truth', model, (), ())
+    if model not in ('full', 'simplified'):
+        raise BagError(f'unknown driver model {model!r}')
+    names = parameter_names(model)
+    missing = [n for n in names if n not in values]
+    if missing:
+        raise BagError(f'{model} driver profile: missing {", ".join(missing)}')
+    full = {n: float(values[n]) for n in names}
+    if model == 'simplified':
+        full.update(SIMPLIFIED_NMS_REFERENCE)
+    combinations = identifiable_combinations(full, speed)
+    return BagProfile(None, 0, 'ground_truth', model, tuple(names),
+                      tuple(float(values[n]) for n in names), tuple(combinations),
+                      tuple(float(v) for v in combinations.values()))
+
+
+def _time_msg(typestore, ns: int):
+    return typestore.types['builtin_interfaces/msg/Time'](sec=int(ns // 10**9),
+                                                          nanosec=int(ns % 10**9))
+
+
+def _header(typestore, ns: int):
+    return typestore.types['std_msgs/msg/Header'](stamp=_time_msg(typestore, ns), frame_id='')
+
+
+def _profile_message(typestore, profile: BagProfile, stamp_ns: int):
+    n, m = len(profile.values), len(profile.combination_values)
+    return typestore.types[PROFILE_TYPE](
+        header=_header(typestore, stamp_ns), source=profile.source, model=profile.model,
+        parameter_names=list(profile.parameter_names),
+        values=np.array(profile.values, dtype=np.float64),
+        standard_errors=np.zeros(n), unidentifiable=np.zeros(n, dtype=bool),
+        combination_names=list(profile.combination_names),
+        combination_values=np.array(profile.combination_values, dtype=np.float64),
+        combination_standard_errors=np.zeros(m), vaf_torque=math.nan,
+        vaf_wheel_angle=math.nan, window_start=_time_msg(typestore, stamp_ns),
+        window_end=_time_msg(typestore, stamp_ns), sample_count=0, excitation_ok=False,
+        fit_wall_time=0.0, fit_kind='none', identified_output='')
+
+
+def _stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
+
+
+def _profile_from_message(msg, time: Optional[float] = None) -> BagProfile:
+    return BagProfile(time, _stamp_ns(msg.header), msg.source, msg.model,
+                      tuple(msg.parameter_names), tuple(float(v) for v in msg.values),
+                      tuple(msg.combination_names),
+                      tuple(float(v) for v in msg.combination_values))
+
+
+# ---------------------------------------------------------------------------- MCAP checksums
+
+def _walk_records(data, start: int, stop: int) -> Iterator[Tuple[int, int, int]]:
+    """(opcode, position, content start) of the records in ``data[start:stop]``."""
+    pos = start
+    while pos < stop:
+        if pos + 9 > stop:
+            raise BagError('MCAP record header runs past the end of its section')
+        opcode = data[pos]
+        (length,) = struct.unpack_from('<Q', data, pos + 1)
+        if pos + 9 + length > stop:
+            raise BagError(f'MCAP record (opcode 0x{opcode:02x}) at offset {pos} runs past '
+                           'the end of its section')
+        yield opcode, pos, pos + 9
+        pos += 9 + length
+
+
+def _decompress(records: bytes, compression: str, size: int) -> bytes:
+    if compression == '':
+        return records
+    if compression == 'zstd':
+        return _zstd.decompress(records)
+    if compression == 'lz4':
+        import lz4.frame
+        return lz4.frame.decompress(records)
+    raise BagError(f'unsupported MCAP chunk compression {compression!r}')
+
+
+def _fill_mcap_checksums(path: Path) -> None:
+    """Fill in the chunk, data-section and summary CRC-32s of an MCAP file in place.
+
+    rosbags' writer leaves them zero ("not available"); the MCAP
+    specification defines them, and readers check them when non-zero.
+    """
+    data = bytearray(path.read_bytes())
+    footer = len(data) - _FOOTER_SIZE - len(_MCAP_MAGIC)
+    summary_start, summary_offset_start = struct.unpack_from('<QQ', data, footer + 9)
+    data_end = None
+    for opcode, pos, content in _walk_records(data, len(_MCAP_MAGIC), footer):
+        if opcode == 0x06:  # chunk: times, uncompressed size, crc, compression, records
+            (size,) = struct.unpack_from('<Q', data, content + 16)
+            (name_length,) = struct.unpack_from('<I', data, content + 28)
+            compression = bytes(data[content + 32:content + 32 + name_length]).decode()
+            at = content + 32 + name_length
+            (records_length,) = struct.unpack_from('<Q', data, at)
+            records = bytes(data[at + 8:at + 8 + records_length])
+            raw = _decompress(records, compression, size)
+            struct.pack_into('<I', data, content + 24, zlib.crc32(raw))
+        elif opcode == 0x0F:
+            data_end = pos
+            break
+    if data_end is None:
+        raise BagError(f'{path}: no DataEnd record (not a complete MCAP file)')
+    struct.pack_into('<I', data, data_end + 9, zlib.crc32(data[:data_end]))
+    if summary_start:
+        struct.pack_into('<I', data, footer + 25,
+                         zlib.crc32(data[summary_start:footer + 25]))
+    del summary_offset_start
+    with open(path, 'r+b') as handle:
+        handle.write(data)
+
+
+def _crc_of_range(handle, start: int, stop: int) -> int:
+    handle.seek(start)
+    crc = 0
+    remaining = stop - start
+    while remaining > 0:
+        block = handle.read(min(remaining, 1 << 22))
+        if not block:
+            break
+        crc = zlib.crc32(block, crc)
+        remaining -= len(block)
+    return crc
+
+
+def _check_mcap_file(path: Path, label: str) -> None:
+    """Structure and checksums of an MCAP file (``BagError`` when broken)."""
+    try:
+        size = path.stat().st_size
+        with open(path, 'rb') as handle:
+            if size == 0:
+                raise BagError(f'{label}: the .mcap file is empty (0 bytes)')
+            if handle.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+                raise BagError(f'{label}: not an MCAP file (the file does not start with '
+                               'the MCAP magic)')
+            tail_size = _FOOTER_SIZE + len(_MCAP_MAGIC)
+            if size < len(_MCAP_MAGIC) + tail_size:
+                raise BagError(f'{label}: the .mcap file is truncated ({size} bytes)')
+            handle.seek(size - tail_size)
+            tail = handle.read(tail_size)
+            if tail[-len(_MCAP_MAGIC):] != _MCAP_MAGIC:
+                raise BagError(f'{label}: the .mcap file is truncated (no MCAP end magic; '
+                               'was the recording interrupted?)')
+            if tail[:9] != b'\x02' + struct.pack('<Q', 20):
+                raise BagError(f'{label}: the .mcap file is corrupted (invalid footer)')
+            summary_start, summary_offset_start, summary_crc = struct.unpack_from(
+                '<QQI', tail, 9)
+            footer = size - tail_size
+            end_of_data = summary_start or summary_offset_start or footer
+            if not (len(_MCAP_MAGIC) + _DATA_END_SIZE <= end_of_data <= footer) or (
+                    summary_offset_start and not summary_start <= summary_offset_start
+                    <= footer):
+                raise BagError(f'{label}: the .mcap file is corrupted (invalid footer '
+                               'offsets)')
+            handle.seek(end_of_data - _DATA_END_SIZE)
+            data_end = handle.read(_DATA_END_SIZE)
+            if data_end[:9] != b'\x0f' + struct.pack('<Q', 4):
+                raise BagError(f'{label}: the .mcap file is corrupted (no DataEnd record '
+                               'before the summary)')
+            (data_crc,) = struct.unpack_from('<I', data_end, 9)
+            if data_crc and _crc_of_range(handle, 0, end_of_data - _DATA_END_SIZE) != data_crc:
+                raise BagError(f'{label}: the .mcap file is corrupted (data section '
+                               'checksum mismatch)')
+            if summary_crc and summary_start and \
+                    _crc_of_range(handle, summary_start, footer + 25) != summary_crc:
+                raise BagError(f'{label}: the .mcap file is corrupted (summary checksum '
+                               'mismatch)')
+    except OSError as error:
+        raise BagError(f'{label}: cannot read: {error.strerror or error}') from None
+
+
+# ---------------------------------------------------------------------------- info
+
+@dataclasses.dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag.
+
+    ``qos`` is the list of offered QoS profiles as plain dicts
+    (:func:`qos_to_dict`; history, depth, reliability, durability, ...).
+    """
+
+    name: str
+    msgtype: str
+    message_count: int
+    qos: Tuple[Dict[str, Any], ...]
+    type_hash: str
+
+
+@dataclasses.dataclass(frozen=True)
+class BagInfo:
+    """What a bag holds (without decoding messages).
+
+    Attributes
+    ----------
+    path : str
+        The bag directory or ``.mcap`` file as given.
+    storage_files : tuple of str
+        The ``.mcap`` file(s) read.
+    has_metadata : bool
+        Whether a ``metadata.yaml`` was read (False for a bare ``.mcap``).
+    start_time_ns, end_time_ns : int
+        Receive time of the first and last message [ns] (0 when empty).
+    message_count : int
+    topics : dict
+        Topic name -> :class:`TopicInfo`, in the order stored.
+    custom_data : dict
+        ``custom_data`` of ``metadata.yaml`` (description of the bag).
+    """
+
+    path: str
+    storage_files: Tuple[str, ...]
+    has_metadata: bool
+    start_time_ns: int
+    end_time_ns: int
+    message_count: int
+    topics: Dict[str, TopicInfo]
+    custom_data: Dict[str, str]
+
+    @property
+    def duration(self) -> float:
+        """Receive time of the last minus the first message [s]."""
+        return (self.end_time_ns - self.start_time_ns) / 1e9
+
+    def describe_topics(self) -> str:
+        """Describe the topics as ``/a (type, N messages), ...`` for error messages."""
+        if not self.topics:
+            return 'none'
+        return ', '.join(f'{t.name} ({t.msgtype}, {t.message_count} messages)'
+                         for t in self.topics.values())
+
+
+class BagMessage(NamedTuple):
+    """One message of a bag.
+
+    Attributes
+    ----------
+    topic : str
+    log_time_ns : int
+        Receive time recorded in the bag [ns] (the replay timing).
+    message : object
+        Decoded message (rosbags dataclass; ``None`` with ``decode=False``).
+    msgtype : str
+        ``pkg/msg/Type``.
+    rawdata : bytes
+        The serialized CDR message as stored (``rclpy`` publishers publish
+        ``bytes`` as a serialized message).
+    stamp_ns : int or None
+        ``header.stamp`` [ns] when decoded and the message has a header.
+    """
+
+    topic: str
+    log_time_ns: int
+    message: Any
+    msgtype: str
+    rawdata: bytes
+    stamp_ns: Optional[int]
+
+
+def _resolve(path) -> Tuple[Path, str, List[Path]]:
+    """(path for rosbags, label, .mcap files to check) or ``BagError``."""
+    label = os.fspath(path)
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f'{label}: no such bag (neither a directory nor a .mcap file)')
+    if path.is_dir():
+        meta = path / 'metadata.yaml'
+        if meta.is_file():
+            return path, label, _storage_files(path, meta, label)
+        mcaps = sorted(path.glob('*.mcap'))
+        if len(mcaps) == 1:
+            return mcaps[0], label, mcaps
+        if not mcaps:
+            raise BagError(f'{label}: not a rosbag2 bag (no metadata.yaml and no .mcap file)')
+        raise BagError(f'{label}: no metadata.yaml and {len(mcaps)} .mcap files; pass one '
+                       '.mcap file')
+    if path.suffix != '.mcap':
+        raise BagError(f'{label}: not a bag (expected a bag directory or a .mcap file)')
+    return path, label, [path]
+
+
+def _storage_files(directory: Path, meta: Path, label: str) -> List[Path]:
+    from ruamel.yaml import YAML
+    try:
+        document = YAML(typ='safe').load(meta.read_text(encoding='utf-8'))
+        info = document['rosbag2_bagfile_information']
+        names = list(info['relative_file_paths'])
+        storage = info.get('storage_identifier', '')
+    except OSError as error:
+        raise BagError(f'{label}: cannot read metadata.yaml: {error.strerror}') from None
+    except Exception as error:  # YAML errors, missing keys, wrong types
+        raise BagError(f'{label}: invalid metadata.yaml ({type(error).__name__}: '
+                       f'{str(error).splitlines()[0] if str(error) else error!r})') from None
+    if storage != 'mcap':
+        raise BagError(f'{label}: storage {storage!r}; only MCAP bags are supported')
+    files = [directory / Path(name).name for name in names]
+    missing = [f.name for f in files if not f.is_file()]
+    if missing:
+        raise BagError(f'{label}: metadata.yaml lists {", ".join(missing)}, which '
+                       'does not exist')
+    return files
+
+
+class BagReader:
+    """An open bag: validated on opening, messages read in log-time order.
+
+    Use as a context manager::
+
+        with BagReader('bags/demo_drive_switch') as bag:
+            for m in bag.messages():
+                ...   # m.topic, m.log_time_ns, m.message, m.rawdata, m.stamp_ns
+
+    Opening checks the files (truncation, checksums) and raises
+    :class:`BagError`; so does reading a message that cannot be decoded.
+    ``messages()`` may be called again (e.g. to loop a replay).
+    """
+
+    def __init__(self, path):
+        self._source, self.label, files = _resolve(path)
+        for file in files:
+            _check_mcap_file(file, self.label if len(files) == 1 else f'{self.label}: '
+                             f'{file.name}')
+        self._files = files
+        self._reader = None
+        self.typestore = None
+        self.info: Optional[BagInfo] = None
+
+    def __enter__(self) -> 'BagReader':
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Open the bag (``BagError`` when it cannot be read)."""
+        try:
+            reader = Reader(self._source)
+            reader.open()
+        except Exception as error:
+            raise BagError(f'{self.label}: cannot read the bag: {_reason(error)}') from None
+        self._reader = reader
+        try:
+            self.typestore = make_typestore()
+            topics = {}
+            for conn in reader.connections:
+                qos = tuple(qos_to_dict(q) for q in conn.ext.offered_qos_profiles)
+                known = topics.get(conn.topic)
+                if known is not None:     # several connections (e.g. QoS) of one topic
+                    if known.msgtype != conn.msgtype:
+                        raise BagError(f'{self.label}: topic {conn.topic} is recorded with '
+                                       f'two types, {known.msgtype} and {conn.msgtype}')
+                    qos = known.qos + tuple(q for q in qos if q not in known.qos)
+                    topics[conn.topic] = dataclasses.replace(
+                        known, message_count=known.message_count + conn.msgcount, qos=qos)
+                    continue
+                topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, conn.msgcount, qos,
+                                               conn.digest)
+            count = reader.message_count
+            self.info = BagInfo(self.label, tuple(str(f) for f in self._files),
+                                self._source.is_dir(),
+                                reader.start_time if count else 0,
+                                reader.end_time - 1 if count else 0, count, topics,
+                                _custom_data(reader))
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Close the bag."""
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            try:
+                reader.close()
+            except Exception:
+                pass
+
+    def _type_known(self, msgtype: str) -> bool:
+        return msgtype in self.typestore.fielddefs
+
+    def _register_from_bag(self, conn) -> None:
+        """Register an unknown type from the definition the bag carries."""
+        definition = conn.msgdef
+        if definition.format == MessageDefinitionFormat.NONE or not definition.data.strip():
+            raise BagError(f'{self.label}: unknown message type {conn.msgtype} on topic '
+                           f'{conn.topic} (not a ROS 2 Jazzy or steer_msgs type, and the '
+                           'bag carries no definition of it)')
+        try:
+            if definition.format == MessageDefinitionFormat.MSG:
+                types = get_types_from_msg(definition.data, conn.msgtype)
+            else:
+                sep = '=' * 80 + '\n'
+                types = {}
+                if definition.data.startswith(f'{sep}IDL: '):
+                    for part in definition.data.split(sep)[1:]:
+                        types.update(get_types_from_idl(part.split('\n', 1)[1]))
+                else:
+                    types.update(get_types_from_idl(definition.data))
+            self.typestore.register(types)
+        except Exception as error:
+            raise BagError(f'{self.label}: unknown message type {conn.msgtype} on topic '
+                           f'{conn.topic}, and its definition in the bag cannot be used: '
+                           f'{_reason(error)}') from None
+
+    def _prepare(self, connections) -> None:
+        for conn in connections:
+            if not self._type_known(conn.msgtype):
+                self._register_from_bag(conn)
+            elif conn.digest and conn.digest.startswith('RIHS01_'):
+                ours = self.typestore.hash_rihs01(conn.msgtype)
+                if ours != conn.digest:
+                    raise BagError(f'{self.label}: topic {conn.topic}: the bag\'s definition '
+                                   f'of {conn.msgtype} differs from the installed one '
+                                   f'({conn.digest} vs {ours})')
+
+    def messages(self, topics: Optional[Iterable[str]] = None, decode: bool = True,
+                 start_ns: Optional[int] = None, stop_ns: Optional[int] = None,
+                 check_counts: bool = True) -> Iterator[BagMessage]:
+        """Messages of ``topics`` (default all) in log-time order.
+
+        Parameters
+        ----------
+        topics : iterable of str, optional
+            Topic names (leading slash optional); unknown names raise
+            :class:`BagError` listing the bag's topics.
+        decode : bool
+            Decode each message (``message`` and ``stamp_ns`` filled in).
+        start_ns, stop_ns : int, optional
+            Receive-time window ``[start_ns, stop_ns)``.
+        check_counts : bool
+            After the last message, compare the number of messages per topic
+            with the bag's index (``metadata.yaml`` or the MCAP statistics)
+            when the whole bag was read.
+        """
+        if self._reader is None:
+            raise BagError(f'{self.label}: the bag is not open')
+        connections = list(self._reader.connections)
+        if topics is not None:
+            wanted = [topic_name(t) for t in topics]
+            missing = [t for t in wanted if t not in self.info.topics]
+            if missing:
+                raise BagError(f'{self.label}: no topic {", ".join(missing)} in the bag '
+                               f'(topics: {self.info.describe_topics()})')
+            connections = [c for c in connections if c.topic in wanted]
+        if decode:
+            self._prepare(connections)
+        return self._generate(connections, decode, start_ns, stop_ns, check_counts)
+
+    def _generate(self, connections, decode, start_ns, stop_ns, check_counts):
+        if not connections:
+            return
+        counts = {c.id: 0 for c in connections}
+        label = self.label
+        try:
+            iterator = self._reader.messages(connections=connections, start=start_ns,
+                                             stop=stop_ns)
+            for conn, log_time, raw in iterator:
+                counts[conn.id] += 1
+                message = stamp = None
+                if decode:
+                    try:
+                        message = self.typestore.deserialize_cdr(raw, conn.msgtype)
+                    except Exception as error:
+                        raise BagError(f'{label}: message {counts[conn.id]} on '
+                                       f'{conn.topic} ({conn.msgtype}) cannot be decoded '
+                                       f'(corrupted?): {_reason(error)}') from None
+                    header = getattr(message, 'header', None)
+                    if header is not None and hasattr(header, 'stamp'):
+                        stamp = _stamp_ns(header)
+                yield BagMessage(conn.topic, int(log_time), message, conn.msgtype,
+                                 bytes(raw), stamp)
+        except BagError:
+            raise
+        except Exception as error:
+            raise BagError(f'{label}: cannot read the bag (corrupted?): '
+                           f'{_reason(error)}') from None
+        if check_counts and start_ns is None and stop_ns is None:
+            for conn in connections:
+                if counts[conn.id] != conn.msgcount:
+                    where = 'metadata.yaml' if self.info.has_metadata else 'the MCAP index'
+                    raise BagError(f'{label}: {where} lists {conn.msgcount} messages on '
+                                   f'{conn.topic} but the bag holds {counts[conn.id]} '
+                                   '(truncated or inconsistent bag)')
+
+
+def _custom_data(reader) -> Dict[str, str]:
+    storage = getattr(reader, 'storage', None)
+    metadata = getattr(storage, 'metadata', None)
+    return dict(getattr(metadata, 'custom', None) or {})
+
+
+def _seconds(ns) -> str:
+    """Format a stamp [ns] as exact seconds with nine decimals."""
+    ns = int(ns)
+    return f'{"-" if ns < 0 else ""}{abs(ns) // 10**9}.{abs(ns) % 10**9:09d}'
+
+
+def _reason(error: BaseException) -> str:
+    text = str(error).strip().splitlines()
+    return f'{type(error).__name__}: {text[0]}' if text else type(error).__name__
+
+
+def bag_info(path) -> BagInfo:
+    """Topics, types, message counts and offered QoS of a bag (:class:`BagError` if bad)."""
+    with BagReader(path) as bag:
+        return bag.info
+
+
+def iter_messages(path, topics: Optional[Iterable[str]] = None, decode: bool = True,
+                  start_ns: Optional[int] = None,
+                  stop_ns: Optional[int] = None) -> Iterator[BagMessage]:
+    """Iterate over the messages of a bag in log-time order (see :meth:`BagReader.messages`).
+
+    The bag is validated when the iterator is created (:class:`BagError`),
+    and closed when the iteration ends.
+    """
+    bag = BagReader(path)
+    bag.open()
+    try:
+        messages = bag.messages(topics, decode, start_ns, stop_ns)
+    except BaseException:
+        bag.close()
+        raise
+
+    def generate():
+        try:
+            yield from messages
+        finally:
+            bag.close()
+    return generate()
+
+
+# ---------------------------------------------------------------------------- reading
+
+@dataclasses.dataclass(frozen=True)
+class BagMetadata:
+    """What :func:`read_bag` found besides the samples.
+
+    Attributes
+    ----------
+    info : BagInfo
+    topics : BagTopics
+        The topic names read.
+    time_origin_ns : int
+        Header stamp [ns] of ``t = 0`` (the first aligned sample).
+    alignment : str
+        ``'exact'`` (all signal stamps coincide), ``'linear'`` or
+        ``'nearest'`` (onto the stamps of ``time_base_topic``).
+    time_base_topic : str
+    dropped_samples : int
+        Time-base samples outside the interval covered by every signal.
+    signal_counts : dict
+        Signal name -> messages read.
+    ground_truth : list of BagProfile
+        The profiles on ``topics.ground_truth`` (``time`` on the table's
+        time base), empty when the bag has none.
+    """
+
+    info: BagInfo
+    topics: BagTopics
+    time_origin_ns: int
+    alignment: str
+    time_base_topic: str
+    dropped_samples: int
+    signal_counts: Dict[str, int]
+    ground_truth: List[BagProfile]
+
+
+def read_bag(path, topics: Union[None, BagTopics, Mapping[str, str]] = None, *,
+             required: Sequence[str] = SIGNAL_NAMES, interpolation: str = 'linear',
+             time_base: str = 'torque', min_samples: int = 2
+             ) -> Tuple[SignalTable, BagMetadata]:
+    """Read the signals of a bag onto a common time base.
+
+    Parameters
+    ----------
+    path : path-like
+        A rosbag2 directory, or a ``.mcap`` file (also a directory without
+        ``metadata.yaml`` holding exactly one ``.mcap``).
+    topics : BagTopics or mapping, optional
+        Topic names (default :class:`BagTopics`); a mapping overrides some,
+        e.g. ``{'torque': '/my/torque'}``.
+    required : sequence of str
+        Signals that must be present (``curvature`` and ``lateral_error``
+        always are); an absent optional output is ``None`` in the table.
+    interpolation : {'linear', 'nearest', 'exact'}
+        How to align signals whose stamps do not coincide.  When every
+        signal has the same stamps the samples are taken as they are
+        (alignment ``'exact'``) whatever this says.  Otherwise the time base
+        is the stamps of the ``time_base`` signal within the interval that
+        every signal covers (samples outside it are dropped and counted);
+        the other signals are linearly interpolated (``'linear'``) or take
+        the sample nearest in time (``'nearest'``, the earlier one on a tie);
+        ``'exact'`` raises :class:`BagError` instead.
+    time_base : str
+        The signal whose stamps are the time base (default ``torque``; the
+        first required signal when it is absent).
+    min_samples : int
+        Fewest aligned samples accepted.
+
+    Returns
+    -------
+    (SignalTable, BagMetadata)
+        ``t`` [s] starts at 0 (``metadata.time_origin_ns`` is its stamp).
+
+    Raises
+    ------
+    BagError
+        Missing path or metadata.yaml, truncated or corrupted file, empty
+        bag, a missing topic (named, with the topics the bag has), a topic of
+        the wrong type, an undecodable message, a NaN or infinite value,
+        header stamps that do not increase, too few samples.
+    """
+    names = BagTopics.coerce(topics)
+    if interpolation not in ('linear', 'nearest', 'exact'):
+        raise BagError(f'interpolation must be linear, nearest or exact, got {interpolation!r}')
+    required = tuple(dict.fromkeys(('curvature', 'lateral_error') + tuple(required)))
+    unknown = [r for r in required if r not in SIGNAL_NAMES]
+    if unknown or time_base not in SIGNAL_NAMES:
+        raise BagError(f'unknown signal {", ".join(unknown or [time_base])} '
+                       f'(signals: {", ".join(SIGNAL_NAMES)})')
+    signal_topics = names.signals()
+    with BagReader(path) as bag:
+        info = bag.info
+        label = bag.label
+        if info.message_count == 0:
+            raise BagError(f'{label}: the bag is empty (no messages; topics: '
+                           f'{info.describe_topics()})')
+        present = [n for n in SIGNAL_NAMES if signal_topics[n] in info.topics]
+        missing = [n for n in required if n not in present]
+        if missing:
+            raise BagError(f'{label}: no topic {", ".join(signal_topics[n] for n in missing)} '
+                           f'in the bag (topics: {info.describe_topics()})')
+        for name in present:
+            topic = info.topics[signal_topics[name]]
+            if topic.msgtype != SCALAR_TYPE:
+                raise BagError(f'{label}: topic {topic.name} has message type '
+                               f'{topic.msgtype}; expected {SCALAR_TYPE}')
+        truth_topic = info.topics.get(names.ground_truth)
+        if truth_topic is not None and truth_topic.msgtype != PROFILE_TYPE:
+            raise BagError(f'{label}: topic {truth_topic.name} has message type '
+                           f'{truth_topic.msgtype}; expected {PROFILE_TYPE}')
+        wanted = {signal_topics[n]: n for n in present}
+        stamps = {n: [] for n in present}
+        values = {n: [] for n in present}
+        profiles = []
+        selected = list(wanted) + ([names.ground_truth] if truth_topic is not None else [])
+        for m in bag.messages(selected):
+            if m.topic == names.ground_truth:
+                profiles.append(_profile_from_message(m.message))
+                continue
+            name = wanted[m.topic]
+            stamps[name].append(m.stamp_ns)
+            values[name].append(m.message.value)
+    arrays = {}
+    for name in present:
+        topic = signal_topics[name]
+        s = np.array(stamps[name], dtype=np.int64)
+        v = np.array(values[name], dtype=np.float64)
+        if s.size == 0:
+            raise BagError(f'{label}: topic {topic} has no messages')
+        bad = ~np.isfinite(v)
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise BagError(f'{label}: {topic}: message {i + 1} (stamp {_seconds(s[i])} s) '
+                           f'has value {v[i]} (NaN or infinite values are not allowed)')
+        steps = np.diff(s)
+        if np.any(steps <= 0):
+            i = int(np.argmax(steps <= 0))
+            what = 'repeats' if steps[i] == 0 else 'goes backwards'
+            raise BagError(f'{label}: {topic}: time {what} at message {i + 2} (header stamp '
+                           f'{_seconds(s[i + 1])} s after {_seconds(s[i])} s)')
+        arrays[name] = (s, v)
+    base = time_base if time_base in present else required[0]
+    base_stamps = arrays[base][0]
+    if all(np.array_equal(arrays[n][0], base_stamps) for n in present):
+        alignment, stamps_out, dropped = 'exact', base_stamps, 0
+        columns = {n: arrays[n][1] for n in present}
+    else:
+        if interpolation == 'exact':
+            raise BagError(f'{label}: the stamps of the signal topics do not coincide; '
+                           'align them with interpolation linear or nearest')
+        lo = max(arrays[n][0][0] for n in present)
+        hi = min(arrays[n][0][-1] for n in present)
+        keep = (base_stamps >= lo) & (base_stamps <= hi)
+        stamps_out = base_stamps[keep]
+        dropped = int(base_stamps.size - stamps_out.size)
+        alignment = interpolation
+        columns = {}
+        for name in present:
+            s, v = arrays[name]
+            if name == base:
+                columns[name] = v[keep]
+            elif interpolation == 'linear':
+                columns[name] = np.interp((stamps_out - lo).astype(np.float64),
+                                          (s - lo).astype(np.float64), v)
+            else:
+                right = np.clip(np.searchsorted(s, stamps_out), 1, s.size - 1) \
+                    if s.size > 1 else np.zeros(stamps_out.size, dtype=np.int64)
+                left = right - 1 if s.size > 1 else right
+                choose_right = (s[right] - stamps_out) < (stamps_out - s[left])
+                columns[name] = v[np.where(choose_right, right, left)]
+    if stamps_out.size < max(min_samples, 1):
+        raise BagError(f'{label}: {stamps_out.size} aligned sample(s); at least '
+                       f'{max(min_samples, 1)} needed')
+    origin = int(stamps_out[0])
+    t = (stamps_out - origin).astype(np.float64) / 1e9
+    table = SignalTable(t, columns['curvature'], columns['lateral_error'],
+                        columns.get('torque'), columns.get('wheel_angle'))
+    truth = [dataclasses.replace(p, time=(p.stamp_ns - origin) / 1e9) for p in profiles]
+    metadata = BagMetadata(info, names, origin, alignment, signal_topics[base], dropped,
+                           {n: int(arrays[n][0].size) for n in present}, truth)
+    return table, metadata
+
+
+# ---------------------------------------------------------------------------- writing
+
+def _time_to_ns(t: np.ndarray, start_time_ns: int) -> np.ndarray:
+    offsets = np.rint(np.asarray(t, dtype=np.float64) * 1e9)
+    stamps = [start_time_ns + int(x) for x in offsets]
+    if stamps and (stamps[0] < 0 or stamps[-1] >= 2**63):
+        raise BagError('header stamps out of range (start_time_ns + t must lie in '
+                       '[0, 2^63) ns)')
+    return np.array(stamps, dtype=np.int64)
+
+
+def write_bag(path, table: SignalTable, ground_truth: Optional[Sequence[Tuple[float, Any]]]
+              = None, *, start_time_ns: int = DEFAULT_START_TIME_NS,
+              topics: Union[None, BagTopics, Mapping[str, str]] = None,
+              signal_qos: Qos = SIGNAL_QOS, profile_qos: Qos = PROFILE_QOS,
+              speed: float = 25.0, custom_data: Optional[Mapping[str, str]] = None,
+              compression: bool = True, overwrite: bool = False) -> BagInfo:
+    """Write a signal table (and ground-truth profiles) as a rosbag2 MCAP bag.
+
+    Parameters
+    ----------
+    path : path-like
+        The bag directory to create (its ``.mcap`` file is named after it).
+    table : SignalTable
+        Samples; ``torque`` and ``wheel_angle`` may be ``None`` (not written).
+        Values must be finite and ``t`` strictly increasing after rounding
+        to nanoseconds.
+    ground_truth : sequence of (time [s], driver), optional
+        Profiles on ``topics.ground_truth`` from ``time`` on (same time base
+        as ``table.t``); ``driver`` is anything :func:`ground_truth_profile`
+        accepts.  Written before the samples of the same stamp.
+    start_time_ns : int
+        Header stamp of ``t = 0`` [ns] (default 2016-01-01T00:00:00Z).
+    topics : BagTopics or mapping, optional
+    signal_qos, profile_qos : rosbags Qos
+        Offered QoS profiles recorded in the metadata.
+    speed : float
+        V_x [m/s] for the profiles' identifiable combinations.
+    custom_data : mapping of str to str, optional
+        Stored in ``metadata.yaml`` (``custom_data``).
+    compression : bool
+        zstd-compress the MCAP chunks (MCAP storage compression; readable by
+        ``ros2 bag`` and every MCAP reader).
+    overwrite : bool
+        Replace an existing bag at ``path`` (only once the new one is
+        complete); otherwise an existing path is an error.
+
+    Returns
+    -------
+    BagInfo
+        Of the bag written.
+    """
+    path = Path(path)
+    names = BagTopics.coerce(topics)
+    if path.exists() and not overwrite:
+        raise BagError(f'{path}: exists already (pass overwrite to replace it)')
+    if path.exists() and not path.is_dir():
+        raise BagError(f'{path}: exists and is not a directory')
+    columns = {n: getattr(table, n) for n in SIGNAL_NAMES if getattr(table, n) is not None}
+    t = np.asarray(table.t, dtype=np.float64)
+    if t.ndim != 1 or t.size == 0:
+        raise BagError('the table has no samples')
+    for name, values in columns.items():
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != t.shape:
+            raise BagError(f'{name} has {values.size} samples, t has {t.size}')
+        if not np.all(np.isfinite(values)):
+            i = int(np.argmax(~np.isfinite(values)))
+            raise BagError(f'{name} is {values[i]} at t = {t[i]:g} s (NaN or infinite values '
+                           'cannot be written)')
+        columns[name] = values
+    if not np.all(np.isfinite(t)):
+        raise BagError('t has NaN or infinite values')
+    stamps = _time_to_ns(t, int(start_time_ns))
+    if np.any(np.diff(stamps) <= 0):
+        i = int(np.argmax(np.diff(stamps) <= 0))
+        raise BagError(f't does not increase (t = {t[i]:.9g} then {t[i + 1]:.9g} s, '
+                       'at nanosecond resolution)')
+    profiles = []
+    for item in ground_truth or ():
+        try:
+            time, driver = item
+        except (TypeError, ValueError):
+            raise BagError(f'ground_truth entries are (time, driver) pairs, got {item!r}') \
+                from None
+        if not math.isfinite(float(time)):
+            raise BagError(f'ground-truth time must be finite, got {time!r}')
+        stamp = int(_time_to_ns(np.array([float(time)]), int(start_time_ns))[0])
+        profiles.append((stamp, ground_truth_profile(driver, speed)))
+    profiles.sort(key=lambda item: item[0])
+    for key, value in (custom_data or {}).items():
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise BagError(f'custom_data must map str to str, got {key!r}: {value!r}')
+
+    parent = path.absolute().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    workdir = Path(tempfile.mkdtemp(prefix=f'.{path.name}.', suffix='.tmp', dir=parent))
+    try:
+        staged = workdir / path.name
+        _write_staged(staged, names, columns, stamps, profiles, signal_qos, profile_qos,
+                      custom_data or {}, compression)
+        previous = None
+        if path.exists():
+            previous = workdir / 'previous'
+            os.rename(path, previous)
+        try:
+            os.rename(staged, path)
+        except OSError:
+            if previous is not None:
+                os.rename(previous, path)
+            raise
+    except OSError as error:
+        raise BagError(f'{path}: cannot write: {error.strerror or error}') from None
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    return bag_info(path)
+
+
+def _write_staged(staged: Path, names: BagTopics, columns, stamps, profiles, signal_qos,
+                  profile_qos, custom_data, compression) -> None:
+    typestore = make_typestore()
+    scalar = typestore.types[SCALAR_TYPE]
+    serialize = typestore.serialize_cdr
+    writer = Writer(staged, version=9, storage_plugin=StoragePlugin.MCAP)
+    if compression:
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    for key, value in custom_data.items():
+        writer.set_custom_data(key, value)
+    with writer:
+        truth_conn = None
+        if profiles:
+            truth_conn = writer.add_connection(names.ground_truth, PROFILE_TYPE,
+                                               typestore=typestore,
+                                               offered_qos_profiles=[profile_qos])
+        conns = [(writer.add_connection(getattr(names, n), SCALAR_TYPE, typestore=typestore,
+                                        offered_qos_profiles=[signal_qos]), values)
+                 for n, values in columns.items()]
+        pending = list(profiles)
+        for k, stamp in enumerate(stamps.tolist()):
+            while pending and pending[0][0] <= stamp:
+                when, profile = pending.pop(0)
+                writer.write(truth_conn, when,
+                             serialize(_profile_message(typestore, profile, when), PROFILE_TYPE))
+            header = _header(typestore, stamp)
+            for conn, values in conns:
+                writer.write(conn, stamp, serialize(scalar(header=header, value=float(values[k])),
+                                                    SCALAR_TYPE))
+        for when, profile in pending:
+            writer.write(truth_conn, when,
+                         serialize(_profile_message(typestore, profile, when), PROFILE_TYPE))
+    _fill_mcap_checksums(staged / f'{staged.name}.mcap')
