@@ -7,6 +7,7 @@
 #                .venv/bin/<console_script> directly)
 #   make test    pytest over src/*/test and tests/ (see pytest.ini)
 #   make demo    run $(DEMO_CMD)
+#   make bags    regenerate bags/ and bags/README.md (seeded; make bags-check: are they current?)
 #   make clean   remove build/ install/ log/ out/ (keeps .venv)
 #   make distclean  clean + remove .venv
 #   make lock    regenerate requirements/constraints.txt from a fresh venv
@@ -62,7 +63,7 @@ export MPLBACKEND ?= Agg
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export ROS_LOG_DIR ?= $(CURDIR)/$(LOG_BASE)/ros
 
-.PHONY: .venv venv build test demo clean distclean lock help FORCE
+.PHONY: .venv venv build test demo bags bags-check clean distclean lock help FORCE
 
 help:
 	@sed -n '2,16s/^# \{0,1\}//p' $(firstword $(MAKEFILE_LIST))
@@ -116,6 +117,12 @@ demo: $(BUILD_STAMP)
 	  exit 1; \
 	fi
 	$(DEMO_CMD)
+
+bags: $(BUILD_STAMP)
+	$(PY) tools/make_bags.py
+
+bags-check: $(BUILD_STAMP)
+	$(PY) tools/make_bags.py --check
 
 clean:
 	rm -rf $(BUILD_BASE) $(INSTALL_BASE) $(LOG_BASE) out .pytest_cache
