@@ -232,7 +232,10 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
 
 def main(argv=None) -> int:
     """Entry point of ``steer-fit``; returns the exit code."""
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exit_:   # usage errors (one line, code 2) and --help (0)
+        return int(exit_.code or 0)
     try:
         if args.repetitions < 1:
             raise ValueError(f'--repetitions must be at least 1, got {args.repetitions}')

@@ -55,7 +55,7 @@ from steer_model.statespace import OUTPUTS, to_full_parameters
 
 from .excitation import (DEFAULT_EXCITATION_ORDER, DEFAULT_EXCITATION_RTOL, ExcitationError,
                          ExcitationReport, excitation_report)
-from .ga import FITNESS_TRANSFORMS, run_ga
+from .ga import FITNESS_TRANSFORMS, SPACES, run_ga
 from .identifiability import (DEFAULT_LOADING_THRESHOLD, DEFAULT_UNIDENTIFIABLE_RTOL,
                               DEFAULT_WEAK_RTOL, IdentifiabilityReport, Uncertainty,
                               analyze_jacobian)
@@ -142,12 +142,27 @@ class FitSettings:
     fitness_transform : {'rank', 'inverse'}
         Cost-to-fitness transform for the fitness-proportionate selection
         (see :mod:`steer_estimator.ga`).
-    ga_space : {'linear', 'log'}
-        Uniform (thesis) or log-uniform initial population and mutations.
+    ga_space : {'mixed', 'linear', 'log'}
+        Distribution of the initial population and of mutations: uniform
+        within the bounds (``'linear'``, the thesis), log-uniform, or each
+        gene from either with probability 1/2 (``'mixed'``, default).  The
+        thesis's sets span three decades inside the Table 3-1 box (K_p 0.09
+        to 1.1 in [0, 30], tau_p 1 to 10 ms in [0, 0.1]); a uniform draw
+        almost never lands near small values, a log-uniform one rarely near
+        large ones (Table 3-3 set 4, T_I = 11.8 s).
     ga_decimation : int
         The GA simulates every ``ga_decimation``-th sample (exact ZOH at
-        ``ga_decimation * dt``); Levenberg-Marquardt and every reported
-        number use the full rate.  See ``bench/README.md`` for why 2.
+        ``ga_decimation * dt``); the final Levenberg-Marquardt run and every
+        reported number use the full rate.  2 keeps a default fit of a 60 s
+        window within 3 s (see ``bench/README.md``).
+    ga_islands : int
+        The population is split into this many independent islands (no
+        migration; see :func:`steer_estimator.ga.run_ga`), each evaluated in
+        the same batched call.  With one population the thesis's GA collapses
+        onto one lineage within ~20 generations; with 4 islands the LM gets
+        starts in different basins.  1 is the thesis's GA.  Fewer islands are
+        used when the population would give islands of fewer than 10
+        members (:attr:`islands`).
     lm_lambda : float
         The thesis's Levenberg-Marquardt damping 0.01.  Recorded only:
         scipy's MINPACK ``lm`` computes the damping from its trust region at
@@ -158,8 +173,27 @@ class FitSettings:
     lm_ftol, lm_xtol : float
         MINPACK's relative cost-reduction and step tolerances.
     lm_max_nfev : int or None
-        Maximum residual evaluations of Levenberg-Marquardt (scipy default
-        ``100 n`` when ``None``).
+        Maximum residual evaluations of the final Levenberg-Marquardt run
+        (scipy default ``100 n`` when ``None``).
+    lm_starts : int
+        Levenberg-Marquardt starts taken from the GA: the islands' best
+        members, then the best evaluated members at least
+        ``lm_start_distance`` apart (Euclidean distance of the log-parameter
+        vectors).  Each is screened by a short LM run of ``lm_screen_nfev``
+        residual evaluations at the GA's rate; the best is refined at the
+        full rate.  1: the thesis's single start from the GA's best.
+    lm_start_distance : float
+        See ``lm_starts``.
+    lm_screen_nfev : int
+        See ``lm_starts``.
+    lm_bounded : bool
+        Keep LM within the GA bounds by a logistic map of the log-parameters
+        (see :func:`steer_estimator.lm.refine_lm`).  Default ``False``, as the
+        thesis: the bounded map slows LM near the bounds and stopped it on
+        the box's faces for the full model, while unbounded LM reaches the
+        global minimum from more starts (parameters beyond
+        :data:`~steer_estimator.objective.SANE_PARAMETER_RANGE` are
+        penalized, which stops a run-away along a flat direction).
     bounds : mapping or None
         ``{'lower': {...}, 'upper': {...}}`` by parameter name; ``None`` for
         :func:`default_bounds`.  Lower bounds must be positive.
@@ -195,13 +229,18 @@ class FitSettings:
     mutation_probability: float = 0.01
     elite_count: Optional[int] = None
     fitness_transform: str = 'rank'
-    ga_space: str = 'linear'
+    ga_space: str = 'mixed'
     ga_decimation: int = 2
+    ga_islands: int = 4
     lm_lambda: float = 0.01
     tolerance: float = 1e-6
     lm_ftol: float = 1e-10
     lm_xtol: float = 1e-10
     lm_max_nfev: Optional[int] = None
+    lm_starts: int = 4
+    lm_screen_nfev: int = 20
+    lm_start_distance: float = 0.5
+    lm_bounded: bool = False
     bounds: Optional[Mapping] = None
     seed: Optional[int] = 0
     dt: Optional[float] = 0.01
@@ -223,7 +262,7 @@ class FitSettings:
             raise ValueError(f'unknown output {self.output!r}: expected one of '
                              f'{", ".join(OUTPUT_CHOICES)}')
         for name in ('population', 'generations', 'elite_count', 'ga_decimation',
-                     'excitation_order'):
+                     'excitation_order', 'lm_starts', 'ga_islands', 'lm_screen_nfev'):
             value = getattr(self, name)
             if name == 'elite_count' and value is None:
                 continue
@@ -235,6 +274,8 @@ class FitSettings:
             raise ValueError(f'generations must not be negative, got {self.generations}')
         if self.elite_count is not None and not 0 <= self.elite_count < self.population:
             raise ValueError(f'elite_count must be in [0, population), got {self.elite_count}')
+        if self.lm_starts < 1:
+            raise ValueError(f'lm_starts must be at least 1, got {self.lm_starts}')
         if self.ga_decimation < 1:
             raise ValueError(f'ga_decimation must be at least 1, got {self.ga_decimation}')
         for name in ('crossover_probability', 'mutation_probability'):
@@ -243,8 +284,9 @@ class FitSettings:
                 raise ValueError(f'{name} must be in [0, 1], got {value!r}')
         if self.fitness_transform not in FITNESS_TRANSFORMS:
             raise ValueError(f'unknown fitness_transform {self.fitness_transform!r}')
-        if self.ga_space not in ('linear', 'log'):
-            raise ValueError(f"ga_space must be 'linear' or 'log', got {self.ga_space!r}")
+        if self.ga_space not in SPACES:
+            raise ValueError(f'ga_space must be one of {", ".join(SPACES)}, got '
+                             f'{self.ga_space!r}')
         for name in ('tolerance', 'lm_ftol', 'lm_xtol', 'min_duration', 'jacobian_step',
                      'covariance_step', 'excitation_rtol'):
             value = getattr(self, name)
@@ -260,6 +302,11 @@ class FitSettings:
         if self.elite_count is not None:
             return int(self.elite_count)
         return min(math.ceil(0.05 * self.population), self.population - 1)
+
+    @property
+    def islands(self) -> int:
+        """Resolved number of GA islands: ``ga_islands``, but at least 10 members each."""
+        return max(1, min(self.ga_islands, self.population // 10))
 
     @property
     def parameter_names(self) -> tuple:
@@ -294,6 +341,7 @@ class FitSettings:
         result = dataclasses.asdict(self)
         result['vehicle'] = self.vehicle.as_dict()
         result['elite_count'] = self.elites
+        result['islands'] = self.islands
         lower, upper = self.bounds_arrays()
         result['bounds'] = {'lower': dict(zip(self.parameter_names, lower.tolist())),
                             'upper': dict(zip(self.parameter_names, upper.tolist()))}
@@ -349,9 +397,13 @@ class FitResult:
     ga_cost : float or None
         GA's best cost (decimated rate).
     lm : LMResult
+        The final Levenberg-Marquardt run (full rate).
     n_samples : int
     dt : float
         Sample time [s].
+    screening : list of dict or None
+        The short LM runs from each GA start (GA rate), when there were
+        several starts.
     """
 
     model: str
@@ -381,6 +433,7 @@ class FitResult:
     lm: LMResult
     n_samples: int
     dt: float
+    screening: Optional[List[dict]] = None
 
     @property
     def vector(self) -> np.ndarray:
@@ -428,6 +481,7 @@ class FitResult:
                 'best_cost_per_generation': self.ga_history,
                 'evaluations': self.ga_evaluations, 'best_cost': self.ga_cost},
             'lm': self.lm.to_json_dict(),
+            'lm_screening': self.screening,
             'n_samples': self.n_samples,
             'dt': self.dt,
             'duration': self.duration,
@@ -695,13 +749,20 @@ def _start_vector(initial, settings: FitSettings) -> np.ndarray:
     return np.maximum(theta, floors * 1e-3)
 
 
-def _best_stable_member(objective: WindowObjective, population: np.ndarray) -> np.ndarray:
-    worst = objective.max_real_eigenvalue(population)
-    stable = np.flatnonzero(worst < 0)
-    if stable.size == 0:
+def _stable_starts(objective: WindowObjective, ga, count: int, distance: float) -> list:
+    """Up to ``count`` stable, mutually distant starts: islands' bests, then good members."""
+    candidates = np.concatenate([ga.island_best, ga.distinct_starts(4 * count, distance)])
+    candidates = candidates[objective.max_real_eigenvalue(candidates) < 0]
+    if candidates.shape[0] == 0:
         raise ValueError('the genetic algorithm found no stable candidate; check the data '
                          'and the bounds')
-    return population[stable[0]].copy()
+    chosen = []
+    for candidate in candidates:
+        if all(np.linalg.norm(np.log(candidate) - np.log(c)) >= distance for c in chosen):
+            chosen.append(candidate)
+        if len(chosen) == count:
+            break
+    return chosen
 
 
 def _check_excitation(inputs, settings: FitSettings) -> Optional[ExcitationReport]:
@@ -761,6 +822,7 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
     objective = WindowObjective(u, y, dt, settings.model, settings.output, settings.vehicle)
     names = settings.parameter_names
     ga_history, ga_cost, ga_evaluations, seed = None, None, 0, None
+    ga_objective = objective
     if initial is None:
         kind = 'global'
         seed = settings.seed
@@ -771,15 +833,25 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
         ga = run_ga(ga_objective.costs, lower, upper, rng, settings.population,
                     settings.generations, settings.crossover_probability,
                     settings.mutation_probability, settings.elites,
-                    settings.fitness_transform, settings.ga_space, progress)
+                    settings.fitness_transform, settings.ga_space, progress,
+                    settings.islands)
         ga_history, ga_cost, ga_evaluations = ga.history.tolist(), ga.best_cost, ga.evaluations
-        start = _best_stable_member(objective, ga.population)
+        starts = _stable_starts(objective, ga, settings.lm_starts, settings.lm_start_distance)
     else:
         kind = 'warm_start'
-        start = _start_vector(initial, settings)
-    lm = refine_lm(objective, start, gtol=settings.tolerance, ftol=settings.lm_ftol,
-                   xtol=settings.lm_xtol, max_nfev=settings.lm_max_nfev,
-                   step=settings.jacobian_step)
+        starts = [_start_vector(initial, settings)]
+    bounds = settings.bounds_arrays() if settings.lm_bounded else None
+    lm_options = dict(gtol=settings.tolerance, ftol=settings.lm_ftol, xtol=settings.lm_xtol,
+                      step=settings.jacobian_step, bounds=bounds)
+    screening = None
+    start = starts[0]
+    if len(starts) > 1:
+        # Screen every start with a short LM run at the GA's rate; refine the best.
+        screened = [refine_lm(ga_objective, s, max_nfev=settings.lm_screen_nfev, **lm_options)
+                    for s in starts]
+        screening = [r.to_json_dict() for r in screened]
+        start = min(screened, key=lambda r: (not r.valid, r.cost)).parameters
+    lm = refine_lm(objective, start, max_nfev=settings.lm_max_nfev, **lm_options)
     theta = lm.parameters
     jacobian, residuals, _ = objective.log_jacobian(theta, settings.covariance_step,
                                                     central=True)
@@ -805,7 +877,7 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
                      uncertainty.covariance, uncertainty.correlation, vafs, cost, report,
                      uncertainty, excitation, worst < 0, worst, truth_values, distance, errors,
                      combo_errors, time.perf_counter() - start_time, seed, ga_history,
-                     ga_evaluations, ga_cost, lm, objective.n_samples, dt)
+                     ga_evaluations, ga_cost, lm, objective.n_samples, dt, screening)
 
 
 def _progress_bars(repetitions: int, generations: int):

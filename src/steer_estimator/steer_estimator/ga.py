@@ -15,8 +15,9 @@ about forty lines that can be read and tested directly.
 The algorithm, generation by generation:
 
 1. **Initial population**: ``population_size`` members drawn uniformly
-   within the bounds (``space='linear'``, the thesis) or log-uniformly
-   (``space='log'``).
+   within the bounds (``space='linear'``, the thesis), log-uniformly
+   (``space='log'``), or each gene from either with probability 1/2
+   (``space='mixed'``).
 2. **Elitism**: the ``elite_count`` best members are copied unchanged into
    the next generation (and not re-evaluated).  The default 10 is 5 % of the
    population, MATLAB ``ga``'s default ``EliteCount``.
@@ -33,9 +34,17 @@ The algorithm, generation by generation:
    crossover the children are copies of the parents.
 6. **Uniform mutation**: every gene of every child mutates with probability
    ``mutation_probability`` to a value drawn uniformly within its bounds
-   (log-uniformly for ``space='log'``).  Children therefore stay within the
+   (with the distribution of ``space``).  Children therefore stay within the
    bounds, as do crossover children (genes are copied, not blended).
 7. Stop after ``generations`` generations.
+
+Islands (``islands > 1``, a departure from the thesis): the population is
+split into independent sub-populations; steps 2 to 6 run within each island
+and all islands' children are evaluated in the same batched call.  The
+thesis's single population collapses onto one lineage within about 20
+generations (rank selection plus gene-copying crossover), so its best member
+and its runners-up lie in one basin; islands give Levenberg-Marquardt starts
+in several.
 
 Evaluations: ``population_size + generations * (population_size -
 elite_count)`` (19,200 for the defaults, about the thesis's 20,000).  All
@@ -52,6 +61,7 @@ import numpy as np
 __all__ = [
     'GAResult',
     'FITNESS_TRANSFORMS',
+    'SPACES',
     'fitness_from_costs',
     'initial_population',
     'scattered_crossover',
@@ -61,6 +71,8 @@ __all__ = [
 ]
 
 FITNESS_TRANSFORMS = ('rank', 'inverse')
+#: Distributions of the initial population and of mutations.
+SPACES = ('linear', 'log', 'mixed')
 
 
 @dataclasses.dataclass
@@ -80,6 +92,14 @@ class GAResult:
         Costs of ``population``.
     evaluations : int
         Number of cost evaluations (simulations).
+    archive : ndarray, shape (evaluations, n)
+        Every member evaluated, in evaluation order.
+    archive_costs : ndarray, shape (evaluations,)
+        Their costs.
+    island_best : ndarray, shape (islands, n)
+        Best member of each island, by increasing cost.
+    island_best_costs : ndarray, shape (islands,)
+        Their costs.
     """
 
     best: np.ndarray
@@ -88,6 +108,40 @@ class GAResult:
     population: np.ndarray
     costs: np.ndarray
     evaluations: int
+    archive: np.ndarray
+    archive_costs: np.ndarray
+    island_best: np.ndarray
+    island_best_costs: np.ndarray
+
+    def distinct_starts(self, count: int, min_distance: float = 0.5) -> np.ndarray:
+        """Pick up to ``count`` good members far apart, for local refinement.
+
+        Greedy over all evaluated members by increasing cost: a member is
+        taken when its distance in ``log`` parameters to every member taken
+        already is at least ``min_distance`` (0.5 = a factor of 1.65 in one
+        parameter).  The first is always :attr:`best`.
+
+        Parameters
+        ----------
+        count : int
+            Maximum number of members returned.
+        min_distance : float
+            Minimum Euclidean distance between ``log`` parameter vectors.
+
+        Returns
+        -------
+        ndarray, shape (k, n), k <= count
+        """
+        order = np.argsort(self.archive_costs, kind='stable')
+        chosen = []
+        with np.errstate(divide='ignore', invalid='ignore'):
+            logs = np.log(np.abs(self.archive[order]))
+        for index, log_member in zip(order, logs):
+            if len(chosen) >= count:
+                break
+            if all(np.linalg.norm(log_member - c) >= min_distance for _, c in chosen):
+                chosen.append((index, log_member))
+        return self.archive[[i for i, _ in chosen]].copy()
 
 
 def _check_bounds(lower, upper, space):
@@ -97,17 +151,21 @@ def _check_bounds(lower, upper, space):
         raise ValueError('lower and upper bounds must be vectors of the same length')
     if not np.all(np.isfinite(lower) & np.isfinite(upper) & (upper > lower)):
         raise ValueError('bounds must be finite with upper > lower')
-    if space == 'log' and np.any(lower <= 0):
-        raise ValueError("space='log' needs positive lower bounds")
-    if space not in ('linear', 'log'):
-        raise ValueError(f"unknown space {space!r}: expected 'linear' or 'log'")
+    if space in ('log', 'mixed') and np.any(lower <= 0):
+        raise ValueError(f"space={space!r} needs positive lower bounds")
+    if space not in SPACES:
+        raise ValueError(f"unknown space {space!r}: expected one of {', '.join(SPACES)}")
     return lower, upper
 
 
 def _uniform(rng, lower, upper, shape, space):
+    if space == 'linear':
+        return rng.uniform(lower, upper, shape)
+    logs = np.exp(rng.uniform(np.log(lower), np.log(upper), shape))
     if space == 'log':
-        return np.exp(rng.uniform(np.log(lower), np.log(upper), shape))
-    return rng.uniform(lower, upper, shape)
+        return logs
+    linear = rng.uniform(lower, upper, shape)
+    return np.where(rng.random(shape) < 0.5, linear, logs)
 
 
 def initial_population(rng: np.random.Generator, lower, upper, size: int,
@@ -181,7 +239,8 @@ def run_ga(cost_function: Callable[[np.ndarray], np.ndarray], lower, upper,
            rng: np.random.Generator, population_size: int = 200, generations: int = 100,
            crossover_probability: float = 0.7, mutation_probability: float = 0.01,
            elite_count: int = 10, fitness_transform: str = 'rank', space: str = 'linear',
-           progress: Optional[Callable[[int, int, float], None]] = None) -> GAResult:
+           progress: Optional[Callable[[int, int, float], None]] = None,
+           islands: int = 1) -> GAResult:
     """Minimize ``cost_function`` with the genetic algorithm of the module docstring.
 
     Parameters
@@ -189,21 +248,35 @@ def run_ga(cost_function: Callable[[np.ndarray], np.ndarray], lower, upper,
     cost_function : callable
         ``cost_function(members (P, n)) -> costs (P,)``, finite, lower is
         better; called once per generation with the whole batch of new
-        members.
+        members (of every island).
     lower, upper : array_like, shape (n,)
         Bounds of the genes.
     rng : numpy.random.Generator
         Source of all randomness.
-    population_size, generations : int
-    crossover_probability, mutation_probability : float
+    population_size : int
+        Members in all islands together.
+    generations : int
+        Number of generations after the initial population.
+    crossover_probability : float
+        Probability that a pair of parents is crossed.
+    mutation_probability : float
+        Per-gene mutation probability.
     elite_count : int
         Members copied unchanged into the next generation, ``0 <= elite_count
-        < population_size``.
+        < population_size``; shared out over the islands in proportion to
+        their sizes (at least one per island when positive).
     fitness_transform : {'rank', 'inverse'}
-    space : {'linear', 'log'}
+        Cost-to-fitness transform of the selection.
+    space : {'linear', 'log', 'mixed'}
         Distribution of the initial population and of mutations.
     progress : callable, optional
         ``progress(generation, generations, best_cost)`` after each generation.
+    islands : int
+        Independent sub-populations of about ``population_size / islands``
+        members each (at least 2; no migration): selection and crossover
+        stay within an island, so the islands settle in different basins,
+        while all of them are still evaluated in one batched call per
+        generation.  1 is the thesis's single population.
 
     Returns
     -------
@@ -216,34 +289,61 @@ def run_ga(cost_function: Callable[[np.ndarray], np.ndarray], lower, upper,
         raise ValueError(f'generations must not be negative, got {generations}')
     if not 0 <= elite_count < population_size:
         raise ValueError(f'elite_count must be in [0, population_size), got {elite_count}')
+    if islands < 1 or population_size // islands < 2:
+        raise ValueError(f'islands must split the population into islands of at least 2 '
+                         f'members, got {islands} islands for {population_size}')
+    # Island i holds members edges[i]:edges[i + 1] (sizes differ by at most one).
+    edges = np.linspace(0, population_size, islands + 1).round().astype(int)
+    sizes = np.diff(edges)
+    elites_per_island = [0 if elite_count == 0 else
+                         min(max(1, int(round(elite_count * size / population_size))), size - 1)
+                         for size in sizes]
     population = initial_population(rng, lower, upper, population_size, space)
     costs = _checked_costs(cost_function, population)
     evaluations = population_size
+    archive, archive_costs = [population], [costs]
     history = [float(costs.min())]
-    n_children = population_size - elite_count
-    n_pairs = (n_children + 1) // 2
+    n_children = [size - elites for size, elites in zip(sizes, elites_per_island)]
+    child_edges = np.concatenate([[0], np.cumsum(n_children)])
     for generation in range(1, generations + 1):
-        order = np.argsort(costs, kind='stable')
-        elites = population[order[:elite_count]]
-        elite_costs = costs[order[:elite_count]]
-        fitness = fitness_from_costs(costs, fitness_transform)
-        chosen = roulette_select(rng, fitness, 2 * n_pairs)
-        child_a, child_b = scattered_crossover(rng, population[chosen[:n_pairs]],
-                                               population[chosen[n_pairs:]],
-                                               crossover_probability)
-        children = np.concatenate([child_a, child_b])[:n_children]
-        children = uniform_mutation(rng, children, lower, upper, mutation_probability, space)
+        elites, elite_costs, children = [], [], []
+        for island in range(islands):
+            members = population[edges[island]:edges[island + 1]]
+            member_costs = costs[edges[island]:edges[island + 1]]
+            order = np.argsort(member_costs, kind='stable')[:elites_per_island[island]]
+            elites.append(members[order])
+            elite_costs.append(member_costs[order])
+            fitness = fitness_from_costs(member_costs, fitness_transform)
+            n_pairs = (n_children[island] + 1) // 2
+            chosen = roulette_select(rng, fitness, 2 * n_pairs)
+            child_a, child_b = scattered_crossover(rng, members[chosen[:n_pairs]],
+                                                   members[chosen[n_pairs:]],
+                                                   crossover_probability)
+            children.append(np.concatenate([child_a, child_b])[:n_children[island]])
+        children = uniform_mutation(rng, np.concatenate(children), lower, upper,
+                                    mutation_probability, space)
         child_costs = _checked_costs(cost_function, children)
-        evaluations += n_children
-        population = np.concatenate([elites, children])
-        costs = np.concatenate([elite_costs, child_costs])
+        evaluations += children.shape[0]
+        archive.append(children)
+        archive_costs.append(child_costs)
+        population = np.concatenate([
+            np.concatenate([elites[i], children[child_edges[i]:child_edges[i + 1]]])
+            for i in range(islands)])
+        costs = np.concatenate([
+            np.concatenate([elite_costs[i], child_costs[child_edges[i]:child_edges[i + 1]]])
+            for i in range(islands)])
         history.append(float(costs.min()))
         if progress is not None:
             progress(generation, generations, history[-1])
+    island_best = np.array([population[edges[i] + np.argmin(costs[edges[i]:edges[i + 1]])]
+                            for i in range(islands)])
+    island_best_costs = np.array([costs[edges[i]:edges[i + 1]].min() for i in range(islands)])
+    by_cost = np.argsort(island_best_costs, kind='stable')
     order = np.argsort(costs, kind='stable')
     population, costs = population[order], costs[order]
     return GAResult(population[0].copy(), float(costs[0]), np.array(history), population,
-                    costs, evaluations)
+                    costs, evaluations, np.concatenate(archive), np.concatenate(archive_costs),
+                    island_best[by_cost], island_best_costs[by_cost])
 
 
 def _checked_costs(cost_function, members):

@@ -35,6 +35,7 @@ import dataclasses
 
 import numpy as np
 import scipy.optimize
+import scipy.special
 
 from .objective import WindowObjective
 
@@ -81,8 +82,20 @@ class LMResult:
                 'status': self.status, 'message': self.message, 'valid': self.valid}
 
 
+def _to_unbounded(theta, log_lower, log_upper):
+    fraction = (np.log(theta) - log_lower) / (log_upper - log_lower)
+    fraction = np.clip(fraction, 1e-6, 1.0 - 1e-6)
+    return np.log(fraction / (1.0 - fraction))
+
+
+def _from_unbounded(z, log_lower, log_upper):
+    sigma = scipy.special.expit(z)
+    return np.exp(log_lower + (log_upper - log_lower) * sigma), sigma
+
+
 def refine_lm(objective: WindowObjective, start, gtol: float = 1e-6, ftol: float = 1e-10,
-              xtol: float = 1e-10, max_nfev=None, step: float = 1e-6) -> LMResult:
+              xtol: float = 1e-10, max_nfev=None, step: float = 1e-6,
+              bounds=None) -> LMResult:
     """Refine ``start`` by Levenberg-Marquardt in log-parameters.
 
     Parameters
@@ -98,6 +111,12 @@ def refine_lm(objective: WindowObjective, start, gtol: float = 1e-6, ftol: float
         Maximum residual evaluations (scipy's default ``100 n`` when ``None``).
     step : float
         Forward-difference step in ``log(theta)``.
+    bounds : (array_like, array_like), optional
+        Positive ``(lower, upper)`` bounds.  When given, the unknowns are
+        ``z`` with ``log(theta) = log(lower) + (log(upper) - log(lower)) *
+        sigmoid(z)``: still unconstrained for MINPACK, but the estimate stays
+        strictly within the bounds (a start outside them is moved just
+        inside).  ``None``: plain ``log(theta)``, unbounded (the thesis).
 
     Returns
     -------
@@ -109,23 +128,38 @@ def refine_lm(objective: WindowObjective, start, gtol: float = 1e-6, ftol: float
     if not np.all(np.isfinite(theta0) & (theta0 > 0)):
         raise ValueError('the start parameters must be positive and finite')
     counts = {'jac': 0}
+    if bounds is None:
+        def to_theta(x):
+            with np.errstate(over='ignore'):
+                return np.exp(x), np.ones_like(x)
+        x0 = np.log(theta0)
+    else:
+        log_lower, log_upper = (np.log(np.asarray(b, dtype=float)) for b in bounds)
+        if not np.all(log_upper > log_lower):
+            raise ValueError('bounds must have upper > lower > 0')
+
+        def to_theta(x):
+            theta, sigma = _from_unbounded(x, log_lower, log_upper)
+            return theta, (log_upper - log_lower) * sigma * (1.0 - sigma)
+        x0 = _to_unbounded(theta0, log_lower, log_upper)
+        theta0 = to_theta(x0)[0]
 
     def residuals(x):
-        r, _ = objective.residuals(np.exp(x)[None, :])
+        r, _ = objective.residuals(to_theta(x)[0][None, :])
         return r[0]
 
     def jacobian(x):
         counts['jac'] += 1
-        jac, _, _ = objective.log_jacobian(np.exp(x), step=step, central=False)
-        return jac
+        theta, chain = to_theta(x)
+        jac, _, _ = objective.log_jacobian(theta, step=step, central=False)
+        return jac * chain
 
-    x0 = np.log(theta0)
     r0 = residuals(x0)
     start_cost = float(r0 @ r0)
     solution = scipy.optimize.least_squares(residuals, x0, jac=jacobian, method='lm',
                                             gtol=gtol, ftol=ftol, xtol=xtol,
                                             max_nfev=max_nfev)
-    theta = np.exp(solution.x)
+    theta = to_theta(solution.x)[0]
     r, valid = objective.residuals(theta[None, :])
     cost = float(r[0] @ r[0])
     if not valid[0] or cost > start_cost:

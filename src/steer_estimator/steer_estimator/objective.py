@@ -15,7 +15,8 @@ normalized costs (the thesis's recommendation 5-2 C) without one signal's
 unit dominating.  The residuals used by Levenberg-Marquardt are normalized
 the same way, so ``sum(residuals**2)`` equals the cost.
 
-Penalties.  Parameter sets that are not valid (non-positive, non-finite) or
+Penalties.  Parameter sets that are not valid (non-finite, or outside
+``SANE_PARAMETER_RANGE``, which includes zero and negative values) or
 whose simulation diverges get the finite cost :attr:`WindowObjective.penalty`
 (``PENALTY_COST_PER_OUTPUT`` times the number of identified outputs; a model
 that outputs zero costs 1 per output) -- never ``inf`` or ``nan``.  For
@@ -38,6 +39,7 @@ __all__ = [
     'OUTPUT_CHOICES',
     'OUTPUT_INDEX',
     'PENALTY_COST_PER_OUTPUT',
+    'SANE_PARAMETER_RANGE',
     'WindowObjective',
 ]
 
@@ -47,6 +49,9 @@ OUTPUT_CHOICES = ('torque', 'wheel_angle', 'both')
 OUTPUT_INDEX = {'torque': (0,), 'wheel_angle': (1,), 'both': (0, 1)}
 #: Normalized cost given to invalid or diverging candidates, per identified output.
 PENALTY_COST_PER_OUTPUT = 1.0e3
+#: Parameter values outside this range are invalid (penalized): it stops an
+#: unconstrained optimizer that runs away along a flat direction.
+SANE_PARAMETER_RANGE = (1e-9, 1e6)
 
 
 class WindowObjective:
@@ -124,21 +129,28 @@ class WindowObjective:
         return self.n_samples * len(self.output_index)
 
     def _valid_parameters(self, parameters: np.ndarray) -> np.ndarray:
-        return np.all(np.isfinite(parameters) & (parameters > 0), axis=-1)
+        with np.errstate(invalid='ignore'):
+            inside = (parameters >= SANE_PARAMETER_RANGE[0]) & \
+                (parameters <= SANE_PARAMETER_RANGE[1])
+        return np.all(np.isfinite(parameters) & inside, axis=-1)
 
     def discrete_system(self, parameters):
         """Discretized identification structure of a batch ``(P, n)`` of parameter sets."""
-        system = build_system(np.asarray(parameters, dtype=float), self.vehicle, self.model,
-                              'ident', validate=False)
         with np.errstate(all='ignore'):   # diverging members overflow; they are penalized
+            system = build_system(np.asarray(parameters, dtype=float), self.vehicle,
+                                  self.model, 'ident', validate=False)
             return discretize(system, self.sample_time)
 
     def max_real_eigenvalue(self, parameters) -> np.ndarray:
         """Largest real part of the continuous-time eigenvalues [1/s], shape (P,)."""
-        system = build_system(np.asarray(parameters, dtype=float), self.vehicle, self.model,
-                              'ident', validate=False)
         with np.errstate(all='ignore'):
-            return np.linalg.eigvals(system.A).real.max(axis=-1)
+            system = build_system(np.asarray(parameters, dtype=float), self.vehicle,
+                                  self.model, 'ident', validate=False)
+            finite = np.all(np.isfinite(system.A), axis=(-2, -1))
+            worst = np.full(system.A.shape[0], np.inf)
+            if np.any(finite):
+                worst[finite] = np.linalg.eigvals(system.A[finite]).real.max(axis=-1)
+        return worst
 
     def costs(self, parameters) -> np.ndarray:
         """Compute the normalized cost of every member of a batch in one simulation call.

@@ -1,0 +1,156 @@
+"""steer-fit: a good run writes the documented JSON; bad input exits 2 with one line."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from steer_model.datasets import thesis_step1_data
+from steer_model.io import SignalTable, write_signal_csv
+
+from steer_estimator.cli import load_input, main, parse_truth
+
+FAST = ['--population', '30', '--generations', '6', '--repetitions', '2', '--no-progress']
+
+
+@pytest.fixture(scope='module')
+def window():
+    return thesis_step1_data(duration=20.0)
+
+
+@pytest.fixture(scope='module')
+def good_csv(tmp_path_factory, window):
+    path = tmp_path_factory.mktemp('fit') / 'step1.csv'
+    write_signal_csv(path, window)
+    return str(path)
+
+
+def _write_rows(path, header, rows):
+    with open(path, 'w') as handle:
+        handle.write(header + '\n')
+        for row in rows:
+            handle.write(','.join(f'{v:.10g}' for v in row) + '\n')
+    return str(path)
+
+
+def test_good_run_writes_json_and_plots(good_csv, tmp_path, capsys):
+    out = tmp_path / 'result.json'
+    png = tmp_path / 'fit.png'
+    rc = main([good_csv, *FAST, '--truth', 'table-2-2', '--json', str(out), '--plot', str(png)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert 'best repetition' in captured.out and 'G*K_p' in captured.out
+    document = json.loads(out.read_text())
+    for key in ('model', 'output', 'parameters', 'std', 'vaf', 'repetitions',
+                'identifiability', 'euclidean_distance', 'combinations', 'covariance',
+                'excitation', 'settings', 'wall_time'):
+        assert key in document, key
+    assert document['model'] == 'full' and document['output'] == 'both'
+    assert set(document['parameters']) == {'K_p', 'K_c', 'T_I', 'T_L', 'tau_p', 'K_r', 'K_t'}
+    assert set(document['vaf']) == {'torque', 'wheel_angle'}
+    # The full model's unresolvable direction: no standard error for K_p, K_c, K_r.
+    assert document['std']['K_p'] is None and document['std']['K_r'] is None
+    assert isinstance(document['std']['T_I'], float)
+    assert len(document['repetitions']) == 2
+    for repetition in document['repetitions']:
+        assert set(repetition['parameters']) == set(document['parameters'])
+        assert set(repetition['vaf']) == {'torque', 'wheel_angle'}
+    assert document['identifiability']['rank'] == 6
+    assert png.stat().st_size > 1000
+    assert (tmp_path / 'fit_parameters.png').stat().st_size > 1000
+    assert not [p for p in os.listdir(tmp_path) if '.tmp' in p]
+
+
+def test_non_uniform_time_is_resampled_with_a_note(window, tmp_path, capsys):
+    t = window.t.copy()
+    t[1::2] += 0.002
+    path = tmp_path / 'jitter.csv'
+    write_signal_csv(path, SignalTable(t, window.curvature, window.lateral_error,
+                                       window.torque, window.wheel_angle))
+    rc = main([str(path), *FAST, '--model', 'simplified', '--output', 'wheel_angle'])
+    captured = capsys.readouterr()
+    assert rc == 0
+    assert 'resampled' in captured.err
+
+
+def _bad_inputs(tmp_path, window):
+    n = len(window)
+    rows = np.column_stack([window.t, window.curvature, window.lateral_error, window.torque,
+                            window.wheel_angle])
+    header = 't,curvature,lateral_error,torque,wheel_angle'
+    nan_rows = rows.copy()
+    nan_rows[5, 3] = np.nan
+    back = rows.copy()
+    back[50, 0] = back[49, 0]
+    flat = rows.copy()
+    flat[:, 1] = 1 / 300.0
+    flat[:, 2] = 0.0
+    cases = {
+        'missing column': _write_rows(tmp_path / 'missing.csv', 't,curvature,torque,wheel_angle',
+                                      rows[:, [0, 1, 3, 4]]),
+        'nan': _write_rows(tmp_path / 'nan.csv', header, nan_rows),
+        'too short': _write_rows(tmp_path / 'short.csv', header, rows[:150]),
+        'time not increasing': _write_rows(tmp_path / 'back.csv', header, back),
+        'not exciting': _write_rows(tmp_path / 'flat.csv', header, flat),
+        'no such file': str(tmp_path / 'absent.csv'),
+        'unsupported format': _write_rows(tmp_path / 'data.txt', header, rows[:n]),
+    }
+    return cases
+
+
+@pytest.mark.parametrize('case', ['missing column', 'nan', 'too short', 'time not increasing',
+                                  'not exciting', 'no such file', 'unsupported format'])
+def test_bad_input_exits_2_with_one_line(case, window, tmp_path, capsys):
+    path = _bad_inputs(tmp_path, window)[case]
+    out = tmp_path / 'out.json'
+    rc = main([path, *FAST, '--json', str(out)])
+    captured = capsys.readouterr()
+    assert rc == 2
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith('steer-fit: error: ')
+    assert not out.exists()
+
+
+@pytest.mark.parametrize('arguments', [
+    ['--model', 'tiny'],
+    ['--output', 'speed'],
+    ['--truth', 'K_p=abc'],
+    ['--truth', 'no-such-set'],
+    ['--truth', 'K_p=0.1,K_c=7'],
+    ['--truth', 'salvucci-gray'],
+    ['--repetitions', '0'],
+    ['--population', 'many'],
+])
+def test_bad_arguments_exit_2_with_one_line(arguments, good_csv, tmp_path, capsys):
+    out = tmp_path / 'out.json'
+    rc = main([good_csv, *FAST, *arguments, '--json', str(out)])
+    captured = capsys.readouterr()
+    assert rc == 2
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert 'error' in lines[0]
+    assert not out.exists()
+
+
+def test_console_entry_point_prints_no_traceback(tmp_path, window):
+    rows = np.column_stack([window.t, window.curvature, window.lateral_error, window.torque,
+                            window.wheel_angle])[:100]
+    path = _write_rows(tmp_path / 'short.csv', 't,curvature,lateral_error,torque,wheel_angle',
+                       rows)
+    completed = subprocess.run([sys.executable, '-m', 'steer_estimator.cli', path],
+                               capture_output=True, text=True, timeout=120)
+    assert completed.returncode == 2
+    assert 'Traceback' not in completed.stderr
+    assert len(completed.stderr.strip().splitlines()) == 1
+
+
+def test_truth_sets_and_loader_dispatch(good_csv):
+    assert parse_truth('set-1', 'simplified')['K_c'] == 7.78
+    full = parse_truth('table-3-3-set-1', 'full')
+    assert full['K_r'] == 2.46 and full['K_t'] == 6.15
+    assert parse_truth('table-2-2', 'simplified') == {
+        'K_p': 0.11, 'K_c': 7.78, 'T_I': 2.96, 'T_L': 1.53, 'tau_p': 0.001}
+    assert len(load_input(good_csv)) == 2000
