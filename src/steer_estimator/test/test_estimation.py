@@ -95,11 +95,12 @@ def test_simplified_model_recovers_its_five_parameters(set_name):
 
 def test_estimates_with_5_percent_noise_lie_within_their_uncertainty(full_data):
     rng = np.random.default_rng(42)
-    torque, wheel = full_data.torque, full_data.wheel_angle
-    noisy = _with_outputs(
-        full_data, torque + 0.05 * np.sqrt(np.mean(torque ** 2)) * rng.standard_normal(torque.size),
-        wheel + 0.05 * np.sqrt(np.mean(wheel ** 2)) * rng.standard_normal(wheel.size))
-    result = fit(noisy, FitSettings(population=100, generations=50), truth=TABLE_2_2)
+
+    def noisy(signal):
+        return signal + 0.05 * np.sqrt(np.mean(signal ** 2)) * rng.standard_normal(signal.size)
+
+    noisy_data = _with_outputs(full_data, noisy(full_data.torque), noisy(full_data.wheel_angle))
+    result = fit(noisy_data, FitSettings(population=100, generations=50), truth=TABLE_2_2)
     true_combinations = identifiable_combinations(TABLE_2_2, V_X)
     checked = 0
     for combo in result.combinations:
