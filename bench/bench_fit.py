@@ -42,7 +42,12 @@ THESIS_SIMULATIONS = 200 * 100
 
 
 def naive_sse(params, inputs, targets, dt):
-    """One candidate, the plain way: scipy expm ZOH and a Python time loop."""
+    """One candidate, the plain way: scipy expm ZOH and a Python time loop.
+
+    Kept lean on purpose (two matrix-vector products per step, the outputs
+    read off the state as ``C`` selects them, Python-float accumulation), so
+    that the speed-up is not inflated by a clumsy baseline.
+    """
     system = build_system(params[None, :], validate=False)
     A, B, C = system.A[0], system.B[0], system.C
     n, m = A.shape[0], B.shape[1]
@@ -51,13 +56,17 @@ def naive_sse(params, inputs, targets, dt):
     M[:n, n:] = B * dt
     E = scipy.linalg.expm(M)
     Ad, Bd = E[:n, :n], E[:n, n:]
+    torque_state = int(np.argmax(C[0]))
+    wheel_state = int(np.argmax(C[1]))
     x = np.zeros(n)
-    sse = np.zeros(2)
+    sse_torque = sse_wheel = 0.0
     for k in range(inputs.shape[0]):
-        y = C @ x
-        sse += (y - targets[k]) ** 2
+        error_torque = x[torque_state] - targets[k, 0]
+        error_wheel = x[wheel_state] - targets[k, 1]
+        sse_torque += error_torque * error_torque
+        sse_wheel += error_wheel * error_wheel
         x = Ad @ x + Bd @ inputs[k]
-    return sse
+    return np.array([sse_torque, sse_wheel])
 
 
 def main(argv=None):
@@ -113,6 +122,12 @@ def main(argv=None):
     for candidate in candidates:
         naive_sse(candidate, inputs, targets, 0.01)
     naive_per_sim = (time.perf_counter() - start) / len(candidates)
+    check = naive_sse(candidates[0], inputs, targets, 0.01)
+    from steer_model import discretize, sum_squared_error
+    reference = sum_squared_error(discretize(build_system(candidates[:1], validate=False), 0.01),
+                                  inputs, targets)[0]
+    if not np.allclose(check, reference, rtol=1e-6, atol=1e-12):
+        print(f'warning: naive and batched SSE differ: {check} vs {reference}')
     naive_ga = naive_per_sim * THESIS_SIMULATIONS
 
     best = fits[0]
