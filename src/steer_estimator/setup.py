@@ -21,6 +21,7 @@ setup(
     entry_points={
         'console_scripts': [
             'steer-fit = steer_estimator.cli:main',
+            'steer-experiments = steer_estimator.experiments:main',
         ],
     },
 )

@@ -1,0 +1,574 @@
+"""``steer-experiments``: reproduce the thesis's experiments and write a report.
+
+Runs, with this project's engine, the experiments of G. Xin (2016) chapters 3
+and 4 and writes ``report/README.md`` (tables beside the thesis's own numbers)
+with PNG figures and ``report/results.json``:
+
+1. step 1, full model, torque and wheel angle identified, 10 repetitions each
+   (Tables B-1, B-2, Fig. 3-2 to 3-5);
+2. Sobol indices of the full model (Fig. 3-6);
+3. the simplified model on the five sets of Table 3-3 (Tables B-3 to B-7,
+   Fig. 3-9 to 3-12) and its Sobol indices (Fig. 3-13);
+4. step 2 on data from a different driver model (Tables B-8, B-9);
+5. cross-validation (Fig. 4-5);
+6. the identifiability analysis the thesis lacked.
+
+Everything is seeded: the same command gives the same report.  ``--quick``
+uses fewer repetitions and a smaller GA (under a minute) and runs in the tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from steer_model import identifiable_combinations, thesis_tables
+from steer_model.datasets import closed_loop_run, thesis_step1_data
+from steer_model.io import SignalTable
+from steer_model.parameters import parameter_names
+
+from .estimation import FitSettings, cross_validate, estimate, predict
+from .sensitivity import plot_sobol, sobol_sensitivity
+
+__all__ = ['ExperimentConfig', 'run_experiments', 'main', 'THESIS_RESULTS']
+
+# The thesis's own numbers (Appendix B), summarized: the median of the ten
+# repetitions' estimates, their VAF range [%] and Euclidean distance range.
+THESIS_RESULTS = {
+    'B-1': {'title': 'full model, torque identified', 'vaf': (99.3, 99.9),
+            'distance': (3.3, 25.3)},
+    'B-2': {'title': 'full model, wheel angle identified', 'vaf': (99.1, 99.9),
+            'distance': (2.3, 12.9)},
+    'B-3': {'set': 'set-1', 'median': {'K_p': 0.1374, 'K_c': 6.9839, 'T_I': 3.0471,
+                                       'tau_p': 0.0243, 'T_L': 1.6758},
+            'vaf': (99.9, 99.9), 'distance': (0.82, 0.82)},
+    'B-4': {'set': 'set-2', 'median': {'K_p': 0.1977, 'K_c': 5.2676, 'T_I': 0.6286,
+                                       'tau_p': 0.0174, 'T_L': 0.5739},
+            'vaf': (99.9, 99.9), 'distance': (1.43, 1.44)},
+    'B-5': {'set': 'set-3', 'median': {'K_p': 0.4547, 'K_c': 3.7105, 'T_I': 5.5045,
+                                       'tau_p': 0.0071, 'T_L': 0.65},
+            'vaf': (99.9, 99.9), 'distance': (0.47, 0.58)},
+    'B-6': {'set': 'set-4', 'median': {'K_p': 0.1016, 'K_c': 11.3582, 'T_I': 11.5797,
+                                       'tau_p': 0.0158, 'T_L': 2.9671},
+            'vaf': (99.9, 99.9), 'distance': (0.42, 0.42)},
+    'B-7': {'set': 'set-5', 'median': {'K_p': 1.2002, 'K_c': 13.1407, 'T_I': 3.3732,
+                                       'tau_p': 3e-9, 'T_L': 2.0370},
+            'vaf': (99.6, 99.8), 'distance': (1.11, 3.99)},
+    'B-8': {'title': 'step 2, full model, torque identified', 'vaf': (99.5, 99.8),
+            'spread': 'K_p 0.14 to 26.8, K_c 2.8 to 27.0 (scattered)'},
+    'B-9': {'title': 'step 2, simplified model, wheel angle identified', 'vaf': (99.9, 99.9),
+            'median': {'K_p': 0.6833, 'K_c': 5.3309, 'T_I': 1.0141, 'tau_p': 0.0062,
+                       'T_L': 1.2402}},
+}
+
+
+@dataclasses.dataclass
+class ExperimentConfig:
+    """Sizes of the experiments; :meth:`quick` for the tests."""
+
+    repetitions: int = 10
+    population: int = 200
+    generations: int = 100
+    duration: float = 50.0
+    sobol_samples: int = 2048
+    seed: int = 1
+    sets: tuple = ('set-1', 'set-2', 'set-3', 'set-4', 'set-5')
+
+    @classmethod
+    def quick(cls) -> 'ExperimentConfig':
+        """Small settings that finish in well under a minute."""
+        return cls(repetitions=2, population=40, generations=12, duration=30.0,
+                   sobol_samples=128, sets=('set-1', 'set-3'))
+
+
+def _settings(config: ExperimentConfig, model: str, output: str) -> FitSettings:
+    return FitSettings(model=model, output=output, population=config.population,
+                       generations=config.generations, seed=config.seed)
+
+
+def _repetition_rows(result, truth=None) -> List[dict]:
+    rows = []
+    for index, rep in enumerate(result.repetitions, start=1):
+        row = {'repetition': index, 'parameters': rep.parameters, 'vaf': rep.vaf,
+               'euclidean_distance': rep.euclidean_distance, 'cost': rep.cost,
+               'wall_time': rep.wall_time,
+               'unidentifiable': rep.identifiability.unidentifiable_names,
+               'weak': rep.identifiability.weak_names}
+        if rep.model == 'full':
+            row['combinations'] = identifiable_combinations(rep.parameters, 25.0)
+            if truth is not None:
+                true_combos = identifiable_combinations(truth, 25.0)
+                row['combination_relative_error'] = {
+                    k: row['combinations'][k] / true_combos[k] - 1.0 for k in true_combos}
+        rows.append(row)
+    return rows
+
+
+def _fmt(value: Optional[float], digits: int = 4) -> str:
+    if value is None or not np.isfinite(value):
+        return '—'
+    if value != 0 and (abs(value) < 1e-3 or abs(value) >= 1e4):
+        return f'{value:.2e}'
+    return f'{value:.{digits}g}'
+
+
+def _table(headers: List[str], rows: List[List[str]]) -> str:
+    lines = ['| ' + ' | '.join(headers) + ' |', '|' + '---|' * len(headers)]
+    lines += ['| ' + ' | '.join(row) + ' |' for row in rows]
+    return '\n'.join(lines)
+
+
+def _plot_estimates(path, rows, names, truth, title, ylabel='estimate / truth'):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    for i, name in enumerate(names):
+        values = np.array([row['parameters'][name] for row in rows])
+        reference = truth[name] if truth else np.median(values)
+        ratio = values / reference
+        ax.plot(np.full(ratio.size, i) + np.linspace(-0.15, 0.15, ratio.size), ratio, 'o',
+                ms=5, alpha=0.8)
+    ax.axhline(1.0, color='k', lw=1, ls='--', label='truth' if truth else 'median')
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels(names)
+    ax.set_yscale('log')
+    ax.set_ylabel(ylabel if truth else 'estimate / median')
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3, which='both')
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_bars(path, groups: Dict[str, List[float]], title: str, ylabel: str,
+               log: bool = False):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    width = 0.8 / max(1, len(groups))
+    for i, (label, values) in enumerate(groups.items()):
+        x = np.arange(1, len(values) + 1) + (i - (len(groups) - 1) / 2) * width
+        ax.bar(x, values, width, label=label)
+    ax.set_xlabel('repetition')
+    ax.set_ylabel(ylabel)
+    if log:
+        ax.set_yscale('log')
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, axis='y', alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _step2_data(config: ExperimentConfig) -> SignalTable:
+    # Thesis section 4-1: data from a different validated model without human
+    # uncertainty: the two-point (Salvucci & Gray) driver in closed loop,
+    # without remnant, on the same thesis-like road.
+    return closed_loop_run('salvucci-gray', 'curvy-road', config.duration, 0.01,
+                           config.seed, 0.0)
+
+
+def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = True) -> dict:
+    """Run every experiment, write ``out_dir/README.md``, figures and ``results.json``.
+
+    Returns
+    -------
+    dict
+        The results written to ``results.json``.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    started = time.perf_counter()
+    tables = thesis_tables()
+    truth_full = tables['table_2_2_known_set']
+    results: dict = {'config': dataclasses.asdict(config)}
+    md: List[str] = []
+    say = (lambda text: print(text, file=sys.stderr, flush=True)) if progress else \
+        (lambda text: None)
+
+    md.append('# Reproduction of the thesis\'s experiments\n')
+    md.append('Generated by `steer-experiments` (`steer_estimator/experiments.py`); '
+              'every number below comes from this project\'s engine, next to the thesis\'s own '
+              '(G. Xin, 2016, Appendix B).  Settings: '
+              f'{config.repetitions} repetitions, GA population {config.population} × '
+              f'{config.generations} generations, {config.duration:g} s windows at 100 Hz, '
+              f'Sobol N = {config.sobol_samples}, seed {config.seed}.  Regenerate with '
+              '`.venv/bin/steer-experiments --out report`.\n')
+
+    # ---- step 1: full model -------------------------------------------------
+    say('step 1: full model')
+    step1 = thesis_step1_data(truth_full, 'full', duration=config.duration, seed=config.seed)
+    md.append('## 1. Step 1: the full model on its own data (Tables B-1, B-2; Fig. 3-2 to 3-5)\n')
+    md.append('Data: the identification structure with Table 2-2, driven by the thesis-like '
+              'curvy road\'s curvature and a reference lateral error (the `smooth` profile\'s '
+              'closed-loop run on that road; the thesis\'s set is not closed-loop stable).\n')
+    step1_results = {}
+    for output, table_id in (('torque', 'B-1'), ('wheel_angle', 'B-2')):
+        result = estimate(step1, _settings(config, 'full', output), config.repetitions,
+                          truth=truth_full, progress=progress)
+        rows = _repetition_rows(result, truth_full)
+        step1_results[output] = rows
+        names = parameter_names('full')
+        table_rows = []
+        for row in rows:
+            errors = row['combination_relative_error']
+            table_rows.append([str(row['repetition'])]
+                              + [_fmt(row['parameters'][n]) for n in names]
+                              + [_fmt(row['vaf']['torque'], 5), _fmt(row['vaf']['wheel_angle'], 5),
+                                 _fmt(row['euclidean_distance'], 3)]
+                              + [f'{100 * errors[k]:+.2f}' for k in ('G*K_p', 'G*K_c', 'K_t')])
+        table_rows.append(['truth'] + [_fmt(truth_full[n]) for n in names]
+                          + ['', '', '', '', '', ''])
+        thesis = THESIS_RESULTS[table_id]
+        md.append(f'### Table {table_id}: {output} identified\n')
+        md.append(_table(['rep'] + list(names) + ['VAF T [%]', 'VAF δ [%]', 'distance',
+                                            'G·K_p err [%]', 'G·K_c err [%]', 'K_t err [%]'],
+                         table_rows))
+        vafs = [r['vaf'][output] for r in rows]
+        distances = [r['euclidean_distance'] for r in rows]
+        md.append(f'\nThis project: VAF of the identified output {min(vafs):.3f} to '
+                  f'{max(vafs):.3f} %, Euclidean distance {min(distances):.2f} to '
+                  f'{max(distances):.2f}.  Thesis Table {table_id}: VAF {thesis["vaf"][0]} to '
+                  f'{thesis["vaf"][1]} %, distance {thesis["distance"][0]} to '
+                  f'{thesis["distance"][1]}.\n')
+        figure = f'fig_3_{3 if output == "torque" else 4}_full_{output}.png'
+        _plot_estimates(os.path.join(out_dir, figure), rows, names, truth_full,
+                        f'full model, {output} identified: estimates of {len(rows)} repetitions')
+        md.append(f'![estimates]({figure})\n')
+    _plot_bars(os.path.join(out_dir, 'fig_3_5_euclidean_distance.png'),
+               {o: [r['euclidean_distance'] for r in step1_results[o]] for o in step1_results},
+               'Euclidean distance to Table 2-2 (Fig. 3-5)', 'distance', log=True)
+    md.append('![distance](fig_3_5_euclidean_distance.png)\n')
+    md.append('As in the thesis the full model fits its own data almost perfectly while the raw '
+              'parameters scatter from repetition to repetition.  The last three columns show '
+              'why: the identifiable combinations G·K_p, G·K_c and K_t (G = K_r V_x + K_t) are '
+              'recovered, while K_p, K_c and K_r individually slide along the direction that '
+              'the data cannot resolve (section 6).\n')
+    best = min((r for r in step1_results['torque']), key=lambda r: r['cost'])
+    fitted = predict(best['parameters'], step1, _settings(config, 'full', 'torque'))
+    from steer_model.plotting import plot_signals
+    plot_signals(os.path.join(out_dir, 'fig_3_2_time_domain_fit.png'), step1,
+                 title='step 1: data and the best full-model fit (torque identified)',
+                 overlay=fitted, overlay_label='fitted model')
+    md.append('![fit](fig_3_2_time_domain_fit.png)\n')
+    results['step1'] = step1_results
+
+    # ---- Sobol ---------------------------------------------------------------
+    say('Sobol indices')
+    sobol_full = sobol_sensitivity(step1, truth_full, 'full', 'wheel_angle',
+                                   base_samples=config.sobol_samples, seed=config.seed)
+    set_1 = tables['table_3_3_simplified_sets']['set-1']
+    sobol_simplified = sobol_sensitivity(step1, set_1, 'simplified', 'wheel_angle',
+                                         base_samples=config.sobol_samples, seed=config.seed)
+    plot_sobol(os.path.join(out_dir, 'fig_3_6_sobol_full.png'), sobol_full, ['full model'],
+               'Sobol indices of the wheel-angle fit, full model (Fig. 3-6)')
+    plot_sobol(os.path.join(out_dir, 'fig_3_13_sobol_comparison.png'),
+               [sobol_full, sobol_simplified], ['full', 'simplified'],
+               'first/total-order indices, full vs simplified (Fig. 3-13)')
+    md.append('## 2. Sobol sensitivity (Fig. 3-6, 3-13)\n')
+    md.append('Scalar studied: the normalized squared error of the wheel angle against the '
+              'step-1 data, parameters uniform in ±20 % of Table 2-2 (full) or Table 3-3 set 1 '
+              f'(simplified); `scipy.stats.sobol_indices`, N = {config.sobol_samples}.\n')
+    sobol_rows = []
+    for name in parameter_names('full'):
+        full_i = sobol_full.names.index(name)
+        row = [name, _fmt(sobol_full.first_order[full_i], 3),
+               _fmt(sobol_full.total_order[full_i], 3)]
+        if name in sobol_simplified.names:
+            j = sobol_simplified.names.index(name)
+            row += [_fmt(sobol_simplified.first_order[j], 3),
+                    _fmt(sobol_simplified.total_order[j], 3)]
+        else:
+            row += ['—', '—']
+        sobol_rows.append(row)
+    sobol_rows.append(['sum', _fmt(float(np.sum(sobol_full.first_order)), 3), '',
+                       _fmt(float(np.sum(sobol_simplified.first_order)), 3), ''])
+    md.append(_table(['parameter', 'full S_i', 'full S_Ti', 'simplified S_i',
+                      'simplified S_Ti'], sobol_rows))
+    md.append('\nThe thesis found small first-order indices for the full model (large '
+              'interactions) and larger ones after simplification.  Here the first-order '
+              'indices are small for both models: this scalar (a squared error around the '
+              'optimum) is quadratic in the parameter deviations, so correlated parameters — '
+              'which the simplified model still has (K_c, T_I, T_L) — show up as interaction '
+              'terms.  The total-order minus first-order gap is the interaction share.  The '
+              'exact non-identifiability of the full model is found directly in section 6, '
+              'which is the sharper tool.\n')
+    md.append('![sobol](fig_3_6_sobol_full.png)\n\n![sobol](fig_3_13_sobol_comparison.png)\n')
+    results['sobol'] = {'full': sobol_full.to_json_dict(),
+                        'simplified': sobol_simplified.to_json_dict()}
+
+    # ---- simplified model on the five sets ------------------------------------
+    say('simplified model on the Table 3-3 sets')
+    md.append('## 3. The simplified model on the five sets of Table 3-3 '
+              '(Tables B-3 to B-7, Fig. 3-9 to 3-12)\n')
+    md.append('Data: the simplified model with each set, same inputs as step 1; wheel angle '
+              'identified.  Thesis medians of its ten repetitions are given for comparison '
+              '(the thesis\'s estimates are biased away from its own truths; ours are not).\n')
+    simplified_results = {}
+    distances = {}
+    names5 = parameter_names('simplified')
+    thesis_by_set = {v['set']: (k, v) for k, v in THESIS_RESULTS.items() if 'set' in v}
+    for set_name in config.sets:
+        truth = tables['table_3_3_simplified_sets'][set_name]
+        data = thesis_step1_data(truth, 'simplified', duration=config.duration, seed=config.seed)
+        result = estimate(data, _settings(config, 'simplified', 'wheel_angle'),
+                          config.repetitions, truth=truth, progress=progress)
+        rows = _repetition_rows(result, truth)
+        simplified_results[set_name] = rows
+        distances[set_name] = [r['euclidean_distance'] for r in rows]
+        table_id, thesis = thesis_by_set[set_name]
+        median = {n: float(np.median([r['parameters'][n] for r in rows])) for n in names5}
+        flagged = sorted({n for r in rows for n in r['unidentifiable'] + r['weak']})
+        table_rows = [
+            ['truth'] + [_fmt(truth[n]) for n in names5] + ['', ''],
+            ['this project (median)'] + [_fmt(median[n]) for n in names5]
+            + [_fmt(float(np.median([r['vaf']['wheel_angle'] for r in rows])), 5),
+               _fmt(float(np.median(distances[set_name])), 3)],
+            ['this project (max rel. error %)']
+            + [f'{100 * max(abs(r["parameters"][n] / truth[n] - 1) for r in rows):.2f}'
+               for n in names5] + ['', ''],
+            [f'thesis Table {table_id} (median)'] + [_fmt(thesis['median'][n]) for n in names5]
+            + [f'{thesis["vaf"][0]}–{thesis["vaf"][1]}',
+               f'{thesis["distance"][0]}–{thesis["distance"][1]}'],
+        ]
+        md.append(f'### Table {table_id}: {set_name}\n')
+        md.append(_table(['', *names5, 'VAF δ [%]', 'distance'], table_rows))
+        md.append(f'\nFlagged as weakly or not identifiable in at least one repetition: '
+                  f'{", ".join(flagged) or "none"}.\n')
+        figure = f'fig_3_9_simplified_{set_name}.png'
+        _plot_estimates(os.path.join(out_dir, figure), rows, names5, truth,
+                        f'simplified model, Table 3-3 {set_name}: {len(rows)} repetitions')
+        md.append(f'![{set_name}]({figure})\n')
+    _plot_bars(os.path.join(out_dir, 'fig_3_12_euclidean_simplified.png'), distances,
+               'Euclidean distance to each set (Fig. 3-12)', 'distance', log=True)
+    md.append('![distance](fig_3_12_euclidean_simplified.png)\n')
+    results['simplified'] = simplified_results
+
+    # ---- step 2 ----------------------------------------------------------------
+    say('step 2: data from the different driver model')
+    step2 = _step2_data(config)
+    md.append('## 4. Step 2: data from a different driver model (Tables B-8, B-9; '
+              'Fig. 4-3, 4-4)\n')
+    md.append('Data: the Salvucci & Gray two-point driver with an arm servo '
+              '(`steer_model.salvucci_gray`), closed loop on the curvy road, no remnant '
+              '(the thesis used a validated model "without real human uncertainties").  No '
+              'ground truth exists, so the table shows the spread over repetitions.\n')
+    step2_results = {}
+    for model, output, table_id in (('full', 'torque', 'B-8'),
+                                    ('simplified', 'wheel_angle', 'B-9')):
+        result = estimate(step2, _settings(config, model, output), config.repetitions,
+                          progress=progress)
+        rows = _repetition_rows(result)
+        step2_results[model] = rows
+        names = parameter_names(model)
+        values = np.array([[r['parameters'][n] for n in names] for r in rows])
+        spread = values.std(axis=0) / np.abs(values.mean(axis=0)) * 100
+        table_rows = [['median'] + [_fmt(v) for v in np.median(values, axis=0)],
+                      ['min'] + [_fmt(v) for v in values.min(axis=0)],
+                      ['max'] + [_fmt(v) for v in values.max(axis=0)],
+                      ['spread (std/mean) %'] + [f'{s:.1f}' for s in spread]]
+        if model == 'full':
+            combos = np.array([[r['combinations'][k] for k in ('G*K_p', 'G*K_c', 'K_t')]
+                               for r in rows])
+            combo_spread = combos.std(axis=0) / np.abs(combos.mean(axis=0)) * 100
+        vafs = [r['vaf'][output] for r in rows]
+        md.append(f'### Table {table_id}: {model} model, {output} identified\n')
+        md.append(_table(['', *names], table_rows))
+        thesis = THESIS_RESULTS[table_id]
+        md.append(f'\nVAF of the identified output {min(vafs):.2f} to {max(vafs):.2f} % '
+                  f'(thesis {thesis["vaf"][0]} to {thesis["vaf"][1]} %).')
+        if model == 'full':
+            md.append(f'  Spread of the identifiable combinations G·K_p, G·K_c, K_t: '
+                      f'{combo_spread[0]:.1f} %, {combo_spread[1]:.1f} %, '
+                      f'{combo_spread[2]:.1f} %.  Thesis: {thesis["spread"]}.\n')
+        else:
+            md.append('  Thesis medians: ' + ', '.join(
+                f'{n} {_fmt(thesis["median"][n])}' for n in names) + '.\n')
+        figure = f'fig_4_{3 if model == "full" else 4}_step2_{model}.png'
+        _plot_estimates(os.path.join(out_dir, figure), rows, names, None,
+                        f'step 2, {model} model ({output}): {len(rows)} repetitions')
+        md.append(f'![step 2]({figure})\n')
+    results['step2'] = step2_results
+
+    # ---- cross-validation ----------------------------------------------------------
+    say('cross-validation')
+    md.append('## 5. Cross-validation (Fig. 4-5)\n')
+    md.append('Step-2 data; fit on the first 2/3 of the window, VAF on the last 1/3 '
+              '(the whole window simulated with the fitted parameters).\n')
+    cv_results = {}
+    cv_rows = []
+    for model, output in (('full', 'torque'), ('simplified', 'wheel_angle'),
+                          ('full', 'wheel_angle')):
+        cv = cross_validate(step2, _settings(config, model, output))
+        key = f'{model}/{output}'
+        cv_results[key] = {'vaf_estimation': cv.vaf_estimation,
+                           'vaf_validation': cv.vaf_validation,
+                           'parameters': cv.fit.parameters, 'split_time': cv.split_time}
+        cv_rows.append([model, output, _fmt(cv.vaf_estimation['torque'], 5),
+                        _fmt(cv.vaf_estimation['wheel_angle'], 5),
+                        _fmt(cv.vaf_validation['torque'], 5),
+                        _fmt(cv.vaf_validation['wheel_angle'], 5)])
+    md.append(_table(['model', 'identified', 'VAF T est. [%]', 'VAF δ est. [%]',
+                      'VAF T val. [%]', 'VAF δ val. [%]'], cv_rows))
+    md.append('\nThe thesis found that the simplified model predicts the held-out third better '
+              'than the full model (over-parameterization).  Compare the validation columns.\n')
+    _plot_cv(os.path.join(out_dir, 'fig_4_5_cross_validation.png'), cv_results)
+    md.append('![cv](fig_4_5_cross_validation.png)\n')
+    results['cross_validation'] = cv_results
+
+    # ---- identifiability -------------------------------------------------------------
+    say('identifiability')
+    md.append('## 6. Identifiability: what the data can tell (beyond the thesis)\n')
+    md.append('SVD of the output sensitivity (relative parameters) at the best repetition of '
+              'each fit above.\n')
+    ident_rows = []
+    ident_results = {}
+    for label, rows_source in (('step 1 full, torque', step1_results['torque']),
+                               ('step 1 full, wheel angle', step1_results['wheel_angle']),
+                               ('set-1 simplified, wheel angle',
+                                simplified_results.get(config.sets[0], [])),
+                               ('step 2 full, torque', step2_results['full']),
+                               ('step 2 simplified, wheel angle', step2_results['simplified'])):
+        if not rows_source:
+            continue
+        best_row = min(rows_source, key=lambda r: r['cost'])
+        ident_results[label] = {'unidentifiable': best_row['unidentifiable'],
+                                'weak': best_row['weak']}
+        ident_rows.append([label, ', '.join(best_row['unidentifiable']) or 'none',
+                           ', '.join(best_row['weak']) or 'none'])
+    md.append(_table(['fit', 'unidentifiable (exact null direction)', 'weakly identifiable'],
+                      ident_rows))
+    full_fit = estimate(step1, _settings(config, 'full', 'torque'), 1, truth=truth_full,
+                        progress=False).best
+    simplified_fit = estimate(
+        thesis_step1_data(set_1, 'simplified', duration=config.duration, seed=config.seed),
+        _settings(config, 'simplified', 'wheel_angle'), 1, truth=set_1, progress=False).best
+    md.append('\nFull model, step 1: ' + full_fit.identifiability.summary() + '.\n')
+    md.append('Simplified model, set 1: ' + simplified_fit.identifiability.summary() + '.\n')
+    _plot_singular_values(os.path.join(out_dir, 'fig_identifiability.png'),
+                          {'full (step 1)': full_fit.identifiability,
+                           'simplified (set 1)': simplified_fit.identifiability})
+    md.append('![singular values](fig_identifiability.png)\n')
+    md.append('The full model has one singular value at numerical zero: the outputs depend '
+              'on K_p, K_c, K_r, K_t only through G·K_p, G·K_c and K_t, so K_p, K_c and K_r '
+              'cannot be separated at constant speed — the "over-parameterization" the thesis '
+              'found by experiment.  The simplified model removes that direction.  τ_p is '
+              'weakly identifiable in both (a 1–10 ms delay barely changes the outputs; cf. '
+              'thesis Fig. B-5).\n')
+    results['identifiability'] = {
+        'rows': ident_results,
+        'full': full_fit.identifiability.to_json_dict(),
+        'simplified': simplified_fit.identifiability.to_json_dict()}
+
+    elapsed = time.perf_counter() - started
+    results['wall_time'] = elapsed
+    md.append(f'\n---\nWall time of this run: {elapsed:.0f} s.\n')
+    with open(os.path.join(out_dir, 'README.md'), 'w') as handle:
+        handle.write('\n'.join(md))
+    with open(os.path.join(out_dir, 'results.json'), 'w') as handle:
+        json.dump(_json_safe(results), handle, indent=1, sort_keys=True)
+    return results
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return None if not np.isfinite(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    return value
+
+
+def _plot_cv(path, cv_results):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    labels = list(cv_results)
+    x = np.arange(len(labels))
+    for i, signal in enumerate(('torque', 'wheel_angle')):
+        values = [cv_results[k]['vaf_validation'][signal] for k in labels]
+        ax.bar(x + (i - 0.5) * 0.35, values, 0.35, label=f'validation VAF, {signal}')
+    ax.set_xticks(x)
+    ax.set_xticklabels(labels, fontsize=8)
+    low = min(min(v['vaf_validation'].values()) for v in cv_results.values())
+    ax.set_ylim(max(0.0, low - 5.0), 100.5)
+    ax.set_ylabel('VAF on the last third [%]')
+    ax.set_title('cross-validation on step-2 data (Fig. 4-5)', fontsize=10)
+    ax.grid(True, axis='y', alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_singular_values(path, reports):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for label, report in reports.items():
+        values = np.maximum(np.asarray(report.relative_singular_values), 1e-17)
+        ax.semilogy(np.arange(1, values.size + 1), values, 'o-', label=label)
+    ax.axhline(reports[next(iter(reports))].unidentifiable_rtol, color='r', ls=':',
+               label='unidentifiable threshold')
+    ax.axhline(reports[next(iter(reports))].weak_rtol, color='orange', ls=':',
+               label='weak threshold')
+    ax.set_xlabel('singular value index')
+    ax.set_ylabel('relative singular value')
+    ax.set_title('scaled output-sensitivity singular values', fontsize=10)
+    ax.grid(True, alpha=0.3, which='both')
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    """Entry point of ``steer-experiments``; returns the exit code."""
+    parser = argparse.ArgumentParser(
+        prog='steer-experiments',
+        description='Reproduce the thesis\'s experiments (G. Xin, 2016) and write a '
+                    'Markdown report with PNG figures.')
+    parser.add_argument('--out', default='report', help='output directory (default report/)')
+    parser.add_argument('--quick', action='store_true',
+                        help='fewer repetitions and a smaller GA (under a minute)')
+    parser.add_argument('--repetitions', type=int, help='repetitions per experiment')
+    parser.add_argument('--seed', type=int, help='base seed (default 1)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+    args = parser.parse_args(argv)
+    config = ExperimentConfig.quick() if args.quick else ExperimentConfig()
+    if args.repetitions is not None:
+        if args.repetitions < 1:
+            print('steer-experiments: error: --repetitions must be at least 1', file=sys.stderr)
+            return 2
+        config = dataclasses.replace(config, repetitions=args.repetitions)
+    if args.seed is not None:
+        config = dataclasses.replace(config, seed=args.seed)
+    try:
+        results = run_experiments(args.out, config, progress=not args.no_progress)
+    except OSError as error:
+        print(f'steer-experiments: error: {error}', file=sys.stderr)
+        return 2
+    print(f'wrote {os.path.join(args.out, "README.md")} and figures '
+          f'({results["wall_time"]:.0f} s)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,49 @@
+"""steer-experiments --quick: the report is written and says what the thesis says."""
+
+import json
+import re
+
+import pytest
+
+from steer_estimator.experiments import ExperimentConfig, main, run_experiments
+
+
+@pytest.fixture(scope='module')
+def quick_report(tmp_path_factory):
+    out = tmp_path_factory.mktemp('report')
+    results = run_experiments(str(out), ExperimentConfig.quick(), progress=False)
+    return out, results
+
+
+def test_quick_report_has_every_section_and_figure(quick_report):
+    out, results = quick_report
+    text = (out / 'README.md').read_text()
+    for table in ('B-1', 'B-2', 'B-3', 'B-5', 'B-8', 'B-9'):
+        assert f'Table {table}' in text
+    for section in ('Sobol', 'Cross-validation', 'Identifiability'):
+        assert section in text
+    figures = re.findall(r'!\[[^\]]*\]\(([^)]+)\)', text)
+    assert len(figures) >= 12
+    for figure in figures:
+        assert (out / figure).stat().st_size > 5000, figure
+    saved = json.loads((out / 'results.json').read_text())
+    assert set(saved) >= {'step1', 'sobol', 'simplified', 'step2', 'cross_validation',
+                          'identifiability', 'config'}
+    assert results['config']['repetitions'] == 2
+
+
+def test_quick_report_finds_the_full_models_null_direction(quick_report):
+    _, results = quick_report
+    full = results['identifiability']['full']
+    simplified = results['identifiability']['simplified']
+    assert full['rank'] == 6
+    assert simplified['rank'] == 5
+    # The simplified model recovers its own sets (noise-free data).
+    for rows in results['simplified'].values():
+        best = min(rows, key=lambda r: r['cost'])
+        assert best['vaf']['wheel_angle'] > 99.9
+
+
+def test_bad_repetitions_exit_code(capsys):
+    assert main(['--quick', '--repetitions', '0', '--out', '/nonexistent']) == 2
+    assert 'repetitions' in capsys.readouterr().err
