@@ -231,9 +231,9 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
                           + ['', '', '', '', '', ''])
         thesis = THESIS_RESULTS[table_id]
         md.append(f'### Table {table_id}: {output} identified\n')
-        md.append(_table(['rep'] + list(names) + ['VAF T [%]', 'VAF δ [%]', 'distance',
-                                            'G·K_p err [%]', 'G·K_c err [%]', 'K_t err [%]'],
-                         table_rows))
+        headers = ['rep', *names, 'VAF T [%]', 'VAF δ [%]', 'distance', 'G·K_p err [%]',
+                   'G·K_c err [%]', 'K_t err [%]']
+        md.append(_table(headers, table_rows))
         vafs = [r['vaf'][output] for r in rows]
         distances = [r['euclidean_distance'] for r in rows]
         md.append(f'\nThis project: VAF of the identified output {min(vafs):.3f} to '
@@ -447,7 +447,7 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
         ident_rows.append([label, ', '.join(best_row['unidentifiable']) or 'none',
                            ', '.join(best_row['weak']) or 'none'])
     md.append(_table(['fit', 'unidentifiable (exact null direction)', 'weakly identifiable'],
-                      ident_rows))
+                     ident_rows))
     full_fit = estimate(step1, _settings(config, 'full', 'torque'), 1, truth=truth_full,
                         progress=False).best
     simplified_fit = estimate(
