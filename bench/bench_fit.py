@@ -106,8 +106,9 @@ def main(argv=None):
     lower, upper = settings.bounds_arrays()
     start = time.perf_counter()
     ga = run_ga(ga_objective.costs, lower, upper, np.random.default_rng(0),
-                settings.population, settings.generations, elite_count=settings.elites,
-                space=settings.ga_space)
+                settings.population, settings.generations, settings.crossover_probability,
+                settings.mutation_probability, settings.elites, settings.fitness_transform,
+                settings.ga_space, islands=settings.islands)
     ga_time = time.perf_counter() - start
     population = ga.archive[:settings.population]
     start = time.perf_counter()

@@ -28,11 +28,13 @@ What a fit does (thesis chapter 3, plus what the data can tell):
    :class:`~steer_estimator.excitation.ExcitationError` (both ``ValueError``).
 2. Genetic algorithm (:mod:`steer_estimator.ga`) on the normalized output
    error (:mod:`steer_estimator.objective`), within the bounds (default
-   thesis Table 3-1, see :func:`default_bounds`), optionally on a decimated
-   copy of the window (``ga_decimation``; exact zero-order hold at the
-   coarser step).
-3. Levenberg-Marquardt (:mod:`steer_estimator.lm`) at the full rate from the
-   best stable member, in log-parameters.
+   thesis Table 3-1, see :func:`default_bounds`), in ``ga_islands``
+   independent islands, on a decimated copy of the window
+   (``ga_decimation``; exact zero-order hold at the coarser step).
+3. Levenberg-Marquardt (:mod:`steer_estimator.lm`) in log-parameters: short
+   screening runs from ``lm_starts`` stable, mutually distant GA members
+   (the islands' bests first), then the best of them refined at the full
+   rate.
 4. Central-difference Jacobian at the optimum: identifiability report,
    covariance, standard errors, correlation and identifiable combinations
    (:mod:`steer_estimator.identifiability`); VAF of both outputs (Eq. 3-4);

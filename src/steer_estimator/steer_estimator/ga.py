@@ -47,7 +47,8 @@ and its runners-up lie in one basin; islands give Levenberg-Marquardt starts
 in several.
 
 Evaluations: ``population_size + generations * (population_size -
-elite_count)`` (19,200 for the defaults, about the thesis's 20,000).  All
+elite_count)`` (19,200 for the defaults, about the thesis's 20,000; with
+islands, each island keeps at least one elite).  All
 randomness comes from one ``numpy.random.Generator``: a seed reproduces a run.
 """
 
@@ -263,8 +264,8 @@ def run_ga(cost_function: Callable[[np.ndarray], np.ndarray], lower, upper,
         Per-gene mutation probability.
     elite_count : int
         Members copied unchanged into the next generation, ``0 <= elite_count
-        < population_size``; shared out over the islands in proportion to
-        their sizes (at least one per island when positive).
+        < population_size``; shared out over the islands as evenly as
+        possible (at least one per island when positive).
     fitness_transform : {'rank', 'inverse'}
         Cost-to-fitness transform of the selection.
     space : {'linear', 'log', 'mixed'}
@@ -295,9 +296,9 @@ def run_ga(cost_function: Callable[[np.ndarray], np.ndarray], lower, upper,
     # Island i holds members edges[i]:edges[i + 1] (sizes differ by at most one).
     edges = np.linspace(0, population_size, islands + 1).round().astype(int)
     sizes = np.diff(edges)
-    elites_per_island = [0 if elite_count == 0 else
-                         min(max(1, int(round(elite_count * size / population_size))), size - 1)
-                         for size in sizes]
+    shares = np.diff(np.linspace(0, elite_count, islands + 1).round().astype(int))
+    elites_per_island = [0 if elite_count == 0 else min(max(1, int(share)), size - 1)
+                         for share, size in zip(shares, sizes)]
     population = initial_population(rng, lower, upper, population_size, space)
     costs = _checked_costs(cost_function, population)
     evaluations = population_size
