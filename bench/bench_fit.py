@@ -80,6 +80,7 @@ def main(argv=None):
     data = thesis_step1_data(duration=60.0)
     truth = get_driver('table-2-2').values
     settings = FitSettings()
+    load_start = os.getloadavg()[0]
     print(f'window: {len(data)} samples, {data.duration + data.dt:.0f} s at {data.dt:g} s; '
           f'{os.cpu_count()} CPU(s), {platform.python_implementation()} '
           f'{platform.python_version()}', flush=True)
@@ -88,16 +89,20 @@ def main(argv=None):
     fit(data.slice(0, 1000), FitSettings(population=10, generations=1, lm_starts=1))
     warmup = time.perf_counter() - start
 
-    fits = []
+    fits, cpu_times = [], []
     for repeat in range(args.repeats):
+        cpu_start = time.process_time()
         result = fit(data, settings.replace(seed=repeat), truth=truth)
+        cpu_times.append(time.process_time() - cpu_start)
         fits.append(result)
-        print(f'  default fit {repeat}: {result.wall_time:.2f} s, VAF torque '
+        print(f'  default fit {repeat}: {result.wall_time:.2f} s wall, {cpu_times[-1]:.2f} s CPU, '
+              f'VAF torque '
               f'{result.vaf["torque"]:.3f} %, wheel {result.vaf["wheel_angle"]:.3f} %, '
               f'max |combination error| '
               f'{max(abs(e) for e in result.combination_relative_error.values()):.1e}',
               flush=True)
     fit_time = statistics.median(r.wall_time for r in fits)
+    fit_cpu = statistics.median(cpu_times)
 
     # GA alone (the part the naive loop is compared with), same settings.
     ga_objective = WindowObjective(data.inputs(), data.outputs(), 0.01, 'full', 'both',
@@ -145,6 +150,7 @@ def main(argv=None):
         ('JIT warm-up (compile or cache load), separate', f'{warmup:.2f} s', ''),
         ('default fit, GA 200 x 100 + LM (median)', f'{fit_time:.2f} s',
          f'<= {TARGET_FIT_S:g} s: {"ok" if fit_time <= TARGET_FIT_S else "MISSED"}'),
+        ('  CPU time of the process (all threads, median)', f'{fit_cpu:.2f} s', ''),
         (f'  of which the GA alone (decimation {settings.ga_decimation}, '
          f'{ga.evaluations} sims)', f'{ga_time:.2f} s', ''),
         ('naive loop, one simulation at 100 Hz', f'{1e3 * naive_per_sim:.1f} ms', ''),
@@ -156,13 +162,15 @@ def main(argv=None):
         ('warm-started LM refit from +-5 % (median)', f'{warm_time:.3f} s',
          f'<= {TARGET_WARM_S:g} s: {"ok" if warm_time <= TARGET_WARM_S else "MISSED"}'),
     ]
+    rows.append(('load average (1 min) at start / end', f'{load_start:.1f} / '
+                 f'{os.getloadavg()[0]:.1f}', 'other jobs slow the wall times'))
     width = max(len(r[0]) for r in rows)
     print()
     for name, value, verdict in rows:
         print(f'{name:<{width}}  {value:>10}  {verdict}')
     if args.json:
         with open(args.json, 'w') as handle:
-            json.dump({'warmup_s': warmup, 'fit_s': fit_time,
+            json.dump({'warmup_s': warmup, 'fit_s': fit_time, 'fit_cpu_s': fit_cpu,
                        'fit_s_all': [r.wall_time for r in fits],
                        'ga_s': ga_time, 'naive_per_simulation_s': naive_per_sim,
                        'batched_per_simulation_s': batch_full_rate, 'naive_ga_s': naive_ga,
