@@ -161,8 +161,9 @@ class FitSettings:
         The population is split into this many independent islands (no
         migration; see :func:`steer_estimator.ga.run_ga`), each evaluated in
         the same batched call.  With one population the thesis's GA collapses
-        onto one lineage within ~20 generations; with 4 islands the LM gets
-        starts in different basins.  1 is the thesis's GA.  Fewer islands are
+        onto one lineage within 10 to 20 generations (see
+        :mod:`steer_estimator.ga`); with 4 islands the LM gets starts in
+        different basins.  1 is the thesis's GA.  Fewer islands are
         used when the population would give islands of fewer than 10
         members (:attr:`islands`).
     lm_lambda : float

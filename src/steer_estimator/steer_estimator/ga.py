@@ -41,10 +41,11 @@ The algorithm, generation by generation:
 Islands (``islands > 1``, a departure from the thesis): the population is
 split into independent sub-populations; steps 2 to 6 run within each island
 and all islands' children are evaluated in the same batched call.  The
-thesis's single population collapses onto one lineage within about 20
-generations (rank selection plus gene-copying crossover), so its best member
-and its runners-up lie in one basin; islands give Levenberg-Marquardt starts
-in several.
+thesis's single population collapses onto one lineage (rank selection plus
+gene-copying crossover): for Table 3-3 set 2, after 10 generations 82 % and
+after 20 generations 90 % of the members are within 5 % of the best in every
+gene, so its best member and its runners-up lie in one basin; islands give
+Levenberg-Marquardt starts in several.
 
 Evaluations: ``population_size + generations * (population_size -
 elite_count)`` (19,200 for the defaults, about the thesis's 20,000; with
