@@ -1,0 +1,414 @@
+# In-process tests of the estimator node: private rclpy Context, free domain id,
+# crafted ScalarStamped messages.
+import math
+import os
+import threading
+import time
+
+import domain_coordinator
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from steer_estimator import estimator_node
+from steer_estimator.estimation import FitSettings, fit
+from steer_estimator.estimator_node import (EstimatorConfigError, EstimatorNode, main,
+                                            SIGNAL_TOPICS)
+from steer_model.io import SignalTable
+from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
+from steer_sim.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: I100
+
+DT_NS = 10_000_000
+FAST_GA = {'population': 30, 'generations': 5}
+
+
+@pytest.fixture
+def context():
+    """Yield a private, initialised rclpy context on a free domain id."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    with domain_coordinator.domain_id() as domain_id:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain_id)
+        try:
+            yield ctx
+        finally:
+            ctx.try_shutdown()
+
+
+def simulated_rows(duration, driver='tight', seed=4, remnant=0.002, scenario='mixed-road'):
+    sim = ClosedLoopSimulation(SimulationConfig(driver=driver, scenario=scenario, seed=seed,
+                                                remnant_std=remnant, duration=duration))
+    return [sim.step() for _ in range(sim.total_samples)]
+
+
+def table_of(rows):
+    return SignalTable(np.array([r.t for r in rows]), np.array([r.curvature for r in rows]),
+                       np.array([r.lateral_error for r in rows]),
+                       np.array([r.torque for r in rows]), np.array([r.wheel_angle for r in rows]))
+
+
+class Harness:
+    """An estimator, a feeder publishing the four signals, and a listener."""
+
+    def __init__(self, ctx, **parameters):
+        self.node = EstimatorNode(context=ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in parameters.items()])
+        self.feeder = Node('feeder', context=ctx)
+        self.pubs = {signal: self.feeder.create_publisher(ScalarStamped, topic, SIGNAL_QOS)
+                     for signal, topic in SIGNAL_TOPICS.items()}
+        self.diagnostics = []
+        self.profiles = []
+        self.status = []
+        self.feeder.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
+                                        DIAGNOSTICS_QOS)
+        self.feeder.create_subscription(DriverProfile, 'driver_profile', self.profiles.append,
+                                        PROFILE_QOS)
+        self.feeder.create_subscription(EstimatorStatus, 'estimator/status', self.status.append,
+                                        PROFILE_QOS)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.feeder)
+        assert self.spin_until(lambda: all(p.get_subscription_count() > 0
+                                           for p in self.pubs.values()), 5.0)
+
+    def spin_until(self, condition, timeout):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.01)
+        return condition()
+
+    def received(self):
+        return sum(self.node.counters()['received'].values())
+
+    def publish(self, signal, stamp_ns, value):
+        msg = ScalarStamped()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 10 ** 9)
+        msg.value = float(value)
+        self.pubs[signal].publish(msg)
+
+    def send(self, messages, chunk=200):
+        """Publish ``(signal, stamp_ns, value)`` in chunks, waiting until each arrived."""
+        for start in range(0, len(messages), chunk):
+            before = self.received()
+            part = messages[start:start + chunk]
+            for signal, stamp, value in part:
+                self.publish(signal, stamp, value)
+            assert self.spin_until(lambda: self.received() >= before + len(part), 10.0), \
+                'samples lost in transport'
+
+    def diagnostic(self, suffix):
+        """Latest status named 'estimator: <suffix>' as (level, message, values)."""
+        for array in reversed(self.diagnostics):
+            for status in array.status:
+                if status.name == f'estimator: {suffix}':
+                    values = {kv.key: kv.value for kv in status.values}
+                    return status.level, status.message, values
+        return None
+
+    def fresh_diagnostic(self, suffix, condition, timeout=5.0):
+        """Spin until a diagnostic 'estimator: <suffix>' satisfies ``condition``."""
+        def check():
+            found = self.diagnostic(suffix)
+            return found is not None and condition(*found)
+        assert self.spin_until(check, timeout), self.diagnostic(suffix)
+        return self.diagnostic(suffix)
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.feeder.destroy_node()
+
+
+def rows_messages(rows, offset_ns=0, rng=None):
+    """Make the messages of simulated rows, topics in random order within each step."""
+    messages = []
+    for row in rows:
+        signals = list(SIGNAL_TOPICS)
+        if rng is not None:
+            signals = [signals[i] for i in rng.permutation(4)]
+        for signal in signals:
+            messages.append((signal, offset_ns + row.index * DT_NS, getattr(row, signal)))
+    return messages
+
+
+def test_node_fit_equals_offline_fit_of_the_same_window(context):
+    rows = simulated_rows(10.0)
+    harness = Harness(context, window_s=10.0, hop_s=10.0, seed=3, **FAST_GA)
+    try:
+        harness.send(rows_messages(rows, rng=np.random.default_rng(1)))
+        assert harness.spin_until(lambda: harness.profiles, 30.0)
+    finally:
+        harness.close()
+    (profile,) = harness.profiles
+    offline = fit(table_of(rows), FitSettings(seed=3, dt=0.01, **FAST_GA))
+    assert profile.fit_kind == DriverProfile.FIT_GLOBAL and offline.kind == 'global'
+    assert list(profile.parameter_names) == list(offline.parameter_names)
+    assert list(profile.values) == [offline.parameters[n] for n in offline.parameter_names]
+    assert profile.vaf_torque == offline.vaf['torque']
+    assert profile.vaf_wheel_angle == offline.vaf['wheel_angle']
+    assert list(profile.combination_names) == ['G*K_p', 'G*K_c', 'K_t']
+    assert list(profile.combination_values) == [c['value'] for c in offline.combinations]
+    # the message: source, flags, NaN standard errors where unidentifiable, the window
+    assert profile.source == DriverProfile.SOURCE_ESTIMATE and profile.model == 'full'
+    flagged = [n for n, u in zip(profile.parameter_names, profile.unidentifiable) if u]
+    assert flagged == offline.identifiability.unidentifiable_names
+    assert set(flagged) >= {'K_p', 'K_c'}
+    for name, std in zip(profile.parameter_names, profile.standard_errors):
+        assert math.isnan(std) == (offline.std[name] is None)
+    assert profile.sample_count == 1000 and profile.excitation_ok
+    assert profile.identified_output == 'both'
+    assert (profile.window_start.sec, profile.window_start.nanosec) == (0, 0)
+    assert (profile.window_end.sec, profile.window_end.nanosec) == (9, 990_000_000)
+    assert profile.header.stamp == profile.window_end
+    assert profile.fit_wall_time > 0
+    assert harness.status[-1].state in (EstimatorStatus.STATE_PUBLISHED,
+                                        EstimatorStatus.STATE_FITTING)
+
+
+def test_bad_inputs_give_diagnostics_and_no_exception(context):
+    harness = Harness(context, window_s=30.0, tolerance_s=0.5, restart_threshold_s=1.0)
+    try:
+        messages = []
+        for k in range(300):
+            if 150 <= k < 170:                           # a 0.2 s gap in every signal
+                continue
+            for signal in SIGNAL_TOPICS:
+                if signal == 'lateral_error' and k == 30:
+                    continue                             # sent later, out of order
+                value = 0.1
+                if k == 10 and signal == 'torque':
+                    value = float('nan')
+                if k == 11 and signal == 'wheel_angle':
+                    value = float('inf')
+                messages.append((signal, k * DT_NS, value))
+            if k == 20:
+                messages.append(('curvature', 20 * DT_NS, 0.1))          # duplicate
+            if k == 35:
+                messages.append(('lateral_error', 30 * DT_NS, 0.1))      # out of order
+            if k == 50:
+                messages += [('torque', 50 * DT_NS + 2_000_000, 0.1),    # burst
+                             ('torque', 50 * DT_NS + 3_000_000, 0.1)]
+            if k == 250:
+                messages.append(('wheel_angle', 170 * DT_NS, 0.1))       # 0.8 s late
+        # the source restarts: time goes back to 0
+        messages += [(signal, k * DT_NS, 0.1) for k in range(20) for signal in SIGNAL_TOPICS]
+        harness.send(messages)
+        counters = harness.node.counters()
+        assert counters['nonfinite'] == {'curvature': 0, 'lateral_error': 0, 'torque': 1,
+                                         'wheel_angle': 1}
+        assert counters['duplicates'] == 1 and counters['bursts'] == 2
+        assert counters['out_of_order'] == 1 and counters['late'] == 1
+        assert counters['gaps'] == 1 and counters['restarts'] == 1
+        level, message, values = harness.fresh_diagnostic(
+            'input', lambda level, message, values: values['restart_resets'] == '1')
+        assert values['rejected_nonfinite'] == '2'
+        assert values['duplicates'] == '1' and values['bursts'] == '2'
+        assert values['out_of_order'] == '1' and values['dropped_late'] == '1'
+        assert values['gaps'] == '1' and values['gap_steps'] == '20'
+        assert values['missing_topics'] == 'none'
+        for topic in SIGNAL_TOPICS.values():
+            assert int(values[f'{topic} received']) > 0
+        seen = ' '.join(m for array in harness.diagnostics for s in array.status
+                        for m in [s.message] if s.name == 'estimator: input')
+        assert 'time went backwards' in seen and 'non-finite' in seen
+        assert any(s.level == DiagnosticStatus.WARN for a in harness.diagnostics
+                   for s in a.status if s.name == 'estimator: input')
+        # still alive: new samples are taken
+        before = harness.received()
+        harness.send([(s, (20 + k) * DT_NS, 0.2) for k in range(5) for s in SIGNAL_TOPICS])
+        assert harness.received() == before + 20
+    finally:
+        harness.close()
+
+
+def test_a_topic_that_never_arrives_is_named(context):
+    harness = Harness(context, topic_timeout_s=0.5, diagnostics_period_s=0.2)
+    try:
+        harness.send([(s, k * DT_NS, 0.1) for k in range(50)
+                      for s in ('curvature', 'lateral_error', 'torque')])
+        level, message, values = harness.fresh_diagnostic(
+            'input', lambda level, message, values: level == DiagnosticStatus.ERROR)
+        assert 'steering/wheel_angle' in message and 'never received' in message
+        assert values['missing_topics'] == 'steering/wheel_angle (never received)'
+        assert harness.node.counters()['windows'] == 0
+    finally:
+        harness.close()
+
+
+def test_an_exception_inside_a_fit_is_an_error_diagnostic(context, monkeypatch):
+    rows = simulated_rows(8.0)
+    harness = Harness(context, window_s=6.0, hop_s=1.0, diagnostics_period_s=0.2, **FAST_GA)
+    calls = []
+
+    def broken_fit(*args, **kwargs):
+        calls.append(1)
+        raise RuntimeError('boom in the engine')
+
+    monkeypatch.setattr(estimator_node, 'fit', broken_fit)
+    try:
+        harness.send(rows_messages(rows[:650]))
+        level, message, values = harness.fresh_diagnostic(
+            'fit', lambda level, message, values: level == DiagnosticStatus.ERROR, 10.0)
+        assert 'boom in the engine' in message and values['fit_errors'] == '1'
+        assert harness.status[-1].state == EstimatorStatus.STATE_REJECTED
+        # the node keeps running and fits again once the engine works
+        monkeypatch.setattr(estimator_node, 'fit', fit)
+        harness.send(rows_messages(rows[650:710]))
+        assert harness.spin_until(lambda: harness.profiles, 30.0)
+        harness.fresh_diagnostic('fit', lambda level, message, values:
+                                 level == DiagnosticStatus.OK and values['fits_done'] == '2')
+    finally:
+        harness.close()
+    assert calls == [1]
+
+
+def test_windows_failing_excitation_or_min_vaf_are_rejected_with_the_reason(context):
+    harness = Harness(context, window_s=6.0, hop_s=6.0, **FAST_GA)
+    try:
+        # constant inputs: not persistently exciting
+        rng = np.random.default_rng(0)
+        messages = []
+        for k in range(610):
+            messages += [('curvature', k * DT_NS, 0.0), ('lateral_error', k * DT_NS, 0.1),
+                         ('torque', k * DT_NS, float(rng.normal())),
+                         ('wheel_angle', k * DT_NS, float(rng.normal()))]
+        harness.send(messages)
+        assert harness.spin_until(
+            lambda: harness.node.counters()['fits_rejected'] == 1, 20.0)
+        level, message, values = harness.fresh_diagnostic(
+            'fit', lambda level, message, values: values['fits_rejected'] == '1')
+        assert level == DiagnosticStatus.WARN and 'insufficient excitation' in message
+        assert harness.spin_until(lambda: harness.status and harness.status[-1].state
+                                  == EstimatorStatus.STATE_REJECTED, 2.0)
+        assert 'excitation' in harness.status[-1].message
+        assert harness.profiles == []
+    finally:
+        harness.close()
+
+
+def test_min_vaf_rejects_and_nothing_is_published(context):
+    rows = simulated_rows(7.0)
+    harness = Harness(context, window_s=6.0, hop_s=6.0, min_vaf=100.0, **FAST_GA)
+    try:
+        harness.send(rows_messages(rows))
+        assert harness.spin_until(lambda: harness.node.counters()['fits_rejected'] == 1, 20.0)
+        level, message, values = harness.fresh_diagnostic(
+            'fit', lambda level, message, values: values['fits_rejected'] == '1')
+        assert 'below min_vaf 100' in message and level == DiagnosticStatus.WARN
+        assert harness.profiles == []
+    finally:
+        harness.close()
+
+
+@pytest.mark.parametrize('param, reason', [
+    (Parameter('window_s', value=0.0), 'window_s must be positive'),
+    (Parameter('window_s', value=-5.0), 'window_s must be positive'),
+    (Parameter('window_s', value=1000.0), 'exceeds the maximum'),
+    (Parameter('hop_s', value=40.0), 'must not exceed window_s'),
+    (Parameter('hop_s', value=0.0), 'hop_s must be positive'),
+    (Parameter('model', value='huge'), 'unknown model'),
+    (Parameter('output', value='speed'), 'unknown output'),
+    (Parameter('population', value=1), 'out of range'),
+    (Parameter('min_vaf', value=120.0), 'out of range'),
+    (Parameter('rate_hz', value=50.0), 'read-only'),
+    (Parameter('engine_options', value='foo=1'), 'unknown or reserved'),
+    (Parameter('engine_options', value='ga_decimation=0'), 'ga_decimation must be at least 1'),
+    (Parameter('model', value=3), 'type'),
+])
+def test_parameter_validation_rejects_bad_values(context, param, reason):
+    node = EstimatorNode(context=context)
+    try:
+        old = node.get_parameter(param.name).value
+        (result,) = node.set_parameters([param])
+        assert not result.successful
+        assert reason in result.reason, result.reason
+        assert node.get_parameter(param.name).value == old
+        # a window shorter than the engine accepts (with a hop that fits it)
+        result = node.set_parameters_atomically([Parameter('window_s', value=3.0),
+                                                 Parameter('hop_s', value=1.0)])
+        assert not result.successful and 'min_duration' in result.reason
+        assert node._window.config.window_s == 30.0 and node._window.config.hop_s == 5.0
+    finally:
+        node.destroy_node()
+
+
+def test_parameters_change_at_run_time_atomically(context):
+    node = EstimatorNode(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        # nothing half-applied: a valid window with a hop longer than it
+        result = node.set_parameters_atomically([Parameter('window_s', value=10.0),
+                                                 Parameter('hop_s', value=20.0)])
+        assert not result.successful and 'must not exceed' in result.reason
+        assert node.get_parameter('window_s').value == 30.0
+        assert node._window.config.window_s == 30.0
+        # an integer (what `ros2 param set /estimator window_s 20` sends) is taken as 20.0
+        (result,) = node.set_parameters([Parameter('window_s', value=20)])
+        assert result.successful
+        assert node.get_parameter('window_s').value == 20.0
+        assert node._window.config.window_s == 20.0
+        # through the parameter service, as `ros2 param set` does
+        client = AsyncParameterClient(node, 'estimator')
+        assert client.wait_for_services(5.0)
+        future = client.set_parameters([Parameter('window_s', value=25)])
+        executor.spin_until_future_complete(future, timeout_sec=5.0)
+        assert future.result().results[0].successful
+        assert node._window.config.window_s == 25.0
+        future = client.set_parameters([Parameter('hop_s', value=50.0)])
+        executor.spin_until_future_complete(future, timeout_sec=5.0)
+        (answer,) = future.result().results
+        assert not answer.successful and 'must not exceed' in answer.reason
+        # model and GA settings apply to the next fit
+        (result,) = node.set_parameters([Parameter('model', value='simplified')])
+        assert result.successful and node._settings.model == 'simplified'
+        assert node._policy.plan() == ('global', None)
+        (result,) = node.set_parameters([Parameter('engine_options', value='ga_decimation=1')])
+        assert result.successful and node._settings.ga_decimation == 1
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('parameters, reason', [
+    ({'model': 'nope'}, 'unknown model'),
+    ({'window_s': 10.0, 'hop_s': 20.0}, 'must not exceed'),
+    ({'engine_options': 'population=5'}, 'unknown or reserved'),
+])
+def test_invalid_start_parameters_raise_with_the_reason(context, parameters, reason):
+    with pytest.raises(EstimatorConfigError, match=reason):
+        EstimatorNode(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in parameters.items()])
+
+
+def test_command_line_integers_are_taken_for_doubles(context):
+    node = EstimatorNode(context=context, cli_args=['--ros-args', '-p', 'window_s:=20',
+                                                    '-p', 'hop_s:=4'])
+    try:
+        assert node.get_parameter('window_s').value == 20.0
+        assert node._window.config.hop_s == 4.0
+    finally:
+        node.destroy_node()
+
+
+def test_main_exits_cleanly_and_non_zero_on_a_bad_configuration(monkeypatch):
+    with domain_coordinator.domain_id() as domain_id:
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
+        assert main(['estimator', '--ros-args', '-p', 'model:=nope']) == 1
+        codes = []
+        thread = threading.Thread(target=lambda: codes.append(
+            main(['estimator', '--ros-args', '-p', 'window_s:=20', '--log-level', 'warn'])))
+        thread.start()
+        time.sleep(1.5)
+        rclpy.try_shutdown()          # as Ctrl-C does
+        thread.join(10.0)
+        assert codes == [0]
