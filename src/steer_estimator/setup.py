@@ -9,6 +9,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', ['launch/demo.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=False,
@@ -21,6 +22,8 @@ setup(
     entry_points={
         'console_scripts': [
             'steer-fit = steer_estimator.cli:main',
+            'estimator = steer_estimator.estimator_node:main',
+            'steer-demo = steer_estimator.demo:main',
             'steer-experiments = steer_estimator.experiments:main',
         ],
     },
