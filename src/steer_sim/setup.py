@@ -20,6 +20,7 @@ setup(
     entry_points={
         'console_scripts': [
             'simulator = steer_sim.simulator_node:main',
+            'replay = steer_sim.replay_node:main',
             'steer-record = steer_sim.record:main',
         ],
     },
