@@ -473,6 +473,7 @@ class FitResult:
             'max_real_eigenvalue': self.max_real_eigenvalue,
             'identifiability': self.identifiability.to_json_dict(),
             'residual_variance': self.uncertainty.residual_variance,
+            'residual_whiteness': self.uncertainty.residual_whiteness,
             'excitation': None if self.excitation is None else self.excitation.to_json_dict(),
             'truth': self.truth,
             'euclidean_distance': self.euclidean_distance,

@@ -35,6 +35,17 @@ is simply left out).  Identifiable combinations (full model: ``G*K_p``,
 ``G*K_c``, ``K_t``) get standard errors by the delta method; their gradients
 are orthogonal to the unresolved direction, so the truncation does not bias
 them.
+
+Limits.  These are *local* standard errors: they assume the model structure
+is right and the residuals are white.  With a model that does not match the
+data (e.g. the thesis's step 2, data from a different driver model) the
+residuals are smooth and strongly correlated, and repeated global fits may
+end in different near-equivalent minima; both make the standard errors
+optimistic.  :func:`residual_whiteness` reports the residuals' integrated
+autocorrelation time ``tau`` (in samples): the effective number of
+independent samples is about ``M / tau`` and the standard errors would grow
+by about ``sqrt(tau)`` if the correlation were accounted for (they are not
+inflated here; the factor is reported as ``std_inflation``).
 """
 
 from __future__ import annotations
@@ -53,6 +64,7 @@ __all__ = [
     'IdentifiabilityReport',
     'analyze_jacobian',
     'combination_gradients',
+    'residual_whiteness',
 ]
 
 DEFAULT_UNIDENTIFIABLE_RTOL = 1e-6
@@ -85,6 +97,8 @@ class Uncertainty:
         unidentifiable parameters are *not* meaningful).
     residual_variance : dict
         Variance of the normalized residuals of each identified output.
+    residual_whiteness : dict
+        By identified output, :func:`residual_whiteness` of its residuals.
     """
 
     names: tuple
@@ -93,6 +107,7 @@ class Uncertainty:
     correlation: np.ndarray
     log_covariance: np.ndarray
     residual_variance: Dict[str, float]
+    residual_whiteness: Dict[str, dict]
 
 
 @dataclasses.dataclass
@@ -203,6 +218,41 @@ def combination_gradients(parameters: Dict[str, float], V_x: float) -> Dict[str,
     }
 
 
+def residual_whiteness(residuals) -> dict:
+    """Integrated autocorrelation time of one output's residual sequence.
+
+    ``tau = 1 + 2 sum_k rho_k``, summed over the lags ``k >= 1`` up to the
+    first lag whose autocorrelation ``rho_k`` is not positive (Geyer's
+    initial positive sequence, simplified).
+
+    Parameters
+    ----------
+    residuals : array_like, shape (N,)
+        Residual time series of one output.
+
+    Returns
+    -------
+    dict
+        ``correlation_samples`` (tau, in samples), ``effective_samples``
+        (``N / tau``) and ``std_inflation`` (``sqrt(tau)``).
+    """
+    r = np.asarray(residuals, dtype=float)
+    r = r - r.mean()
+    n = r.size
+    energy = float(r @ r)
+    if n < 3 or energy == 0.0 or not np.isfinite(energy):
+        return {'correlation_samples': 1.0, 'effective_samples': float(n),
+                'std_inflation': 1.0}
+    size = 1 << int(np.ceil(np.log2(2 * n)))
+    spectrum = np.fft.rfft(r, size)
+    rho = np.fft.irfft(spectrum * np.conj(spectrum), size)[:n] / energy
+    positive = rho[1:] > 0
+    stop = int(np.argmin(positive)) if not np.all(positive) else n - 1
+    tau = max(1.0, 1.0 + 2.0 * float(np.sum(rho[1:1 + stop])))
+    return {'correlation_samples': tau, 'effective_samples': n / tau,
+            'std_inflation': float(np.sqrt(tau))}
+
+
 def _residual_groups(n_residuals: int, n_groups: int):
     size = n_residuals // n_groups
     return [slice(i * size, (i + 1) * size) for i in range(n_groups)]
@@ -298,7 +348,9 @@ def analyze_jacobian(jacobian, residuals, names: Sequence[str], parameters,
     with np.errstate(all='ignore'):
         scale = np.sqrt(np.diag(cov))
         correlation = cov / np.outer(scale, scale)
-    uncertainty = Uncertainty(names, cov, std, correlation, log_cov, residual_variance)
+    whiteness = {name: residual_whiteness(r[group]) for name, group in zip(output_names, groups)}
+    uncertainty = Uncertainty(names, cov, std, correlation, log_cov, residual_variance,
+                              whiteness)
 
     combinations = []
     if model == 'full':

@@ -27,6 +27,17 @@ output; diverging or unstable candidates get finite penalty residuals, never
 ``nan``).  The Jacobian is the forward-difference Jacobian of one batched
 simulation of the ``1 + n`` candidates ``log(theta)`` and
 ``log(theta) + h e_i`` (``jac=`` callable).
+
+Reproducibility.  The genetic algorithm is bit-for-bit deterministic for a
+seed; MINPACK is deterministic only up to rounding: its result depends in
+the last bit on the memory alignment of its internal work arrays (measured
+with scipy 1.17: the same residuals and Jacobian gave a different first step
+when the Jacobian started 8 bytes past a 64-byte boundary).  On well-posed
+windows that is invisible (estimates agree to ~1e-10); in a flat valley --
+e.g. the full model fitted to data of a different driver model -- two
+processes with the same seed can end in different near-equivalent minima
+(measured: G*K_p 16.2 vs 16.6, VAF equal to 0.01 %).  Repetitions
+(:func:`steer_estimator.estimation.estimate`) show that spread.
 """
 
 from __future__ import annotations

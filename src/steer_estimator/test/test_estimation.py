@@ -299,3 +299,13 @@ def test_islands_evolve_separately_in_one_batched_call(short_objective):
     assert result.island_best_costs[0] == result.best_cost
     assert FitSettings(population=30).islands == 3
     assert FitSettings().islands == 4
+
+
+def test_residual_whiteness_measures_correlation():
+    from steer_estimator.identifiability import residual_whiteness
+    rng = np.random.default_rng(0)
+    white = residual_whiteness(rng.standard_normal(20000))
+    assert 0.8 < white['correlation_samples'] < 1.2
+    smooth = residual_whiteness(np.convolve(rng.standard_normal(20000), np.ones(50) / 50, 'same'))
+    assert 30 < smooth['correlation_samples'] < 70     # a 50-sample moving average
+    assert smooth['std_inflation'] == pytest.approx(np.sqrt(smooth['correlation_samples']))
