@@ -45,8 +45,7 @@ TOOLS := tools/fix_venv_cmake.py tools/link_workspace.py tools/install_editable.
 
 COLCON_BUILD_ARGS ?=
 PYTEST_ARGS ?=
-DEMO_CMD ?= $(VENV)/bin/steer-simulate --structure closed --scenario curvy-road \
-	--driver smooth --duration 50 --seed 1 --csv out/demo.csv --plot out/demo.png
+DEMO_CMD ?= $(VENV)/bin/steer-demo --plot out/demo_profile.png
 
 # colcon and CMake see only the venv as the underlay (the ROS wheels install a
 # regular ament prefix into it); FindPython3 must pick the venv interpreter.

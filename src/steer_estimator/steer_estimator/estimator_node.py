@@ -702,6 +702,8 @@ class EstimatorNode(Node):
             f'{name}={value:.4g}' + (f' ({errors[name] * 100:+.1f} %)' if name in errors else '')
             for name, (value, _, _) in identifiable_quantities(result).items())
         why = f' [{global_reason}]' if global_reason else ''
+        if errors and changed:
+            quantities += ' (the driver changed inside the window: errors against the new one)'
         self.get_logger().info(
             f'profile {window.start_ns * 1e-9:.2f}..{window.end_ns * 1e-9:.2f} s: '
             f'{result.kind}{why} in {wall:.2f} s, VAF torque {result.vaf["torque"]:.2f} % '
