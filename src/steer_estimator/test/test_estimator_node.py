@@ -152,11 +152,17 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context):
     offline = fit(table_of(rows), FitSettings(seed=3, dt=0.01, **FAST_GA))
     assert profile.fit_kind == DriverProfile.FIT_GLOBAL and offline.kind == 'global'
     assert list(profile.parameter_names) == list(offline.parameter_names)
-    assert list(profile.values) == [offline.parameters[n] for n in offline.parameter_names]
-    assert profile.vaf_torque == offline.vaf['torque']
-    assert profile.vaf_wheel_angle == offline.vaf['wheel_angle']
+    # The GA is bit-for-bit deterministic for a seed, MINPACK only up to rounding (it
+    # depends on memory alignment, see steer_estimator.lm): compare what the data
+    # determine, tightly; K_p, K_c, K_r lie on the unidentifiable direction.
+    values = dict(zip(profile.parameter_names, profile.values))
+    for name in ('T_I', 'T_L', 'tau_p'):
+        assert values[name] == pytest.approx(offline.parameters[name], rel=1e-6)
+    assert profile.vaf_torque == pytest.approx(offline.vaf['torque'], abs=1e-6)
+    assert profile.vaf_wheel_angle == pytest.approx(offline.vaf['wheel_angle'], abs=1e-6)
     assert list(profile.combination_names) == ['G*K_p', 'G*K_c', 'K_t']
-    assert list(profile.combination_values) == [c['value'] for c in offline.combinations]
+    assert list(profile.combination_values) == pytest.approx(
+        [c['value'] for c in offline.combinations], rel=1e-6)
     # the message: source, flags, NaN standard errors where unidentifiable, the window
     assert profile.source == DriverProfile.SOURCE_ESTIMATE and profile.model == 'full'
     flagged = [n for n, u in zip(profile.parameter_names, profile.unidentifiable) if u]
