@@ -78,9 +78,10 @@ def test_full_model_has_exactly_one_unresolvable_direction(full_fit):
 @pytest.mark.parametrize('set_name', ['set-1', 'set-3'])
 def test_simplified_model_recovers_its_five_parameters(set_name):
     truth = get_driver(f'table-3-3-{set_name}').values
-    data = thesis_step1_data(truth, model='simplified', duration=40.0)
-    settings = FitSettings(model='simplified', output='wheel_angle', population=120,
-                           generations=60)
+    data = thesis_step1_data(truth, model='simplified', duration=60.0)
+    # Default (thesis) GA size: with 120 x 60 one seed of set 1 ended in the
+    # T_I -> 0 corner (VAF 99.98 %).
+    settings = FitSettings(model='simplified', output='wheel_angle')
     result = fit(data, settings, truth=truth)
     report = result.identifiability
     assert report.unidentifiable_names == []
