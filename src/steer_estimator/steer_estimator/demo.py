@@ -85,6 +85,12 @@ class LoopResult:
         self.counters: dict = {}
         self.wall_time = 0.0
         self.sim_wall_time = 0.0
+        self.timed_out = False
+
+    @property
+    def origin(self) -> float:
+        """Stamp [s] of simulated time 0 (the first truth; 0 as fast as possible)."""
+        return self.truths[0]['since'] if self.truths else 0.0
 
 
 def _stamp(t) -> float:
@@ -124,7 +130,7 @@ def truth_at(truths: List[dict], t: float) -> Optional[dict]:
     return current
 
 
-def format_row(profile: dict, truths: List[dict]) -> str:
+def format_row(profile: dict, truths: List[dict], origin: float = 0.0) -> str:
     """Format a table line: time, kind, VAF, each quantity and its error against the truth."""
     truth = truth_at(truths, profile['t'])
     changed = truth is not None and truth['since'] > profile['start'] + 1e-9
@@ -139,15 +145,15 @@ def format_row(profile: dict, truths: List[dict]) -> str:
             cell += ' (switch in window)'
         cells.append(cell)
     kind = {'global': 'global', 'warm_start': 'warm'}.get(profile['kind'], profile['kind'])
-    return (f'{profile["t"]:7.1f} s  {kind:6s}  VAF {"/".join(f"{v:.2f}" for v in vaf):>11s} %  '
+    return (f'{profile["t"] - origin:7.1f} s  {kind:6s}  VAF {"/".join(f"{v:.2f}" for v in vaf):>11s} %  '
             + '  '.join(cells) + f'  [{profile["fit_wall_time"]:.2f} s]')
 
 
-def format_truth(truth: dict) -> str:
+def format_truth(truth: dict, origin: float = 0.0) -> str:
     """Format the line announcing a ground truth."""
     cells = '  '.join(f'{name} {truth["quantities"][name]:.4g}' for name in QUANTITIES
                       if name in truth['quantities'])
-    return f'  truth from {truth["since"]:.1f} s ({truth["model"]}): {cells}'
+    return f'  truth from {truth["since"] - origin:.1f} s ({truth["model"]}): {cells}'
 
 
 def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: str = 'smooth',
@@ -222,6 +228,12 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
             with lock:
                 if any(t['since'] == record['since'] for t in result.truths):
                     return
+                last = result.truths[-1] if result.truths else None
+                if last is not None and last['quantities'] == record['quantities'] \
+                        and last['model'] == record['model'] and record['since'] > last['since']:
+                    # the same driver, restamped (real time: when the simulation starts)
+                    result.truths[-1] = record
+                    return
                 result.truths.append(record)
                 result.truths.sort(key=lambda t: t['since'])
             if on_truth is not None:
@@ -279,14 +291,15 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
     fig, axes = plt.subplots(rows, columns, figsize=(11, 2.3 * rows), sharex=True,
                              squeeze=False)
     flat = axes.ravel()
-    end = max([p['t'] for p in result.profiles] + [switch_time + 1.0, 1.0])
+    origin = result.origin
+    end = max([p['t'] - origin for p in result.profiles] + [switch_time + 1.0, 1.0])
     for ax, name in zip(flat, names):
         for kind, marker, label in (('global', 's', 'global fit'),
                                     ('warm_start', 'o', 'warm start')):
             points = [p for p in result.profiles if p['kind'] == kind and name in p['quantities']]
             if not points:
                 continue
-            t = [p['t'] for p in points]
+            t = [p['t'] - origin for p in points]
             v = [p['quantities'][name][0] for p in points]
             e = [p['quantities'][name][1] for p in points]
             e = [x if math.isfinite(x) else 0.0 for x in e]
@@ -296,8 +309,9 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
         for i, truth in enumerate(result.truths):
             if name not in truth['quantities']:
                 continue
-            until = result.truths[i + 1]['since'] if i + 1 < len(result.truths) else end
-            steps_t += [truth['since'], until]
+            until = (result.truths[i + 1]['since'] - origin if i + 1 < len(result.truths)
+                     else end)
+            steps_t += [truth['since'] - origin, until]
             steps_v += [truth['quantities'][name]] * 2
         if steps_t:
             ax.plot(steps_t, steps_v, 'k-', lw=1.5, label='truth')
@@ -308,7 +322,7 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
     ax = flat[len(names)]
     for key, label, color in (('vaf_torque', 'VAF torque', 'tab:green'),
                               ('vaf_wheel_angle', 'VAF wheel angle', 'tab:purple')):
-        points = [(p['t'], p[key]) for p in result.profiles if math.isfinite(p[key])]
+        points = [(p['t'] - origin, p[key]) for p in result.profiles if math.isfinite(p[key])]
         if points:
             ax.plot(*zip(*points), '.-', label=label, color=color)
     if switch_time > 0:
@@ -334,9 +348,12 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
 def _summary(result: LoopResult, switch_time: float) -> List[str]:
     """Summarize the accuracy of the last profile before and after the switch."""
     lines = []
-    phases = [('before the switch', lambda p: p['t'] <= switch_time or switch_time <= 0)]
+    origin = result.origin
     if switch_time > 0:
-        phases.append(('after the switch', lambda p: p['start'] >= switch_time))
+        phases = [('before the switch', lambda p: p['t'] - origin <= switch_time),
+                  ('after the switch', lambda p: p['start'] - origin >= switch_time)]
+    else:
+        phases = [('last profile', lambda p: True)]
     for label, keep in phases:
         candidates = [p for p in result.profiles if keep(p)]
         if not candidates:
@@ -350,7 +367,7 @@ def _summary(result: LoopResult, switch_time: float) -> List[str]:
                   for n, (v, _) in last['quantities'].items() if n in truth['quantities']}
         worst = max(errors, key=lambda n: abs(errors[n])) if errors else None
         cells = ', '.join(f'{n} {e:+.1f}%' for n, e in errors.items())
-        lines.append(f'  {label} (window ending {last["t"]:.0f} s): {cells}'
+        lines.append(f'  {label} (window ending {last["t"] - origin:.0f} s): {cells}'
                      + (f'; worst {worst} {errors[worst]:+.1f}%' if worst else ''))
     return lines
 
@@ -368,10 +385,11 @@ def main(argv: Optional[list] = None) -> int:
           f'{args.population} x {args.generations}', flush=True)
 
     def on_truth(record, result):
-        print(format_truth(record), flush=True)
+        if record in result.truths:        # not a restamped repeat of the same driver
+            print(format_truth(record, result.origin), flush=True)
 
     def on_profile(record, result):
-        print(format_row(record, result.truths), flush=True)
+        print(format_row(record, result.truths, result.origin), flush=True)
 
     parameters = {'window_s': args.window, 'hop_s': args.hop, 'output': args.output,
                   'population': args.population, 'generations': args.generations,
