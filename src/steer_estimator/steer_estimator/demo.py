@@ -145,7 +145,8 @@ def format_row(profile: dict, truths: List[dict], origin: float = 0.0) -> str:
             cell += ' (switch in window)'
         cells.append(cell)
     kind = {'global': 'global', 'warm_start': 'warm'}.get(profile['kind'], profile['kind'])
-    return (f'{profile["t"] - origin:7.1f} s  {kind:6s}  VAF {"/".join(f"{v:.2f}" for v in vaf):>11s} %  '
+    vaf_text = '/'.join(f'{v:.2f}' for v in vaf)
+    return (f'{profile["t"] - origin:7.1f} s  {kind:6s}  VAF {vaf_text:>11s} %  '
             + '  '.join(cells) + f'  [{profile["fit_wall_time"]:.2f} s]')
 
 
