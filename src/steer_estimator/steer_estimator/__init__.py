@@ -14,24 +14,26 @@ Public API (see :mod:`steer_estimator.estimation`)::
     result.parameters, result.std, result.vaf, result.identifiability
 """
 
-from .estimation import (FIT_KINDS, LOWER_BOUND_FLOORS, MODEL_CHOICES, OUTPUT_CHOICES,
+from .estimation import (FIT_KINDS, INITIAL_STATE_CHOICES, LOWER_BOUND_FLOORS, MODEL_CHOICES,
+                         OUTPUT_CHOICES,
                          CrossValidationResult, EstimateResult, FitResult, FitSettings,
                          cross_validate, default_bounds, estimate, fit, predict,
                          prepare_window, truth_for_model, validate_window)
 from .excitation import ExcitationError, ExcitationReport, excitation_report, require_excitation
 from .ga import GAResult, run_ga
+from .initial_state import InitialStateObjective
 from .identifiability import IdentifiabilityReport, Uncertainty, analyze_jacobian
 from .lm import LMResult, refine_lm
 from .metrics import euclidean_distance, relative_error, vaf
 from .objective import PENALTY_COST_PER_OUTPUT, WindowObjective
 
 __all__ = [
-    'FIT_KINDS', 'LOWER_BOUND_FLOORS', 'MODEL_CHOICES', 'OUTPUT_CHOICES',
+    'FIT_KINDS', 'INITIAL_STATE_CHOICES', 'LOWER_BOUND_FLOORS', 'MODEL_CHOICES', 'OUTPUT_CHOICES',
     'CrossValidationResult', 'EstimateResult', 'FitResult', 'FitSettings',
     'cross_validate', 'default_bounds', 'estimate', 'fit', 'predict', 'prepare_window',
     'truth_for_model', 'validate_window',
     'ExcitationError', 'ExcitationReport', 'excitation_report', 'require_excitation',
-    'GAResult', 'run_ga',
+    'GAResult', 'run_ga', 'InitialStateObjective',
     'IdentifiabilityReport', 'Uncertainty', 'analyze_jacobian',
     'LMResult', 'refine_lm',
     'euclidean_distance', 'relative_error', 'vaf',

@@ -50,10 +50,11 @@ from typing import Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 from steer_model.io import InputDataError, SignalTable, resample_uniform
+from steer_model.simulate import lsim
 from steer_model.parameters import (COMBINATION_NAMES, FULL_PARAMETER_NAMES,
                                     VehicleParameters, identifiable_combinations,
                                     parameter_names, thesis_tables)
-from steer_model.statespace import OUTPUTS, to_full_parameters
+from steer_model.statespace import IDENT_STATES, OUTPUTS, to_full_parameters
 
 from .excitation import (DEFAULT_EXCITATION_ORDER, DEFAULT_EXCITATION_RTOL, ExcitationError,
                          ExcitationReport, excitation_report)
@@ -63,10 +64,12 @@ from .identifiability import (DEFAULT_LOADING_THRESHOLD, DEFAULT_UNIDENTIFIABLE_
                               analyze_jacobian)
 from .lm import LMResult, refine_lm
 from .metrics import euclidean_distance, relative_error, vaf
+from .initial_state import InitialStateObjective
 from .objective import OUTPUT_CHOICES, WindowObjective
 
 __all__ = [
     'MODEL_CHOICES',
+    'INITIAL_STATE_CHOICES',
     'OUTPUT_CHOICES',
     'FIT_KINDS',
     'LOWER_BOUND_FLOORS',
@@ -85,6 +88,8 @@ __all__ = [
 ]
 
 MODEL_CHOICES = ('full', 'simplified')
+#: ``FitSettings.initial_state``: start from rest, or fit the initial state.
+INITIAL_STATE_CHOICES = ('zero', 'estimate')
 #: ``FitResult.kind``: from scratch (GA + LM) or LM from a given start.
 FIT_KINDS = ('global', 'warm_start')
 
@@ -212,6 +217,16 @@ class FitSettings:
         Shortest window accepted [s].
     check_excitation : bool
         Refuse windows whose inputs are not persistently exciting.
+    initial_state : {'zero', 'estimate'}
+        ``'zero'``: the model starts from rest (the thesis; right for data
+        that start from rest).  ``'estimate'``: the initial state is a
+        nuisance parameter, fitted by variable projection
+        (:mod:`steer_estimator.initial_state`) -- for windows that start
+        while driving, e.g. the online estimator's sliding windows.
+    initial_state_burn_in : float
+        With ``initial_state='estimate'``: seconds at the window start left
+        out of the GA's cost (the GA starts from the steady state of the
+        first input sample) [s].
     excitation_order : int
         Required order of persistent excitation (8 = model states).
     excitation_rtol : float
@@ -250,6 +265,8 @@ class FitSettings:
     vehicle: VehicleParameters = dataclasses.field(default_factory=VehicleParameters)
     min_duration: float = 5.0
     check_excitation: bool = True
+    initial_state: str = 'zero'
+    initial_state_burn_in: float = 5.0
     excitation_order: int = DEFAULT_EXCITATION_ORDER
     excitation_rtol: float = DEFAULT_EXCITATION_RTOL
     unidentifiable_rtol: float = DEFAULT_UNIDENTIFIABLE_RTOL
@@ -295,6 +312,12 @@ class FitSettings:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be positive, got {value!r}')
+        if self.initial_state not in INITIAL_STATE_CHOICES:
+            raise ValueError(f'initial_state must be one of {", ".join(INITIAL_STATE_CHOICES)}, '
+                             f'got {self.initial_state!r}')
+        if not (np.isfinite(self.initial_state_burn_in) and self.initial_state_burn_in >= 0):
+            raise ValueError('initial_state_burn_in must not be negative, got '
+                             f'{self.initial_state_burn_in!r}')
         if self.dt is not None and not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f'dt must be positive, got {self.dt!r}')
         self.bounds_arrays()  # validates the bounds
@@ -407,6 +430,10 @@ class FitResult:
     screening : list of dict or None
         The short LM runs from each GA start (GA rate), when there were
         several starts.
+    initial_state : dict or None
+        Fitted initial state by state name (``initial_state='estimate'``;
+        units of :data:`steer_model.statespace.IDENT_STATES`), else ``None``
+        (the model started from rest).
     """
 
     model: str
@@ -437,6 +464,7 @@ class FitResult:
     n_samples: int
     dt: float
     screening: Optional[List[dict]] = None
+    initial_state: Optional[Dict[str, float]] = None
 
     @property
     def vector(self) -> np.ndarray:
@@ -486,6 +514,7 @@ class FitResult:
                 'evaluations': self.ga_evaluations, 'best_cost': self.ga_cost},
             'lm': self.lm.to_json_dict(),
             'lm_screening': self.screening,
+            'initial_state': self.initial_state,
             'n_samples': self.n_samples,
             'dt': self.dt,
             'duration': self.duration,
@@ -700,8 +729,8 @@ def truth_for_model(truth: Mapping, model: str) -> Dict[str, float]:
     return {n: values[n] for n in names}
 
 
-def predict(parameters, data: SignalTable, settings: Optional[FitSettings] = None
-            ) -> SignalTable:
+def predict(parameters, data: SignalTable, settings: Optional[FitSettings] = None,
+            initial_state=None) -> SignalTable:
     """Simulate the identification structure with a window's inputs.
 
     Parameters
@@ -712,6 +741,11 @@ def predict(parameters, data: SignalTable, settings: Optional[FitSettings] = Non
         Window with ``t``, ``curvature`` and ``lateral_error``, uniformly
         sampled at ``settings.dt`` (or its own step when ``None``).
     settings : FitSettings, optional
+        Model, step and vehicle.
+    initial_state : mapping or array_like, optional
+        State at the first sample (by name of
+        :data:`steer_model.statespace.IDENT_STATES`, or a vector); default
+        zero.  ``FitResult.initial_state`` fits here.
 
     Returns
     -------
@@ -729,7 +763,14 @@ def predict(parameters, data: SignalTable, settings: Optional[FitSettings] = Non
     u = np.column_stack([data.curvature, data.lateral_error])
     objective = WindowObjective(u, np.ones_like(u), dt, settings.model, 'both',
                                 settings.vehicle)
-    y = objective.simulate(theta[None, :])[0]
+    if initial_state is None:
+        y = objective.simulate(theta[None, :])[0]
+    else:
+        if isinstance(initial_state, Mapping):
+            initial_state = [float(initial_state[n]) for n in IDENT_STATES]
+        x0 = np.asarray(initial_state, dtype=float).reshape(1, len(IDENT_STATES))
+        with np.errstate(all='ignore'):
+            y = lsim(objective.discrete_system(theta[None, :]), u, x0)[0]
     y = np.where(np.isfinite(y), y, np.nan)
     return SignalTable(np.asarray(data.t, float).copy(), np.asarray(data.curvature).copy(),
                        np.asarray(data.lateral_error).copy(), y[:, 0].copy(), y[:, 1].copy())
@@ -767,6 +808,16 @@ def _stable_starts(objective: WindowObjective, ga, count: int, distance: float) 
         if len(chosen) == count:
             break
     return chosen
+
+
+def _objective(settings: FitSettings, inputs, targets, dt: float, decimation: int):
+    """Make the window's objective: from rest, or with a fitted initial state."""
+    if settings.initial_state == 'estimate':
+        return InitialStateObjective(inputs, targets, dt, settings.model, settings.output,
+                                     settings.vehicle, decimation,
+                                     burn_in=settings.initial_state_burn_in)
+    return WindowObjective(inputs, targets, dt, settings.model, settings.output,
+                           settings.vehicle, decimation)
 
 
 def _check_excitation(inputs, settings: FitSettings) -> Optional[ExcitationReport]:
@@ -823,7 +874,7 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
     u = np.column_stack([data.curvature, data.lateral_error]).astype(float)
     y = np.column_stack([data.torque, data.wheel_angle]).astype(float)
     excitation = _check_excitation(u, settings)
-    objective = WindowObjective(u, y, dt, settings.model, settings.output, settings.vehicle)
+    objective = _objective(settings, u, y, dt, 1)
     names = settings.parameter_names
     ga_history, ga_cost, ga_evaluations, seed = None, None, 0, None
     ga_objective = objective
@@ -832,8 +883,8 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
         seed = settings.seed
         rng = np.random.default_rng(seed)
         lower, upper = settings.bounds_arrays()
-        ga_objective = objective if settings.ga_decimation == 1 else WindowObjective(
-            u, y, dt, settings.model, settings.output, settings.vehicle, settings.ga_decimation)
+        ga_objective = objective if settings.ga_decimation == 1 else _objective(
+            settings, u, y, dt, settings.ga_decimation)
         ga = run_ga(ga_objective.costs, lower, upper, rng, settings.population,
                     settings.generations, settings.crossover_probability,
                     settings.mutation_probability, settings.elites,
@@ -863,6 +914,9 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
         jacobian, residuals, names, theta, _OUTPUT_NAMES[settings.output], settings.model,
         settings.vehicle.V_x, settings.unidentifiable_rtol, settings.weak_rtol,
         settings.loading_threshold)
+    initial_state = None
+    if settings.initial_state == 'estimate':
+        initial_state = dict(zip(IDENT_STATES, objective.initial_state(theta).tolist()))
     predicted = objective.simulate(theta[None, :])[0]
     vafs = {name: vaf(y[:, i], predicted[:, i]) for i, name in enumerate(OUTPUTS)}
     cost = float(residuals @ residuals)
@@ -881,7 +935,8 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
                      uncertainty.covariance, uncertainty.correlation, vafs, cost, report,
                      uncertainty, excitation, worst < 0, worst, truth_values, distance, errors,
                      combo_errors, time.perf_counter() - start_time, seed, ga_history,
-                     ga_evaluations, ga_cost, lm, objective.n_samples, dt, screening)
+                     ga_evaluations, ga_cost, lm, objective.n_samples, dt, screening,
+                     initial_state)
 
 
 def _progress_bars(repetitions: int, generations: int):
@@ -994,7 +1049,7 @@ def cross_validate(data: SignalTable, settings: Optional[FitSettings] = None,
                              f'fraction {fraction:g}')
     result = fit(data.slice(0, split), settings, initial=initial, truth=truth,
                  progress=progress)
-    predicted = predict(result.parameters, data, settings)
+    predicted = predict(result.parameters, data, settings, result.initial_state)
     measured = {'torque': np.asarray(data.torque), 'wheel_angle': np.asarray(data.wheel_angle)}
     model = {'torque': predicted.torque, 'wheel_angle': predicted.wheel_angle}
     vaf_estimation = {n: vaf(measured[n][:split], model[n][:split]) for n in OUTPUTS}

@@ -310,3 +310,25 @@ def test_residual_whiteness_measures_correlation():
     smooth = residual_whiteness(np.convolve(rng.standard_normal(20000), np.ones(50) / 50, 'same'))
     assert 30 < smooth['correlation_samples'] < 70     # a 50-sample moving average
     assert smooth['std_inflation'] == pytest.approx(np.sqrt(smooth['correlation_samples']))
+
+
+def test_initial_state_estimation_removes_the_start_transient_bias():
+    # A window cut from the middle of a drive: the model's state is not zero at its start.
+    drive = thesis_step1_data(duration=70.0)
+    window = drive.slice(2000, 7000)   # 20 s to 70 s
+    settings = FitSettings(population=100, generations=50)
+    from_rest = fit(window, settings, truth=TABLE_2_2)
+    assert max(abs(e) for e in from_rest.combination_relative_error.values()) > 0.05
+    assert from_rest.initial_state is None
+    result = fit(window, settings.replace(initial_state='estimate'), truth=TABLE_2_2)
+    for name, error in result.combination_relative_error.items():
+        assert abs(error) < 0.01, name
+    assert abs(result.relative_error['T_I']) < 0.01 and abs(result.relative_error['T_L']) < 0.01
+    assert min(result.vaf.values()) > 99.9
+    # Two of the states are measured outputs: the fitted start matches them.
+    assert result.initial_state['x_3'] == pytest.approx(window.torque[0], rel=1e-3)
+    assert result.initial_state['delta_sw'] == pytest.approx(window.wheel_angle[0], rel=1e-3)
+    from steer_estimator import predict
+    replay = predict(result.parameters, window, settings, result.initial_state)
+    assert vaf(window.torque, replay.torque) > 99.9
+    json.dumps(result.to_json_dict(), allow_nan=False)
