@@ -5,6 +5,7 @@
     steer-fit INPUT.csv [--model full|simplified] [--output torque|wheel_angle|both]
               [--repetitions N] [--seed S] [--population P] [--generations G]
               [--truth K_p=..,...|SETNAME] [--json OUT.json] [--plot OUT.png]
+              [--initial-state zero|estimate] [--no-progress]
 
 INPUT has the columns ``t, curvature, lateral_error, torque, wheel_angle``
 (SI units, t in seconds).  A non-uniform time base (or another step than the
@@ -33,8 +34,8 @@ from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, read_sig
 from steer_model.parameters import parse_parameter_string
 from steer_model.profiles import get_driver
 
-from .estimation import (MODEL_CHOICES, OUTPUT_CHOICES, EstimateResult, FitSettings, estimate,
-                         predict, prepare_window, truth_for_model)
+from .estimation import (INITIAL_STATE_CHOICES, MODEL_CHOICES, OUTPUT_CHOICES, EstimateResult,
+                         FitSettings, estimate, predict, prepare_window, truth_for_model)
 
 __all__ = [
     'INPUT_LOADERS',
@@ -158,6 +159,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--json', metavar='OUT.json', help='write the result as JSON')
     parser.add_argument('--plot', metavar='OUT.png',
                         help='PNG of data vs model (and OUT_parameters.png per repetition)')
+    parser.add_argument('--initial-state', choices=INITIAL_STATE_CHOICES, default='zero',
+                        help='zero: the model starts from rest (data that start from rest, '
+                        'the thesis); estimate: fit the initial state (a window cut from the '
+                        'middle of a drive)')
     parser.add_argument('--no-progress', action='store_true',
                         help='no progress bars on stderr')
     return parser
@@ -245,7 +250,8 @@ def main(argv=None) -> int:
             raise ValueError(f'--generations must not be negative, got {args.generations}')
         truth = None if args.truth is None else parse_truth(args.truth, args.model)
         settings = FitSettings(model=args.model, output=args.output, population=args.population,
-                               generations=args.generations, seed=args.seed)
+                               generations=args.generations, seed=args.seed,
+                               initial_state=args.initial_state)
         table = load_input(args.input)
         table, note = prepare_window(table, settings)
         if note:
@@ -261,7 +267,8 @@ def main(argv=None) -> int:
             print(f'wrote {args.json}')
         if args.plot:
             from .plotting import plot_fit, plot_repetitions
-            predicted = predict(result.best.parameters, table, settings)
+            predicted = predict(result.best.parameters, table, settings,
+                                result.best.initial_state)
             plot_fit(args.plot, table, predicted,
                      title=f'{os.path.basename(args.input)}: {args.model} model fitted on '
                      f'{args.output}; VAF torque {result.best.vaf["torque"]:.2f} %, wheel '

@@ -70,7 +70,8 @@ def test_non_uniform_time_is_resampled_with_a_note(window, tmp_path, capsys):
     path = tmp_path / 'jitter.csv'
     write_signal_csv(path, SignalTable(t, window.curvature, window.lateral_error,
                                        window.torque, window.wheel_angle))
-    rc = main([str(path), *FAST, '--model', 'simplified', '--output', 'wheel_angle'])
+    rc = main([str(path), *FAST, '--model', 'simplified', '--output', 'wheel_angle',
+               '--initial-state', 'estimate'])
     captured = capsys.readouterr()
     assert rc == 0
     assert 'resampled' in captured.err
@@ -118,6 +119,7 @@ def test_bad_input_exits_2_with_one_line(case, window, tmp_path, capsys):
 @pytest.mark.parametrize('arguments', [
     ['--model', 'tiny'],
     ['--output', 'speed'],
+    ['--initial-state', 'guess'],
     ['--truth', 'K_p=abc'],
     ['--truth', 'no-such-set'],
     ['--truth', 'K_p=0.1,K_c=7'],
