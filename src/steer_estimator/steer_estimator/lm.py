@@ -29,15 +29,19 @@ simulation of the ``1 + n`` candidates ``log(theta)`` and
 ``log(theta) + h e_i`` (``jac=`` callable).
 
 Reproducibility.  The genetic algorithm is bit-for-bit deterministic for a
-seed; MINPACK is deterministic only up to rounding: its result depends in
-the last bit on the memory alignment of its internal work arrays (measured
-with scipy 1.17: the same residuals and Jacobian gave a different first step
-when the Jacobian started 8 bytes past a 64-byte boundary).  On well-posed
-windows that is invisible (estimates agree to ~1e-10); in a flat valley --
-e.g. the full model fitted to data of a different driver model -- two
-processes with the same seed can end in different near-equivalent minima
-(measured: G*K_p 16.2 vs 16.6, VAF equal to 0.01 %).  Repetitions
-(:func:`steer_estimator.estimation.estimate`) show that spread.
+seed.  MINPACK by itself is deterministic only up to rounding: its result
+depends in the last bit on the memory alignment of the arrays it works on
+(measured with scipy 1.17: the same residuals and Jacobian gave a different
+first step when the Jacobian started on a 64-byte boundary than 8 bytes past
+one), and in a flat valley -- e.g. the full model fitted to data of a
+different driver model -- such last-bit differences grew into different
+near-equivalent minima in different processes (G*K_p 16.2 vs 16.6).  So the
+residual function sees the unknowns rounded to a grid of ``2**-36`` in
+``log(theta)`` (:func:`_on_grid`): last-bit differences of MINPACK's
+iterates land on the same grid point, the residuals and Jacobians it gets
+back are identical, and so is the result.  (A difference could still
+survive if an iterate fell within rounding of a grid-cell boundary; the
+chance is about 1e-5 per evaluation.)
 """
 
 from __future__ import annotations
@@ -91,6 +95,17 @@ class LMResult:
                 'function_evaluations': self.function_evaluations,
                 'jacobian_evaluations': self.jacobian_evaluations,
                 'status': self.status, 'message': self.message, 'valid': self.valid}
+
+
+#: Grid of the unknowns seen by the residual function: 2**-36 (1.5e-11) in
+#: ``log(theta)``, far finer than the finite-difference step (1e-6) and the
+#: tolerances; see "Reproducibility" in the module docstring.
+GRID = 2.0 ** -36
+
+
+def _on_grid(x: np.ndarray) -> np.ndarray:
+    """Round the unknowns to :data:`GRID` (exact in double precision for |x| < 2**16)."""
+    return np.round(np.asarray(x, dtype=float) / GRID) * GRID
 
 
 def _to_unbounded(theta, log_lower, log_upper):
@@ -156,21 +171,22 @@ def refine_lm(objective: WindowObjective, start, gtol: float = 1e-6, ftol: float
         theta0 = to_theta(x0)[0]
 
     def residuals(x):
-        r, _ = objective.residuals(to_theta(x)[0][None, :])
+        r, _ = objective.residuals(to_theta(_on_grid(x))[0][None, :])
         return r[0]
 
     def jacobian(x):
         counts['jac'] += 1
-        theta, chain = to_theta(x)
+        theta, chain = to_theta(_on_grid(x))
         jac, _, _ = objective.log_jacobian(theta, step=step, central=False)
-        return jac * chain
+        return jac if bounds is None else jac * chain
 
+    x0 = _on_grid(x0)
     r0 = residuals(x0)
     start_cost = float(r0 @ r0)
     solution = scipy.optimize.least_squares(residuals, x0, jac=jacobian, method='lm',
                                             gtol=gtol, ftol=ftol, xtol=xtol,
                                             max_nfev=max_nfev)
-    theta = to_theta(solution.x)[0]
+    theta = to_theta(_on_grid(solution.x))[0]
     r, valid = objective.residuals(theta[None, :])
     cost = float(r[0] @ r[0])
     if not valid[0] or cost > start_cost:

@@ -332,3 +332,26 @@ def test_initial_state_estimation_removes_the_start_transient_bias():
     replay = predict(result.parameters, window, settings, result.initial_state)
     assert vaf(window.torque, replay.torque) > 99.9
     json.dumps(result.to_json_dict(), allow_nan=False)
+
+
+_REPRODUCE = """
+import json
+from steer_estimator import FitSettings, fit
+from steer_model.datasets import closed_loop_run
+data = closed_loop_run('salvucci-gray', 'curvy-road', duration=60.0, dt=0.01, seed=0)
+result = fit(data, FitSettings(output='torque', seed=1))
+print(json.dumps([v.hex() for v in result.parameters.values()]))
+"""
+
+
+def test_a_seed_reproduces_the_fit_in_other_processes():
+    # The full model on data of a different driver model: a flat valley.  Before the
+    # unknowns were rounded to a grid (steer_estimator.lm.GRID), MINPACK's dependence on
+    # memory alignment sent half of the processes to another minimum (G*K_p 16.2 vs 16.6).
+    import subprocess
+    import sys
+    runs = [subprocess.run([sys.executable, '-c', _REPRODUCE], capture_output=True,
+                           text=True, timeout=300) for _ in range(3)]
+    for run in runs:
+        assert run.returncode == 0, run.stderr
+    assert runs[0].stdout == runs[1].stdout == runs[2].stdout
