@@ -38,10 +38,12 @@ Fits run in a worker thread, one at a time, so the subscriptions are never
 blocked.  The first fit (and the first after a model or output change or a
 source restart) is global (GA + LM); later ones are warm-started (LM from the
 last accepted estimate).  When a warm-started fit's VAF falls below
-``min_vaf`` or more than ``refit_vaf_drop`` points below the last accepted
-fit's (a different driver), the same window is fitted again globally.  When a
-fit ends, the newest due window is taken; the hops in between are skipped
-(counted).
+``min_vaf``, more than ``refit_vaf_drop`` points below the last accepted
+fit's, or its unexplained variance grows more than ``refit_residual_ratio``
+times (a different driver), the same window is fitted again globally.  The
+windows start while driving, so by default the engine fits the model's
+initial state too (``initial_state`` = ``estimate``).  When a fit ends, the
+newest due window is taken; the hops in between are skipped (counted).
 """
 
 from __future__ import annotations
@@ -95,13 +97,15 @@ MAX_WINDOW_S = 600.0
 WORKER_POLL = 0.05
 #: Ground-truth profiles kept (for the error report).
 TRUTH_HISTORY = 16
+#: Smallest unexplained variance [%] the refit ratio test divides by.
+RESIDUAL_FLOOR = 0.1
 
 #: FitSettings fields that ``engine_options`` may set (everything else has a parameter,
 #: or must not change: dt comes from rate_hz, the excitation check is always on).
 ENGINE_OPTION_FIELDS = tuple(
     f.name for f in dataclasses.fields(FitSettings)
     if f.name not in ('model', 'output', 'population', 'generations', 'seed', 'dt',
-                      'vehicle', 'bounds', 'check_excitation'))
+                      'vehicle', 'bounds', 'check_excitation', 'initial_state'))
 
 
 class EstimatorConfigError(ValueError):
@@ -129,6 +133,10 @@ _PARAMETERS = {
               {'additional_constraints': 'full or simplified'}, True),
     'output': ('both', 'identified output(s): torque, wheel_angle or both',
                {'additional_constraints': 'torque, wheel_angle or both'}, True),
+    'initial_state': ('estimate', 'initial state of each window\'s model: estimate (fitted '
+                                  'with the parameters; the windows start while driving) or '
+                                  'zero (only right for data that start at rest)',
+                      {'additional_constraints': 'estimate or zero'}, True),
     'window_s': (30.0, 'length of the identification window [s]',
                  {'additional_constraints': 'positive, >= hop_s, >= the engine\'s min_duration '
                                             f'(5 s), <= {MAX_WINDOW_S:g} s'}, True),
@@ -150,6 +158,11 @@ _PARAMETERS = {
                             'below the last accepted fit (or below min_vaf) is redone '
                             'globally on the same window (a driver change)',
                        {'floating_point_range': _float_range(0.0, 100.0)}, True),
+    'refit_residual_ratio': (10.0, 'also redo a warm start globally when its unexplained '
+                                   'variance (100 - VAF, at least 0.1 %) is more than this many '
+                                   'times the last accepted fit\'s (scale-free: detects a '
+                                   'driver change on clean data); 0 = off',
+                             {'floating_point_range': _float_range(0.0, 1.0e6)}, True),
     'engine_options': ('', 'further FitSettings of the engine as key=value pairs separated '
                            'by commas (e.g. ga_decimation=2,lm_starts=3); validated by the '
                            'engine', {}, True),
@@ -247,11 +260,17 @@ class FitPolicy:
     refit_vaf_drop : float
         Redo a warm-started fit globally when its VAF is more than this many
         points below the last accepted fit's (or below ``min_vaf``).
+    refit_residual_ratio : float
+        ... or when its unexplained variance ``100 - VAF`` (floored at
+        :data:`RESIDUAL_FLOOR` %) exceeds this multiple of the last accepted
+        fit's; 0 switches the test off.
     """
 
-    def __init__(self, min_vaf: float = 90.0, refit_vaf_drop: float = 5.0):
+    def __init__(self, min_vaf: float = 90.0, refit_vaf_drop: float = 5.0,
+                 refit_residual_ratio: float = 10.0):
         self.min_vaf = float(min_vaf)
         self.refit_vaf_drop = float(refit_vaf_drop)
+        self.refit_residual_ratio = float(refit_residual_ratio)
         self.last: Optional[FitResult] = None
         self.force_global = True
         self.reason_global = 'first fit'
@@ -284,6 +303,11 @@ class FitPolicy:
                 return (f'warm-start VAF {quality:.2f} % dropped {previous - quality:.2f} '
                         f'points below the last accepted {previous:.2f} % '
                         f'(> refit_vaf_drop {self.refit_vaf_drop:g})')
+            ratio = (100.0 - quality) / max(100.0 - previous, RESIDUAL_FLOOR)
+            if self.refit_residual_ratio > 0 and ratio > self.refit_residual_ratio:
+                return (f'warm-start unexplained variance {100.0 - quality:.3g} % is '
+                        f'{ratio:.1f} times the last accepted fit\'s (VAF {previous:.2f} %; '
+                        f'> refit_residual_ratio {self.refit_residual_ratio:g})')
         return None
 
     def judge(self, result: FitResult) -> Optional[str]:
@@ -426,7 +450,8 @@ class EstimatorNode(Node):
         self._worker = threading.Thread(target=self._work, name='estimator-fit', daemon=True)
         self._worker.start()
         self.get_logger().info(
-            f'{settings.model} model, output {settings.output}, window '
+            f'{settings.model} model, output {settings.output}, initial state '
+            f'{settings.initial_state}, window '
             f'{window_config.window_s:g} s hop {window_config.hop_s:g} s at '
             f'{window_config.rate_hz:g} Hz, GA '
             f'{settings.population} x {settings.generations} seed {settings.seed}, '
@@ -457,6 +482,9 @@ class EstimatorNode(Node):
         if values['model'] not in MODEL_CHOICES:
             raise ValueError(f'unknown model {values["model"]!r}: expected '
                              f'{" or ".join(MODEL_CHOICES)}')
+        if values['initial_state'] not in ('estimate', 'zero'):
+            raise ValueError(f'unknown initial_state {values["initial_state"]!r}: expected '
+                             'estimate or zero')
         if values['output'] not in OUTPUT_CHOICES:
             raise ValueError(f'unknown output {values["output"]!r}: expected one of '
                              f'{", ".join(OUTPUT_CHOICES)}')
@@ -466,7 +494,8 @@ class EstimatorNode(Node):
             settings = FitSettings(model=values['model'], output=values['output'],
                                    population=int(values['population']),
                                    generations=int(values['generations']),
-                                   seed=int(values['seed']), dt=1.0 / rate, **options)
+                                   seed=int(values['seed']), dt=1.0 / rate,
+                                   initial_state=values['initial_state'], **options)
         except TypeError as exc:
             raise ValueError(f'engine_options: {exc}') from None
         if window_s < settings.min_duration:
@@ -478,11 +507,14 @@ class EstimatorNode(Node):
                               max_interpolate_s=float(values['max_interpolate_s']))
         min_vaf = float(values['min_vaf'])
         drop = float(values['refit_vaf_drop'])
+        ratio = float(values['refit_residual_ratio'])
         if not 0.0 <= min_vaf <= 100.0:
             raise ValueError(f'min_vaf must be in [0, 100] %, got {min_vaf:g}')
         if not drop >= 0.0:
             raise ValueError(f'refit_vaf_drop must not be negative, got {drop:g}')
-        return window, settings, (min_vaf, drop)
+        if not ratio >= 0.0:
+            raise ValueError(f'refit_residual_ratio must not be negative, got {ratio:g}')
+        return window, settings, (min_vaf, drop, ratio)
 
     def _on_pre_set_parameters(self, parameters: List[Parameter]) -> List[Parameter]:
         return [self._coerce(p) for p in parameters]
@@ -495,7 +527,7 @@ class EstimatorNode(Node):
             if param.name in values:
                 values[param.name] = param.value
         try:
-            window_config, settings, (min_vaf, drop) = self._build(values)
+            window_config, settings, (min_vaf, drop, ratio) = self._build(values)
         except ValueError as exc:
             self.get_logger().warn(f'parameter change rejected: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
@@ -508,8 +540,11 @@ class EstimatorNode(Node):
             self._settings = settings
             self._policy.min_vaf = min_vaf
             self._policy.refit_vaf_drop = drop
-            if (settings.model, settings.output) != (old.model, old.output):
-                self._policy.reset(f'model/output changed to {settings.model}/{settings.output}')
+            self._policy.refit_residual_ratio = ratio
+            structure = (settings.model, settings.output, settings.initial_state)
+            if structure != (old.model, old.output, old.initial_state):
+                self._policy.reset('model/output/initial_state changed to '
+                                   + '/'.join(structure))
             self._topic_timeout = float(values['topic_timeout_s'])
             self._values = values
         if changed:

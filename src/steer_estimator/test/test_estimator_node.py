@@ -4,6 +4,7 @@ import math
 import os
 import threading
 import time
+from types import SimpleNamespace
 
 import domain_coordinator
 import numpy as np
@@ -16,8 +17,8 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from steer_estimator import estimator_node
 from steer_estimator.estimation import FitSettings, fit
-from steer_estimator.estimator_node import (EstimatorConfigError, EstimatorNode, main,
-                                            SIGNAL_TOPICS)
+from steer_estimator.estimator_node import (EstimatorConfigError, EstimatorNode, FitPolicy,
+                                            main, SIGNAL_TOPICS)
 from steer_model.io import SignalTable
 from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
 from steer_sim.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
@@ -149,7 +150,9 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context):
     finally:
         harness.close()
     (profile,) = harness.profiles
-    offline = fit(table_of(rows), FitSettings(seed=3, dt=0.01, **FAST_GA))
+    # the node's defaults: the window's initial state is estimated
+    offline = fit(table_of(rows), FitSettings(seed=3, dt=0.01, initial_state='estimate',
+                                              **FAST_GA))
     assert profile.fit_kind == DriverProfile.FIT_GLOBAL and offline.kind == 'global'
     assert list(profile.parameter_names) == list(offline.parameter_names)
     # The GA is bit-for-bit deterministic for a seed, MINPACK only up to rounding (it
@@ -329,6 +332,9 @@ def test_min_vaf_rejects_and_nothing_is_published(context):
     (Parameter('engine_options', value='foo=1'), 'unknown or reserved'),
     (Parameter('engine_options', value='ga_decimation=0'), 'ga_decimation must be at least 1'),
     (Parameter('model', value=3), 'type'),
+    (Parameter('initial_state', value='guess'), 'unknown initial_state'),
+    (Parameter('engine_options', value='initial_state=zero'), 'unknown or reserved'),
+    (Parameter('refit_residual_ratio', value=-1.0), 'out of range'),
 ])
 def test_parameter_validation_rejects_bad_values(context, param, reason):
     node = EstimatorNode(context=context)
@@ -418,3 +424,39 @@ def test_main_exits_cleanly_and_non_zero_on_a_bad_configuration(monkeypatch):
         rclpy.try_shutdown()          # as Ctrl-C does
         thread.join(10.0)
         assert codes == [0]
+
+
+def result(kind, vaf_torque, vaf_wheel=None, output='both', stable=True):
+    """Make a stand-in for a FitResult: what FitPolicy looks at."""
+    vaf_wheel = vaf_torque if vaf_wheel is None else vaf_wheel
+    return SimpleNamespace(kind=kind, output=output, stable=stable, max_real_eigenvalue=-0.3,
+                           vaf={'torque': vaf_torque, 'wheel_angle': vaf_wheel},
+                           parameters={'K_p': 1.0})
+
+
+def test_fit_policy_global_first_then_warm_refit_on_vaf_loss():
+    policy = FitPolicy(min_vaf=90.0, refit_vaf_drop=5.0, refit_residual_ratio=10.0)
+    assert policy.plan() == ('global', None)
+    first = result('global', 99.99, 100.0)
+    assert policy.judge(first) is None
+    policy.accepted(first)
+    assert policy.plan() == ('warm_start', {'K_p': 1.0})
+    assert policy.refit_reason(result('warm_start', 99.95)) is None   # 0.05 % vs floor 0.1 %
+    assert 'times the last accepted' in policy.refit_reason(result('warm_start', 97.9))
+    assert 'below min_vaf' in policy.refit_reason(result('warm_start', 85.0))
+    assert policy.refit_reason(result('global', 50.0)) is None   # only warm starts are redone
+    # noisy data: the VAF-drop test
+    noisy = FitPolicy(min_vaf=40.0, refit_vaf_drop=5.0, refit_residual_ratio=10.0)
+    noisy.accepted(result('global', 60.0))
+    assert noisy.refit_reason(result('warm_start', 57.0)) is None
+    assert 'dropped' in noisy.refit_reason(result('warm_start', 54.0))
+    # both outputs: the lower VAF decides; unstable fits are rejected
+    assert 'below min_vaf' in policy.judge(result('global', 99.0, 80.0))
+    assert 'unstable' in policy.judge(result('global', 99.0, stable=False))
+    assert policy.judge(result('warm_start', 80.0, 99.0, output='wheel_angle')) is None
+    # a rejected global refit makes the next fit global; a reset too
+    policy.rejected(result('global', 80.0))
+    assert policy.plan() == ('global', None)
+    policy.accepted(first)
+    policy.reset('model changed')
+    assert policy.plan() == ('global', None) and policy.last is None
