@@ -56,9 +56,7 @@ def _parser() -> argparse.ArgumentParser:
                         help='driver remnant std [N m] (default 0.002; see the README for '
                              'why not the simulator\'s 0.2)')
     parser.add_argument('--seed', type=int, default=1, help='scenario seed (1)')
-    parser.add_argument('--window', type=float, default=60.0,
-                        help='window_s [s] (60: the first window is the drive from rest, the '
-                             'only one the engine fits without an initial-state bias)')
+    parser.add_argument('--window', type=float, default=30.0, help='window_s [s] (30)')
     parser.add_argument('--hop', type=float, default=5.0, help='hop_s [s] (5)')
     parser.add_argument('--output', default='both', choices=('torque', 'wheel_angle', 'both'),
                         help='identified output (both)')
