@@ -147,6 +147,8 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context):
     try:
         harness.send(rows_messages(rows, rng=np.random.default_rng(1)))
         assert harness.spin_until(lambda: harness.profiles, 30.0)
+        assert harness.spin_until(lambda: harness.status[-1].state
+                                  == EstimatorStatus.STATE_PUBLISHED, 5.0)
     finally:
         harness.close()
     (profile,) = harness.profiles
@@ -179,8 +181,6 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context):
     assert (profile.window_end.sec, profile.window_end.nanosec) == (9, 990_000_000)
     assert profile.header.stamp == profile.window_end
     assert profile.fit_wall_time > 0
-    assert harness.status[-1].state in (EstimatorStatus.STATE_PUBLISHED,
-                                        EstimatorStatus.STATE_FITTING)
 
 
 def test_bad_inputs_give_diagnostics_and_no_exception(context):
@@ -268,7 +268,9 @@ def test_an_exception_inside_a_fit_is_an_error_diagnostic(context, monkeypatch):
         level, message, values = harness.fresh_diagnostic(
             'fit', lambda level, message, values: level == DiagnosticStatus.ERROR, 10.0)
         assert 'boom in the engine' in message and values['fit_errors'] == '1'
-        assert harness.status[-1].state == EstimatorStatus.STATE_REJECTED
+        assert harness.spin_until(lambda: harness.status[-1].state
+                                  == EstimatorStatus.STATE_REJECTED, 5.0)
+        assert 'boom in the engine' in harness.status[-1].message
         # the node keeps running and fits again once the engine works
         monkeypatch.setattr(estimator_node, 'fit', fit)
         harness.send(rows_messages(rows[650:710]))
