@@ -2,13 +2,24 @@
 
 ::
 
-    steer-fit INPUT.csv [--model full|simplified] [--output torque|wheel_angle|both]
+    steer-fit INPUT [INPUT ...] [--model full|simplified]
+              [--output torque|wheel_angle|both]
               [--repetitions N] [--seed S] [--population P] [--generations G]
               [--truth K_p=..,...|SETNAME] [--json OUT.json] [--plot OUT.png]
-              [--initial-state zero|estimate] [--no-progress]
+              [--initial-state zero|estimate] [--topic NAME=TOPIC ...] [--jobs J]
+              [--no-progress]
 
-INPUT has the columns ``t, curvature, lateral_error, torque, wheel_angle``
-(SI units, t in seconds).  A non-uniform time base (or another step than the
+INPUT is a CSV with the columns ``t, curvature, lateral_error, torque,
+wheel_angle`` (SI units, t in seconds), a rosbag2 directory or a ``.mcap``
+file whose four signal topics (``/road/curvature``, ``/vehicle/lateral_error``,
+``/steering/torque``, ``/steering/wheel_angle``; ``--topic`` renames them) are
+aligned by header stamp (:func:`steer_sim.bags.read_bag`).
+
+Batch mode: with several INPUTs they are fitted in parallel processes
+(``--jobs``) and one JSON document per input is printed as one line on
+stdout (JSON Lines; ``--json`` also writes them to a file), in the order of
+the inputs; an input that cannot be fitted gives ``{"input": ..., "error":
+...}`` and exit code 2 after the others are done.  A non-uniform time base (or another step than the
 model's 0.01 s) is resampled by linear interpolation, with a note on stderr.
 Progress bars go to stderr, the summary table to stdout.  ``--json`` writes
 the result (schema in the package README), ``--plot`` a PNG of the data with
@@ -53,10 +64,18 @@ def _load_csv(path: str) -> SignalTable:
     return read_signal_csv(path, required=SIGNAL_COLUMNS)
 
 
+def _load_bag(path: str, topics: Optional[Dict[str, str]] = None) -> SignalTable:
+    # steer_sim is imported here so that CSV fits do not pay for rosbags' import.
+    from steer_sim.bags import read_bag
+    table, _ = read_bag(path, topics)
+    return table
+
+
 #: Loaders by lower-case file suffix (``'.csv'``) or ``'directory'``; each
 #: takes a path and returns a :class:`~steer_model.io.SignalTable` with all
 #: five signals, raising :class:`~steer_model.io.InputDataError` for bad input.
-INPUT_LOADERS: Dict[str, Callable[[str], SignalTable]] = {'.csv': _load_csv}
+INPUT_LOADERS: Dict[str, Callable[[str], SignalTable]] = {
+    '.csv': _load_csv, '.mcap': _load_bag, 'directory': _load_bag}
 
 
 def register_input_loader(key: str, loader: Callable[[str], SignalTable]) -> None:
@@ -64,8 +83,11 @@ def register_input_loader(key: str, loader: Callable[[str], SignalTable]) -> Non
     INPUT_LOADERS[key.lower()] = loader
 
 
-def load_input(path) -> SignalTable:
+def load_input(path, topics: Optional[Dict[str, str]] = None) -> SignalTable:
     """Read a window from ``path``, choosing the loader by suffix (or directory).
+
+    ``topics`` (``{'torque': '/my/torque', ...}``) renames the signal topics of
+    a bag; it is an error for a CSV input.
 
     Raises
     ------
@@ -86,6 +108,10 @@ def load_input(path) -> SignalTable:
         what = 'a directory' if key == 'directory' else f'a {key or "suffix-less"} file'
         raise InputDataError(f'{path}: {what} is not a supported input (supported: '
                              f'{supported})')
+    if topics:
+        if loader is _load_csv:
+            raise InputDataError(f'{path}: --topic applies to bag inputs, not to a CSV file')
+        return loader(path, topics)
     return loader(path)
 
 
@@ -141,7 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
         'standard errors, an identifiability report and VAF.',
         epilog='INPUT columns: t [s], curvature [1/m], lateral_error [m], torque [N m], '
         'wheel_angle [rad, steering wheel]; left positive.  Exit code 2 on bad input.')
-    parser.add_argument('input', metavar='INPUT', help='window to fit (.csv)')
+    parser.add_argument('input', metavar='INPUT', nargs='+',
+                        help='window(s) to fit: .csv, rosbag2 directory or .mcap; several '
+                        'inputs are fitted in parallel, one JSON line each')
     parser.add_argument('--model', choices=MODEL_CHOICES, default='full',
                         help='driver model (default: full)')
     parser.add_argument('--output', choices=OUTPUT_CHOICES, default='both',
@@ -163,24 +191,34 @@ def build_parser() -> argparse.ArgumentParser:
                         help='zero: the model starts from rest (data that start from rest, '
                         'the thesis); estimate: fit the initial state (a window cut from the '
                         'middle of a drive)')
+    parser.add_argument('--topic', action='append', default=[], metavar='NAME=TOPIC',
+                        help='bag topic of a signal (curvature, lateral_error, torque, '
+                        'wheel_angle), e.g. torque=/my/torque; repeatable')
+    parser.add_argument('--jobs', type=int, default=None, metavar='J',
+                        help='parallel processes in batch mode (default: CPUs, at most the '
+                        'number of inputs)')
     parser.add_argument('--no-progress', action='store_true',
                         help='no progress bars on stderr')
     return parser
 
 
-def _write_json(path: str, document: dict) -> None:
+def _write_text(path: str, text: str) -> None:
+    """Write ``text`` to a temporary name and rename it: never half a file."""
     directory = os.path.dirname(path)
     if directory:
         os.makedirs(directory, exist_ok=True)
     tmp = f'{path}.tmp{os.getpid()}'
     try:
         with open(tmp, 'w') as handle:
-            json.dump(document, handle, indent=2, allow_nan=False)
-            handle.write('\n')
+            handle.write(text)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def _write_json(path: str, document: dict) -> None:
+    _write_text(path, json.dumps(document, indent=2, allow_nan=False) + '\n')
 
 
 def _parameters_plot_path(path: str) -> str:
@@ -235,6 +273,82 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
     return '\n'.join(lines)
 
 
+def _settings_from(args) -> FitSettings:
+    if args.repetitions < 1:
+        raise ValueError(f'--repetitions must be at least 1, got {args.repetitions}')
+    if args.population < 2:
+        raise ValueError(f'--population must be at least 2, got {args.population}')
+    if args.generations < 0:
+        raise ValueError(f'--generations must not be negative, got {args.generations}')
+    return FitSettings(model=args.model, output=args.output, population=args.population,
+                       generations=args.generations, seed=args.seed,
+                       initial_state=args.initial_state)
+
+
+def _topics_from(args) -> Optional[Dict[str, str]]:
+    if not args.topic:
+        return None
+    from steer_sim.bags import parse_topic_overrides
+    return parse_topic_overrides(args.topic)
+
+
+def _fit_input(path: str, settings: FitSettings, repetitions: int, truth, topics,
+               progress: bool):
+    """Load, prepare and fit one input; return (table, note, EstimateResult)."""
+    table = load_input(path, topics)
+    table, note = prepare_window(table, settings)
+    result = estimate(table, settings, repetitions, truth=truth, progress=progress)
+    return table, note, result
+
+
+def _document(path: str, result: EstimateResult, note) -> dict:
+    document = result.to_json_dict()
+    document['input'] = os.path.abspath(path)
+    document['resampled'] = note
+    return document
+
+
+def _batch_worker(task):
+    """Fit one input of a batch in a worker process; never raises."""
+    path, settings, repetitions, truth, topics, threads = task
+    try:
+        import numba
+        numba.set_num_threads(threads)
+        _, note, result = _fit_input(path, settings, repetitions, truth, topics, False)
+        return _document(path, result, note)
+    except (InputDataError, ValueError, OSError) as error:
+        message = ' '.join(str(error).split())
+        if not message.startswith(path):
+            message = f'{path}: {message}'
+        return {'input': os.path.abspath(path), 'error': message}
+
+
+def _run_batch(args, settings, truth, topics) -> int:
+    if args.plot:
+        raise ValueError('--plot takes a single INPUT (batch mode prints JSON lines)')
+    import concurrent.futures
+    import multiprocessing
+    cpus = os.cpu_count() or 1
+    jobs = args.jobs if args.jobs is not None else min(cpus, len(args.input))
+    if jobs < 1:
+        raise ValueError(f'--jobs must be at least 1, got {jobs}')
+    threads = max(1, cpus // jobs)
+    tasks = [(path, settings, args.repetitions, truth, topics, threads) for path in args.input]
+    # 'spawn': the parent may hold numba/OpenMP threads, which do not survive fork.
+    context = multiprocessing.get_context('spawn')
+    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        documents = list(pool.map(_batch_worker, tasks))
+    lines = [json.dumps(d, allow_nan=False, separators=(',', ':')) for d in documents]
+    print('\n'.join(lines))
+    if args.json:
+        _write_text(args.json, '\n'.join(lines) + '\n')
+        print(f'wrote {args.json}', file=sys.stderr)
+    failed = [d for d in documents if 'error' in d]
+    for document in failed:
+        print(f'{PROG}: error: {document["error"]}', file=sys.stderr)
+    return 2 if failed else 0
+
+
 def main(argv=None) -> int:
     """Entry point of ``steer-fit``; returns the exit code."""
     try:
@@ -242,37 +356,28 @@ def main(argv=None) -> int:
     except SystemExit as exit_:   # usage errors (one line, code 2) and --help (0)
         return int(exit_.code or 0)
     try:
-        if args.repetitions < 1:
-            raise ValueError(f'--repetitions must be at least 1, got {args.repetitions}')
-        if args.population < 2:
-            raise ValueError(f'--population must be at least 2, got {args.population}')
-        if args.generations < 0:
-            raise ValueError(f'--generations must not be negative, got {args.generations}')
+        settings = _settings_from(args)
         truth = None if args.truth is None else parse_truth(args.truth, args.model)
-        settings = FitSettings(model=args.model, output=args.output, population=args.population,
-                               generations=args.generations, seed=args.seed,
-                               initial_state=args.initial_state)
-        table = load_input(args.input)
-        table, note = prepare_window(table, settings)
+        topics = _topics_from(args)
+        if len(args.input) > 1:
+            return _run_batch(args, settings, truth, topics)
+        (source,) = args.input
+        table, note, result = _fit_input(source, settings, args.repetitions, truth, topics,
+                                         not args.no_progress)
         if note:
-            print(f'{PROG}: {args.input}: {note}', file=sys.stderr)
-        result = estimate(table, settings, args.repetitions, truth=truth,
-                          progress=not args.no_progress)
-        print(_summary(result, args.input, truth))
+            print(f'{PROG}: {source}: {note}', file=sys.stderr)
+        print(_summary(result, source, truth))
         if args.json:
-            document = result.to_json_dict()
-            document['input'] = os.path.abspath(args.input)
-            document['resampled'] = note
-            _write_json(args.json, document)
+            _write_json(args.json, _document(source, result, note))
             print(f'wrote {args.json}')
         if args.plot:
             from .plotting import plot_fit, plot_repetitions
             predicted = predict(result.best.parameters, table, settings,
                                 result.best.initial_state)
             plot_fit(args.plot, table, predicted,
-                     title=f'{os.path.basename(args.input)}: {args.model} model fitted on '
-                     f'{args.output}; VAF torque {result.best.vaf["torque"]:.2f} %, wheel '
-                     f'{result.best.vaf["wheel_angle"]:.2f} %')
+                     title=f'{os.path.basename(os.path.normpath(source))}: {args.model} model '
+                     f'fitted on {args.output}; VAF torque {result.best.vaf["torque"]:.2f} %, '
+                     f'wheel {result.best.vaf["wheel_angle"]:.2f} %')
             second = _parameters_plot_path(args.plot)
             plot_repetitions(second, result.best.parameter_names, result.parameter_table(),
                              truth, result.best_index,
