@@ -20,7 +20,8 @@ Batch mode: with several INPUTs they are fitted in parallel processes
 stdout (JSON Lines; ``--json`` also writes them to a file), in the order of
 the inputs; an input that cannot be fitted gives ``{"input": ..., "error":
 ...}`` and exit code 2 after the others are done.  A non-uniform time base
-(or another step than the model's 0.01 s) is resampled by linear interpolation, with a note on stderr.
+(or another step than the model's 0.01 s) is resampled by linear
+interpolation, with a note on stderr.
 Progress bars go to stderr, the summary table to stdout.  ``--json`` writes
 the result (schema in the package README), ``--plot`` a PNG of the data with
 the fitted model's outputs plus ``<OUT>_parameters.png`` with the estimates of
