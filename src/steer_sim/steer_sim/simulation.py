@@ -88,7 +88,7 @@ class SimulationConfig:
     driver: str = 'smooth'
     scenario: str = 'mixed-road'
     speed: float = 25.0
-    remnant_std: float = 0.2
+    remnant_std: float = 0.002
     seed: int = 0
     dt: float = 0.01
     duration: float = 0.0

@@ -125,9 +125,10 @@ def _descriptors() -> Dict[str, tuple]:
             description='longitudinal speed V_x [m/s]; the drivers must stay closed-loop '
                         'stable at it',
             floating_point_range=_float_range(1.0, 60.0))),
-        'remnant_std': (0.2, ParameterDescriptor(
+        'remnant_std': (0.002, ParameterDescriptor(
             description='standard deviation of the driver remnant torque [N m] '
-                        '(2 Hz low-passed noise)',
+                        '(2 Hz low-passed noise); the estimator is biased above '
+                        'about 0.005 (see the README)',
             floating_point_range=_float_range(0.0, 10.0))),
         'seed': (0, ParameterDescriptor(
             description='seed of the scenario (random road, gusts, remnant)',
