@@ -213,9 +213,11 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
               'curvy road\'s curvature and a reference lateral error (the `smooth` profile\'s '
               'closed-loop run on that road; the thesis\'s set is not closed-loop stable).\n')
     step1_results = {}
+    best_fits = {}
     for output, table_id in (('torque', 'B-1'), ('wheel_angle', 'B-2')):
         result = estimate(step1, _settings(config, 'full', output), config.repetitions,
                           truth=truth_full, progress=progress)
+        best_fits[f'step 1 full, {output.replace("_", " ")}'] = result.best
         rows = _repetition_rows(result, truth_full)
         step1_results[output] = rows
         names = parameter_names('full')
@@ -323,14 +325,22 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
         data = thesis_step1_data(truth, 'simplified', duration=config.duration, seed=config.seed)
         result = estimate(data, _settings(config, 'simplified', 'wheel_angle'),
                           config.repetitions, truth=truth, progress=progress)
+        best_fits[f'{set_name} simplified, wheel angle'] = result.best
         rows = _repetition_rows(result, truth)
         simplified_results[set_name] = rows
         distances[set_name] = [r['euclidean_distance'] for r in rows]
         table_id, thesis = thesis_by_set[set_name]
         median = {n: float(np.median([r['parameters'][n] for r in rows])) for n in names5}
         flagged = sorted({n for r in rows for n in r['unidentifiable'] + r['weak']})
+        best_row = min(rows, key=lambda r: r['cost'])
+        recovered = sum(max(abs(r['parameters'][n] / truth[n] - 1) for n in names5) < 0.01
+                        for r in rows)
         table_rows = [
             ['truth'] + [_fmt(truth[n]) for n in names5] + ['', ''],
+            ['this project (lowest-cost repetition)'] + [_fmt(best_row['parameters'][n])
+                                                         for n in names5]
+            + [_fmt(best_row['vaf']['wheel_angle'], 5),
+               _fmt(best_row['euclidean_distance'], 3)],
             ['this project (median)'] + [_fmt(median[n]) for n in names5]
             + [_fmt(float(np.median([r['vaf']['wheel_angle'] for r in rows])), 5),
                _fmt(float(np.median(distances[set_name])), 3)],
@@ -343,7 +353,12 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
         ]
         md.append(f'### Table {table_id}: {set_name}\n')
         md.append(_table(['', *names5, 'VAF δ [%]', 'distance'], table_rows))
-        md.append(f'\nFlagged as weakly or not identifiable in at least one repetition: '
+        worst_vaf = min(r['vaf']['wheel_angle'] for r in rows)
+        others = ('' if recovered == len(rows) else
+                  '; the others stop in another valley of almost the same cost')
+        md.append(f'\n{recovered} of {len(rows)} repetitions recover all five parameters within '
+                  f'1 %{others} (lowest wheel-angle VAF {worst_vaf:.3f} %).  Flagged as weakly '
+                  f'or not identifiable in at least one repetition: '
                   f'{", ".join(flagged) or "none"}.\n')
         figure = f'fig_3_9_simplified_{set_name}.png'
         _plot_estimates(os.path.join(out_dir, figure), rows, names5, truth,
@@ -368,6 +383,7 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
                                     ('simplified', 'wheel_angle', 'B-9')):
         result = estimate(step2, _settings(config, model, output), config.repetitions,
                           progress=progress)
+        best_fits[f'step 2 {model}, {output.replace("_", " ")}'] = result.best
         rows = _repetition_rows(result)
         step2_results[model] = rows
         names = parameter_names(model)
@@ -429,35 +445,26 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
     # ---- identifiability -------------------------------------------------------------
     say('identifiability')
     md.append('## 6. Identifiability: what the data can tell (beyond the thesis)\n')
-    md.append('SVD of the output sensitivity (relative parameters) at the best repetition of '
-              'each fit above.\n')
+    md.append('SVD of the output sensitivity (relative parameters) at the lowest-cost '
+              'repetition of each fit above.\n')
     ident_rows = []
     ident_results = {}
-    for label, rows_source in (('step 1 full, torque', step1_results['torque']),
-                               ('step 1 full, wheel angle', step1_results['wheel_angle']),
-                               ('set-1 simplified, wheel angle',
-                                simplified_results.get(config.sets[0], [])),
-                               ('step 2 full, torque', step2_results['full']),
-                               ('step 2 simplified, wheel angle', step2_results['simplified'])):
-        if not rows_source:
-            continue
-        best_row = min(rows_source, key=lambda r: r['cost'])
-        ident_results[label] = {'unidentifiable': best_row['unidentifiable'],
-                                'weak': best_row['weak']}
-        ident_rows.append([label, ', '.join(best_row['unidentifiable']) or 'none',
-                           ', '.join(best_row['weak']) or 'none'])
-    md.append(_table(['fit', 'unidentifiable (exact null direction)', 'weakly identifiable'],
+    for label, best_fit in best_fits.items():
+        report = best_fit.identifiability
+        ident_results[label] = report.to_json_dict()
+        ident_rows.append([label, str(report.rank), ', '.join(report.unidentifiable_names) or
+                           'none', ', '.join(report.weak_names) or 'none'])
+    md.append(_table(['fit (lowest-cost repetition)', 'rank',
+                      'unidentifiable (exact null direction)', 'weakly identifiable'],
                      ident_rows))
-    full_fit = estimate(step1, _settings(config, 'full', 'torque'), 1, truth=truth_full,
-                        progress=False).best
-    simplified_fit = estimate(
-        thesis_step1_data(set_1, 'simplified', duration=config.duration, seed=config.seed),
-        _settings(config, 'simplified', 'wheel_angle'), 1, truth=set_1, progress=False).best
+    full_fit = best_fits['step 1 full, torque']
+    simplified_fit = best_fits[f'{config.sets[0]} simplified, wheel angle']
     md.append('\nFull model, step 1: ' + full_fit.identifiability.summary() + '.\n')
-    md.append('Simplified model, set 1: ' + simplified_fit.identifiability.summary() + '.\n')
+    md.append(f'Simplified model, {config.sets[0]}: '
+              + simplified_fit.identifiability.summary() + '.\n')
     _plot_singular_values(os.path.join(out_dir, 'fig_identifiability.png'),
                           {'full (step 1)': full_fit.identifiability,
-                           'simplified (set 1)': simplified_fit.identifiability})
+                           f'simplified ({config.sets[0]})': simplified_fit.identifiability})
     md.append('![singular values](fig_identifiability.png)\n')
     md.append('The full model has one singular value at numerical zero: the outputs depend '
               'on K_p, K_c, K_r, K_t only through G·K_p, G·K_c and K_t, so K_p, K_c and K_r '
