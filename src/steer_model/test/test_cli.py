@@ -1,0 +1,96 @@
+"""steer-simulate: good runs write the documented CSV, bad input exits 2 with one line."""
+
+import numpy as np
+import pytest
+
+from steer_model.cli import main
+from steer_model.io import read_signal_csv, write_signal_csv
+from steer_model.datasets import thesis_step1_data
+
+
+def run(argv, capsys):
+    code = main(argv)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_closed_loop_run_writes_csv_and_plot(tmp_path, capsys):
+    out = tmp_path / 'run.csv'
+    png = tmp_path / 'run.png'
+    code, stdout, _ = run(['--structure', 'closed', '--scenario', 'curvy-road', '--driver',
+                           'tight', '--duration', '5', '--dt', '0.01', '--seed', '1',
+                           '--remnant', '0.1', '--csv', str(out), '--plot', str(png)], capsys)
+    assert code == 0
+    assert out.read_text().splitlines()[0] == 't,curvature,lateral_error,torque,wheel_angle'
+    table = read_signal_csv(out)
+    assert len(table) == 500 and table.t[1] == pytest.approx(0.01)
+    assert np.std(table.torque) > 0
+    assert png.stat().st_size > 10000
+    assert 'lateral_error' in stdout
+
+
+def test_ident_run_reproduces_the_thesis_data(tmp_path, capsys):
+    data = thesis_step1_data(duration=5.0)
+    inputs = tmp_path / 'in.csv'
+    write_signal_csv(inputs, data)
+    out = tmp_path / 'out.csv'
+    code, _, _ = run(['--structure', 'ident', '--inputs', str(inputs), '--driver',
+                      'K_p=0.11,K_c=7.78,T_I=2.96,T_L=1.53,tau_p=0.001,K_r=2.46,K_t=6.15',
+                      '--csv', str(out)], capsys)
+    assert code == 0
+    result = read_signal_csv(out)
+    np.testing.assert_allclose(result.torque, data.torque, atol=1e-8)
+    np.testing.assert_allclose(result.wheel_angle, data.wheel_angle, atol=1e-8)
+
+
+def _csv(tmp_path, text, name='in.csv'):
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize('content, message', [
+    ('t,curvature\n0,0\n0.01,0\n', 'missing column(s) lateral_error'),
+    ('t,curvature,lateral_error\n0,0,0\n0.01,nan,0\n0.02,0,0\n', 'NaN'),
+    ('t,curvature,lateral_error\n0,0,0\n0.02,0,0\n0.01,0,0\n', 'time does not increase'),
+    ('t,curvature,lateral_error\n0,0,0\n0.01,abc,0\n', 'not a number'),
+])
+def test_bad_input_files_exit_2_with_one_line(tmp_path, capsys, content, message):
+    out = tmp_path / 'out.csv'
+    code, _, err = run(['--structure', 'ident', '--inputs', _csv(tmp_path, content),
+                        '--driver', 'table-2-2', '--csv', str(out)], capsys)
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and message in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['--driver', 'nobody'], 'unknown driver'),
+    (['--scenario', 'moon'], 'unknown scenario'),
+    (['--driver', 'table-2-2'], 'unstable'),
+    (['--driver', 'K_p=1,K_c=2'], 'missing'),
+    (['--dt', '-1'], '--dt'),
+    (['--structure', 'ident'], '--inputs'),
+])
+def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys, argv, message):
+    out = tmp_path / 'out.csv'
+    code, _, err = run(argv + ['--csv', str(out), '--duration', '2'], capsys)
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and message in err
+    assert not out.exists()
+
+
+def test_missing_input_file(tmp_path, capsys):
+    code, _, err = run(['--structure', 'ident', '--inputs', str(tmp_path / 'nope.csv'),
+                        '--csv', str(tmp_path / 'o.csv')], capsys)
+    assert code == 2 and 'no such file' in err
+
+
+def test_help_lists_drivers_and_scenarios(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(['--help'])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    for name in ('smooth', 'tight', 'relaxed', 'stiff', 'salvucci-gray', 'table-2-2',
+                 'table-3-3-set-5', 'curvy-road', 'mixed-road'):
+        assert name in text
