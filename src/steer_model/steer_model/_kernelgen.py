@@ -8,8 +8,9 @@ held in scalar locals (registers), the same loop is 3 to 5 times faster
 (measured: 200 candidates x 6000 samples, 8 states, 11 ms vs 50 ms on two
 cores).  numba cannot unroll loops of a size given at run time, so the
 kernels for the model's two shapes (identification: 8 states, 2 inputs;
-closed loop: 9 states, 4 inputs; the two-point driver of
-``salvucci_gray``: 10 states) are written out by this generator.  The
+driver structure: 6 states, 3 inputs; closed loop: 9 states, 4 inputs; the
+two-point driver of ``salvucci_gray``: 10 states) are written out by this
+generator.  The
 output is committed so that numba can cache the compiled code on disk
 (``cache=True`` needs a real source file); ``test_kernels_are_current``
 checks that it matches this generator.
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 import pathlib
 
-SHAPES = ((8, 2, 2), (9, 4, 3), (10, 4, 3))
+SHAPES = ((8, 2, 2), (6, 3, 2), (9, 4, 3), (10, 4, 3))
 
 HEADER = '''"""Unrolled simulation kernels.
 
@@ -102,8 +103,8 @@ def module_source() -> str:
     parts = [HEADER]
     for n, m, p in SHAPES:
         parts.append('\n' + kernel_source(n, m, p) + '\n')
-    names = ', '.join(f'({n}, {m}, {p}): lsim_{n}_{m}_{p}' for n, m, p in SHAPES)
-    parts.append(f'\nKERNELS = {{{names}}}\n')
+    entries = ''.join(f'    ({n}, {m}, {p}): lsim_{n}_{m}_{p},\n' for n, m, p in SHAPES)
+    parts.append(f'\nKERNELS = {{\n{entries}}}\n')
     return ''.join(parts).replace('\n\n\n\n', '\n\n\n')
 
 

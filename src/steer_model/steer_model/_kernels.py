@@ -185,6 +185,145 @@ def lsim_8_2_2(Ad, Bd, C, D, u, x_init, y, targets, weights, sse):
 
 
 @numba.njit(parallel=True, cache=True)
+def lsim_6_3_2(Ad, Bd, C, D, u, x_init, y, targets, weights, sse):
+    # Ad (P, 6, 6), Bd (P, 6, 3), C (2, 6), D (2, 3),
+    # u (Pu, N, 3) with Pu 1 (shared) or P, x_init (P, 6), y (P, N, 2) or
+    # (P, 0, 2), targets (N, 2) or (0, 2), weights (N,), sse (P, 2).
+    n_batch = Ad.shape[0]
+    n_steps = u.shape[1]
+    store = y.shape[1] == n_steps
+    score = targets.shape[0] == n_steps
+    input_stride = 0 if u.shape[0] == 1 else 1
+    c0_0 = C[0, 0]
+    c0_1 = C[0, 1]
+    c0_2 = C[0, 2]
+    c0_3 = C[0, 3]
+    c0_4 = C[0, 4]
+    c0_5 = C[0, 5]
+    d0_0 = D[0, 0]
+    d0_1 = D[0, 1]
+    d0_2 = D[0, 2]
+    c1_0 = C[1, 0]
+    c1_1 = C[1, 1]
+    c1_2 = C[1, 2]
+    c1_3 = C[1, 3]
+    c1_4 = C[1, 4]
+    c1_5 = C[1, 5]
+    d1_0 = D[1, 0]
+    d1_1 = D[1, 1]
+    d1_2 = D[1, 2]
+    for b in numba.prange(n_batch):
+        a0_0 = Ad[b, 0, 0]
+        a0_1 = Ad[b, 0, 1]
+        a0_2 = Ad[b, 0, 2]
+        a0_3 = Ad[b, 0, 3]
+        a0_4 = Ad[b, 0, 4]
+        a0_5 = Ad[b, 0, 5]
+        b0_0 = Bd[b, 0, 0]
+        b0_1 = Bd[b, 0, 1]
+        b0_2 = Bd[b, 0, 2]
+        a1_0 = Ad[b, 1, 0]
+        a1_1 = Ad[b, 1, 1]
+        a1_2 = Ad[b, 1, 2]
+        a1_3 = Ad[b, 1, 3]
+        a1_4 = Ad[b, 1, 4]
+        a1_5 = Ad[b, 1, 5]
+        b1_0 = Bd[b, 1, 0]
+        b1_1 = Bd[b, 1, 1]
+        b1_2 = Bd[b, 1, 2]
+        a2_0 = Ad[b, 2, 0]
+        a2_1 = Ad[b, 2, 1]
+        a2_2 = Ad[b, 2, 2]
+        a2_3 = Ad[b, 2, 3]
+        a2_4 = Ad[b, 2, 4]
+        a2_5 = Ad[b, 2, 5]
+        b2_0 = Bd[b, 2, 0]
+        b2_1 = Bd[b, 2, 1]
+        b2_2 = Bd[b, 2, 2]
+        a3_0 = Ad[b, 3, 0]
+        a3_1 = Ad[b, 3, 1]
+        a3_2 = Ad[b, 3, 2]
+        a3_3 = Ad[b, 3, 3]
+        a3_4 = Ad[b, 3, 4]
+        a3_5 = Ad[b, 3, 5]
+        b3_0 = Bd[b, 3, 0]
+        b3_1 = Bd[b, 3, 1]
+        b3_2 = Bd[b, 3, 2]
+        a4_0 = Ad[b, 4, 0]
+        a4_1 = Ad[b, 4, 1]
+        a4_2 = Ad[b, 4, 2]
+        a4_3 = Ad[b, 4, 3]
+        a4_4 = Ad[b, 4, 4]
+        a4_5 = Ad[b, 4, 5]
+        b4_0 = Bd[b, 4, 0]
+        b4_1 = Bd[b, 4, 1]
+        b4_2 = Bd[b, 4, 2]
+        a5_0 = Ad[b, 5, 0]
+        a5_1 = Ad[b, 5, 1]
+        a5_2 = Ad[b, 5, 2]
+        a5_3 = Ad[b, 5, 3]
+        a5_4 = Ad[b, 5, 4]
+        a5_5 = Ad[b, 5, 5]
+        b5_0 = Bd[b, 5, 0]
+        b5_1 = Bd[b, 5, 1]
+        b5_2 = Bd[b, 5, 2]
+        x0 = x_init[b, 0]
+        x1 = x_init[b, 1]
+        x2 = x_init[b, 2]
+        x3 = x_init[b, 3]
+        x4 = x_init[b, 4]
+        x5 = x_init[b, 5]
+        ub = b * input_stride
+        acc0 = 0.0
+        acc1 = 0.0
+        for k in range(n_steps):
+            u0 = u[ub, k, 0]
+            u1 = u[ub, k, 1]
+            u2 = u[ub, k, 2]
+            out0 = (c0_0 * x0 + c0_1 * x1 + c0_2 * x2 + c0_3 * x3
+                    + c0_4 * x4 + c0_5 * x5 + d0_0 * u0 + d0_1 * u1
+                    + d0_2 * u2)
+            out1 = (c1_0 * x0 + c1_1 * x1 + c1_2 * x2 + c1_3 * x3
+                    + c1_4 * x4 + c1_5 * x5 + d1_0 * u0 + d1_1 * u1
+                    + d1_2 * u2)
+            if store:
+                y[b, k, 0] = out0
+                y[b, k, 1] = out1
+            if score:
+                w = weights[k]
+                e0 = out0 - targets[k, 0]
+                acc0 += w * e0 * e0
+                e1 = out1 - targets[k, 1]
+                acc1 += w * e1 * e1
+            n0 = (a0_0 * x0 + a0_1 * x1 + a0_2 * x2 + a0_3 * x3
+                  + a0_4 * x4 + a0_5 * x5 + b0_0 * u0 + b0_1 * u1
+                  + b0_2 * u2)
+            n1 = (a1_0 * x0 + a1_1 * x1 + a1_2 * x2 + a1_3 * x3
+                  + a1_4 * x4 + a1_5 * x5 + b1_0 * u0 + b1_1 * u1
+                  + b1_2 * u2)
+            n2 = (a2_0 * x0 + a2_1 * x1 + a2_2 * x2 + a2_3 * x3
+                  + a2_4 * x4 + a2_5 * x5 + b2_0 * u0 + b2_1 * u1
+                  + b2_2 * u2)
+            n3 = (a3_0 * x0 + a3_1 * x1 + a3_2 * x2 + a3_3 * x3
+                  + a3_4 * x4 + a3_5 * x5 + b3_0 * u0 + b3_1 * u1
+                  + b3_2 * u2)
+            n4 = (a4_0 * x0 + a4_1 * x1 + a4_2 * x2 + a4_3 * x3
+                  + a4_4 * x4 + a4_5 * x5 + b4_0 * u0 + b4_1 * u1
+                  + b4_2 * u2)
+            n5 = (a5_0 * x0 + a5_1 * x1 + a5_2 * x2 + a5_3 * x3
+                  + a5_4 * x4 + a5_5 * x5 + b5_0 * u0 + b5_1 * u1
+                  + b5_2 * u2)
+            x0 = n0
+            x1 = n1
+            x2 = n2
+            x3 = n3
+            x4 = n4
+            x5 = n5
+        sse[b, 0] = acc0
+        sse[b, 1] = acc1
+
+
+@numba.njit(parallel=True, cache=True)
 def lsim_9_4_3(Ad, Bd, C, D, u, x_init, y, targets, weights, sse):
     # Ad (P, 9, 9), Bd (P, 9, 4), C (3, 9), D (3, 4),
     # u (Pu, N, 4) with Pu 1 (shared) or P, x_init (P, 9), y (P, N, 3) or
@@ -734,4 +873,9 @@ def lsim_10_4_3(Ad, Bd, C, D, u, x_init, y, targets, weights, sse):
         sse[b, 2] = acc2
 
 
-KERNELS = {(8, 2, 2): lsim_8_2_2, (9, 4, 3): lsim_9_4_3, (10, 4, 3): lsim_10_4_3}
+KERNELS = {
+    (8, 2, 2): lsim_8_2_2,
+    (6, 3, 2): lsim_6_3_2,
+    (9, 4, 3): lsim_9_4_3,
+    (10, 4, 3): lsim_10_4_3,
+}

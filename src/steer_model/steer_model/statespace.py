@@ -6,7 +6,12 @@ Two assemblies are built from a (batch of) driver parameter vector(s):
   curvature and measured lateral error, outputs driver torque and
   steering-wheel angle, eight states;
 * *closed-loop lane keeping*: the lateral error is a ninth state, so the
-  lateral error results from the steering (what a simulator needs).
+  lateral error results from the steering (what a simulator needs);
+* the *driver structure* (beyond the thesis): the identification structure
+  with the *measured* steering-wheel angle as a third input instead of the
+  steering-column states, so the heading error follows the real wheel angle.
+  Its torque is the driver's response to measured signals only, which keeps
+  remnant acting on the column out of the model error (see ``docs/model.md``).
 
 The printed thesis matrices contain typos; the corrections used here are
 listed in ``docs/model.md`` (and ``shared/notes/model-notes.md``).
@@ -31,6 +36,10 @@ __all__ = [
     'CLOSED_INPUTS',
     'OUTPUTS',
     'CLOSED_OUTPUTS',
+    'DRIVER_STATES',
+    'DRIVER_INPUTS',
+    'STRUCTURES',
+    'driver_system',
     'SIMPLIFIED_NMS_REFERENCE',
     'to_full_parameters',
     'vehicle_lateral_matrices',
@@ -49,6 +58,13 @@ CLOSED_STATES = IDENT_STATES + ('lateral_error',)
 #: torque on the steering column [N m].
 CLOSED_INPUTS = ('curvature', 'lateral_force', 'remnant_torque', 'assist_torque')
 CLOSED_OUTPUTS = ('torque', 'wheel_angle', 'lateral_error')
+DRIVER_STATES = ('V_y', 'r', 'psi_L', 'x_1', 'x_2', 'x_3')
+#: Driver-structure inputs: curvature [1/m], lateral error [m], measured
+#: steering-wheel angle [rad].
+DRIVER_INPUTS = ('curvature', 'lateral_error', 'wheel_angle')
+#: Identification structures: what :func:`build_system` accepts besides 'closed'.
+STRUCTURES = ('ident', 'driver', 'closed')
+_DRIVER_KEEP = (0, 1, 2, 5, 6, 7)   # ident states without delta_sw, delta_sw_rate
 
 #: K_r and K_t of the tuned steering-column/NMS block of the simplified model
 #: (Table 2-2 values).  See :func:`to_full_parameters`.
@@ -253,8 +269,10 @@ def build_system(params, vehicle: Optional[VehicleParameters] = None,
     vehicle : VehicleParameters, optional
         Defaults to Table 2-1.
     model : {'full', 'simplified'}
-    structure : {'ident', 'closed'}
-        Identification structure (Eq. 2-22) or closed-loop lane keeping.
+    structure : {'ident', 'driver', 'closed'}
+        Identification structure (Eq. 2-22), the driver structure (measured
+        wheel angle as an input; outputs torque and, passed through, the
+        wheel angle) or closed-loop lane keeping.
     nms_reference : dict, optional
         Reference K_r, K_t of the simplified model.
     validate : bool
@@ -266,14 +284,41 @@ def build_system(params, vehicle: Optional[VehicleParameters] = None,
     if validate:
         validate_driver_parameters(array, parameter_names(model))
     full = to_full_parameters(array, model, nms_reference)
-    if structure not in ('ident', 'closed'):
-        raise ValueError(f"unknown structure {structure!r}: expected 'ident' or 'closed'")
+    if structure not in STRUCTURES:
+        raise ValueError(f"unknown structure {structure!r}: expected one of "
+                         f"{', '.join(STRUCTURES)}")
     closed = structure == 'closed'
     A, B, C, D = _assemble(full, vehicle, closed)
+    if structure == 'driver':
+        return _driver_from_ident(A, B)
     return StateSpace(A, B, C, D, None,
                       CLOSED_STATES if closed else IDENT_STATES,
                       CLOSED_INPUTS if closed else IDENT_INPUTS,
                       CLOSED_OUTPUTS if closed else OUTPUTS)
+
+
+def _driver_from_ident(A: np.ndarray, B: np.ndarray) -> StateSpace:
+    """Cut the column states out of the identification structure.
+
+    The column's angle becomes an input: its column of ``A`` moves to ``B``
+    (the rate state only fed the column itself).  The outputs are the torque
+    ``x_3`` and the wheel-angle input passed through, so that the outputs keep
+    the identification structure's ``[torque, wheel_angle]`` layout.
+    """
+    keep = np.array(_DRIVER_KEEP)
+    A_driver = A[..., keep, :][..., :, keep]
+    B_driver = np.concatenate([B[..., keep, :], A[..., keep, 3:4]], axis=-1)
+    C = np.zeros((2, keep.size))
+    C[0, 5] = 1.0
+    D = np.zeros((2, 3))
+    D[1, 2] = 1.0
+    return StateSpace(np.ascontiguousarray(A_driver), np.ascontiguousarray(B_driver), C, D,
+                      None, DRIVER_STATES, DRIVER_INPUTS, OUTPUTS)
+
+
+def driver_system(params, vehicle=None, model='full', **kwargs) -> StateSpace:
+    """Driver structure: measured wheel angle as an input (see :func:`build_system`)."""
+    return build_system(params, vehicle, model, 'driver', **kwargs)
 
 
 def identification_system(params, vehicle=None, model='full', **kwargs) -> StateSpace:

@@ -229,3 +229,44 @@ def test_kernels_are_current():
     from importlib import resources
     committed = resources.files('steer_model').joinpath('_kernels.py').read_text()
     assert committed == module_source(), 'run python -m steer_model._kernelgen'
+
+
+def test_driver_structure_reproduces_the_closed_loop_driver_torque():
+    # The driver structure takes the measured wheel angle as an input, so the
+    # remnant that acts on the column is not in its model: fed with a closed-loop
+    # run's signals it returns the driver's own torque x_3, i.e. the measured
+    # torque minus the remnant.  With the continuous lateral error and wheel
+    # angle held at each interval's midpoint this holds to second order in dt.
+    spec = get_driver('smooth')
+    signals = make_scenario('mixed-road').sample(60.0, seed=1, remnant_std=0.2)
+    run = closed_loop_run(spec, signals=signals)
+
+    def midpoint(x):
+        return np.append(0.5 * (x[:-1] + x[1:]), x[-1])
+    inputs = np.column_stack([run.curvature, midpoint(run.lateral_error),
+                              midpoint(run.wheel_angle)])
+    y = simulate(spec.values, inputs, 0.01, structure='driver')
+    driver_torque = run.torque - signals.remnant_torque
+    error = y[:, 0] - driver_torque
+    assert np.sqrt(np.mean(error ** 2)) < 2e-3 * np.std(driver_torque)
+    np.testing.assert_array_equal(y[:, 1], inputs[:, 2])       # passed through
+    # The thesis's structure, by contrast, sees the remnant's effect on the
+    # heading as model error: far worse on the same data.
+    ident = simulate(spec.values, run.inputs(), 0.01, structure='ident')
+    assert np.sqrt(np.mean((ident[:, 0] - driver_torque) ** 2)) > 0.3 * np.std(driver_torque)
+
+
+def test_driver_structure_is_the_identification_structure_without_the_column():
+    system = build_system(TABLE_2_2, structure='driver')
+    ident = build_system(TABLE_2_2, structure='ident')
+    assert system.A.shape == (6, 6) and system.B.shape == (6, 3)
+    assert system.input_names == ('curvature', 'lateral_error', 'wheel_angle')
+    # the vehicle and driver rows are the identification structure's
+    keep = [0, 1, 2, 5, 6, 7]
+    np.testing.assert_array_equal(system.A, ident.A[np.ix_(keep, keep)])
+    np.testing.assert_array_equal(system.B[:, 2], ident.A[keep, 3])
+    # the heading error integrates the yaw rate driven by the measured angle: one
+    # structural zero eigenvalue, the rest stable for Table 2-2
+    eigenvalues = np.sort(np.linalg.eigvals(system.A).real)
+    assert eigenvalues[-1] == pytest.approx(0.0, abs=1e-12)
+    assert eigenvalues[-2] < 0
