@@ -58,8 +58,7 @@ from typing import Dict, List, Optional, Tuple
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
@@ -69,6 +68,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from steer_model.io import InputDataError
 from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
+from steer_sim.parameter_ranges import float_range, int_range
 from steer_sim.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 
 from .estimation import FitResult, FitSettings, MODEL_CHOICES, OUTPUT_CHOICES, fit
@@ -116,14 +116,6 @@ class _Cancelled(Exception):
     """Raised from the GA progress callback when the node shuts down."""
 
 
-def _float_range(lower, upper):
-    return [FloatingPointRange(from_value=float(lower), to_value=float(upper), step=0.0)]
-
-
-def _int_range(lower, upper):
-    return [IntegerRange(from_value=int(lower), to_value=int(upper), step=1)]
-
-
 #: name -> (default, description, extra descriptor fields, changeable at run time)
 _PARAMETERS = {
     'model': ('full', 'identified model: full (7 parameters; at constant speed only the '
@@ -143,45 +135,45 @@ _PARAMETERS = {
     'hop_s': (5.0, 'time between the ends of consecutive windows [s]',
               {'additional_constraints': 'positive, <= window_s'}, True),
     'rate_hz': (100.0, 'model rate [Hz]: samples are aligned onto steps of 1/rate_hz',
-                {'floating_point_range': _float_range(1.0, 10000.0), 'read_only': True}, False),
+                {'floating_point_range': float_range(1.0, 10000.0), 'read_only': True}, False),
     'population': (200, 'GA population of a global fit',
-                   {'integer_range': _int_range(2, 100000)}, True),
+                   {'integer_range': int_range(2, 100000)}, True),
     'generations': (100, 'GA generations of a global fit',
-                    {'integer_range': _int_range(0, 100000)}, True),
+                    {'integer_range': int_range(0, 100000)}, True),
     'seed': (0, 'seed of the GA of every global fit (the same window and seed give the '
                 'same result as steer-fit / estimation.fit)',
-             {'integer_range': _int_range(0, 2 ** 31 - 1)}, True),
+             {'integer_range': int_range(0, 2 ** 31 - 1)}, True),
     'min_vaf': (90.0, 'a fit is published only if the VAF [%] of its identified output(s) '
                       '(the lower of the two for both) reaches this',
-                {'floating_point_range': _float_range(0.0, 100.0)}, True),
+                {'floating_point_range': float_range(0.0, 100.0)}, True),
     'refit_vaf_drop': (5.0, 'a warm-started fit whose VAF falls more than this many points '
                             'below the last accepted fit (or below min_vaf) is redone '
                             'globally on the same window (a driver change)',
-                       {'floating_point_range': _float_range(0.0, 100.0)}, True),
+                       {'floating_point_range': float_range(0.0, 100.0)}, True),
     'refit_residual_ratio': (10.0, 'also redo a warm start globally when its unexplained '
                                    'variance (100 - VAF, at least 0.1 %) is more than this many '
                                    'times the last accepted fit\'s (scale-free: detects a '
                                    'driver change on clean data); 0 = off',
-                             {'floating_point_range': _float_range(0.0, 1.0e6)}, True),
+                             {'floating_point_range': float_range(0.0, 1.0e6)}, True),
     'engine_options': ('', 'further FitSettings of the engine as key=value pairs separated '
                            'by commas (e.g. ga_decimation=2,lm_starts=3); validated by the '
                            'engine', {}, True),
     'tolerance_s': (0.5, 'a sample may arrive this late (older than the newest of its '
                          'signal) and still be used [s]',
-                    {'floating_point_range': _float_range(0.0, 60.0)}, True),
+                    {'floating_point_range': float_range(0.0, 60.0)}, True),
     'restart_threshold_s': (1.0, 'a stamp this much older than the newest of its signal '
                                  'means the source restarted: the buffer is reset [s]',
-                            {'floating_point_range': _float_range(0.001, 1.0e6)}, True),
+                            {'floating_point_range': float_range(0.001, 1.0e6)}, True),
     'max_interpolate_s': (0.05, 'missing samples up to this long are interpolated; '
                                 'longer gaps stop the fits until a contiguous window exists [s]',
-                          {'floating_point_range': _float_range(0.0, 10.0)}, True),
+                          {'floating_point_range': float_range(0.0, 10.0)}, True),
     'topic_timeout_s': (5.0, 'a signal topic silent this long (wall time) is reported '
                              'missing by name [s]',
-                        {'floating_point_range': _float_range(0.1, 3600.0)}, True),
+                        {'floating_point_range': float_range(0.1, 3600.0)}, True),
     'use_ground_truth': (True, 'subscribe driver_profile/ground_truth to report errors '
                                '(never used by the fit)', {'read_only': True}, False),
     'diagnostics_period_s': (1.0, 'period of /diagnostics and estimator/status [s, wall]',
-                             {'floating_point_range': _float_range(0.05, 60.0),
+                             {'floating_point_range': float_range(0.05, 60.0),
                               'read_only': True}, False),
 }
 _FLOAT_PARAMETERS = tuple(n for n, (d, *_rest) in _PARAMETERS.items() if isinstance(d, float))

@@ -50,7 +50,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
@@ -65,6 +65,7 @@ from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from .bags import BagError, BagReader, PROFILE_TYPE, SCALAR_TYPE, topic_name
+from .parameter_ranges import float_range, int_range
 from .qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 
 __all__ = ['GLOBAL_TOPICS', 'ReplayError', 'ReplayNode', 'UnknownMessageType',
@@ -246,14 +247,6 @@ def _time_msg(nanoseconds: int) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
-def _float_range(lower, upper):
-    return [FloatingPointRange(from_value=float(lower), to_value=float(upper), step=0.0)]
-
-
-def _int_range(lower, upper):
-    return [IntegerRange(from_value=int(lower), to_value=int(upper), step=1)]
-
-
 def _descriptors(bag_default: str = '') -> Dict[str, tuple]:
     """Parameter name -> (default, ParameterDescriptor); all read-only (start-up settings)."""
     return {
@@ -268,7 +261,7 @@ def _descriptors(bag_default: str = '') -> Dict[str, tuple]:
         'rate': (1.0, ParameterDescriptor(
             description='playback rate: bag seconds per wall second (2.0 = twice as fast); '
                         'must be > 0',
-            floating_point_range=_float_range(0.001, 1000.0), read_only=True)),
+            floating_point_range=float_range(0.001, 1000.0), read_only=True)),
         'loop': (False, ParameterDescriptor(
             description='restart at start_offset at the end of the bag, forever; the same '
                         'bytes (stamps) are published again, /clock keeps increasing',
@@ -276,7 +269,7 @@ def _descriptors(bag_default: str = '') -> Dict[str, tuple]:
         'start_offset': (0.0, ParameterDescriptor(
             description='start this many seconds (bag time) after the first message; it '
                         'must not lie past the last message',
-            floating_point_range=_float_range(0.0, 1.0e9), read_only=True)),
+            floating_point_range=float_range(0.0, 1.0e9), read_only=True)),
         'clock': (False, ParameterDescriptor(
             description='publish /clock (rosgraph_msgs/Clock) from the bag\'s receive time, '
                         'so use_sim_time nodes follow the bag',
@@ -284,12 +277,12 @@ def _descriptors(bag_default: str = '') -> Dict[str, tuple]:
         'clock_rate': (100.0, ParameterDescriptor(
             description='with clock: /clock is published before the messages of each new '
                         'receive time and at least this often [Hz, wall time] in between',
-            floating_point_range=_float_range(1.0, 1000.0), read_only=True)),
+            floating_point_range=float_range(1.0, 1000.0), read_only=True)),
         'wait_for_subscribers': (0, ParameterDescriptor(
             description='start playing only when each replayed signal topic (type '
                         'steer_msgs/msg/ScalarStamped; every replayed topic when there is '
                         'none) has at least this many matched subscriptions; 0 = at once',
-            integer_range=_int_range(0, 100), read_only=True)),
+            integer_range=int_range(0, 100), read_only=True)),
     }
 
 

@@ -53,8 +53,7 @@ from typing import Dict, List, Optional
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
@@ -67,6 +66,7 @@ from steer_model.profiles import DIFFERENT_DRIVER_NAME, simulator_profile_names
 from steer_model.scenarios import scenario_names
 from steer_msgs.msg import DriverProfile, ScalarStamped
 
+from .parameter_ranges import float_range, int_range
 from .qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from .simulation import ClosedLoopSimulation, RUNTIME_FIELDS, SimulationConfig
 
@@ -98,14 +98,6 @@ class SimulatorConfigError(ValueError):
     """The simulator's start-up parameters are invalid (the reason is the message)."""
 
 
-def _float_range(lower, upper):
-    return [FloatingPointRange(from_value=float(lower), to_value=float(upper), step=0.0)]
-
-
-def _int_range(lower, upper):
-    return [IntegerRange(from_value=int(lower), to_value=int(upper), step=1)]
-
-
 def _descriptors() -> Dict[str, tuple]:
     """Parameter name -> (default, ParameterDescriptor)."""
     profiles = ', '.join(simulator_profile_names())
@@ -124,45 +116,45 @@ def _descriptors() -> Dict[str, tuple]:
         'speed': (25.0, ParameterDescriptor(
             description='longitudinal speed V_x [m/s]; the drivers must stay closed-loop '
                         'stable at it',
-            floating_point_range=_float_range(1.0, 60.0))),
+            floating_point_range=float_range(1.0, 60.0))),
         'remnant_std': (0.002, ParameterDescriptor(
             description='standard deviation of the driver remnant torque [N m] '
                         '(2 Hz low-passed noise); the estimator is biased above '
                         'about 0.005 (see the README)',
-            floating_point_range=_float_range(0.0, 10.0))),
+            floating_point_range=float_range(0.0, 10.0))),
         'seed': (0, ParameterDescriptor(
             description='seed of the scenario (random road, gusts, remnant)',
-            integer_range=_int_range(0, 2 ** 31 - 1), read_only=True)),
+            integer_range=int_range(0, 2 ** 31 - 1), read_only=True)),
         'duration': (0.0, ParameterDescriptor(
             description='simulated time to run [s]; 0 = forever. The node ends when done',
-            floating_point_range=_float_range(0.0, 1.0e9), read_only=True)),
+            floating_point_range=float_range(0.0, 1.0e9), read_only=True)),
         'rate_hz': (100.0, ParameterDescriptor(
             description='simulation (and publish) rate [Hz] of simulated time',
-            floating_point_range=_float_range(1.0, 10000.0), read_only=True)),
+            floating_point_range=float_range(1.0, 10000.0), read_only=True)),
         'realtime_factor': (1.0, ParameterDescriptor(
             description='simulated seconds per wall second; 0 = as fast as possible with '
                         '/clock published (for use_sim_time nodes)',
-            floating_point_range=_float_range(0.0, 1000.0), read_only=True)),
+            floating_point_range=float_range(0.0, 1000.0), read_only=True)),
         'batch_size': (10, ParameterDescriptor(
             description='as-fast-as-possible mode: samples simulated per 10 ms timer tick '
                         '(bounds the throughput to batch_size * 100 samples/s of wall time)',
-            integer_range=_int_range(1, 100000))),
+            integer_range=int_range(1, 100000))),
         'wait_for_subscribers': (0, ParameterDescriptor(
             description='start simulating only when each of the four signal topics has at '
                         'least this many matched subscriptions (0 = start at once); useful '
                         'as fast as possible, where samples published before a subscriber '
                         'is discovered are lost',
-            integer_range=_int_range(0, 100), read_only=True)),
+            integer_range=int_range(0, 100), read_only=True)),
         'switch_time': (0.0, ParameterDescriptor(
             description='simulated time [s] at which switch_driver takes the wheel; '
                         '0 = no switch. At run time it must lie in the future',
-            floating_point_range=_float_range(0.0, 1.0e9))),
+            floating_point_range=float_range(0.0, 1.0e9))),
         'switch_driver': ('', ParameterDescriptor(
             description="driver after the switch ('' = no switch): " + driver_text)),
         'assist_timeout': (0.2, ParameterDescriptor(
             description='an assist torque is held this long [s of simulated time] after the '
                         'last steering/assist_torque message, then it expires to zero',
-            floating_point_range=_float_range(0.001, 60.0))),
+            floating_point_range=float_range(0.001, 60.0))),
     }
 
 
