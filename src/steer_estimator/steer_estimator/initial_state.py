@@ -141,12 +141,7 @@ class InitialStateObjective(WindowObjective):
         x0 = self.steady_states(safe)
         sse = sum_squared_error(self.discrete_system(safe), self.inputs, self.targets,
                                 self._ga_weights, x0)
-        index = self.output_index
-        with np.errstate(all='ignore'):
-            cost = np.sum(sse[:, index] / self._ga_energy[index], axis=1)
-        bad = ~valid | ~np.isfinite(cost) | (cost > self.penalty)
-        cost[bad] = self.penalty
-        return cost
+        return self._penalized_cost(sse, self._ga_energy, valid)
 
     # --- variable projection ----------------------------------------------------------------
 

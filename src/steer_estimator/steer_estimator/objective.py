@@ -169,8 +169,13 @@ class WindowObjective:
         valid = self._valid_parameters(params)
         safe = np.where(valid[:, None], params, 1.0)
         sse = sum_squared_error(self.discrete_system(safe), self.inputs, self.targets)
+        return self._penalized_cost(sse, self.energy, valid)
+
+    def _penalized_cost(self, sse: np.ndarray, energy: np.ndarray, valid: np.ndarray
+                        ) -> np.ndarray:
+        """Sum of the identified outputs' ``sse / energy``; :attr:`penalty` where bad."""
         with np.errstate(all='ignore'):
-            cost = np.sum(sse[:, self.output_index] / self.energy[self.output_index], axis=1)
+            cost = np.sum(sse[:, self.output_index] / energy[self.output_index], axis=1)
         bad = ~valid | ~np.isfinite(cost) | (cost > self.penalty)
         cost[bad] = self.penalty
         return cost
