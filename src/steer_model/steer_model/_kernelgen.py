@@ -8,9 +8,11 @@ held in scalar locals (registers), the same loop is 3 to 5 times faster
 (measured: 200 candidates x 6000 samples, 8 states, 11 ms vs 50 ms on two
 cores).  numba cannot unroll loops of a size given at run time, so the
 kernels for the model's two shapes (identification: 8 states, 2 inputs;
-driver structure: 6 states, 3 inputs; closed loop: 9 states, 4 inputs; the
-two-point driver of ``salvucci_gray``: 10 states) are written out by this
-generator.  The
+driver structure: 6 states, 3 inputs; closed loop: 9 states, 4 inputs, 7 with
+the first-order hold of three of them; the two-point driver of
+``salvucci_gray``: 10 states; the closed-loop estimator's regressor filters: 8
+states, 3 inputs with a first-order hold, 4 outputs; the driver alone: 3
+states) are written out by this generator.  The
 output is committed so that numba can cache the compiled code on disk
 (``cache=True`` needs a real source file); ``test_kernels_are_current``
 checks that it matches this generator.
@@ -22,7 +24,8 @@ from __future__ import annotations
 
 import pathlib
 
-SHAPES = ((8, 2, 2), (6, 3, 2), (9, 4, 3), (10, 4, 3))
+SHAPES = ((8, 2, 2), (6, 3, 2), (9, 4, 3), (10, 4, 3), (9, 7, 3), (10, 7, 3), (8, 6, 4),
+          (3, 6, 1))
 
 HEADER = '''"""Unrolled simulation kernels.
 

@@ -873,9 +873,1016 @@ def lsim_10_4_3(Ad, Bd, C, D, u, x_init, y, targets, weights, sse):
         sse[b, 2] = acc2
 
 
+@numba.njit(parallel=True, cache=True)
+def lsim_9_7_3(Ad, Bd, C, D, u, x_init, y, targets, weights, sse):
+    # Ad (P, 9, 9), Bd (P, 9, 7), C (3, 9), D (3, 7),
+    # u (Pu, N, 7) with Pu 1 (shared) or P, x_init (P, 9), y (P, N, 3) or
+    # (P, 0, 3), targets (N, 3) or (0, 3), weights (N,), sse (P, 3).
+    n_batch = Ad.shape[0]
+    n_steps = u.shape[1]
+    store = y.shape[1] == n_steps
+    score = targets.shape[0] == n_steps
+    input_stride = 0 if u.shape[0] == 1 else 1
+    c0_0 = C[0, 0]
+    c0_1 = C[0, 1]
+    c0_2 = C[0, 2]
+    c0_3 = C[0, 3]
+    c0_4 = C[0, 4]
+    c0_5 = C[0, 5]
+    c0_6 = C[0, 6]
+    c0_7 = C[0, 7]
+    c0_8 = C[0, 8]
+    d0_0 = D[0, 0]
+    d0_1 = D[0, 1]
+    d0_2 = D[0, 2]
+    d0_3 = D[0, 3]
+    d0_4 = D[0, 4]
+    d0_5 = D[0, 5]
+    d0_6 = D[0, 6]
+    c1_0 = C[1, 0]
+    c1_1 = C[1, 1]
+    c1_2 = C[1, 2]
+    c1_3 = C[1, 3]
+    c1_4 = C[1, 4]
+    c1_5 = C[1, 5]
+    c1_6 = C[1, 6]
+    c1_7 = C[1, 7]
+    c1_8 = C[1, 8]
+    d1_0 = D[1, 0]
+    d1_1 = D[1, 1]
+    d1_2 = D[1, 2]
+    d1_3 = D[1, 3]
+    d1_4 = D[1, 4]
+    d1_5 = D[1, 5]
+    d1_6 = D[1, 6]
+    c2_0 = C[2, 0]
+    c2_1 = C[2, 1]
+    c2_2 = C[2, 2]
+    c2_3 = C[2, 3]
+    c2_4 = C[2, 4]
+    c2_5 = C[2, 5]
+    c2_6 = C[2, 6]
+    c2_7 = C[2, 7]
+    c2_8 = C[2, 8]
+    d2_0 = D[2, 0]
+    d2_1 = D[2, 1]
+    d2_2 = D[2, 2]
+    d2_3 = D[2, 3]
+    d2_4 = D[2, 4]
+    d2_5 = D[2, 5]
+    d2_6 = D[2, 6]
+    for b in numba.prange(n_batch):
+        a0_0 = Ad[b, 0, 0]
+        a0_1 = Ad[b, 0, 1]
+        a0_2 = Ad[b, 0, 2]
+        a0_3 = Ad[b, 0, 3]
+        a0_4 = Ad[b, 0, 4]
+        a0_5 = Ad[b, 0, 5]
+        a0_6 = Ad[b, 0, 6]
+        a0_7 = Ad[b, 0, 7]
+        a0_8 = Ad[b, 0, 8]
+        b0_0 = Bd[b, 0, 0]
+        b0_1 = Bd[b, 0, 1]
+        b0_2 = Bd[b, 0, 2]
+        b0_3 = Bd[b, 0, 3]
+        b0_4 = Bd[b, 0, 4]
+        b0_5 = Bd[b, 0, 5]
+        b0_6 = Bd[b, 0, 6]
+        a1_0 = Ad[b, 1, 0]
+        a1_1 = Ad[b, 1, 1]
+        a1_2 = Ad[b, 1, 2]
+        a1_3 = Ad[b, 1, 3]
+        a1_4 = Ad[b, 1, 4]
+        a1_5 = Ad[b, 1, 5]
+        a1_6 = Ad[b, 1, 6]
+        a1_7 = Ad[b, 1, 7]
+        a1_8 = Ad[b, 1, 8]
+        b1_0 = Bd[b, 1, 0]
+        b1_1 = Bd[b, 1, 1]
+        b1_2 = Bd[b, 1, 2]
+        b1_3 = Bd[b, 1, 3]
+        b1_4 = Bd[b, 1, 4]
+        b1_5 = Bd[b, 1, 5]
+        b1_6 = Bd[b, 1, 6]
+        a2_0 = Ad[b, 2, 0]
+        a2_1 = Ad[b, 2, 1]
+        a2_2 = Ad[b, 2, 2]
+        a2_3 = Ad[b, 2, 3]
+        a2_4 = Ad[b, 2, 4]
+        a2_5 = Ad[b, 2, 5]
+        a2_6 = Ad[b, 2, 6]
+        a2_7 = Ad[b, 2, 7]
+        a2_8 = Ad[b, 2, 8]
+        b2_0 = Bd[b, 2, 0]
+        b2_1 = Bd[b, 2, 1]
+        b2_2 = Bd[b, 2, 2]
+        b2_3 = Bd[b, 2, 3]
+        b2_4 = Bd[b, 2, 4]
+        b2_5 = Bd[b, 2, 5]
+        b2_6 = Bd[b, 2, 6]
+        a3_0 = Ad[b, 3, 0]
+        a3_1 = Ad[b, 3, 1]
+        a3_2 = Ad[b, 3, 2]
+        a3_3 = Ad[b, 3, 3]
+        a3_4 = Ad[b, 3, 4]
+        a3_5 = Ad[b, 3, 5]
+        a3_6 = Ad[b, 3, 6]
+        a3_7 = Ad[b, 3, 7]
+        a3_8 = Ad[b, 3, 8]
+        b3_0 = Bd[b, 3, 0]
+        b3_1 = Bd[b, 3, 1]
+        b3_2 = Bd[b, 3, 2]
+        b3_3 = Bd[b, 3, 3]
+        b3_4 = Bd[b, 3, 4]
+        b3_5 = Bd[b, 3, 5]
+        b3_6 = Bd[b, 3, 6]
+        a4_0 = Ad[b, 4, 0]
+        a4_1 = Ad[b, 4, 1]
+        a4_2 = Ad[b, 4, 2]
+        a4_3 = Ad[b, 4, 3]
+        a4_4 = Ad[b, 4, 4]
+        a4_5 = Ad[b, 4, 5]
+        a4_6 = Ad[b, 4, 6]
+        a4_7 = Ad[b, 4, 7]
+        a4_8 = Ad[b, 4, 8]
+        b4_0 = Bd[b, 4, 0]
+        b4_1 = Bd[b, 4, 1]
+        b4_2 = Bd[b, 4, 2]
+        b4_3 = Bd[b, 4, 3]
+        b4_4 = Bd[b, 4, 4]
+        b4_5 = Bd[b, 4, 5]
+        b4_6 = Bd[b, 4, 6]
+        a5_0 = Ad[b, 5, 0]
+        a5_1 = Ad[b, 5, 1]
+        a5_2 = Ad[b, 5, 2]
+        a5_3 = Ad[b, 5, 3]
+        a5_4 = Ad[b, 5, 4]
+        a5_5 = Ad[b, 5, 5]
+        a5_6 = Ad[b, 5, 6]
+        a5_7 = Ad[b, 5, 7]
+        a5_8 = Ad[b, 5, 8]
+        b5_0 = Bd[b, 5, 0]
+        b5_1 = Bd[b, 5, 1]
+        b5_2 = Bd[b, 5, 2]
+        b5_3 = Bd[b, 5, 3]
+        b5_4 = Bd[b, 5, 4]
+        b5_5 = Bd[b, 5, 5]
+        b5_6 = Bd[b, 5, 6]
+        a6_0 = Ad[b, 6, 0]
+        a6_1 = Ad[b, 6, 1]
+        a6_2 = Ad[b, 6, 2]
+        a6_3 = Ad[b, 6, 3]
+        a6_4 = Ad[b, 6, 4]
+        a6_5 = Ad[b, 6, 5]
+        a6_6 = Ad[b, 6, 6]
+        a6_7 = Ad[b, 6, 7]
+        a6_8 = Ad[b, 6, 8]
+        b6_0 = Bd[b, 6, 0]
+        b6_1 = Bd[b, 6, 1]
+        b6_2 = Bd[b, 6, 2]
+        b6_3 = Bd[b, 6, 3]
+        b6_4 = Bd[b, 6, 4]
+        b6_5 = Bd[b, 6, 5]
+        b6_6 = Bd[b, 6, 6]
+        a7_0 = Ad[b, 7, 0]
+        a7_1 = Ad[b, 7, 1]
+        a7_2 = Ad[b, 7, 2]
+        a7_3 = Ad[b, 7, 3]
+        a7_4 = Ad[b, 7, 4]
+        a7_5 = Ad[b, 7, 5]
+        a7_6 = Ad[b, 7, 6]
+        a7_7 = Ad[b, 7, 7]
+        a7_8 = Ad[b, 7, 8]
+        b7_0 = Bd[b, 7, 0]
+        b7_1 = Bd[b, 7, 1]
+        b7_2 = Bd[b, 7, 2]
+        b7_3 = Bd[b, 7, 3]
+        b7_4 = Bd[b, 7, 4]
+        b7_5 = Bd[b, 7, 5]
+        b7_6 = Bd[b, 7, 6]
+        a8_0 = Ad[b, 8, 0]
+        a8_1 = Ad[b, 8, 1]
+        a8_2 = Ad[b, 8, 2]
+        a8_3 = Ad[b, 8, 3]
+        a8_4 = Ad[b, 8, 4]
+        a8_5 = Ad[b, 8, 5]
+        a8_6 = Ad[b, 8, 6]
+        a8_7 = Ad[b, 8, 7]
+        a8_8 = Ad[b, 8, 8]
+        b8_0 = Bd[b, 8, 0]
+        b8_1 = Bd[b, 8, 1]
+        b8_2 = Bd[b, 8, 2]
+        b8_3 = Bd[b, 8, 3]
+        b8_4 = Bd[b, 8, 4]
+        b8_5 = Bd[b, 8, 5]
+        b8_6 = Bd[b, 8, 6]
+        x0 = x_init[b, 0]
+        x1 = x_init[b, 1]
+        x2 = x_init[b, 2]
+        x3 = x_init[b, 3]
+        x4 = x_init[b, 4]
+        x5 = x_init[b, 5]
+        x6 = x_init[b, 6]
+        x7 = x_init[b, 7]
+        x8 = x_init[b, 8]
+        ub = b * input_stride
+        acc0 = 0.0
+        acc1 = 0.0
+        acc2 = 0.0
+        for k in range(n_steps):
+            u0 = u[ub, k, 0]
+            u1 = u[ub, k, 1]
+            u2 = u[ub, k, 2]
+            u3 = u[ub, k, 3]
+            u4 = u[ub, k, 4]
+            u5 = u[ub, k, 5]
+            u6 = u[ub, k, 6]
+            out0 = (c0_0 * x0 + c0_1 * x1 + c0_2 * x2 + c0_3 * x3
+                    + c0_4 * x4 + c0_5 * x5 + c0_6 * x6 + c0_7 * x7
+                    + c0_8 * x8 + d0_0 * u0 + d0_1 * u1 + d0_2 * u2
+                    + d0_3 * u3 + d0_4 * u4 + d0_5 * u5 + d0_6 * u6)
+            out1 = (c1_0 * x0 + c1_1 * x1 + c1_2 * x2 + c1_3 * x3
+                    + c1_4 * x4 + c1_5 * x5 + c1_6 * x6 + c1_7 * x7
+                    + c1_8 * x8 + d1_0 * u0 + d1_1 * u1 + d1_2 * u2
+                    + d1_3 * u3 + d1_4 * u4 + d1_5 * u5 + d1_6 * u6)
+            out2 = (c2_0 * x0 + c2_1 * x1 + c2_2 * x2 + c2_3 * x3
+                    + c2_4 * x4 + c2_5 * x5 + c2_6 * x6 + c2_7 * x7
+                    + c2_8 * x8 + d2_0 * u0 + d2_1 * u1 + d2_2 * u2
+                    + d2_3 * u3 + d2_4 * u4 + d2_5 * u5 + d2_6 * u6)
+            if store:
+                y[b, k, 0] = out0
+                y[b, k, 1] = out1
+                y[b, k, 2] = out2
+            if score:
+                w = weights[k]
+                e0 = out0 - targets[k, 0]
+                acc0 += w * e0 * e0
+                e1 = out1 - targets[k, 1]
+                acc1 += w * e1 * e1
+                e2 = out2 - targets[k, 2]
+                acc2 += w * e2 * e2
+            n0 = (a0_0 * x0 + a0_1 * x1 + a0_2 * x2 + a0_3 * x3
+                  + a0_4 * x4 + a0_5 * x5 + a0_6 * x6 + a0_7 * x7
+                  + a0_8 * x8 + b0_0 * u0 + b0_1 * u1 + b0_2 * u2
+                  + b0_3 * u3 + b0_4 * u4 + b0_5 * u5 + b0_6 * u6)
+            n1 = (a1_0 * x0 + a1_1 * x1 + a1_2 * x2 + a1_3 * x3
+                  + a1_4 * x4 + a1_5 * x5 + a1_6 * x6 + a1_7 * x7
+                  + a1_8 * x8 + b1_0 * u0 + b1_1 * u1 + b1_2 * u2
+                  + b1_3 * u3 + b1_4 * u4 + b1_5 * u5 + b1_6 * u6)
+            n2 = (a2_0 * x0 + a2_1 * x1 + a2_2 * x2 + a2_3 * x3
+                  + a2_4 * x4 + a2_5 * x5 + a2_6 * x6 + a2_7 * x7
+                  + a2_8 * x8 + b2_0 * u0 + b2_1 * u1 + b2_2 * u2
+                  + b2_3 * u3 + b2_4 * u4 + b2_5 * u5 + b2_6 * u6)
+            n3 = (a3_0 * x0 + a3_1 * x1 + a3_2 * x2 + a3_3 * x3
+                  + a3_4 * x4 + a3_5 * x5 + a3_6 * x6 + a3_7 * x7
+                  + a3_8 * x8 + b3_0 * u0 + b3_1 * u1 + b3_2 * u2
+                  + b3_3 * u3 + b3_4 * u4 + b3_5 * u5 + b3_6 * u6)
+            n4 = (a4_0 * x0 + a4_1 * x1 + a4_2 * x2 + a4_3 * x3
+                  + a4_4 * x4 + a4_5 * x5 + a4_6 * x6 + a4_7 * x7
+                  + a4_8 * x8 + b4_0 * u0 + b4_1 * u1 + b4_2 * u2
+                  + b4_3 * u3 + b4_4 * u4 + b4_5 * u5 + b4_6 * u6)
+            n5 = (a5_0 * x0 + a5_1 * x1 + a5_2 * x2 + a5_3 * x3
+                  + a5_4 * x4 + a5_5 * x5 + a5_6 * x6 + a5_7 * x7
+                  + a5_8 * x8 + b5_0 * u0 + b5_1 * u1 + b5_2 * u2
+                  + b5_3 * u3 + b5_4 * u4 + b5_5 * u5 + b5_6 * u6)
+            n6 = (a6_0 * x0 + a6_1 * x1 + a6_2 * x2 + a6_3 * x3
+                  + a6_4 * x4 + a6_5 * x5 + a6_6 * x6 + a6_7 * x7
+                  + a6_8 * x8 + b6_0 * u0 + b6_1 * u1 + b6_2 * u2
+                  + b6_3 * u3 + b6_4 * u4 + b6_5 * u5 + b6_6 * u6)
+            n7 = (a7_0 * x0 + a7_1 * x1 + a7_2 * x2 + a7_3 * x3
+                  + a7_4 * x4 + a7_5 * x5 + a7_6 * x6 + a7_7 * x7
+                  + a7_8 * x8 + b7_0 * u0 + b7_1 * u1 + b7_2 * u2
+                  + b7_3 * u3 + b7_4 * u4 + b7_5 * u5 + b7_6 * u6)
+            n8 = (a8_0 * x0 + a8_1 * x1 + a8_2 * x2 + a8_3 * x3
+                  + a8_4 * x4 + a8_5 * x5 + a8_6 * x6 + a8_7 * x7
+                  + a8_8 * x8 + b8_0 * u0 + b8_1 * u1 + b8_2 * u2
+                  + b8_3 * u3 + b8_4 * u4 + b8_5 * u5 + b8_6 * u6)
+            x0 = n0
+            x1 = n1
+            x2 = n2
+            x3 = n3
+            x4 = n4
+            x5 = n5
+            x6 = n6
+            x7 = n7
+            x8 = n8
+        sse[b, 0] = acc0
+        sse[b, 1] = acc1
+        sse[b, 2] = acc2
+
+
+@numba.njit(parallel=True, cache=True)
+def lsim_10_7_3(Ad, Bd, C, D, u, x_init, y, targets, weights, sse):
+    # Ad (P, 10, 10), Bd (P, 10, 7), C (3, 10), D (3, 7),
+    # u (Pu, N, 7) with Pu 1 (shared) or P, x_init (P, 10), y (P, N, 3) or
+    # (P, 0, 3), targets (N, 3) or (0, 3), weights (N,), sse (P, 3).
+    n_batch = Ad.shape[0]
+    n_steps = u.shape[1]
+    store = y.shape[1] == n_steps
+    score = targets.shape[0] == n_steps
+    input_stride = 0 if u.shape[0] == 1 else 1
+    c0_0 = C[0, 0]
+    c0_1 = C[0, 1]
+    c0_2 = C[0, 2]
+    c0_3 = C[0, 3]
+    c0_4 = C[0, 4]
+    c0_5 = C[0, 5]
+    c0_6 = C[0, 6]
+    c0_7 = C[0, 7]
+    c0_8 = C[0, 8]
+    c0_9 = C[0, 9]
+    d0_0 = D[0, 0]
+    d0_1 = D[0, 1]
+    d0_2 = D[0, 2]
+    d0_3 = D[0, 3]
+    d0_4 = D[0, 4]
+    d0_5 = D[0, 5]
+    d0_6 = D[0, 6]
+    c1_0 = C[1, 0]
+    c1_1 = C[1, 1]
+    c1_2 = C[1, 2]
+    c1_3 = C[1, 3]
+    c1_4 = C[1, 4]
+    c1_5 = C[1, 5]
+    c1_6 = C[1, 6]
+    c1_7 = C[1, 7]
+    c1_8 = C[1, 8]
+    c1_9 = C[1, 9]
+    d1_0 = D[1, 0]
+    d1_1 = D[1, 1]
+    d1_2 = D[1, 2]
+    d1_3 = D[1, 3]
+    d1_4 = D[1, 4]
+    d1_5 = D[1, 5]
+    d1_6 = D[1, 6]
+    c2_0 = C[2, 0]
+    c2_1 = C[2, 1]
+    c2_2 = C[2, 2]
+    c2_3 = C[2, 3]
+    c2_4 = C[2, 4]
+    c2_5 = C[2, 5]
+    c2_6 = C[2, 6]
+    c2_7 = C[2, 7]
+    c2_8 = C[2, 8]
+    c2_9 = C[2, 9]
+    d2_0 = D[2, 0]
+    d2_1 = D[2, 1]
+    d2_2 = D[2, 2]
+    d2_3 = D[2, 3]
+    d2_4 = D[2, 4]
+    d2_5 = D[2, 5]
+    d2_6 = D[2, 6]
+    for b in numba.prange(n_batch):
+        a0_0 = Ad[b, 0, 0]
+        a0_1 = Ad[b, 0, 1]
+        a0_2 = Ad[b, 0, 2]
+        a0_3 = Ad[b, 0, 3]
+        a0_4 = Ad[b, 0, 4]
+        a0_5 = Ad[b, 0, 5]
+        a0_6 = Ad[b, 0, 6]
+        a0_7 = Ad[b, 0, 7]
+        a0_8 = Ad[b, 0, 8]
+        a0_9 = Ad[b, 0, 9]
+        b0_0 = Bd[b, 0, 0]
+        b0_1 = Bd[b, 0, 1]
+        b0_2 = Bd[b, 0, 2]
+        b0_3 = Bd[b, 0, 3]
+        b0_4 = Bd[b, 0, 4]
+        b0_5 = Bd[b, 0, 5]
+        b0_6 = Bd[b, 0, 6]
+        a1_0 = Ad[b, 1, 0]
+        a1_1 = Ad[b, 1, 1]
+        a1_2 = Ad[b, 1, 2]
+        a1_3 = Ad[b, 1, 3]
+        a1_4 = Ad[b, 1, 4]
+        a1_5 = Ad[b, 1, 5]
+        a1_6 = Ad[b, 1, 6]
+        a1_7 = Ad[b, 1, 7]
+        a1_8 = Ad[b, 1, 8]
+        a1_9 = Ad[b, 1, 9]
+        b1_0 = Bd[b, 1, 0]
+        b1_1 = Bd[b, 1, 1]
+        b1_2 = Bd[b, 1, 2]
+        b1_3 = Bd[b, 1, 3]
+        b1_4 = Bd[b, 1, 4]
+        b1_5 = Bd[b, 1, 5]
+        b1_6 = Bd[b, 1, 6]
+        a2_0 = Ad[b, 2, 0]
+        a2_1 = Ad[b, 2, 1]
+        a2_2 = Ad[b, 2, 2]
+        a2_3 = Ad[b, 2, 3]
+        a2_4 = Ad[b, 2, 4]
+        a2_5 = Ad[b, 2, 5]
+        a2_6 = Ad[b, 2, 6]
+        a2_7 = Ad[b, 2, 7]
+        a2_8 = Ad[b, 2, 8]
+        a2_9 = Ad[b, 2, 9]
+        b2_0 = Bd[b, 2, 0]
+        b2_1 = Bd[b, 2, 1]
+        b2_2 = Bd[b, 2, 2]
+        b2_3 = Bd[b, 2, 3]
+        b2_4 = Bd[b, 2, 4]
+        b2_5 = Bd[b, 2, 5]
+        b2_6 = Bd[b, 2, 6]
+        a3_0 = Ad[b, 3, 0]
+        a3_1 = Ad[b, 3, 1]
+        a3_2 = Ad[b, 3, 2]
+        a3_3 = Ad[b, 3, 3]
+        a3_4 = Ad[b, 3, 4]
+        a3_5 = Ad[b, 3, 5]
+        a3_6 = Ad[b, 3, 6]
+        a3_7 = Ad[b, 3, 7]
+        a3_8 = Ad[b, 3, 8]
+        a3_9 = Ad[b, 3, 9]
+        b3_0 = Bd[b, 3, 0]
+        b3_1 = Bd[b, 3, 1]
+        b3_2 = Bd[b, 3, 2]
+        b3_3 = Bd[b, 3, 3]
+        b3_4 = Bd[b, 3, 4]
+        b3_5 = Bd[b, 3, 5]
+        b3_6 = Bd[b, 3, 6]
+        a4_0 = Ad[b, 4, 0]
+        a4_1 = Ad[b, 4, 1]
+        a4_2 = Ad[b, 4, 2]
+        a4_3 = Ad[b, 4, 3]
+        a4_4 = Ad[b, 4, 4]
+        a4_5 = Ad[b, 4, 5]
+        a4_6 = Ad[b, 4, 6]
+        a4_7 = Ad[b, 4, 7]
+        a4_8 = Ad[b, 4, 8]
+        a4_9 = Ad[b, 4, 9]
+        b4_0 = Bd[b, 4, 0]
+        b4_1 = Bd[b, 4, 1]
+        b4_2 = Bd[b, 4, 2]
+        b4_3 = Bd[b, 4, 3]
+        b4_4 = Bd[b, 4, 4]
+        b4_5 = Bd[b, 4, 5]
+        b4_6 = Bd[b, 4, 6]
+        a5_0 = Ad[b, 5, 0]
+        a5_1 = Ad[b, 5, 1]
+        a5_2 = Ad[b, 5, 2]
+        a5_3 = Ad[b, 5, 3]
+        a5_4 = Ad[b, 5, 4]
+        a5_5 = Ad[b, 5, 5]
+        a5_6 = Ad[b, 5, 6]
+        a5_7 = Ad[b, 5, 7]
+        a5_8 = Ad[b, 5, 8]
+        a5_9 = Ad[b, 5, 9]
+        b5_0 = Bd[b, 5, 0]
+        b5_1 = Bd[b, 5, 1]
+        b5_2 = Bd[b, 5, 2]
+        b5_3 = Bd[b, 5, 3]
+        b5_4 = Bd[b, 5, 4]
+        b5_5 = Bd[b, 5, 5]
+        b5_6 = Bd[b, 5, 6]
+        a6_0 = Ad[b, 6, 0]
+        a6_1 = Ad[b, 6, 1]
+        a6_2 = Ad[b, 6, 2]
+        a6_3 = Ad[b, 6, 3]
+        a6_4 = Ad[b, 6, 4]
+        a6_5 = Ad[b, 6, 5]
+        a6_6 = Ad[b, 6, 6]
+        a6_7 = Ad[b, 6, 7]
+        a6_8 = Ad[b, 6, 8]
+        a6_9 = Ad[b, 6, 9]
+        b6_0 = Bd[b, 6, 0]
+        b6_1 = Bd[b, 6, 1]
+        b6_2 = Bd[b, 6, 2]
+        b6_3 = Bd[b, 6, 3]
+        b6_4 = Bd[b, 6, 4]
+        b6_5 = Bd[b, 6, 5]
+        b6_6 = Bd[b, 6, 6]
+        a7_0 = Ad[b, 7, 0]
+        a7_1 = Ad[b, 7, 1]
+        a7_2 = Ad[b, 7, 2]
+        a7_3 = Ad[b, 7, 3]
+        a7_4 = Ad[b, 7, 4]
+        a7_5 = Ad[b, 7, 5]
+        a7_6 = Ad[b, 7, 6]
+        a7_7 = Ad[b, 7, 7]
+        a7_8 = Ad[b, 7, 8]
+        a7_9 = Ad[b, 7, 9]
+        b7_0 = Bd[b, 7, 0]
+        b7_1 = Bd[b, 7, 1]
+        b7_2 = Bd[b, 7, 2]
+        b7_3 = Bd[b, 7, 3]
+        b7_4 = Bd[b, 7, 4]
+        b7_5 = Bd[b, 7, 5]
+        b7_6 = Bd[b, 7, 6]
+        a8_0 = Ad[b, 8, 0]
+        a8_1 = Ad[b, 8, 1]
+        a8_2 = Ad[b, 8, 2]
+        a8_3 = Ad[b, 8, 3]
+        a8_4 = Ad[b, 8, 4]
+        a8_5 = Ad[b, 8, 5]
+        a8_6 = Ad[b, 8, 6]
+        a8_7 = Ad[b, 8, 7]
+        a8_8 = Ad[b, 8, 8]
+        a8_9 = Ad[b, 8, 9]
+        b8_0 = Bd[b, 8, 0]
+        b8_1 = Bd[b, 8, 1]
+        b8_2 = Bd[b, 8, 2]
+        b8_3 = Bd[b, 8, 3]
+        b8_4 = Bd[b, 8, 4]
+        b8_5 = Bd[b, 8, 5]
+        b8_6 = Bd[b, 8, 6]
+        a9_0 = Ad[b, 9, 0]
+        a9_1 = Ad[b, 9, 1]
+        a9_2 = Ad[b, 9, 2]
+        a9_3 = Ad[b, 9, 3]
+        a9_4 = Ad[b, 9, 4]
+        a9_5 = Ad[b, 9, 5]
+        a9_6 = Ad[b, 9, 6]
+        a9_7 = Ad[b, 9, 7]
+        a9_8 = Ad[b, 9, 8]
+        a9_9 = Ad[b, 9, 9]
+        b9_0 = Bd[b, 9, 0]
+        b9_1 = Bd[b, 9, 1]
+        b9_2 = Bd[b, 9, 2]
+        b9_3 = Bd[b, 9, 3]
+        b9_4 = Bd[b, 9, 4]
+        b9_5 = Bd[b, 9, 5]
+        b9_6 = Bd[b, 9, 6]
+        x0 = x_init[b, 0]
+        x1 = x_init[b, 1]
+        x2 = x_init[b, 2]
+        x3 = x_init[b, 3]
+        x4 = x_init[b, 4]
+        x5 = x_init[b, 5]
+        x6 = x_init[b, 6]
+        x7 = x_init[b, 7]
+        x8 = x_init[b, 8]
+        x9 = x_init[b, 9]
+        ub = b * input_stride
+        acc0 = 0.0
+        acc1 = 0.0
+        acc2 = 0.0
+        for k in range(n_steps):
+            u0 = u[ub, k, 0]
+            u1 = u[ub, k, 1]
+            u2 = u[ub, k, 2]
+            u3 = u[ub, k, 3]
+            u4 = u[ub, k, 4]
+            u5 = u[ub, k, 5]
+            u6 = u[ub, k, 6]
+            out0 = (c0_0 * x0 + c0_1 * x1 + c0_2 * x2 + c0_3 * x3
+                    + c0_4 * x4 + c0_5 * x5 + c0_6 * x6 + c0_7 * x7
+                    + c0_8 * x8 + c0_9 * x9 + d0_0 * u0 + d0_1 * u1
+                    + d0_2 * u2 + d0_3 * u3 + d0_4 * u4 + d0_5 * u5
+                    + d0_6 * u6)
+            out1 = (c1_0 * x0 + c1_1 * x1 + c1_2 * x2 + c1_3 * x3
+                    + c1_4 * x4 + c1_5 * x5 + c1_6 * x6 + c1_7 * x7
+                    + c1_8 * x8 + c1_9 * x9 + d1_0 * u0 + d1_1 * u1
+                    + d1_2 * u2 + d1_3 * u3 + d1_4 * u4 + d1_5 * u5
+                    + d1_6 * u6)
+            out2 = (c2_0 * x0 + c2_1 * x1 + c2_2 * x2 + c2_3 * x3
+                    + c2_4 * x4 + c2_5 * x5 + c2_6 * x6 + c2_7 * x7
+                    + c2_8 * x8 + c2_9 * x9 + d2_0 * u0 + d2_1 * u1
+                    + d2_2 * u2 + d2_3 * u3 + d2_4 * u4 + d2_5 * u5
+                    + d2_6 * u6)
+            if store:
+                y[b, k, 0] = out0
+                y[b, k, 1] = out1
+                y[b, k, 2] = out2
+            if score:
+                w = weights[k]
+                e0 = out0 - targets[k, 0]
+                acc0 += w * e0 * e0
+                e1 = out1 - targets[k, 1]
+                acc1 += w * e1 * e1
+                e2 = out2 - targets[k, 2]
+                acc2 += w * e2 * e2
+            n0 = (a0_0 * x0 + a0_1 * x1 + a0_2 * x2 + a0_3 * x3
+                  + a0_4 * x4 + a0_5 * x5 + a0_6 * x6 + a0_7 * x7
+                  + a0_8 * x8 + a0_9 * x9 + b0_0 * u0 + b0_1 * u1
+                  + b0_2 * u2 + b0_3 * u3 + b0_4 * u4 + b0_5 * u5
+                  + b0_6 * u6)
+            n1 = (a1_0 * x0 + a1_1 * x1 + a1_2 * x2 + a1_3 * x3
+                  + a1_4 * x4 + a1_5 * x5 + a1_6 * x6 + a1_7 * x7
+                  + a1_8 * x8 + a1_9 * x9 + b1_0 * u0 + b1_1 * u1
+                  + b1_2 * u2 + b1_3 * u3 + b1_4 * u4 + b1_5 * u5
+                  + b1_6 * u6)
+            n2 = (a2_0 * x0 + a2_1 * x1 + a2_2 * x2 + a2_3 * x3
+                  + a2_4 * x4 + a2_5 * x5 + a2_6 * x6 + a2_7 * x7
+                  + a2_8 * x8 + a2_9 * x9 + b2_0 * u0 + b2_1 * u1
+                  + b2_2 * u2 + b2_3 * u3 + b2_4 * u4 + b2_5 * u5
+                  + b2_6 * u6)
+            n3 = (a3_0 * x0 + a3_1 * x1 + a3_2 * x2 + a3_3 * x3
+                  + a3_4 * x4 + a3_5 * x5 + a3_6 * x6 + a3_7 * x7
+                  + a3_8 * x8 + a3_9 * x9 + b3_0 * u0 + b3_1 * u1
+                  + b3_2 * u2 + b3_3 * u3 + b3_4 * u4 + b3_5 * u5
+                  + b3_6 * u6)
+            n4 = (a4_0 * x0 + a4_1 * x1 + a4_2 * x2 + a4_3 * x3
+                  + a4_4 * x4 + a4_5 * x5 + a4_6 * x6 + a4_7 * x7
+                  + a4_8 * x8 + a4_9 * x9 + b4_0 * u0 + b4_1 * u1
+                  + b4_2 * u2 + b4_3 * u3 + b4_4 * u4 + b4_5 * u5
+                  + b4_6 * u6)
+            n5 = (a5_0 * x0 + a5_1 * x1 + a5_2 * x2 + a5_3 * x3
+                  + a5_4 * x4 + a5_5 * x5 + a5_6 * x6 + a5_7 * x7
+                  + a5_8 * x8 + a5_9 * x9 + b5_0 * u0 + b5_1 * u1
+                  + b5_2 * u2 + b5_3 * u3 + b5_4 * u4 + b5_5 * u5
+                  + b5_6 * u6)
+            n6 = (a6_0 * x0 + a6_1 * x1 + a6_2 * x2 + a6_3 * x3
+                  + a6_4 * x4 + a6_5 * x5 + a6_6 * x6 + a6_7 * x7
+                  + a6_8 * x8 + a6_9 * x9 + b6_0 * u0 + b6_1 * u1
+                  + b6_2 * u2 + b6_3 * u3 + b6_4 * u4 + b6_5 * u5
+                  + b6_6 * u6)
+            n7 = (a7_0 * x0 + a7_1 * x1 + a7_2 * x2 + a7_3 * x3
+                  + a7_4 * x4 + a7_5 * x5 + a7_6 * x6 + a7_7 * x7
+                  + a7_8 * x8 + a7_9 * x9 + b7_0 * u0 + b7_1 * u1
+                  + b7_2 * u2 + b7_3 * u3 + b7_4 * u4 + b7_5 * u5
+                  + b7_6 * u6)
+            n8 = (a8_0 * x0 + a8_1 * x1 + a8_2 * x2 + a8_3 * x3
+                  + a8_4 * x4 + a8_5 * x5 + a8_6 * x6 + a8_7 * x7
+                  + a8_8 * x8 + a8_9 * x9 + b8_0 * u0 + b8_1 * u1
+                  + b8_2 * u2 + b8_3 * u3 + b8_4 * u4 + b8_5 * u5
+                  + b8_6 * u6)
+            n9 = (a9_0 * x0 + a9_1 * x1 + a9_2 * x2 + a9_3 * x3
+                  + a9_4 * x4 + a9_5 * x5 + a9_6 * x6 + a9_7 * x7
+                  + a9_8 * x8 + a9_9 * x9 + b9_0 * u0 + b9_1 * u1
+                  + b9_2 * u2 + b9_3 * u3 + b9_4 * u4 + b9_5 * u5
+                  + b9_6 * u6)
+            x0 = n0
+            x1 = n1
+            x2 = n2
+            x3 = n3
+            x4 = n4
+            x5 = n5
+            x6 = n6
+            x7 = n7
+            x8 = n8
+            x9 = n9
+        sse[b, 0] = acc0
+        sse[b, 1] = acc1
+        sse[b, 2] = acc2
+
+
+@numba.njit(parallel=True, cache=True)
+def lsim_8_6_4(Ad, Bd, C, D, u, x_init, y, targets, weights, sse):
+    # Ad (P, 8, 8), Bd (P, 8, 6), C (4, 8), D (4, 6),
+    # u (Pu, N, 6) with Pu 1 (shared) or P, x_init (P, 8), y (P, N, 4) or
+    # (P, 0, 4), targets (N, 4) or (0, 4), weights (N,), sse (P, 4).
+    n_batch = Ad.shape[0]
+    n_steps = u.shape[1]
+    store = y.shape[1] == n_steps
+    score = targets.shape[0] == n_steps
+    input_stride = 0 if u.shape[0] == 1 else 1
+    c0_0 = C[0, 0]
+    c0_1 = C[0, 1]
+    c0_2 = C[0, 2]
+    c0_3 = C[0, 3]
+    c0_4 = C[0, 4]
+    c0_5 = C[0, 5]
+    c0_6 = C[0, 6]
+    c0_7 = C[0, 7]
+    d0_0 = D[0, 0]
+    d0_1 = D[0, 1]
+    d0_2 = D[0, 2]
+    d0_3 = D[0, 3]
+    d0_4 = D[0, 4]
+    d0_5 = D[0, 5]
+    c1_0 = C[1, 0]
+    c1_1 = C[1, 1]
+    c1_2 = C[1, 2]
+    c1_3 = C[1, 3]
+    c1_4 = C[1, 4]
+    c1_5 = C[1, 5]
+    c1_6 = C[1, 6]
+    c1_7 = C[1, 7]
+    d1_0 = D[1, 0]
+    d1_1 = D[1, 1]
+    d1_2 = D[1, 2]
+    d1_3 = D[1, 3]
+    d1_4 = D[1, 4]
+    d1_5 = D[1, 5]
+    c2_0 = C[2, 0]
+    c2_1 = C[2, 1]
+    c2_2 = C[2, 2]
+    c2_3 = C[2, 3]
+    c2_4 = C[2, 4]
+    c2_5 = C[2, 5]
+    c2_6 = C[2, 6]
+    c2_7 = C[2, 7]
+    d2_0 = D[2, 0]
+    d2_1 = D[2, 1]
+    d2_2 = D[2, 2]
+    d2_3 = D[2, 3]
+    d2_4 = D[2, 4]
+    d2_5 = D[2, 5]
+    c3_0 = C[3, 0]
+    c3_1 = C[3, 1]
+    c3_2 = C[3, 2]
+    c3_3 = C[3, 3]
+    c3_4 = C[3, 4]
+    c3_5 = C[3, 5]
+    c3_6 = C[3, 6]
+    c3_7 = C[3, 7]
+    d3_0 = D[3, 0]
+    d3_1 = D[3, 1]
+    d3_2 = D[3, 2]
+    d3_3 = D[3, 3]
+    d3_4 = D[3, 4]
+    d3_5 = D[3, 5]
+    for b in numba.prange(n_batch):
+        a0_0 = Ad[b, 0, 0]
+        a0_1 = Ad[b, 0, 1]
+        a0_2 = Ad[b, 0, 2]
+        a0_3 = Ad[b, 0, 3]
+        a0_4 = Ad[b, 0, 4]
+        a0_5 = Ad[b, 0, 5]
+        a0_6 = Ad[b, 0, 6]
+        a0_7 = Ad[b, 0, 7]
+        b0_0 = Bd[b, 0, 0]
+        b0_1 = Bd[b, 0, 1]
+        b0_2 = Bd[b, 0, 2]
+        b0_3 = Bd[b, 0, 3]
+        b0_4 = Bd[b, 0, 4]
+        b0_5 = Bd[b, 0, 5]
+        a1_0 = Ad[b, 1, 0]
+        a1_1 = Ad[b, 1, 1]
+        a1_2 = Ad[b, 1, 2]
+        a1_3 = Ad[b, 1, 3]
+        a1_4 = Ad[b, 1, 4]
+        a1_5 = Ad[b, 1, 5]
+        a1_6 = Ad[b, 1, 6]
+        a1_7 = Ad[b, 1, 7]
+        b1_0 = Bd[b, 1, 0]
+        b1_1 = Bd[b, 1, 1]
+        b1_2 = Bd[b, 1, 2]
+        b1_3 = Bd[b, 1, 3]
+        b1_4 = Bd[b, 1, 4]
+        b1_5 = Bd[b, 1, 5]
+        a2_0 = Ad[b, 2, 0]
+        a2_1 = Ad[b, 2, 1]
+        a2_2 = Ad[b, 2, 2]
+        a2_3 = Ad[b, 2, 3]
+        a2_4 = Ad[b, 2, 4]
+        a2_5 = Ad[b, 2, 5]
+        a2_6 = Ad[b, 2, 6]
+        a2_7 = Ad[b, 2, 7]
+        b2_0 = Bd[b, 2, 0]
+        b2_1 = Bd[b, 2, 1]
+        b2_2 = Bd[b, 2, 2]
+        b2_3 = Bd[b, 2, 3]
+        b2_4 = Bd[b, 2, 4]
+        b2_5 = Bd[b, 2, 5]
+        a3_0 = Ad[b, 3, 0]
+        a3_1 = Ad[b, 3, 1]
+        a3_2 = Ad[b, 3, 2]
+        a3_3 = Ad[b, 3, 3]
+        a3_4 = Ad[b, 3, 4]
+        a3_5 = Ad[b, 3, 5]
+        a3_6 = Ad[b, 3, 6]
+        a3_7 = Ad[b, 3, 7]
+        b3_0 = Bd[b, 3, 0]
+        b3_1 = Bd[b, 3, 1]
+        b3_2 = Bd[b, 3, 2]
+        b3_3 = Bd[b, 3, 3]
+        b3_4 = Bd[b, 3, 4]
+        b3_5 = Bd[b, 3, 5]
+        a4_0 = Ad[b, 4, 0]
+        a4_1 = Ad[b, 4, 1]
+        a4_2 = Ad[b, 4, 2]
+        a4_3 = Ad[b, 4, 3]
+        a4_4 = Ad[b, 4, 4]
+        a4_5 = Ad[b, 4, 5]
+        a4_6 = Ad[b, 4, 6]
+        a4_7 = Ad[b, 4, 7]
+        b4_0 = Bd[b, 4, 0]
+        b4_1 = Bd[b, 4, 1]
+        b4_2 = Bd[b, 4, 2]
+        b4_3 = Bd[b, 4, 3]
+        b4_4 = Bd[b, 4, 4]
+        b4_5 = Bd[b, 4, 5]
+        a5_0 = Ad[b, 5, 0]
+        a5_1 = Ad[b, 5, 1]
+        a5_2 = Ad[b, 5, 2]
+        a5_3 = Ad[b, 5, 3]
+        a5_4 = Ad[b, 5, 4]
+        a5_5 = Ad[b, 5, 5]
+        a5_6 = Ad[b, 5, 6]
+        a5_7 = Ad[b, 5, 7]
+        b5_0 = Bd[b, 5, 0]
+        b5_1 = Bd[b, 5, 1]
+        b5_2 = Bd[b, 5, 2]
+        b5_3 = Bd[b, 5, 3]
+        b5_4 = Bd[b, 5, 4]
+        b5_5 = Bd[b, 5, 5]
+        a6_0 = Ad[b, 6, 0]
+        a6_1 = Ad[b, 6, 1]
+        a6_2 = Ad[b, 6, 2]
+        a6_3 = Ad[b, 6, 3]
+        a6_4 = Ad[b, 6, 4]
+        a6_5 = Ad[b, 6, 5]
+        a6_6 = Ad[b, 6, 6]
+        a6_7 = Ad[b, 6, 7]
+        b6_0 = Bd[b, 6, 0]
+        b6_1 = Bd[b, 6, 1]
+        b6_2 = Bd[b, 6, 2]
+        b6_3 = Bd[b, 6, 3]
+        b6_4 = Bd[b, 6, 4]
+        b6_5 = Bd[b, 6, 5]
+        a7_0 = Ad[b, 7, 0]
+        a7_1 = Ad[b, 7, 1]
+        a7_2 = Ad[b, 7, 2]
+        a7_3 = Ad[b, 7, 3]
+        a7_4 = Ad[b, 7, 4]
+        a7_5 = Ad[b, 7, 5]
+        a7_6 = Ad[b, 7, 6]
+        a7_7 = Ad[b, 7, 7]
+        b7_0 = Bd[b, 7, 0]
+        b7_1 = Bd[b, 7, 1]
+        b7_2 = Bd[b, 7, 2]
+        b7_3 = Bd[b, 7, 3]
+        b7_4 = Bd[b, 7, 4]
+        b7_5 = Bd[b, 7, 5]
+        x0 = x_init[b, 0]
+        x1 = x_init[b, 1]
+        x2 = x_init[b, 2]
+        x3 = x_init[b, 3]
+        x4 = x_init[b, 4]
+        x5 = x_init[b, 5]
+        x6 = x_init[b, 6]
+        x7 = x_init[b, 7]
+        ub = b * input_stride
+        acc0 = 0.0
+        acc1 = 0.0
+        acc2 = 0.0
+        acc3 = 0.0
+        for k in range(n_steps):
+            u0 = u[ub, k, 0]
+            u1 = u[ub, k, 1]
+            u2 = u[ub, k, 2]
+            u3 = u[ub, k, 3]
+            u4 = u[ub, k, 4]
+            u5 = u[ub, k, 5]
+            out0 = (c0_0 * x0 + c0_1 * x1 + c0_2 * x2 + c0_3 * x3
+                    + c0_4 * x4 + c0_5 * x5 + c0_6 * x6 + c0_7 * x7
+                    + d0_0 * u0 + d0_1 * u1 + d0_2 * u2 + d0_3 * u3
+                    + d0_4 * u4 + d0_5 * u5)
+            out1 = (c1_0 * x0 + c1_1 * x1 + c1_2 * x2 + c1_3 * x3
+                    + c1_4 * x4 + c1_5 * x5 + c1_6 * x6 + c1_7 * x7
+                    + d1_0 * u0 + d1_1 * u1 + d1_2 * u2 + d1_3 * u3
+                    + d1_4 * u4 + d1_5 * u5)
+            out2 = (c2_0 * x0 + c2_1 * x1 + c2_2 * x2 + c2_3 * x3
+                    + c2_4 * x4 + c2_5 * x5 + c2_6 * x6 + c2_7 * x7
+                    + d2_0 * u0 + d2_1 * u1 + d2_2 * u2 + d2_3 * u3
+                    + d2_4 * u4 + d2_5 * u5)
+            out3 = (c3_0 * x0 + c3_1 * x1 + c3_2 * x2 + c3_3 * x3
+                    + c3_4 * x4 + c3_5 * x5 + c3_6 * x6 + c3_7 * x7
+                    + d3_0 * u0 + d3_1 * u1 + d3_2 * u2 + d3_3 * u3
+                    + d3_4 * u4 + d3_5 * u5)
+            if store:
+                y[b, k, 0] = out0
+                y[b, k, 1] = out1
+                y[b, k, 2] = out2
+                y[b, k, 3] = out3
+            if score:
+                w = weights[k]
+                e0 = out0 - targets[k, 0]
+                acc0 += w * e0 * e0
+                e1 = out1 - targets[k, 1]
+                acc1 += w * e1 * e1
+                e2 = out2 - targets[k, 2]
+                acc2 += w * e2 * e2
+                e3 = out3 - targets[k, 3]
+                acc3 += w * e3 * e3
+            n0 = (a0_0 * x0 + a0_1 * x1 + a0_2 * x2 + a0_3 * x3
+                  + a0_4 * x4 + a0_5 * x5 + a0_6 * x6 + a0_7 * x7
+                  + b0_0 * u0 + b0_1 * u1 + b0_2 * u2 + b0_3 * u3
+                  + b0_4 * u4 + b0_5 * u5)
+            n1 = (a1_0 * x0 + a1_1 * x1 + a1_2 * x2 + a1_3 * x3
+                  + a1_4 * x4 + a1_5 * x5 + a1_6 * x6 + a1_7 * x7
+                  + b1_0 * u0 + b1_1 * u1 + b1_2 * u2 + b1_3 * u3
+                  + b1_4 * u4 + b1_5 * u5)
+            n2 = (a2_0 * x0 + a2_1 * x1 + a2_2 * x2 + a2_3 * x3
+                  + a2_4 * x4 + a2_5 * x5 + a2_6 * x6 + a2_7 * x7
+                  + b2_0 * u0 + b2_1 * u1 + b2_2 * u2 + b2_3 * u3
+                  + b2_4 * u4 + b2_5 * u5)
+            n3 = (a3_0 * x0 + a3_1 * x1 + a3_2 * x2 + a3_3 * x3
+                  + a3_4 * x4 + a3_5 * x5 + a3_6 * x6 + a3_7 * x7
+                  + b3_0 * u0 + b3_1 * u1 + b3_2 * u2 + b3_3 * u3
+                  + b3_4 * u4 + b3_5 * u5)
+            n4 = (a4_0 * x0 + a4_1 * x1 + a4_2 * x2 + a4_3 * x3
+                  + a4_4 * x4 + a4_5 * x5 + a4_6 * x6 + a4_7 * x7
+                  + b4_0 * u0 + b4_1 * u1 + b4_2 * u2 + b4_3 * u3
+                  + b4_4 * u4 + b4_5 * u5)
+            n5 = (a5_0 * x0 + a5_1 * x1 + a5_2 * x2 + a5_3 * x3
+                  + a5_4 * x4 + a5_5 * x5 + a5_6 * x6 + a5_7 * x7
+                  + b5_0 * u0 + b5_1 * u1 + b5_2 * u2 + b5_3 * u3
+                  + b5_4 * u4 + b5_5 * u5)
+            n6 = (a6_0 * x0 + a6_1 * x1 + a6_2 * x2 + a6_3 * x3
+                  + a6_4 * x4 + a6_5 * x5 + a6_6 * x6 + a6_7 * x7
+                  + b6_0 * u0 + b6_1 * u1 + b6_2 * u2 + b6_3 * u3
+                  + b6_4 * u4 + b6_5 * u5)
+            n7 = (a7_0 * x0 + a7_1 * x1 + a7_2 * x2 + a7_3 * x3
+                  + a7_4 * x4 + a7_5 * x5 + a7_6 * x6 + a7_7 * x7
+                  + b7_0 * u0 + b7_1 * u1 + b7_2 * u2 + b7_3 * u3
+                  + b7_4 * u4 + b7_5 * u5)
+            x0 = n0
+            x1 = n1
+            x2 = n2
+            x3 = n3
+            x4 = n4
+            x5 = n5
+            x6 = n6
+            x7 = n7
+        sse[b, 0] = acc0
+        sse[b, 1] = acc1
+        sse[b, 2] = acc2
+        sse[b, 3] = acc3
+
+
+@numba.njit(parallel=True, cache=True)
+def lsim_3_6_1(Ad, Bd, C, D, u, x_init, y, targets, weights, sse):
+    # Ad (P, 3, 3), Bd (P, 3, 6), C (1, 3), D (1, 6),
+    # u (Pu, N, 6) with Pu 1 (shared) or P, x_init (P, 3), y (P, N, 1) or
+    # (P, 0, 1), targets (N, 1) or (0, 1), weights (N,), sse (P, 1).
+    n_batch = Ad.shape[0]
+    n_steps = u.shape[1]
+    store = y.shape[1] == n_steps
+    score = targets.shape[0] == n_steps
+    input_stride = 0 if u.shape[0] == 1 else 1
+    c0_0 = C[0, 0]
+    c0_1 = C[0, 1]
+    c0_2 = C[0, 2]
+    d0_0 = D[0, 0]
+    d0_1 = D[0, 1]
+    d0_2 = D[0, 2]
+    d0_3 = D[0, 3]
+    d0_4 = D[0, 4]
+    d0_5 = D[0, 5]
+    for b in numba.prange(n_batch):
+        a0_0 = Ad[b, 0, 0]
+        a0_1 = Ad[b, 0, 1]
+        a0_2 = Ad[b, 0, 2]
+        b0_0 = Bd[b, 0, 0]
+        b0_1 = Bd[b, 0, 1]
+        b0_2 = Bd[b, 0, 2]
+        b0_3 = Bd[b, 0, 3]
+        b0_4 = Bd[b, 0, 4]
+        b0_5 = Bd[b, 0, 5]
+        a1_0 = Ad[b, 1, 0]
+        a1_1 = Ad[b, 1, 1]
+        a1_2 = Ad[b, 1, 2]
+        b1_0 = Bd[b, 1, 0]
+        b1_1 = Bd[b, 1, 1]
+        b1_2 = Bd[b, 1, 2]
+        b1_3 = Bd[b, 1, 3]
+        b1_4 = Bd[b, 1, 4]
+        b1_5 = Bd[b, 1, 5]
+        a2_0 = Ad[b, 2, 0]
+        a2_1 = Ad[b, 2, 1]
+        a2_2 = Ad[b, 2, 2]
+        b2_0 = Bd[b, 2, 0]
+        b2_1 = Bd[b, 2, 1]
+        b2_2 = Bd[b, 2, 2]
+        b2_3 = Bd[b, 2, 3]
+        b2_4 = Bd[b, 2, 4]
+        b2_5 = Bd[b, 2, 5]
+        x0 = x_init[b, 0]
+        x1 = x_init[b, 1]
+        x2 = x_init[b, 2]
+        ub = b * input_stride
+        acc0 = 0.0
+        for k in range(n_steps):
+            u0 = u[ub, k, 0]
+            u1 = u[ub, k, 1]
+            u2 = u[ub, k, 2]
+            u3 = u[ub, k, 3]
+            u4 = u[ub, k, 4]
+            u5 = u[ub, k, 5]
+            out0 = (c0_0 * x0 + c0_1 * x1 + c0_2 * x2 + d0_0 * u0
+                    + d0_1 * u1 + d0_2 * u2 + d0_3 * u3 + d0_4 * u4
+                    + d0_5 * u5)
+            if store:
+                y[b, k, 0] = out0
+            if score:
+                w = weights[k]
+                e0 = out0 - targets[k, 0]
+                acc0 += w * e0 * e0
+            n0 = (a0_0 * x0 + a0_1 * x1 + a0_2 * x2 + b0_0 * u0
+                  + b0_1 * u1 + b0_2 * u2 + b0_3 * u3 + b0_4 * u4
+                  + b0_5 * u5)
+            n1 = (a1_0 * x0 + a1_1 * x1 + a1_2 * x2 + b1_0 * u0
+                  + b1_1 * u1 + b1_2 * u2 + b1_3 * u3 + b1_4 * u4
+                  + b1_5 * u5)
+            n2 = (a2_0 * x0 + a2_1 * x1 + a2_2 * x2 + b2_0 * u0
+                  + b2_1 * u1 + b2_2 * u2 + b2_3 * u3 + b2_4 * u4
+                  + b2_5 * u5)
+            x0 = n0
+            x1 = n1
+            x2 = n2
+        sse[b, 0] = acc0
+
+
 KERNELS = {
     (8, 2, 2): lsim_8_2_2,
     (6, 3, 2): lsim_6_3_2,
     (9, 4, 3): lsim_9_4_3,
     (10, 4, 3): lsim_10_4_3,
+    (9, 7, 3): lsim_9_7_3,
+    (10, 7, 3): lsim_10_7_3,
+    (8, 6, 4): lsim_8_6_4,
+    (3, 6, 1): lsim_3_6_1,
 }

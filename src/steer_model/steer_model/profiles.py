@@ -28,6 +28,7 @@ __all__ = [
     'get_driver',
     'parse_driver',
     'DIFFERENT_DRIVER_NAME',
+    'random_driver',
 ]
 
 #: Name of the non-cybernetic driver (Salvucci & Gray two-point steering).
@@ -149,3 +150,52 @@ def parse_driver(text: str, model: Optional[str] = None) -> DriverSpec:
         raise ValueError(f'driver values for the {model} model: {"; ".join(problems)} '
                          f'(expected {", ".join(names)})')
     return DriverSpec('custom', model, values, 'explicit values', False)
+
+
+def random_driver(rng: np.random.Generator, vehicle=None, margin: float = 0.25,
+                  max_lateral_error: float = 0.8, max_tries: int = 20000) -> DriverSpec:
+    """Draw a lane-keeping full-model driver that is none of the named ones.
+
+    The same search as the simulator profiles' (module docstring): every
+    parameter log-uniform in the thesis's Table 3-1 box (with positive
+    floors, and tau_p at least 5 ms), kept when the closed loop's slowest
+    pole has real part below ``-margin`` [1/s] and the lateral error on
+    ``curvy-road`` stays within ``max_lateral_error`` [m].
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    vehicle : VehicleParameters, optional
+    margin : float
+        Required stability margin [1/s].
+    max_lateral_error : float
+        Largest lateral error on the noise-free ``curvy-road`` [m].
+    max_tries : int
+
+    Returns
+    -------
+    DriverSpec
+        Named ``random``, model ``'full'``.
+    """
+    from .stability import max_real_eigenvalue
+
+    table = thesis_tables()['table_3_1_bounds']
+    floors = {'K_p': 1e-2, 'K_c': 1e-1, 'T_I': 0.1, 'T_L': 0.1, 'tau_p': 5e-3,
+              'K_r': 1e-1, 'K_t': 1.0}
+    lower = np.log([max(float(table['lower'][n]), floors[n]) for n in FULL_PARAMETER_NAMES])
+    upper = np.log([float(table['upper'][n]) for n in FULL_PARAMETER_NAMES])
+    from .datasets import closed_loop_run
+
+    for _ in range(max_tries):
+        candidate = np.exp(rng.uniform(lower, upper))
+        if not max_real_eigenvalue(candidate, vehicle, 'full', 'closed') < -margin:
+            continue
+        values = {n: float(f'{v:.4g}') for n, v in zip(FULL_PARAMETER_NAMES, candidate)}
+        spec = DriverSpec('random', 'full', values, 'random lane-keeping driver', True)
+        try:
+            run = closed_loop_run(spec, 'curvy-road', vehicle=vehicle)
+        except ValueError:          # rounding made it unstable
+            continue
+        if np.max(np.abs(run.lateral_error)) <= max_lateral_error:
+            return spec
+    raise ValueError(f'no closed-loop-stable driver in {max_tries} draws')

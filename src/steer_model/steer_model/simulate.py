@@ -20,7 +20,9 @@ from .parameters import VehicleParameters
 from .statespace import StateSpace, build_system
 
 __all__ = [
+    'HOLDS',
     'discretize',
+    'next_samples',
     'lsim',
     'sum_squared_error',
     'simulate',
@@ -28,11 +30,39 @@ __all__ = [
 ]
 
 
-def discretize(system: StateSpace, dt: float) -> StateSpace:
-    """Exact zero-order-hold discretization of a (batch of) continuous system(s).
+#: Input holds of :func:`discretize`.
+HOLDS = ('zoh', 'foh')
 
-    ``[[Ad, Bd], [0, I]] = expm([[A, B], [0, 0]] dt)``; batched over the leading
-    axes of ``system.A``.
+
+def _hold_per_input(hold, n_inputs: int) -> tuple:
+    """Normalize ``hold`` (one name, or one per input) to a tuple of names."""
+    holds = (hold,) * n_inputs if isinstance(hold, str) else tuple(hold)
+    if len(holds) != n_inputs:
+        raise ValueError(f'hold must be one of {HOLDS} or a sequence of {n_inputs} of them, '
+                         f'got {hold!r}')
+    for name in holds:
+        if name not in HOLDS:
+            raise ValueError(f'unknown hold {name!r}: expected one of {", ".join(HOLDS)}')
+    return holds
+
+
+def discretize(system: StateSpace, dt: float, hold='zoh') -> StateSpace:
+    """Exact discretization of a (batch of) continuous system(s).
+
+    Zero-order hold (ZOH, every input constant over a sample interval):
+    ``[[Ad, Bd], [0, I]] = expm([[A, B], [0, 0]] dt)``.
+
+    First-order hold (FOH, the input interpolated linearly between samples,
+    the ``lsim`` of MATLAB and scipy for smooth signals): with
+    ``M = [[A dt, B dt, 0], [0, 0, I], [0, 0, 0]]`` and ``expm(M) = [[Ad,
+    G1, G2], ...]``, ``x[k+1] = Ad x[k] + (G1 - G2) u[k] + G2 u[k+1]``
+    (Franklin, Powell & Workman, *Digital Control of Dynamic Systems*,
+    section 6.3.2).  Continuous signals (road curvature, lateral error,
+    wheel angle) sampled at a rate well above their bandwidth are exact to
+    second order in ``dt`` with FOH and to first order with ZOH; a
+    sampled command (an assist torque) is held, ZOH.
+
+    Batched over the leading axes of ``system.A``.
 
     Parameters
     ----------
@@ -40,6 +70,14 @@ def discretize(system: StateSpace, dt: float) -> StateSpace:
         Continuous-time system (``dt is None``).
     dt : float
         Sample time [s], positive.
+    hold : {'zoh', 'foh'} or sequence of them
+        One hold for every input, or one per input.
+
+    Returns
+    -------
+    StateSpace
+        ``dt`` set; with any FOH input ``B_next`` holds the matrix of the
+        next sample (zero columns for ZOH inputs) and ``hold`` the holds.
     """
     if system.dt is not None:
         raise ValueError('system is already discrete')
@@ -47,13 +85,42 @@ def discretize(system: StateSpace, dt: float) -> StateSpace:
         raise ValueError(f'sample time must be positive, got {dt!r}')
     A, B = system.A, system.B
     n, m = A.shape[-1], B.shape[-1]
+    holds = _hold_per_input(hold, m)
+    first_order = [i for i, name in enumerate(holds) if name == 'foh']
+    f = len(first_order)
     batch = A.shape[:-2]
-    M = np.zeros(batch + (n + m, n + m))
+    M = np.zeros(batch + (n + m + f, n + m + f))
     M[..., :n, :n] = A * dt
-    M[..., :n, n:] = B * dt
+    M[..., :n, n:n + m] = B * dt
+    for j, i in enumerate(first_order):
+        M[..., n + i, n + m + j] = 1.0
     E = _expm_batched(M)
-    return dataclasses.replace(system, A=np.ascontiguousarray(E[..., :n, :n]),
-                               B=np.ascontiguousarray(E[..., :n, n:]), dt=float(dt))
+    Ad = np.ascontiguousarray(E[..., :n, :n])
+    Bd = np.array(E[..., :n, n:n + m])
+    if not f:
+        return dataclasses.replace(system, A=Ad, B=np.ascontiguousarray(Bd), dt=float(dt),
+                                   B_next=None, hold=())
+    ramp = E[..., :n, n + m:]
+    B_next = np.zeros_like(Bd)
+    B_next[..., first_order] = ramp
+    Bd[..., first_order] -= ramp
+    return dataclasses.replace(system, A=Ad, B=np.ascontiguousarray(Bd),
+                               B_next=np.ascontiguousarray(B_next), dt=float(dt), hold=holds)
+
+
+def _first_order_columns(system: StateSpace) -> list:
+    """Return the indices of the inputs with a first-order hold."""
+    return [i for i, name in enumerate(system.hold) if name == 'foh']
+
+
+def next_samples(inputs: np.ndarray) -> np.ndarray:
+    """Return the inputs shifted by one sample, ``u[k+1]`` (the last one repeated), (..., N, m).
+
+    The last row only affects the state after the last sample, which no
+    output depends on.
+    """
+    inputs = np.asarray(inputs, dtype=float)
+    return np.concatenate([inputs[..., 1:, :], inputs[..., -1:, :]], axis=-2)
 
 
 def _expm_batched(M: np.ndarray) -> np.ndarray:
@@ -161,13 +228,23 @@ def _run_kernel(system: StateSpace, inputs, x0, store: bool, targets=None, weigh
     n = system.A.shape[-1]
     m = system.B.shape[-1]
     p = system.C.shape[0]
-    Ad = np.ascontiguousarray(system.A.reshape((-1, n, n)), dtype=float)
-    Bd = np.ascontiguousarray(system.B.reshape((-1, n, m)), dtype=float)
-    n_batch = Ad.shape[0]
     u = np.asarray(inputs, dtype=float)
     if u.ndim < 2 or u.shape[-1] != m:
         raise ValueError(f'inputs must have shape (N, {m}) (inputs '
                          f'{", ".join(system.input_names)}); got {u.shape}')
+    B = system.B
+    D = np.asarray(system.D, dtype=float)
+    first_order = _first_order_columns(system) if system.B_next is not None else []
+    if first_order:
+        # First-order hold: the kernel sees [u[k], u[k+1] of the FOH inputs]
+        # as inputs, with matrix [B, B_next of those columns].
+        B = np.concatenate([B, system.B_next[..., first_order]], axis=-1)
+        u = np.concatenate([u, next_samples(u)[..., first_order]], axis=-1)
+        D = np.concatenate([D, np.zeros((D.shape[0], len(first_order)))], axis=1)
+        m = B.shape[-1]
+    Ad = np.ascontiguousarray(system.A.reshape((-1, n, n)), dtype=float)
+    Bd = np.ascontiguousarray(B.reshape((-1, n, m)), dtype=float)
+    n_batch = Ad.shape[0]
     if u.ndim == 2:
         u3 = u[None]
     else:
@@ -182,7 +259,7 @@ def _run_kernel(system: StateSpace, inputs, x0, store: bool, targets=None, weigh
         x0a = np.ascontiguousarray(
             np.broadcast_to(np.asarray(x0, float), batch + (n,)).reshape((n_batch, n)))
     C = np.ascontiguousarray(system.C, dtype=float)
-    D = np.ascontiguousarray(system.D, dtype=float)
+    D = np.ascontiguousarray(D)
     if targets is None:
         targets_a = np.empty((0, p))
         weights_a = np.empty(0)
@@ -220,8 +297,9 @@ def lsim(system: StateSpace, inputs, x0=None) -> np.ndarray:
     system : StateSpace
         Discrete system (from :func:`discretize`), batch shape ``S``.
     inputs : array_like, shape (N, m) or S + (N, m)
-        Input samples, held constant over each sample interval.  A 2-D array
-        is shared by every member of the batch.
+        Input samples, held as ``system.hold`` says (constant over each
+        sample interval, or interpolated linearly to the next sample).  A
+        2-D array is shared by every member of the batch.
     x0 : array_like, shape S + (n,), optional
         Initial states (default zero).
 
@@ -265,7 +343,7 @@ def sum_squared_error(system: StateSpace, inputs, targets, weights=None,
 
 def simulate(params, inputs, dt: float, model: str = 'full', structure: str = 'ident',
              vehicle: Optional[VehicleParameters] = None, x0=None,
-             validate: bool = True, **kwargs) -> np.ndarray:
+             validate: bool = True, hold='zoh', **kwargs) -> np.ndarray:
     """Build, discretize and simulate the model for a batch of parameter sets.
 
     Parameters
@@ -281,6 +359,8 @@ def simulate(params, inputs, dt: float, model: str = 'full', structure: str = 'i
     model : {'full', 'simplified'}
     structure : {'ident', 'closed'}
     vehicle : VehicleParameters, optional
+    hold : {'zoh', 'foh'} or sequence
+        Input hold(s) of the discretization (see :func:`discretize`).
 
     Returns
     -------
@@ -289,7 +369,7 @@ def simulate(params, inputs, dt: float, model: str = 'full', structure: str = 'i
         angle) and, closed loop, ``lateral_error`` [m].
     """
     system = build_system(params, vehicle, model, structure, validate=validate, **kwargs)
-    return lsim(discretize(system, dt), inputs, x0)
+    return lsim(discretize(system, dt, hold), inputs, x0)
 
 
 class DiscreteStepper:
@@ -321,15 +401,30 @@ class DiscreteStepper:
         """Return the outputs ``C x + D u`` at the current state."""
         return self.system.C @ self.x + self.system.D @ np.asarray(u, float)
 
-    def step(self, u) -> np.ndarray:
-        """Return the outputs at the current sample, then advance by one step."""
+    def step(self, u, u_next=None) -> np.ndarray:
+        """Return the outputs at the current sample, then advance by one step.
+
+        Parameters
+        ----------
+        u : array_like, shape (m,)
+            Inputs of the current sample.
+        u_next : array_like, shape (m,), optional
+            Inputs of the next sample, for a system with a first-order hold
+            (``system.B_next``); without it the inputs are held (the next
+            sample's FOH inputs taken equal to ``u``).
+        """
         u = np.asarray(u, dtype=float)
         y = self.output(u)
-        self.x = self.system.A @ self.x + self.system.B @ u
+        x = self.system.A @ self.x + self.system.B @ u
+        if self.system.B_next is not None:
+            x = x + self.system.B_next @ (u if u_next is None else np.asarray(u_next, float))
+        self.x = x
         return y
 
     def replace_system(self, system: StateSpace) -> None:
         """Switch to another system of the same state dimension (driver change)."""
-        if system.A.shape != self.system.A.shape or system.dt != self.system.dt:
-            raise ValueError('replacement system must have the same shape and sample time')
+        if (system.A.shape != self.system.A.shape or system.dt != self.system.dt
+                or system.hold != self.system.hold):
+            raise ValueError('replacement system must have the same shape, sample time and '
+                             'input holds')
         self.system = system

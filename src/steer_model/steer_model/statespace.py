@@ -11,7 +11,11 @@ Two assemblies are built from a (batch of) driver parameter vector(s):
   with the *measured* steering-wheel angle as a third input instead of the
   steering-column states, so the heading error follows the real wheel angle.
   Its torque is the driver's response to measured signals only, which keeps
-  remnant acting on the column out of the model error (see ``docs/model.md``).
+  remnant acting on the column out of the model error (see ``docs/model.md``);
+* the *driver alone* (``'driver_only'``): the three driver states driven by
+  the curvature, the near-point angle and the measured wheel angle, output
+  the torque -- what the closed-loop estimator fits (with the near-point
+  angle from :mod:`steer_model.observer`) and what a controller runs.
 
 The printed thesis matrices contain typos; the corrections used here are
 listed in ``docs/model.md`` (and ``shared/notes/model-notes.md``).
@@ -34,10 +38,13 @@ __all__ = [
     'IDENT_INPUTS',
     'CLOSED_STATES',
     'CLOSED_INPUTS',
+    'CLOSED_INPUT_HOLD',
     'OUTPUTS',
     'CLOSED_OUTPUTS',
     'DRIVER_STATES',
     'DRIVER_INPUTS',
+    'DRIVER_ONLY_STATES',
+    'DRIVER_ONLY_INPUTS',
     'STRUCTURES',
     'driver_system',
     'SIMPLIFIED_NMS_REFERENCE',
@@ -57,13 +64,24 @@ CLOSED_STATES = IDENT_STATES + ('lateral_error',)
 #: gravity (wind gust) [N], driver remnant torque [N m], external (assist)
 #: torque on the steering column [N m].
 CLOSED_INPUTS = ('curvature', 'lateral_force', 'remnant_torque', 'assist_torque')
+#: How the closed-loop inputs are held between samples when discretized
+#: (:func:`steer_model.simulate.discretize`): road curvature, wind force and
+#: remnant are continuous signals (first-order hold), the assist torque is a
+#: sampled command (zero-order hold).
+CLOSED_INPUT_HOLD = ('foh', 'foh', 'foh', 'zoh')
 CLOSED_OUTPUTS = ('torque', 'wheel_angle', 'lateral_error')
 DRIVER_STATES = ('V_y', 'r', 'psi_L', 'x_1', 'x_2', 'x_3')
+#: States of the driver alone (``structure='driver_only'``): lag, delay, torque.
+DRIVER_ONLY_STATES = ('x_1', 'x_2', 'x_3')
+#: Inputs of the driver alone: curvature [1/m] (the far-point angle is
+#: D_far times it), near-point angle theta_near = e / l_p + 2 psi_L [rad],
+#: measured steering-wheel angle [rad].
+DRIVER_ONLY_INPUTS = ('curvature', 'near_angle', 'wheel_angle')
 #: Driver-structure inputs: curvature [1/m], lateral error [m], measured
 #: steering-wheel angle [rad].
 DRIVER_INPUTS = ('curvature', 'lateral_error', 'wheel_angle')
-#: Identification structures: what :func:`build_system` accepts besides 'closed'.
-STRUCTURES = ('ident', 'driver', 'closed')
+#: Structures :func:`build_system` assembles.
+STRUCTURES = ('ident', 'driver', 'driver_only', 'closed')
 _DRIVER_KEEP = (0, 1, 2, 5, 6, 7)   # ident states without delta_sw, delta_sw_rate
 
 #: K_r and K_t of the tuned steering-column/NMS block of the simplified model
@@ -75,6 +93,10 @@ SIMPLIFIED_NMS_REFERENCE = {'K_r': 2.46, 'K_t': 6.15}
 class StateSpace:
     """A (batch of) linear time-invariant system(s) ``x' = A x + B u, y = C x + D u``.
 
+    A discrete system with a first-order hold on some inputs (see
+    :func:`steer_model.simulate.discretize`) also depends on the next input
+    sample: ``x[k+1] = A x[k] + B u[k] + B_next u[k+1]``.
+
     Attributes
     ----------
     A : ndarray, shape (..., n, n)
@@ -84,6 +106,13 @@ class StateSpace:
     dt : float or None
         Sample time [s] of a discrete system, ``None`` for continuous time.
     state_names, input_names, output_names : tuple of str
+    B_next : ndarray, shape (..., n, m), or None
+        Discrete systems with a first-order hold: the matrix of the next
+        input sample (zero columns for zero-order-hold inputs); ``None``
+        when every input is held constant over a sample (zero-order hold).
+    hold : tuple of str
+        Discrete systems: ``'zoh'`` or ``'foh'`` per input (empty when not
+        discretized or all ``'zoh'``).
     """
 
     A: np.ndarray
@@ -94,6 +123,8 @@ class StateSpace:
     state_names: Tuple[str, ...] = ()
     input_names: Tuple[str, ...] = ()
     output_names: Tuple[str, ...] = ()
+    B_next: Optional[np.ndarray] = None
+    hold: Tuple[str, ...] = ()
 
     @property
     def batch_shape(self) -> tuple:
@@ -106,7 +137,8 @@ class StateSpace:
 
     def select(self, index) -> 'StateSpace':
         """Return the member(s) ``index`` of the batch."""
-        return dataclasses.replace(self, A=self.A[index], B=self.B[index])
+        return dataclasses.replace(self, A=self.A[index], B=self.B[index],
+                                   B_next=None if self.B_next is None else self.B_next[index])
 
 
 def to_full_parameters(params, model: str = 'full',
@@ -269,10 +301,11 @@ def build_system(params, vehicle: Optional[VehicleParameters] = None,
     vehicle : VehicleParameters, optional
         Defaults to Table 2-1.
     model : {'full', 'simplified'}
-    structure : {'ident', 'driver', 'closed'}
+    structure : {'ident', 'driver', 'driver_only', 'closed'}
         Identification structure (Eq. 2-22), the driver structure (measured
         wheel angle as an input; outputs torque and, passed through, the
-        wheel angle) or closed-loop lane keeping.
+        wheel angle), the driver alone (inputs curvature, near-point angle,
+        wheel angle; output torque) or closed-loop lane keeping.
     nms_reference : dict, optional
         Reference K_r, K_t of the simplified model.
     validate : bool
@@ -291,6 +324,8 @@ def build_system(params, vehicle: Optional[VehicleParameters] = None,
     A, B, C, D = _assemble(full, vehicle, closed)
     if structure == 'driver':
         return _driver_from_ident(A, B)
+    if structure == 'driver_only':
+        return _driver_only_from_ident(A, B)
     return StateSpace(A, B, C, D, None,
                       CLOSED_STATES if closed else IDENT_STATES,
                       CLOSED_INPUTS if closed else IDENT_INPUTS,
@@ -314,6 +349,23 @@ def _driver_from_ident(A: np.ndarray, B: np.ndarray) -> StateSpace:
     D[1, 2] = 1.0
     return StateSpace(np.ascontiguousarray(A_driver), np.ascontiguousarray(B_driver), C, D,
                       None, DRIVER_STATES, DRIVER_INPUTS, OUTPUTS)
+
+
+def _driver_only_from_ident(A: np.ndarray, B: np.ndarray) -> StateSpace:
+    """Cut the driver's three states out of the identification structure.
+
+    In the identification structure theta_near = e / l_p + 2 psi_L enters the
+    driver rows through psi_L (column 2 of ``A``, coefficient 2 per unit of
+    theta_near); the wheel angle through column 3.
+    """
+    rows = slice(5, 8)
+    A_driver = A[..., rows, rows]
+    B_driver = np.stack([B[..., rows, 0], 0.5 * A[..., rows, 2], A[..., rows, 3]], axis=-1)
+    C = np.zeros((1, 3))
+    C[0, 2] = 1.0
+    return StateSpace(np.ascontiguousarray(A_driver), np.ascontiguousarray(B_driver), C,
+                      np.zeros((1, 3)), None, DRIVER_ONLY_STATES, DRIVER_ONLY_INPUTS,
+                      ('torque',))
 
 
 def driver_system(params, vehicle=None, model='full', **kwargs) -> StateSpace:

@@ -235,20 +235,22 @@ def test_driver_structure_reproduces_the_closed_loop_driver_torque():
     # The driver structure takes the measured wheel angle as an input, so the
     # remnant that acts on the column is not in its model: fed with a closed-loop
     # run's signals it returns the driver's own torque x_3, i.e. the measured
-    # torque minus the remnant.  With the continuous lateral error and wheel
-    # angle held at each interval's midpoint this holds to second order in dt.
+    # torque minus the remnant.  The lateral error and wheel angle are
+    # continuous, so with a first-order hold on every input (the closed loop
+    # holds curvature, wind and remnant the same way) this holds to second
+    # order in dt.
     spec = get_driver('smooth')
     signals = make_scenario('mixed-road').sample(60.0, seed=1, remnant_std=0.2)
     run = closed_loop_run(spec, signals=signals)
-
-    def midpoint(x):
-        return np.append(0.5 * (x[:-1] + x[1:]), x[-1])
-    inputs = np.column_stack([run.curvature, midpoint(run.lateral_error),
-                              midpoint(run.wheel_angle)])
-    y = simulate(spec.values, inputs, 0.01, structure='driver')
+    inputs = np.column_stack([run.curvature, run.lateral_error, run.wheel_angle])
+    y = simulate(spec.values, inputs, 0.01, structure='driver', hold='foh')
     driver_torque = run.torque - signals.remnant_torque
     error = y[:, 0] - driver_torque
-    assert np.sqrt(np.mean(error ** 2)) < 2e-3 * np.std(driver_torque)
+    assert np.sqrt(np.mean(error ** 2)) < 5e-4 * np.std(driver_torque)
+    # held constant over each sample instead, the same signals are 1 % off
+    held = simulate(spec.values, inputs, 0.01, structure='driver')
+    assert np.sqrt(np.mean((held[:, 0] - driver_torque) ** 2)) > 20 * np.sqrt(
+        np.mean(error ** 2))
     np.testing.assert_array_equal(y[:, 1], inputs[:, 2])       # passed through
     # The thesis's structure, by contrast, sees the remnant's effect on the
     # heading as model error: far worse on the same data.
