@@ -63,6 +63,11 @@ def make_profile():
     msg.fit_wall_time = 0.75
     msg.fit_kind = DriverProfile.FIT_WARM_START
     msg.identified_output = DriverProfile.OUTPUT_BOTH
+    msg.method = DriverProfile.METHOD_CLOSED_LOOP
+    msg.vaf_closed_loop_torque = 61.5
+    msg.vaf_closed_loop_wheel_angle = 90.25
+    msg.vaf_closed_loop_lateral_error = NAN
+    msg.std_inflation = 1.125
     return msg
 
 
@@ -81,8 +86,11 @@ def assert_profile_equal(got, want):
     assert got.header.frame_id == want.header.frame_id
     for name in ('source', 'model', 'fit_kind', 'identified_output',
                  'sample_count', 'excitation_ok', 'vaf_torque',
-                 'vaf_wheel_angle', 'fit_wall_time'):
+                 'vaf_wheel_angle', 'fit_wall_time', 'method', 'vaf_closed_loop_torque',
+                 'vaf_closed_loop_wheel_angle', 'std_inflation'):
         assert getattr(got, name) == getattr(want, name), name
+    assert math.isnan(got.vaf_closed_loop_lateral_error) == math.isnan(
+        want.vaf_closed_loop_lateral_error)
     for name in ('parameter_names', 'unidentifiable', 'combination_names'):
         assert list(getattr(got, name)) == list(getattr(want, name)), name
     for name in ('values', 'standard_errors', 'combination_values',
@@ -177,7 +185,9 @@ def test_msg_files_parse_with_rosbags():
         'standard_errors', 'unidentifiable', 'combination_names',
         'combination_values', 'combination_standard_errors', 'vaf_torque',
         'vaf_wheel_angle', 'window_start', 'window_end', 'sample_count',
-        'excitation_ok', 'fit_wall_time', 'fit_kind', 'identified_output']
+        'excitation_ok', 'fit_wall_time', 'fit_kind', 'identified_output', 'method',
+        'vaf_closed_loop_torque', 'vaf_closed_loop_wheel_angle',
+        'vaf_closed_loop_lateral_error', 'std_inflation']
     consts = dict(
         (c[0], c[2]) for c in store.fielddefs['steer_msgs/msg/DriverProfile'][0])
     assert consts['SOURCE_GROUND_TRUTH'] == 'ground_truth'

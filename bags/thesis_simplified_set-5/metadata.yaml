@@ -52,7 +52,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: steer_msgs/msg/DriverProfile
       type_description_hash: 
-        RIHS01_c21c21f9729f9d8aa5b6f4c7544957f99667bc706b953d16c889c72cff12e0e6
+        RIHS01_384580a65c75e2fddbb018e00e8ef240ede240015e6e37c9fcf0833f4b285a65
   - message_count: 5000
     topic_metadata:
       name: /road/curvature

@@ -82,3 +82,23 @@ string fit_kind
 
 # One of the OUTPUT_* constants: "torque", "wheel_angle" or "both".
 string identified_output
+
+# How an estimate was made (one of the METHOD_* constants); empty for ground truth.
+# closed-loop: the driver alone by prediction error (consistent with remnant and
+# wind); thesis: output error of the thesis's identification structure.
+string METHOD_CLOSED_LOOP="closed-loop"
+string METHOD_THESIS="thesis"
+string method
+
+# Closed-loop method: VAF in percent when the fitted driver drives the window's
+# road in closed loop from the curvature alone (no wind, no remnant): how
+# human-like the profile is, for the torque, the wheel angle and the lateral
+# error. NaN for the thesis method, for ground truth, or when the fitted driver
+# does not keep the lane stably.
+float64 vaf_closed_loop_torque
+float64 vaf_closed_loop_wheel_angle
+float64 vaf_closed_loop_lateral_error
+
+# Factor (>= 1) the standard errors were multiplied by because the fit's
+# innovations were not white (1: white, or no fit).
+float64 std_inflation

@@ -245,10 +245,11 @@ def _steer_types(directory: str) -> dict:
     return types
 
 
-def make_typestore():
-    """Make a new rosbags typestore: ROS 2 Jazzy plus the steer_msgs types."""
+def make_typestore(register_steer: bool = True):
+    """Make a new rosbags typestore: ROS 2 Jazzy plus (by default) the steer_msgs types."""
     typestore = get_typestore(Stores.ROS2_JAZZY)
-    typestore.register(_steer_types(str(msg_directory())))
+    if register_steer:
+        typestore.register(_steer_types(str(msg_directory())))
     return typestore
 
 
@@ -357,7 +358,9 @@ def _profile_message(typestore, profile: BagProfile, stamp_ns: int):
         combination_standard_errors=np.zeros(m), vaf_torque=math.nan,
         vaf_wheel_angle=math.nan, window_start=_time_msg(typestore, stamp_ns),
         window_end=_time_msg(typestore, stamp_ns), sample_count=0, excitation_ok=False,
-        fit_wall_time=0.0, fit_kind='none', identified_output='')
+        fit_wall_time=0.0, fit_kind='none', identified_output='', method='',
+        vaf_closed_loop_torque=math.nan, vaf_closed_loop_wheel_angle=math.nan,
+        vaf_closed_loop_lateral_error=math.nan, std_inflation=1.0)
 
 
 def _stamp_ns(header) -> int:
@@ -645,6 +648,7 @@ class BagReader:
         self._files = files
         self._reader = None
         self.typestore = None
+        self._typestores: Dict[int, object] = {}     # connections of another type version
         self.info: Optional[BagInfo] = None
 
     def __enter__(self) -> 'BagReader':
@@ -700,8 +704,9 @@ class BagReader:
     def _type_known(self, msgtype: str) -> bool:
         return msgtype in self.typestore.fielddefs
 
-    def _register_from_bag(self, conn) -> None:
-        """Register an unknown type from the definition the bag carries."""
+    def _register_from_bag(self, conn, typestore=None) -> None:
+        """Register a type from the definition the bag carries (in ``typestore``)."""
+        typestore = self.typestore if typestore is None else typestore
         definition = conn.msgdef
         if definition.format == MessageDefinitionFormat.NONE or not definition.data.strip():
             raise BagError(f'{self.label}: unknown message type {conn.msgtype} on topic '
@@ -718,7 +723,7 @@ class BagReader:
                         types.update(get_types_from_idl(part.split('\n', 1)[1]))
                 else:
                     types.update(get_types_from_idl(definition.data))
-            self.typestore.register(types)
+            typestore.register(types)
         except Exception as error:
             raise BagError(f'{self.label}: unknown message type {conn.msgtype} on topic '
                            f'{conn.topic}, and its definition in the bag cannot be used: '
@@ -730,10 +735,22 @@ class BagReader:
                 self._register_from_bag(conn)
             elif conn.digest and conn.digest.startswith('RIHS01_'):
                 ours = self.typestore.hash_rihs01(conn.msgtype)
-                if ours != conn.digest:
+                if ours == conn.digest:
+                    continue
+                # Another version of the type (e.g. a bag recorded before a field was
+                # added): decode this connection with the bag's own definition.
+                if conn.msgdef.format == MessageDefinitionFormat.NONE or \
+                        not conn.msgdef.data.strip():
                     raise BagError(f'{self.label}: topic {conn.topic}: the bag\'s definition '
                                    f'of {conn.msgtype} differs from the installed one '
-                                   f'({conn.digest} vs {ours})')
+                                   f'({conn.digest} vs {ours}) and the bag does not carry it')
+                own = make_typestore(register_steer=False)
+                self._register_from_bag(conn, own)
+                if own.hash_rihs01(conn.msgtype) != conn.digest:
+                    raise BagError(f'{self.label}: topic {conn.topic}: the bag\'s definition '
+                                   f'of {conn.msgtype} does not match its own hash '
+                                   f'{conn.digest} (corrupted?)')
+                self._typestores[conn.id] = own
 
     def messages(self, topics: Optional[Iterable[str]] = None, decode: bool = True,
                  start_ns: Optional[int] = None, stop_ns: Optional[int] = None,
@@ -781,7 +798,8 @@ class BagReader:
                 message = stamp = None
                 if decode:
                     try:
-                        message = self.typestore.deserialize_cdr(raw, conn.msgtype)
+                        typestore = self._typestores.get(conn.id, self.typestore)
+                        message = typestore.deserialize_cdr(raw, conn.msgtype)
                     except Exception as error:
                         raise BagError(f'{label}: message {counts[conn.id]} on '
                                        f'{conn.topic} ({conn.msgtype}) cannot be decoded '

@@ -3,9 +3,10 @@
 :class:`ClosedLoopSimulation` couples a driver of :mod:`steer_model` (a named
 closed-loop-stable profile, the ``salvucci-gray`` two-point driver or explicit
 ``K_p=..,K_c=..`` values) to the vehicle and steering column and steps the
-exact zero-order-hold discretization with the seeded signals of a scenario
-(road curvature, wind gusts, driver remnant) plus an external assist torque
-on the steering column.
+exact discretization with the seeded signals of a scenario (road curvature,
+wind gusts, driver remnant: continuous signals, first-order hold) plus an
+external assist torque on the steering column (a sampled command,
+zero-order hold); see :data:`steer_model.statespace.CLOSED_INPUT_HOLD`.
 
 Time is ``t = n dt`` for the sample index ``n`` (no accumulated rounding).
 The scenario is sampled one scenario period at a time (a *chunk*): chunk 0
@@ -32,7 +33,7 @@ from steer_model.parameters import identifiable_combinations, VehicleParameters
 from steer_model.profiles import parse_driver
 from steer_model.scenarios import make_scenario
 from steer_model.simulate import discretize, DiscreteStepper
-from steer_model.statespace import SIMPLIFIED_NMS_REFERENCE, StateSpace
+from steer_model.statespace import CLOSED_INPUT_HOLD, SIMPLIFIED_NMS_REFERENCE, StateSpace
 
 __all__ = [
     'SimulationConfig',
@@ -88,7 +89,7 @@ class SimulationConfig:
     driver: str = 'smooth'
     scenario: str = 'mixed-road'
     speed: float = 25.0
-    remnant_std: float = 0.002
+    remnant_std: float = 0.2
     seed: int = 0
     dt: float = 0.01
     duration: float = 0.0
@@ -206,7 +207,7 @@ def _build_driver(text: str, vehicle: VehicleParameters, dt: float, role: str) -
         system = closed_loop_system_for(spec, vehicle)
     except ValueError as exc:
         raise ValueError(f'{role} {text!r} rejected at {vehicle.V_x:g} m/s: {exc}') from None
-    return _Driver(text, spec, discretize(system, dt))
+    return _Driver(text, spec, discretize(system, dt, CLOSED_INPUT_HOLD))
 
 
 class ClosedLoopSimulation:
@@ -383,7 +384,11 @@ class ClosedLoopSimulation:
             signals = scenario.sample(count * self.config.dt, self.config.dt,
                                       chunk_seed(self.config.seed, chunk), remnant_std=1.0)
             arrays = (signals.curvature, signals.lateral_force, signals.remnant_torque)
-            self._chunk_cache = {key: arrays}
+            # keep this chunk and the one before: the first-order hold reads
+            # the next sample, which may lie in the next chunk
+            self._chunk_cache = {k: v for k, v in self._chunk_cache.items()
+                                 if k[0] == scenario.name and k[1] == chunk - 1}
+            self._chunk_cache[key] = arrays
         return float(arrays[0][offset]), float(arrays[1][offset]), float(arrays[2][offset])
 
     # ------------------------------------------------------------------ stepping
@@ -419,7 +424,14 @@ class ClosedLoopSimulation:
         curvature, force, remnant = self._signals(n)
         was_active = self.assist_active()
         assist = self._assist_value if was_active else 0.0
-        y = self._stepper.step((curvature, force, self.config.remnant_std * remnant, assist))
+        std = self.config.remnant_std
+        inputs = (curvature, force, std * remnant, assist)
+        if self._total is not None and n + 1 >= self._total:
+            upcoming = inputs        # the last sample: nothing depends on the next state
+        else:
+            next_curvature, next_force, next_remnant = self._signals(n + 1)
+            upcoming = (next_curvature, next_force, std * next_remnant, assist)
+        y = self._stepper.step(inputs, upcoming)
         self._n = n + 1
         if was_active and not self.assist_active():
             self.assist_expirations += 1

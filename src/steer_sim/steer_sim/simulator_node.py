@@ -117,10 +117,10 @@ def _descriptors() -> Dict[str, tuple]:
             description='longitudinal speed V_x [m/s]; the drivers must stay closed-loop '
                         'stable at it',
             floating_point_range=float_range(1.0, 60.0))),
-        'remnant_std': (0.002, ParameterDescriptor(
+        'remnant_std': (0.2, ParameterDescriptor(
             description='standard deviation of the driver remnant torque [N m] '
-                        '(2 Hz low-passed noise); the estimator is biased above '
-                        'about 0.005 (see the README)',
+                        '(2 Hz low-passed noise); 0.2 is about 20 % of the torque variance '
+                        'of the named drivers on mixed-road, like a real driver\'s',
             floating_point_range=float_range(0.0, 10.0))),
         'seed': (0, ParameterDescriptor(
             description='seed of the scenario (random road, gusts, remnant)',
@@ -416,6 +416,11 @@ class SimulatorNode(Node):
         msg.fit_wall_time = 0.0
         msg.fit_kind = DriverProfile.FIT_NONE
         msg.identified_output = ''
+        msg.method = ''
+        msg.vaf_closed_loop_torque = math.nan
+        msg.vaf_closed_loop_wheel_angle = math.nan
+        msg.vaf_closed_loop_lateral_error = math.nan
+        msg.std_inflation = 1.0
         self._truth_pub.publish(msg)
         pairs = zip(truth.combination_names, truth.combination_values)
         combinations = ''.join(f', {n}={v:.4g}' for n, v in pairs)

@@ -365,6 +365,48 @@ def test_wrong_and_unknown_types(tmp_path):
         read_bag(tmp_path / 'unknown_signal')
 
 
+def test_a_bag_with_an_older_profile_definition_is_read_with_its_own(tmp_path):
+    # Bags recorded before DriverProfile gained its method fields carry the older
+    # definition (and its hash): the ground truth decodes with that definition.
+    from rosbags.typesys import get_types_from_msg
+    current = (bags.msg_directory() / 'DriverProfile.msg').read_text()
+    older = current[:current.index('string identified_output')] + 'string identified_output\n'
+    old_store = bags.make_typestore(register_steer=False)
+    old_store.register(get_types_from_msg(older, bags.PROFILE_TYPE))
+    old_type = old_store.types[bags.PROFILE_TYPE]
+    time_type = old_store.types['builtin_interfaces/msg/Time']
+    profile = old_type(
+        header=bags._header(old_store, int(STAMPS[0])), source='ground_truth', model='full',
+        parameter_names=['K_p'], values=np.array([0.5]), standard_errors=np.zeros(1),
+        unidentifiable=np.zeros(1, dtype=bool), combination_names=[],
+        combination_values=np.zeros(0), combination_standard_errors=np.zeros(0),
+        vaf_torque=math.nan, vaf_wheel_angle=math.nan,
+        window_start=time_type(sec=0, nanosec=0), window_end=time_type(sec=0, nanosec=0),
+        sample_count=0, excitation_ok=False, fit_wall_time=0.0, fit_kind='none',
+        identified_output='')
+    raw = old_store.serialize_cdr(profile, bags.PROFILE_TYPE)
+    path = tmp_path / 'older'
+    typestore = bags.make_typestore()
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection('/driver_profile/ground_truth', bags.PROFILE_TYPE,
+                                     msgdef=older, rihs01=old_store.hash_rihs01(
+                                         bags.PROFILE_TYPE))
+        signals = {name: writer.add_connection(getattr(BagTopics(), name), bags.SCALAR_TYPE,
+                                               typestore=typestore) for name in SIGNALS}
+        scalar = typestore.types[bags.SCALAR_TYPE]
+        writer.write(conn, int(STAMPS[0]), raw)
+        for k, stamp in enumerate(STAMPS):
+            for name, signal_conn in signals.items():
+                writer.write(signal_conn, int(stamp), typestore.serialize_cdr(
+                    scalar(header=bags._header(typestore, int(stamp)), value=float(k)),
+                    bags.SCALAR_TYPE))
+    assert old_store.hash_rihs01(bags.PROFILE_TYPE) != typestore.hash_rihs01(bags.PROFILE_TYPE)
+    table, metadata = read_bag(path)
+    assert len(table) == len(STAMPS)
+    (truth,) = metadata.ground_truth
+    assert truth.parameter_names == ('K_p',) and truth.values == (0.5,)
+
+
 def test_nan_and_time_going_backwards(tmp_path):
     values = [(int(s), 1.0) for s in STAMPS]
     values[7] = (values[7][0], math.nan)
