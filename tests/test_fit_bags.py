@@ -30,13 +30,17 @@ from steer_sim.replay_node import ReplayNode
 BAGS = pathlib.Path(__file__).resolve().parents[1] / 'bags'
 STEP1 = BAGS / 'thesis_step1_table-2-2'
 SET1 = BAGS / 'thesis_simplified_set-1'
-FAST = ['--repetitions', '1', '--population', '40', '--generations', '10', '--no-progress']
+STEP2 = BAGS / 'thesis_step2_salvucci-gray'
+# the thesis bags hold the identification structure's noise-free response: the thesis method
+FAST = ['--method', 'thesis', '--repetitions', '1', '--population', '40', '--generations', '10',
+        '--no-progress']
 
 
 def test_step1_bag_reaches_torque_vaf_999(tmp_path, capsys):
     out = tmp_path / 'fit.json'
-    assert steer_fit([str(STEP1), '--output', 'torque', '--repetitions', '1',
-                      '--truth', 'table-2-2', '--no-progress', '--json', str(out)]) == 0
+    assert steer_fit([str(STEP1), '--method', 'thesis', '--output', 'torque',
+                      '--repetitions', '1', '--truth', 'table-2-2', '--no-progress', '--json',
+                      str(out)]) == 0
     document = json.loads(out.read_text())
     assert document['vaf']['torque'] >= 99.9
     assert document['input'] == str(STEP1)
@@ -132,20 +136,17 @@ def test_renamed_topics_are_read_with_topic_overrides(tmp_path, capsys):
                       '--topic', 'torque=/driver/torque'] + FAST) == 0
 
 
-def test_replay_into_the_estimator_gives_the_steer_fit_estimate():
-    settings = {'population': 40, 'generations': 10, 'seed': 4}
+def _replay_into_estimator(bag, parameters):
+    """Play ``bag`` into an estimator node; return its first profile and its counters."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     with domain_coordinator.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:
             estimator = EstimatorNode(context=ctx, parameter_overrides=[
-                Parameter('window_s', value=50.0), Parameter('hop_s', value=50.0),
-                Parameter('model', value='full'), Parameter('output', value='both'),
-                Parameter('min_vaf', value=50.0)]
-                + [Parameter(k, value=v) for k, v in settings.items()])
+                Parameter(k, value=v) for k, v in parameters.items()])
             replay = ReplayNode(context=ctx, parameter_overrides=[
-                Parameter('bag', value=str(STEP1)), Parameter('rate', value=4.0),
+                Parameter('bag', value=str(bag)), Parameter('rate', value=4.0),
                 Parameter('wait_for_subscribers', value=1)])
             listener = rclpy.create_node('listener', context=ctx)
             profiles = []
@@ -163,12 +164,19 @@ def test_replay_into_the_estimator_gives_the_steer_fit_estimate():
         finally:
             ctx.try_shutdown()
     assert profiles, f'no profile published; estimator counters {counters}'
+    return profiles[0], counters
+
+
+def test_replay_into_the_estimator_gives_the_steer_fit_estimate():
+    settings = {'population': 40, 'generations': 10, 'seed': 4}
+    profile, counters = _replay_into_estimator(STEP1, dict(
+        window_s=50.0, hop_s=50.0, method='thesis', model='full', output='both',
+        min_vaf=50.0, **settings))
     assert sum(counters['received'].values()) == 4 * 5000
-    profile = profiles[0]
-    assert profile.sample_count == 5000
+    assert profile.sample_count == 5000 and profile.method == 'thesis'
     offline = estimate(load_input(STEP1), FitSettings(
-        model='full', output='both', initial_state='estimate', dt=0.01, **settings), 1,
-        progress=False).best
+        method='thesis', model='full', output='both', initial_state='estimate', dt=0.01,
+        **settings), 1, progress=False).best
     # What the data determine agrees tightly; K_p, K_c, K_r lie on the
     # unidentifiable direction (see test_estimator_node).
     online = dict(zip(profile.combination_names, profile.combination_values))
@@ -178,3 +186,24 @@ def test_replay_into_the_estimator_gives_the_steer_fit_estimate():
     for name in ('T_I', 'T_L'):
         assert values[name] == pytest.approx(offline.parameters[name], rel=1e-6)
     assert profile.vaf_torque == pytest.approx(offline.vaf['torque'], abs=1e-6)
+
+
+def test_replay_of_a_closed_loop_drive_gives_the_closed_loop_estimate():
+    # the default method on the step-2 bag (a different driver model in closed loop,
+    # with remnant): the node publishes what steer-fit computes from the same bag.  The
+    # cybernetic model does not explain that driver (coloured innovations: the node
+    # refuses such a window by default), so the refusal thresholds are lifted here.
+    profile, counters = _replay_into_estimator(STEP2, dict(
+        window_s=60.0, hop_s=60.0, seed=2,
+        engine_options='max_relative_std=10,max_std_inflation=100'))
+    assert sum(counters['received'].values()) == 4 * 6000
+    assert profile.method == 'closed-loop' and profile.identified_output == 'torque'
+    assert np.isnan(profile.vaf_wheel_angle) and profile.vaf_closed_loop_wheel_angle > 50
+    offline = estimate(load_input(STEP2), FitSettings(seed=2, dt=0.01), 1,
+                       progress=False).best
+    assert offline.refusal is not None      # the node would not publish it
+    online = dict(zip(profile.combination_names, profile.combination_values))
+    for combo in offline.combinations:
+        assert online[combo['name']] == pytest.approx(combo['value'], rel=1e-6)
+    assert profile.vaf_torque == pytest.approx(offline.vaf['torque'], abs=1e-6)
+    assert profile.std_inflation == pytest.approx(offline.std_inflation, rel=1e-9)

@@ -23,7 +23,7 @@ def generate_launch_description():
         DeclareLaunchArgument('switch_driver', default_value='tight'),
         DeclareLaunchArgument('switch_time', default_value='60.0'),
         DeclareLaunchArgument('scenario', default_value='curvy-road'),
-        DeclareLaunchArgument('remnant_std', default_value='0.002'),
+        DeclareLaunchArgument('remnant_std', default_value='0.2'),
         DeclareLaunchArgument('duration', default_value='0.0',
                               description='simulated time [s]; 0 = forever'),
         DeclareLaunchArgument('realtime_factor', default_value='1.0',
@@ -33,6 +33,7 @@ def generate_launch_description():
         DeclareLaunchArgument('hop_s', default_value='5.0'),
         DeclareLaunchArgument('output', default_value='both'),
         DeclareLaunchArgument('model', default_value='full'),
+        DeclareLaunchArgument('method', default_value='closed-loop'),
     ]
     afap = PythonExpression(['float(', LaunchConfiguration('realtime_factor'), ') == 0.0'])
     simulator = Node(
@@ -53,6 +54,7 @@ def generate_launch_description():
         'hop_s': LaunchConfiguration('hop_s'),
         'output': LaunchConfiguration('output'),
         'model': LaunchConfiguration('model'),
+        'method': LaunchConfiguration('method'),
     }
     # as fast as possible, the estimator follows /clock (use_sim_time)
     estimator_sim_time = Node(

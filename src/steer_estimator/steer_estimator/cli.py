@@ -2,7 +2,7 @@
 
 ::
 
-    steer-fit INPUT [INPUT ...] [--model full|simplified]
+    steer-fit INPUT [INPUT ...] [--method closed-loop|thesis] [--model full|simplified]
               [--output torque|wheel_angle|both]
               [--repetitions N] [--seed S] [--population P] [--generations G]
               [--truth K_p=..,...|SETNAME] [--json OUT.json] [--plot OUT.png]
@@ -46,8 +46,9 @@ from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, read_sig
 from steer_model.parameters import parse_parameter_string
 from steer_model.profiles import get_driver
 
-from .estimation import (INITIAL_STATE_CHOICES, MODEL_CHOICES, OUTPUT_CHOICES, EstimateResult,
-                         FitSettings, estimate, predict, prepare_window, truth_for_model)
+from .estimation import (INITIAL_STATE_CHOICES, METHOD_CHOICES, METHOD_DEFAULTS, MODEL_CHOICES,
+                         OUTPUT_CHOICES, EstimateResult, FitSettings, estimate, predict,
+                         prepare_window, truth_for_model, vaf_summary)
 
 __all__ = [
     'INPUT_LOADERS',
@@ -59,6 +60,8 @@ __all__ = [
 ]
 
 PROG = 'steer-fit'
+#: Repetitions (global fits) per method when ``--repetitions`` is not given.
+DEFAULT_REPETITIONS = {'thesis': 10, 'closed-loop': 3}
 
 
 def _load_csv(path: str) -> SignalTable:
@@ -165,33 +168,48 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog=PROG, description='Estimate the parameters of the cybernetic steering model '
         '(G. Xin, 2016) from a window of data: genetic algorithm + Levenberg-Marquardt, with '
-        'standard errors, an identifiability report and VAF.',
+        'standard errors, an identifiability report and VAF.  The default method, '
+        'closed-loop, fits the driver alone by prediction error (remnant and wind in closed '
+        'loop); --method thesis is the thesis\'s output error of the identification '
+        'structure (its noise-free data, report/).',
         epilog='INPUT columns: t [s], curvature [1/m], lateral_error [m], torque [N m], '
         'wheel_angle [rad, steering wheel]; left positive.  Exit code 2 on bad input.')
     parser.add_argument('input', metavar='INPUT', nargs='+',
                         help='window(s) to fit: .csv, rosbag2 directory or .mcap; several '
                         'inputs are fitted in parallel, one JSON line each')
+    parser.add_argument('--method', choices=METHOD_CHOICES, default='closed-loop',
+                        help='closed-loop: the driver alone by prediction error, consistent '
+                        'with remnant and wind (default); thesis: output error of the '
+                        'identification structure (thesis chapter 3)')
     parser.add_argument('--model', choices=MODEL_CHOICES, default='full',
                         help='driver model (default: full)')
     parser.add_argument('--output', choices=OUTPUT_CHOICES, default='both',
-                        help='identified output(s); both = sum of the normalized errors '
-                        '(default: both)')
-    parser.add_argument('--repetitions', type=int, default=10, metavar='N',
-                        help='global fits with seeds S, S+1, ... (default: 10, as the thesis)')
+                        help='thesis method: identified output(s), both = sum of the '
+                        'normalized errors; closed-loop: the torque is identified, both and '
+                        'torque mean that (default: both)')
+    parser.add_argument('--repetitions', type=int, default=None, metavar='N',
+                        help='global fits with seeds S, S+1, ...; the lowest cost is reported '
+                        f'(default: {DEFAULT_REPETITIONS["closed-loop"]} for closed-loop, '
+                        f'{DEFAULT_REPETITIONS["thesis"]} for thesis as the thesis)')
     parser.add_argument('--seed', type=int, default=0, metavar='S', help='seed (default 0)')
-    parser.add_argument('--population', type=int, default=200, metavar='P',
-                        help='GA population (default 200)')
-    parser.add_argument('--generations', type=int, default=100, metavar='G',
-                        help='GA generations (default 100)')
+    parser.add_argument('--population', type=int, default=None, metavar='P',
+                        help='GA population (default: '
+                        f'{METHOD_DEFAULTS["closed-loop"]["population"]} closed-loop, '
+                        f'{METHOD_DEFAULTS["thesis"]["population"]} thesis)')
+    parser.add_argument('--generations', type=int, default=None, metavar='G',
+                        help='GA generations (default: '
+                        f'{METHOD_DEFAULTS["closed-loop"]["generations"]} closed-loop, '
+                        f'{METHOD_DEFAULTS["thesis"]["generations"]} thesis)')
     parser.add_argument('--truth', metavar='K_p=..,...|SETNAME',
                         help='ground truth: adds the Euclidean distance and relative errors')
     parser.add_argument('--json', metavar='OUT.json', help='write the result as JSON')
     parser.add_argument('--plot', metavar='OUT.png',
                         help='PNG of data vs model (and OUT_parameters.png per repetition)')
     parser.add_argument('--initial-state', choices=INITIAL_STATE_CHOICES, default='zero',
-                        help='zero: the model starts from rest (data that start from rest, '
-                        'the thesis); estimate: fit the initial state (a window cut from the '
-                        'middle of a drive)')
+                        help='thesis method: zero = the model starts from rest (data that '
+                        'start from rest, the thesis); estimate = fit the initial state (a '
+                        'window cut from the middle of a drive).  The closed-loop method '
+                        'always estimates it')
     parser.add_argument('--topic', action='append', default=[], metavar='NAME=TOPIC',
                         help='bag topic of a signal (curvature, lateral_error, torque, '
                         'wheel_angle), e.g. torque=/my/torque; repeatable')
@@ -237,17 +255,22 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
     best = result.best
     settings = result.settings
     names = best.parameter_names
+    identified = 'torque (wheel angle as input)' if best.method == 'closed-loop' else best.output
     lines = [f'{PROG}: {source}: {best.n_samples} samples ({best.duration:.2f} s at '
-             f'{best.dt:g} s), {best.model} model, identified output {best.output}, '
-             f'{len(result.repetitions)} repetition(s), GA {settings.population} x '
-             f'{settings.generations}, {result.wall_time:.1f} s']
-    header = f'{"rep":>4} {"seed":>5} {"cost":>10} {"VAF T %":>8} {"VAF w %":>8}  ' + \
+             f'{best.dt:g} s), method {best.method}, {best.model} model, identified output '
+             f'{identified}, {len(result.repetitions)} repetition(s), GA '
+             f'{settings.ga_population} x {settings.ga_generations}, '
+             f'{result.wall_time:.1f} s']
+    second = 'VAF w %' if best.method == 'thesis' else 'VAFcl w%'
+    header = f'{"rep":>4} {"seed":>5} {"cost":>10} {"VAF T %":>8} {second:>8}  ' + \
         ' '.join(f'{n:>9}' for n in names)
     lines += ['', header]
     for i, r in enumerate(result.repetitions):
         mark = '*' if i == result.best_index else ' '
+        wheel = (r.vaf['wheel_angle'] if r.method == 'thesis'
+                 else (r.vaf_closed_loop or {}).get('wheel_angle'))
         lines.append(f'{i:>3}{mark} {str(r.seed):>5} {r.cost:>10.3e} {r.vaf["torque"]:>8.3f} '
-                     f'{r.vaf["wheel_angle"]:>8.3f}  '
+                     f'{_fmt(wheel, 5):>8}  '
                      + ' '.join(f'{r.parameters[n]:>9.4g}' for n in names))
     lines += ['', f'best repetition {result.best_index} (* above):',
               f'  {"parameter":<10} {"estimate":>11} {"std":>11}'
@@ -266,24 +289,35 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
             if truth and best.combination_relative_error:
                 row += f' {"":>9} {best.combination_relative_error[combo["name"]]:>+9.2%}'
             lines.append(row + f'  [{combo["unit"]}]')
-    lines.append(f'  VAF torque {best.vaf["torque"]:.3f} %, wheel angle '
-                 f'{best.vaf["wheel_angle"]:.3f} %; stable: {best.stable}')
+    kind = 'closed loop (lane keeping)' if best.method == 'closed-loop' else 'identification'
+    lines.append(f'  {vaf_summary(best)}; {kind} stable: {best.stable}')
+    if best.method == 'closed-loop':
+        whiteness = best.whiteness
+        lines.append(f'  noise model AR({best.noise_model["order"]}); innovations: '
+                     f'autocorrelation time {whiteness["correlation_samples"]:.2f} samples, '
+                     f'largest autocorrelation {whiteness["max_abs_autocorrelation"]:.3f} '
+                     f'(2/sqrt(N) = {whiteness["bound"]:.3f}); standard errors inflated '
+                     f'{best.std_inflation:.2f} times')
     lines.append(f'  identifiability: {best.identifiability.summary()}')
+    if best.refusal:
+        lines.append(f'  NOT A PROFILE: {best.refusal}')
     if truth:
         lines.append(f'  Euclidean distance to the truth (Eq. 3-5): {best.euclidean_distance:.4g}')
     return '\n'.join(lines)
 
 
 def _settings_from(args) -> FitSettings:
+    if args.repetitions is None:
+        args.repetitions = DEFAULT_REPETITIONS[args.method]
     if args.repetitions < 1:
         raise ValueError(f'--repetitions must be at least 1, got {args.repetitions}')
-    if args.population < 2:
+    if args.population is not None and args.population < 2:
         raise ValueError(f'--population must be at least 2, got {args.population}')
-    if args.generations < 0:
+    if args.generations is not None and args.generations < 0:
         raise ValueError(f'--generations must not be negative, got {args.generations}')
-    return FitSettings(model=args.model, output=args.output, population=args.population,
-                       generations=args.generations, seed=args.seed,
-                       initial_state=args.initial_state)
+    return FitSettings(method=args.method, model=args.model, output=args.output,
+                       population=args.population, generations=args.generations,
+                       seed=args.seed, initial_state=args.initial_state)
 
 
 def _topics_from(args) -> Optional[Dict[str, str]]:
@@ -376,9 +410,9 @@ def main(argv=None) -> int:
             predicted = predict(result.best.parameters, table, settings,
                                 result.best.initial_state)
             plot_fit(args.plot, table, predicted,
-                     title=f'{os.path.basename(os.path.normpath(source))}: {args.model} model '
-                     f'fitted on {args.output}; VAF torque {result.best.vaf["torque"]:.2f} %, '
-                     f'wheel {result.best.vaf["wheel_angle"]:.2f} %')
+                     title=f'{os.path.basename(os.path.normpath(source))}: {args.method} '
+                     f'method, {args.model} model; {vaf_summary(result.best)}',
+                     closed_loop=settings.method == 'closed-loop')
             second = _parameters_plot_path(args.plot)
             plot_repetitions(second, result.best.parameter_names, result.parameter_table(),
                              truth, result.best_index,

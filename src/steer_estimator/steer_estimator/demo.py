@@ -52,18 +52,22 @@ def _parser() -> argparse.ArgumentParser:
                         help='driver after the switch (tight)')
     parser.add_argument('--switch-time', type=float, default=60.0,
                         help='simulated time of the switch [s] (60; 0 = no switch)')
-    parser.add_argument('--remnant', type=float, default=0.002,
-                        help='driver remnant std [N m] (default 0.002; see the README for '
-                             'why not the simulator\'s 0.2)')
+    parser.add_argument('--remnant', type=float, default=0.2,
+                        help='driver remnant std [N m] (default 0.2, the simulator\'s: about '
+                             '20 %% of the torque variance, like a real driver)')
     parser.add_argument('--seed', type=int, default=1, help='scenario seed (1)')
     parser.add_argument('--window', type=float, default=30.0, help='window_s [s] (30)')
     parser.add_argument('--hop', type=float, default=5.0, help='hop_s [s] (5)')
     parser.add_argument('--output', default='both', choices=('torque', 'wheel_angle', 'both'),
                         help='identified output (both)')
-    parser.add_argument('--population', type=int, default=80, help='GA population (80)')
-    parser.add_argument('--generations', type=int, default=50, help='GA generations (50)')
+    parser.add_argument('--method', default='closed-loop', choices=('closed-loop', 'thesis'),
+                        help='estimation method (closed-loop)')
+    parser.add_argument('--population', type=int, default=0,
+                        help='GA population (0: the method\'s default)')
+    parser.add_argument('--generations', type=int, default=0,
+                        help='GA generations (0: the method\'s default)')
     parser.add_argument('--fit-seed', type=int, default=0, help='GA seed (0)')
-    parser.add_argument('--min-vaf', type=float, default=90.0, help='min_vaf [%%] (90)')
+    parser.add_argument('--min-vaf', type=float, default=50.0, help='min_vaf [%%] (50)')
     parser.add_argument('--batch-size', type=int, default=3,
                         help='as fast as possible: samples per 10 ms tick (3: about 3x real '
                              'time, so that most hops get a fit on two cores)')
@@ -156,7 +160,7 @@ def format_truth(truth: dict, origin: float = 0.0) -> str:
 
 
 def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: str = 'smooth',
-             switch_driver: str = 'tight', switch_time: float = 60.0, remnant: float = 0.002,
+             switch_driver: str = 'tight', switch_time: float = 60.0, remnant: float = 0.2,
              seed: int = 1, realtime: bool = False, batch_size: int = 3,
              estimator_parameters: Optional[Dict[str, object]] = None,
              context=None, on_profile=None, on_truth=None, log_level=None,
@@ -380,8 +384,8 @@ def main(argv: Optional[list] = None) -> int:
     print(f'steer-demo: {args.driver} -> {args.switch_driver} at {switch_time:g} s on '
           f'{args.scenario}, remnant {args.remnant:g} N m, {args.duration:g} s '
           f'{"in real time" if args.realtime else "as fast as possible"}; estimator: window '
-          f'{args.window:g} s, hop {args.hop:g} s, output {args.output}, GA '
-          f'{args.population} x {args.generations}', flush=True)
+          f'{args.window:g} s, hop {args.hop:g} s, method {args.method}, GA '
+          f'{args.population or "default"} x {args.generations or "default"}', flush=True)
 
     def on_truth(record, result):
         if record in result.truths:        # not a restamped repeat of the same driver
@@ -391,8 +395,9 @@ def main(argv: Optional[list] = None) -> int:
         print(format_row(record, result.truths, result.origin), flush=True)
 
     parameters = {'window_s': args.window, 'hop_s': args.hop, 'output': args.output,
-                  'population': args.population, 'generations': args.generations,
-                  'seed': args.fit_seed, 'min_vaf': args.min_vaf}
+                  'method': args.method, 'population': args.population,
+                  'generations': args.generations, 'seed': args.fit_seed,
+                  'min_vaf': args.min_vaf}
     try:
         result = run_loop(duration=args.duration, scenario=args.scenario, driver=args.driver,
                           switch_driver=args.switch_driver, switch_time=switch_time,

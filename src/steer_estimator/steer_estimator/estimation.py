@@ -19,7 +19,19 @@ Units are SI throughout (see :mod:`steer_model.parameters` for the
 parameters' units): time [s], curvature [1/m], lateral error [m], torque
 [N m], steering-wheel angle [rad].
 
-What a fit does (thesis chapter 3, plus what the data can tell):
+Two methods (``FitSettings.method``):
+
+* ``'closed-loop'`` (default): prediction-error identification of the
+  driver alone from the measured wheel angle, with the vehicle's states from
+  an observer and an AR noise model for the remnant
+  (:mod:`steer_estimator.closed_loop`).  Consistent on closed-loop drives
+  with remnant and wind, which is what real drives are.
+* ``'thesis'``: the thesis's output error of the identification structure,
+  described below; exact on the thesis's noise-free identification-structure
+  data (``report/``, the ``thesis_*`` bags), biased on closed-loop data with
+  remnant.
+
+What a thesis-method fit does (thesis chapter 3, plus what the data can tell):
 
 1. Check the window (finite values, increasing uniform time at the model
    step, at least ``min_duration`` seconds) and the persistent excitation of
@@ -50,6 +62,7 @@ from typing import Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 from steer_model.io import InputDataError, SignalTable, resample_uniform
+from steer_model.observer import ObserverSettings
 from steer_model.simulate import lsim
 from steer_model.parameters import (COMBINATION_NAMES, FULL_PARAMETER_NAMES,
                                     VehicleParameters, identifiable_combinations,
@@ -62,16 +75,21 @@ from .ga import FITNESS_TRANSFORMS, SPACES, run_ga
 from .identifiability import (DEFAULT_LOADING_THRESHOLD, DEFAULT_UNIDENTIFIABLE_RTOL,
                               DEFAULT_WEAK_RTOL, IdentifiabilityReport, Uncertainty,
                               analyze_jacobian)
+from .closed_loop import (NUISANCE_NAMES, NoiseModel, closed_loop_vaf, fit_closed_loop,
+                          innovation_whiteness)
 from .lm import LMResult, refine_lm
 from .metrics import euclidean_distance, relative_error, vaf
 from .initial_state import InitialStateObjective
 from .objective import OUTPUT_CHOICES, WindowObjective
 
 __all__ = [
+    'METHOD_CHOICES',
+    'METHOD_DEFAULTS',
     'MODEL_CHOICES',
     'INITIAL_STATE_CHOICES',
     'OUTPUT_CHOICES',
     'FIT_KINDS',
+    'vaf_summary',
     'LOWER_BOUND_FLOORS',
     'default_bounds',
     'FitSettings',
@@ -87,6 +105,18 @@ __all__ = [
     'predict',
 ]
 
+#: ``FitSettings.method``: the closed-loop prediction-error method (default) or the thesis's.
+METHOD_CHOICES = ('closed-loop', 'thesis')
+#: Per method, the defaults of the settings left at ``None``: the thesis's GA
+#: searches all parameters (population 200, 100 generations); the closed-loop
+#: method's GA searches (T_I, tau_p) only, the rest is linear (see
+#: :mod:`steer_estimator.closed_loop`).
+METHOD_DEFAULTS = {
+    'thesis': {'population': 200, 'generations': 100, 'mutation_probability': 0.01,
+               'ga_decimation': 2},
+    'closed-loop': {'population': 80, 'generations': 10, 'mutation_probability': 0.1,
+                    'ga_decimation': 4},
+}
 MODEL_CHOICES = ('full', 'simplified')
 #: ``FitSettings.initial_state``: start from rest, or fit the initial state.
 INITIAL_STATE_CHOICES = ('zero', 'estimate')
@@ -127,21 +157,32 @@ class FitSettings:
 
     Attributes
     ----------
+    method : {'closed-loop', 'thesis'}
+        ``'closed-loop'`` (default): the driver alone by prediction error
+        (:mod:`steer_estimator.closed_loop`); ``'thesis'``: the output error
+        of the identification structure (thesis chapter 3).
     model : {'full', 'simplified'}
         Full cybernetic driver (7 parameters) or the simplified one (5; K_r
         and K_t fixed at :data:`steer_model.statespace.SIMPLIFIED_NMS_REFERENCE`).
     output : {'torque', 'wheel_angle', 'both'}
-        Identified output(s).  ``'both'`` minimizes the sum of the two
-        outputs' normalized SSE (thesis recommendation 5-2 C); the VAF of
-        both outputs is reported whichever is identified.
-    population : int
-        GA population size (thesis 200).
-    generations : int
-        GA generations (thesis 100).
+        Thesis method: identified output(s); ``'both'`` minimizes the sum of
+        the two outputs' normalized SSE (thesis recommendation 5-2 C); the
+        VAF of both outputs is reported whichever is identified.
+        Closed-loop method: the driver's torque is identified, the measured
+        wheel angle is its input; ``'both'`` and ``'torque'`` mean that,
+        ``'wheel_angle'`` is refused (a window without a torque signal needs
+        ``method='thesis'``).
+    population : int or None
+        GA population size; ``None``: the method's default
+        (:data:`METHOD_DEFAULTS`: thesis 200, closed-loop 80).
+    generations : int or None
+        GA generations; ``None``: thesis 100, closed-loop 10.
     crossover_probability : float
         Probability that a pair of parents is crossed (scattered), thesis 0.7.
-    mutation_probability : float
-        Per-gene probability of a uniform mutation within the bounds, thesis 0.01.
+    mutation_probability : float or None
+        Per-gene probability of a uniform mutation within the bounds;
+        ``None``: thesis 0.01, closed-loop 0.1 (two genes: with 0.01 the
+        search would hardly leave the initial population's values).
     elite_count : int or None
         Best members copied unchanged into the next generation (elitism).
         ``None`` (default): 5 % of the population rounded up, MATLAB ``ga``'s
@@ -157,11 +198,13 @@ class FitSettings:
         to 1.1 in [0, 30], tau_p 1 to 10 ms in [0, 0.1]); a uniform draw
         almost never lands near small values, a log-uniform one rarely near
         large ones (Table 3-3 set 4, T_I = 11.8 s).
-    ga_decimation : int
+    ga_decimation : int or None
         The GA simulates every ``ga_decimation``-th sample (exact ZOH at
         ``ga_decimation * dt``); the final Levenberg-Marquardt run and every
-        reported number use the full rate.  2 keeps a default fit of a 60 s
-        window within 3 s (see ``bench/README.md``).
+        reported number use the full rate.  ``None``: the method's default,
+        thesis 2 (keeps a default fit of a 60 s window within 3 s, see
+        ``bench/README.md``), closed-loop 4 (its GA only has to find the
+        basin of (T_I, tau_p); its LM screening runs at that rate too).
     ga_islands : int
         The population is split into this many independent islands (no
         migration; see :func:`steer_estimator.ga.run_ga`), each evaluated in
@@ -237,18 +280,50 @@ class FitSettings:
         Forward-difference step in log-parameters of the LM Jacobian.
     covariance_step : float
         Central-difference step in log-parameters of the final Jacobian.
+    noise_order : int
+        Closed-loop method: order of the AR noise model of the remnant (0:
+        white; 32 whitens a remnant low-passed at 2 Hz at 100 Hz, see
+        :class:`steer_estimator.closed_loop.NoiseModel`).
+    noise_floor : float
+        Closed-loop method: standard deviation of a white floor under the
+        remnant, relative to the measured torque's standard deviation (a
+        torque sensor's noise; see
+        :meth:`steer_estimator.closed_loop.NoiseModel.fit`).  It keeps the
+        whitening filter bounded on noise-free data.
+    burn_in : float
+        Closed-loop method: seconds at the window start left out of the
+        criterion (the fast free responses of the driver's initial state
+        decay within it) [s].
+    observer : ObserverSettings or None
+        Closed-loop method: noise model of the vehicle-state observer
+        (:class:`steer_model.observer.ObserverSettings`; ``None``: its
+        defaults).
+    max_std_inflation : float
+        Closed-loop method: the standard errors are multiplied by the
+        innovations' ``std_inflation`` (square root of their integrated
+        autocorrelation time, 1 for white innovations) when it exceeds 1;
+        above this value the innovations are *far from white* and
+        :attr:`FitResult.refusal` says so (the estimator node does not
+        publish such a window), unless the model explains 99 % of the torque
+        (noise-free data: the last interpolation error is coloured by nature).
+    max_relative_std : float
+        Closed-loop method: a fit whose identifiable quantities (full model:
+        G*K_p, G*K_c, K_t; simplified: K_p, K_c; and T_I, T_L) are not all
+        known to this relative standard error (one sigma) does not determine
+        the driver; :attr:`FitResult.refusal` says so.
     """
 
+    method: str = 'closed-loop'
     model: str = 'full'
     output: str = 'both'
-    population: int = 200
-    generations: int = 100
+    population: Optional[int] = None
+    generations: Optional[int] = None
     crossover_probability: float = 0.7
-    mutation_probability: float = 0.01
+    mutation_probability: Optional[float] = None
     elite_count: Optional[int] = None
     fitness_transform: str = 'rank'
     ga_space: str = 'mixed'
-    ga_decimation: int = 2
+    ga_decimation: Optional[int] = None
     ga_islands: int = 4
     lm_lambda: float = 0.01
     tolerance: float = 1e-6
@@ -274,32 +349,62 @@ class FitSettings:
     loading_threshold: float = DEFAULT_LOADING_THRESHOLD
     jacobian_step: float = 1e-6
     covariance_step: float = 1e-4
+    noise_order: int = 32
+    noise_floor: float = 1e-3
+    max_relative_std: float = 0.3
+    burn_in: float = 1.0
+    observer: Optional[ObserverSettings] = None
+    max_std_inflation: float = 2.0
 
     def __post_init__(self):
+        if self.method not in METHOD_CHOICES:
+            raise ValueError(f'unknown method {self.method!r}: expected one of '
+                             f'{", ".join(METHOD_CHOICES)}')
         if self.model not in MODEL_CHOICES:
             raise ValueError(f"unknown model {self.model!r}: expected 'full' or 'simplified'")
         if self.output not in OUTPUT_CHOICES:
             raise ValueError(f'unknown output {self.output!r}: expected one of '
                              f'{", ".join(OUTPUT_CHOICES)}')
+        if self.method == 'closed-loop' and self.output == 'wheel_angle':
+            raise ValueError("the closed-loop method identifies the driver's torque (the "
+                             "measured wheel angle is its input); output must be 'torque' or "
+                             "'both', or use method 'thesis' to fit the wheel angle")
         for name in ('population', 'generations', 'elite_count', 'ga_decimation',
-                     'excitation_order', 'lm_starts', 'ga_islands', 'lm_screen_nfev'):
+                     'excitation_order', 'lm_starts', 'ga_islands', 'lm_screen_nfev',
+                     'noise_order'):
             value = getattr(self, name)
-            if name == 'elite_count' and value is None:
+            if name in ('elite_count', 'population', 'generations',
+                        'ga_decimation') and value is None:
                 continue
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
                 raise ValueError(f'{name} must be an integer, got {value!r}')
-        if self.population < 2:
-            raise ValueError(f'population must be at least 2, got {self.population}')
-        if self.generations < 0:
-            raise ValueError(f'generations must not be negative, got {self.generations}')
-        if self.elite_count is not None and not 0 <= self.elite_count < self.population:
+        if self.ga_population < 2:
+            raise ValueError(f'population must be at least 2, got {self.ga_population}')
+        if self.ga_generations < 0:
+            raise ValueError(f'generations must not be negative, got {self.ga_generations}')
+        if self.noise_order < 0:
+            raise ValueError(f'noise_order must not be negative, got {self.noise_order}')
+        if not (np.isfinite(self.max_relative_std) and self.max_relative_std > 0.0):
+            raise ValueError(f'max_relative_std must be positive, got {self.max_relative_std!r}')
+        if not (np.isfinite(self.noise_floor) and self.noise_floor >= 0.0):
+            raise ValueError(f'noise_floor must not be negative, got {self.noise_floor!r}')
+        if not (np.isfinite(self.burn_in) and self.burn_in >= 0.0):
+            raise ValueError(f'burn_in must not be negative, got {self.burn_in!r}')
+        if not (np.isfinite(self.max_std_inflation) and self.max_std_inflation >= 1.0):
+            raise ValueError(f'max_std_inflation must be at least 1, got '
+                             f'{self.max_std_inflation!r}')
+        if self.observer is not None and not isinstance(self.observer, ObserverSettings):
+            raise ValueError('observer must be a steer_model.observer.ObserverSettings')
+        if self.elite_count is not None and not 0 <= self.elite_count < self.ga_population:
             raise ValueError(f'elite_count must be in [0, population), got {self.elite_count}')
         if self.lm_starts < 1:
             raise ValueError(f'lm_starts must be at least 1, got {self.lm_starts}')
-        if self.ga_decimation < 1:
+        if self.ga_step < 1:
             raise ValueError(f'ga_decimation must be at least 1, got {self.ga_decimation}')
         for name in ('crossover_probability', 'mutation_probability'):
             value = getattr(self, name)
+            if value is None:
+                continue
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f'{name} must be in [0, 1], got {value!r}')
         if self.fitness_transform not in FITNESS_TRANSFORMS:
@@ -322,17 +427,41 @@ class FitSettings:
             raise ValueError(f'dt must be positive, got {self.dt!r}')
         self.bounds_arrays()  # validates the bounds
 
+    def _method_default(self, name: str):
+        value = getattr(self, name)
+        return METHOD_DEFAULTS[self.method][name] if value is None else value
+
+    @property
+    def ga_population(self) -> int:
+        """Resolved GA population (``population`` or the method's default)."""
+        return int(self._method_default('population'))
+
+    @property
+    def ga_generations(self) -> int:
+        """Resolved GA generations (``generations`` or the method's default)."""
+        return int(self._method_default('generations'))
+
+    @property
+    def ga_step(self) -> int:
+        """Resolved GA decimation (``ga_decimation`` or the method's default)."""
+        return int(self._method_default('ga_decimation'))
+
+    @property
+    def ga_mutation_probability(self) -> float:
+        """Resolved per-gene mutation probability."""
+        return float(self._method_default('mutation_probability'))
+
     @property
     def elites(self) -> int:
         """Resolved number of elite members (``elite_count`` or 5 % of the population)."""
         if self.elite_count is not None:
             return int(self.elite_count)
-        return min(math.ceil(0.05 * self.population), self.population - 1)
+        return min(math.ceil(0.05 * self.ga_population), self.ga_population - 1)
 
     @property
     def islands(self) -> int:
         """Resolved number of GA islands: ``ga_islands``, but at least 10 members each."""
-        return max(1, min(self.ga_islands, self.population // 10))
+        return max(1, min(self.ga_islands, self.ga_population // 10))
 
     @property
     def parameter_names(self) -> tuple:
@@ -366,6 +495,11 @@ class FitSettings:
         """Plain-``dict`` form for JSON (the vehicle as a dict, the bounds resolved)."""
         result = dataclasses.asdict(self)
         result['vehicle'] = self.vehicle.as_dict()
+        result['population'] = self.ga_population
+        result['generations'] = self.ga_generations
+        result['mutation_probability'] = self.ga_mutation_probability
+        result['ga_decimation'] = self.ga_step
+        result['observer'] = dataclasses.asdict(self.observer or ObserverSettings())
         result['elite_count'] = self.elites
         result['islands'] = self.islands
         lower, upper = self.bounds_arrays()
@@ -431,9 +565,35 @@ class FitResult:
         The short LM runs from each GA start (GA rate), when there were
         several starts.
     initial_state : dict or None
-        Fitted initial state by state name (``initial_state='estimate'``;
-        units of :data:`steer_model.statespace.IDENT_STATES`), else ``None``
-        (the model started from rest).
+        Thesis method: fitted initial state by state name
+        (``initial_state='estimate'``; units of
+        :data:`steer_model.statespace.IDENT_STATES`), else ``None`` (the
+        model started from rest).  Closed-loop method: the coefficients of
+        the nuisance regressors [N m] (the free response ``mode_T_I`` of
+        the driver's initial state and the torque ``offset``; the faster
+        free responses decay within ``burn_in``, which the closed-loop
+        criterion leaves out).
+    method : {'closed-loop', 'thesis'}
+    vaf_closed_loop : dict or None
+        Closed-loop method: VAF [%] of ``torque``, ``wheel_angle`` and
+        ``lateral_error`` when the fitted driver drives the window's road in
+        closed loop from the curvature alone (no wind, no remnant) -- how
+        human-like the profile is; ``None`` for the thesis method or when
+        the fitted driver does not keep the lane stably.
+    noise_model : dict or None
+        Closed-loop method: the AR noise model of the remnant
+        (:meth:`~steer_estimator.closed_loop.NoiseModel.to_json_dict`).
+    whiteness : dict or None
+        Closed-loop method: :func:`~steer_estimator.closed_loop.innovation_whiteness`
+        of the innovations (Ljung-Box test, autocorrelation time).
+    std_inflation : float
+        Factor the standard errors were multiplied by (closed-loop method:
+        the innovations' ``std_inflation`` where above 1; else 1).
+    refusal : str or None
+        Why this fit should not be used as a profile (closed-loop method:
+        the fitted driver not closed-loop stable, innovations far from
+        white, identifiable quantities not determined to
+        ``max_relative_std``); ``None`` when nothing is wrong.
     """
 
     model: str
@@ -465,6 +625,12 @@ class FitResult:
     dt: float
     screening: Optional[List[dict]] = None
     initial_state: Optional[Dict[str, float]] = None
+    method: str = 'thesis'
+    vaf_closed_loop: Optional[Dict[str, float]] = None
+    noise_model: Optional[dict] = None
+    whiteness: Optional[dict] = None
+    std_inflation: float = 1.0
+    refusal: Optional[str] = None
 
     @property
     def vector(self) -> np.ndarray:
@@ -484,6 +650,7 @@ class FitResult:
     def to_json_dict(self) -> dict:
         """JSON-ready ``dict`` (``nan`` becomes ``None``); see ``README.md`` for the schema."""
         return _json_safe({
+            'method': self.method,
             'model': self.model,
             'output': self.output,
             'fit_kind': self.kind,
@@ -496,9 +663,14 @@ class FitResult:
             'covariance': self.covariance.tolist(),
             'correlation': self.correlation.tolist(),
             'vaf': self.vaf,
+            'vaf_closed_loop': self.vaf_closed_loop,
             'cost': self.cost,
             'stable': self.stable,
             'max_real_eigenvalue': self.max_real_eigenvalue,
+            'noise_model': self.noise_model,
+            'whiteness': self.whiteness,
+            'std_inflation': self.std_inflation,
+            'refusal': self.refusal,
             'identifiability': self.identifiability.to_json_dict(),
             'residual_variance': self.uncertainty.residual_variance,
             'residual_whiteness': self.uncertainty.residual_whiteness,
@@ -731,7 +903,17 @@ def truth_for_model(truth: Mapping, model: str) -> Dict[str, float]:
 
 def predict(parameters, data: SignalTable, settings: Optional[FitSettings] = None,
             initial_state=None) -> SignalTable:
-    """Simulate the identification structure with a window's inputs.
+    """Return the model's outputs for a window (what the method fitted).
+
+    Thesis method: the identification structure driven by the window's
+    curvature and lateral error.  Closed-loop method: the driver model's
+    torque from the window's measured inputs (curvature, wheel angle, the
+    observer's near-point angle; ``initial_state`` = its nuisance
+    coefficients), and the wheel angle and lateral error of the fitted
+    driver driving the road in closed loop from the curvature alone
+    (:func:`steer_estimator.closed_loop.closed_loop_response`; ``nan`` when
+    it is not closed-loop stable).  The closed-loop method's torque is ``nan``
+    over the ``burn_in``, which its criterion leaves out.
 
     Parameters
     ----------
@@ -760,6 +942,9 @@ def predict(parameters, data: SignalTable, settings: Optional[FitSettings] = Non
     else:
         theta = np.asarray(parameters, dtype=float).ravel()
     dt = settings.dt if settings.dt is not None else data.dt
+    if settings.method == 'closed-loop':
+        return _predict_closed_loop(dict(zip(names, theta.tolist())), data, settings, dt,
+                                    initial_state)
     u = np.column_stack([data.curvature, data.lateral_error])
     objective = WindowObjective(u, np.ones_like(u), dt, settings.model, 'both',
                                 settings.vehicle)
@@ -774,6 +959,34 @@ def predict(parameters, data: SignalTable, settings: Optional[FitSettings] = Non
     y = np.where(np.isfinite(y), y, np.nan)
     return SignalTable(np.asarray(data.t, float).copy(), np.asarray(data.curvature).copy(),
                        np.asarray(data.lateral_error).copy(), y[:, 0].copy(), y[:, 1].copy())
+
+
+def _predict_closed_loop(parameters: dict, data: SignalTable, settings: FitSettings,
+                         dt: float, nuisance) -> SignalTable:
+    """:func:`predict` of the closed-loop method."""
+    from steer_model.observer import VehicleObserver
+
+    from .closed_loop import DriverWindow, closed_loop_response
+
+    signals = {n: np.asarray(getattr(data, n), dtype=float)
+               for n in ('curvature', 'lateral_error', 'wheel_angle', 'torque')}
+    states = VehicleObserver(settings.vehicle, dt, settings.observer).smooth(
+        signals['wheel_angle'], signals['curvature'], signals['lateral_error'])
+    window = DriverWindow(signals['curvature'], states.near_angle, signals['wheel_angle'],
+                          signals['torque'], dt, settings.model, settings.vehicle,
+                          burn_in=settings.burn_in)
+    coefficients = np.zeros(len(NUISANCE_NAMES))
+    if nuisance:
+        coefficients = np.array([float(nuisance.get(n, 0.0)) for n in NUISANCE_NAMES])
+    torque = window.simulate_torque(window.search_vector(parameters), coefficients)
+    torque[:window.skip] = np.nan      # the burn-in: outside the criterion
+    closed, _ = closed_loop_response(parameters, signals['curvature'], signals['wheel_angle'],
+                                     signals['torque'], states, dt, settings.model,
+                                     settings.vehicle)
+    if closed is None:
+        closed = np.full((len(torque), 3), np.nan)
+    return SignalTable(np.asarray(data.t, float).copy(), signals['curvature'].copy(),
+                       closed[:, 2].copy(), torque, closed[:, 1].copy())
 
 
 def _start_vector(initial, settings: FitSettings) -> np.ndarray:
@@ -820,10 +1033,19 @@ def _objective(settings: FitSettings, inputs, targets, dt: float, decimation: in
                            settings.vehicle, decimation)
 
 
-def _check_excitation(inputs, settings: FitSettings) -> Optional[ExcitationReport]:
+def _excitation_inputs(data: SignalTable, settings: FitSettings):
+    """Return the signals whose excitation a fit needs, and their names."""
+    if settings.method == 'closed-loop':
+        return (np.column_stack([data.curvature, data.lateral_error, data.wheel_angle]),
+                ('curvature', 'lateral_error', 'wheel_angle'))
+    return np.column_stack([data.curvature, data.lateral_error]), ('curvature', 'lateral_error')
+
+
+def _check_excitation(data: SignalTable, settings: FitSettings) -> Optional[ExcitationReport]:
     if not settings.check_excitation:
         return None
-    report = excitation_report(inputs, ('curvature', 'lateral_error'),
+    inputs, names = _excitation_inputs(data, settings)
+    report = excitation_report(np.asarray(inputs, dtype=float), names,
                                settings.excitation_order, settings.excitation_rtol)
     if not report.ok:
         raise ExcitationError(report.message)
@@ -832,7 +1054,8 @@ def _check_excitation(inputs, settings: FitSettings) -> Optional[ExcitationRepor
 
 def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
         truth: Optional[Mapping] = None,
-        progress: Optional[Callable[[int, int, float], None]] = None) -> FitResult:
+        progress: Optional[Callable[[int, int, float], None]] = None,
+        hint=None) -> FitResult:
     """Estimate the model's parameters from one window.
 
     Parameters
@@ -853,6 +1076,10 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
     progress : callable, optional
         ``progress(generation, generations, best_cost)`` after every GA
         generation.
+    hint : mapping, array_like or FitResult, optional
+        A global fit only: one more Levenberg-Marquardt start besides the
+        GA's (e.g. the previous window's estimate).  Unlike a warm start, it
+        cannot keep the fit in the previous driver's basin after a change.
 
     Returns
     -------
@@ -871,9 +1098,12 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
     settings = settings or FitSettings()
     dt = validate_window(data, settings)
     truth_values = None if truth is None else truth_for_model(truth, settings.model)
+    excitation = _check_excitation(data, settings)
+    if settings.method == 'closed-loop':
+        return _fit_closed_loop(data, settings, dt, initial, truth_values, excitation, progress,
+                                start_time, hint)
     u = np.column_stack([data.curvature, data.lateral_error]).astype(float)
     y = np.column_stack([data.torque, data.wheel_angle]).astype(float)
-    excitation = _check_excitation(u, settings)
     objective = _objective(settings, u, y, dt, 1)
     names = settings.parameter_names
     ga_history, ga_cost, ga_evaluations, seed = None, None, 0, None
@@ -883,15 +1113,17 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
         seed = settings.seed
         rng = np.random.default_rng(seed)
         lower, upper = settings.bounds_arrays()
-        ga_objective = objective if settings.ga_decimation == 1 else _objective(
-            settings, u, y, dt, settings.ga_decimation)
-        ga = run_ga(ga_objective.costs, lower, upper, rng, settings.population,
-                    settings.generations, settings.crossover_probability,
-                    settings.mutation_probability, settings.elites,
+        ga_objective = objective if settings.ga_step == 1 else _objective(
+            settings, u, y, dt, settings.ga_step)
+        ga = run_ga(ga_objective.costs, lower, upper, rng, settings.ga_population,
+                    settings.ga_generations, settings.crossover_probability,
+                    settings.ga_mutation_probability, settings.elites,
                     settings.fitness_transform, settings.ga_space, progress,
                     settings.islands)
         ga_history, ga_cost, ga_evaluations = ga.history.tolist(), ga.best_cost, ga.evaluations
         starts = _stable_starts(objective, ga, settings.lm_starts, settings.lm_start_distance)
+        if hint is not None:
+            starts.append(_start_vector(hint, settings))
     else:
         kind = 'warm_start'
         starts = [_start_vector(initial, settings)]
@@ -922,21 +1154,151 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
     cost = float(residuals @ residuals)
     worst = float(objective.max_real_eigenvalue(theta[None, :])[0])
     parameters = dict(zip(names, theta.tolist()))
-    distance = errors = combo_errors = None
-    if truth_values is not None:
-        distance = euclidean_distance(parameters, truth_values, names)
-        errors = relative_error(parameters, truth_values)
-        if settings.model == 'full':
-            combo_errors = relative_error(
-                identifiable_combinations(parameters, settings.vehicle.V_x),
-                identifiable_combinations(truth_values, settings.vehicle.V_x))
-            combo_errors = {n: combo_errors[n] for n in COMBINATION_NAMES}
+    distance, errors, combo_errors = _truth_errors(parameters, truth_values, settings)
     return FitResult(settings.model, settings.output, kind, names, parameters, uncertainty.std,
                      uncertainty.covariance, uncertainty.correlation, vafs, cost, report,
                      uncertainty, excitation, worst < 0, worst, truth_values, distance, errors,
                      combo_errors, time.perf_counter() - start_time, seed, ga_history,
                      ga_evaluations, ga_cost, lm, objective.n_samples, dt, screening,
-                     initial_state)
+                     initial_state, method='thesis')
+
+
+def vaf_summary(result: FitResult) -> str:
+    """One line with a fit's VAFs, e.g. ``VAF torque 81.20 %, closed loop: wheel 97.1 %``."""
+    parts = [f'VAF torque {result.vaf["torque"]:.2f} %']
+    if result.vaf.get('wheel_angle') is not None:
+        parts.append(f'wheel {result.vaf["wheel_angle"]:.2f} %')
+    if result.vaf_closed_loop:
+        parts.append('closed loop: ' + ', '.join(
+            f'{short} {result.vaf_closed_loop[name]:.1f} %' for name, short in
+            (('torque', 'torque'), ('wheel_angle', 'wheel'), ('lateral_error', 'lateral'))))
+    return ', '.join(parts)
+
+
+def _truth_errors(parameters: dict, truth_values: Optional[dict], settings: FitSettings):
+    """Euclidean distance (Eq. 3-5), relative errors, and those of the combinations."""
+    if truth_values is None:
+        return None, None, None
+    names = settings.parameter_names
+    distance = euclidean_distance(parameters, truth_values, names)
+    errors = relative_error(parameters, truth_values)
+    combo_errors = None
+    if settings.model == 'full':
+        combo_errors = relative_error(
+            identifiable_combinations(parameters, settings.vehicle.V_x),
+            identifiable_combinations(truth_values, settings.vehicle.V_x))
+        combo_errors = {n: combo_errors[n] for n in COMBINATION_NAMES}
+    return distance, errors, combo_errors
+
+
+def _inflate(report: IdentifiabilityReport, uncertainty: Uncertainty, factor: float) -> None:
+    """Multiply every standard error (and the covariances) by ``factor``, in place."""
+    if factor == 1.0:
+        return
+    uncertainty.covariance *= factor ** 2
+    uncertainty.log_covariance *= factor ** 2
+    uncertainty.std = {n: None if v is None else v * factor for n, v in uncertainty.std.items()}
+    for combination in report.combinations:
+        if combination['std'] is not None:
+            combination['std'] *= factor
+
+
+#: Identifiable quantities whose relative standard error :attr:`FitSettings.max_relative_std`
+#: bounds (the full model's combinations, or the simplified model's parameters, and the
+#: time constants).
+_DETERMINED = ('T_I', 'T_L')
+
+
+def _closed_loop_refusal(settings: FitSettings, worst: float, inflation: float,
+                         whiteness: dict, torque_vaf: float, report, uncertainty,
+                         parameters: dict) -> Optional[str]:
+    """Why a closed-loop fit should not be used as a profile (``None``: nothing)."""
+    if not worst < 0:
+        return (f'the fitted driver does not keep the lane stably (closed-loop eigenvalue '
+                f'real part {worst:+.3f} 1/s)')
+    # Coloured innovations matter when they carry variance: on noise-free data
+    # the model's last 0.01 % (interpolation error) is coloured by nature.
+    if inflation > settings.max_std_inflation and torque_vaf < 99.0:
+        return (f'the innovations are far from white (standard errors inflated '
+                f'{inflation:.2f} times, more than {settings.max_std_inflation:g}; Ljung-Box '
+                f'p = {whiteness["p_value"]:.2g}): the model does not explain this window')
+    relative = {}
+    if settings.model == 'full':
+        for combination in report.combinations:
+            if combination['std'] is not None and combination['value']:
+                relative[combination['name']] = combination['std'] / abs(combination['value'])
+    else:
+        for name in ('K_p', 'K_c'):
+            if uncertainty.std[name] is not None:
+                relative[name] = uncertainty.std[name] / abs(parameters[name])
+    for name in _DETERMINED:
+        if uncertainty.std[name] is not None:
+            relative[name] = uncertainty.std[name] / abs(parameters[name])
+    worst_name = max(relative, key=relative.get) if relative else None
+    if worst_name is not None and relative[worst_name] > settings.max_relative_std:
+        return (f'the window does not determine the driver: {worst_name} is known only to '
+                f'{100 * relative[worst_name]:.0f} % (one sigma; more than '
+                f'{100 * settings.max_relative_std:.0f} %): too little excitation beyond the '
+                f'road for this remnant (a longer window helps)')
+    return None
+
+
+def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initial,
+                     truth_values, excitation, progress, start_time, hint=None) -> FitResult:
+    """:func:`fit` with ``method='closed-loop'`` (see :mod:`steer_estimator.closed_loop`)."""
+    names = settings.parameter_names
+    curvature, lateral_error, wheel_angle, torque = (
+        np.asarray(getattr(data, n), dtype=float)
+        for n in ('curvature', 'lateral_error', 'wheel_angle', 'torque'))
+    initial_parameters = initial_noise = None
+    kind = 'global'
+    if initial is not None:
+        kind = 'warm_start'
+        if isinstance(initial, FitResult) and initial.method == 'closed-loop' \
+                and initial.noise_model:
+            initial_noise = NoiseModel(tuple(initial.noise_model['coefficients']),
+                                       initial.noise_model['innovation_variance'])
+        initial_parameters = dict(zip(names, _start_vector(initial, settings).tolist()))
+    hint_parameters = None
+    if hint is not None and initial is None:
+        hint_parameters = dict(zip(names, _start_vector(hint, settings).tolist()))
+    outcome = fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt, settings,
+                              initial_parameters, initial_noise,
+                              progress if initial is None else None, hint=hint_parameters)
+    parameters = {n: float(outcome.parameters[n]) for n in names}
+    theta = np.array([parameters[n] for n in names])
+    report, uncertainty = analyze_jacobian(
+        outcome.jacobian, outcome.innovations, names, theta, ('torque',), settings.model,
+        settings.vehicle.V_x, settings.unidentifiable_rtol, settings.weak_rtol,
+        settings.loading_threshold)
+    whiteness = innovation_whiteness(outcome.innovations, fitted=outcome.noise.order)
+    inflation = max(1.0, float(whiteness['std_inflation']))
+    _inflate(report, uncertainty, inflation)
+    uncertainty.residual_whiteness = {'torque': {
+        k: whiteness[k] for k in ('correlation_samples', 'effective_samples', 'std_inflation')}}
+    skip = outcome.skip
+    vafs = {'torque': vaf(torque[skip:], outcome.torque_model[skip:]), 'wheel_angle': None}
+    closed_vaf, worst = closed_loop_vaf(parameters, curvature, lateral_error, wheel_angle,
+                                        torque, outcome.states, dt, settings.model,
+                                        settings.vehicle, skip)
+    refusal = _closed_loop_refusal(settings, worst, inflation, whiteness, vafs['torque'],
+                                   report, uncertainty, parameters)
+    lm_info = outcome.lm
+    lm = LMResult(theta, lm_info['cost'], lm_info['start_cost'],
+                  lm_info['function_evaluations'], lm_info['jacobian_evaluations'],
+                  lm_info['status'], lm_info['message'], lm_info['valid'])
+    ga = outcome.ga
+    distance, errors, combo_errors = _truth_errors(parameters, truth_values, settings)
+    nuisance = dict(zip(NUISANCE_NAMES, np.asarray(outcome.nuisance, dtype=float).tolist()))
+    return FitResult(
+        settings.model, settings.output, kind, names, parameters, uncertainty.std,
+        uncertainty.covariance, uncertainty.correlation, vafs, lm_info['cost'], report,
+        uncertainty, excitation, worst < 0, worst, truth_values, distance, errors, combo_errors,
+        time.perf_counter() - start_time, settings.seed if initial is None else None,
+        None if ga is None else ga.history.tolist(), 0 if ga is None else ga.evaluations,
+        None if ga is None else ga.best_cost, lm, len(torque), dt, outcome.screening, nuisance,
+        method='closed-loop', vaf_closed_loop=closed_vaf, noise_model=outcome.noise.to_json_dict(),
+        whiteness=whiteness, std_inflation=inflation, refusal=refusal)
 
 
 def _progress_bars(repetitions: int, generations: int):
@@ -986,11 +1348,11 @@ def estimate(data: SignalTable, settings: Optional[FitSettings] = None,
     start_time = time.perf_counter()
     # Refuse bad windows before starting any progress bar.
     validate_window(data, settings)
-    _check_excitation(np.column_stack([data.curvature, data.lateral_error]), settings)
+    _check_excitation(data, settings)
     results = []
     bars = None
     if progress is True:
-        bars = _progress_bars(repetitions, settings.generations)
+        bars = _progress_bars(repetitions, settings.ga_generations)
     try:
         for index in range(repetitions):
             seed = None if settings.seed is None else int(settings.seed) + index
@@ -1005,8 +1367,7 @@ def estimate(data: SignalTable, settings: Optional[FitSettings] = None,
                                progress=callback))
             if bars is not None:
                 bars[0].update(1)
-                bars[0].set_postfix_str(f'VAF torque {results[-1].vaf["torque"]:.2f} % '
-                                        f'wheel {results[-1].vaf["wheel_angle"]:.2f} %')
+                bars[0].set_postfix_str(vaf_summary(results[-1]))
     finally:
         if bars is not None:
             bars[1].close()

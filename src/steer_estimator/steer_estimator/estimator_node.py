@@ -22,7 +22,9 @@ Published
 ---------
 ``driver_profile``
     ``steer_msgs/DriverProfile`` (source ``estimate``) for every window whose
-    fit passes the excitation check and ``min_vaf``; QoS
+    fit passes the excitation check, ``min_vaf`` and -- closed-loop method --
+    the engine's refusals (not closed-loop stable, innovations far from
+    white, the driver not determined by the window); QoS
     :data:`steer_sim.qos.PROFILE_QOS` (reliable, transient local, depth 10).
 ``estimator/status``
     ``steer_msgs/EstimatorStatus`` on every state change and with the
@@ -35,12 +37,16 @@ Published
 Fitting
 -------
 Fits run in a worker thread, one at a time, so the subscriptions are never
-blocked.  The first fit (and the first after a model or output change or a
-source restart) is global (GA + LM); later ones are warm-started (LM from the
-last accepted estimate).  When a warm-started fit's VAF falls below
-``min_vaf``, more than ``refit_vaf_drop`` points below the last accepted
-fit's, or its unexplained variance grows more than ``refit_residual_ratio``
-times (a different driver), the same window is fitted again globally.  The
+blocked.  The first fit (and the first after a method, model or output change or
+a source restart) is global (GA + LM).  Later ones follow ``fit_strategy``:
+warm-started (LM from the last accepted estimate, with its noise model for the
+closed-loop method; the thesis method's default), or global with the last
+estimate as one more LM start (the closed-loop method's default: its global fit
+is cheap, and a warm start can stay in the previous driver's basin after a
+change).  When a warm-started fit's VAF falls below ``min_vaf``, more than
+``refit_vaf_drop`` points below the last accepted fit's, its unexplained
+variance grows more than ``refit_residual_ratio`` times (a different driver),
+or the engine refuses it, the same window is fitted again globally.  The
 windows start while driving, so by default the engine fits the model's
 initial state too (``initial_state`` = ``estimate``).  When a fit ends, the
 newest due window is taken; the hops in between are skipped (counted).
@@ -71,7 +77,8 @@ from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
 from steer_sim.parameter_ranges import float_range, int_range
 from steer_sim.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 
-from .estimation import FitResult, FitSettings, MODEL_CHOICES, OUTPUT_CHOICES, fit
+from .estimation import (FitResult, FitSettings, METHOD_CHOICES, METHOD_DEFAULTS, MODEL_CHOICES,
+                         OUTPUT_CHOICES, fit, vaf_summary)
 from .excitation import ExcitationError
 from .metrics import relative_error
 from .window import Outcome, SIGNALS, SignalWindow, Window, WindowConfig
@@ -97,6 +104,8 @@ MAX_WINDOW_S = 600.0
 WORKER_POLL = 0.05
 #: Ground-truth profiles kept (for the error report).
 TRUTH_HISTORY = 16
+#: Values of the ``fit_strategy`` parameter.
+FIT_STRATEGIES = ('auto', 'warm_start', 'global')
 #: Smallest unexplained variance [%] the refit ratio test divides by.
 RESIDUAL_FLOOR = 0.1
 
@@ -104,8 +113,8 @@ RESIDUAL_FLOOR = 0.1
 #: or must not change: dt comes from rate_hz, the excitation check is always on).
 ENGINE_OPTION_FIELDS = tuple(
     f.name for f in dataclasses.fields(FitSettings)
-    if f.name not in ('model', 'output', 'population', 'generations', 'seed', 'dt',
-                      'vehicle', 'bounds', 'check_excitation', 'initial_state'))
+    if f.name not in ('method', 'model', 'output', 'population', 'generations', 'seed', 'dt',
+                      'vehicle', 'bounds', 'check_excitation', 'initial_state', 'observer'))
 
 
 class EstimatorConfigError(ValueError):
@@ -118,16 +127,22 @@ class _Cancelled(Exception):
 
 #: name -> (default, description, extra descriptor fields, changeable at run time)
 _PARAMETERS = {
+    'method': ('closed-loop', 'estimation method: closed-loop (the driver alone by prediction '
+                              'error: consistent with remnant and wind, the default) or thesis '
+                              '(output error of the thesis\'s identification structure)',
+               {'additional_constraints': 'closed-loop or thesis'}, True),
     'model': ('full', 'identified model: full (7 parameters; at constant speed only the '
                       'combinations G*K_p, G*K_c, K_t and T_I, T_L, tau_p are identifiable, '
                       'K_p, K_c, K_r are flagged unidentifiable) or simplified (5 parameters, '
                       'K_r and K_t fixed at the reference column)',
               {'additional_constraints': 'full or simplified'}, True),
-    'output': ('both', 'identified output(s): torque, wheel_angle or both',
+    'output': ('both', 'identified output(s): torque, wheel_angle or both (the closed-loop '
+                       'method identifies the torque: both and torque mean that)',
                {'additional_constraints': 'torque, wheel_angle or both'}, True),
-    'initial_state': ('estimate', 'initial state of each window\'s model: estimate (fitted '
-                                  'with the parameters; the windows start while driving) or '
-                                  'zero (only right for data that start at rest)',
+    'initial_state': ('estimate', 'thesis method: initial state of each window\'s model: '
+                                  'estimate (fitted with the parameters; the windows start '
+                                  'while driving) or zero (only right for data that start at '
+                                  'rest); the closed-loop method always estimates it',
                       {'additional_constraints': 'estimate or zero'}, True),
     'window_s': (30.0, 'length of the identification window [s]',
                  {'additional_constraints': 'positive, >= hop_s, >= the engine\'s min_duration '
@@ -136,16 +151,29 @@ _PARAMETERS = {
               {'additional_constraints': 'positive, <= window_s'}, True),
     'rate_hz': (100.0, 'model rate [Hz]: samples are aligned onto steps of 1/rate_hz',
                 {'floating_point_range': float_range(1.0, 10000.0), 'read_only': True}, False),
-    'population': (200, 'GA population of a global fit',
-                   {'integer_range': int_range(2, 100000)}, True),
-    'generations': (100, 'GA generations of a global fit',
+    'population': (0, 'GA population of a global fit; 0: the method\'s default '
+                      f'(closed-loop {METHOD_DEFAULTS["closed-loop"]["population"]}, thesis '
+                      f'{METHOD_DEFAULTS["thesis"]["population"]})',
+                   {'integer_range': int_range(0, 100000)}, True),
+    'generations': (0, 'GA generations of a global fit; 0: the method\'s default '
+                       f'(closed-loop {METHOD_DEFAULTS["closed-loop"]["generations"]}, thesis '
+                       f'{METHOD_DEFAULTS["thesis"]["generations"]})',
                     {'integer_range': int_range(0, 100000)}, True),
     'seed': (0, 'seed of the GA of every global fit (the same window and seed give the '
                 'same result as steer-fit / estimation.fit)',
              {'integer_range': int_range(0, 2 ** 31 - 1)}, True),
-    'min_vaf': (90.0, 'a fit is published only if the VAF [%] of its identified output(s) '
-                      '(the lower of the two for both) reaches this',
+    'min_vaf': (50.0, 'a fit is published only if the VAF [%] of its identified output(s) '
+                      '(the lower of the two for both; the closed-loop method: the torque, '
+                      'whose remnant share -- 10 to 40 % for real drivers -- the model cannot '
+                      'explain) reaches this',
                 {'floating_point_range': float_range(0.0, 100.0)}, True),
+    'fit_strategy': ('auto', 'how the fits after the first go: warm_start (Levenberg-Marquardt '
+                             'from the last accepted estimate, fast), global (GA + LM with the '
+                             'last estimate as one more start: cannot stay in the previous '
+                             'driver\'s basin after a change), or auto (global for the '
+                             'closed-loop method, whose global fit is a two-parameter search, '
+                             'warm_start for the thesis\'s)',
+                     {'additional_constraints': 'auto, warm_start or global'}, True),
     'refit_vaf_drop': (5.0, 'a warm-started fit whose VAF falls more than this many points '
                             'below the last accepted fit (or below min_vaf) is redone '
                             'globally on the same window (a driver change)',
@@ -236,7 +264,12 @@ def identifiable_quantities(result: FitResult) -> Dict[str, Tuple[float, Optiona
 
 
 def _quality(result: FitResult) -> float:
-    """VAF [%] that decides: the identified output's, the lower one for ``both``."""
+    """VAF [%] that decides: the identified output's, the lower one for ``both``.
+
+    The closed-loop method identifies the torque (the wheel angle is its input).
+    """
+    if result.method == 'closed-loop':
+        return result.vaf['torque']
     if result.output == 'both':
         return min(result.vaf['torque'], result.vaf['wheel_angle'])
     return result.vaf[result.output]
@@ -258,9 +291,10 @@ class FitPolicy:
         fit's; 0 switches the test off.
     """
 
-    def __init__(self, min_vaf: float = 90.0, refit_vaf_drop: float = 5.0,
-                 refit_residual_ratio: float = 10.0):
+    def __init__(self, min_vaf: float = 50.0, refit_vaf_drop: float = 5.0,
+                 refit_residual_ratio: float = 10.0, warm_start: bool = True):
         self.min_vaf = float(min_vaf)
+        self.warm_start = bool(warm_start)
         self.refit_vaf_drop = float(refit_vaf_drop)
         self.refit_residual_ratio = float(refit_residual_ratio)
         self.last: Optional[FitResult] = None
@@ -274,18 +308,27 @@ class FitPolicy:
         self.reason_global = reason
 
     def plan(self):
-        """Return ``(kind, initial)`` of the next fit.
+        """Return ``(kind, initial, hint)`` of the next fit.
 
-        ``('global', None)`` or ``('warm_start', parameters)``.
+        ``('global', None, None)``; ``('warm_start', last, None)`` with the last
+        accepted FitResult (its parameters, and for the closed-loop method its
+        noise model, start Levenberg-Marquardt); or, without warm starts
+        (:attr:`warm_start` false), ``('global', None, last)``: a global fit
+        with the last estimate as one more start.
         """
         if self.force_global or self.last is None:
-            return 'global', None
-        return 'warm_start', dict(self.last.parameters)
+            return 'global', None, None
+        if not self.warm_start:
+            return 'global', None, self.last
+        return 'warm_start', self.last, None
 
     def refit_reason(self, result: FitResult) -> Optional[str]:
         """Why a warm-started result calls for a global refit (``None``: it does not)."""
         if result.kind != 'warm_start':
             return None
+        if getattr(result, 'refusal', None):
+            # a warm start can stay in the previous driver's basin: try from scratch
+            return f'warm start refused ({result.refusal})'
         quality = _quality(result)
         if quality < self.min_vaf:
             return f'warm-start VAF {quality:.2f} % below min_vaf {self.min_vaf:g} %'
@@ -307,6 +350,8 @@ class FitPolicy:
         quality = _quality(result)
         if not math.isfinite(quality) or quality < self.min_vaf:
             return f'VAF {quality:.2f} % below min_vaf {self.min_vaf:g} %'
+        if result.refusal:
+            return result.refusal
         if not result.stable:
             return (f'fitted model unstable (largest real eigenvalue part '
                     f'{result.max_real_eigenvalue:.3g} 1/s)')
@@ -442,11 +487,11 @@ class EstimatorNode(Node):
         self._worker = threading.Thread(target=self._work, name='estimator-fit', daemon=True)
         self._worker.start()
         self.get_logger().info(
-            f'{settings.model} model, output {settings.output}, initial state '
-            f'{settings.initial_state}, window '
+            f'method {settings.method}, {settings.model} model, output {settings.output}, '
+            f'initial state {settings.initial_state}, window '
             f'{window_config.window_s:g} s hop {window_config.hop_s:g} s at '
             f'{window_config.rate_hz:g} Hz, GA '
-            f'{settings.population} x {settings.generations} seed {settings.seed}, '
+            f'{settings.ga_population} x {settings.ga_generations} seed {settings.seed}, '
             f'min_vaf {policy_args[0]:g} %')
 
     # ------------------------------------------------------------------ configuration
@@ -471,6 +516,12 @@ class EstimatorNode(Node):
         if window_s > MAX_WINDOW_S:
             raise ValueError(f'window_s {window_s:g} s exceeds the maximum {MAX_WINDOW_S:g} s '
                              '(bounded memory)')
+        if values['fit_strategy'] not in FIT_STRATEGIES:
+            raise ValueError(f'unknown fit_strategy {values["fit_strategy"]!r}: expected one of '
+                             f'{", ".join(FIT_STRATEGIES)}')
+        if values['method'] not in METHOD_CHOICES:
+            raise ValueError(f'unknown method {values["method"]!r}: expected '
+                             f'{" or ".join(METHOD_CHOICES)}')
         if values['model'] not in MODEL_CHOICES:
             raise ValueError(f'unknown model {values["model"]!r}: expected '
                              f'{" or ".join(MODEL_CHOICES)}')
@@ -483,9 +534,10 @@ class EstimatorNode(Node):
         options = parse_engine_options(values['engine_options'])
         rate = float(values['rate_hz'])
         try:
-            settings = FitSettings(model=values['model'], output=values['output'],
-                                   population=int(values['population']),
-                                   generations=int(values['generations']),
+            settings = FitSettings(method=values['method'], model=values['model'],
+                                   output=values['output'],
+                                   population=int(values['population']) or None,
+                                   generations=int(values['generations']) or None,
                                    seed=int(values['seed']), dt=1.0 / rate,
                                    initial_state=values['initial_state'], **options)
         except TypeError as exc:
@@ -506,7 +558,10 @@ class EstimatorNode(Node):
             raise ValueError(f'refit_vaf_drop must not be negative, got {drop:g}')
         if not ratio >= 0.0:
             raise ValueError(f'refit_residual_ratio must not be negative, got {ratio:g}')
-        return window, settings, (min_vaf, drop, ratio)
+        strategy = values['fit_strategy']
+        if strategy == 'auto':
+            strategy = 'global' if settings.method == 'closed-loop' else 'warm_start'
+        return window, settings, (min_vaf, drop, ratio, strategy == 'warm_start')
 
     def _on_pre_set_parameters(self, parameters: List[Parameter]) -> List[Parameter]:
         return [self._coerce(p) for p in parameters]
@@ -519,7 +574,7 @@ class EstimatorNode(Node):
             if param.name in values:
                 values[param.name] = param.value
         try:
-            window_config, settings, (min_vaf, drop, ratio) = self._build(values)
+            window_config, settings, (min_vaf, drop, ratio, warm) = self._build(values)
         except ValueError as exc:
             self.get_logger().warn(f'parameter change rejected: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
@@ -533,9 +588,11 @@ class EstimatorNode(Node):
             self._policy.min_vaf = min_vaf
             self._policy.refit_vaf_drop = drop
             self._policy.refit_residual_ratio = ratio
-            structure = (settings.model, settings.output, settings.initial_state)
-            if structure != (old.model, old.output, old.initial_state):
-                self._policy.reset('model/output/initial_state changed to '
+            self._policy.warm_start = warm
+            structure = (settings.method, settings.model, settings.output,
+                         settings.initial_state)
+            if structure != (old.method, old.model, old.output, old.initial_state):
+                self._policy.reset('method/model/output/initial_state changed to '
                                    + '/'.join(structure))
             self._topic_timeout = float(values['topic_timeout_s'])
             self._values = values
@@ -605,12 +662,13 @@ class EstimatorNode(Node):
         self._set_state(EstimatorStatus.STATE_FITTING,
                         f'window {window.start_ns * 1e-9:.2f} .. {window.end_ns * 1e-9:.2f} s')
         with self._lock:
-            kind, initial = self._policy.plan()
+            kind, initial, hint = self._policy.plan()
             global_reason = self._policy.reason_global
         result = None
         wall = time.perf_counter()
         try:
-            result = fit(window.table, settings, initial=initial, progress=self._progress)
+            result = fit(window.table, settings, initial=initial, progress=self._progress,
+                         hint=hint)
             self._count_fit(result.kind)
             with self._lock:
                 refit = self._policy.refit_reason(result)
@@ -702,11 +760,18 @@ class EstimatorNode(Node):
         msg.combination_names = [c['name'] for c in result.combinations]
         msg.combination_values = [float(c['value']) for c in result.combinations]
         msg.combination_standard_errors = [_nan_if_none(c['std']) for c in result.combinations]
+        identified = 'torque' if result.method == 'closed-loop' else result.output
         fitted = {'torque': ('torque',), 'wheel_angle': ('wheel_angle',),
-                  'both': ('torque', 'wheel_angle')}[result.output]
+                  'both': ('torque', 'wheel_angle')}[identified]
         msg.vaf_torque = float(result.vaf['torque']) if 'torque' in fitted else math.nan
         msg.vaf_wheel_angle = (float(result.vaf['wheel_angle']) if 'wheel_angle' in fitted
                                else math.nan)
+        closed_loop = result.vaf_closed_loop or {}
+        msg.vaf_closed_loop_torque = _nan_if_none(closed_loop.get('torque'))
+        msg.vaf_closed_loop_wheel_angle = _nan_if_none(closed_loop.get('wheel_angle'))
+        msg.vaf_closed_loop_lateral_error = _nan_if_none(closed_loop.get('lateral_error'))
+        msg.method = result.method
+        msg.std_inflation = float(result.std_inflation)
         msg.window_start = _time_msg(window.start_ns)
         msg.window_end = _time_msg(window.end_ns)
         msg.sample_count = int(window.sample_count)
@@ -714,7 +779,7 @@ class EstimatorNode(Node):
         msg.fit_wall_time = float(result.wall_time)
         msg.fit_kind = (DriverProfile.FIT_GLOBAL if result.kind == 'global'
                         else DriverProfile.FIT_WARM_START)
-        msg.identified_output = result.output
+        msg.identified_output = identified
         self._profile_pub.publish(msg)
         errors, changed = self._errors(result, window)
         with self._lock:
@@ -723,7 +788,7 @@ class EstimatorNode(Node):
             self._last_error = ''
             self._last = _FitRecord(result.kind, True, 'published', wall,
                                     float(result.vaf['torque']),
-                                    float(result.vaf['wheel_angle']), window.start_ns,
+                                    _nan_if_none(result.vaf['wheel_angle']), window.start_ns,
                                     window.end_ns, errors, changed)
         quantities = ', '.join(
             f'{name}={value:.4g}' + (f' ({errors[name] * 100:+.1f} %)' if name in errors else '')
@@ -733,8 +798,7 @@ class EstimatorNode(Node):
             quantities += ' (the driver changed inside the window: errors against the new one)'
         self.get_logger().info(
             f'profile {window.start_ns * 1e-9:.2f}..{window.end_ns * 1e-9:.2f} s: '
-            f'{result.kind}{why} in {wall:.2f} s, VAF torque {result.vaf["torque"]:.2f} % '
-            f'wheel {result.vaf["wheel_angle"]:.2f} %: {quantities}')
+            f'{result.kind}{why} in {wall:.2f} s, {vaf_summary(result)}: {quantities}')
         self._set_state(EstimatorStatus.STATE_PUBLISHED,
                         f'{result.kind} fit of {window.start_ns * 1e-9:.2f}..'
                         f'{window.end_ns * 1e-9:.2f} s published')
@@ -747,7 +811,7 @@ class EstimatorNode(Node):
             self._last = _FitRecord(
                 result.kind if result is not None else self._policy.plan()[0], False, reason,
                 wall, float(result.vaf['torque']) if result is not None else math.nan,
-                float(result.vaf['wheel_angle']) if result is not None else math.nan,
+                _nan_if_none(result.vaf['wheel_angle']) if result is not None else math.nan,
                 window.start_ns, window.end_ns)
         self.get_logger().warn(f'window {window.start_ns * 1e-9:.2f}..'
                                f'{window.end_ns * 1e-9:.2f} s rejected: {reason}')
@@ -856,6 +920,7 @@ class EstimatorNode(Node):
             last = self._last
             fit_values = {
                 'state': self._state,
+                'method': self._settings.method,
                 'model': self._settings.model,
                 'output': self._settings.output,
                 'window_s': f'{config.window_s:g}',

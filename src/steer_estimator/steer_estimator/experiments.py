@@ -89,8 +89,10 @@ class ExperimentConfig:
 
 
 def _settings(config: ExperimentConfig, model: str, output: str) -> FitSettings:
-    return FitSettings(model=model, output=output, population=config.population,
-                       generations=config.generations, seed=config.seed)
+    # the thesis's experiments: the thesis's method, as the thesis ran them
+    return FitSettings(method='thesis', model=model, output=output,
+                       population=config.population, generations=config.generations,
+                       seed=config.seed)
 
 
 def _repetition_rows(result, truth=None) -> List[dict]:

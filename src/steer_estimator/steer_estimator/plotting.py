@@ -26,8 +26,9 @@ def _save(fig, path) -> None:
             os.remove(tmp)
 
 
-def plot_fit(path, data: SignalTable, predicted: SignalTable, title: str = '') -> None:
-    """Measured signals with the fitted model's torque and wheel angle dashed on top.
+def plot_fit(path, data: SignalTable, predicted: SignalTable, title: str = '',
+             closed_loop: bool = False) -> None:
+    """Measured signals with the fitted model's dashed on top.
 
     Parameters
     ----------
@@ -38,20 +39,27 @@ def plot_fit(path, data: SignalTable, predicted: SignalTable, title: str = '') -
     predicted : SignalTable
         Model outputs (e.g. :func:`steer_estimator.estimation.predict`).
     title : str
+    closed_loop : bool
+        ``predicted`` is the closed-loop method's: the torque of the driver
+        model from the measured inputs, the lateral error and wheel angle of
+        the fitted driver driving the road in closed loop (labelled so).
     """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    rows = (('curvature', 'curvature [1/m]', False), ('lateral_error', 'lateral error [m]', False),
-            ('torque', 'driver torque [N m]', True),
-            ('wheel_angle', 'steering-wheel angle [rad]', True))
+    driven = 'fitted driver in closed loop (road only)'
+    rows = (('curvature', 'curvature [1/m]', None),
+            ('lateral_error', 'lateral error [m]', driven if closed_loop else None),
+            ('torque', 'driver torque [N m]',
+             'driver model (measured inputs)' if closed_loop else 'model'),
+            ('wheel_angle', 'steering-wheel angle [rad]', driven if closed_loop else 'model'))
     fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
     for ax, (name, label, fitted) in zip(axes, rows):
         ax.plot(data.t, getattr(data, name), lw=1.2, label='data')
         if fitted:
-            ax.plot(predicted.t, getattr(predicted, name), '--', lw=1.0, label='model')
-            ax.legend(loc='upper right')
+            ax.plot(predicted.t, getattr(predicted, name), '--', lw=1.0, label=fitted)
+            ax.legend(loc='upper right', fontsize=8)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel('time [s]')

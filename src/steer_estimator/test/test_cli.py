@@ -12,7 +12,10 @@ from steer_model.io import SignalTable, write_signal_csv
 
 from steer_estimator.cli import load_input, main, parse_truth
 
-FAST = ['--population', '30', '--generations', '6', '--repetitions', '2', '--no-progress']
+# the thesis's identification-structure data: the thesis's method
+FAST = ['--method', 'thesis', '--population', '30', '--generations', '6', '--repetitions', '2',
+        '--no-progress']
+CLOSED = ['--population', '30', '--generations', '4', '--repetitions', '1', '--no-progress']
 
 
 @pytest.fixture(scope='module')
@@ -24,6 +27,16 @@ def window():
 def good_csv(tmp_path_factory, window):
     path = tmp_path_factory.mktemp('fit') / 'step1.csv'
     write_signal_csv(path, window)
+    return str(path)
+
+
+@pytest.fixture(scope='module')
+def drive_csv(tmp_path_factory):
+    """Write a closed-loop drive with remnant (20 % of the torque variance) and wind."""
+    from steer_model.datasets import remnant_drive
+    run, _ = remnant_drive('smooth', 0.2, 1200.0, duration=40.0, seed=4)
+    path = tmp_path_factory.mktemp('drive') / 'drive.csv'
+    write_signal_csv(path, run)
     return str(path)
 
 
@@ -116,7 +129,42 @@ def test_bad_input_exits_2_with_one_line(case, window, tmp_path, capsys):
     assert not out.exists()
 
 
+def test_closed_loop_method_is_the_default_and_says_what_it_did(drive_csv, tmp_path, capsys):
+    out = tmp_path / 'drive.json'
+    png = tmp_path / 'drive.png'
+    rc = main([drive_csv, *CLOSED, '--truth', 'smooth', '--json', str(out), '--plot', str(png)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert 'method closed-loop' in captured.out and 'noise model AR(32)' in captured.out
+    assert 'closed loop:' in captured.out
+    document = json.loads(out.read_text())
+    assert document['method'] == 'closed-loop'
+    assert document['settings']['method'] == 'closed-loop'
+    assert set(document['vaf_closed_loop']) == {'torque', 'wheel_angle', 'lateral_error'}
+    assert document['vaf']['wheel_angle'] is None and 60 < document['vaf']['torque'] < 95
+    assert document['noise_model']['order'] == 32
+    assert len(document['noise_model']['coefficients']) == 32
+    for key in ('q_statistic', 'p_value', 'std_inflation', 'max_abs_autocorrelation'):
+        assert key in document['whiteness'], key
+    assert document['std_inflation'] >= 1.0
+    assert {'K_p', 'K_c', 'K_r'} <= set(document['unidentifiable'])
+    # every identifiable combination with a standard error that holds the truth
+    for combination in document['combinations']:
+        assert combination['std'] > 0
+        error = document['combination_relative_error'][combination['name']]
+        assert abs(error * combination['value'] / (1 + error)) < 3 * combination['std'], (
+            combination, error)
+    assert png.stat().st_size > 1000
+
+
+def test_closed_loop_method_refuses_to_fit_the_wheel_angle(drive_csv, capsys):
+    assert main([drive_csv, *CLOSED, '--output', 'wheel_angle']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "method 'thesis'" in err[0]
+
+
 @pytest.mark.parametrize('arguments', [
+    ['--method', 'magic'],
     ['--model', 'tiny'],
     ['--output', 'speed'],
     ['--initial-state', 'guess'],

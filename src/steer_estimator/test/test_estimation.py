@@ -1,4 +1,9 @@
-"""Estimation engine: recovery, uncertainty, identifiability, GA, penalties, checks."""
+"""Estimation engine, the thesis's method: recovery, uncertainty, identifiability, GA, checks.
+
+The data here are the thesis's: the identification structure driven by a
+recorded curvature and lateral error, noise-free, from rest -- what the thesis's
+method is for.  The closed-loop method is tested in ``test_closed_loop.py``.
+"""
 
 import json
 
@@ -27,7 +32,7 @@ def full_data():
 @pytest.fixture(scope='module')
 def full_fit(full_data):
     """One global fit at the default (thesis) settings."""
-    return fit(full_data, FitSettings(), truth=TABLE_2_2)
+    return fit(full_data, FitSettings(method='thesis'), truth=TABLE_2_2)
 
 
 def _with_outputs(data, torque, wheel_angle):
@@ -81,7 +86,7 @@ def test_simplified_model_recovers_its_five_parameters(set_name):
     data = thesis_step1_data(truth, model='simplified', duration=60.0)
     # Default (thesis) GA size: with 120 x 60 one seed of set 1 ended in the
     # T_I -> 0 corner (VAF 99.98 %).
-    settings = FitSettings(model='simplified', output='wheel_angle')
+    settings = FitSettings(method='thesis', model='simplified', output='wheel_angle')
     result = fit(data, settings, truth=truth)
     report = result.identifiability
     assert report.unidentifiable_names == []
@@ -101,7 +106,8 @@ def test_estimates_with_5_percent_noise_lie_within_their_uncertainty(full_data):
         return signal + 0.05 * np.sqrt(np.mean(signal ** 2)) * rng.standard_normal(signal.size)
 
     noisy_data = _with_outputs(full_data, noisy(full_data.torque), noisy(full_data.wheel_angle))
-    result = fit(noisy_data, FitSettings(population=100, generations=50), truth=TABLE_2_2)
+    result = fit(noisy_data, FitSettings(method='thesis', population=100, generations=50),
+                 truth=TABLE_2_2)
     true_combinations = identifiable_combinations(TABLE_2_2, V_X)
     checked = 0
     for combo in result.combinations:
@@ -127,7 +133,7 @@ def short_objective():
 
 
 def test_batched_cost_equals_per_candidate_cost(short_objective):
-    settings = FitSettings()
+    settings = FitSettings(method='thesis')
     lower, upper = settings.bounds_arrays()
     members = initial_population(np.random.default_rng(3), lower, upper, 24, 'mixed')
     batched = short_objective.costs(members)
@@ -136,7 +142,7 @@ def test_batched_cost_equals_per_candidate_cost(short_objective):
 
 
 def test_ga_is_deterministic_for_a_seed(short_objective):
-    lower, upper = FitSettings().bounds_arrays()
+    lower, upper = FitSettings(method='thesis').bounds_arrays()
 
     def run(seed):
         return run_ga(short_objective.costs, lower, upper, np.random.default_rng(seed),
@@ -151,7 +157,7 @@ def test_ga_is_deterministic_for_a_seed(short_objective):
 @pytest.mark.parametrize('space', ['linear', 'log', 'mixed'])
 def test_mutation_and_crossover_respect_bounds(space):
     rng = np.random.default_rng(0)
-    lower, upper = FitSettings().bounds_arrays()
+    lower, upper = FitSettings(method='thesis').bounds_arrays()
     parents = initial_population(rng, lower, upper, 400, space)
     assert np.all((parents >= lower) & (parents <= upper))
     a, b = scattered_crossover(rng, parents[:200], parents[200:], 0.7)
@@ -167,7 +173,7 @@ def test_mutation_and_crossover_respect_bounds(space):
 
 
 def test_unstable_and_invalid_candidates_get_finite_penalties(short_objective):
-    settings = FitSettings()
+    settings = FitSettings(method='thesis')
     lower, upper = settings.bounds_arrays()
     members = initial_population(np.random.default_rng(1), lower, upper, 400, 'linear')
     unstable = short_objective.max_real_eigenvalue(members) >= 0
@@ -194,7 +200,7 @@ def test_excitation_check_refuses_constant_and_zero_inputs(full_data):
                              full_data.torque, full_data.wheel_angle)
     with pytest.raises(ExcitationError, match='curvature .*constant.*lateral_error is '
                                               'identically zero'):
-        fit(constant, FitSettings(generations=1, population=10))
+        fit(constant, FitSettings(method='thesis', generations=1, population=10))
     sine = np.sin(2 * np.pi * 0.1 * full_data.t)
     report = excitation_report(np.column_stack([sine, full_data.lateral_error]))
     assert not report.ok and report.ranks['curvature'] == 2
@@ -202,7 +208,7 @@ def test_excitation_check_refuses_constant_and_zero_inputs(full_data):
 
 
 def test_window_validation_gives_clear_errors(full_data):
-    settings = FitSettings()
+    settings = FitSettings(method='thesis')
     short = full_data.slice(0, 200)
     with pytest.raises(InputDataError, match='2 s long'):
         validate_window(short, settings)
@@ -222,7 +228,7 @@ def test_window_validation_gives_clear_errors(full_data):
 
 
 def test_cross_validation_scores_the_held_out_third(full_data):
-    settings = FitSettings(population=60, generations=25)
+    settings = FitSettings(method='thesis', population=60, generations=25)
     # Corrupt the torque of the last third only: the held-out VAF must see it.
     torque = full_data.torque.copy()
     split = int(round(2 / 3 * len(full_data)))
@@ -239,7 +245,7 @@ def test_cross_validation_scores_the_held_out_third(full_data):
 
 def test_warm_start_refines_a_nearby_estimate(full_data):
     nearby = {k: v * 1.05 for k, v in TABLE_2_2.items()}
-    result = fit(full_data, FitSettings(), initial=nearby, truth=TABLE_2_2)
+    result = fit(full_data, FitSettings(method='thesis'), initial=nearby, truth=TABLE_2_2)
     assert result.kind == 'warm_start'
     assert result.ga_history is None
     assert max(abs(e) for e in result.combination_relative_error.values()) < 1e-6
@@ -248,7 +254,8 @@ def test_warm_start_refines_a_nearby_estimate(full_data):
 
 def test_estimate_keeps_every_repetition(full_data):
     data = full_data.slice(0, 2000)
-    result = estimate(data, FitSettings(population=30, generations=5, seed=7), repetitions=3,
+    result = estimate(data, FitSettings(method='thesis', population=30, generations=5, seed=7),
+                      repetitions=3,
                       truth=TABLE_2_2, progress=False)
     assert len(result.repetitions) == 3
     assert [r.seed for r in result.repetitions] == [7, 8, 9]
@@ -273,18 +280,19 @@ def test_metrics_follow_the_thesis_equations():
 
 def test_settings_are_validated():
     with pytest.raises(ValueError, match='unknown model'):
-        FitSettings(model='tiny')
+        FitSettings(method='thesis', model='tiny')
     with pytest.raises(ValueError, match='unknown output'):
-        FitSettings(output='speed')
+        FitSettings(method='thesis', output='speed')
     with pytest.raises(ValueError, match='lower bounds must be positive'):
-        FitSettings(bounds={'lower': dict.fromkeys(FitSettings().parameter_names, 0.0),
-                            'upper': dict.fromkeys(FitSettings().parameter_names, 1.0)})
-    assert FitSettings().elites == 10
-    assert FitSettings(population=20).elites == 1
+        names = FitSettings(method='thesis').parameter_names
+        FitSettings(method='thesis', bounds={'lower': dict.fromkeys(names, 0.0),
+                                             'upper': dict.fromkeys(names, 1.0)})
+    assert FitSettings(method='thesis').elites == 10
+    assert FitSettings(method='thesis', population=20).elites == 1
 
 
 def test_islands_evolve_separately_in_one_batched_call(short_objective):
-    lower, upper = FitSettings().bounds_arrays()
+    lower, upper = FitSettings(method='thesis').bounds_arrays()
     calls = []
 
     def counting_cost(members):
@@ -298,8 +306,8 @@ def test_islands_evolve_separately_in_one_batched_call(short_objective):
     assert result.island_best.shape == (3, 7)
     assert np.all(np.diff(result.island_best_costs) >= 0)
     assert result.island_best_costs[0] == result.best_cost
-    assert FitSettings(population=30).islands == 3
-    assert FitSettings().islands == 4
+    assert FitSettings(method='thesis', population=30).islands == 3
+    assert FitSettings(method='thesis').islands == 4
 
 
 def test_residual_whiteness_measures_correlation():
@@ -316,7 +324,7 @@ def test_initial_state_estimation_removes_the_start_transient_bias():
     # A window cut from the middle of a drive: the model's state is not zero at its start.
     drive = thesis_step1_data(duration=70.0)
     window = drive.slice(2000, 7000)   # 20 s to 70 s
-    settings = FitSettings(population=100, generations=50)
+    settings = FitSettings(method='thesis', population=100, generations=50)
     from_rest = fit(window, settings, truth=TABLE_2_2)
     assert max(abs(e) for e in from_rest.combination_relative_error.values()) > 0.05
     assert from_rest.initial_state is None
@@ -339,7 +347,7 @@ import json
 from steer_estimator import FitSettings, fit
 from steer_model.datasets import closed_loop_run
 data = closed_loop_run('salvucci-gray', 'curvy-road', duration=60.0, dt=0.01, seed=0)
-result = fit(data, FitSettings(output='torque', seed=1))
+result = fit(data, FitSettings(method='thesis', output='torque', seed=1))
 print(json.dumps([v.hex() for v in result.parameters.values()]))
 """
 

@@ -141,9 +141,10 @@ def rows_messages(rows, offset_ns=0, rng=None):
     return messages
 
 
-def test_node_fit_equals_offline_fit_of_the_same_window(context):
+@pytest.mark.parametrize('method', ['closed-loop', 'thesis'])
+def test_node_fit_equals_offline_fit_of_the_same_window(context, method):
     rows = simulated_rows(10.0)
-    harness = Harness(context, window_s=10.0, hop_s=10.0, seed=3, **FAST_GA)
+    harness = Harness(context, window_s=10.0, hop_s=10.0, seed=3, method=method, **FAST_GA)
     try:
         harness.send(rows_messages(rows, rng=np.random.default_rng(1)))
         assert harness.spin_until(lambda: harness.profiles, 30.0)
@@ -153,9 +154,10 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context):
         harness.close()
     (profile,) = harness.profiles
     # the node's defaults: the window's initial state is estimated
-    offline = fit(table_of(rows), FitSettings(seed=3, dt=0.01, initial_state='estimate',
-                                              **FAST_GA))
+    offline = fit(table_of(rows), FitSettings(method=method, seed=3, dt=0.01,
+                                              initial_state='estimate', **FAST_GA))
     assert profile.fit_kind == DriverProfile.FIT_GLOBAL and offline.kind == 'global'
+    assert profile.method == method
     assert list(profile.parameter_names) == list(offline.parameter_names)
     # The GA is bit-for-bit deterministic for a seed, MINPACK only up to rounding (it
     # depends on memory alignment, see steer_estimator.lm): compare what the data
@@ -164,7 +166,16 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context):
     for name in ('T_I', 'T_L', 'tau_p'):
         assert values[name] == pytest.approx(offline.parameters[name], rel=1e-6)
     assert profile.vaf_torque == pytest.approx(offline.vaf['torque'], abs=1e-6)
-    assert profile.vaf_wheel_angle == pytest.approx(offline.vaf['wheel_angle'], abs=1e-6)
+    if method == 'thesis':
+        assert profile.vaf_wheel_angle == pytest.approx(offline.vaf['wheel_angle'], abs=1e-6)
+        assert profile.identified_output == 'both'
+        assert math.isnan(profile.vaf_closed_loop_wheel_angle)
+    else:
+        # the wheel angle is the closed-loop method's input: its VAF is the closed loop's
+        assert math.isnan(profile.vaf_wheel_angle) and profile.identified_output == 'torque'
+        assert profile.vaf_closed_loop_wheel_angle == pytest.approx(
+            offline.vaf_closed_loop['wheel_angle'], abs=1e-6)
+        assert profile.std_inflation == pytest.approx(offline.std_inflation, rel=1e-9)
     assert list(profile.combination_names) == ['G*K_p', 'G*K_c', 'K_t']
     assert list(profile.combination_values) == pytest.approx(
         [c['value'] for c in offline.combinations], rel=1e-6)
@@ -176,11 +187,34 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context):
     for name, std in zip(profile.parameter_names, profile.standard_errors):
         assert math.isnan(std) == (offline.std[name] is None)
     assert profile.sample_count == 1000 and profile.excitation_ok
-    assert profile.identified_output == 'both'
     assert (profile.window_start.sec, profile.window_start.nanosec) == (0, 0)
     assert (profile.window_end.sec, profile.window_end.nanosec) == (9, 990_000_000)
     assert profile.header.stamp == profile.window_end
     assert profile.fit_wall_time > 0
+
+
+def test_a_window_that_does_not_determine_the_driver_is_refused(context):
+    # 10 s of a relaxed driver with remnant at a third of the torque: the closed-loop
+    # fit's standard errors are too large to be a profile; status and diagnostics say so
+    from steer_model.datasets import remnant_drive
+    run, _ = remnant_drive('relaxed', 0.3, 0.0, 'curvy-road', duration=12.0, seed=6)
+    harness = Harness(context, window_s=11.0, hop_s=11.0, **FAST_GA)
+    try:
+        messages = []
+        for k in range(len(run)):
+            for signal in SIGNAL_TOPICS:
+                messages.append((signal, k * DT_NS, float(getattr(run, signal)[k])))
+        harness.send(messages)
+        assert harness.spin_until(lambda: harness.node.counters()['fits_rejected'] == 1, 30.0)
+        level, message, _ = harness.fresh_diagnostic(
+            'fit', lambda level, message, values: values['fits_rejected'] == '1')
+        assert level == DiagnosticStatus.WARN and 'does not determine the driver' in message
+        assert harness.spin_until(lambda: harness.status and harness.status[-1].state
+                                  == EstimatorStatus.STATE_REJECTED, 2.0)
+        assert 'does not determine the driver' in harness.status[-1].message
+        assert harness.profiles == []
+    finally:
+        harness.close()
 
 
 def test_bad_inputs_give_diagnostics_and_no_exception(context):
@@ -328,7 +362,11 @@ def test_min_vaf_rejects_and_nothing_is_published(context):
     (Parameter('hop_s', value=0.0), 'hop_s must be positive'),
     (Parameter('model', value='huge'), 'unknown model'),
     (Parameter('output', value='speed'), 'unknown output'),
-    (Parameter('population', value=1), 'out of range'),
+    (Parameter('population', value=1), 'population must be at least 2'),
+    (Parameter('population', value=-1), 'out of range'),
+    (Parameter('method', value='magic'), 'unknown method'),
+    (Parameter('fit_strategy', value='sometimes'), 'unknown fit_strategy'),
+    (Parameter('engine_options', value='method=thesis'), 'unknown or reserved'),
     (Parameter('min_vaf', value=120.0), 'out of range'),
     (Parameter('rate_hz', value=50.0), 'read-only'),
     (Parameter('engine_options', value='foo=1'), 'unknown or reserved'),
@@ -385,7 +423,7 @@ def test_parameters_change_at_run_time_atomically(context):
         # model and GA settings apply to the next fit
         (result,) = node.set_parameters([Parameter('model', value='simplified')])
         assert result.successful and node._settings.model == 'simplified'
-        assert node._policy.plan() == ('global', None)
+        assert node._policy.plan() == ('global', None, None)
         (result,) = node.set_parameters([Parameter('engine_options', value='ga_decimation=1')])
         assert result.successful and node._settings.ga_decimation == 1
     finally:
@@ -428,21 +466,22 @@ def test_main_exits_cleanly_and_non_zero_on_a_bad_configuration(monkeypatch):
         assert codes == [0]
 
 
-def result(kind, vaf_torque, vaf_wheel=None, output='both', stable=True):
+def result(kind, vaf_torque, vaf_wheel=None, output='both', stable=True, method='thesis',
+           refusal=None):
     """Make a stand-in for a FitResult: what FitPolicy looks at."""
     vaf_wheel = vaf_torque if vaf_wheel is None else vaf_wheel
     return SimpleNamespace(kind=kind, output=output, stable=stable, max_real_eigenvalue=-0.3,
                            vaf={'torque': vaf_torque, 'wheel_angle': vaf_wheel},
-                           parameters={'K_p': 1.0})
+                           parameters={'K_p': 1.0}, method=method, refusal=refusal)
 
 
 def test_fit_policy_global_first_then_warm_refit_on_vaf_loss():
     policy = FitPolicy(min_vaf=90.0, refit_vaf_drop=5.0, refit_residual_ratio=10.0)
-    assert policy.plan() == ('global', None)
+    assert policy.plan() == ('global', None, None)
     first = result('global', 99.99, 100.0)
     assert policy.judge(first) is None
     policy.accepted(first)
-    assert policy.plan() == ('warm_start', {'K_p': 1.0})
+    assert policy.plan() == ('warm_start', first, None)   # its parameters (and noise model)
     assert policy.refit_reason(result('warm_start', 99.95)) is None   # 0.05 % vs floor 0.1 %
     assert 'times the last accepted' in policy.refit_reason(result('warm_start', 97.9))
     assert 'below min_vaf' in policy.refit_reason(result('warm_start', 85.0))
@@ -456,9 +495,24 @@ def test_fit_policy_global_first_then_warm_refit_on_vaf_loss():
     assert 'below min_vaf' in policy.judge(result('global', 99.0, 80.0))
     assert 'unstable' in policy.judge(result('global', 99.0, stable=False))
     assert policy.judge(result('warm_start', 80.0, 99.0, output='wheel_angle')) is None
+    # the closed-loop method: the torque decides (the wheel angle is its input), and
+    # the engine's refusals are rejections
+    closed = FitPolicy(min_vaf=50.0)
+    assert closed.judge(result('global', 80.0, None, method='closed-loop')) is None
+    assert 'below min_vaf' in closed.judge(result('global', 45.0, None, method='closed-loop'))
+    assert closed.judge(result('global', 80.0, None, method='closed-loop',
+                               refusal='far from white')) == 'far from white'
+    # a refused warm start (e.g. stuck in the previous driver's basin) is redone globally
+    closed.accepted(result('global', 80.0, None, method='closed-loop'))
+    assert 'warm start refused (not determined)' == closed.refit_reason(
+        result('warm_start', 80.0, None, method='closed-loop', refusal='not determined'))
     # a rejected global refit makes the next fit global; a reset too
     policy.rejected(result('global', 80.0))
-    assert policy.plan() == ('global', None)
+    assert policy.plan() == ('global', None, None)
     policy.accepted(first)
     policy.reset('model changed')
-    assert policy.plan() == ('global', None) and policy.last is None
+    assert policy.plan() == ('global', None, None) and policy.last is None
+    # without warm starts: global fits that also start from the last estimate
+    hinted = FitPolicy(warm_start=False)
+    hinted.accepted(first)
+    assert hinted.plan() == ('global', None, first)

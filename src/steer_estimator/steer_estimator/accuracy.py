@@ -1,0 +1,254 @@
+"""Accuracy against remnant: Monte Carlo of both methods on closed-loop drives.
+
+Every human adds remnant (control noise, 10 to 40 % of the torque
+variance) and wind pushes the car; a number measured only on noise-free data
+says little about a user's data.  :func:`run_accuracy` drives closed-loop
+drivers -- the simulator's named profiles and random lane-keeping drivers
+that are none of them (:func:`steer_model.profiles.random_driver`) -- with
+the remnant at given shares of the torque variance
+(:func:`steer_model.datasets.remnant_drive`), with and without ``1 - cos``
+gusts, fits each drive with each method and records, per identifiable
+quantity (``G*K_p``, ``G*K_c``, ``K_t``, ``T_I``, ``T_L``), the relative
+error and whether the truth lies inside the estimate's 2-sigma interval.
+
+The cases run in parallel processes (one numba thread each); every case is
+seeded, so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import multiprocessing
+import os
+from typing import Dict, Iterable, List, Optional, Sequence
+
+import numpy as np
+
+__all__ = [
+    'QUANTITIES',
+    'AccuracyCase',
+    'accuracy_cases',
+    'run_case',
+    'run_accuracy',
+    'summarize',
+    'plot_accuracy',
+]
+
+#: The identifiable quantities of the full model at constant speed.
+QUANTITIES = ('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L')
+
+
+@dataclasses.dataclass(frozen=True)
+class AccuracyCase:
+    """One drive and one method.
+
+    Attributes
+    ----------
+    driver : str
+        A simulator profile name, or ``'random'`` (drawn from ``seed``).
+    remnant_share : float
+        Target ``var(remnant) / var(torque)``.
+    gust_amplitude : float
+        Largest wind gust [N] (0: calm).
+    seed : int
+    method : {'closed-loop', 'thesis'}
+    duration : float
+        Drive length [s].
+    population, generations : int or None
+        GA size (``None``: the method's default).
+    """
+
+    driver: str
+    remnant_share: float
+    gust_amplitude: float
+    seed: int
+    method: str
+    duration: float = 60.0
+    population: Optional[int] = None
+    generations: Optional[int] = None
+
+
+def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
+                   gusts: Sequence[float] = (0.0, 1200.0), seeds: int = 20,
+                   methods: Sequence[str] = ('closed-loop', 'thesis'),
+                   drivers: Sequence[str] = ('smooth', 'tight', 'relaxed', 'stiff', 'random'),
+                   duration: float = 60.0, population: Optional[int] = None,
+                   generations: Optional[int] = None) -> List[AccuracyCase]:
+    """Return the grid of cases: ``seeds`` drives per (share, gusts), drivers in turn."""
+    cases = []
+    for share in shares:
+        for gust in gusts:
+            for seed in range(seeds):
+                driver = drivers[seed % len(drivers)]
+                for method in methods:
+                    cases.append(AccuracyCase(driver, float(share), float(gust), seed, method,
+                                              duration, population, generations))
+    return cases
+
+
+def _quantities(parameters: dict, V_x: float) -> Dict[str, float]:
+    from steer_model.parameters import identifiable_combinations
+    values = dict(identifiable_combinations(parameters, V_x))
+    values.update({'T_I': parameters['T_I'], 'T_L': parameters['T_L']})
+    return values
+
+
+def run_case(case: AccuracyCase) -> dict:
+    """Drive and fit one case; never raises (failures become ``error``).
+
+    Returns
+    -------
+    dict
+        The case's fields, ``driver_values``, ``remnant_share_actual``,
+        ``remnant_std`` [N m], and per quantity ``error`` (relative),
+        ``z`` ((estimate - truth) / std, ``None`` without a std) and
+        ``covered`` (``|z| <= 2``); ``vaf``, ``vaf_closed_loop``,
+        ``std_inflation``, ``refusal``, ``wall_time`` [s]; or ``error``.
+    """
+    import numba
+    numba.set_num_threads(1)
+    from steer_model.datasets import remnant_drive
+    from steer_model.profiles import get_driver, random_driver
+
+    from .estimation import FitSettings, fit
+
+    row = dataclasses.asdict(case)
+    try:
+        rng = np.random.default_rng([case.seed, 17])
+        driver = random_driver(rng) if case.driver == 'random' else get_driver(case.driver)
+        try:
+            data, truth = remnant_drive(driver, case.remnant_share, case.gust_amplitude,
+                                        duration=case.duration, seed=case.seed)
+        except ValueError as error:
+            if 'caps the remnant share' not in str(error):
+                raise
+            # this driver's reaction to its remnant caps the share: drive at the cap
+            cap = float(str(error).rsplit('at most ', 1)[1].rstrip(')'))
+            data, truth = remnant_drive(driver, 0.95 * cap, case.gust_amplitude,
+                                        duration=case.duration, seed=case.seed)
+        settings = FitSettings(method=case.method, model='full', output='both',
+                               population=case.population, generations=case.generations,
+                               seed=case.seed,
+                               initial_state='estimate' if case.method == 'thesis' else 'zero')
+        result = fit(data, settings, truth=driver.values)
+        estimate = _quantities(result.parameters, settings.vehicle.V_x)
+        true = _quantities(driver.values, settings.vehicle.V_x)
+        std = {c['name']: c['std'] for c in result.combinations}
+        std.update({n: result.std[n] for n in ('T_I', 'T_L')})
+        quantities = {}
+        for name in QUANTITIES:
+            z = None if std[name] in (None, 0) else (estimate[name] - true[name]) / std[name]
+            quantities[name] = {'estimate': estimate[name], 'truth': true[name],
+                                'error': estimate[name] / true[name] - 1.0,
+                                'std': std[name], 'z': z,
+                                'covered': None if z is None else bool(abs(z) <= 2.0)}
+        row.update({'driver_values': dict(driver.values),
+                    'remnant_share_actual': truth.remnant_share,
+                    'remnant_std': truth.remnant_std, 'quantities': quantities,
+                    'vaf': result.vaf, 'vaf_closed_loop': result.vaf_closed_loop,
+                    'std_inflation': result.std_inflation, 'refusal': result.refusal,
+                    'wall_time': result.wall_time, 'error': None})
+    except (ValueError, np.linalg.LinAlgError) as error:
+        row['error'] = ' '.join(str(error).split())
+    return row
+
+
+def run_accuracy(cases: Iterable[AccuracyCase], jobs: Optional[int] = None,
+                 progress: bool = True) -> List[dict]:
+    """Run every case in ``jobs`` processes (default: the CPUs); rows in case order."""
+    cases = list(cases)
+    jobs = jobs or os.cpu_count() or 1
+    context = multiprocessing.get_context('spawn')
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(cases), desc='accuracy cases', unit='fit')
+    rows: List[Optional[dict]] = [None] * len(cases)
+    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        futures = {pool.submit(run_case, case): i for i, case in enumerate(cases)}
+        for future in concurrent.futures.as_completed(futures):
+            rows[futures[future]] = future.result()
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    return rows
+
+
+def summarize(rows: Sequence[dict]) -> List[dict]:
+    """Per (method, share, gusts): mean and largest |error|, 2-sigma coverage.
+
+    Returns
+    -------
+    list of dict
+        ``method``, ``remnant_share``, ``gust_amplitude``, ``cases``,
+        ``failed``, and per quantity ``mean_abs_error``, ``max_abs_error``
+        and ``coverage`` (share of cases whose 2-sigma interval holds the
+        truth; ``None`` without standard errors).
+    """
+    groups: Dict[tuple, List[dict]] = {}
+    for row in rows:
+        key = (row['method'], row['remnant_share'], row['gust_amplitude'])
+        groups.setdefault(key, []).append(row)
+    summary = []
+    for (method, share, gust), members in sorted(groups.items()):
+        fitted = [m for m in members if m.get('error') is None]
+        entry = {'method': method, 'remnant_share': share, 'gust_amplitude': gust,
+                 'cases': len(members), 'failed': len(members) - len(fitted),
+                 'refused': sum(1 for m in fitted if m.get('refusal'))}
+        for name in QUANTITIES:
+            errors = np.array([abs(m['quantities'][name]['error']) for m in fitted])
+            covered = [m['quantities'][name]['covered'] for m in fitted
+                       if m['quantities'][name]['covered'] is not None]
+            entry[name] = {
+                'mean_abs_error': float(errors.mean()) if errors.size else None,
+                'max_abs_error': float(errors.max()) if errors.size else None,
+                'coverage': float(np.mean(covered)) if covered else None}
+        summary.append(entry)
+    return summary
+
+
+def plot_accuracy(path: str, rows: Sequence[dict]) -> None:
+    """PNG: |relative error| of every quantity against the remnant share.
+
+    One panel per quantity; each method a colour, calm (circles) and gusts
+    (triangles) drives, the median as a line.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fitted = [r for r in rows if r.get('error') is None]
+    methods = sorted({r['method'] for r in fitted})
+    colours = {'closed-loop': 'tab:blue', 'thesis': 'tab:red'}
+    fig, axes = plt.subplots(1, len(QUANTITIES), figsize=(4.0 * len(QUANTITIES), 3.8),
+                             sharey=True)
+    for ax, name in zip(axes, QUANTITIES):
+        for method in methods:
+            for gust, marker in ((0.0, 'o'), (1.0, '^')):
+                points = [(r['remnant_share'], abs(r['quantities'][name]['error']) * 100)
+                          for r in fitted if r['method'] == method
+                          and (r['gust_amplitude'] > 0) == bool(gust)]
+                if not points:
+                    continue
+                x, y = np.array(points).T
+                jitter = (0.004 if method == 'thesis' else -0.004) + (0.002 if gust else 0)
+                ax.scatter(100 * (x + jitter), y, s=9, marker=marker, alpha=0.45,
+                           color=colours.get(method, 'k'),
+                           label=f'{method}, {"gusts" if gust else "calm"}')
+            shares = sorted({r['remnant_share'] for r in fitted if r['method'] == method})
+            medians = [np.median([abs(r['quantities'][name]['error']) * 100 for r in fitted
+                                  if r['method'] == method and r['remnant_share'] == share])
+                       for share in shares]
+            ax.plot(100 * np.array(shares), medians, color=colours.get(method, 'k'), lw=1.5)
+        ax.set_yscale('log')
+        ax.set_title(name)
+        ax.set_xlabel('remnant [% of torque variance]')
+        ax.grid(True, which='both', alpha=0.3)
+    axes[0].set_ylabel('|relative error| [%]')
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc='upper center', ncol=4, fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,1035 @@
+"""The closed-loop method: prediction-error identification of the driver alone.
+
+Why another method.  The thesis's identification structure (Eq. 2-22)
+re-simulates the steering column and the heading from the model's own
+torque.  Every real driver adds remnant (control noise) to the torque; it
+moves the wheel and the car, so in the thesis's structure it is model error
+that the parameters absorb -- in closed loop, where the measured lateral
+error is itself a response to the remnant, the estimates are biased (tens of
+percent at a remnant of 10 % of the torque variance, see the package README).
+This method (``FitSettings(method='closed-loop')``, the default) is the
+maximum-likelihood route the thesis recommends in its conclusions:
+
+1. **The driver alone** (:data:`steer_model.statespace.DRIVER_ONLY_INPUTS`):
+   the wheel angle the driver feels is *measured*, so it is an input, not a
+   simulated state; remnant acting on the column is no longer model error.
+2. **Vehicle states from an observer.**  The near-point angle needs the
+   heading error to the lane, which is not measured; a Kalman filter / RTS
+   smoother on the single-track model (:mod:`steer_model.observer`), driven
+   by the measured wheel angle and curvature and corrected by the measured
+   lateral error, with the lateral force (wind) as a random-walk state,
+   reconstructs it once per window.
+3. **First-order hold** of the measured inputs (continuous signals): no
+   inter-sample bias.
+4. **Separable least squares.**  With ``G = K_r V_x + K_t`` and the Pade
+   delay ``P(s) = (1 - tau_p s/2) / ((1 + tau_p s/2)(T_N s + 1))``, the
+   driver's torque (Eq. A-1 to A-18) is exactly::
+
+       T = G K_p P theta_far
+           - (G K_c / V_x) [(T_L/T_I) P theta_near + (1 - T_L/T_I) P/(T_I s + 1) theta_near]
+           - K_t theta_wheel / (T_N s + 1)
+
+   -- *linear* in four coefficients, with filters that depend on T_I and
+   tau_p only.  The driver's unknown initial state adds the free responses
+   ``exp(-t/T_I)``, ``exp(-2t/tau_p)``, ``exp(-t/T_N)``; the last two have
+   decayed after the first second (``burn_in``), which is left out of the
+   criterion, so the nuisance regressors are ``exp(-t/T_I)`` and a constant
+   (a torque-sensor offset, and the one direction the observer cannot
+   resolve: a constant lateral force is indistinguishable from a constant
+   heading offset).  The global search is
+   therefore over two parameters, (T_I, tau_p): the genetic algorithm of
+   :mod:`steer_estimator.ga` with the coefficients solved by least squares
+   for every member (Golub & Pereyra's variable projection).
+5. **Prediction error with a noise model.**  The remnant is coloured; a
+   model ``T_measured = T(theta) + v``, ``v = 1 / A(q) e`` with ``A`` an AR
+   polynomial of order ``noise_order`` (:class:`NoiseModel`), is fitted
+   jointly: Levenberg-Marquardt on the whitened residual ``A(q)(T_measured
+   - T(theta))`` for the parameters, the AR polynomial re-estimated from the
+   residual between rounds (iterated generalized least squares; its fixed
+   point is the joint prediction-error optimum).  White innovations that do
+   not feed back into the inputs within a sample are what makes a
+   closed-loop estimate consistent (Ljung, *System Identification*, 1999,
+   section 13.4).  The remnant is smooth (its innovations are a few
+   percent of it), so the AR order must be high (32 by default) for the
+   innovations to come out white.
+
+Uncertainty.  The standard errors are the prediction-error method's
+asymptotic covariance ``s**2 (J^T J)^-1`` with ``J`` the Jacobian of the
+whitened residual, the nuisance coefficients (initial state, offset, AR
+polynomial) projected out (:mod:`steer_estimator.identifiability` does the
+rest: rank, unresolved directions, combinations).  Where the innovations
+are not white, they are inflated by ``sqrt`` of the innovations' integrated
+autocorrelation time and the result says so (:func:`innovation_whiteness`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Optional, Tuple
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+import scipy.signal
+import scipy.stats
+from steer_model.observer import ObserverSettings, VehicleObserver, VehicleStates
+from steer_model.parameters import VehicleParameters, parameter_names
+from steer_model.simulate import discretize, lsim
+from steer_model.statespace import (SIMPLIFIED_NMS_REFERENCE, StateSpace, build_system,
+                                    to_full_parameters)
+
+from .ga import run_ga
+from .identifiability import residual_whiteness
+
+__all__ = [
+    'REGRESSOR_NAMES',
+    'NUISANCE_NAMES',
+    'NoiseModel',
+    'innovation_whiteness',
+    'DriverWindow',
+    'regressor_system',
+    'ClosedLoopOutcome',
+    'fit_closed_loop',
+    'closed_loop_response',
+    'closed_loop_vaf',
+]
+
+#: The four regressors whose coefficients carry the gains (module docstring).
+REGRESSOR_NAMES = ('far', 'near', 'near_lag', 'wheel')
+#: Nuisance regressors: free responses of the driver's states and an offset.
+NUISANCE_NAMES = ('mode_T_I', 'offset')
+_GRID = 2.0 ** -36       # see steer_estimator.lm: reproducible MINPACK runs
+
+
+# ---------------------------------------------------------------------------- noise model
+
+@dataclasses.dataclass(frozen=True)
+class NoiseModel:
+    """AR noise model ``v = e / A(q)``, ``A(q) = 1 + a_1 q^-1 + ... + a_n q^-n``.
+
+    Attributes
+    ----------
+    coefficients : tuple of float
+        ``a_1 .. a_n``; empty for white noise.
+    innovation_variance : float
+        Variance of ``e`` in the units of the residual squared.
+    """
+
+    coefficients: Tuple[float, ...] = ()
+    innovation_variance: float = 0.0
+
+    @property
+    def order(self) -> int:
+        """Order ``n`` of the AR polynomial."""
+        return len(self.coefficients)
+
+    @property
+    def polynomial(self) -> np.ndarray:
+        """``[1, a_1, ..., a_n]``."""
+        return np.concatenate([[1.0], np.asarray(self.coefficients, dtype=float)])
+
+    @classmethod
+    def fit(cls, residual, order: int, floor_variance: float = 0.0) -> 'NoiseModel':
+        """Fit by least squares (the covariance method), made minimum phase.
+
+        The least-squares (covariance-method) estimate rather than
+        Yule-Walker: the remnant is a very smooth signal (a low-pass at a
+        fiftieth of the sample rate), whose autocorrelation matrix is so
+        ill-conditioned that Yule-Walker's windowed estimate is biased and
+        whitens poorly (measured: largest innovation autocorrelation 0.26 at
+        any order, against 0.01 at order 32 by least squares).  Zeros of
+        ``A`` outside the unit circle, if any, are reflected inside (the
+        same spectrum, a stable inverse).
+
+        Parameters
+        ----------
+        residual : array_like, shape (N,)
+            Output error ``T_measured - T(theta)``.
+        order : int
+            AR order (0: white).
+        floor_variance : float
+            Variance of a white floor under the residual [its unit squared]:
+            the AR polynomial is fitted as if white noise of this variance
+            were added (a ridge ``N floor_variance`` on the normal
+            equations).  It bounds the whitening filter's gain where the
+            residual's spectrum vanishes (noise-free data, a remnant filtered
+            to zero at the Nyquist frequency), which would otherwise weight
+            the tiny interpolation errors of the model above everything else.
+        """
+        w = np.asarray(residual, dtype=float)
+        w = w - w.mean()
+        n = w.size
+        if order < 1:
+            return cls((), float(w @ w) / max(n, 1))
+        if n <= 4 * order:
+            raise ValueError(f'{n} samples are too few for an AR({order}) noise model')
+        lagged = np.column_stack([w[order - i:n - i] for i in range(1, order + 1)])
+        gram = lagged.T @ lagged + lagged.shape[0] * float(floor_variance) * np.eye(order)
+        a = np.linalg.solve(gram, -(lagged.T @ w[order:]))
+        roots = np.roots(np.concatenate([[1.0], a]))
+        outside = np.abs(roots) >= 1.0
+        if np.any(outside):
+            roots[outside] = 1.0 / np.conj(roots[outside])
+            a = np.real(np.poly(roots))[1:]
+        innovations = w[order:] + lagged @ a
+        return cls(tuple(float(v) for v in a), float(innovations @ innovations) / innovations.size)
+
+    def whiten(self, x: np.ndarray) -> np.ndarray:
+        """Apply ``A(q)`` along axis 0 and drop the first ``order`` samples."""
+        x = np.asarray(x, dtype=float)
+        if not self.coefficients:
+            return x
+        return scipy.signal.lfilter(self.polynomial, [1.0], x, axis=0)[self.order:]
+
+    def to_json_dict(self) -> dict:
+        """Plain-``dict`` form for JSON."""
+        return {'kind': 'AR', 'order': self.order, 'coefficients': list(self.coefficients),
+                'innovation_variance': self.innovation_variance}
+
+
+def innovation_whiteness(innovations, lags: int = 20, fitted: int = 0,
+                         alpha: float = 0.01) -> dict:
+    """Whiteness of the innovations: Ljung-Box test and autocorrelation time.
+
+    Parameters
+    ----------
+    innovations : array_like, shape (N,)
+        Whitened residuals (one-step prediction errors).
+    lags : int
+        Number of autocorrelation lags tested.
+    fitted : int
+        Parameters of the noise model (subtracted from the test's degrees of
+        freedom, at least one degree is kept).
+    alpha : float
+        Significance level of ``white``.
+
+    Returns
+    -------
+    dict
+        ``lags``, ``q_statistic`` (Ljung-Box Q), ``p_value``, ``white``
+        (``p_value >= alpha``), ``max_abs_autocorrelation`` over lags 1 ..
+        ``lags``, ``bound`` (``2 / sqrt(N)``, the usual 95 % band),
+        ``correlation_samples``, ``effective_samples`` and ``std_inflation``
+        (:func:`~steer_estimator.identifiability.residual_whiteness`).
+    """
+    e = np.asarray(innovations, dtype=float)
+    e = e - e.mean()
+    n = e.size
+    lags = int(max(1, min(lags, n - 2)))
+    energy = float(e @ e)
+    result = residual_whiteness(e)
+    if n < 4 or not energy > 0:
+        result.update({'lags': lags, 'q_statistic': 0.0, 'p_value': 1.0, 'white': True,
+                       'max_abs_autocorrelation': 0.0, 'bound': 2.0 / np.sqrt(max(n, 1))})
+        return result
+    rho = np.array([e[:n - k] @ e[k:] for k in range(1, lags + 1)]) / energy
+    q = float(n * (n + 2) * np.sum(rho ** 2 / (n - np.arange(1, lags + 1))))
+    dof = max(lags - int(fitted), 1)
+    p_value = float(scipy.stats.chi2.sf(q, dof))
+    result.update({'lags': lags, 'q_statistic': q, 'degrees_of_freedom': dof,
+                   'p_value': p_value, 'white': bool(p_value >= alpha),
+                   'max_abs_autocorrelation': float(np.max(np.abs(rho))),
+                   'bound': float(2.0 / np.sqrt(n))})
+    return result
+
+
+# ---------------------------------------------------------------------------- regressors
+
+def regressor_system(T_I, tau_p, vehicle: VehicleParameters) -> StateSpace:
+    """Continuous filters of the four regressors for a batch of (T_I, tau_p).
+
+    Inputs :data:`steer_model.statespace.DRIVER_ONLY_INPUTS` (curvature,
+    near-point angle, wheel angle); outputs :data:`REGRESSOR_NAMES`:
+
+    * ``far``: ``P(s) D_far rho`` (delay and neuromuscular lag of the
+      far-point angle; states 0, 1),
+    * ``near``: ``P(s) theta_near`` (states 2, 3),
+    * ``near_lag``: ``P(s) / (T_I s + 1) theta_near`` (states 4 to 6),
+    * ``wheel``: ``theta_wheel / (T_N s + 1)`` (state 7),
+
+    with ``P(s) = (2 / (1 + tau_p s/2) - 1) / (T_N s + 1)``: a state ``q`` with
+    ``q' = (2/tau_p)(u - q)`` and ``b' = (2 q - u - b) / T_N``.
+
+    Parameters
+    ----------
+    T_I, tau_p : array_like, shape (P,)
+        Lag time constant and processing delay [s].
+    vehicle : VehicleParameters
+        ``D_far`` [m] and ``T_N`` [s].
+    """
+    T_I = np.atleast_1d(np.asarray(T_I, dtype=float))
+    tau_p = np.atleast_1d(np.asarray(tau_p, dtype=float))
+    P = T_I.shape[0]
+    T_N = vehicle.T_N
+    A = np.zeros((P, 8, 8))
+    B = np.zeros((P, 8, 3))
+    delay = 2.0 / tau_p
+
+    def pade_and_lag(q: int, source_state: Optional[int], source_input: Optional[int],
+                     gain: float = 1.0):
+        # q' = (2/tau)(u - q); b' = (2 q - u - b) / T_N, b = state q + 1
+        b = q + 1
+        A[:, q, q] = -delay
+        A[:, b, q] = 2.0 / T_N
+        A[:, b, b] = -1.0 / T_N
+        if source_input is not None:
+            B[:, q, source_input] = delay * gain
+            B[:, b, source_input] = -gain / T_N
+        else:
+            A[:, q, source_state] = delay
+            A[:, b, source_state] = -1.0 / T_N
+
+    pade_and_lag(0, None, 0, vehicle.D_far)        # far point: D_far rho
+    pade_and_lag(2, None, 1)                       # near point
+    A[:, 4, 4] = -1.0 / T_I                        # x_1 = theta_near / (T_I s + 1)
+    B[:, 4, 1] = 1.0 / T_I
+    pade_and_lag(5, 4, None)                       # P(s) x_1
+    A[:, 7, 7] = -1.0 / T_N                        # wheel angle through the NMS lag
+    B[:, 7, 2] = 1.0 / T_N
+    C = np.zeros((4, 8))
+    C[0, 1] = C[1, 3] = C[2, 6] = C[3, 7] = 1.0
+    return StateSpace(A, B, C, np.zeros((4, 3)), None,
+                      ('q_far', 'b_far', 'q_near', 'b_near', 'x_1', 'q_lag', 'b_lag', 'b_wheel'),
+                      ('curvature', 'near_angle', 'wheel_angle'), REGRESSOR_NAMES)
+
+
+@dataclasses.dataclass
+class _Coefficients:
+    """Regressor coefficients of one parameter set, and its nonlinear part."""
+
+    T_I: float
+    tau_p: float
+    beta: np.ndarray          # (4,) coefficients of REGRESSOR_NAMES
+
+
+class DriverWindow:
+    """One window prepared for the closed-loop method.
+
+    Parameters
+    ----------
+    curvature, near_angle, wheel_angle, torque : array_like, shape (N,)
+        Driver inputs (the near-point angle from the observer) and the
+        measured torque [1/m, rad, rad, N m].
+    dt : float
+        Sample time [s].
+    model : {'full', 'simplified'}
+    vehicle : VehicleParameters
+    decimation : int
+        Use every ``decimation``-th sample (the GA's coarser rate).
+    nms_reference : dict, optional
+        Simplified model: the fixed K_r, K_t.
+    burn_in : float
+        Seconds at the start left out of the criterion [s]: the fast free
+        responses of the driver's initial state (``exp(-2t/tau_p)``,
+        ``exp(-t/T_N)``) have decayed by then.
+
+    Notes
+    -----
+    Parameterization of the search (*identifiable* parameters, logarithms):
+    full model ``log [G*K_p, G*K_c, K_t, T_I, T_L, tau_p]``, simplified
+    ``log [K_p, K_c, T_I, T_L, tau_p]`` (:attr:`search_names`).
+    """
+
+    def __init__(self, curvature, near_angle, wheel_angle, torque, dt: float,
+                 model: str = 'full', vehicle: Optional[VehicleParameters] = None,
+                 decimation: int = 1, nms_reference: Optional[dict] = None,
+                 burn_in: float = 1.0):
+        self.vehicle = vehicle or VehicleParameters()
+        self.model = model
+        step = int(decimation)
+        inputs = np.column_stack([curvature, near_angle, wheel_angle]).astype(float)
+        self.inputs = np.ascontiguousarray(inputs[::step])
+        self.torque = np.ascontiguousarray(np.asarray(torque, dtype=float)[::step])
+        self.dt = float(dt) * step
+        self.n_samples = self.torque.size
+        self.skip = int(round(burn_in / self.dt))
+        if self.n_samples - self.skip < 10:
+            raise ValueError(f'the window of {self.n_samples} samples is too short for the '
+                             f'{burn_in:g} s burn-in')
+        reference = dict(SIMPLIFIED_NMS_REFERENCE)
+        if nms_reference:
+            reference.update(nms_reference)
+        self.reference = reference
+        self.search_names = (('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L', 'tau_p') if model == 'full'
+                             else ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p'))
+        self._time = np.arange(self.n_samples) * self.dt
+        self._whitened = None
+        self._energy = float(self.torque[self.skip:] @ self.torque[self.skip:])
+        if not self._energy > 0:
+            raise ValueError('the measured torque is identically zero; the closed-loop method '
+                             'identifies the driver from it')
+
+    # ------------------------------------------------------------ coefficients
+    @property
+    def _gain_reference(self) -> float:
+        """Simplified model: ``G = K_r V_x + K_t`` of the fixed block."""
+        return self.reference['K_r'] * self.vehicle.V_x + self.reference['K_t']
+
+    def coefficients(self, z: np.ndarray) -> _Coefficients:
+        """Regressor coefficients of the log-parameters ``z`` (:attr:`search_names`)."""
+        values = np.exp(z)
+        V = self.vehicle.V_x
+        if self.model == 'full':
+            gkp, gkc, k_t, T_I, T_L, tau_p = values
+        else:
+            k_p, k_c, T_I, T_L, tau_p = values
+            G = self._gain_reference
+            gkp, gkc, k_t = G * k_p, G * k_c, self.reference['K_t']
+        ratio = T_L / T_I
+        beta = np.array([gkp, -(gkc / V) * ratio, -(gkc / V) * (1.0 - ratio), -k_t])
+        return _Coefficients(float(T_I), float(tau_p), beta)
+
+    def coefficient_jacobian(self, z: np.ndarray) -> np.ndarray:
+        """Return ``d beta / d z`` through the coefficients only, shape (4, len(z)).
+
+        T_I and tau_p also move the filters; that part is not included here.
+        """
+        c = self.coefficients(z)
+        b = c.beta
+        names = self.search_names
+        jac = np.zeros((4, len(names)))
+        ratio_term = -b[1]                          # (G K_c / V) T_L / T_I
+        for j, name in enumerate(names):
+            if name in ('G*K_p', 'K_p'):
+                jac[0, j] = b[0]
+            elif name in ('G*K_c', 'K_c'):
+                jac[1, j], jac[2, j] = b[1], b[2]
+            elif name == 'K_t':
+                jac[3, j] = b[3]
+            elif name == 'T_L':
+                jac[1, j], jac[2, j] = -ratio_term, ratio_term
+            elif name == 'T_I':
+                jac[1, j], jac[2, j] = ratio_term, -ratio_term
+        return jac
+
+    def physical(self, z: np.ndarray, K_r: Optional[float] = None) -> dict:
+        """Return the model parameters of ``z``.
+
+        Full model: ``K_r`` picks the point on the unidentifiable line (default
+        the simplified model's reference).
+        """
+        values = dict(zip(self.search_names, np.exp(np.asarray(z, dtype=float)).tolist()))
+        if self.model == 'simplified':
+            return {n: values[n] for n in parameter_names('simplified')}
+        K_r = self.reference['K_r'] if K_r is None else float(K_r)
+        G = K_r * self.vehicle.V_x + values['K_t']
+        return {'K_p': values['G*K_p'] / G, 'K_c': values['G*K_c'] / G, 'T_I': values['T_I'],
+                'T_L': values['T_L'], 'tau_p': values['tau_p'], 'K_r': K_r, 'K_t': values['K_t']}
+
+    def search_vector(self, parameters: dict) -> np.ndarray:
+        """Log-parameters ``z`` of model parameters (by name)."""
+        if self.model == 'simplified':
+            return np.log([parameters[n] for n in self.search_names])
+        G = parameters['K_r'] * self.vehicle.V_x + parameters['K_t']
+        return np.log([G * parameters['K_p'], G * parameters['K_c'], parameters['K_t'],
+                       parameters['T_I'], parameters['T_L'], parameters['tau_p']])
+
+    # ------------------------------------------------------------ simulation
+    def regressors(self, T_I, tau_p, noise: Optional['NoiseModel'] = None
+                   ) -> Tuple[np.ndarray, np.ndarray]:
+        """Regressors and nuisance regressors of a batch of (T_I, tau_p).
+
+        Parameters
+        ----------
+        T_I, tau_p : array_like, shape (P,)
+        noise : NoiseModel, optional
+            Return the regressors *whitened* by it, ``A(q)`` applied from a
+            zero past: the filters are linear and time invariant, so this is
+            the same as filtering the whitened inputs, which costs nothing
+            extra per member.  The nuisance regressors are returned as they
+            are: ``A(q) exp(-t/T_I)`` and ``A(q) 1`` are proportional to them
+            from sample ``order`` on, and their coefficients are free.
+
+        Returns
+        -------
+        regressors : ndarray, shape (P, N, 4)
+            :data:`REGRESSOR_NAMES`, from a zero state at the first sample.
+        nuisance : ndarray, shape (P, N, 2)
+            :data:`NUISANCE_NAMES`: ``exp(-t/T_I)``, 1.
+        """
+        T_I = np.atleast_1d(np.asarray(T_I, dtype=float))
+        tau_p = np.atleast_1d(np.asarray(tau_p, dtype=float))
+        inputs = self.inputs if noise is None else self._whitened_inputs(noise)
+        with np.errstate(all='ignore'):
+            system = discretize(regressor_system(T_I, tau_p, self.vehicle), self.dt, 'foh')
+            y = lsim(system, inputs)
+        t = self._time
+        nuisance = np.empty((T_I.size, self.n_samples, 2))
+        nuisance[:, :, 0] = np.exp(-t[None, :] / T_I[:, None])
+        nuisance[:, :, 1] = 1.0
+        return y, nuisance
+
+    def _whitened_inputs(self, noise: 'NoiseModel') -> np.ndarray:
+        if self._whitened is None or self._whitened[0] != noise.coefficients:
+            polynomial = noise.polynomial
+            self._whitened = (noise.coefficients,
+                              np.ascontiguousarray(scipy.signal.lfilter(
+                                  polynomial, [1.0], self.inputs, axis=0)),
+                              scipy.signal.lfilter(polynomial, [1.0], self.torque))
+        return self._whitened[1]
+
+    def residual_count(self, order: int) -> int:
+        """Return the number of innovations with an AR polynomial of ``order``."""
+        return self.n_samples - max(order, self.skip)
+
+    def _profile(self, members, noise: Optional['NoiseModel']):
+        """Least squares over every coefficient for a batch of (T_I, tau_p).
+
+        Returns the regressor matrices, targets (rows from the start of the
+        criterion on) and the solutions.
+        """
+        members = np.atleast_2d(np.asarray(members, dtype=float))
+        regressors, nuisance = self.regressors(members[:, 0], members[:, 1], noise)
+        start = self.skip if noise is None else max(noise.order, self.skip)
+        regressors, nuisance = regressors[:, start:], nuisance[:, start:]
+        torque = self.torque if noise is None else self._whitened[2]
+        y = torque[start:]
+        if self.model == 'full':
+            X = np.concatenate([regressors, nuisance], axis=2)
+        else:
+            # the wheel coefficient is fixed (-K_t of the reference block)
+            y = y[None, :] + self.reference['K_t'] * regressors[:, :, 3]
+            X = np.concatenate([regressors[:, :, :3], nuisance], axis=2)
+        y = np.broadcast_to(y, X.shape[:2])
+        with np.errstate(all='ignore'):
+            transposed = X.transpose(0, 2, 1)
+            gram = transposed @ X                                  # batched BLAS
+            moment = (transposed @ y[:, :, None])[:, :, 0]
+            scale = np.sqrt(np.maximum(np.einsum('pii->pi', gram), 1e-300))
+            gram_s = gram / scale[:, :, None] / scale[:, None, :]
+            gram_s += 1e-12 * np.eye(gram.shape[-1])
+            moment_s = moment / scale
+            solution = np.linalg.solve(gram_s, moment_s[..., None])[..., 0] / scale
+        return X, y, solution
+
+    def profile_costs(self, members, noise: Optional['NoiseModel'] = None) -> np.ndarray:
+        """Concentrated cost of a batch of ``[T_I, tau_p]`` [s].
+
+        Every coefficient is solved by least squares for every member (no
+        sign constraint).  Without ``noise`` the cost is ``1 - VAF/100`` of
+        the torque (output error); with it, the energy of the innovations
+        over that of the whitened torque.  Used by the genetic algorithm.
+
+        Parameters
+        ----------
+        members : array_like, shape (P, 2)
+        noise : NoiseModel, optional
+        """
+        X, y, solution = self._profile(members, noise)
+        with np.errstate(all='ignore'):
+            residual = y - (X @ solution[:, :, None])[:, :, 0]
+            cost = np.sum(residual * residual, axis=1) / np.sum(y[0] * y[0])
+        cost[~np.isfinite(cost)] = 1e3
+        return np.minimum(cost, 1e3)
+
+    def profile_residual(self, T_I: float, tau_p: float) -> np.ndarray:
+        """Output error of the least-squares fit at (T_I, tau_p), from the burn-in on."""
+        X, y, solution = self._profile([[T_I, tau_p]], None)
+        return y[0] - X[0] @ solution[0]
+
+    def initial_coefficients(self, T_I: float, tau_p: float, floors: dict) -> np.ndarray:
+        """Log-parameters ``z`` from the least-squares coefficients at (T_I, tau_p).
+
+        Coefficients of the wrong sign (a misspecified or noisy window) are
+        replaced by the positive ``floors`` (by :attr:`search_names`) so
+        that Levenberg-Marquardt can start.
+        """
+        regressors, nuisance = self.regressors([T_I], [tau_p])
+        regressors, nuisance = regressors[:, self.skip:], nuisance[:, self.skip:]
+        y = self.torque[self.skip:].copy()
+        if self.model == 'full':
+            X = np.concatenate([regressors[0], nuisance[0]], axis=1)
+        else:
+            y = y + self.reference['K_t'] * regressors[0, :, 3]
+            X = np.concatenate([regressors[0, :, :3], nuisance[0]], axis=1)
+        solution = np.linalg.lstsq(X, y, rcond=None)[0]
+        V = self.vehicle.V_x
+        gkp = solution[0]
+        gkc = -(solution[1] + solution[2]) * V
+        T_L = T_I * solution[1] / (solution[1] + solution[2]) if gkc != 0 else -1.0
+        values = {'T_I': T_I, 'tau_p': tau_p, 'T_L': T_L}
+        if self.model == 'full':
+            values.update({'G*K_p': gkp, 'G*K_c': gkc, 'K_t': -solution[3]})
+        else:
+            G = self._gain_reference
+            values.update({'K_p': gkp / G, 'K_c': gkc / G})
+        return np.log([values[n] if np.isfinite(values[n]) and values[n] > 0 else floors[n]
+                       for n in self.search_names])
+
+    # ------------------------------------------------------------ residuals
+    def evaluate(self, z: np.ndarray, ar=(), jacobian: bool = False,
+                 step: float = 1e-6) -> '_Evaluation':
+        """Innovations of the joint prediction-error problem, and their Jacobian.
+
+        The unknowns are ``x = (z, a)``: the log-parameters
+        (:attr:`search_names`) and the AR coefficients of the noise model.
+        The nuisance coefficients (initial state, offset) are solved by least
+        squares for every ``x`` (variable projection); the Jacobian is
+        Kaufman's (the nuisance span projected out): analytic through the
+        regressor coefficients and the AR coefficients, forward differences
+        of the filters for T_I and tau_p.
+
+        Parameters
+        ----------
+        z : ndarray
+            Log-parameters.
+        ar : array_like
+            AR coefficients ``a_1 .. a_n`` (empty: white noise).
+        jacobian : bool
+            Also compute the Jacobian.
+        step : float
+            Forward-difference step in ``log T_I``, ``log tau_p``.
+        """
+        a = np.asarray(ar, dtype=float).ravel()
+        order = a.size
+        coefficients = self.coefficients(z)
+        T_I, tau_p = np.full(3 if jacobian else 1, coefficients.T_I), \
+            np.full(3 if jacobian else 1, coefficients.tau_p)
+        if jacobian:
+            T_I[1] *= np.exp(step)
+            tau_p[2] *= np.exp(step)
+        regressors, nuisance = self.regressors(T_I, tau_p)
+        polynomial = np.concatenate([[1.0], a])
+        start = max(order, self.skip)
+
+        def whiten(x):
+            if order:
+                x = scipy.signal.lfilter(polynomial, [1.0], x, axis=0)
+            return x[start:]
+
+        beta = coefficients.beta
+        with np.errstate(all='ignore'):
+            base = self.torque - regressors[0] @ beta
+            base_w = whiten(base)
+            nuisance_w = whiten(nuisance[0])
+        if not (np.all(np.isfinite(base_w)) and np.all(np.isfinite(nuisance_w))):
+            return _Evaluation(None, None, None, None, None, False)
+        c = np.linalg.lstsq(nuisance_w, base_w, rcond=1e-10)[0]
+        innovations = base_w - nuisance_w @ c
+        error = base - nuisance[0] @ c
+        if not jacobian:
+            return _Evaluation(innovations, error, c, None, nuisance_w, True)
+        columns = [-(whiten(regressors[0]) @ self.coefficient_jacobian(z))]
+        names = self.search_names
+        jac_z = columns[0]
+        for k, name in ((1, 'T_I'), (2, 'tau_p')):
+            d_output = ((regressors[k] - regressors[0]) @ beta
+                        + (nuisance[k] - nuisance[0]) @ c) / step
+            jac_z[:, names.index(name)] -= whiten(d_output)
+        n = error.size
+        lagged = (np.column_stack([error[start - i:n - i] for i in range(1, order + 1)])
+                  if order else np.zeros((n - start, 0)))
+        jac = np.concatenate([jac_z, lagged], axis=1)
+        if not np.all(np.isfinite(jac)):
+            return _Evaluation(innovations, error, c, None, nuisance_w, False)
+        basis = _orthonormal_basis(nuisance_w)
+        jac = jac - basis @ (basis.T @ jac)
+        return _Evaluation(innovations, error, c, jac, nuisance_w, True)
+
+    def simulate_torque(self, z: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """Driver model's torque ``T(z) + nuisance @ c`` over the window [N m]."""
+        coefficients = self.coefficients(z)
+        regressors, nuisance = self.regressors([coefficients.T_I], [coefficients.tau_p])
+        return regressors[0] @ coefficients.beta + nuisance[0] @ c
+
+    @property
+    def scale(self) -> float:
+        """``1 / sqrt(sum T_measured**2)``: the fixed scale of the residuals."""
+        return 1.0 / np.sqrt(self._energy)
+
+
+@dataclasses.dataclass
+class _Evaluation:
+    """What :meth:`DriverWindow.evaluate` returns (``None`` fields when not finite)."""
+
+    innovations: Optional[np.ndarray]
+    error: Optional[np.ndarray]
+    nuisance: Optional[np.ndarray]
+    jacobian: Optional[np.ndarray]
+    nuisance_whitened: Optional[np.ndarray]
+    valid: bool
+
+
+def _orthonormal_basis(columns: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
+    """Orthonormal basis of the span of ``columns`` (rank-revealing).
+
+    An SVD of the (few) columns' Gram matrix rather than a pivoted QR of the
+    tall matrix: the columns are a handful, the rows thousands.
+    """
+    if columns.size == 0:
+        return np.zeros((columns.shape[0], 0))
+    norms = np.linalg.norm(columns, axis=0)
+    keep = norms > 0
+    if not np.any(keep):
+        return np.zeros((columns.shape[0], 0))
+    scaled = columns[:, keep] / norms[keep]
+    values, vectors = np.linalg.eigh(scaled.T @ scaled)
+    strong = values > rtol * values.max()
+    return scaled @ (vectors[:, strong] / np.sqrt(values[strong]))
+
+
+# ---------------------------------------------------------------------------- the fit
+
+@dataclasses.dataclass
+class ClosedLoopOutcome:
+    """Everything :func:`fit_closed_loop` found (assembled into a ``FitResult``).
+
+    Attributes
+    ----------
+    z : ndarray
+        Log-parameters (:attr:`DriverWindow.search_names`).
+    parameters : dict
+        Model parameters by name.
+    search_names : tuple of str
+    noise : NoiseModel
+    innovations : ndarray
+        Normalized whitened residuals at the optimum.
+    jacobian : ndarray, shape (M, n_model_parameters)
+        Scaled Jacobian of the innovations w.r.t. the log of the model's
+        parameters, nuisance (initial state, offset, AR polynomial)
+        projected out.
+    nuisance : ndarray (2,)
+        Coefficients of :data:`NUISANCE_NAMES` [N m].
+    torque_model : ndarray (N,)
+        The driver model's torque over the window [N m] (its first
+        ``burn_in`` seconds lack the fast free responses).
+    skip : int
+        Samples of the burn-in.
+    states : VehicleStates
+        Observer output.
+    lm : scipy.optimize.OptimizeResult-like dict
+        ``cost``, ``start_cost``, ``nfev``, ``njev``, ``status``, ``message``.
+    ga : GAResult or None
+    rounds : int
+        Noise-model rounds (iterated generalized least squares).
+    screening : list of dict or None
+    """
+
+    z: np.ndarray
+    parameters: dict
+    search_names: tuple
+    noise: NoiseModel
+    innovations: np.ndarray
+    jacobian: np.ndarray
+    nuisance: np.ndarray
+    torque_model: np.ndarray
+    states: VehicleStates
+    lm: dict
+    ga: object
+    skip: int
+    screening: Optional[list]
+
+
+def _model_jacobian(window: DriverWindow, z: np.ndarray, parameters: dict,
+                    jac_z: np.ndarray) -> np.ndarray:
+    """Chain rule from the search log-parameters to the model's log-parameters."""
+    if window.model == 'simplified':
+        return jac_z
+    names = parameter_names('full')
+    V = window.vehicle.V_x
+    G = parameters['K_r'] * V + parameters['K_t']
+    transform = np.zeros((6, 7))     # d z_i / d log theta_j
+    transform[0, names.index('K_p')] = 1.0
+    transform[1, names.index('K_c')] = 1.0
+    transform[2, names.index('K_t')] = 1.0
+    transform[3, names.index('T_I')] = 1.0
+    transform[4, names.index('T_L')] = 1.0
+    transform[5, names.index('tau_p')] = 1.0
+    for row in (0, 1):
+        transform[row, names.index('K_r')] = parameters['K_r'] * V / G
+        transform[row, names.index('K_t')] = parameters['K_t'] / G
+    return jac_z @ transform
+
+
+def _lm(window: DriverWindow, z0: np.ndarray, ar0, joint: bool, max_nfev, gtol, ftol, xtol,
+        step, floor_variance: float = 0.0) -> Tuple[np.ndarray, np.ndarray, dict]:
+    """Levenberg-Marquardt (MINPACK) on the scaled innovations.
+
+    ``joint``: the unknowns are the log-parameters and the AR coefficients
+    (the prediction-error optimum of both), with the white noise floor
+    ``floor_variance`` [N^2 m^2] as the extra term ``M floor_variance
+    |a|^2`` of the criterion (what a white floor under the remnant adds to
+    the innovations' energy); otherwise the log-parameters with the AR
+    polynomial ``ar0`` fixed.  The unknowns are rounded to a ``2**-36`` grid
+    before each evaluation (see :mod:`steer_estimator.lm`: reproducible
+    across processes).
+    """
+    n = len(z0)
+    ar0 = np.asarray(ar0, dtype=float)
+    scale = window.scale
+    count = window.residual_count(ar0.size)
+    penalty = np.sqrt(1e3 / count)
+    ridge = np.sqrt(count * floor_variance) * scale if joint else 0.0
+
+    def on_grid(x):
+        return np.round(np.asarray(x, dtype=float) / _GRID) * _GRID
+
+    def split(x):
+        x = on_grid(x)
+        return (x[:n], x[n:]) if joint else (x, ar0)
+
+    counts = {'jac': 0}
+
+    def with_ridge(innovations, ar):
+        return np.concatenate([innovations, ridge * ar]) if joint else innovations
+
+    def fun(x):
+        z, ar = split(x)
+        if not _sane(z):
+            return with_ridge(np.full(count, penalty), ar)
+        evaluation = window.evaluate(z, ar)
+        if not evaluation.valid:
+            return with_ridge(np.full(count, penalty), ar)
+        return with_ridge(evaluation.innovations * scale, ar)
+
+    def jac(x):
+        counts['jac'] += 1
+        z, ar = split(x)
+        evaluation = window.evaluate(z, ar, jacobian=True, step=step) if _sane(z) else None
+        columns = n + (ar.size if joint else 0)
+        if evaluation is None or evaluation.jacobian is None:
+            matrix = np.zeros((count, columns))
+        else:
+            matrix = evaluation.jacobian[:, :columns] * scale
+        if joint:
+            rows = np.zeros((ar.size, columns))
+            rows[:, n:] = ridge * np.eye(ar.size)
+            matrix = np.concatenate([matrix, rows])
+        return matrix
+
+    x0 = on_grid(np.concatenate([z0, ar0]) if joint else z0)
+    r0 = fun(x0)
+    start_cost = float(r0 @ r0)
+    with np.errstate(all='ignore'):
+        solution = scipy.optimize.least_squares(fun, x0, jac=jac, method='lm', gtol=gtol,
+                                                ftol=ftol, xtol=xtol, max_nfev=max_nfev)
+    x = on_grid(solution.x)
+    r = fun(x)
+    cost = float(r @ r)
+    if not np.isfinite(cost) or cost > start_cost:
+        x, cost = x0, start_cost
+    z, ar = split(x)
+    return z, ar, {'cost': cost, 'start_cost': start_cost,
+                   'function_evaluations': int(solution.nfev),
+                   'jacobian_evaluations': counts['jac'], 'status': int(solution.status),
+                   'message': str(solution.message), 'valid': bool(np.isfinite(cost))}
+
+
+def _stage(progress, index: int, stages: int):
+    """Report GA stage ``index`` of ``stages`` as generations of one long run."""
+    if progress is None:
+        return None
+
+    def report(generation, generations, best_cost):
+        progress(index * generations + generation, stages * generations, best_cost)
+    return report
+
+
+def _sane(z: np.ndarray) -> bool:
+    return bool(np.all(np.isfinite(z)) and np.all(np.abs(z) < np.log(1e6)))
+
+
+def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, settings,
+                    initial: Optional[dict] = None, initial_noise: Optional[NoiseModel] = None,
+                    progress: Optional[Callable[[int, int, float], None]] = None,
+                    states: Optional[VehicleStates] = None,
+                    hint: Optional[dict] = None) -> ClosedLoopOutcome:
+    """Fit the driver alone by prediction error (see the module docstring).
+
+    Parameters
+    ----------
+    curvature, lateral_error, wheel_angle, torque : array_like, shape (N,)
+        Measured signals [1/m, m, rad, N m], uniformly sampled at ``dt``.
+    dt : float
+        Sample time [s].
+    settings : FitSettings
+        ``model``, bounds, GA and LM settings, ``noise_order``,
+        ``noise_floor``, ``burn_in``, ``observer``.
+    initial : dict, optional
+        Model parameters to start Levenberg-Marquardt from (a warm start:
+        no GA); ``None``: GA over (T_I, tau_p), then LM.
+    initial_noise : NoiseModel, optional
+        Warm start: the noise model to start from (e.g. the previous
+        window's); used when its order is ``noise_order``.
+    progress : callable, optional
+        ``progress(generation, generations, best_cost)`` of the GA.
+    states : VehicleStates, optional
+        Observer output if already computed.
+    hint : dict, optional
+        Global fit: model parameters that are one more Levenberg-Marquardt
+        start (screened with the GA's).
+
+    Returns
+    -------
+    ClosedLoopOutcome
+    """
+    vehicle = settings.vehicle
+    burn_in = settings.burn_in
+    if states is None:
+        observer = VehicleObserver(vehicle, dt, settings.observer or ObserverSettings())
+        states = observer.smooth(wheel_angle, curvature, lateral_error)
+    near_angle = states.near_angle
+    window = DriverWindow(curvature, near_angle, wheel_angle, torque, dt, settings.model,
+                          vehicle, burn_in=burn_in)
+    names = window.search_names
+    lower_bounds, upper_bounds = settings.bounds_arrays()
+    bounds = {n: (lower_bounds[i], upper_bounds[i])
+              for i, n in enumerate(settings.parameter_names)}
+    floors = {n: bounds[n][0] for n in names if n in bounds}
+    floors.update({'G*K_p': 1e-3, 'G*K_c': 1e-3, 'K_t': bounds.get('K_t', (1e-3,))[0]})
+    lm_options = dict(gtol=settings.tolerance, ftol=settings.lm_ftol, xtol=settings.lm_xtol,
+                      step=settings.jacobian_step)
+    order = settings.noise_order
+    measured = np.asarray(torque, dtype=float)
+    floor_variance = (settings.noise_floor * float(np.std(measured))) ** 2
+    ga = None
+    screening = None
+    K_r = None
+    ar = None
+    if initial is None:
+        ga_window = window if settings.ga_step == 1 else DriverWindow(
+            curvature, near_angle, wheel_angle, torque, dt, settings.model, vehicle,
+            settings.ga_step, burn_in=burn_in)
+        lower = np.array([bounds['T_I'][0], bounds['tau_p'][0]])
+        upper = np.array([bounds['T_I'][1], bounds['tau_p'][1]])
+        rng = np.random.default_rng(settings.seed)
+        ga_options = (settings.ga_population, settings.ga_generations,
+                      settings.crossover_probability, settings.ga_mutation_probability,
+                      settings.elites, settings.fitness_transform, settings.ga_space)
+        # Output error first (white noise); the remnant dominates its best
+        # member's residual, whose AR model then whitens the search that
+        # matters: output error in closed loop with coloured remnant has its
+        # own, biased optimum (measured: T_I -> 0 for one random driver).
+        first = run_ga(ga_window.profile_costs, lower, upper, rng, *ga_options,
+                       _stage(progress, 0, 2), settings.islands)
+        ga_order = max(1, order // settings.ga_step) if order else 0
+        ga_noise = NoiseModel.fit(ga_window.profile_residual(*first.best), ga_order,
+                                  floor_variance)
+        ga = run_ga(lambda members: ga_window.profile_costs(members, ga_noise), lower, upper,
+                    rng, *ga_options, _stage(progress, 1, 2), settings.islands)
+        candidates = np.concatenate([ga.island_best, first.best[None, :], ga.distinct_starts(
+            4 * settings.lm_starts, settings.lm_start_distance)])
+        starts = []
+        for candidate in candidates:
+            if all(np.linalg.norm(np.log(candidate) - np.log(c)) >= settings.lm_start_distance
+                   for c in starts):
+                starts.append(candidate)
+            if len(starts) == settings.lm_starts:
+                break
+        start_vectors = [window.initial_coefficients(T_I, tau_p, floors)
+                         for T_I, tau_p in starts]
+        if hint is not None:
+            start_vectors.append(window.search_vector(hint))
+        # screen the starts at the GA's rate with its noise model; refine the best at
+        # the full rate with the noise model of its residual
+        screened = []
+        for z_start in start_vectors:
+            z_screen, _, info = _lm(ga_window, z_start, ga_noise.coefficients, False,
+                                    settings.lm_screen_nfev, **lm_options)
+            screened.append((info['cost'], z_screen, info))
+        screening = [item[2] for item in screened] if len(screened) > 1 else None
+        z = min(screened, key=lambda item: item[0])[1]
+        if order:
+            ar = np.asarray(NoiseModel.fit(window.evaluate(z).error[window.skip:], order,
+                                           floor_variance).coefficients)
+    else:
+        K_r = initial.get('K_r') if settings.model == 'full' else None
+        z = window.search_vector(initial)
+        if initial_noise is not None and initial_noise.order == order:
+            ar = np.asarray(initial_noise.coefficients, dtype=float)
+    if ar is None and order:
+        # warm start without a noise model: output error first; its residual
+        # gives the AR start
+        z, _, info = _lm(window, z, (), False, settings.lm_max_nfev, **lm_options)
+        if not _sane(z):
+            raise ValueError('the closed-loop fit ran away (parameters beyond 1e-6 .. 1e6); '
+                             'the window does not determine the driver')
+        ar = np.asarray(NoiseModel.fit(window.evaluate(z).error[window.skip:], order,
+                                       floor_variance).coefficients)
+    z, ar, info = _lm(window, z, () if ar is None else ar, order > 0, settings.lm_max_nfev,
+                      floor_variance=floor_variance, **lm_options)
+    if not _sane(z):
+        raise ValueError('the closed-loop fit ran away (parameters beyond 1e-6 .. 1e6); the '
+                         'window does not determine the driver')
+    final = window.evaluate(z, ar, jacobian=True, step=settings.covariance_step)
+    if final.jacobian is None:
+        raise ValueError('the closed-loop fit ended where the model is not finite')
+    noise = NoiseModel(tuple(float(v) for v in ar), float(np.var(final.innovations)))
+    parameters = window.physical(z, K_r)
+    scale = window.scale
+    jacobian = final.jacobian * scale
+    jac_z, jac_noise = jacobian[:, :len(names)], jacobian[:, len(names):]
+    # the AR coefficients are estimated too: project their columns out as well
+    if jac_noise.shape[1]:
+        basis = _orthonormal_basis(jac_noise)
+        jac_z = jac_z - basis @ (basis.T @ jac_z)
+    return ClosedLoopOutcome(z, parameters, names, noise, final.innovations * scale,
+                             _model_jacobian(window, z, parameters, jac_z), final.nuisance,
+                             window.simulate_torque(z, final.nuisance), states, info, ga,
+                             window.skip, screening)
+
+
+def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,
+                         states: VehicleStates, dt: float, model: str,
+                         vehicle: VehicleParameters) -> Tuple[Optional[np.ndarray], float]:
+    """Drive the measured road in closed loop with the fitted driver.
+
+    From the curvature alone (no wind, no remnant), from the window's first
+    state: the observer's vehicle states, the measured wheel angle (its rate
+    by a finite difference), the driver's lag and delay states at their
+    steady state for the first inputs and its torque at the measured torque.
+
+    Returns
+    -------
+    outputs : ndarray, shape (N, 3), or None
+        ``torque`` [N m], ``wheel_angle`` [rad], ``lateral_error`` [m];
+        ``None`` when the closed loop is unstable.
+    max_real_eigenvalue : float
+        Of the closed-loop system [1/s].
+    """
+    from steer_model.statespace import CLOSED_INPUT_HOLD
+
+    closed = build_system(parameters, vehicle, model, 'closed', validate=False)
+    worst = float(np.linalg.eigvals(closed.A).real.max())
+    if not worst < 0:
+        return None, worst
+    full = dict(zip(('K_p', 'K_c', 'T_I', 'T_L', 'tau_p', 'K_r', 'K_t'),
+                    to_full_parameters([parameters[n] for n in parameter_names(model)],
+                                       model).tolist()))
+    near = states.near_angle[0]
+    x_2 = full['K_p'] * vehicle.D_far * curvature[0] - full['K_c'] / vehicle.V_x * near
+    rate = (wheel_angle[1] - wheel_angle[0]) / dt if len(wheel_angle) > 1 else 0.0
+    x0 = np.array([states.V_y[0], states.r[0], states.psi_L[0], wheel_angle[0], rate,
+                   near, x_2, torque[0], states.lateral_error[0]])
+    system = discretize(closed, dt, CLOSED_INPUT_HOLD)
+    u = np.zeros((len(curvature), 4))
+    u[:, 0] = curvature
+    with np.errstate(all='ignore'):
+        y = lsim(system, u, x0)
+    if not np.all(np.isfinite(y)):
+        return None, worst
+    return y, worst
+
+
+def closed_loop_vaf(parameters: dict, curvature, lateral_error, wheel_angle, torque,
+                    states: VehicleStates, dt: float, model: str, vehicle: VehicleParameters,
+                    skip: int = 0) -> Tuple[Optional[dict], float]:
+    """VAF of :func:`closed_loop_response` against the measured signals.
+
+    Returns
+    -------
+    vaf : dict or None
+        VAF [%] of ``torque``, ``wheel_angle`` and ``lateral_error`` over
+        the samples from ``skip`` on; ``None`` when the closed loop is
+        unstable.
+    max_real_eigenvalue : float
+    """
+    from .metrics import vaf
+
+    y, worst = closed_loop_response(parameters, curvature, wheel_angle, torque, states, dt,
+                                    model, vehicle)
+    if y is None:
+        return None, worst
+    return ({'torque': vaf(torque[skip:], y[skip:, 0]),
+             'wheel_angle': vaf(wheel_angle[skip:], y[skip:, 1]),
+             'lateral_error': vaf(lateral_error[skip:], y[skip:, 2])}, worst)
