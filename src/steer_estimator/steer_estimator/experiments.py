@@ -11,7 +11,10 @@ with PNG figures and ``report/results.json``:
    Fig. 3-9 to 3-12) and its Sobol indices (Fig. 3-13);
 4. step 2 on data from a different driver model (Tables B-8, B-9);
 5. cross-validation (Fig. 4-5);
-6. the identifiability analysis the thesis lacked.
+6. the identifiability analysis the thesis lacked;
+7. accuracy against remnant (beyond the thesis): closed-loop drives with the
+   remnant at 0 to 35 % of the torque variance, with and without wind gusts,
+   fitted by both methods (:mod:`steer_estimator.accuracy`).
 
 Everything is seeded: the same command gives the same report.  ``--quick``
 uses fewer repetitions and a smaller GA (under a minute) and runs in the tests.
@@ -80,12 +83,20 @@ class ExperimentConfig:
     sobol_samples: int = 2048
     seed: int = 1
     sets: tuple = ('set-1', 'set-2', 'set-3', 'set-4', 'set-5')
+    accuracy_shares: tuple = (0.0, 0.05, 0.10, 0.20, 0.35)
+    accuracy_gusts: tuple = (0.0, 1200.0)
+    accuracy_seeds: int = 20
+    accuracy_duration: float = 60.0
+    accuracy_thesis_population: Optional[int] = None
+    accuracy_thesis_generations: Optional[int] = None
 
     @classmethod
     def quick(cls) -> 'ExperimentConfig':
         """Small settings that finish in well under a minute."""
         return cls(repetitions=2, population=40, generations=12, duration=30.0,
-                   sobol_samples=128, sets=('set-1', 'set-3'))
+                   sobol_samples=128, sets=('set-1', 'set-3'), accuracy_shares=(0.0, 0.2),
+                   accuracy_gusts=(1200.0,), accuracy_seeds=2, accuracy_duration=30.0,
+                   accuracy_thesis_population=30, accuracy_thesis_generations=5)
 
 
 def _settings(config: ExperimentConfig, model: str, output: str) -> FitSettings:
@@ -479,6 +490,10 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
         'full': full_fit.identifiability.to_json_dict(),
         'simplified': simplified_fit.identifiability.to_json_dict()}
 
+    # ---- accuracy against remnant ------------------------------------------------------
+    say('accuracy against remnant')
+    results['accuracy'] = _accuracy_section(md, out_dir, config, progress)
+
     elapsed = time.perf_counter() - started
     results['wall_time'] = elapsed
     md.append(f'\n---\nWall time of this run: {elapsed:.0f} s.\n')
@@ -487,6 +502,68 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
     with open(os.path.join(out_dir, 'results.json'), 'w') as handle:
         json.dump(_json_safe(results), handle, indent=1, sort_keys=True)
     return results
+
+
+def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
+                      progress: bool) -> dict:
+    """Run the accuracy-against-remnant Monte Carlo and write its section."""
+    from .accuracy import QUANTITIES, accuracy_cases, plot_accuracy, run_accuracy, summarize
+
+    cases = []
+    for method in ('closed-loop', 'thesis'):
+        population = config.accuracy_thesis_population if method == 'thesis' else None
+        generations = config.accuracy_thesis_generations if method == 'thesis' else None
+        cases += accuracy_cases(config.accuracy_shares, config.accuracy_gusts,
+                                config.accuracy_seeds, (method,),
+                                duration=config.accuracy_duration, population=population,
+                                generations=generations)
+    rows = run_accuracy(cases, progress=progress)
+    summary = summarize(rows)
+    md.append('## 7. Accuracy against remnant (beyond the thesis)\n')
+    md.append('Every human adds remnant -- control noise, 10 to 40 % of the torque variance -- '
+              'and wind pushes the car.  Closed-loop drives '
+              f'({config.accuracy_duration:g} s of `mixed-road` at 100 Hz, '
+              f'{config.accuracy_seeds} seeds per row; drivers in turn `smooth`, `tight`, '
+              '`relaxed`, `stiff` and a random lane-keeping driver that is none of them, '
+              '`steer_model.profiles.random_driver`) with the remnant at the given share of '
+              'the torque variance (`steer_model.datasets.remnant_drive`; a driver whose '
+              'reaction to its remnant caps the share drives at 95 % of its cap) and 1 - cos '
+              'gusts up to the given peak, each fitted by both methods with their defaults '
+              '(the thesis method with the initial state estimated).  Per quantity: mean and '
+              'largest |relative error| and the share of drives whose 2-sigma interval holds '
+              'the truth; "refused" counts the closed-loop fits the estimator node would not '
+              'publish (`FitResult.refusal`).\n')
+    headers = ['method', 'remnant', 'gusts [N]', 'fits', 'refused']
+    headers += [f'{q} mean/max |err|, 2σ cover' for q in QUANTITIES]
+    table_rows = []
+    for entry in summary:
+        cells = [entry['method'], f'{100 * entry["remnant_share"]:.0f} %',
+                 f'{entry["gust_amplitude"]:.0f}',
+                 f'{entry["cases"] - entry["failed"]}/{entry["cases"]}',
+                 str(entry['refused']) if entry['method'] == 'closed-loop' else '—']
+        for name in QUANTITIES:
+            q = entry[name]
+            if q['mean_abs_error'] is None:
+                cells.append('—')
+                continue
+            cover = '—' if q['coverage'] is None else f'{100 * q["coverage"]:.0f} %'
+            cells.append(f'{100 * q["mean_abs_error"]:.1f} / {100 * q["max_abs_error"]:.0f} %, '
+                         f'{cover}')
+        table_rows.append(cells)
+    md.append(_table(headers, table_rows))
+    plot_accuracy(os.path.join(out_dir, 'fig_accuracy_remnant.png'), rows)
+    md.append('\n![accuracy against remnant](fig_accuracy_remnant.png)\n')
+    md.append('Reading it: the thesis method is exact without remnant and biased with it (the '
+              'remnant moves the wheel and the car, which its identification structure '
+              're-simulates from the model\'s own torque), and its standard errors do not '
+              'cover the truth.  The closed-loop method is exact without remnant, unbiased '
+              'with it, and its 2-sigma intervals hold the truth at about the nominal rate; '
+              'its errors at high remnant are what 60 s of such data can tell (the Cramér-Rao '
+              'bound of the driver model at the true parameters, with every parameter free, is '
+              '7 to 12 % for the gains of `smooth` and `relaxed` at 5 to 35 % remnant; with the '
+              'delay tau_p known it would be 2 to 9 %: the gains trade with the weakly '
+              'determined delay).  Longer windows shrink the errors as 1/sqrt(duration).\n')
+    return {'summary': summary, 'rows': rows}
 
 
 def _json_safe(value):

@@ -20,15 +20,20 @@ def test_quick_report_has_every_section_and_figure(quick_report):
     text = (out / 'README.md').read_text()
     for table in ('B-1', 'B-2', 'B-3', 'B-5', 'B-8', 'B-9'):
         assert f'Table {table}' in text
-    for section in ('Sobol', 'Cross-validation', 'Identifiability'):
+    for section in ('Sobol', 'Cross-validation', 'Identifiability',
+                    'Accuracy against remnant'):
         assert section in text
+    assert 'fig_accuracy_remnant.png' in text
     figures = re.findall(r'!\[[^\]]*\]\(([^)]+)\)', text)
     assert len(figures) >= 12
     for figure in figures:
         assert (out / figure).stat().st_size > 5000, figure
     saved = json.loads((out / 'results.json').read_text())
     assert set(saved) >= {'step1', 'sobol', 'simplified', 'step2', 'cross_validation',
-                          'identifiability', 'config'}
+                          'identifiability', 'accuracy', 'config'}
+    methods = {entry['method'] for entry in saved['accuracy']['summary']}
+    assert methods == {'closed-loop', 'thesis'}
+    assert all(row['error'] is None for row in saved['accuracy']['rows'])
     assert results['config']['repetitions'] == 2
 
 
@@ -42,6 +47,16 @@ def test_quick_report_finds_the_full_models_null_direction(quick_report):
     for rows in results['simplified'].values():
         best = min(rows, key=lambda r: r['cost'])
         assert best['vaf']['wheel_angle'] > 99.9
+
+
+def test_quick_accuracy_separates_the_methods(quick_report):
+    # noise-free drives: both exact; remnant at 20 %: the thesis method far off
+    _, results = quick_report
+    summary = {(e['method'], e['remnant_share']): e for e in results['accuracy']['summary']}
+    for method in ('closed-loop', 'thesis'):
+        assert summary[(method, 0.0)]['G*K_c']['max_abs_error'] < 0.02
+    assert summary[('thesis', 0.2)]['G*K_c']['mean_abs_error'] > 0.2
+    assert summary[('closed-loop', 0.2)]['G*K_c']['mean_abs_error'] < 0.2
 
 
 def test_bad_repetitions_exit_code(capsys):
