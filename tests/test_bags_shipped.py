@@ -12,7 +12,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 from ruamel.yaml import YAML
-from steer_sim.bags import BagTopics, iter_messages, read_bag, SIGNAL_NAMES
+from steer_common.bags import BagTopics, iter_messages, read_bag, SIGNAL_NAMES
 
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / 'bags'

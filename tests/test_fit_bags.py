@@ -23,8 +23,8 @@ from steer_estimator.cli import load_input, main as steer_fit
 from steer_estimator.estimation import FitSettings, estimate
 from steer_estimator.estimator_node import EstimatorNode
 from steer_msgs.msg import DriverProfile
-from steer_sim.bags import write_bag
-from steer_sim.qos import PROFILE_QOS
+from steer_common.bags import write_bag
+from steer_common.qos import PROFILE_QOS
 from steer_sim.replay_node import ReplayNode
 
 BAGS = pathlib.Path(__file__).resolve().parents[1] / 'bags'

@@ -13,8 +13,11 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>steer_common</exec_depend>
   <exec_depend>steer_msgs</exec_depend>
+  <!-- steer_sim and steer_controller: only steer-demo and the launch files -->
   <exec_depend>steer_sim</exec_depend>
+  <exec_depend>steer_controller</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

@@ -9,7 +9,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/launch', ['launch/demo.launch.py']),
+        ('share/' + package_name + '/launch', ['launch/demo.launch.py',
+                                               'launch/control.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=False,

@@ -12,6 +12,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>steer_common</exec_depend>
   <exec_depend>steer_msgs</exec_depend>
   <exec_depend>steer_model</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

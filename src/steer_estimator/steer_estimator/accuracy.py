@@ -4,7 +4,7 @@ Every human adds remnant (control noise, 10 to 40 % of the torque
 variance) and wind pushes the car; a number measured only on noise-free data
 says little about a user's data.  :func:`run_accuracy` drives closed-loop
 drivers -- the simulator's named profiles and random lane-keeping drivers
-that are none of them (:func:`steer_model.profiles.random_driver`) -- with
+that are none of them (:func:`steer_model.datasets.random_driver`) -- with
 the remnant at given shares of the torque variance
 (:func:`steer_model.datasets.remnant_drive`), with and without ``1 - cos``
 gusts, fits each drive with each method and records, per identifiable
@@ -109,7 +109,8 @@ def run_case(case: AccuracyCase) -> dict:
     import numba
     numba.set_num_threads(1)
     from steer_model.datasets import remnant_drive
-    from steer_model.profiles import get_driver, random_driver
+    from steer_model.datasets import random_driver
+    from steer_model.profiles import get_driver
 
     from .estimation import FitSettings, fit
 
@@ -183,9 +184,13 @@ def summarize(rows: Sequence[dict]) -> List[dict]:
     -------
     list of dict
         ``method``, ``remnant_share``, ``gust_amplitude``, ``cases``,
-        ``failed``, and per quantity ``mean_abs_error``, ``max_abs_error``
-        and ``coverage`` (share of cases whose 2-sigma interval holds the
-        truth; ``None`` without standard errors).
+        ``failed``, ``refused`` (closed-loop fits the node would not publish),
+        and per quantity ``mean_abs_error``, ``max_abs_error``, ``coverage``
+        (share of cases whose 2-sigma interval holds the truth; ``None``
+        without standard errors), ``median_relative_std`` (the stated
+        uncertainty), and the same three of the fits that are not refused
+        (``published_mean_abs_error``, ``published_max_abs_error``,
+        ``published_coverage``).
     """
     groups: Dict[tuple, List[dict]] = {}
     for row in rows:
@@ -197,14 +202,21 @@ def summarize(rows: Sequence[dict]) -> List[dict]:
         entry = {'method': method, 'remnant_share': share, 'gust_amplitude': gust,
                  'cases': len(members), 'failed': len(members) - len(fitted),
                  'refused': sum(1 for m in fitted if m.get('refusal'))}
+        published = [m for m in fitted if not m.get('refusal')]
         for name in QUANTITIES:
-            errors = np.array([abs(m['quantities'][name]['error']) for m in fitted])
-            covered = [m['quantities'][name]['covered'] for m in fitted
-                       if m['quantities'][name]['covered'] is not None]
-            entry[name] = {
-                'mean_abs_error': float(errors.mean()) if errors.size else None,
-                'max_abs_error': float(errors.max()) if errors.size else None,
-                'coverage': float(np.mean(covered)) if covered else None}
+            entry[name] = {}
+            for prefix, group in (('', fitted), ('published_', published)):
+                errors = np.array([abs(m['quantities'][name]['error']) for m in group])
+                covered = [m['quantities'][name]['covered'] for m in group
+                           if m['quantities'][name]['covered'] is not None]
+                entry[name].update({
+                    f'{prefix}mean_abs_error': float(errors.mean()) if errors.size else None,
+                    f'{prefix}max_abs_error': float(errors.max()) if errors.size else None,
+                    f'{prefix}coverage': float(np.mean(covered)) if covered else None})
+            relative = [m['quantities'][name]['std'] / abs(m['quantities'][name]['estimate'])
+                        for m in fitted if m['quantities'][name]['std']]
+            entry[name]['median_relative_std'] = float(np.median(relative)) if relative \
+                else None
         summary.append(entry)
     return summary
 

@@ -13,7 +13,7 @@ INPUT is a CSV with the columns ``t, curvature, lateral_error, torque,
 wheel_angle`` (SI units, t in seconds), a rosbag2 directory or a ``.mcap``
 file whose four signal topics (``/road/curvature``, ``/vehicle/lateral_error``,
 ``/steering/torque``, ``/steering/wheel_angle``; ``--topic`` renames them) are
-aligned by header stamp (:func:`steer_sim.bags.read_bag`).
+aligned by header stamp (:func:`steer_common.bags.read_bag`).
 
 Batch mode: with several INPUTs they are fitted in parallel processes
 (``--jobs``) and one JSON document per input is printed as one line on
@@ -70,7 +70,7 @@ def _load_csv(path: str) -> SignalTable:
 
 def _load_bag(path: str, topics: Optional[Dict[str, str]] = None) -> SignalTable:
     # steer_sim is imported here so that CSV fits do not pay for rosbags' import.
-    from steer_sim.bags import read_bag
+    from steer_common.bags import read_bag
     table, _ = read_bag(path, topics)
     return table
 
@@ -323,7 +323,7 @@ def _settings_from(args) -> FitSettings:
 def _topics_from(args) -> Optional[Dict[str, str]]:
     if not args.topic:
         return None
-    from steer_sim.bags import parse_topic_overrides
+    from steer_common.bags import parse_topic_overrides
     return parse_topic_overrides(args.topic)
 
 

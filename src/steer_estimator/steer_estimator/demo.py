@@ -12,6 +12,20 @@ estimates over time with the truth as step lines and the switch marked.
 Only topics connect the nodes: the estimator sees exactly what it would see
 from a separate simulator process.
 
+``--control``: the simulator, the estimator and the ``controller`` of
+``steer_controller`` in one loop (:func:`run_control_loop`).  The human
+drives alone until the first profile is published; the controller takes
+that profile (and each later one) at once, in shared mode (assist =
+``authority`` x its torque, the human keeps steering); ``--shared`` seconds
+later the human lets go of the wheel (the simulator's ``hands_off``) and the
+controller steers alone (``mode`` automated, the last profile pinned, since a
+hands-off human gives no torque to estimate from).  The simulator runs in
+lockstep with the controller (one sample of latency).  The plot shows the
+wheel angle, the torques and the lateral error of the loop over the human's
+own noise-free drive of the same road (same seed: the same bends and gusts);
+in the human phase the loop differs from it by the remnant alone, the
+yardstick for the shared and automated phases.
+
 Executor.  The estimator fits in its own worker thread, so the callbacks
 (simulator timer, signal subscriptions) need no second executor thread.  A
 ``SingleThreadedExecutor`` is used: measured here (2 cores, 20 s simulated at
@@ -30,7 +44,7 @@ import threading
 import time
 from typing import Dict, List, Optional
 
-__all__ = ['main', 'run_loop', 'LoopResult']
+__all__ = ['main', 'run_loop', 'run_control_loop', 'LoopResult', 'ControlResult']
 
 #: Identifiable quantities of the full model, in display order.
 QUANTITIES = ('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L', 'tau_p')
@@ -56,8 +70,10 @@ def _parser() -> argparse.ArgumentParser:
                         help='driver remnant std [N m] (default 0.2, the simulator\'s: about '
                              '20 %% of the torque variance, like a real driver)')
     parser.add_argument('--seed', type=int, default=1, help='scenario seed (1)')
-    parser.add_argument('--window', type=float, default=30.0, help='window_s [s] (30)')
-    parser.add_argument('--hop', type=float, default=5.0, help='hop_s [s] (5)')
+    parser.add_argument('--window', type=float, default=None,
+                        help='window_s [s] (30; with --control 60)')
+    parser.add_argument('--hop', type=float, default=None,
+                        help='hop_s [s] (5; with --control 10)')
     parser.add_argument('--output', default='both', choices=('torque', 'wheel_angle', 'both'),
                         help='identified output (both)')
     parser.add_argument('--method', default='closed-loop', choices=('closed-loop', 'thesis'),
@@ -71,8 +87,17 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--batch-size', type=int, default=3,
                         help='as fast as possible: samples per 10 ms tick (3: about 3x real '
                              'time, so that most hops get a fit on two cores)')
-    parser.add_argument('--plot', default='out/demo_profile.png',
-                        help='PNG to write (default out/demo_profile.png; "" = none)')
+    parser.add_argument('--control', action='store_true',
+                        help='the controller in the loop too: shared control from the first '
+                             'profile on, then automated (hands off); no driver switch')
+    parser.add_argument('--authority', type=float, default=0.5,
+                        help='--control: the controller\'s authority in shared mode (0.5)')
+    parser.add_argument('--shared', type=float, default=40.0,
+                        help='--control: simulated seconds of shared control before the '
+                             'human lets go (40)')
+    parser.add_argument('--plot', default=None,
+                        help='PNG to write (default out/demo_profile.png, with --control '
+                             'out/demo_control.png; "" = none)')
     parser.add_argument('--verbose', action='store_true',
                         help='also the nodes\' info logs (default: warnings and errors only)')
     return parser
@@ -184,7 +209,7 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from steer_msgs.msg import DriverProfile
-    from steer_sim.qos import PROFILE_QOS
+    from steer_common.qos import PROFILE_QOS
     from steer_sim.simulator_node import SimulatorNode
 
     from .estimator_node import EstimatorNode, GROUND_TRUTH_TOPIC, PROFILE_TOPIC
@@ -277,6 +302,318 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
         if own_context:
             rclpy.try_shutdown()
     return result
+
+
+class ControlResult(LoopResult):
+    """What a ``--control`` run produced: the loop's signals beside the human's own drive.
+
+    Attributes
+    ----------
+    signals : dict of numpy.ndarray
+        The loop as the topics carried it, one entry per simulated sample:
+        ``t`` [s], ``curvature`` [1/m], ``lateral_error`` [m], ``torque``
+        (the human's) [N m], ``wheel_angle`` [rad], ``assist_torque`` [N m]
+        (the controller's, applied from the next sample on).
+    reference : dict of numpy.ndarray
+        The human's own drive of the same road alone (same seed: the same bends
+        and gusts) without remnant -- what the human means to steer: ``t``,
+        ``lateral_error``, ``torque``, ``wheel_angle``.  In the human phase the
+        loop differs from it by the remnant alone: that phase's VAF is the
+        yardstick of the others.
+    alone : dict of numpy.ndarray
+        The same with the loop's remnant: the human driving alone, the
+        baseline of the human's torque (equal to the loop before the
+        controller takes over).
+    shared_from, automated_from : float or None
+        Simulated time [s] the controller took over in shared mode (its first
+        profile) and in automated mode (hands off).
+    pinned : str
+        The profile the automated phase drove with (``K_p=..,...``).
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.signals: Dict[str, object] = {}
+        self.reference: Dict[str, object] = {}
+        self.alone: Dict[str, object] = {}
+        self.shared_from: Optional[float] = None
+        self.automated_from: Optional[float] = None
+        self.pinned = ''
+        self.controller_counters: dict = {}
+        self.simulator_lockstep_timeouts = 0
+
+    def phase(self, name: str):
+        """Boolean mask of the samples of phase ``human``, ``shared`` or ``automated``."""
+        t = self.signals['t']
+        inf = float('inf')
+        shared = self.shared_from if self.shared_from is not None else inf
+        automated = self.automated_from if self.automated_from is not None else inf
+        if name == 'human':
+            return t < shared
+        if name == 'shared':
+            return (t >= shared) & (t < automated)
+        if name == 'automated':
+            return t >= automated
+        raise ValueError(f'unknown phase {name!r}')
+
+
+def _profile_text(names, values) -> str:
+    return ','.join(f'{n}={v:.6g}' for n, v in zip(names, values))
+
+
+def run_control_loop(*, duration: float = 150.0, scenario: str = 'mixed-road',
+                     driver: str = 'smooth', remnant: float = 0.2, seed: int = 1,
+                     authority: float = 0.5, shared_s: float = 40.0,
+                     estimator_parameters: Optional[Dict[str, object]] = None,
+                     controller_parameters: Optional[Dict[str, object]] = None,
+                     pause_for_first_fit: bool = True, context=None, on_profile=None,
+                     on_phase=None, log_level=None, timeout: float = 900.0) -> ControlResult:
+    """Run simulator + estimator + controller until the drive is over (see ``--control``).
+
+    Parameters
+    ----------
+    authority : float
+        The controller's authority in shared mode, 0 .. 1.
+    shared_s : float
+        Simulated seconds of shared control before the human lets go.
+    estimator_parameters, controller_parameters : dict, optional
+        Parameter overrides of the two nodes.
+    pause_for_first_fit : bool
+        The drive waits (the simulator is not spun) while the first window
+        is fitted, so that the controller takes over at the end of the first
+        window on any machine; later fits run while the car drives, as they
+        would in a real car.
+    on_phase : callable, optional
+        Called with ``(phase, t, result)`` when the controller takes over
+        (``'shared'``) and when the human lets go (``'automated'``).
+    timeout : float
+        Wall-time limit [s].
+    """
+    import numpy as np
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from steer_common.qos import PROFILE_QOS, SIGNAL_QOS
+    from steer_controller.controller_node import ASSIST_TOPIC, ControllerNode
+    from steer_msgs.msg import DriverProfile, ScalarStamped
+    from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
+    from steer_sim.simulator_node import SIGNAL_TOPICS, SimulatorNode
+
+    from .estimator_node import EstimatorNode, PROFILE_TOPIC
+
+    if not 0.0 <= authority <= 1.0:
+        raise ValueError(f'authority must be in [0, 1], got {authority!r}')
+    if not shared_s > 0:
+        raise ValueError(f'the shared phase must be positive, got {shared_s!r} s')
+    own_context = context is None
+    if own_context:
+        rclpy.init()
+        context = rclpy.get_default_context()
+    result = ControlResult()
+    records = {name: {} for name in list(SIGNAL_TOPICS) + ['assist_torque']}
+    last_estimate = {}
+    nodes = []
+    executor = None
+    try:
+        estimator = EstimatorNode(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in (estimator_parameters or {}).items()])
+        nodes.append(estimator)
+        controller = ControllerNode(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in dict(
+                {'mode': 'shared', 'authority': float(authority)},
+                **(controller_parameters or {})).items()])
+        nodes.append(controller)
+        sim_parameters = {'driver': driver, 'scenario': scenario, 'remnant_std': float(remnant),
+                          'seed': int(seed), 'duration': float(duration),
+                          'realtime_factor': 0.0, 'lockstep': True,
+                          'wait_for_subscribers': 2}
+        simulator = SimulatorNode(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in sim_parameters.items()])
+        nodes.append(simulator)
+        if log_level is not None:
+            for node in nodes:
+                node.get_logger().set_level(log_level)
+        monitor = Node('demo_monitor', context=context)
+        nodes.append(monitor)
+
+        def keep(name):
+            def callback(msg):
+                records[name][msg.header.stamp.sec * 1_000_000_000 +
+                              msg.header.stamp.nanosec] = msg.value
+            return callback
+
+        for name, topic in list(SIGNAL_TOPICS.items()) + [('assist_torque', ASSIST_TOPIC)]:
+            monitor.create_subscription(ScalarStamped, topic, keep(name), SIGNAL_QOS)
+
+        def profile_cb(msg):
+            record = _profile_record(msg)
+            result.profiles.append(record)
+            last_estimate.update(names=list(msg.parameter_names), values=list(msg.values))
+            if on_profile is not None:
+                on_profile(record, result)
+
+        monitor.create_subscription(DriverProfile, PROFILE_TOPIC, profile_cb, PROFILE_QOS)
+        executor = SingleThreadedExecutor(context=context)
+        for node in nodes:
+            executor.add_node(node)
+        start = time.monotonic()
+        deadline = start + timeout
+        paused = False
+        while context.ok() and not simulator.finished.is_set():
+            executor.spin_once(timeout_sec=0.05)
+            t = simulator.simulation.t
+            if pause_for_first_fit and result.shared_from is None and not paused and \
+                    not result.profiles and estimator.fitting():
+                executor.remove_node(simulator)
+                paused, paused_at = True, time.monotonic()
+            elif paused and not estimator.fitting():
+                # the fit is over: resume once the controller has had its say on the
+                # profile (or there is none: the window was rejected)
+                seen = controller.counters()
+                if seen['profiles_accepted'] or seen['profiles_refused'] or \
+                        estimator.counters().get('fits_rejected', 0) or \
+                        time.monotonic() - paused_at > 30.0:
+                    executor.add_node(simulator)
+                    paused = False
+            if result.shared_from is None and controller.counters()['profiles_accepted']:
+                result.shared_from = t
+                if on_phase is not None:
+                    on_phase('shared', t, result)
+            if result.shared_from is not None and result.automated_from is None and \
+                    t >= result.shared_from + shared_s and last_estimate:
+                # the human lets go: a hands-off human gives no torque to estimate from,
+                # so the controller keeps the last profile (pinned, never stale)
+                result.pinned = _profile_text(last_estimate['names'], last_estimate['values'])
+                outcome = controller.set_parameters([
+                    Parameter('profile', value=result.pinned),
+                    Parameter('mode', value='automated')])
+                if not all(r.successful for r in outcome):
+                    raise RuntimeError('the controller refused automated mode: ' +
+                                       '; '.join(r.reason for r in outcome))
+                simulator.set_parameters([Parameter('hands_off', value=True)])
+                result.automated_from = t
+                if on_phase is not None:
+                    on_phase('automated', t, result)
+            if time.monotonic() > deadline:
+                break
+        result.sim_wall_time = time.monotonic() - start
+        # the last samples' messages
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        result.wall_time = time.monotonic() - start
+        result.counters = estimator.counters()
+        result.controller_counters = controller.counters()
+        result.timed_out = time.monotonic() > deadline
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        for node in reversed(nodes):
+            node.destroy_node()
+        if own_context:
+            rclpy.try_shutdown()
+    stamps = sorted(set(records['wheel_angle']).intersection(*(
+        records[n] for n in SIGNAL_TOPICS)))
+    result.signals = {'t': np.array(stamps, dtype=float) * 1e-9}
+    for name in list(SIGNAL_TOPICS) + ['assist_torque']:
+        result.signals[name] = np.array([records[name].get(k, 0.0) for k in stamps])
+    # the human's own drives of the road: without remnant (what the human means to steer)
+    # and with the loop's remnant (the human's effort alone)
+    for key, std in (('reference', 0.0), ('alone', float(remnant))):
+        sim = ClosedLoopSimulation(SimulationConfig(driver=driver, scenario=scenario,
+                                                    remnant_std=std, seed=int(seed),
+                                                    duration=float(duration)))
+        rows = []
+        while not sim.done:
+            sample = sim.step()
+            rows.append((sample.t, sample.lateral_error, sample.torque, sample.wheel_angle))
+        rows = np.array(rows)
+        setattr(result, key, {'t': rows[:, 0], 'lateral_error': rows[:, 1],
+                              'torque': rows[:, 2], 'wheel_angle': rows[:, 3]})
+    return result
+
+
+def control_summary(result: ControlResult, authority: float) -> List[str]:
+    """Summarize each phase of a ``--control`` run against the human's noise-free drive."""
+    import numpy as np
+    from .metrics import vaf
+
+    lines = []
+    sig, ref = result.signals, result.reference
+    n = min(sig['t'].size, ref['t'].size)
+    for phase in ('human', 'shared', 'automated'):
+        mask = result.phase(phase)[:n]
+        if mask.sum() < 100:
+            lines.append(f'  {phase}: not reached')
+            continue
+        span = f'{sig["t"][:n][mask][0]:.1f}-{sig["t"][:n][mask][-1]:.1f} s'
+        wheel = vaf(ref['wheel_angle'][:n][mask], sig['wheel_angle'][:n][mask])
+        lateral = vaf(ref['lateral_error'][:n][mask], sig['lateral_error'][:n][mask])
+        human = float(np.sqrt(np.mean(sig['torque'][:n][mask] ** 2)))
+        alone = float(np.sqrt(np.mean(result.alone['torque'][:n][mask] ** 2)))
+        assist = float(np.sqrt(np.mean(sig['assist_torque'][:n][mask] ** 2)))
+        text = (f'  {phase:9s} {span:>13s}: wheel-angle VAF {wheel:6.2f} %, lateral-error '
+                f'VAF {lateral:6.2f} % against the human\'s noise-free drive; max |lateral error| '
+                f'{np.max(np.abs(sig["lateral_error"][:n][mask])):.3f} m; human torque rms '
+                f'{human:.3f} N m (alone {alone:.3f}), assist rms {assist:.3f} N m')
+        if phase == 'shared' and alone > 0:
+            # noise-free the help takes authority/(1+authority) of the human's torque
+            # (tests/test_control.py); the remnant is the human's own and is not taken
+            text += (f'; the help took {100 * (1 - human / alone):.0f} % of the human\'s '
+                     f'torque (noise-free {100 * authority / (1 + authority):.0f} %; the '
+                     f'remnant stays the human\'s)')
+        lines.append(text)
+    return lines
+
+
+def plot_control(result: ControlResult, path: str, title: str = '') -> None:
+    """Write the wheel angle, torques and lateral error of a ``--control`` run to ``path``."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    sig, ref = result.signals, result.reference
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
+    panels = ((axes[0], 'wheel_angle', 180.0 / np.pi, 'wheel angle [deg]'),
+              (axes[2], 'lateral_error', 1.0, 'lateral error [m]'))
+    for ax, name, scale, label in panels:
+        ax.plot(ref['t'], ref[name] * scale, color='k', lw=1.0,
+                label='the human alone, noise-free')
+        ax.plot(sig['t'], sig[name] * scale, color='tab:red', lw=0.9, alpha=0.85,
+                label='the loop (human, then shared, then the controller)')
+        ax.set_ylabel(label)
+    ax = axes[1]
+    ax.plot(ref['t'], ref['torque'], color='k', lw=0.8, label='human torque, alone, noise-free')
+    ax.plot(sig['t'], sig['torque'], color='tab:blue', lw=0.8, alpha=0.8,
+            label='human torque, in the loop')
+    ax.plot(sig['t'], sig['assist_torque'], color='tab:orange', lw=0.9,
+            label='controller torque (assist)')
+    ax.set_ylabel('torque [N m]')
+    end = float(sig['t'][-1]) if sig['t'].size else 1.0
+    spans = (('human', 0.0, result.shared_from, 'white'),
+             ('shared', result.shared_from, result.automated_from, 'tab:green'),
+             ('automated', result.automated_from, end, 'tab:purple'))
+    for ax in axes:
+        for label, lo, hi, color in spans:
+            if lo is None or color == 'white':
+                continue
+            ax.axvspan(lo, hi if hi is not None else end, color=color, alpha=0.08)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc='upper left')
+    for label, lo, hi, _ in spans:
+        if lo is not None:
+            axes[0].text(lo + 1.0, 1.0, label, transform=axes[0].get_xaxis_transform(),
+                         va='bottom', fontsize=8)
+    axes[-1].set_xlabel('simulated time [s]')
+    fig.suptitle(title or 'the controller individualized online: human, shared, automated')
+    fig.tight_layout()
+    directory = os.path.dirname(path)
+    if directory:
+        os.makedirs(directory, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
@@ -375,11 +712,70 @@ def _summary(result: LoopResult, switch_time: float) -> List[str]:
     return lines
 
 
+def _main_control(args) -> int:
+    """``steer-demo --control``."""
+    from rclpy.logging import LoggingSeverity
+    window = args.window if args.window is not None else 60.0
+    hop = args.hop if args.hop is not None else 10.0
+    plot = args.plot if args.plot is not None else 'out/demo_control.png'
+    print(f'steer-demo --control: {args.driver} on {args.scenario}, remnant {args.remnant:g} '
+          f'N m, {args.duration:g} s as fast as possible (simulator in lockstep with the '
+          f'controller); estimator: window {window:g} s, hop {hop:g} s, method {args.method}; '
+          f'controller: shared (authority {args.authority:g}) from the first profile, '
+          f'automated {args.shared:g} s later', flush=True)
+
+    def on_profile(record, result):
+        print(format_row(record, result.truths, result.origin), flush=True)
+
+    def on_phase(phase, t, result):
+        if phase == 'shared':
+            print(f'{t:7.1f} s  the controller takes the first profile: shared control, '
+                  f'authority {args.authority:g}', flush=True)
+        else:
+            print(f'{t:7.1f} s  the human lets go: automated, with {result.pinned}',
+                  flush=True)
+
+    parameters = {'window_s': window, 'hop_s': hop, 'output': args.output,
+                  'method': args.method, 'population': args.population,
+                  'generations': args.generations, 'seed': args.fit_seed,
+                  'min_vaf': args.min_vaf}
+    try:
+        result = run_control_loop(duration=args.duration, scenario=args.scenario,
+                                  driver=args.driver, remnant=args.remnant, seed=args.seed,
+                                  authority=args.authority, shared_s=args.shared,
+                                  estimator_parameters=parameters, on_profile=on_profile,
+                                  on_phase=on_phase,
+                                  log_level=None if args.verbose else LoggingSeverity.WARN)
+    except KeyboardInterrupt:
+        print('interrupted', file=sys.stderr)
+        return 130
+    except ValueError as exc:
+        print(f'steer-demo: {exc}', file=sys.stderr)
+        return 2
+    print(f'done in {result.wall_time:.1f} s wall: {len(result.profiles)} profiles, '
+          f'controller {result.controller_counters.get("samples", 0)} samples, '
+          f'{result.controller_counters.get("limited", 0)} limited, '
+          f'{result.controller_counters.get("profiles_refused", 0)} profiles refused')
+    for line in control_summary(result, args.authority):
+        print(line)
+    if plot:
+        plot_control(result, plot, f'{args.driver} on {args.scenario}, remnant '
+                                   f'{args.remnant:g} N m: human, shared (authority '
+                                   f'{args.authority:g}), automated')
+        print(f'wrote {plot}')
+    return 0 if result.automated_from is not None else 1
+
+
 def main(argv: Optional[list] = None) -> int:
     """Run the demo loop; return the exit code."""
     args = _parser().parse_args(argv)
-    from rclpy.logging import LoggingSeverity
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if args.control:
+        return _main_control(args)
+    from rclpy.logging import LoggingSeverity
+    args.window = args.window if args.window is not None else 30.0
+    args.hop = args.hop if args.hop is not None else 5.0
+    args.plot = args.plot if args.plot is not None else 'out/demo_profile.png'
     switch_time = args.switch_time if args.switch_driver else 0.0
     print(f'steer-demo: {args.driver} -> {args.switch_driver} at {switch_time:g} s on '
           f'{args.scenario}, remnant {args.remnant:g} N m, {args.duration:g} s '

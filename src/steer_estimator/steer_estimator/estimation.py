@@ -306,6 +306,13 @@ class FitSettings:
         :attr:`FitResult.refusal` says so (the estimator node does not
         publish such a window), unless the model explains 99 % of the torque
         (noise-free data: the last interpolation error is coloured by nature).
+    relative_std_floor : float
+        Closed-loop method: smallest relative standard error reported (added
+        in quadrature).  On noise-free data the residual is the model's own
+        approximation error (first-order hold of continuous signals, the
+        observer), deterministic and not noise; it limits what such data
+        determine to about 1e-4 relative (measured), so a standard error
+        below 0.1 % would claim more than the method knows.
     max_relative_std : float
         Closed-loop method: a fit whose identifiable quantities (full model:
         G*K_p, G*K_c, K_t; simplified: K_p, K_c; and T_I, T_L) are not all
@@ -351,6 +358,7 @@ class FitSettings:
     covariance_step: float = 1e-4
     noise_order: int = 32
     noise_floor: float = 1e-3
+    relative_std_floor: float = 1e-3
     max_relative_std: float = 0.3
     burn_in: float = 1.0
     observer: Optional[ObserverSettings] = None
@@ -386,6 +394,9 @@ class FitSettings:
             raise ValueError(f'noise_order must not be negative, got {self.noise_order}')
         if not (np.isfinite(self.max_relative_std) and self.max_relative_std > 0.0):
             raise ValueError(f'max_relative_std must be positive, got {self.max_relative_std!r}')
+        if not (np.isfinite(self.relative_std_floor) and self.relative_std_floor >= 0.0):
+            raise ValueError(f'relative_std_floor must not be negative, got '
+                             f'{self.relative_std_floor!r}')
         if not (np.isfinite(self.noise_floor) and self.noise_floor >= 0.0):
             raise ValueError(f'noise_floor must not be negative, got {self.noise_floor!r}')
         if not (np.isfinite(self.burn_in) and self.burn_in >= 0.0):
@@ -1191,16 +1202,27 @@ def _truth_errors(parameters: dict, truth_values: Optional[dict], settings: FitS
     return distance, errors, combo_errors
 
 
-def _inflate(report: IdentifiabilityReport, uncertainty: Uncertainty, factor: float) -> None:
-    """Multiply every standard error (and the covariances) by ``factor``, in place."""
-    if factor == 1.0:
-        return
+def _inflate(report: IdentifiabilityReport, uncertainty: Uncertainty, factor: float,
+             parameters: Mapping, floor: float = 0.0) -> None:
+    """Multiply every standard error by ``factor`` and floor it at ``floor`` relative, in place.
+
+    The covariance is scaled by ``factor**2`` and gets ``(floor * value)**2``
+    on its diagonal (the floor as independent model error).
+    """
     uncertainty.covariance *= factor ** 2
     uncertainty.log_covariance *= factor ** 2
-    uncertainty.std = {n: None if v is None else v * factor for n, v in uncertainty.std.items()}
+    names = list(uncertainty.names)
+    for i, name in enumerate(names):
+        value = uncertainty.std[name]
+        if value is None:
+            continue
+        extra = (floor * abs(parameters[name])) ** 2
+        uncertainty.covariance[i, i] += extra
+        uncertainty.std[name] = float(np.sqrt((value * factor) ** 2 + extra))
     for combination in report.combinations:
         if combination['std'] is not None:
-            combination['std'] *= factor
+            combination['std'] = float(np.hypot(combination['std'] * factor,
+                                                floor * abs(combination['value'])))
 
 
 #: Identifiable quantities whose relative standard error :attr:`FitSettings.max_relative_std`
@@ -1273,7 +1295,7 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
         settings.loading_threshold)
     whiteness = innovation_whiteness(outcome.innovations, fitted=outcome.noise.order)
     inflation = max(1.0, float(whiteness['std_inflation']))
-    _inflate(report, uncertainty, inflation)
+    _inflate(report, uncertainty, inflation, parameters, settings.relative_std_floor)
     uncertainty.residual_whiteness = {'torque': {
         k: whiteness[k] for k in ('correlation_samples', 'effective_samples', 'std_inflation')}}
     skip = outcome.skip

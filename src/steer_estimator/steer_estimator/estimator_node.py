@@ -10,11 +10,11 @@ Subscribed
 ----------
 ``road/curvature`` [1/m], ``vehicle/lateral_error`` [m], ``steering/torque`` [N m],
 ``steering/wheel_angle`` [rad]
-    ``steer_msgs/ScalarStamped``, QoS :data:`steer_sim.qos.SIGNAL_QOS` (best
+    ``steer_msgs/ScalarStamped``, QoS :data:`steer_common.qos.SIGNAL_QOS` (best
     effort, volatile, keep last 1000; matches best-effort and reliable
     publishers).  Aligned by ``header.stamp``, not by arrival.
 ``driver_profile/ground_truth`` (optional, ``use_ground_truth``)
-    ``steer_msgs/DriverProfile``, QoS :data:`steer_sim.qos.PROFILE_QOS`.  Only
+    ``steer_msgs/DriverProfile``, QoS :data:`steer_common.qos.PROFILE_QOS`.  Only
     used to report the estimate's errors in the log and the diagnostics; it
     never influences a fit.
 
@@ -25,14 +25,14 @@ Published
     fit passes the excitation check, ``min_vaf`` and -- closed-loop method --
     the engine's refusals (not closed-loop stable, innovations far from
     white, the driver not determined by the window); QoS
-    :data:`steer_sim.qos.PROFILE_QOS` (reliable, transient local, depth 10).
+    :data:`steer_common.qos.PROFILE_QOS` (reliable, transient local, depth 10).
 ``estimator/status``
     ``steer_msgs/EstimatorStatus`` on every state change and with the
-    diagnostics; QoS :data:`steer_sim.qos.PROFILE_QOS`.
+    diagnostics; QoS :data:`steer_common.qos.PROFILE_QOS`.
 ``/diagnostics``
     ``diagnostic_msgs/DiagnosticArray`` about once a second (wall time), two
     statuses: ``estimator: input`` and ``estimator: fit``.  QoS
-    :data:`steer_sim.qos.DIAGNOSTICS_QOS`.
+    :data:`steer_common.qos.DIAGNOSTICS_QOS`.
 
 Fitting
 -------
@@ -74,8 +74,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from steer_model.io import InputDataError
 from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
-from steer_sim.parameter_ranges import float_range, int_range
-from steer_sim.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common.parameter_ranges import float_range, int_range
+from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 
 from .estimation import (FitResult, FitSettings, METHOD_CHOICES, METHOD_DEFAULTS, MODEL_CHOICES,
                          OUTPUT_CHOICES, fit, vaf_summary)
@@ -987,6 +987,10 @@ class EstimatorNode(Node):
     def idle(self) -> bool:
         """Whether no fit is running and no window is due right now."""
         return self._idle.is_set() and not self._wake.is_set()
+
+    def fitting(self) -> bool:
+        """Whether a fit is running now (in the worker thread)."""
+        return not self._idle.is_set()
 
     def wait_idle(self, timeout: float) -> bool:
         """Wait until a fit in progress ends and nothing is due (``True`` if so)."""

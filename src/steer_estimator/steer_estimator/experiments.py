@@ -14,7 +14,11 @@ with PNG figures and ``report/results.json``:
 6. the identifiability analysis the thesis lacked;
 7. accuracy against remnant (beyond the thesis): closed-loop drives with the
    remnant at 0 to 35 % of the torque variance, with and without wind gusts,
-   fitted by both methods (:mod:`steer_estimator.accuracy`).
+   fitted by both methods (:mod:`steer_estimator.accuracy`);
+8. the controller individualized to each driver: each named profile and the
+   Salvucci & Gray driver fitted from a noisy 60 s drive, each fitted driver
+   driving a road none of the fits saw, and the wheel-angle VAF between every
+   controller and every driver's own drive.
 
 Everything is seeded: the same command gives the same report.  ``--quick``
 uses fewer repetitions and a smaller GA (under a minute) and runs in the tests.
@@ -37,7 +41,7 @@ from steer_model.datasets import closed_loop_run, thesis_step1_data
 from steer_model.io import SignalTable
 from steer_model.parameters import parameter_names
 
-from .estimation import FitSettings, cross_validate, estimate, predict
+from .estimation import FitSettings, cross_validate, estimate, fit, predict
 from .sensitivity import plot_sobol, sobol_sensitivity
 
 __all__ = ['ExperimentConfig', 'run_experiments', 'main', 'THESIS_RESULTS']
@@ -494,6 +498,10 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
     say('accuracy against remnant')
     results['accuracy'] = _accuracy_section(md, out_dir, config, progress)
 
+    # ---- the individualized controller ---------------------------------------------------
+    say('controller individualized to each driver')
+    results['controller'] = _controller_section(md, out_dir, config)
+
     elapsed = time.perf_counter() - started
     results['wall_time'] = elapsed
     md.append(f'\n---\nWall time of this run: {elapsed:.0f} s.\n')
@@ -525,45 +533,182 @@ def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
               f'({config.accuracy_duration:g} s of `mixed-road` at 100 Hz, '
               f'{config.accuracy_seeds} seeds per row; drivers in turn `smooth`, `tight`, '
               '`relaxed`, `stiff` and a random lane-keeping driver that is none of them, '
-              '`steer_model.profiles.random_driver`) with the remnant at the given share of '
+              '`steer_model.datasets.random_driver`) with the remnant at the given share of '
               'the torque variance (`steer_model.datasets.remnant_drive`; a driver whose '
               'reaction to its remnant caps the share drives at 95 % of its cap) and 1 - cos '
               'gusts up to the given peak, each fitted by both methods with their defaults '
               '(the thesis method with the initial state estimated).  Per quantity: mean and '
-              'largest |relative error| and the share of drives whose 2-sigma interval holds '
-              'the truth; "refused" counts the closed-loop fits the estimator node would not '
-              'publish (`FitResult.refusal`).\n')
+              'largest |relative error|, the share of drives whose 2-sigma interval holds the '
+              'truth, and the median stated standard error (one sigma, relative).  For the '
+              'closed-loop method the errors and coverage are those of the fits the estimator '
+              'node would publish; "refused" counts the others (`FitResult.refusal`: the '
+              'window does not determine the driver).\n')
     headers = ['method', 'remnant', 'gusts [N]', 'fits', 'refused']
-    headers += [f'{q} mean/max |err|, 2σ cover' for q in QUANTITIES]
+    headers += [f'{q}: mean / max abs err, 2σ cover, σ' for q in QUANTITIES]
     table_rows = []
     for entry in summary:
+        closed = entry['method'] == 'closed-loop'
+        prefix = 'published_' if closed else ''
         cells = [entry['method'], f'{100 * entry["remnant_share"]:.0f} %',
                  f'{entry["gust_amplitude"]:.0f}',
                  f'{entry["cases"] - entry["failed"]}/{entry["cases"]}',
-                 str(entry['refused']) if entry['method'] == 'closed-loop' else '—']
+                 str(entry['refused']) if closed else '—']
         for name in QUANTITIES:
             q = entry[name]
-            if q['mean_abs_error'] is None:
+            if q[f'{prefix}mean_abs_error'] is None:
                 cells.append('—')
                 continue
-            cover = '—' if q['coverage'] is None else f'{100 * q["coverage"]:.0f} %'
-            cells.append(f'{100 * q["mean_abs_error"]:.1f} / {100 * q["max_abs_error"]:.0f} %, '
-                         f'{cover}')
+            cover = q[f'{prefix}coverage']
+            sigma = q['median_relative_std']
+            cells.append(f'{100 * q[f"{prefix}mean_abs_error"]:.1f} / '
+                         f'{100 * q[f"{prefix}max_abs_error"]:.0f} %, '
+                         f'{"—" if cover is None else f"{100 * cover:.0f} %"}, '
+                         f'{"—" if sigma is None else f"{100 * sigma:.2g} %"}')
         table_rows.append(cells)
     md.append(_table(headers, table_rows))
     plot_accuracy(os.path.join(out_dir, 'fig_accuracy_remnant.png'), rows)
     md.append('\n![accuracy against remnant](fig_accuracy_remnant.png)\n')
-    md.append('Reading it: the thesis method is exact without remnant and biased with it (the '
-              'remnant moves the wheel and the car, which its identification structure '
-              're-simulates from the model\'s own torque), and its standard errors do not '
-              'cover the truth.  The closed-loop method is exact without remnant, unbiased '
-              'with it, and its 2-sigma intervals hold the truth at about the nominal rate; '
-              'its errors at high remnant are what 60 s of such data can tell (the Cramér-Rao '
-              'bound of the driver model at the true parameters, with every parameter free, is '
-              '7 to 12 % for the gains of `smooth` and `relaxed` at 5 to 35 % remnant; with the '
-              'delay tau_p known it would be 2 to 9 %: the gains trade with the weakly '
-              'determined delay).  Longer windows shrink the errors as 1/sqrt(duration).\n')
+    md.append('Reading it.  The thesis method, on these closed-loop drives, is off by several '
+              'to tens of percent even without remnant (one repetition of its GA, as each '
+              'case here; its identification structure holds the measured lateral error '
+              'constant between samples and knows no wind) and by tens to thousands of '
+              'percent with remnant, and its 2-sigma intervals almost never hold the truth.  '
+              'The closed-loop method recovers noise-free drives to 0.05 %; with remnant its '
+              'estimates are unbiased on average and its 2-sigma intervals hold the truth in '
+              'about 70 to 95 % of the published fits, and its errors are what 60 s of such '
+              'data can tell: the stated standard errors (σ column) are of the size of the '
+              'errors, and the Cramér-Rao bound of the driver model at the true parameters, '
+              'every parameter free, is 7 to 12 % for the gains of `smooth` and `relaxed` at '
+              '5 to 35 % remnant (with the delay tau_p known it would be 2 to 9 %: the gains '
+              'trade with the weakly determined delay, and the driver\'s torque is nearly '
+              'collinear with its own wheel angle where the road alone excites it).  The '
+              'refused windows are those whose standard errors exceed 30 %.  Longer windows '
+              'shrink the errors as 1/sqrt(duration).\n')
     return {'summary': summary, 'rows': rows}
+
+
+#: Drivers of the controller experiment: the named profiles and a different model.
+CONTROLLER_DRIVERS = ('smooth', 'tight', 'relaxed', 'stiff', 'salvucci-gray')
+
+
+def _controller_section(md: List[str], out_dir: str, config: ExperimentConfig) -> dict:
+    """Fit each driver from a noisy drive, drive an unseen road with each fit; write section 8."""
+    from steer_model.datasets import remnant_drive
+    from steer_model.profiles import DriverSpec, get_driver
+    from steer_model.scenarios import ScenarioSignals, make_scenario
+
+    from .metrics import vaf
+
+    duration = config.accuracy_duration
+    share = 0.10
+    fits = {}
+    for index, name in enumerate(CONTROLLER_DRIVERS):
+        data, truth = remnant_drive(get_driver(name), share, 1200.0, duration=duration,
+                                    seed=config.seed + 10 + index)
+        result = fit(data, FitSettings(seed=config.seed))
+        fits[name] = {'parameters': result.parameters, 'refusal': result.refusal,
+                      'vaf_closed_loop': result.vaf_closed_loop,
+                      'remnant_share': truth.remnant_share}
+    # a road none of the fits saw: another seed of the random bends, no wind, no remnant
+    road = make_scenario('mixed-road').sample(duration, 0.01, config.seed + 1000)
+    calm = ScenarioSignals(road.t, road.curvature, np.zeros_like(road.t),
+                           np.zeros_like(road.t), road.speed)
+    own = {name: closed_loop_run(name, signals=calm) for name in CONTROLLER_DRIVERS}
+    driven = {}
+    for name in CONTROLLER_DRIVERS:
+        spec = DriverSpec(f'{name} (fitted)', 'full', fits[name]['parameters'], 'fit', True)
+        try:
+            driven[name] = closed_loop_run(spec, signals=calm)
+        except ValueError:
+            driven[name] = None          # not closed-loop stable
+    wheel = np.full((len(CONTROLLER_DRIVERS),) * 2, np.nan)
+    lateral = np.full_like(wheel, np.nan)
+    for i, controller in enumerate(CONTROLLER_DRIVERS):
+        if driven[controller] is None:
+            continue
+        for j, driver in enumerate(CONTROLLER_DRIVERS):
+            wheel[i, j] = vaf(own[driver].wheel_angle, driven[controller].wheel_angle)
+            lateral[i, j] = vaf(own[driver].lateral_error, driven[controller].lateral_error)
+    # dominance among the profiles the estimator accepted (a refused fit is no profile:
+    # steer_controller does not load it): each such controller steers more like its own
+    # driver than like any driver, and each such driver is matched best by its own
+    accepted = [i for i, name in enumerate(CONTROLLER_DRIVERS)
+                if fits[name]['refusal'] is None and driven[name] is not None]
+    diagonal = bool(accepted) and all(
+        np.nanargmax(wheel[i]) == i and
+        max(accepted, key=lambda k: wheel[k, i]) == i for i in accepted)
+    refused = [n for n in CONTROLLER_DRIVERS if fits[n]['refusal'] is not None]
+    md.append('## 8. The controller individualized to each driver (beyond the thesis)\n')
+    md.append(f'Each driver drove {duration:g} s of `mixed-road` with remnant at '
+              f'{100 * share:.0f} % of the torque variance and 1 - cos gusts up to 1.2 kN; the '
+              'closed-loop method fitted it (full model).  Each fitted driver -- what '
+              '`steer_controller` runs as a controller, and `steer-simulate --driver FIT.json '
+              '--road ROAD.csv` simulates -- then drove a road none of the fits saw (another '
+              'seed of the random bends), without wind or remnant, and so did every driver '
+              'itself.  Rows: the controller fitted to a driver; columns: a driver\'s own '
+              'drive; cells: VAF [%] of the wheel angle (and of the lateral error).  The '
+              'Salvucci & Gray driver is not the cybernetic model: its controller is the '
+              'cybernetic driver closest to it.\n')
+    headers = ['controller fitted to \\ own drive of'] + list(CONTROLLER_DRIVERS)
+    rows = []
+    for i, controller in enumerate(CONTROLLER_DRIVERS):
+        cells = [controller + (' (refused as a profile)' if fits[controller]['refusal']
+                               else '')]
+        for j in range(len(CONTROLLER_DRIVERS)):
+            text = '—' if not np.isfinite(wheel[i, j]) else \
+                f'{wheel[i, j]:.1f} ({lateral[i, j]:.1f})'
+            cells.append(f'**{text}**' if i == j else text)
+        rows.append(cells)
+    md.append(_table(headers, rows))
+    md.append(f'\nThe diagonal dominates among the accepted profiles (each controller steers '
+              f'more like its own driver than like any other, and each driver is best matched '
+              f'by its own controller): {"yes" if diagonal else "NO"}.\n')
+    for name in refused:
+        i = CONTROLLER_DRIVERS.index(name)
+        best = max((k for k in range(len(CONTROLLER_DRIVERS)) if k != i),
+                   key=lambda k: wheel[k, i])
+        md.append(f'The fit of `{name}` was refused as a profile ("{fits[name]["refusal"]}"), '
+                  f'so `steer_controller` would not load it; its row shows what it would have '
+                  f'done (wheel-angle VAF {wheel[i, i]:.1f} % against its own driver).  '
+                  f'`{name}`\'s own drive is matched best by the controller of '
+                  f'`{CONTROLLER_DRIVERS[best]}` ({wheel[best, i]:.1f} %).' +
+                  (' The Salvucci & Gray driver is outside the cybernetic model family (a PI '
+                   'law on the near angle and an arm servo to a desired wheel angle); the '
+                   'closed-loop '
+                   'method says its parameters are not determined rather than hand out a '
+                   'profile that would not steer like it.' if name == 'salvucci-gray' else '')
+                  + '\n')
+    _plot_matrix(os.path.join(out_dir, 'fig_controller_matrix.png'), wheel,
+                 CONTROLLER_DRIVERS)
+    md.append('![controller matrix](fig_controller_matrix.png)\n')
+    return {'drivers': list(CONTROLLER_DRIVERS), 'wheel_angle_vaf': wheel.tolist(),
+            'lateral_error_vaf': lateral.tolist(), 'diagonal_dominates': bool(diagonal),
+            'refused': refused,
+            'fits': fits}
+
+
+def _plot_matrix(path, matrix, names):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 5.2))
+    image = ax.imshow(np.clip(matrix, 0, 100), cmap='viridis', vmin=min(
+        50.0, np.nanmin(matrix) if np.any(np.isfinite(matrix)) else 50.0), vmax=100.0)
+    ax.set_xticks(range(len(names)), names, rotation=30, ha='right')
+    ax.set_yticks(range(len(names)), names)
+    ax.set_xlabel("driver's own drive")
+    ax.set_ylabel('controller fitted to')
+    for i in range(len(names)):
+        for j in range(len(names)):
+            if np.isfinite(matrix[i, j]):
+                ax.text(j, i, f'{matrix[i, j]:.1f}', ha='center', va='center',
+                        color='w' if matrix[i, j] < 90 else 'k', fontsize=8)
+    fig.colorbar(image, label='wheel-angle VAF [%]')
+    ax.set_title('controllers on an unseen road')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _json_safe(value):

@@ -11,7 +11,7 @@ from steer_model import build_system, discretize, get_driver, lsim
 from steer_model.datasets import closed_loop_run, remnant_drive
 from steer_model.observer import VehicleObserver
 from steer_model.parameters import identifiable_combinations
-from steer_model.profiles import random_driver
+from steer_model.datasets import random_driver
 
 from steer_estimator import FitSettings, fit, predict
 from steer_estimator.closed_loop import (DriverWindow, NoiseModel, innovation_whiteness,

@@ -21,7 +21,7 @@ from steer_estimator.estimator_node import (EstimatorConfigError, EstimatorNode,
                                             main, SIGNAL_TOPICS)
 from steer_model.io import SignalTable
 from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
-from steer_sim.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: I100

@@ -5,6 +5,12 @@ Closed loop (the driver keeps the lane on a scenario)::
     steer-simulate --structure closed --scenario curvy-road --driver smooth \\
         --duration 50 --dt 0.01 --seed 1 --csv out.csv --plot out.png
 
+A recorded road (a CSV with ``t, curvature``) and a fitted driver (the JSON
+``steer-fit --json`` writes, or a DriverProfile as YAML/JSON): how would this
+driver take this road? ::
+
+    steer-simulate --structure closed --road ROAD.csv --driver FIT.json --csv out.csv
+
 Identification structure (torque and wheel angle computed from a recorded
 curvature and lateral error)::
 
@@ -23,10 +29,11 @@ import numpy as np
 from .datasets import closed_loop_run, identification_run
 from .io import InputDataError, SignalTable, read_signal_csv, resample_uniform, \
     write_signal_csv
-from .profiles import driver_names, get_driver, parse_driver, simulator_profile_names
-from .scenarios import SCENARIOS, scenario_names
+from .profiles import DRIVER_FILE_SUFFIXES, driver_names, get_driver, parse_driver, \
+    read_driver_document, simulator_profile_names
+from .scenarios import SCENARIOS, ScenarioSignals, remnant_torque, scenario_names
 
-__all__ = ['main', 'build_parser']
+__all__ = ['main', 'build_parser', 'read_road']
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,7 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--scenario', default='curvy-road',
                         help='closed loop: scenario name (default: curvy-road)')
     parser.add_argument('--driver', default='smooth',
-                        help='driver name or explicit parameter values (default: smooth)')
+                        help='driver name, explicit parameter values, or a profile file: the '
+                        'JSON steer-fit --json writes, a DriverProfile as YAML or JSON '
+                        '(default: smooth)')
+    parser.add_argument('--road', metavar='ROAD.csv',
+                        help='closed loop: drive this road instead of a scenario: a CSV with '
+                        't [s] and curvature [1/m] on a uniform time base (its step is the '
+                        'sample time); one output row per road sample, no wind')
     parser.add_argument('--duration', type=float, default=None,
                         help='closed loop: seconds to simulate (default: the scenario length)')
     parser.add_argument('--dt', type=float, default=0.01, help='sample time [s] (default 0.01)')
@@ -67,10 +80,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def read_road(path, seed: int = 0, remnant_std: float = 0.0) -> ScenarioSignals:
+    """Read a road CSV (``t`` [s], ``curvature`` [1/m]) as the signals of a closed-loop run.
+
+    The time base must be uniform (its step is the sample time; at most 1e-6
+    relative jitter); no wind; remnant of ``remnant_std`` [N m] (the
+    scenarios' 2 Hz low-passed noise, seeded).  ``InputDataError`` says
+    what is wrong with the file.
+    """
+    table = read_signal_csv(path, required=('t', 'curvature'))
+    steps = np.diff(table.t)
+    step = float(np.median(steps))
+    if np.any(np.abs(steps - step) > 1e-6 * step):
+        raise InputDataError(f'{path}: the time base is not uniform (steps from '
+                             f'{steps.min():g} to {steps.max():g} s); the road needs one '
+                             'sample per step')
+    t = np.asarray(table.t, dtype=float)
+    remnant = remnant_torque(t - t[0], remnant_std, 2.0, np.random.default_rng([seed, 3]))
+    return ScenarioSignals(t, np.asarray(table.curvature, dtype=float), np.zeros_like(t),
+                           remnant, np.full_like(t, 25.0))
+
+
 def _run(args) -> SignalTable:
     if not (np.isfinite(args.dt) and args.dt > 0):
         raise ValueError(f'--dt must be positive, got {args.dt}')
     driver = parse_driver(args.driver)
+    if args.driver.strip().lower().endswith(DRIVER_FILE_SUFFIXES):
+        refusal = read_driver_document(args.driver.strip()).get('refusal')
+        if refusal:
+            print(f'steer-simulate: warning: the estimator refused this fit as a profile '
+                  f'({refusal}); simulating it anyway', file=sys.stderr)
     if args.structure == 'closed':
         if args.inputs:
             raise ValueError('--inputs is for --structure ident')
@@ -78,8 +117,14 @@ def _run(args) -> SignalTable:
             raise ValueError(f'--duration must be positive, got {args.duration}')
         if args.remnant < 0:
             raise ValueError(f'--remnant must not be negative, got {args.remnant}')
+        if args.road:
+            signals = read_road(args.road, args.seed, args.remnant)
+            args.dt = float(signals.t[1] - signals.t[0])
+            return closed_loop_run(driver, signals=signals, dt=args.dt)
         return closed_loop_run(driver, args.scenario, args.duration, args.dt, args.seed,
                                args.remnant)
+    if args.road:
+        raise ValueError('--road is for --structure closed')
     if not args.inputs:
         raise ValueError('--structure ident needs --inputs IN.csv')
     if driver.model == 'salvucci-gray':

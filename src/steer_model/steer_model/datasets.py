@@ -15,12 +15,12 @@ from typing import Optional
 import numpy as np
 
 from .io import SignalTable
-from .parameters import VehicleParameters
+from .parameters import FULL_PARAMETER_NAMES, VehicleParameters, thesis_tables
 from .profiles import DriverSpec, get_driver
 from .salvucci_gray import SalvucciGrayParameters, salvucci_gray_system
 from .scenarios import ScenarioSignals, gust_force, make_scenario, remnant_torque
 from .simulate import discretize, lsim, simulate
-from .stability import require_stable
+from .stability import max_real_eigenvalue, require_stable
 from .statespace import CLOSED_INPUT_HOLD, build_system
 
 __all__ = [
@@ -29,6 +29,7 @@ __all__ = [
     'DriveTruth',
     'remnant_drive',
     'gust_series',
+    'random_driver',
     'identification_run',
     'thesis_step1_data',
 ]
@@ -210,3 +211,48 @@ def thesis_step1_data(params=None, model: str = 'full', scenario: str = 'curvy-r
                            vehicle)
     return SignalTable(reference.t, reference.curvature, reference.lateral_error,
                        y[:, 0].copy(), y[:, 1].copy())
+
+
+def random_driver(rng: np.random.Generator, vehicle=None, margin: float = 0.25,
+                  max_lateral_error: float = 0.8, max_tries: int = 20000) -> DriverSpec:
+    """Draw a lane-keeping full-model driver that is none of the named ones.
+
+    The same search as the simulator profiles' (module docstring): every
+    parameter log-uniform in the thesis's Table 3-1 box (with positive
+    floors, and tau_p at least 5 ms), kept when the closed loop's slowest
+    pole has real part below ``-margin`` [1/s] and the lateral error on
+    ``curvy-road`` stays within ``max_lateral_error`` [m].
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    vehicle : VehicleParameters, optional
+    margin : float
+        Required stability margin [1/s].
+    max_lateral_error : float
+        Largest lateral error on the noise-free ``curvy-road`` [m].
+    max_tries : int
+
+    Returns
+    -------
+    DriverSpec
+        Named ``random``, model ``'full'``.
+    """
+    table = thesis_tables()['table_3_1_bounds']
+    floors = {'K_p': 1e-2, 'K_c': 1e-1, 'T_I': 0.1, 'T_L': 0.1, 'tau_p': 5e-3,
+              'K_r': 1e-1, 'K_t': 1.0}
+    lower = np.log([max(float(table['lower'][n]), floors[n]) for n in FULL_PARAMETER_NAMES])
+    upper = np.log([float(table['upper'][n]) for n in FULL_PARAMETER_NAMES])
+    for _ in range(max_tries):
+        candidate = np.exp(rng.uniform(lower, upper))
+        if not max_real_eigenvalue(candidate, vehicle, 'full', 'closed') < -margin:
+            continue
+        values = {n: float(f'{v:.4g}') for n, v in zip(FULL_PARAMETER_NAMES, candidate)}
+        spec = DriverSpec('random', 'full', values, 'random lane-keeping driver', True)
+        try:
+            run = closed_loop_run(spec, 'curvy-road', vehicle=vehicle)
+        except ValueError:          # rounding made it unstable
+            continue
+        if np.max(np.abs(run.lateral_error)) <= max_lateral_error:
+            return spec
+    raise ValueError(f'no closed-loop-stable driver in {max_tries} draws')

@@ -28,8 +28,14 @@ __all__ = [
     'get_driver',
     'parse_driver',
     'DIFFERENT_DRIVER_NAME',
-    'random_driver',
+    'driver_from_document',
+    'driver_from_file',
+    'read_driver_document',
+    'DRIVER_FILE_SUFFIXES',
 ]
+
+#: File names ``parse_driver`` reads as a profile file rather than a name.
+DRIVER_FILE_SUFFIXES = ('.json', '.jsonl', '.yaml', '.yml')
 
 #: Name of the non-cybernetic driver (Salvucci & Gray two-point steering).
 DIFFERENT_DRIVER_NAME = 'salvucci-gray'
@@ -128,11 +134,15 @@ def get_driver(name: str) -> DriverSpec:
 
 
 def parse_driver(text: str, model: Optional[str] = None) -> DriverSpec:
-    """Parse a ``--driver`` argument: a name or ``K_p=..,K_c=..,...`` values.
+    """Parse a ``--driver`` argument: a name, ``K_p=..,K_c=..,...`` values or a file.
 
     Explicit values with all seven names give a full-model driver, with the
-    five simplified names a simplified one (or as ``model`` says).
+    five simplified names a simplified one (or as ``model`` says).  A name
+    ending in :data:`DRIVER_FILE_SUFFIXES` is read with :func:`driver_from_file`
+    (a ``steer-fit --json`` result or a DriverProfile).
     """
+    if text.strip().lower().endswith(DRIVER_FILE_SUFFIXES):
+        return driver_from_file(text.strip())
     if '=' not in text:
         return get_driver(text.strip())
     values = parse_parameter_string(text)
@@ -152,50 +162,76 @@ def parse_driver(text: str, model: Optional[str] = None) -> DriverSpec:
     return DriverSpec('custom', model, values, 'explicit values', False)
 
 
-def random_driver(rng: np.random.Generator, vehicle=None, margin: float = 0.25,
-                  max_lateral_error: float = 0.8, max_tries: int = 20000) -> DriverSpec:
-    """Draw a lane-keeping full-model driver that is none of the named ones.
+def driver_from_document(document, source: str = '') -> DriverSpec:
+    """Read a driver from a ``steer-fit --json`` document or a DriverProfile mapping.
 
-    The same search as the simulator profiles' (module docstring): every
-    parameter log-uniform in the thesis's Table 3-1 box (with positive
-    floors, and tau_p at least 5 ms), kept when the closed loop's slowest
-    pole has real part below ``-margin`` [1/s] and the lateral error on
-    ``curvy-road`` stays within ``max_lateral_error`` [m].
-
-    Parameters
-    ----------
-    rng : numpy.random.Generator
-    vehicle : VehicleParameters, optional
-    margin : float
-        Required stability margin [1/s].
-    max_lateral_error : float
-        Largest lateral error on the noise-free ``curvy-road`` [m].
-    max_tries : int
-
-    Returns
-    -------
-    DriverSpec
-        Named ``random``, model ``'full'``.
+    ``steer-fit``: ``model`` and ``parameters`` {name: value}.  DriverProfile
+    (``ros2 topic echo`` YAML or the message's fields as JSON): ``model``,
+    ``parameter_names`` and ``values``.  ``ValueError`` says what is wrong.
     """
-    from .stability import max_real_eigenvalue
+    label = source or 'profile'
+    if not isinstance(document, dict):
+        raise ValueError(f'{label}: expected a JSON/YAML object, got {type(document).__name__}')
+    if 'error' in document and 'parameters' not in document:
+        raise ValueError(f'{label}: the fit failed: {document["error"]}')
+    model = document.get('model')
+    if isinstance(document.get('parameters'), dict):
+        names, values = list(document['parameters']), list(document['parameters'].values())
+    elif 'parameter_names' in document and 'values' in document:
+        names, values = list(document['parameter_names']), list(document['values'])
+    else:
+        raise ValueError(f'{label}: neither a steer-fit result (model, parameters) nor a '
+                         'DriverProfile (model, parameter_names, values)')
+    if model not in ('full', 'simplified'):
+        raise ValueError(f'{label}: model {model!r} is not a cybernetic driver model '
+                         '(expected full or simplified)')
+    given = {str(n): v for n, v in zip(names, values)}
+    missing = [n for n in parameter_names(model) if n not in given]
+    if missing:
+        raise ValueError(f'{label}: the {model} model needs {", ".join(missing)}')
+    try:
+        chosen = {n: float(given[n]) for n in parameter_names(model)}
+    except (TypeError, ValueError):
+        raise ValueError(f'{label}: parameter values must be numbers') from None
+    description = (f'{document.get("method", "")} fit of {document.get("input", "")}'.strip()
+                   if 'parameters' in document else 'DriverProfile')
+    return DriverSpec(source or 'file', model, chosen, description, False)
 
-    table = thesis_tables()['table_3_1_bounds']
-    floors = {'K_p': 1e-2, 'K_c': 1e-1, 'T_I': 0.1, 'T_L': 0.1, 'tau_p': 5e-3,
-              'K_r': 1e-1, 'K_t': 1.0}
-    lower = np.log([max(float(table['lower'][n]), floors[n]) for n in FULL_PARAMETER_NAMES])
-    upper = np.log([float(table['upper'][n]) for n in FULL_PARAMETER_NAMES])
-    from .datasets import closed_loop_run
 
-    for _ in range(max_tries):
-        candidate = np.exp(rng.uniform(lower, upper))
-        if not max_real_eigenvalue(candidate, vehicle, 'full', 'closed') < -margin:
-            continue
-        values = {n: float(f'{v:.4g}') for n, v in zip(FULL_PARAMETER_NAMES, candidate)}
-        spec = DriverSpec('random', 'full', values, 'random lane-keeping driver', True)
+def driver_from_file(path: str) -> DriverSpec:
+    """Read a driver file: steer-fit JSON (or its JSON Lines: the first), DriverProfile JSON/YAML.
+
+    ``ValueError`` with the reason for a missing, empty or malformed file.
+    """
+    import os
+    return driver_from_document(read_driver_document(path), os.path.basename(path))
+
+
+def read_driver_document(path: str):
+    """Return the document of a driver file (see :func:`driver_from_file`), unchecked.
+
+    ``ValueError`` with the reason for a missing, empty or malformed file.
+    """
+    import json
+    try:
+        with open(path, encoding='utf-8') as handle:
+            text = handle.read().strip()
+    except OSError as error:
+        raise ValueError(f'{path}: cannot read the driver file: {error.strerror}') from None
+    if not text:
+        raise ValueError(f'{path}: the driver file is empty')
+    try:
+        document = json.loads(text)
+    except json.JSONDecodeError:
         try:
-            run = closed_loop_run(spec, 'curvy-road', vehicle=vehicle)
-        except ValueError:          # rounding made it unstable
-            continue
-        if np.max(np.abs(run.lateral_error)) <= max_lateral_error:
-            return spec
-    raise ValueError(f'no closed-loop-stable driver in {max_tries} draws')
+            document = json.loads(text.splitlines()[0])
+        except json.JSONDecodeError:
+            from ruamel.yaml import YAML
+            from ruamel.yaml.error import YAMLError
+            try:
+                # ``ros2 topic echo`` separates messages with '---': the first one
+                document = YAML(typ='safe').load(text.split('\n---')[0])
+            except YAMLError as error:
+                raise ValueError(f'{path}: neither JSON nor YAML '
+                                 f'({str(error).splitlines()[0]})') from None
+    return document

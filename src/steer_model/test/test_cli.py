@@ -1,5 +1,7 @@
 """steer-simulate: good runs write the documented CSV, bad input exits 2 with one line."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -94,3 +96,75 @@ def test_help_lists_drivers_and_scenarios(capsys):
     for name in ('smooth', 'tight', 'relaxed', 'stiff', 'salvucci-gray', 'table-2-2',
                  'table-3-3-set-5', 'curvy-road', 'mixed-road'):
         assert name in text
+
+
+def write_road(path, t, curvature):
+    path.write_text('t,curvature\n' + ''.join(f'{float(a)!r},{float(b)!r}\n'
+                                              for a, b in zip(t, curvature)))
+
+
+def test_a_recorded_road_gives_one_row_per_road_sample(tmp_path, capsys):
+    from steer_model.datasets import closed_loop_run
+    from steer_model.profiles import get_driver
+    from steer_model.scenarios import make_scenario
+    base = make_scenario('curvy-road').sample(12.0, 0.02, 5, 0.0)
+    road = tmp_path / 'road.csv'
+    write_road(road, base.t + 3.0, base.curvature)            # a road that starts at 3 s
+    out = tmp_path / 'run.csv'
+    code, _, err = run(['--structure', 'closed', '--road', str(road), '--driver', 'relaxed',
+                        '--csv', str(out)], capsys)
+    assert code == 0, err
+    table = read_signal_csv(out)
+    assert len(table) == base.t.size                           # one row per road sample
+    np.testing.assert_allclose(table.t, base.t + 3.0, atol=1e-9)
+    np.testing.assert_allclose(table.curvature, base.curvature)
+    # the road alone (no wind, no remnant) driven by the same model
+    signals = dataclasses.replace(base, lateral_force=np.zeros_like(base.t),
+                                  remnant_torque=np.zeros_like(base.t))
+    expected = closed_loop_run(get_driver('relaxed'), signals=signals, dt=0.02)
+    np.testing.assert_allclose(table.wheel_angle, expected.wheel_angle, rtol=1e-6,
+                               atol=1e-9)
+    assert np.std(table.lateral_error) > 1e-3
+
+
+def test_a_fitted_driver_file_drives_like_its_values(tmp_path, capsys):
+    import json
+    from steer_model.profiles import get_driver
+    spec = get_driver('tight')
+    fit = tmp_path / 'fit.json'
+    fit.write_text(json.dumps({'method': 'closed-loop', 'model': spec.model,
+                               'parameters': dict(spec.values), 'vaf': {'torque': 80.0}}))
+    runs = {}
+    for label, driver in (('file', str(fit)), ('name', 'tight')):
+        out = tmp_path / f'{label}.csv'
+        code, _, err = run(['--structure', 'closed', '--scenario', 'curvy-road', '--duration',
+                            '8', '--driver', driver, '--csv', str(out)], capsys)
+        assert code == 0, err
+        runs[label] = read_signal_csv(out)
+    np.testing.assert_array_equal(runs['file'].torque, runs['name'].torque)
+    refused = tmp_path / 'refused.json'
+    refused.write_text(json.dumps({'model': spec.model, 'parameters': dict(spec.values),
+                                   'refusal': 'far from white'}))
+    code, _, err = run(['--structure', 'closed', '--duration', '2', '--driver', str(refused),
+                        '--csv', str(tmp_path / 'r.csv')], capsys)
+    assert code == 0 and 'warning: the estimator refused this fit' in err
+    failed = tmp_path / 'failed.json'
+    failed.write_text(json.dumps({'input': 'x.csv', 'error': 'the window is too short'}))
+    code, _, err = run(['--structure', 'closed', '--duration', '2', '--driver', str(failed),
+                        '--csv', str(tmp_path / 'x.csv')], capsys)
+    assert code == 2 and 'the fit failed' in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize('rows, message', [
+    ([(0.0, 0.0), (0.01, 0.001), (0.03, 0.002), (0.04, 0.0)], 'not uniform'),
+    ([(0.0, 0.0), (0.01, float('nan')), (0.02, 0.0)], 'curvature'),
+    ([(0.0, 0.0), (0.01, 'bend'), (0.02, 0.0)], 'curvature'),
+])
+def test_a_bad_road_exits_2_with_one_line(tmp_path, capsys, rows, message):
+    road = tmp_path / 'road.csv'
+    road.write_text('t,curvature\n' + ''.join(f'{a},{b}\n' for a, b in rows))
+    out = str(tmp_path / 'run.csv')
+    code, _, err = run(['--structure', 'closed', '--road', str(road), '--csv', out], capsys)
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+    code, _, err = run(['--structure', 'ident', '--road', str(road), '--csv', out], capsys)
+    assert code == 2 and '--road is for --structure closed' in err

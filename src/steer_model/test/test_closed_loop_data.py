@@ -7,9 +7,10 @@ import pytest
 import scipy.signal
 
 from steer_model import build_system, discretize, get_driver, lsim
-from steer_model.datasets import closed_loop_run, closed_loop_system_for, remnant_drive
+from steer_model.datasets import (closed_loop_run, closed_loop_system_for, random_driver,
+                                  remnant_drive)
 from steer_model.observer import ObserverSettings, VehicleObserver, observer_system
-from steer_model.profiles import SIMULATOR_PROFILES, random_driver
+from steer_model.profiles import SIMULATOR_PROFILES
 from steer_model.simulate import DiscreteStepper
 from steer_model.stability import max_real_eigenvalue
 from steer_model.statespace import CLOSED_INPUT_HOLD, DRIVER_ONLY_INPUTS

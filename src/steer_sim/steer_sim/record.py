@@ -16,7 +16,7 @@ Three sources::
 
 The bag has the four signal topics (``steer_msgs/ScalarStamped``) and, for
 simulated data, the ground-truth ``steer_msgs/DriverProfile`` at the start
-(and at a switch).  See :mod:`steer_sim.bags` for the format.  Bad input:
+(and at a switch).  See :mod:`steer_common.bags` for the format.  Bad input:
 one line on stderr, exit code 2, nothing written.
 """
 
@@ -36,7 +36,7 @@ from steer_model.profiles import DIFFERENT_DRIVER_NAME, driver_names, parse_driv
     simulator_profile_names
 from steer_model.scenarios import make_scenario, SCENARIOS, scenario_names
 
-from .bags import BagError, BagTopics, DEFAULT_START_TIME_NS, parse_topic_overrides, \
+from steer_common.bags import BagError, BagTopics, DEFAULT_START_TIME_NS, parse_topic_overrides, \
     write_bag
 
 __all__ = ['main', 'build_parser', 'simulate_closed_loop', 'identification_data']

@@ -1,7 +1,7 @@
 """ROS 2 node ``replay``: play a rosbag2 bag onto topics with its original timing.
 
 ``ros2 run steer_sim replay BAG`` (or ``-p bag:=BAG``) publishes the
-recorded topics of a rosbag2 MCAP bag (read with :mod:`steer_sim.bags`, no
+recorded topics of a rosbag2 MCAP bag (read with :mod:`steer_common.bags`, no
 rosbag2 needed) so that the estimator, or any stack, consumes the bag
 exactly as live data.
 
@@ -64,9 +64,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from .bags import BagError, BagReader, PROFILE_TYPE, SCALAR_TYPE, topic_name
-from .parameter_ranges import float_range, int_range
-from .qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common.bags import BagError, BagReader, PROFILE_TYPE, SCALAR_TYPE, topic_name
+from steer_common.parameter_ranges import float_range, int_range
+from steer_common.qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 
 __all__ = ['GLOBAL_TOPICS', 'ReplayError', 'ReplayNode', 'UnknownMessageType',
            'import_message_type', 'main', 'publish_name', 'publisher_qos', 'qos_from_dict']
@@ -170,7 +170,7 @@ def _duration(value: Any) -> Optional[Duration]:
 def qos_from_dict(profile: Mapping[str, Any]) -> QoSProfile:
     """Make a QoSProfile from an offered profile of ``metadata.yaml`` (a plain dict).
 
-    The keys are those of :func:`steer_sim.bags.qos_to_dict` (history, depth,
+    The keys are those of :func:`steer_common.bags.qos_to_dict` (history, depth,
     reliability, durability, deadline, lifespan, liveliness,
     liveliness_lease_duration, avoid_ros_namespace_conventions).  Durations of
     0 or "infinite" (2^63 - 1 ns) mean the default.  Raises ``ValueError``
@@ -204,7 +204,7 @@ def _compatibility_key(profile: Mapping[str, Any]) -> tuple:
 
 
 def fallback_qos(msgtype: str) -> QoSProfile:
-    """Return the steer_sim.qos profile of a type, for topics without (usable) recorded QoS."""
+    """Return the steer_common.qos profile of a type, for topics without (usable) recorded QoS."""
     return {
         SCALAR_TYPE: SIGNAL_QOS,
         PROFILE_TYPE: PROFILE_QOS,
@@ -222,7 +222,7 @@ def publisher_qos(msgtype: str, offered: Sequence[Mapping[str, Any]]) -> Tuple[Q
     recorded history and depth are kept too (``ros2 bag play`` resets them to
     keep last 10), so the deep signal queues absorb bursts at high rates.
     Without a recorded profile, with mixed offers, or with a profile that
-    cannot be used, the steer_sim.qos profile of the type
+    cannot be used, the steer_common.qos profile of the type
     (:func:`fallback_qos`; the rclpy default for other types) is used.
     """
     if not offered:
@@ -281,7 +281,8 @@ def _descriptors(bag_default: str = '') -> Dict[str, tuple]:
         'wait_for_subscribers': (0, ParameterDescriptor(
             description='start playing only when each replayed signal topic (type '
                         'steer_msgs/msg/ScalarStamped; every replayed topic when there is '
-                        'none) has at least this many matched subscriptions; 0 = at once',
+                        'none), and /clock with clock, has at least this many matched '
+                        'subscriptions; 0 = at once',
             integer_range=int_range(0, 100), read_only=True)),
     }
 
@@ -613,7 +614,9 @@ class ReplayNode(Node):
         if self._wait_for == 0:
             return True
         while not self._stop.is_set():
-            matched = min(p.get_subscription_count() for p in self._wait_pubs)
+            # with clock, /clock too: a use_sim_time subscriber must not miss the start
+            pubs = self._wait_pubs + ([self._clock_pub] if self._clock_pub is not None else [])
+            matched = min(p.get_subscription_count() for p in pubs)
             if matched >= self._wait_for:
                 self.get_logger().info(f'{matched} subscriber(s) matched: starting')
                 with self._lock:

@@ -46,7 +46,7 @@ __all__ = [
 
 #: Configuration fields that :meth:`ClosedLoopSimulation.reconfigure` accepts.
 RUNTIME_FIELDS = ('driver', 'scenario', 'speed', 'remnant_std', 'switch_time',
-                  'switch_driver', 'assist_timeout')
+                  'switch_driver', 'assist_timeout', 'hands_off')
 
 # States that mean the same physical quantity in two closed-loop systems of
 # different structure (cybernetic model <-> Salvucci & Gray driver): the
@@ -84,6 +84,11 @@ class SimulationConfig:
     assist_timeout : float
         An assist torque is held for this long [s] after it was set, then
         it expires (falls back to zero).
+    hands_off : bool
+        The human lets go of the wheel: the driver's torque (and remnant) no
+        longer acts on the column and the torque sensor reads zero; only the
+        assist torque steers (automated driving).  The driver model keeps
+        running unseen, so taking the wheel back is smooth.
     """
 
     driver: str = 'smooth'
@@ -96,6 +101,7 @@ class SimulationConfig:
     switch_time: float = 0.0
     switch_driver: str = ''
     assist_timeout: float = 0.2
+    hands_off: bool = False
 
     @property
     def switch_enabled(self) -> bool:
@@ -177,11 +183,35 @@ def chunk_seed(seed: int, chunk: int) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class _Driver:
-    """A validated driver: its spec and discrete closed-loop system."""
+    """A validated driver: its spec and discrete closed-loop systems."""
 
     text: str
     spec: object
     system: StateSpace
+    hands_off: StateSpace
+
+
+def hands_off_system(system: StateSpace) -> StateSpace:
+    """Return the closed loop with the human's hands off the wheel (continuous or discrete).
+
+    The driver's torque state (``x_3``, or ``arm_torque`` of the two-point
+    driver) no longer drives the steering column, the remnant input no
+    longer acts, and the measured torque output reads zero; the state vector
+    is the same, so a run can switch between the two at any sample.
+    """
+    names = list(system.state_names)
+    torque = names.index('x_3') if 'x_3' in names else names.index('arm_torque')
+    rate = names.index('delta_sw_rate')
+    remnant = list(system.input_names).index('remnant_torque')
+    A = np.array(system.A, dtype=float)
+    B = np.array(system.B, dtype=float)
+    A[..., rate, torque] = 0.0
+    B[..., rate, remnant] = 0.0
+    C = np.array(system.C, dtype=float)
+    D = np.array(system.D, dtype=float)
+    C[0, :] = 0.0
+    D[0, :] = 0.0
+    return dataclasses.replace(system, A=A, B=B, C=C, D=D)
 
 
 def _finite(name: str, value, lower: float, strict: bool = False, unit: str = '') -> float:
@@ -207,7 +237,8 @@ def _build_driver(text: str, vehicle: VehicleParameters, dt: float, role: str) -
         system = closed_loop_system_for(spec, vehicle)
     except ValueError as exc:
         raise ValueError(f'{role} {text!r} rejected at {vehicle.V_x:g} m/s: {exc}') from None
-    return _Driver(text, spec, discretize(system, dt, CLOSED_INPUT_HOLD))
+    return _Driver(text, spec, discretize(system, dt, CLOSED_INPUT_HOLD),
+                   discretize(hands_off_system(system), dt, CLOSED_INPUT_HOLD))
 
 
 class ClosedLoopSimulation:
@@ -244,7 +275,7 @@ class ClosedLoopSimulation:
         self._switch = switch
         self._switched = False
         self._switched_at: Optional[float] = None
-        self._stepper = DiscreteStepper(driver.system)
+        self._stepper = DiscreteStepper(driver.hands_off if config.hands_off else driver.system)
         self._n = 0
         self._total = (None if config.duration == 0.0
                        else int(round(config.duration / config.dt)))
@@ -278,6 +309,8 @@ class ClosedLoopSimulation:
         _finite('assist_timeout', config.assist_timeout, 0.0, True, ' s')
         if not isinstance(config.switch_driver, str):
             raise ValueError(f'switch_driver must be a string, got {config.switch_driver!r}')
+        if not isinstance(config.hands_off, (bool, np.bool_)):
+            raise ValueError(f'hands_off must be true or false, got {config.hands_off!r}')
         make_scenario(config.scenario)
 
     # ------------------------------------------------------------------ properties
@@ -395,18 +428,19 @@ class ClosedLoopSimulation:
     def _take_wheel(self, new: _Driver) -> None:
         """Give the wheel to ``new`` keeping the vehicle state."""
         old_system = self._stepper.system
-        if (new.system.A.shape == old_system.A.shape
-                and tuple(new.system.state_names) == tuple(old_system.state_names)):
-            self._stepper.replace_system(new.system)
+        system = new.hands_off if self.config.hands_off else new.system
+        if (system.A.shape == old_system.A.shape
+                and tuple(system.state_names) == tuple(old_system.state_names)):
+            self._stepper.replace_system(system)
         else:
             old_names = list(old_system.state_names)
             x_old = self._stepper.x
-            x_new = np.zeros(new.system.A.shape[0])
-            for i, name in enumerate(new.system.state_names):
+            x_new = np.zeros(system.A.shape[0])
+            for i, name in enumerate(system.state_names):
                 source = name if name in old_names else _STATE_ALIASES.get(name)
                 if source in old_names:
                     x_new[i] = x_old[old_names.index(source)]
-            self._stepper = DiscreteStepper(new.system, x_new)
+            self._stepper = DiscreteStepper(system, x_new)
         self._driver = new
         self._since = self.t
         self.truth_version += 1
@@ -473,6 +507,8 @@ class ClosedLoopSimulation:
           must lie after the current simulated time.  A non-empty
           ``switch_driver`` is validated even while ``switch_time`` is 0.
         - ``remnant_std``, ``assist_timeout``: from the next sample on.
+        - ``hands_off``: the human lets go of (or takes back) the wheel from the
+          next sample on; the state carries over.
         """
         unknown = [k for k in changes if k not in RUNTIME_FIELDS]
         if unknown:
@@ -510,11 +546,15 @@ class ClosedLoopSimulation:
             switch = self._switch
 
         # Everything is valid: apply.
+        hands = config.hands_off != self.config.hands_off
         self.config = config
         self._vehicle = vehicle
         self._scenario = scenario
         if current is not None:
             self._take_wheel(current)
+        elif hands:
+            self._stepper.replace_system(self._driver.hands_off if config.hands_off
+                                         else self._driver.system)
         self._switch = switch
         if rearm:
             self._switched = False

@@ -8,26 +8,26 @@ Published
 ``road/curvature``, ``vehicle/lateral_error``, ``steering/torque``, ``steering/wheel_angle``
     ``steer_msgs/ScalarStamped`` in 1/m, m, N m, rad; one message per
     simulated sample, ``header.stamp`` = simulated time of the sample.
-    QoS :data:`steer_sim.qos.SIGNAL_QOS` (best effort, volatile, keep last 1000).
+    QoS :data:`steer_common.qos.SIGNAL_QOS` (best effort, volatile, keep last 1000).
 ``driver_profile/ground_truth``
     ``steer_msgs/DriverProfile`` of the driver at the wheel (source
     ``ground_truth``, fit_kind ``none``), at start and whenever it changes
     (switch, ``driver`` or ``speed`` changed).  QoS
-    :data:`steer_sim.qos.PROFILE_QOS` (reliable, transient local, depth 10):
+    :data:`steer_common.qos.PROFILE_QOS` (reliable, transient local, depth 10):
     a late subscriber gets the current truth.
 ``/diagnostics``
     ``diagnostic_msgs/DiagnosticArray`` about once a second (wall time).
-    QoS :data:`steer_sim.qos.DIAGNOSTICS_QOS`.
+    QoS :data:`steer_common.qos.DIAGNOSTICS_QOS`.
 ``/clock``
     ``rosgraph_msgs/Clock``, only with ``realtime_factor`` 0, once per sample
-    before the sample's messages.  QoS :data:`steer_sim.qos.CLOCK_QOS`.
+    before the sample's messages.  QoS :data:`steer_common.qos.CLOCK_QOS`.
 
 Subscribed
 ----------
 ``steering/assist_torque``
     ``steer_msgs/ScalarStamped`` [N m], added to the steering-column torque,
     held for ``assist_timeout`` s of simulated time, then expired to zero.
-    QoS :data:`steer_sim.qos.SIGNAL_QOS` (best effort: matches best-effort
+    QoS :data:`steer_common.qos.SIGNAL_QOS` (best effort: matches best-effort
     and reliable publishers).
 
 Time
@@ -41,6 +41,13 @@ As fast as possible (``realtime_factor`` 0): stamps are the simulated time
 from 0, published on ``/clock`` so ``use_sim_time`` nodes follow; a timer
 runs ``batch_size`` steps every 10 ms (wall), which bounds the throughput
 (``batch_size`` * 100 samples/s) and never blocks the executor for long.
+
+Lockstep (``lockstep``, as fast as possible only): a controller in the loop
+(``steer_controller``'s ``controller``) answers every sample with an assist
+torque stamped like it; the simulator steps the next sample as soon as that
+answer arrives (and after ``LOCKSTEP_TIMEOUT`` s of wall time without one,
+counted), so the assist always acts from the next sample on -- one sample of
+latency, as in a synchronous simulator, whatever the machine's speed.
 """
 
 from __future__ import annotations
@@ -66,8 +73,8 @@ from steer_model.profiles import DIFFERENT_DRIVER_NAME, simulator_profile_names
 from steer_model.scenarios import scenario_names
 from steer_msgs.msg import DriverProfile, ScalarStamped
 
-from .parameter_ranges import float_range, int_range
-from .qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common.parameter_ranges import float_range, int_range
+from steer_common.qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from .simulation import ClosedLoopSimulation, RUNTIME_FIELDS, SimulationConfig
 
 __all__ = ['SimulatorNode', 'SimulatorConfigError', 'main', 'SIGNAL_TOPICS']
@@ -88,6 +95,8 @@ AFAP_PERIOD = 0.01
 MIN_REALTIME_PERIOD = 0.001
 #: Longest a timer callback keeps stepping [s] (the executor is free after it).
 MAX_TICK_WALL = 0.05
+#: Lockstep: wall time [s] the simulator waits for the assist of a sample.
+LOCKSTEP_TIMEOUT = 1.0
 #: Real-time backlog [s, wall] above which it is dropped (resync).
 MAX_BACKLOG = 0.5
 #: Diagnostics period [s, wall].
@@ -145,6 +154,11 @@ def _descriptors() -> Dict[str, tuple]:
                         'as fast as possible, where samples published before a subscriber '
                         'is discovered are lost',
             integer_range=int_range(0, 100), read_only=True)),
+        'lockstep': (False, ParameterDescriptor(
+            description='as fast as possible: step the next sample only when the assist '
+                        'torque of the last one arrived (a controller in the loop; starts when '
+                        'steering/assist_torque has a publisher, waits at most %g s wall per '
+                        'sample)' % LOCKSTEP_TIMEOUT, read_only=True)),
         'switch_time': (0.0, ParameterDescriptor(
             description='simulated time [s] at which switch_driver takes the wheel; '
                         '0 = no switch. At run time it must lie in the future',
@@ -155,6 +169,10 @@ def _descriptors() -> Dict[str, tuple]:
             description='an assist torque is held this long [s of simulated time] after the '
                         'last steering/assist_torque message, then it expires to zero',
             floating_point_range=float_range(0.001, 60.0))),
+        'hands_off': (False, ParameterDescriptor(
+            description='the human lets go of the wheel: the driver model no longer acts on '
+                        'the steering column (and the torque sensor reads 0); only '
+                        'steering/assist_torque steers (automated driving)')),
     }
 
 
@@ -190,14 +208,22 @@ class SimulatorNode(Node):
                 driver=p['driver'], scenario=p['scenario'], speed=p['speed'],
                 remnant_std=p['remnant_std'], seed=p['seed'], dt=self._dt,
                 duration=p['duration'], switch_time=p['switch_time'],
-                switch_driver=p['switch_driver'], assist_timeout=p['assist_timeout']))
+                switch_driver=p['switch_driver'], assist_timeout=p['assist_timeout'],
+                hands_off=p['hands_off']))
         except (ValueError, ParameterException) as exc:
             self.destroy_node()
             raise SimulatorConfigError(str(exc)) from None
         self._realtime_factor = float(p['realtime_factor'])
         self._batch_size = int(p['batch_size'])
         self._wait_for = int(p['wait_for_subscribers'])
-        self._started = self._wait_for == 0
+        self._started = self._wait_for == 0 and not p['lockstep']
+        if p['lockstep'] and self._realtime_factor > 0.0:
+            self.destroy_node()
+            raise SimulatorConfigError('lockstep needs realtime_factor 0 (as fast as possible)')
+        self._lockstep = bool(p['lockstep'])
+        self._awaiting_ns: Optional[int] = None   # lockstep: the sample whose assist is due
+        self._awaiting_since = 0.0
+        self._lockstep_timeouts = 0
         self._lock = threading.RLock()
         #: Set when ``duration`` has been simulated.
         self.finished = threading.Event()
@@ -309,6 +335,10 @@ class SimulatorNode(Node):
                 f'waiting for {self._wait_for} subscriber(s) on each signal topic '
                 f'({matched} matched)', throttle_duration_sec=5.0)
             return False
+        if self._lockstep and self.count_publishers(ASSIST_TOPIC) == 0:
+            self.get_logger().info(f'lockstep: waiting for a publisher of {ASSIST_TOPIC}',
+                                   throttle_duration_sec=5.0)
+            return False
         self._started = True
         self.get_logger().info(f'{matched} subscriber(s) matched: starting')
         if self._realtime_factor > 0.0:
@@ -329,7 +359,26 @@ class SimulatorNode(Node):
             return
         if self._pace_origin is None:
             self._first_tick()
+        if self._lockstep:
+            with self._lock:
+                awaiting = self._awaiting_ns
+            if awaiting is not None:
+                if time.monotonic() - self._awaiting_since < LOCKSTEP_TIMEOUT:
+                    return
+                self._lockstep_timeouts += 1
+                self.get_logger().warn(
+                    f'lockstep: no assist torque for the sample of {awaiting * 1e-9:.2f} s in '
+                    f'{LOCKSTEP_TIMEOUT:g} s: stepping on', throttle_duration_sec=5.0)
+            self._lockstep_step()
+            return
         self._step_batch(self._batch_size, time.monotonic() + MAX_TICK_WALL)
+
+    def _lockstep_step(self) -> None:
+        """Lockstep: step one sample and wait for its assist."""
+        if self._step_batch(1, math.inf):
+            with self._lock:
+                self._awaiting_ns = None if self._sim.done else self._last_stamp_ns
+                self._awaiting_since = time.monotonic()
 
     def _on_realtime_tick(self) -> None:
         if not self._ready():
@@ -357,12 +406,19 @@ class SimulatorNode(Node):
     # ------------------------------------------------------------------ callbacks
     def _on_assist(self, msg: ScalarStamped) -> None:
         self._assist_messages += 1
+        answered = False
         try:
             with self._lock:
                 self._sim.set_assist(msg.value)
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                answered = self._awaiting_ns is not None and stamp >= self._awaiting_ns
+                if answered:
+                    self._awaiting_ns = None
         except ValueError as exc:
             self._assist_rejected += 1
             self.get_logger().warn(f'ignoring assist torque: {exc}', throttle_duration_sec=5.0)
+        if answered and self._lockstep and not self.finished.is_set():
+            self._lockstep_step()
 
     def _on_set_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
         # Descriptors (type, range, read_only) were checked by rclpy already.
@@ -487,6 +543,8 @@ class SimulatorNode(Node):
             'assist_rejected': str(self._assist_rejected),
             'overruns': str(self._overruns),
             'resyncs': str(self._resyncs),
+            'lockstep': str(self._lockstep),
+            'lockstep_timeouts': str(self._lockstep_timeouts),
             'finished': str(self.finished.is_set()),
         }
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]

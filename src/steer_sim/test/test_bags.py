@@ -1,4 +1,4 @@
-"""Tests of steer_sim.bags (bag I/O without ROS) and the steer-record CLI."""
+"""Tests of steer_common.bags (bag I/O without ROS) and the steer-record CLI."""
 
 import io
 import math
@@ -15,8 +15,9 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import StoragePlugin, Writer
 from steer_model.io import SignalTable, write_signal_csv
 from steer_model.profiles import get_driver
-from steer_sim import bags, record
-from steer_sim.bags import BagError, BagTopics, DEFAULT_START_TIME_NS, read_bag, write_bag
+from steer_common import bags
+from steer_sim import record
+from steer_common.bags import BagError, BagTopics, DEFAULT_START_TIME_NS, read_bag, write_bag
 
 SIGNALS = bags.SIGNAL_NAMES
 

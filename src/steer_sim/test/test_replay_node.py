@@ -21,9 +21,9 @@ from rosgraph_msgs.msg import Clock
 from steer_model.io import SignalTable
 from steer_model.profiles import get_driver
 from steer_msgs.msg import DriverProfile, ScalarStamped
-from steer_sim import bags
-from steer_sim.bags import BagReader, DEFAULT_START_TIME_NS, write_bag
-from steer_sim.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common import bags
+from steer_common.bags import BagReader, DEFAULT_START_TIME_NS, write_bag
+from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from steer_sim.replay_node import main, publish_name, publisher_qos, qos_from_dict, \
     ReplayError, ReplayNode
 
@@ -369,7 +369,7 @@ def test_qos_from_the_metadata_and_fallbacks():
     assert how == 'recorded' and qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
     signal = info.topics['/road/curvature'].qos[0]
     assert qos_from_dict(signal).reliability == ReliabilityPolicy.BEST_EFFORT
-    # no recorded profile, or offers that differ: the steer_sim.qos profile of the type
+    # no recorded profile, or offers that differ: the steer_common.qos profile of the type
     assert publisher_qos(bags.SCALAR_TYPE, ())[0] == SIGNAL_QOS
     reliable = dict(signal, reliability='reliable')
     qos, how = publisher_qos(bags.SCALAR_TYPE, (signal, reliable))

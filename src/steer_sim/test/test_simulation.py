@@ -219,3 +219,61 @@ def test_explicit_full_values_are_accepted():
     truth = ClosedLoopSimulation(SimulationConfig(driver=text)).ground_truth()
     assert truth.model == 'full' and truth.values == (0.6, 8.0, 0.37, 1.15, 0.01, 1.7, 8.6)
     assert truth.driver == text
+
+
+def _drive(config, assist=None):
+    """Step a simulation to its end; with ``assist`` [N m] per sample set before each step."""
+    sim = ClosedLoopSimulation(config)
+    rows = []
+    while not sim.done:
+        if assist is not None:
+            sim.set_assist(float(assist[sim.index]))
+        s = sim.step()
+        rows.append((s.t, s.lateral_error, s.torque, s.wheel_angle))
+    return np.array(rows)
+
+
+def test_hands_off_the_human_no_longer_steers():
+    hands_on = SimulationConfig(driver='smooth', scenario='curvy-road', duration=20.0,
+                                remnant_std=0.2, seed=4)
+    human = _drive(hands_on)
+    off = _drive(dataclasses.replace(hands_on, hands_off=True))
+    assert np.all(off[:, 2] == 0.0)                      # the torque sensor reads zero
+    # neither the driver nor the remnant acts: the same drive at any remnant
+    np.testing.assert_array_equal(
+        off, _drive(dataclasses.replace(hands_on, hands_off=True, remnant_std=0.0)))
+    # nobody steers: the car leaves the lane in the bends, the human's stays in it
+    assert np.max(np.abs(human[:, 1])) < 0.5 < 2.0 < np.max(np.abs(off[:, 1]))
+
+
+def test_hands_off_with_the_humans_torque_as_assist_is_the_human_drive():
+    # the column does not care who applies the torque: the human's own torque, applied
+    # as an assist, steers the car as the human did.  The assist is held over each
+    # sample (zero-order hold): the mean of the torque over the sample stands in for it
+    hands_on = SimulationConfig(driver='tight', scenario='curvy-road', duration=20.0,
+                                remnant_std=0.0, seed=2)
+    human = _drive(hands_on)
+    torque = human[:, 2]
+    held = np.append(0.5 * (torque[:-1] + torque[1:]), torque[-1])
+    replayed = _drive(dataclasses.replace(hands_on, hands_off=True, assist_timeout=0.02),
+                      assist=held)
+    for column in (1, 3):                                # lateral error, wheel angle
+        residual = np.var(human[:, column] - replayed[:, column]) / np.var(human[:, column])
+        assert residual < 1e-3, (column, residual)
+
+
+def test_letting_go_at_run_time_keeps_the_state():
+    config = SimulationConfig(driver='smooth', scenario='curvy-road', duration=6.0,
+                              remnant_std=0.0, seed=1)
+    sim = ClosedLoopSimulation(config)
+    before = [sim.step() for _ in range(300)]
+    sim.reconfigure(hands_off=True)
+    after = [sim.step() for _ in range(3)]
+    assert sim.config.hands_off and after[0].torque == 0.0 and before[-1].torque != 0.0
+    # the wheel angle is a state: it moves on smoothly, no jump at the release
+    steps = np.abs(np.diff([s.wheel_angle for s in before[-50:]]))
+    assert abs(after[0].wheel_angle - before[-1].wheel_angle) < 3 * steps.max()
+    sim.reconfigure(hands_off=False)
+    assert sim.step().torque != 0.0
+    with pytest.raises(ValueError, match='hands_off must be true or false'):
+        sim.reconfigure(hands_off='yes')

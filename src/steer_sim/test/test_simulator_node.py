@@ -4,6 +4,7 @@ import os
 import time
 
 import domain_coordinator
+import numpy as np
 import pytest
 import rclpy
 from rcl_interfaces.msg import ParameterType
@@ -15,7 +16,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rosgraph_msgs.msg import Clock
 from steer_model.profiles import get_driver
 from steer_msgs.msg import DriverProfile, ScalarStamped
-from steer_sim.qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common.qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
 from steer_sim.simulator_node import main, SIGNAL_TOPICS, SimulatorConfigError, SimulatorNode
 
@@ -305,6 +306,7 @@ def test_parameter_validation_rejects_bad_values(context):
     ({'scenario': 'moon'}, 'unknown scenario'),
     ({'rate_hz': -1.0}, 'rate_hz'),
     ({'switch_time': 3.0, 'switch_driver': 'K_p=1'}, 'switch_driver'),
+    ({'lockstep': True}, 'lockstep needs realtime_factor 0'),
 ])
 def test_invalid_start_parameters_raise_with_the_reason(context, parameters, reason):
     with pytest.raises(SimulatorConfigError, match=reason):
@@ -318,3 +320,45 @@ def test_main_runs_to_the_end_and_exits_non_zero_on_a_bad_driver(monkeypatch):
                 '--log-level', 'warn']
         assert main(args) == 0
         assert main(['simulator', '--ros-args', '-p', 'driver:=table-2-2']) == 1
+
+
+def test_lockstep_steps_on_each_answer_and_on_after_a_timeout(context):
+    import steer_sim.simulator_node as simulator_node
+    recorder = Recorder(context, diagnostics=True)
+    answers = recorder.node.create_publisher(ScalarStamped, 'steering/assist_torque', SIGNAL_QOS)
+    answered = {'on': True, 'count': 0}
+
+    def answer(msg):                        # a controller: one assist per wheel-angle sample
+        if answered['on']:
+            reply = ScalarStamped()
+            reply.header.stamp = msg.header.stamp
+            reply.value = 0.0
+            answers.publish(reply)
+            answered['count'] += 1
+
+    recorder.node.create_subscription(ScalarStamped, 'steering/wheel_angle', answer, SIGNAL_QOS)
+    sim, executor = start(context, recorder, realtime_factor=0.0, lockstep=True,
+                          wait_for_subscribers=1, duration=20.0)
+    try:
+        # answered at once: far more than the 100 samples/s of the 10 ms timer
+        wall = time.monotonic()
+        assert spin_until(executor, lambda: recorder.count() >= 300, 20.0)
+        assert recorder.count() / (time.monotonic() - wall) > 150.0
+        assert sim._lockstep_timeouts == 0
+        # silent: one sample per LOCKSTEP_TIMEOUT, each counted
+        answered['on'] = False
+        spin_until(executor, lambda: False, 0.5)
+        silent_from = recorder.count()
+        spin_until(executor, lambda: False, 2.5 * simulator_node.LOCKSTEP_TIMEOUT)
+        stepped = recorder.count() - silent_from
+        assert 1 <= stepped <= 3 and sim._lockstep_timeouts == stepped
+        recorder.diagnostics.clear()
+        assert spin_until(executor, lambda: recorder.diagnostics, 3.0)
+        values = {kv.key: kv.value for kv in recorder.diagnostics[-1].status[0].values}
+        assert values['lockstep'] == 'True' and int(values['lockstep_timeouts']) >= stepped
+    finally:
+        executor.shutdown()
+        sim.destroy_node()
+    # lockstep or not, nothing is lost: consecutive stamps
+    stamps = [stamp for stamp, _ in recorder.samples['wheel_angle']]
+    assert set(np.diff(stamps)) == {10_000_000}

@@ -1,7 +1,7 @@
-"""QoS profiles of the steer topics, shared by the simulator and the estimator.
+"""QoS profiles of the steer topics, shared by every steer node.
 
 Only :mod:`rclpy.qos` is imported here, so that any node can use the same
-profiles (``from steer_sim.qos import SIGNAL_QOS, PROFILE_QOS``).
+profiles (``from steer_common.qos import SIGNAL_QOS, PROFILE_QOS``).
 
 ``SIGNAL_QOS`` -- ``road/curvature``, ``vehicle/lateral_error``,
 ``steering/torque``, ``steering/wheel_angle``, ``steering/assist_torque``

@@ -120,9 +120,9 @@ def _qos(reliability: QosReliability, durability: QosDurability, depth: int) -> 
                QosLiveliness.AUTOMATIC, _INFINITE, False)
 
 
-#: Offered QoS of the signal topics (as steer_sim.qos.SIGNAL_QOS).
+#: Offered QoS of the signal topics (as steer_common.qos.SIGNAL_QOS).
 SIGNAL_QOS = _qos(QosReliability.BEST_EFFORT, QosDurability.VOLATILE, 1000)
-#: Offered QoS of the profile topic (as steer_sim.qos.PROFILE_QOS).
+#: Offered QoS of the profile topic (as steer_common.qos.PROFILE_QOS).
 PROFILE_QOS = _qos(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, 10)
 
 

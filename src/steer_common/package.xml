@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>steer_common</name>
+  <version>0.1.0</version>
+  <description>What the steer nodes and tools share: the QoS profiles of every steer topic, ParameterDescriptor ranges, and rosbag2 (MCAP) bags of the steering signals written and read without ROS (rosbags).</description>
+  <maintainer email="steer@example.com">steer developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>steer_msgs</exec_depend>
+  <exec_depend>steer_model</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,20 @@
+from setuptools import find_packages, setup
+
+package_name = 'steer_common'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='steer developers',
+    maintainer_email='steer@example.com',
+    description='QoS profiles, parameter ranges and bag I/O shared by the steer packages.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+)

@@ -1,0 +1,373 @@
+"""ROS 2 node ``controller``: a driver profile steering, automated or shared.
+
+A thin adapter over :class:`steer_controller.core.HumanLikeController` (the
+math, the modes and every safety rule live there): parameters in, samples
+aligned by stamp, the assist torque and diagnostics out.  Topic names are
+relative (namespaces and remapping work) except ``/diagnostics``.
+
+Subscribed
+----------
+``road/curvature`` [1/m], ``vehicle/lateral_error`` [m], ``steering/wheel_angle`` [rad]
+    ``steer_msgs/ScalarStamped``, :data:`steer_common.qos.SIGNAL_QOS`; a sample
+    is stepped when all three of its stamp have arrived, in stamp order.
+``driver_profile``
+    ``steer_msgs/DriverProfile`` (the estimator's), :data:`steer_common.qos.PROFILE_QOS`;
+    ignored when the parameter ``profile`` gives a fixed one.
+
+Published
+---------
+``steering/assist_torque``
+    ``steer_msgs/ScalarStamped`` [N m], one per stepped sample (stamped like it),
+    :data:`steer_common.qos.SIGNAL_QOS`; while the inputs are silent, the
+    fading assist every ``input_timeout_s``.
+``/diagnostics``
+    ``diagnostic_msgs/DiagnosticArray`` every ``diagnostics_period_s`` (wall):
+    status ``controller`` (mode, profile, fade, limits, refusals, counters).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from typing import Dict, List, Optional
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+import rclpy
+import rclpy.logging
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from steer_common.parameter_ranges import float_range
+from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_model.parameters import VehicleParameters
+from steer_msgs.msg import DriverProfile, ScalarStamped
+
+from .core import ControllerSettings, HumanLikeController, MODES
+from .profile import Profile, ProfileError, load_profile, profile_from_message, \
+    profile_from_text
+
+__all__ = ['ControllerNode', 'ControllerConfigError', 'SIGNAL_TOPICS', 'ASSIST_TOPIC',
+           'PROFILE_TOPIC', 'main']
+
+#: Signal name -> relative topic.
+SIGNAL_TOPICS = {'curvature': 'road/curvature', 'lateral_error': 'vehicle/lateral_error',
+                 'wheel_angle': 'steering/wheel_angle'}
+ASSIST_TOPIC = 'steering/assist_torque'
+PROFILE_TOPIC = 'driver_profile'
+#: Incomplete stamps kept at most (samples whose other signals never came).
+MAX_PENDING = 1000
+
+
+class ControllerConfigError(ValueError):
+    """The controller's start-up parameters are invalid (the reason is the message)."""
+
+
+#: name -> (default, description, extra descriptor fields, changeable at run time)
+_PARAMETERS = {
+    'mode': ('shared', 'automated (the controller steers alone: hands off) or shared (haptic '
+                       'shared control: assist = authority x the controller\'s torque)',
+             {'additional_constraints': 'automated or shared'}, True),
+    'authority': (0.5, 'shared mode: share of the controller\'s torque applied',
+                  {'floating_point_range': float_range(0.0, 1.0)}, True),
+    'blend_s': (2.0, 'a new profile is crossfaded in over this long [s]',
+                {'floating_point_range': float_range(0.0, 60.0)}, True),
+    'max_torque': (5.0, 'largest assist torque [N m]',
+                   {'floating_point_range': float_range(0.001, 100.0)}, True),
+    'max_torque_rate': (50.0, 'largest rate of change of the assist [N m/s]',
+                        {'floating_point_range': float_range(0.001, 10000.0)}, True),
+    'profile_timeout_s': (60.0, 'a profile older than this (its stamp against the sample '
+                                'time) fades the assist to zero [s]; 0 = never stale',
+                          {'floating_point_range': float_range(0.0, 1.0e6)}, True),
+    'input_timeout_s': (0.2, 'a silence of the inputs this long fades the assist to zero and '
+                             'restarts the controller [s]',
+                        {'floating_point_range': float_range(0.001, 60.0)}, True),
+    'fade_s': (0.5, 'time of a fade of the assist to zero or back [s]',
+               {'floating_point_range': float_range(0.0, 60.0)}, True),
+    'profile': ('', 'a fixed profile instead of the driver_profile topic: a steer-fit JSON, '
+                    'a DriverProfile YAML/JSON file, a driver name or K_p=..,K_c=..,...; '
+                    '\'\' = from the topic', {}, True),
+    'rate_hz': (100.0, 'sample rate of the inputs [Hz]',
+                {'floating_point_range': float_range(1.0, 10000.0), 'read_only': True}, False),
+    'speed': (25.0, 'vehicle speed V_x [m/s] of the vehicle model (observer, stability)',
+              {'floating_point_range': float_range(1.0, 60.0), 'read_only': True}, False),
+    'diagnostics_period_s': (1.0, 'period of /diagnostics [s, wall]',
+                             {'floating_point_range': float_range(0.05, 60.0),
+                              'read_only': True}, False),
+}
+_FLOAT_PARAMETERS = tuple(n for n, (d, *_rest) in _PARAMETERS.items() if isinstance(d, float))
+
+
+def _stamp_s(stamp) -> float:
+    return int(stamp.sec) + 1e-9 * int(stamp.nanosec)
+
+
+def _stamp_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+class ControllerNode(Node):
+    """The ``controller`` node (see the module docstring).
+
+    Raises
+    ------
+    ControllerConfigError
+        When the start-up parameters are invalid.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__('controller', **kwargs)
+        for name in _FLOAT_PARAMETERS:
+            override = self._parameter_overrides.get(name)
+            if override is not None:
+                self._parameter_overrides[name] = self._coerce(override)
+        try:
+            for name, (default, text, extra, runtime) in _PARAMETERS.items():
+                descriptor = ParameterDescriptor(name=name, description=text, **extra)
+                if not runtime:
+                    descriptor.read_only = True
+                self.declare_parameter(name, default, descriptor)
+            values = {name: self.get_parameter(name).value for name in _PARAMETERS}
+            settings = self._settings(values)
+            fixed = self._fixed_profile(values['profile'])
+            self._core = HumanLikeController(settings)
+            if fixed is not None:
+                reason = self._core.set_profile(fixed)
+                if reason is not None:
+                    raise ValueError(f'profile {values["profile"]!r} refused: {reason}')
+        except (ValueError, TypeError, ParameterException) as exc:
+            self.destroy_node()
+            raise ControllerConfigError(str(exc)) from None
+        self._values = values
+        self._fixed = fixed is not None
+        self._lock = threading.Lock()
+        self._pending: Dict[int, Dict[str, float]] = {}
+        self._last_stamp_ns: Optional[int] = None
+        self._last_wall = time.monotonic()
+        self._counts = {'received': 0, 'late': 0, 'dropped_pending': 0, 'published': 0,
+                        'profiles_received': 0, 'idle_steps': 0}
+        self._last_output = None
+        self._assist_pub = self.create_publisher(ScalarStamped, ASSIST_TOPIC, SIGNAL_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self._subs = [self.create_subscription(
+            ScalarStamped, topic, lambda msg, signal=signal: self._on_signal(signal, msg),
+            SIGNAL_QOS) for signal, topic in SIGNAL_TOPICS.items()]
+        self._profile_sub = self.create_subscription(DriverProfile, PROFILE_TOPIC,
+                                                     self._on_profile, PROFILE_QOS)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._diag_timer = self.create_timer(float(values['diagnostics_period_s']),
+                                             self._publish_diagnostics, clock=steady)
+        self._idle_timer = self.create_timer(float(values['input_timeout_s']), self._on_idle,
+                                             clock=steady)
+        self.add_pre_set_parameters_callback(lambda ps: [self._coerce(p) for p in ps])
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f'mode {settings.mode} (authority {settings.authority:g}), profile '
+            f'{values["profile"] or "from " + PROFILE_TOPIC}, limits {settings.max_torque:g} N m, '
+            f'{settings.max_torque_rate:g} N m/s, blend {settings.blend_s:g} s')
+
+    # ------------------------------------------------------------------ configuration
+    @staticmethod
+    def _coerce(param: Parameter) -> Parameter:
+        if param.name in _FLOAT_PARAMETERS and param.type_ == Parameter.Type.INTEGER:
+            return Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
+        return param
+
+    @staticmethod
+    def _settings(values: dict) -> ControllerSettings:
+        if values['mode'] not in MODES:
+            raise ValueError(f'unknown mode {values["mode"]!r}: expected automated or shared')
+        return ControllerSettings(
+            mode=values['mode'], authority=float(values['authority']),
+            blend_s=float(values['blend_s']), max_torque=float(values['max_torque']),
+            max_torque_rate=float(values['max_torque_rate']),
+            profile_timeout_s=float(values['profile_timeout_s']),
+            input_timeout_s=float(values['input_timeout_s']), fade_s=float(values['fade_s']),
+            dt=1.0 / float(values['rate_hz']),
+            vehicle=VehicleParameters(V_x=float(values['speed'])))
+
+    @staticmethod
+    def _fixed_profile(text: str) -> Optional[Profile]:
+        text = (text or '').strip()
+        if not text:
+            return None
+        try:
+            if text.endswith(('.json', '.jsonl', '.yaml', '.yml')):
+                return load_profile(text)
+            return profile_from_text(text)
+        except ProfileError as error:
+            raise ValueError(f'profile: {error}') from None
+
+    def _on_set_parameters(self, parameters: List[Parameter]) -> SetParametersResult:
+        values = dict(self._values)
+        for param in parameters:
+            if param.name in values:
+                values[param.name] = param.value
+        try:
+            settings = self._settings(values)
+            fixed = self._fixed_profile(values['profile']) \
+                if values['profile'] != self._values['profile'] else None
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        with self._lock:
+            if fixed is not None:
+                reason = self._core.set_profile(fixed)
+                if reason is not None:
+                    return SetParametersResult(successful=False,
+                                               reason=f'profile refused: {reason}')
+            self._core.reconfigure(settings)
+            self._fixed = bool(values['profile'].strip())
+            self._values = values
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ intake
+    def _on_profile(self, msg: DriverProfile) -> None:
+        self._counts['profiles_received'] += 1
+        if self._fixed or msg.source != DriverProfile.SOURCE_ESTIMATE:
+            return
+        try:
+            profile = profile_from_message(msg)
+        except ProfileError as error:
+            with self._lock:
+                self._core.counters['profiles_refused'] += 1
+                self._core.last_refusal = str(error)
+            self.get_logger().warn(f'profile refused: {error}', throttle_duration_sec=5.0)
+            return
+        with self._lock:
+            reason = self._core.set_profile(profile)
+        if reason is not None:
+            self.get_logger().warn(f'profile of {_stamp_s(msg.header.stamp):.2f} s refused, '
+                                   f'keeping the last good one: {reason}')
+
+    def _on_signal(self, signal: str, msg: ScalarStamped) -> None:
+        stamp = _stamp_ns(msg.header.stamp)
+        ready = []
+        with self._lock:
+            self._counts['received'] += 1
+            if self._last_stamp_ns is not None and stamp <= self._last_stamp_ns and \
+                    self._last_stamp_ns - stamp < 1_000_000_000:
+                self._counts['late'] += 1          # older than the last stepped sample
+                return
+            entry = self._pending.setdefault(stamp, {})
+            entry[signal] = float(msg.value)
+            if len(entry) == len(SIGNAL_TOPICS):
+                # step every complete stamp up to this one, in order
+                for key in sorted(k for k in self._pending if k <= stamp):
+                    values = self._pending.pop(key)
+                    if len(values) == len(SIGNAL_TOPICS):
+                        ready.append((key, values))
+                    else:
+                        self._counts['dropped_pending'] += 1
+            while len(self._pending) > MAX_PENDING:
+                self._pending.pop(min(self._pending))
+                self._counts['dropped_pending'] += 1
+            outputs = []
+            for key, values in ready:
+                output = self._core.step(key * 1e-9, values['curvature'],
+                                         values['lateral_error'], values['wheel_angle'])
+                self._last_stamp_ns = key
+                self._last_output = output
+                outputs.append((key, output))
+            if ready:
+                self._last_wall = time.monotonic()
+        for key, output in outputs:
+            self._publish(key, output.assist_torque)
+
+    def _on_idle(self) -> None:
+        """Fade the assist while the inputs are silent (published every input_timeout_s)."""
+        with self._lock:
+            timeout = self._core.settings.input_timeout_s
+            if self._last_stamp_ns is None or time.monotonic() - self._last_wall < timeout:
+                return
+            output = self._core.idle()
+            self._counts['idle_steps'] += 1
+            self._last_output = output
+            stamp = self._last_stamp_ns
+        self._publish(stamp, output.assist_torque)
+
+    def _publish(self, stamp_ns: int, value: float) -> None:
+        msg = ScalarStamped()
+        msg.header.stamp.sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        msg.header.stamp.nanosec = nanosec
+        msg.value = float(value)
+        self._assist_pub.publish(msg)
+        self._counts['published'] += 1
+
+    # ------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            core = self._core
+            settings = core.settings
+            output = self._last_output
+            profile = core.profile
+            values = {
+                'mode': settings.mode, 'authority': f'{settings.authority:g}',
+                'profile': (profile.source if profile is not None else 'none'),
+                'profile_fixed': str(self._fixed),
+                'gain': f'{output.gain:.3f}' if output else '0',
+                'assist_torque_nm': f'{output.assist_torque:.4g}' if output else '0',
+                'driver_torque_nm': (f'{output.driver_torque:.4g}' if output and
+                                     math.isfinite(output.driver_torque) else 'nan'),
+                'blending': str(output.blending) if output else 'False',
+                'last_refusal': core.last_refusal or 'none',
+            }
+            values.update({k: str(v) for k, v in core.counters.items()})
+            values.update({k: str(v) for k, v in self._counts.items()})
+            reason = output.reason if output else 'no input yet'
+        status = DiagnosticStatus()
+        status.name = f'{self.get_name()}: assist'
+        status.hardware_id = self.get_fully_qualified_name()
+        if profile is None:
+            status.level = DiagnosticStatus.WARN
+            status.message = 'no profile: assist zero'
+        elif reason:
+            status.level = DiagnosticStatus.WARN
+            status.message = f'assist faded: {reason}'
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = f'{settings.mode} with {profile.source}'
+        if values['last_refusal'] != 'none' and status.level == DiagnosticStatus.OK:
+            status.message += f' (a profile was refused: {values["last_refusal"]})'
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        self._diag_pub.publish(msg)
+
+    def counters(self) -> dict:
+        """Return a snapshot of the counters, for the tests and the demo."""
+        with self._lock:
+            result = dict(self._core.counters)
+            result.update(self._counts)
+            result['last_refusal'] = self._core.last_refusal
+            return result
+
+
+def main(args: Optional[list] = None) -> int:
+    """Run the controller until Ctrl-C; return the exit code."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = ControllerNode()
+        except ControllerConfigError as exc:
+            rclpy.logging.get_logger('controller').error(f'invalid configuration: {exc}')
+            return 1
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+        return 0
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,381 @@
+"""The individualized human-like steering controller, ROS-free.
+
+A driver profile turned into steering torque: the cybernetic driver of
+``steer_model`` (the driver alone, ``structure='driver_only'``: inputs road
+curvature, near-point angle, steering-wheel angle; output the driver's torque)
+run as a controller, with the near-point angle from the same vehicle observer
+the closed-loop estimator uses (:class:`steer_model.observer.VehicleObserver`,
+its causal Kalman filter, one sample at a time).
+
+One call of :meth:`HumanLikeController.step` per sample: the measured
+curvature, lateral error and wheel angle in, the assist torque out.
+
+Modes (:attr:`ControllerSettings.mode`):
+
+* ``automated`` -- the controller steers alone (the human's hands off): the
+  assist is the controller's torque;
+* ``shared`` -- haptic shared control: the assist is ``authority`` times the
+  controller's torque, the human keeps steering (``authority`` 0 .. 1).
+
+Safety, in the order applied to every sample:
+
+1. *Bad input never reaches the output*: a non-finite sample is not fed to
+   the models (counted) and the assist fades; time going backwards, or a gap
+   longer than ``input_timeout_s``, resets the observer and the driver model
+   (a new run) and the assist fades in again from zero.
+2. *Only stable profiles steer*: a profile whose driver does not keep the
+   lane stably with the vehicle is refused and the last good one kept
+   (:func:`steer_controller.profile.check_profile`).
+3. *Profile changes are blended*, never stepped: the new profile's model
+   runs beside the old one and the torque crossfades over ``blend_s``.
+4. *Stale profile or stale input fades the assist to zero* (over ``fade_s``):
+   a profile older than ``profile_timeout_s`` (0: never stale), no profile
+   at all, or a sample more than ``input_timeout_s`` after the previous one.
+5. *Torque and torque-rate limits*: ``|assist| <= max_torque``,
+   ``|d assist / dt| <= max_torque_rate``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Dict, List, Optional
+
+import numpy as np
+from steer_model.observer import ObserverSettings, VehicleObserver
+from steer_model.parameters import VehicleParameters
+from steer_model.simulate import discretize
+from steer_model.statespace import build_system
+
+from .profile import Profile, check_profile
+
+__all__ = [
+    'MODES',
+    'ControllerSettings',
+    'ControllerOutput',
+    'DriverModel',
+    'HumanLikeController',
+]
+
+#: Values of :attr:`ControllerSettings.mode`.
+MODES = ('automated', 'shared')
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerSettings:
+    """Settings of :class:`HumanLikeController` (SI).
+
+    Attributes
+    ----------
+    mode : {'automated', 'shared'}
+    authority : float
+        Shared mode: share of the controller's torque applied, 0 .. 1.
+    blend_s : float
+        Crossfade of a profile change [s] (0: switch at once).
+    max_torque : float
+        Largest assist torque [N m].
+    max_torque_rate : float
+        Largest rate of change of the assist [N m/s].
+    profile_timeout_s : float
+        A profile older than this (its stamp against the sample time) is
+        stale [s]; 0: profiles never go stale.
+    input_timeout_s : float
+        A sample more than this after the previous one is a gap [s]: the
+        controller restarts and the assist fades in again.
+    fade_s : float
+        Time of a fade of the assist to zero or back [s].
+    stability_margin : float
+        A profile must keep the lane with its slowest closed-loop pole below
+        ``-stability_margin`` [1/s].
+    dt : float
+        Sample time [s].
+    vehicle : VehicleParameters
+    observer : ObserverSettings or None
+    """
+
+    mode: str = 'shared'
+    authority: float = 0.5
+    blend_s: float = 2.0
+    max_torque: float = 5.0
+    max_torque_rate: float = 50.0
+    profile_timeout_s: float = 0.0
+    input_timeout_s: float = 0.2
+    fade_s: float = 0.5
+    stability_margin: float = 0.0
+    dt: float = 0.01
+    vehicle: VehicleParameters = dataclasses.field(default_factory=VehicleParameters)
+    observer: Optional[ObserverSettings] = None
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f'unknown mode {self.mode!r}: expected automated or shared')
+        checks = (('authority', 0.0, 1.0), ('blend_s', 0.0, None), ('max_torque', 0.0, None),
+                  ('max_torque_rate', 0.0, None), ('profile_timeout_s', 0.0, None),
+                  ('input_timeout_s', 0.0, None), ('fade_s', 0.0, None),
+                  ('stability_margin', 0.0, None), ('dt', 0.0, None))
+        for name, lower, upper in checks:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ValueError(f'{name} must be a finite number, got {value!r}')
+            if value < lower or (upper is not None and value > upper):
+                bound = f'in [{lower:g}, {upper:g}]' if upper is not None else f'>= {lower:g}'
+                raise ValueError(f'{name} must be {bound}, got {value!r}')
+        for name in ('max_torque', 'max_torque_rate', 'input_timeout_s', 'dt'):
+            if not getattr(self, name) > 0:
+                raise ValueError(f'{name} must be positive, got {getattr(self, name)!r}')
+
+    @property
+    def gain(self) -> float:
+        """Share of the controller's torque the assist applies (1 automated)."""
+        return 1.0 if self.mode == 'automated' else float(self.authority)
+
+    def replace(self, **changes) -> 'ControllerSettings':
+        """Return a copy with some settings changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerOutput:
+    """One sample of the controller.
+
+    Attributes
+    ----------
+    assist_torque : float
+        Torque to apply to the steering column [N m] (mode, fades and limits
+        applied; always finite).
+    driver_torque : float
+        The profile's torque for this sample before mode, fades and limits
+        [N m] (``nan`` when no model ran).
+    gain : float
+        The fade factor applied, 0 .. 1.
+    blending : bool
+        A profile change is being crossfaded.
+    limited : bool
+        The torque or the rate limit cut the assist.
+    reason : str
+        Why the assist is faded ('' when it is not).
+    """
+
+    assist_torque: float
+    driver_torque: float
+    gain: float
+    blending: bool
+    limited: bool
+    reason: str
+
+
+class DriverModel:
+    """The driver alone of one profile, stepped with a first-order hold.
+
+    Parameters
+    ----------
+    profile : Profile
+    settings : ControllerSettings
+    """
+
+    def __init__(self, profile: Profile, settings: ControllerSettings):
+        self.profile = profile
+        system = build_system(profile.parameters, settings.vehicle, profile.model,
+                              'driver_only')
+        discrete = discretize(system, settings.dt, 'foh')
+        self._A, self._B, self._B_next = discrete.A, discrete.B, discrete.B_next
+        self._C = discrete.C[0]
+        self._x: Optional[np.ndarray] = None
+        self._u: Optional[np.ndarray] = None
+
+    def reset(self) -> None:
+        """Forget the state: the next sample starts from its steady state."""
+        self._x = None
+        self._u = None
+
+    def step(self, u: np.ndarray) -> float:
+        """Take the inputs of a sample (curvature, near angle, wheel angle); return the torque.
+
+        The first sample after a reset puts the model in its steady state for
+        those inputs (no start-up transient).
+        """
+        u = np.asarray(u, dtype=float)
+        if self._x is None:
+            n = self._A.shape[0]
+            self._x = np.linalg.solve(np.eye(n) - self._A, (self._B + self._B_next) @ u)
+        else:
+            self._x = self._A @ self._x + self._B @ self._u + self._B_next @ u
+        self._u = u
+        return float(self._C @ self._x)
+
+
+class HumanLikeController:
+    """The controller of the module docstring.
+
+    Parameters
+    ----------
+    settings : ControllerSettings, optional
+    profile : Profile, optional
+        Start with this profile (refused with ``ValueError`` if unstable).
+    """
+
+    def __init__(self, settings: Optional[ControllerSettings] = None,
+                 profile: Optional[Profile] = None):
+        self.settings = settings or ControllerSettings()
+        self._observer = VehicleObserver(self.settings.vehicle, self.settings.dt,
+                                         self.settings.observer)
+        self._model: Optional[DriverModel] = None
+        self._previous: Optional[DriverModel] = None
+        self._blend = 1.0
+        self._gain = 0.0
+        self._assist = 0.0
+        self._last_t: Optional[float] = None
+        self.counters: Dict[str, int] = {
+            'samples': 0, 'nonfinite': 0, 'time_jumps': 0, 'gaps': 0,
+            'profiles_accepted': 0, 'profiles_refused': 0, 'limited': 0}
+        self.last_refusal = ''
+        if profile is not None:
+            reason = self.set_profile(profile)
+            if reason is not None:
+                raise ValueError(reason)
+
+    # ------------------------------------------------------------------ profiles
+    @property
+    def profile(self) -> Optional[Profile]:
+        """The profile steering now (the new one during a blend)."""
+        return None if self._model is None else self._model.profile
+
+    def set_profile(self, profile: Profile) -> Optional[str]:
+        """Take a new profile; return why it is refused (``None``: accepted).
+
+        A refused profile leaves the controller as it was (the last good
+        profile keeps steering).  An accepted one is crossfaded in over
+        ``blend_s`` (at once when there was none).
+        """
+        reason = check_profile(profile, self.settings.vehicle, self.settings.stability_margin)
+        if reason is not None:
+            self.counters['profiles_refused'] += 1
+            self.last_refusal = reason
+            return reason
+        model = DriverModel(profile, self.settings)
+        if self._model is not None and self.settings.blend_s > 0:
+            self._previous, self._blend = self._model, 0.0
+        else:
+            self._previous, self._blend = None, 1.0
+        self._model = model
+        self.counters['profiles_accepted'] += 1
+        return None
+
+    def reconfigure(self, settings: ControllerSettings) -> None:
+        """Change the settings (mode, authority, limits, timeouts) from the next sample.
+
+        A change of the vehicle, the sample time or the observer restarts the
+        observer and the driver models.
+        """
+        structural = (settings.vehicle != self.settings.vehicle or settings.dt != self.settings.dt
+                      or settings.observer != self.settings.observer)
+        self.settings = settings
+        if structural:
+            self._observer = VehicleObserver(settings.vehicle, settings.dt, settings.observer)
+            if self._model is not None:
+                self._model = DriverModel(self._model.profile, settings)
+            self._previous = None
+            self._blend = 1.0
+            self._restart()
+
+    # ------------------------------------------------------------------ stepping
+    def _restart(self) -> None:
+        self._observer.reset()
+        for model in (self._model, self._previous):
+            if model is not None:
+                model.reset()
+
+    def _fade_towards(self, target: float) -> None:
+        s = self.settings
+        step = 1.0 if s.fade_s == 0 else s.dt / s.fade_s
+        self._gain = min(target, self._gain + step) if target > self._gain else \
+            max(target, self._gain - step)
+
+    def _limit(self, target: float) -> (float, bool):
+        s = self.settings
+        limited = False
+        value = target
+        if abs(value) > s.max_torque:
+            value = math.copysign(s.max_torque, value)
+            limited = True
+        most = s.max_torque_rate * s.dt
+        if abs(value - self._assist) > most:
+            value = self._assist + math.copysign(most, value - self._assist)
+            limited = True
+        return value, limited
+
+    def step(self, t: float, curvature: float, lateral_error: float,
+             wheel_angle: float) -> ControllerOutput:
+        """Take one sample [s, 1/m, m, rad] and return the assist torque (see the module).
+
+        Never raises for bad values: they are counted and the assist fades.
+        """
+        s = self.settings
+        self.counters['samples'] += 1
+        values = (t, curvature, lateral_error, wheel_angle)
+        reason = ''
+        torque = math.nan
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+            self.counters['nonfinite'] += 1
+            reason = 'non-finite input'
+        else:
+            if self._last_t is not None and t <= self._last_t:
+                self.counters['time_jumps'] += 1
+                self._restart()
+                self._gain = 0.0
+                reason = 'time went backwards: restarted'
+            elif self._last_t is not None and t - self._last_t > s.input_timeout_s:
+                self.counters['gaps'] += 1
+                self._restart()
+                self._gain = 0.0
+                reason = f'input gap of {t - self._last_t:.3g} s: restarted'
+            self._last_t = float(t)
+            state = self._observer.update(wheel_angle, curvature, lateral_error)
+            near = self._observer.near_angle(state)
+            u = np.array([curvature, near, wheel_angle])
+            if self._model is not None:
+                torque = self._model.step(u)
+                if self._previous is not None:
+                    old = self._previous.step(u)
+                    self._blend = min(1.0, self._blend + s.dt / s.blend_s)
+                    torque = self._blend * torque + (1.0 - self._blend) * old
+                    if self._blend >= 1.0:
+                        self._previous = None
+        # the fade target: zero without a usable model, profile or input
+        if reason == 'non-finite input':
+            target = 0.0
+        elif self._model is None:
+            target, reason = 0.0, 'no profile'
+        elif s.profile_timeout_s > 0 and self._model.profile.stamp is not None and \
+                math.isfinite(t) and t - self._model.profile.stamp > s.profile_timeout_s:
+            target = 0.0
+            reason = (f'profile stale ({t - self._model.profile.stamp:.3g} s old, more than '
+                      f'{s.profile_timeout_s:g} s)')
+        else:
+            target = 1.0
+        self._fade_towards(target)
+        desired = 0.0 if not math.isfinite(torque) else s.gain * self._gain * torque
+        assist, limited = self._limit(desired)
+        if limited:
+            self.counters['limited'] += 1
+        self._assist = assist
+        return ControllerOutput(assist, torque, self._gain, self._previous is not None,
+                                limited, reason if self._gain < 1.0 or target < 1.0 else '')
+
+    def idle(self) -> ControllerOutput:
+        """Fade the assist towards zero by one sample: the inputs are silent.
+
+        The models are not stepped; the next sample after a silence longer
+        than ``input_timeout_s`` restarts them.
+        """
+        self._fade_towards(0.0)
+        desired = self._assist * (self._gain / max(self._gain + self.settings.dt /
+                                                   max(self.settings.fade_s, 1e-9), 1e-12))
+        assist, limited = self._limit(desired if self._gain > 0 else 0.0)
+        self._assist = assist
+        return ControllerOutput(assist, math.nan, self._gain, False, limited, 'inputs silent')
+
+    def run(self, t, curvature, lateral_error, wheel_angle) -> List[ControllerOutput]:
+        """Step every sample of a recording; return the outputs."""
+        return [self.step(float(a), float(b), float(c), float(d))
+                for a, b, c, d in zip(t, curvature, lateral_error, wheel_angle)]

@@ -1,0 +1,151 @@
+"""The controller core without ROS: it drives like its driver, and every safety rule holds."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from steer_model.datasets import remnant_drive
+
+from steer_controller import (ControllerSettings, HumanLikeController, ProfileError,
+                              check_profile, load_profile, profile_from_document,
+                              profile_from_text)
+
+DRIVER = 'smooth'
+
+
+def test_an_unstable_profile_is_refused_and_the_last_good_one_kept():
+    controller = HumanLikeController(ControllerSettings(), profile_from_text(DRIVER))
+    thesis = profile_from_text('table-2-2')          # not closed-loop stable
+    reason = controller.set_profile(thesis)
+    assert reason is not None and 'does not keep the lane' in reason
+    assert controller.profile.source == DRIVER
+    assert controller.counters['profiles_refused'] == 1
+    assert 'does not keep the lane' in check_profile(thesis)
+    with pytest.raises(ValueError, match='does not keep the lane'):
+        HumanLikeController(ControllerSettings(), thesis)
+
+
+def test_profile_changes_are_blended_not_stepped():
+    settings = ControllerSettings(mode='automated', blend_s=1.0, max_torque=50,
+                                  max_torque_rate=1e4, fade_s=0.0)
+    run, _ = remnant_drive('tight', 0.0, 0.0, duration=10.0, seed=1)
+    switched = HumanLikeController(settings, profile_from_text('smooth'))
+    only_old = HumanLikeController(settings, profile_from_text('smooth'))
+    only_new = HumanLikeController(settings, profile_from_text('stiff'))
+    outputs = {name: [] for name in ('switched', 'old', 'new')}
+    for k in range(len(run)):
+        if k == 300:
+            assert switched.set_profile(profile_from_text('stiff')) is None
+        args = (run.t[k], run.curvature[k], run.lateral_error[k], run.wheel_angle[k])
+        outputs['switched'].append(switched.step(*args).assist_torque)
+        outputs['old'].append(only_old.step(*args).assist_torque)
+        outputs['new'].append(only_new.step(*args).assist_torque)
+    switched_t, old, new = (np.array(outputs[n]) for n in ('switched', 'old', 'new'))
+    np.testing.assert_allclose(switched_t[:300], old[:300])
+    # halfway through the blend: halfway between the two
+    k = 350
+    np.testing.assert_allclose(switched_t[k], 0.51 * new[k] + 0.49 * old[k], rtol=1e-6)
+    # after the blend: the new profile's torque (its model started at steady state)
+    assert abs(switched_t[600] - new[600]) < 0.05 * np.std(new)
+    # no step at the switch: the largest jump is the signal's own
+    assert np.max(np.abs(np.diff(switched_t[295:310]))) < 3 * np.max(np.abs(np.diff(old)))
+
+
+def test_stale_profile_fades_the_assist_to_zero():
+    settings = ControllerSettings(mode='automated', profile_timeout_s=2.0, fade_s=0.5)
+    profile = profile_from_text(DRIVER)
+    profile = profile._replace_stamp(0.0)
+    controller = HumanLikeController(settings, profile)
+    run, _ = remnant_drive(DRIVER, 0.0, 0.0, duration=5.0, seed=2)
+    outputs = [controller.step(t, c, e, w) for t, c, e, w in
+               zip(run.t, run.curvature, run.lateral_error, run.wheel_angle)]
+    gains = np.array([o.gain for o in outputs])
+    assert gains[150] == 1.0                              # faded in, profile fresh
+    assert gains[-1] == 0.0 and outputs[-1].assist_torque == 0.0
+    assert 'profile stale' in outputs[-1].reason
+    # the fade is gradual: about fade_s from 1 to 0
+    fading = np.flatnonzero((gains > 0) & (gains < 1) & (np.arange(gains.size) > 150))
+    assert 40 <= fading.size <= 60
+
+
+def test_bad_inputs_and_time_jumps_never_reach_the_output():
+    controller = HumanLikeController(ControllerSettings(mode='automated', fade_s=0.1),
+                                     profile_from_text(DRIVER))
+    run, _ = remnant_drive(DRIVER, 0.0, 0.0, duration=6.0, seed=4)
+    samples = list(zip(run.t, run.curvature, run.lateral_error, run.wheel_angle))
+    outputs = []
+    for k, (t, c, e, w) in enumerate(samples):
+        if k == 200:
+            e = math.nan
+        if k == 201:
+            w = math.inf
+        if k >= 300:
+            t = t - 2.5                               # time went back 2.5 s (a restart)
+        if k >= 450:
+            t = t + 1.0                               # then a gap of a second
+        outputs.append(controller.step(t, c, e, w))
+    assist = np.array([o.assist_torque for o in outputs])
+    assert np.all(np.isfinite(assist))
+    assert controller.counters['nonfinite'] == 2
+    assert controller.counters['time_jumps'] == 1 and controller.counters['gaps'] == 1
+    # after each restart the assist fades in again from zero
+    assert outputs[300].gain == 0.0 or outputs[300].gain < 0.2
+    # the silence of the inputs: idle() fades to zero
+    for _ in range(30):
+        quiet = controller.idle()
+    assert quiet.assist_torque == 0.0 and quiet.gain == 0.0
+
+
+def test_settings_are_validated():
+    with pytest.raises(ValueError, match='unknown mode'):
+        ControllerSettings(mode='auto')
+    with pytest.raises(ValueError, match='authority'):
+        ControllerSettings(authority=1.5)
+    with pytest.raises(ValueError, match='max_torque'):
+        ControllerSettings(max_torque=0.0)
+    with pytest.raises(ValueError, match='finite'):
+        ControllerSettings(blend_s=math.nan)
+    assert ControllerSettings(mode='automated').gain == 1.0
+    assert ControllerSettings(mode='shared', authority=0.3).gain == 0.3
+
+
+def test_profiles_load_from_fit_json_driver_profile_yaml_and_names(tmp_path):
+    fit = tmp_path / 'fit.json'
+    fit.write_text(json.dumps({'method': 'closed-loop', 'model': 'full', 'parameters': {
+        'K_p': 0.2, 'K_c': 1.7, 'T_I': 0.6, 'T_L': 2.2, 'tau_p': 0.07, 'K_r': 11.5,
+        'K_t': 12.0}}))
+    assert load_profile(str(fit)).parameters['K_t'] == 12.0
+    lines = tmp_path / 'fits.jsonl'
+    lines.write_text(fit.read_text() + '\n' + fit.read_text() + '\n')
+    assert load_profile(str(lines)).model == 'full'
+    echo = tmp_path / 'profile.yaml'
+    echo.write_text('header:\n  stamp:\n    sec: 12\n    nanosec: 500000000\n'
+                    'model: simplified\nparameter_names:\n- K_p\n- K_c\n- T_I\n- T_L\n'
+                    '- tau_p\nvalues:\n- 0.11\n- 7.78\n- 2.96\n- 1.53\n- 0.001\n---\n')
+    profile = load_profile(str(echo))
+    assert profile.model == 'simplified' and profile.parameters['K_c'] == 7.78
+    assert profile.vector().shape == (5,)
+    with pytest.raises(ProfileError, match='needs K_c, T_I'):
+        profile_from_document({'model': 'full', 'parameters': {'K_p': 1.0}})
+    with pytest.raises(ProfileError, match='the fit failed'):
+        profile_from_document({'input': 'x', 'error': 'too short'})
+    with pytest.raises(ProfileError, match='cannot read'):
+        load_profile(str(tmp_path / 'missing.json'))
+    (tmp_path / 'empty.json').write_text('')
+    with pytest.raises(ProfileError, match='empty'):
+        load_profile(str(tmp_path / 'empty.json'))
+    assert profile_from_text('K_p=0.6,K_c=8,T_I=0.37,T_L=1.15,tau_p=0.01,K_r=1.7,'
+                             'K_t=8.6').model == 'full'
+
+
+def test_a_fit_the_estimator_refused_is_not_loaded(tmp_path):
+    fit = tmp_path / 'refused.json'
+    fit.write_text(json.dumps({'method': 'closed-loop', 'model': 'full', 'parameters': {
+        'K_p': 0.2, 'K_c': 1.7, 'T_I': 0.6, 'T_L': 2.2, 'tau_p': 0.07, 'K_r': 11.5,
+        'K_t': 12.0}, 'refusal': 'the window does not determine the driver'}))
+    for load in (load_profile, profile_from_text):
+        with pytest.raises(ProfileError, match='refused this fit as a profile: the window'):
+            load(str(fit))
+    with pytest.raises(ProfileError, match='refused'):
+        profile_from_document(json.loads(fit.read_text()))

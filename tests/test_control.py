@@ -1,0 +1,196 @@
+"""The controller in the simulator's loop, without ROS: it drives like its driver, safely.
+
+Cross-package (the controller package itself never imports the simulator):
+the core of ``steer_sim`` runs the vehicle and, hands on, the human driver;
+the controller's assist torque is applied from the next sample on.
+"""
+
+import numpy as np
+import pytest
+from steer_controller import ControllerSettings, HumanLikeController, profile_from_text
+from steer_estimator.metrics import vaf
+from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
+
+DRIVER = 'smooth'
+
+
+def drive(hands_off, controller=None, duration=40.0, seed=3, remnant=0.0, driver=DRIVER):
+    """Run the simulator core (hands on or off) with an optional controller in the loop."""
+    sim = ClosedLoopSimulation(SimulationConfig(driver=driver, scenario='mixed-road', seed=seed,
+                                                remnant_std=remnant, duration=duration,
+                                                hands_off=hands_off))
+    rows = []
+    while not sim.done:
+        sample = sim.step()
+        if controller is not None:
+            out = controller.step(sample.t, sample.curvature, sample.lateral_error,
+                                  sample.wheel_angle)
+            sim.set_assist(out.assist_torque)
+        rows.append((sample.t, sample.lateral_error, sample.torque, sample.wheel_angle,
+                     sample.assist_torque))
+    return np.array(rows)
+
+
+def test_automated_mode_with_the_drivers_profile_drives_like_the_driver():
+    human = drive(hands_off=False)
+    controller = HumanLikeController(ControllerSettings(mode='automated'),
+                                     profile_from_text(DRIVER))
+    automated = drive(hands_off=True, controller=controller)
+    assert np.all(automated[:, 2] == 0.0)                 # hands off: no human torque
+    assert vaf(human[:, 3], automated[:, 3]) > 99.0        # wheel angle
+    assert vaf(human[:, 1], automated[:, 1]) > 99.0        # lateral error
+    assert np.max(np.abs(automated[:, 1])) < 0.5           # in lane
+    assert controller.counters['limited'] == 0
+
+
+def test_shared_mode_takes_about_authority_of_the_humans_torque():
+    human = drive(hands_off=False, remnant=0.0)
+    for authority in (0.3, 0.6):
+        controller = HumanLikeController(ControllerSettings(mode='shared', authority=authority),
+                                         profile_from_text(DRIVER))
+        shared = drive(hands_off=False, controller=controller)
+        # assist = authority x the controller's torque, and the controller's torque is the
+        # human's (the same driver, the same states): human + assist = (1 + authority) x
+        # human carries the drive, so the human's torque shrinks to 1 / (1 + authority) of
+        # what it is alone -- by about the authority when it is small
+        ratio = np.sqrt(np.mean(shared[500:, 2] ** 2) / np.mean(human[500:, 2] ** 2))
+        assert ratio == pytest.approx(1.0 / (1.0 + authority), abs=0.03), (authority, ratio)
+        # the human reacts to the help, so the drive is close to, not the same as, alone
+        assert vaf(human[:, 3], shared[:, 3]) > 95.0
+
+
+def test_torque_and_rate_limits_hold():
+    settings = ControllerSettings(mode='automated', max_torque=0.3, max_torque_rate=2.0,
+                                  fade_s=0.0)
+    controller = HumanLikeController(settings, profile_from_text(DRIVER))
+    out = drive(hands_off=True, controller=controller, duration=20.0)
+    assist = out[:, 4]
+    assert np.max(np.abs(assist)) <= 0.3 + 1e-12
+    assert np.max(np.abs(np.diff(assist))) <= 2.0 * 0.01 + 1e-12
+    assert controller.counters['limited'] > 0
+
+
+# ---------------------------------------------------------------------------- over topics
+@pytest.fixture
+def context():
+    """Yield a private, initialised rclpy context on a free domain id."""
+    import os
+
+    import domain_coordinator
+    import rclpy
+    from rclpy.context import Context
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    with domain_coordinator.domain_id() as domain_id:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain_id)
+        try:
+            yield ctx
+        finally:
+            ctx.try_shutdown()
+
+
+def topic_loop(ctx, sim_parameters, controller_parameters, timeout=120.0):
+    """Run the simulator node (lockstep) and the controller node; return the signals."""
+    import time
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from steer_common.qos import SIGNAL_QOS
+    from steer_controller.controller_node import ControllerNode
+    from steer_msgs.msg import ScalarStamped
+    from steer_sim.simulator_node import SIGNAL_TOPICS, SimulatorNode
+
+    controller = ControllerNode(context=ctx, parameter_overrides=[
+        Parameter(k, value=v) for k, v in controller_parameters.items()])
+    simulator = SimulatorNode(context=ctx, parameter_overrides=[
+        Parameter(k, value=v) for k, v in dict(
+            {'realtime_factor': 0.0, 'lockstep': True, 'wait_for_subscribers': 1},
+            **sim_parameters).items()])
+    recorder = Node('recorder', context=ctx)
+    records = {name: {} for name in SIGNAL_TOPICS}
+    for name, topic in SIGNAL_TOPICS.items():
+        recorder.create_subscription(
+            ScalarStamped, topic, lambda m, name=name: records[name].__setitem__(
+                m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec, m.value), SIGNAL_QOS)
+    executor = SingleThreadedExecutor(context=ctx)
+    for node in (controller, simulator, recorder):
+        executor.add_node(node)
+    try:
+        end = time.monotonic() + timeout
+        while not simulator.finished.is_set() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(20):
+            executor.spin_once(timeout_sec=0.01)
+        assert simulator.finished.is_set(), (
+            f'the loop timed out: started {simulator._started}, sample '
+            f'{simulator.simulation.index}, awaiting {simulator._awaiting_ns}, subscribers '
+            f'{ {f: p.get_subscription_count() for f, p in simulator._signal_pubs.items()} }, '
+            f'controller {controller.counters()}')
+        timeouts = simulator._lockstep_timeouts
+        counters = controller.counters()
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        for node in (recorder, simulator, controller):
+            node.destroy_node()
+    stamps = sorted(records['wheel_angle'])
+    return {name: np.array([records[name][k] for k in stamps]) for name in records}, \
+        timeouts, counters
+
+
+def test_over_topics_in_lockstep_the_loop_is_the_cores_loop(context):
+    # automated, hands off from the start, the true profile: the ROS loop (simulator and
+    # controller nodes, lockstep) is sample for sample the core loop of the first test
+    duration = 20.0
+    signals, timeouts, counters = topic_loop(
+        context, {'driver': DRIVER, 'scenario': 'mixed-road', 'seed': 3, 'remnant_std': 0.0,
+                  'duration': duration, 'hands_off': True},
+        {'mode': 'automated', 'profile': DRIVER})
+    controller = HumanLikeController(ControllerSettings(mode='automated'),
+                                     profile_from_text(DRIVER))
+    core = drive(hands_off=True, controller=controller, duration=duration)
+    assert timeouts == 0 and counters['late'] == 0 and counters['dropped_pending'] == 0
+    assert signals['wheel_angle'].size == core.shape[0] == int(duration * 100)
+    np.testing.assert_allclose(signals['wheel_angle'], core[:, 3], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(signals['lateral_error'], core[:, 1], rtol=1e-9, atol=1e-12)
+    assert np.all(signals['torque'] == 0.0)
+    assert np.max(np.abs(signals['lateral_error'])) < 0.5          # in lane
+
+
+def test_over_topics_shared_mode_takes_about_authority_of_the_humans_torque(context):
+    duration = 20.0
+    sim = {'driver': DRIVER, 'scenario': 'mixed-road', 'seed': 3, 'remnant_std': 0.0,
+           'duration': duration}
+    signals, timeouts, _ = topic_loop(context, sim, {'mode': 'shared', 'authority': 0.5,
+                                                     'profile': DRIVER})
+    human = drive(hands_off=False, duration=duration)
+    ratio = np.sqrt(np.mean(signals['torque'][500:] ** 2) / np.mean(human[500:, 2] ** 2))
+    assert timeouts == 0
+    assert ratio == pytest.approx(1.0 / 1.5, abs=0.03)
+
+
+def test_the_control_demo_learns_shares_and_then_steers(context):
+    # steer-demo --control, short: 20 s windows, remnant 10 % of the torque variance
+    from steer_estimator.demo import control_summary, run_control_loop
+    result = run_control_loop(duration=70.0, remnant=0.1, seed=2, shared_s=15.0,
+                              estimator_parameters={'window_s': 20.0, 'hop_s': 5.0},
+                              context=context, timeout=300.0)
+    assert not result.timed_out
+    assert result.shared_from is not None and result.automated_from is not None
+    assert 20.0 <= result.shared_from < result.automated_from <= 70.0
+    assert result.signals['t'].size == 7000
+    human = result.phase('human')
+    # before the controller takes over, the loop is the human alone, sample for sample
+    np.testing.assert_allclose(result.signals['wheel_angle'][human],
+                               result.alone['wheel_angle'][human], rtol=1e-9, atol=1e-12)
+    assert np.all(result.signals['assist_torque'][human] == 0.0)
+    automated = result.phase('automated')
+    assert np.all(result.signals['torque'][automated] == 0.0)       # hands off
+    assert np.max(np.abs(result.signals['lateral_error'][automated])) < 0.5
+    shared = result.phase('shared')
+    help_share = 1 - np.sqrt(np.mean(result.signals['torque'][shared] ** 2) /
+                             np.mean(result.alone['torque'][shared] ** 2))
+    assert 0.05 < help_share < 0.5
+    assert result.controller_counters['profiles_refused'] == 0
+    lines = control_summary(result, 0.5)
+    assert len(lines) == 3 and 'the help took' in lines[1]
