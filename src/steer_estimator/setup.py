@@ -22,6 +22,7 @@ setup(
     entry_points={
         'console_scripts': [
             'steer-fit = steer_estimator.cli:main',
+            'steer-fleet = steer_estimator.fleet_cli:main',
             'estimator = steer_estimator.estimator_node:main',
             'steer-demo = steer_estimator.demo:main',
             'steer-experiments = steer_estimator.experiments:main',
