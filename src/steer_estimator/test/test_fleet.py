@@ -1,0 +1,399 @@
+"""steer-fleet: rows per drive from the steer-fit document, resume, errors, a killed worker."""
+
+import datetime
+import hashlib
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from steer_model.datasets import closed_loop_run
+from steer_model.io import write_signal_csv
+
+from steer_estimator import fleet
+from steer_estimator.cli import main as steer_fit_main
+from steer_estimator.fleet_cli import main
+
+BIN = os.path.dirname(sys.executable)
+GA = ['--population', '40', '--generations', '8']
+FAST = GA + ['--no-progress', '--dashboard-address', 'none']
+
+
+def _drive(path, driver='smooth', seed=0, duration=12.0, remnant=0.01):
+    write_signal_csv(path, closed_loop_run(driver, 'curvy-road', duration, 0.01, seed, remnant))
+    return str(path)
+
+
+def _broken(path):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text('t,curvature\n0,0.001\n0.01,0.001\n')
+    return str(path)
+
+
+@pytest.fixture()
+def fleet_dir(tmp_path):
+    root = tmp_path / 'fleet'
+    for driver in ('smooth', 'tight'):
+        for k in range(2):
+            _drive(root / driver / f'drive_{k}.csv', driver, k)
+    _broken(root / 'tight' / 'broken.csv')
+    return root
+
+
+def _rows(path):
+    return {(r['input'], r['window_index']): r for r in pq.read_table(path).to_pylist()}
+
+
+# ---------------------------------------------------------------------------- pure functions
+
+def test_discover_inputs_finds_files_and_bags_and_skips_hidden(tmp_path):
+    (tmp_path / 'a' / 'bag1').mkdir(parents=True)
+    (tmp_path / 'a' / 'bag1' / 'metadata.yaml').write_text('x')
+    (tmp_path / 'a' / 'bag1' / 'bag1.mcap').write_bytes(b'1')
+    (tmp_path / 'a' / 'sub').mkdir()
+    (tmp_path / 'a' / 'sub' / 'y.MCAP').write_bytes(b'2')
+    (tmp_path / 'a' / 'x.csv').write_text('t\n')
+    (tmp_path / 'a' / '.x.csv.tmp1.csv').write_text('t\n')
+    (tmp_path / 'a' / 'notes.txt').write_text('n')
+    (tmp_path / 'a' / '.hidden').mkdir()
+    (tmp_path / 'a' / '.hidden' / 'z.csv').write_text('t\n')
+    explicit = tmp_path / 'z.txt'
+    explicit.write_text('given explicitly: an input (its error becomes a row)')
+    found = fleet.discover_inputs([tmp_path / 'a', explicit, tmp_path / 'a' / 'x.csv'])
+    assert [(os.path.relpath(f.path, tmp_path), f.input_format) for f in found] == [
+        ('a/bag1', 'bag'), ('a/sub/y.MCAP', 'mcap'), ('a/x.csv', 'csv'), ('z.txt', 'txt')]
+    with pytest.raises(ValueError, match='no such file'):
+        fleet.discover_inputs([tmp_path / 'missing'])
+
+
+def test_content_hash_follows_the_bytes(tmp_path):
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    (bag / 'metadata.yaml').write_text('meta')
+    (bag / 'bag.mcap').write_bytes(b'abc')
+    csv = tmp_path / 'x.csv'
+    csv.write_bytes(b't\n1\n')
+    assert fleet.content_hash(csv) == hashlib.sha256(b't\n1\n').hexdigest()
+    before = fleet.content_hash(bag)
+    assert fleet.content_hash(bag) == before
+    (bag / 'bag.mcap').write_bytes(b'abd')
+    assert fleet.content_hash(bag) != before
+    assert fleet.config_hash({'a': 1, 'b': 2}) == fleet.config_hash({'b': 2, 'a': 1})
+    assert fleet.config_hash({'a': 1}) != fleet.config_hash({'a': 2})
+
+
+def test_window_bounds():
+    assert fleet.window_bounds(3000, 0.01, 12.0, 8.0) == [(0, 1200), (800, 2000),
+                                                          (1600, 2800)]
+    assert fleet.window_bounds(3000, 0.01, 10.0) == [(0, 1000), (1000, 2000), (2000, 3000)]
+    assert fleet.window_bounds(999, 0.01, 10.0) == []
+
+
+def _document(**extra):
+    document = {
+        'model': 'full', 'output': 'both', 'fit_kind': 'global', 'cost': 0.01, 'stable': True,
+        'parameters': {'K_p': 0.2, 'K_c': 1.7, 'T_I': 0.6, 'T_L': 2.2, 'tau_p': 0.07,
+                       'K_r': 11.5, 'K_t': 12.0},
+        'std': {'K_p': None, 'K_c': None, 'T_I': 0.01, 'T_L': 0.02, 'tau_p': 0.001,
+                'K_r': None, 'K_t': 0.1},
+        'combinations': [{'name': 'G*K_p', 'value': 57.0, 'std': 0.5},
+                         {'name': 'G*K_c', 'value': 510.0, 'std': 4.0},
+                         {'name': 'K_t', 'value': 12.0, 'std': 0.1}],
+        'unidentifiable': ['K_p', 'K_c', 'K_r'], 'weak': [],
+        'vaf': {'torque': 99.5, 'wheel_angle': 99.8},
+        'residual_whiteness': {'torque': {'std_inflation': 3.0, 'effective_samples': 50.0,
+                                          'correlation_samples': 20.0}},
+        'excitation': {'ok': True, 'ranks': {'curvature': 8}},
+        'covariance': [[1.0]], 'settings': {'initial_state': 'zero'},
+        'repetitions': [{}, {}], 'n_samples': 1200, 'seed': 0, 'wall_time': 1.5,
+        'input': '/x.csv'}
+    document.update(extra)
+    return document
+
+
+def test_flatten_document_takes_known_and_new_keys_generically():
+    row = fleet.flatten_document(_document(
+        method='closed-loop', whiteness_ok=False,
+        vaf_closed_loop={'torque': 91.0, 'wheel_angle': 95.0, 'lateral_error': 88.0}))
+    assert row['K_p'] == 0.2 and row['K_p_std'] is None and row['T_I_std'] == 0.01
+    assert row['G*K_p'] == 57.0 and row['G*K_c_std'] == 4.0 and row['K_t'] == 12.0
+    assert row['vaf_torque'] == 99.5 and row['vaf_closed_loop_lateral_error'] == 88.0
+    assert row['residual_whiteness_torque_std_inflation'] == 3.0
+    assert row['method'] == 'closed-loop' and row['whiteness_ok'] is False
+    assert row['unidentifiable'] == 'K_p,K_c,K_r' and row['excitation_ok'] is True
+    assert row['initial_state_mode'] == 'zero' and row['repetitions'] == 2
+    assert 'covariance' not in row and 'settings' not in row and 'input' not in row
+    table = fleet.rows_to_table([row])
+    assert table.schema.names[:len(fleet.TABLE_SCHEMA)] == fleet.TABLE_SCHEMA.names
+    assert table.column('vaf_closed_loop_torque').to_pylist() == [91.0]
+    assert table.column('whiteness_ok').to_pylist() == [False]      # a new key: a new column
+
+
+def test_tables_of_different_versions_and_error_rows_concatenate(tmp_path):
+    new = fleet.rows_to_table([dict(fleet.flatten_document(_document(method='thesis')),
+                                    input='/b.csv', window_index=0, extra_count=3)])
+    # An "older" table: no method column, an extra column that later holds floats.
+    old = fleet.rows_to_table([dict(fleet.flatten_document(_document()), input='/a.csv',
+                                    window_index=0, extra_count=2.5)]).drop_columns(['method'])
+    task = fleet.FitTask('/c.csv', 'csv', None, 'cfg', 'd', None, fleet.FitSettings())
+    broken = fleet.rows_to_table([fleet.error_row(task, '/c.csv: broken')])
+    merged = fleet.merge_tables(fleet.merge_tables(old, new), broken)
+    assert merged.num_rows == 3
+    assert merged.column('input').to_pylist() == ['/a.csv', '/b.csv', '/c.csv']
+    assert merged.column('method').to_pylist() == [None, 'thesis', None]
+    assert merged.column('error').to_pylist() == [None, None, '/c.csv: broken']
+    assert merged.column('extra_count').to_pylist() == [2.5, 3.0, None]
+    out = tmp_path / 't.parquet'
+    fleet.write_table(merged, out)
+    assert pq.read_schema(out).field('G*K_p').type == pa.float64()
+    assert fleet.read_table(out).equals(merged)
+    replaced = fleet.merge_tables(merged, broken, replaced_inputs=['/a.csv', '/c.csv'])
+    assert replaced.column('input').to_pylist() == ['/b.csv', '/c.csv']
+    assert not [f for f in os.listdir(tmp_path) if f.startswith('.')]   # no temporary left
+
+
+def test_driver_id_sources(tmp_path):
+    from steer_sim.bags import write_bag
+    table = closed_loop_run('smooth', 'curvy-road', 6.0, 0.01, 0, 0.0)
+    named = tmp_path / 'g' / 'bag_named'
+    write_bag(named, table, custom_data={'steer.driver_id': 'alice'})
+    spaced = tmp_path / 'g' / 'bag_spaced'
+    write_bag(spaced, table, topics={name: f'/car_7/{topic}' for name, topic in (
+        ('curvature', 'road/curvature'), ('lateral_error', 'vehicle/lateral_error'),
+        ('torque', 'steering/torque'), ('wheel_angle', 'steering/wheel_angle'))})
+    plain = tmp_path / 'g' / 'bag_plain'
+    write_bag(plain, table)
+    csv = _drive(tmp_path / 'bob' / 'drive_1.csv', duration=6.0)
+    assert fleet.driver_id(named, 'topic') == ('alice', None)
+    assert fleet.driver_id(spaced, 'topic') == ('car_7', None)
+    driver, note = fleet.driver_id(plain, 'topic')
+    assert driver == 'g' and 'no steer.driver_id' in note
+    driver, note = fleet.driver_id(csv, 'topic')
+    assert driver == 'bob' and 'csv file carries no topic metadata' in note
+    assert fleet.driver_id(csv, 'stem') == ('drive_1', None)
+    assert fleet.driver_id(named, 'stem') == ('bag_named', None)
+    assert fleet.driver_id(csv, 'parent') == ('bob', None)
+    assert fleet.recorded_at(named) == datetime.datetime(2016, 1, 1,
+                                                         tzinfo=datetime.timezone.utc)
+    assert fleet.recorded_at(csv) is None
+
+
+def test_summary_medians_spread_drift_and_plot(tmp_path, capsys):
+    rows = []
+    for d, scale in (('driver_2', 1.0), ('driver_10', 2.0)):
+        for k in range(5):
+            trend = 1.0 + (0.1 * k if d == 'driver_2' else 0.0)
+            rows.append({'input': f'/f/{d}/drive_{k}.csv', 'window_index': 0, 'driver_id': d,
+                         'G*K_p': 50.0 * scale * trend, 'G*K_c': 500.0 * scale,
+                         'K_t': 10.0 * scale, 'T_I': 0.5, 'T_L': 2.0 + 0.01 * k})
+    rows.append({'input': '/f/driver_10/broken.csv', 'window_index': 0,
+                 'driver_id': 'driver_10', 'error': 'broken'})
+    out = tmp_path / 'p.parquet'
+    fleet.write_table(fleet.rows_to_table(rows), out)
+    quantities, summaries = fleet.summarize(fleet.read_table(out))
+    assert quantities == fleet.IDENTIFIABLE_QUANTITIES
+    assert [s.driver_id for s in summaries] == ['driver_2', 'driver_10']
+    first, second = summaries
+    assert (first.fits, first.errors, second.fits, second.errors) == (5, 0, 5, 1)
+    assert first.median['G*K_p'] == pytest.approx(60.0)
+    assert first.drift['G*K_p'] == pytest.approx(100 * 5.0 / 60.0)   # 5 per drive, % of median
+    assert second.drift['G*K_p'] == pytest.approx(0.0) and second.spread['K_t'] == 0.0
+    assert second.median['K_t'] == pytest.approx(20.0)
+    png = tmp_path / 'fleet.png'
+    assert main(['--summary', str(out), '--plot', str(png)]) == 0
+    printed = capsys.readouterr().out
+    assert re.search(r'^driver_2 +5 +0 ', printed, re.M)
+    assert re.search(r'^driver_10 +5 +1 ', printed, re.M)
+    assert 'population: 2 driver(s), 10 fit(s), 1 error row(s)' in printed
+    assert png.stat().st_size > 10000
+
+
+@pytest.mark.parametrize('argv, message', [
+    ([], 'give INPUT'),
+    (['{dir}'], '--out'),
+    (['{dir}/nowhere', '--out', '{out}'], 'no such file'),
+    (['{dir}', '--out', '{out}', '--hop-s', '5'], '--hop-s needs --window-s'),
+    (['{dir}', '--out', '{out}', '--window-s', '2'], 'shorter than the engine'),
+    (['{dir}', '--out', '{out}', '--workers', '0'], '--workers must be at least 1'),
+    (['{dir}', '--out', '{out}', '--bogus'], 'unrecognized arguments'),
+    (['{dir}', '--out', '{dir}/bad.parquet'], 'not a readable Parquet file'),
+    (['{dir}/empty', '--out', '{out}'], 'no inputs'),
+    (['{dir}', '--summary', '{out}'], '--summary takes no INPUT'),
+])
+def test_bad_usage_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    (tmp_path / 'empty').mkdir()
+    (tmp_path / 'bad.parquet').write_text('not parquet')
+    _drive(tmp_path / 'd' / 'x.csv', duration=6.0)
+    argv = [a.format(dir=tmp_path, out=tmp_path / 'out.parquet') for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / 'out.parquet').exists()
+
+
+# ---------------------------------------------------------------------------- with Dask
+
+def test_fleet_rows_resume_and_refit_changed_inputs(fleet_dir, tmp_path, capsys):
+    out = tmp_path / 'profiles.parquet'
+    argv = [str(fleet_dir), '--out', str(out), '--workers', '2'] + FAST
+    assert main(argv) == 1                                   # the broken input failed
+    schema = pq.read_schema(out)
+    assert schema.names[:len(fleet.TABLE_SCHEMA)] == fleet.TABLE_SCHEMA.names
+    assert schema.field('fitted_at').type == pa.timestamp('us', tz='UTC')
+    first = _rows(out)
+    assert len(first) == 5
+    broken = first[(str(fleet_dir / 'tight' / 'broken.csv'), 0)]
+    assert 'missing column(s) lateral_error' in broken['error'] and broken['G*K_p'] is None
+    fitted = [r for r in first.values() if r['error'] is None]
+    assert len(fitted) == 4
+    assert {r['driver_id'] for r in fitted} == {'smooth', 'tight'}
+    for r in fitted:
+        assert r['vaf_torque'] > 90 and r['G*K_p'] > 0 and r['K_t_std'] > 0
+        assert r['model'] == 'full' and r['initial_state_mode'] == 'zero'
+        assert r['repetitions'] == 1 and r['worker'].startswith('tcp://')
+    capsys.readouterr()
+
+    # Same inputs again: nothing is fitted, every row stays as it was.
+    assert main(argv) == 0
+    assert 'nothing to fit' in capsys.readouterr().out
+    assert _rows(out) == first
+
+    # A new drive and a changed one: only those two are fitted.
+    _drive(fleet_dir / 'smooth' / 'drive_2.csv', 'smooth', 7)
+    changed = str(_drive(fleet_dir / 'tight' / 'drive_0.csv', 'tight', 11))
+    assert main(argv) == 0
+    third = _rows(out)
+    assert len(third) == 6
+    refitted = {k for k in third if k not in first or third[k]['fitted_at'] != first[k]['fitted_at']}
+    assert refitted == {(str(fleet_dir / 'smooth' / 'drive_2.csv'), 0), (changed, 0)}
+    assert third[(changed, 0)]['content_hash'] != first[(changed, 0)]['content_hash']
+    assert third[(changed, 0)]['G*K_p'] != first[(changed, 0)]['G*K_p']
+
+    # --refit errors tries the broken input again (and it fails again: exit 1).
+    assert main(argv + ['--refit', 'errors']) == 1
+    fourth = _rows(out)
+    key = (str(fleet_dir / 'tight' / 'broken.csv'), 0)
+    assert fourth[key]['fitted_at'] > third[key]['fitted_at']
+    assert all(fourth[k]['fitted_at'] == third[k]['fitted_at'] for k in fourth if k != key)
+
+
+def test_row_holds_the_numbers_of_steer_fit_json(tmp_path, capsys):
+    csv = _drive(tmp_path / 'd' / 'drive.csv', 'relaxed', 3)
+    document_path = tmp_path / 'fit.json'
+    assert steer_fit_main([csv, '--repetitions', '1', '--json', str(document_path),
+                           '--no-progress'] + GA) == 0
+    document = json.loads(document_path.read_text())
+    out = tmp_path / 'p.parquet'
+    assert main([csv, '--out', str(out), '--workers', '1'] + FAST) == 0
+    (row,) = pq.read_table(out).to_pylist()
+    for name, value in document['parameters'].items():
+        assert row[name] == value and row[f'{name}_std'] == document['std'][name]
+    for combination in document['combinations']:
+        assert row[combination['name']] == combination['value']
+    assert row['vaf_wheel_angle'] == document['vaf']['wheel_angle']
+    assert row['cost'] == document['cost'] and row['n_samples'] == document['n_samples']
+
+
+def test_windows_are_rows_with_the_initial_state_estimated(tmp_path):
+    long_drive = _drive(tmp_path / 'w' / 'long.csv', 'tight', 2, duration=30.0)
+    short_drive = _drive(tmp_path / 'w' / 'short.csv', 'tight', 3, duration=8.0)
+    out = tmp_path / 'w.parquet'
+    assert main([str(tmp_path / 'w'), '--out', str(out), '--workers', '2', '--window-s', '12',
+                 '--hop-s', '8'] + FAST) == 1                 # the short drive has no window
+    rows = _rows(out)
+    assert sorted(rows) == [(long_drive, 0), (long_drive, 1), (long_drive, 2),
+                            (short_drive, 0)]
+    assert [rows[(long_drive, i)]['window_start'] for i in range(3)] == [0.0, 8.0, 16.0]
+    assert [rows[(long_drive, i)]['window_end'] for i in range(3)] == pytest.approx(
+        [11.99, 19.99, 27.99])
+    for i in range(3):
+        row = rows[(long_drive, i)]
+        assert row['error'] is None and row['initial_state_mode'] == 'estimate'
+        assert row['n_samples'] == 1200
+    assert 'shorter than one window' in rows[(short_drive, 0)]['error']
+
+
+def _wait_for(predicate, timeout, what):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f'timed out waiting for {what}')
+
+
+def test_killed_worker_is_retried_against_dask_scheduler_and_workers(tmp_path):
+    """``dask scheduler`` + ``dask worker`` from the venv; one worker is SIGKILLed mid-fit."""
+    from distributed import Client
+    from steer_sim.bags import write_bag
+    data = tmp_path / 'fleet'
+    inputs = [_drive(data / f'driver_{d}' / f'drive_{k}.csv', driver, 10 * d + k)
+              for d, driver in enumerate(('smooth', 'tight', 'relaxed')) for k in range(2)]
+    bag = data / 'driver_3' / 'drive_0'
+    write_bag(bag, closed_loop_run('stiff', 'curvy-road', 12.0, 0.01, 5, 0.01))
+    inputs.append(str(bag))
+    inputs.append(_broken(data / 'driver_3' / 'broken.csv'))
+    scheduler_file = tmp_path / 'scheduler.json'
+    logs = open(tmp_path / 'dask.log', 'w')
+    processes = [subprocess.Popen(
+        [os.path.join(BIN, 'dask'), 'scheduler', '--host', '127.0.0.1', '--port', '0',
+         '--dashboard-address', '127.0.0.1:0', '--scheduler-file', str(scheduler_file)],
+        stdout=logs, stderr=subprocess.STDOUT)]
+    try:
+        _wait_for(scheduler_file.exists, 30, 'the scheduler file')
+        address = json.loads(scheduler_file.read_text())['address']
+        processes.append(subprocess.Popen(
+            [os.path.join(BIN, 'dask'), 'worker', address, '--nthreads', '1', '--nworkers', '2',
+             '--host', '127.0.0.1', '--no-dashboard'],
+            stdout=logs, stderr=subprocess.STDOUT))
+        with Client(address, timeout=30) as client:
+            client.wait_for_workers(2, timeout=60)
+            pids = client.run(os.getpid)
+            out = tmp_path / 'fleet.parquet'
+            fit = subprocess.Popen(
+                [os.path.join(BIN, 'steer-fleet'), str(data), '--out', str(out), '--scheduler',
+                 address, '--population', '40', '--generations', '30', '--no-progress'],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+            def busy_worker():
+                for worker, keys in client.processing().items():
+                    if any(str(k).startswith('steer-fit-') for k in keys) and worker in pids:
+                        return worker
+                return None
+
+            victim = _wait_for(busy_worker, 60, 'a worker running a fit')
+            killed_keys = {str(k) for k in client.processing()[victim]}
+            os.kill(pids[victim], signal.SIGKILL)
+            stdout, stderr = fit.communicate(timeout=120)
+        assert fit.returncode == 1, stderr                # the broken input, nothing else
+        rows = _rows(out)
+        assert sorted(k[0] for k in rows) == sorted(inputs)
+        errors = {k[0]: r['error'] for k, r in rows.items() if r['error']}
+        assert list(errors) == [inputs[-1]] and 'missing column' in errors[inputs[-1]]
+        assert rows[(str(bag), 0)]['input_format'] == 'bag'
+        assert rows[(str(bag), 0)]['driver_id'] == 'driver_3'
+        # The fits the killed worker was running were run again on another worker.
+        rerun = [r for r in rows.values() if 'steer-fit-' + fleet.FitTask(
+            r['input'], '', r['content_hash'], r['config_hash'], '', None,
+            fleet.FitSettings()).key in killed_keys]
+        assert rerun and all(r['worker'] != victim and r['error'] is None for r in rerun)
+        assert len(rows) == 8
+        assert 'Remove worker' in (tmp_path / 'dask.log').read_text()
+    finally:
+        for process in reversed(processes):
+            process.terminate()
+        for process in reversed(processes):
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+        logs.close()
+    assert np.isfinite([r['G*K_p'] for r in rows.values() if not r['error']]).all()
