@@ -271,7 +271,8 @@ def test_fleet_rows_resume_and_refit_changed_inputs(fleet_dir, tmp_path, capsys)
     assert main(argv) == 0
     third = _rows(out)
     assert len(third) == 6
-    refitted = {k for k in third if k not in first or third[k]['fitted_at'] != first[k]['fitted_at']}
+    refitted = {k for k in third
+                if k not in first or third[k]['fitted_at'] != first[k]['fitted_at']}
     assert refitted == {(str(fleet_dir / 'smooth' / 'drive_2.csv'), 0), (changed, 0)}
     assert third[(changed, 0)]['content_hash'] != first[(changed, 0)]['content_hash']
     assert third[(changed, 0)]['G*K_p'] != first[(changed, 0)]['G*K_p']
