@@ -233,12 +233,17 @@ def _start_client(args):
 
 
 def _dashboard(client, args) -> Optional[str]:
+    """Return the dashboard's address if it answers (bokeh installed, not switched off)."""
     if not args.scheduler and args.dashboard_address.lower() == 'none':
         return None
+    import urllib.request
     try:
-        services = client.scheduler_info().get('services', {})
-        return client.dashboard_link if 'dashboard' in services else None
-    except (KeyError, AttributeError):
+        if 'dashboard' not in client.scheduler_info().get('services', {}):
+            return None
+        link = client.dashboard_link
+        with urllib.request.urlopen(link, timeout=2) as response:
+            return link if response.status == 200 else None
+    except (KeyError, AttributeError, OSError, ValueError):
         return None
 
 
