@@ -1085,25 +1085,52 @@ def format_summary(quantities: Sequence[str], summaries: Sequence[DriverSummary]
     return '\n'.join(lines)
 
 
+def _robust_limits(values, fraction: float = 0.05) -> Optional[Tuple[float, float]]:
+    """Log-axis limits holding the central ``1 - 2 fraction`` of the positive values."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if not v.size:
+        return None
+    low, high = np.quantile(v, [fraction, 1.0 - fraction])
+    if high <= low:
+        low, high = low / 1.5, high * 1.5
+    margin = (high / low) ** 0.08
+    return float(low / margin), float(high * margin)
+
+
 def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSummary],
                  title: str = '') -> None:
     """PNG of the population: per-driver medians and spread, drift, scatter.
 
     Row 1: each driver's median (dot) and interquartile range (bar) per
-    quantity, drivers sorted by that median.  Row 2: drift -- every fit's
-    deviation from its driver's median [%] over the drive number, one line
-    per driver.  Row 3: the population scatter of pairs of quantities,
-    every fit a small dot and every driver's median a large one, drivers as
-    colours.  Written to a temporary name and renamed.
+    quantity, drivers sorted by that median.  Row 2: drift -- every fit
+    over its driver's median, over the drive number, one line per driver.
+    Row 3: the population scatter of pairs of quantities, every fit a small
+    dot and every driver's median a large one, drivers as colours.  Axes are
+    logarithmic (the quantities are positive and scatter over decades when
+    fits fail) and clipped to the central 90 % of the values, so a few
+    run-away fits do not flatten the rest.  Written to a temporary name and
+    renamed.
     """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
     quantities = list(quantities)
     columns = max(len(quantities), 1)
     figure, axes = plt.subplots(3, columns, figsize=(3.2 * columns, 8.4), squeeze=False)
     colours = plt.get_cmap('tab20')
     colour = {s.driver_id: colours(i % 20) for i, s in enumerate(summaries)}
+    everything = {q: np.concatenate([s.values[q] for s in summaries] or [np.empty(0)])
+                  for q in quantities}
+    limits = {q: _robust_limits(everything[q]) for q in quantities}
+    ratios = np.concatenate([s.values[q] / s.median[q] for q in quantities for s in summaries
+                             if math.isfinite(s.median[q]) and s.median[q] > 0]
+                            or [np.empty(0)])
+    ratio_limits = _robust_limits(ratios)
+    if ratio_limits is not None:
+        widest = max(ratio_limits[1], 1.0 / ratio_limits[0], 1.1)
+        ratio_limits = (1.0 / widest, widest)
     for k, q in enumerate(quantities):
         ax = axes[0][k]
         ranked = sorted((s for s in summaries if math.isfinite(s.median[q])),
@@ -1113,19 +1140,19 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
             low, high = np.percentile(v, [25, 75]) if v.size else (np.nan, np.nan)
             ax.plot([rank, rank], [low, high], color=colour[s.driver_id], lw=1.5, alpha=0.7)
             ax.plot(rank, s.median[q], 'o', color=colour[s.driver_id], ms=3)
-        ax.set_title(f'{q}: median, IQR', fontsize=9)
+        ax.set_title(f'{q}: driver median, IQR', fontsize=9)
         ax.set_xlabel('driver (sorted)', fontsize=8)
         ax = axes[1][k]
         for s in summaries:
             v = s.values[q]
-            if math.isfinite(s.median[q]) and s.median[q] != 0 and v.size:
-                ax.plot(np.arange(1, v.size + 1), 100.0 * (v / s.median[q] - 1.0), '-',
+            if math.isfinite(s.median[q]) and s.median[q] > 0 and v.size:
+                ax.plot(np.arange(1, v.size + 1), v / s.median[q], '-',
                         color=colour[s.driver_id], lw=0.8, alpha=0.6, marker='.', ms=3)
-        ax.axhline(0.0, color='k', lw=0.6)
+        ax.axhline(1.0, color='k', lw=0.6)
         ax.set_title(f'{q}: drift over drives', fontsize=9)
         ax.set_xlabel('drive', fontsize=8)
         if k == 0:
-            ax.set_ylabel('from driver median [%]', fontsize=8)
+            ax.set_ylabel('fit / driver median', fontsize=8)
         ax = axes[2][k]
         other = quantities[(k + 1) % len(quantities)]
         for s in summaries:
@@ -1136,6 +1163,18 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
         ax.set_xlabel(q, fontsize=8)
         ax.set_ylabel(other, fontsize=8)
         ax.set_title('population (drivers as colours)', fontsize=9)
+        for ax, limit, axis in ((axes[0][k], limits[q], 'y'), (axes[1][k], ratio_limits, 'y'),
+                                (axes[2][k], limits[q], 'x'), (axes[2][k], limits[other], 'y')):
+            if limit is None:
+                continue
+            if axis == 'x':
+                ax.set_xscale('log')
+                ax.set_xlim(*limit)
+                ax.xaxis.set_minor_formatter(NullFormatter())
+            else:
+                ax.set_yscale('log')
+                ax.set_ylim(*limit)
+                ax.yaxis.set_minor_formatter(NullFormatter())
     for row in axes:
         for ax in row:
             ax.tick_params(labelsize=7)
