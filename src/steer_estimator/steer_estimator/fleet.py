@@ -1098,8 +1098,25 @@ def _robust_limits(values, fraction: float = 0.05) -> Optional[Tuple[float, floa
     return float(low / margin), float(high * margin)
 
 
+def _log_axis(axis, limits: Tuple[float, float]) -> None:
+    """Log scale within ``limits``; ticks at 1, 2, 5 (and more) x 10^k over a few decades."""
+    from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+    if axis.axis_name == 'x':
+        axis.axes.set_xscale('log')
+        axis.axes.set_xlim(*limits)
+    else:
+        axis.axes.set_yscale('log')
+        axis.axes.set_ylim(*limits)
+    span = limits[1] / limits[0]
+    if span < 1e3:
+        subs = (1.0, 1.5, 2.0, 3.0, 5.0, 7.0) if span < 10 else (1.0, 2.0, 5.0)
+        axis.set_major_locator(LogLocator(subs=subs))
+        axis.set_major_formatter(FormatStrFormatter('%g'))
+    axis.set_minor_formatter(NullFormatter())
+
+
 def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSummary],
-                 title: str = '') -> None:
+                 title: str = '', dpi: int = 90) -> None:
     """PNG of the population: per-driver medians and spread, drift, scatter.
 
     Row 1: each driver's median (dot) and interquartile range (bar) per
@@ -1109,13 +1126,13 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
     dot and every driver's median a large one, drivers as colours.  Axes are
     logarithmic (the quantities are positive and scatter over decades when
     fits fail) and clipped to the central 90 % of the values, so a few
-    run-away fits do not flatten the rest.  Written to a temporary name and
-    renamed.
+    run-away fits do not flatten the rest.  ``dpi``: resolution of the PNG
+    (the figure is 16 x 8.4 inches for five quantities).  Written to a
+    temporary name and renamed.
     """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import NullFormatter
     quantities = list(quantities)
     columns = max(len(quantities), 1)
     figure, axes = plt.subplots(3, columns, figsize=(3.2 * columns, 8.4), squeeze=False)
@@ -1167,14 +1184,7 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
                                 (axes[2][k], limits[q], 'x'), (axes[2][k], limits[other], 'y')):
             if limit is None:
                 continue
-            if axis == 'x':
-                ax.set_xscale('log')
-                ax.set_xlim(*limit)
-                ax.xaxis.set_minor_formatter(NullFormatter())
-            else:
-                ax.set_yscale('log')
-                ax.set_ylim(*limit)
-                ax.yaxis.set_minor_formatter(NullFormatter())
+            _log_axis(ax.xaxis if axis == 'x' else ax.yaxis, limit)
     for row in axes:
         for ax in row:
             ax.tick_params(labelsize=7)
@@ -1189,7 +1199,7 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
     root, ext = os.path.splitext(path)
     tmp = f'{root}.tmp{os.getpid()}{ext or ".png"}'
     try:
-        figure.savefig(tmp, dpi=90)
+        figure.savefig(tmp, dpi=dpi)
         os.replace(tmp, path)
     finally:
         plt.close(figure)
