@@ -822,8 +822,9 @@ def plan_tasks(tasks: Sequence[FitTask], existing=None, refit: str = 'none'
 def _failure_message(task: FitTask, error: BaseException) -> str:
     name = type(error).__name__
     if name == 'KilledWorker':
-        return (f'{task.path}: the worker running this fit died repeatedly '
-                f'(distributed KilledWorker: {_one_line(error)})')
+        return (f'{task.path}: workers died while running this fit, more often than the '
+                f'scheduler allows (distributed.scheduler.allowed-failures; KilledWorker: '
+                f'{_one_line(error)})')
     return f'{task.path}: the fit raised {name}: {_one_line(error)}'
 
 

@@ -1,5 +1,6 @@
 """steer-fleet: rows per drive from the steer-fit document, resume, errors, a killed worker."""
 
+import contextlib
 import datetime
 import hashlib
 import json
@@ -331,6 +332,63 @@ def _wait_for(predicate, timeout, what):
     raise AssertionError(f'timed out waiting for {what}')
 
 
+@contextlib.contextmanager
+def _dask_cluster(tmp_path, allowed_failures=None):
+    """``dask scheduler`` and ``dask worker --nworkers 2`` from the venv; yields the address."""
+    env = dict(os.environ)
+    if allowed_failures is not None:
+        env['DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES'] = str(allowed_failures)
+    scheduler_file = tmp_path / 'scheduler.json'
+    logs = open(tmp_path / 'dask.log', 'w')
+    processes = [subprocess.Popen(
+        [os.path.join(BIN, 'dask'), 'scheduler', '--host', '127.0.0.1', '--port', '0',
+         '--dashboard-address', '127.0.0.1:0', '--scheduler-file', str(scheduler_file)],
+        stdout=logs, stderr=subprocess.STDOUT, env=env)]
+    try:
+        _wait_for(scheduler_file.exists, 30, 'the scheduler file')
+        address = json.loads(scheduler_file.read_text())['address']
+        processes.append(subprocess.Popen(
+            [os.path.join(BIN, 'dask'), 'worker', address, '--nthreads', '1', '--nworkers', '2',
+             '--host', '127.0.0.1', '--no-dashboard'],
+            stdout=logs, stderr=subprocess.STDOUT, env=env))
+        yield address
+    finally:
+        for process in reversed(processes):
+            process.terminate()
+        for process in reversed(processes):
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                process.kill()
+        logs.close()
+
+
+def _fleet_with_a_kill(client, data, out, generations='30'):
+    """Run steer-fleet against ``client``'s scheduler, SIGKILL a worker running a fit."""
+    pids = client.run(os.getpid)
+    fit = subprocess.Popen(
+        [os.path.join(BIN, 'steer-fleet'), str(data), '--out', str(out), '--scheduler',
+         client.scheduler.address, '--population', '40', '--generations', generations,
+         '--no-progress'], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def busy_worker():
+        for worker, keys in client.processing().items():
+            if any(str(k).startswith('steer-fit-') for k in keys) and worker in pids:
+                return worker
+        return None
+
+    victim = _wait_for(busy_worker, 60, 'a worker running a fit')
+    killed_keys = {str(k) for k in client.processing()[victim]}
+    os.kill(pids[victim], signal.SIGKILL)
+    _, stderr = fit.communicate(timeout=120)
+    return fit.returncode, stderr, victim, killed_keys
+
+
+def _task_key(row):
+    return 'steer-fit-' + fleet.FitTask(row['input'], '', row['content_hash'],
+                                        row['config_hash'], '', None, fleet.FitSettings()).key
+
+
 def test_killed_worker_is_retried_against_dask_scheduler_and_workers(tmp_path):
     """``dask scheduler`` + ``dask worker`` from the venv; one worker is SIGKILLed mid-fit."""
     from distributed import Client
@@ -342,59 +400,40 @@ def test_killed_worker_is_retried_against_dask_scheduler_and_workers(tmp_path):
     write_bag(bag, closed_loop_run('stiff', 'curvy-road', 12.0, 0.01, 5, 0.01))
     inputs.append(str(bag))
     inputs.append(_broken(data / 'driver_3' / 'broken.csv'))
-    scheduler_file = tmp_path / 'scheduler.json'
-    logs = open(tmp_path / 'dask.log', 'w')
-    processes = [subprocess.Popen(
-        [os.path.join(BIN, 'dask'), 'scheduler', '--host', '127.0.0.1', '--port', '0',
-         '--dashboard-address', '127.0.0.1:0', '--scheduler-file', str(scheduler_file)],
-        stdout=logs, stderr=subprocess.STDOUT)]
-    try:
-        _wait_for(scheduler_file.exists, 30, 'the scheduler file')
-        address = json.loads(scheduler_file.read_text())['address']
-        processes.append(subprocess.Popen(
-            [os.path.join(BIN, 'dask'), 'worker', address, '--nthreads', '1', '--nworkers', '2',
-             '--host', '127.0.0.1', '--no-dashboard'],
-            stdout=logs, stderr=subprocess.STDOUT))
-        with Client(address, timeout=30) as client:
-            client.wait_for_workers(2, timeout=60)
-            pids = client.run(os.getpid)
-            out = tmp_path / 'fleet.parquet'
-            fit = subprocess.Popen(
-                [os.path.join(BIN, 'steer-fleet'), str(data), '--out', str(out), '--scheduler',
-                 address, '--population', '40', '--generations', '30', '--no-progress'],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-            def busy_worker():
-                for worker, keys in client.processing().items():
-                    if any(str(k).startswith('steer-fit-') for k in keys) and worker in pids:
-                        return worker
-                return None
-
-            victim = _wait_for(busy_worker, 60, 'a worker running a fit')
-            killed_keys = {str(k) for k in client.processing()[victim]}
-            os.kill(pids[victim], signal.SIGKILL)
-            stdout, stderr = fit.communicate(timeout=120)
-        assert fit.returncode == 1, stderr                # the broken input, nothing else
-        rows = _rows(out)
-        assert sorted(k[0] for k in rows) == sorted(inputs)
-        errors = {k[0]: r['error'] for k, r in rows.items() if r['error']}
-        assert list(errors) == [inputs[-1]] and 'missing column' in errors[inputs[-1]]
-        assert rows[(str(bag), 0)]['input_format'] == 'bag'
-        assert rows[(str(bag), 0)]['driver_id'] == 'driver_3'
-        # The fits the killed worker was running were run again on another worker.
-        rerun = [r for r in rows.values() if 'steer-fit-' + fleet.FitTask(
-            r['input'], '', r['content_hash'], r['config_hash'], '', None,
-            fleet.FitSettings()).key in killed_keys]
-        assert rerun and all(r['worker'] != victim and r['error'] is None for r in rerun)
-        assert len(rows) == 8
-        assert 'Remove worker' in (tmp_path / 'dask.log').read_text()
-    finally:
-        for process in reversed(processes):
-            process.terminate()
-        for process in reversed(processes):
-            try:
-                process.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                process.kill()
-        logs.close()
+    out = tmp_path / 'fleet.parquet'
+    with _dask_cluster(tmp_path) as address, Client(address, timeout=30) as client:
+        client.wait_for_workers(2, timeout=60)
+        code, stderr, victim, killed_keys = _fleet_with_a_kill(client, data, out)
+    assert code == 1, stderr                              # the broken input, nothing else
+    rows = _rows(out)
+    assert sorted(k[0] for k in rows) == sorted(inputs) and len(rows) == 8
+    errors = {k[0]: r['error'] for k, r in rows.items() if r['error']}
+    assert list(errors) == [inputs[-1]] and 'missing column' in errors[inputs[-1]]
+    assert rows[(str(bag), 0)]['input_format'] == 'bag'
+    assert rows[(str(bag), 0)]['driver_id'] == 'driver_3'
+    # The fits the killed worker was running were run again on another worker.
+    rerun = [r for r in rows.values() if _task_key(r) in killed_keys]
+    assert rerun and all(r['worker'] != victim and r['error'] is None for r in rerun)
+    assert 'Remove worker' in (tmp_path / 'dask.log').read_text()
     assert np.isfinite([r['G*K_p'] for r in rows.values() if not r['error']]).all()
+
+
+def test_a_fit_that_kills_its_workers_too_often_is_an_error_row(tmp_path):
+    """With ``allowed-failures`` 0 the first death gives KilledWorker: a row, not a stop."""
+    from distributed import Client
+    data = tmp_path / 'fleet'
+    inputs = [_drive(data / 'driver_0' / f'drive_{k}.csv', 'tight', k) for k in range(4)]
+    out = tmp_path / 'fleet.parquet'
+    with _dask_cluster(tmp_path, allowed_failures=0) as address, \
+            Client(address, timeout=30) as client:
+        client.wait_for_workers(2, timeout=60)
+        code, stderr, victim, killed_keys = _fleet_with_a_kill(client, data, out)
+    rows = _rows(out)
+    assert code == 1 and sorted(k[0] for k in rows) == sorted(inputs)
+    killed = [r for r in rows.values() if _task_key(r) in killed_keys]
+    assert killed and all('workers died while running this fit' in r['error']
+                          and 'KilledWorker' in r['error'] for r in killed)
+    # Other rows are fitted, or lost the same way (a task queued on the victim meanwhile).
+    for row in rows.values():
+        assert row['error'] is None or 'KilledWorker' in row['error'], row['error']
+    assert sum(1 for r in rows.values() if r['error'] is None) >= 2
