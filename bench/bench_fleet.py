@@ -25,7 +25,7 @@ drive) with driver remnant ``--remnant`` -- as CSV files
 Usage::
 
     .venv/bin/python bench/bench_fleet.py [--drivers 200] [--drives 5] [--duration 60]
-        [--remnant 0.2] [--workers 1,2] [--population P] [--generations G]
+        [--remnant 0.2] [--workers 1,2] [--method M] [--population P] [--generations G]
         [--json OUT.json] [--summary-plot OUT.png] [--keep DIR]
 
 The full 200 x 5 fleet at default settings takes a long time on two cores;
@@ -106,8 +106,9 @@ def _warm_up():
 def run_once(root, out, workers, fit_options):
     """Fit the fleet with steer-fleet on a fresh LocalCluster of ``workers`` workers."""
     from distributed import Client, LocalCluster
+    no_dashboard = {'dashboard': False, 'dashboard_address': ':0'}
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+                      scheduler_kwargs=no_dashboard) as cluster, Client(cluster) as client:
         client.run(_warm_up)
         started = time.perf_counter()
         code = steer_fleet([root, '--out', out, '--scheduler', cluster.scheduler_address]
@@ -117,14 +118,17 @@ def run_once(root, out, workers, fit_options):
     return code, wall, rss
 
 
-def accuracy(table_path, truth):
-    """Relative errors of the identifiable quantities against the truth, per drive."""
+def accuracy(table_path, truth, accepted_only=False):
+    """Relative errors of the identifiable quantities against the truth, per drive.
+
+    ``accepted_only``: leave out the fits the engine refused as a profile.
+    """
     rows = pq.read_table(table_path).to_pylist()
     V_x = VehicleParameters().V_x
     errors = {q: [] for q in QUANTITIES}
     failed = 0
     for row in rows:
-        if row['error']:
+        if row['error'] or (accepted_only and row.get('refusal')):
             failed += 1
             continue
         values = truth[row['input']].values
@@ -149,6 +153,7 @@ def main(argv=None):
     parser.add_argument('--population', type=int, default=None)
     parser.add_argument('--generations', type=int, default=None)
     parser.add_argument('--repetitions', type=int, default=1)
+    parser.add_argument('--method', default=None, help='steer-fleet --method (default: its)')
     parser.add_argument('--extra', default='', help='further steer-fleet options, quoted')
     parser.add_argument('--seed', type=int, default=0, help='seed of the drivers')
     parser.add_argument('--core-hour-price', type=float, default=0.05,
@@ -179,6 +184,8 @@ def main(argv=None):
           f'{platform.python_version()}; load average at start {load_start[0]:.2f} '
           f'{load_start[1]:.2f} {load_start[2]:.2f}')
     fit_options = ['--no-progress', '--repetitions', str(args.repetitions)]
+    if args.method:
+        fit_options += ['--method', args.method]
     if args.population:
         fit_options += ['--population', str(args.population)]
     if args.generations is not None:
@@ -232,22 +239,31 @@ def main(argv=None):
               f'{cluster_rate * 3600:,.0f} drives per hour, 1,000 drives in '
               f'{1000.0 / cluster_rate:.0f} s (extrapolated)')
 
-    errors, failed, rows = accuracy(results[max(results)]['table'], truth)
-    print(f'accuracy against the truth ({n - failed} fitted drives; relative error):')
-    print(f'  {"quantity":<8} {"median |e|":>10} {"p90 |e|":>8} {"median e":>9} '
-          f'{"within 15%":>10}')
     accuracy_summary = {}
-    for q in QUANTITIES:
-        e = errors[q][np.isfinite(errors[q])]
-        if not e.size:
-            continue
-        row = {'median_abs': float(np.median(np.abs(e))),
-               'p90_abs': float(np.percentile(np.abs(e), 90)),
-               'median': float(np.median(e)),
-               'within_15': float(np.mean(np.abs(e) <= TOLERANCE))}
-        accuracy_summary[q] = row
-        print(f'  {q:<8} {100 * row["median_abs"]:>9.1f}% {100 * row["p90_abs"]:>7.1f}% '
-              f'{100 * row["median"]:>+8.1f}% {100 * row["within_15"]:>9.0f}%')
+    table_path = results[max(results)]['table']
+    refused = sum(1 for r in pq.read_table(table_path, columns=['refusal']).to_pylist()
+                  if r['refusal'])
+    for accepted_only in (False, True):
+        errors, left_out, rows = accuracy(table_path, truth, accepted_only)
+        label = 'accepted' if accepted_only else 'all'
+        if accepted_only and not refused:
+            break
+        print(f'accuracy against the truth, {label} fits ({n - left_out} drives'
+              + (f'; {refused} refused as a profile left out' if accepted_only else
+                 f', {refused} of them refused as a profile') + '; relative error):')
+        print(f'  {"quantity":<8} {"median |e|":>10} {"p90 |e|":>8} {"median e":>9} '
+              f'{"within 15%":>10}')
+        for q in QUANTITIES:
+            e = errors[q][np.isfinite(errors[q])]
+            if not e.size:
+                continue
+            row = {'median_abs': float(np.median(np.abs(e))),
+                   'p90_abs': float(np.percentile(np.abs(e), 90)),
+                   'median': float(np.median(e)),
+                   'within_15': float(np.mean(np.abs(e) <= TOLERANCE)), 'drives': int(e.size)}
+            accuracy_summary.setdefault(label, {})[q] = row
+            print(f'  {q:<8} {100 * row["median_abs"]:>9.1f}% {100 * row["p90_abs"]:>7.1f}% '
+                  f'{100 * row["median"]:>+8.1f}% {100 * row["within_15"]:>9.0f}%')
     if rows and rows[0].get('method') is not None:
         print(f'  method: {rows[0]["method"]}')
 

@@ -134,6 +134,15 @@ def _schema() -> pa.Schema:
         for leaf in ('std_inflation', 'effective_samples', 'correlation_samples'):
             fields.append((f'residual_whiteness_{output}_{leaf}', f64))
         fields.append((f'residual_variance_{output}', f64))
+    fields += [('std_inflation', f64), ('refusal', string)]
+    for leaf, kind in (('white', flag), ('p_value', f64), ('q_statistic', f64),
+                       ('degrees_of_freedom', i64), ('lags', i64),
+                       ('max_abs_autocorrelation', f64), ('bound', f64),
+                       ('std_inflation', f64), ('effective_samples', f64),
+                       ('correlation_samples', f64)):
+        fields.append((f'whiteness_{leaf}', kind))
+    fields += [('noise_model_kind', string), ('noise_model_order', i64),
+               ('noise_model_innovation_variance', f64)]
     fields += [
         ('cost', f64), ('stable', flag), ('max_real_eigenvalue', f64), ('excitation_ok', flag),
         ('n_samples', i64), ('dt', f64), ('duration', f64), ('seed', i64),
@@ -468,7 +477,7 @@ def _flatten_mapping(prefix: str, value, row: dict) -> None:
 
 
 def _summary_key(key: str) -> bool:
-    return key.startswith('vaf') or 'whiteness' in key or key.startswith('residual')
+    return (key.startswith(('vaf', 'residual', 'noise')) or 'whiteness' in key)
 
 
 def flatten_document(document: Mapping) -> dict:
@@ -483,10 +492,12 @@ def flatten_document(document: Mapping) -> dict:
     * ``combinations`` -> ``<name>`` and ``<name>_std`` (``G*K_p``,
       ``G*K_c``; the combination ``K_t`` is the parameter ``K_t``, same value
       and standard error, one column);
-    * dicts whose key starts with ``vaf`` or ``residual`` or contains
-      ``whiteness`` -> their scalar leaves as ``<key>_<sub>[_<leaf>]``
-      (``vaf_torque``, ``vaf_closed_loop_lateral_error``,
-      ``residual_whiteness_torque_std_inflation``, ...);
+    * dicts whose key starts with ``vaf``, ``residual`` or ``noise`` or
+      contains ``whiteness`` -> their scalar leaves as
+      ``<key>_<sub>[_<leaf>]`` (``vaf_torque``,
+      ``vaf_closed_loop_lateral_error``, ``whiteness_p_value``,
+      ``residual_whiteness_torque_std_inflation``, ``noise_model_order``,
+      ...; lists such as the noise model's coefficients are left out);
     * ``unidentifiable``, ``weak`` -> comma-separated names;
       ``excitation.ok`` -> ``excitation_ok``; ``settings.initial_state`` ->
       ``initial_state_mode``; the number of ``repetitions``.
@@ -957,9 +968,12 @@ class DriverSummary:
     ----------
     driver_id : str
     fits : int
-        Rows without an error.
+        Rows without an error and without a ``refusal`` (the profiles).
     errors : int
         Rows with an error.
+    refused : int
+        Fitted rows the engine refused as a profile (``refusal`` set, e.g.
+        innovations far from white); left out of the statistics.
     median : dict
         Median of each quantity over the driver's fits (model units).
     spread : dict
@@ -977,6 +991,7 @@ class DriverSummary:
     driver_id: str
     fits: int
     errors: int
+    refused: int
     median: Dict[str, float]
     spread: Dict[str, float]
     drift: Dict[str, float]
@@ -999,6 +1014,10 @@ def _quantities(columns: Mapping[str, list]) -> Tuple[str, ...]:
 def summarize(table, quantities: Optional[Sequence[str]] = None
               ) -> Tuple[Tuple[str, ...], List[DriverSummary]]:
     """Per-driver medians, spread and drift of the identifiable quantities.
+
+    Rows with an ``error`` and fitted rows with a ``refusal`` (the engine
+    says the fit is not a profile) are counted but left out of the
+    statistics.
 
     Parameters
     ----------
@@ -1024,10 +1043,12 @@ def summarize(table, quantities: Optional[Sequence[str]] = None
     by_driver: Dict[str, List[int]] = {}
     for i in order:
         by_driver.setdefault(columns['driver_id'][i] or '', []).append(i)
+    refusals = columns.get('refusal') or [None] * n
     summaries = []
     for driver in sorted(by_driver, key=_natural_key):
         rows = by_driver[driver]
-        good = [i for i in rows if not columns['error'][i]]
+        refused = [i for i in rows if not columns['error'][i] and refusals[i]]
+        good = [i for i in rows if not columns['error'][i] and not refusals[i]]
         values, median, spread, drift = {}, {}, {}, {}
         for q in quantities:
             v = np.array([np.nan if columns[q][i] is None else columns[q][i] for i in good],
@@ -1041,8 +1062,8 @@ def summarize(table, quantities: Optional[Sequence[str]] = None
             index = np.flatnonzero(np.isfinite(v))
             drift[q] = (100.0 * float(np.polyfit(index, v[index], 1)[0]) / abs(m)
                         if index.size >= 3 and m != 0 else math.nan)
-        summaries.append(DriverSummary(driver, len(good), len(rows) - len(good), median,
-                                       spread, drift, values))
+        summaries.append(DriverSummary(driver, len(good), len(rows) - len(good) - len(refused),
+                                       len(refused), median, spread, drift, values))
     return quantities, summaries
 
 
@@ -1053,23 +1074,27 @@ def _fmt(value: float, digits: int = 4) -> str:
 def format_summary(quantities: Sequence[str], summaries: Sequence[DriverSummary]) -> str:
     """Text table: one line per driver (median, spread %, drift %/drive), then the population.
 
+    Per driver: fits used, error rows (``err``) and refused fits (``ref``).
+
     The population lines give, per quantity, the median of the drivers'
     medians, the spread between drivers (robust, of the medians) and the
     median spread within a driver: drivers are told apart where the first
     is well above the second.
     """
-    head = f'{"driver":<16} {"fits":>5} {"err":>4}'
+    head = f'{"driver":<16} {"fits":>5} {"err":>4} {"ref":>4}'
     for q in quantities:
         head += f'  {q + " med":>11} {"sprd%":>6} {"drift%":>6}'
     lines = [head]
     for s in summaries:
-        line = f'{s.driver_id[:16]:<16} {s.fits:>5} {s.errors:>4}'
+        line = f'{s.driver_id[:16]:<16} {s.fits:>5} {s.errors:>4} {s.refused:>4}'
         for q in quantities:
             line += f'  {_fmt(s.median[q]):>11} {_fmt(s.spread[q], 3):>6} {_fmt(s.drift[q], 2):>6}'
         lines.append(line)
     fits = sum(s.fits for s in summaries)
     errors = sum(s.errors for s in summaries)
-    lines += ['', f'population: {len(summaries)} driver(s), {fits} fit(s), {errors} error row(s)']
+    refused = sum(s.refused for s in summaries)
+    lines += ['', f'population: {len(summaries)} driver(s), {fits} fit(s), {errors} error row(s), '
+              f'{refused} refused fit(s)']
     for q in quantities:
         medians = np.array([s.median[q] for s in summaries], dtype=float)
         medians = medians[np.isfinite(medians)]

@@ -5,7 +5,8 @@
     steer-fleet INPUT [INPUT ...] --out PROFILES.parquet
                 [--scheduler tcp://HOST:PORT | --workers N]
                 [--window-s S [--hop-s H]] [--driver-id-from parent|stem|topic]
-                [--model full|simplified] [--output torque|wheel_angle|both]
+                [--method closed-loop|thesis] [--model full|simplified]
+                [--output torque|wheel_angle|both]
                 [--repetitions N] [--seed S] [--population P] [--generations G]
                 [--initial-state zero|estimate] [--topic NAME=TOPIC ...]
                 [--retries R] [--refit none|errors|all] [--checkpoint-s T]
@@ -39,7 +40,8 @@ from typing import Optional
 
 from steer_model.io import InputDataError
 
-from .estimation import INITIAL_STATE_CHOICES, MODEL_CHOICES, OUTPUT_CHOICES, FitSettings
+from .estimation import (INITIAL_STATE_CHOICES, METHOD_CHOICES, METHOD_DEFAULTS, MODEL_CHOICES,
+                         OUTPUT_CHOICES, FitSettings)
 from . import fleet
 
 __all__ = ['build_parser', 'main']
@@ -103,18 +105,24 @@ def build_parser() -> argparse.ArgumentParser:
     windows.add_argument('--topic', action='append', default=[], metavar='NAME=TOPIC',
                          help='bag topic of a signal, e.g. torque=/my/torque; repeatable')
     fit = parser.add_argument_group('fit (defaults: FitSettings)')
+    fit.add_argument('--method', choices=METHOD_CHOICES, default=FitSettings.method,
+                     help=f'estimation method (default {FitSettings.method}: the driver alone '
+                     'by prediction error with a noise model; thesis: output error of the '
+                     'identification structure)')
     fit.add_argument('--model', choices=MODEL_CHOICES, default=FitSettings.model,
                      help=f'driver model (default {FitSettings.model})')
     fit.add_argument('--output', choices=OUTPUT_CHOICES, default=FitSettings.output,
-                     help=f'identified output(s) (default {FitSettings.output})')
+                     help=f'thesis method: identified output(s) (default {FitSettings.output})')
     fit.add_argument('--repetitions', type=int, default=1, metavar='N',
                      help='global fits per input or window, the best is kept (default 1)')
     fit.add_argument('--seed', type=int, default=FitSettings.seed, metavar='S',
                      help=f'GA seed (default {FitSettings.seed})')
+    defaults = ', '.join(f'{m} {d["population"]} x {d["generations"]}'
+                         for m, d in METHOD_DEFAULTS.items())
     fit.add_argument('--population', type=int, default=None, metavar='P',
-                     help=f'GA population (default {FitSettings.population})')
+                     help=f'GA population (default: the method\'s; {defaults})')
     fit.add_argument('--generations', type=int, default=None, metavar='G',
-                     help=f'GA generations (default {FitSettings.generations})')
+                     help='GA generations (default: the method\'s)')
     fit.add_argument('--initial-state', choices=INITIAL_STATE_CHOICES, default=None,
                      help="default: 'estimate' with --window-s (windows start while "
                      f"driving), else {FitSettings.initial_state!r}")
@@ -147,7 +155,8 @@ def _settings_from(args) -> FitSettings:
             raise UsageError(f'--hop-s must be positive, got {args.hop_s:g}')
     if not args.checkpoint_s > 0:
         raise UsageError(f'--checkpoint-s must be positive, got {args.checkpoint_s:g}')
-    changes = {'model': args.model, 'output': args.output, 'seed': args.seed}
+    changes = {'method': args.method, 'model': args.model, 'output': args.output,
+               'seed': args.seed}
     if args.population is not None:
         changes['population'] = args.population
     if args.generations is not None:
@@ -165,7 +174,7 @@ def _settings_from(args) -> FitSettings:
 def _config(args, settings: FitSettings, topics) -> dict:
     """Collect what decides the numbers of a row: a change refits the input."""
     return {'model': settings.model, 'output': settings.output,
-            'method': getattr(settings, 'method', None), 'seed': settings.seed,
+            'method': settings.method, 'seed': settings.seed,
             'population': settings.population, 'generations': settings.generations,
             'initial_state': settings.initial_state, 'dt': settings.dt,
             'repetitions': args.repetitions, 'window_s': args.window_s,
@@ -226,9 +235,13 @@ def _start_client(args):
                              f'{args.scheduler} --nthreads 1 --nworkers N)') from None
         return client, None
     workers = args.workers or os.cpu_count() or 1
-    dashboard = None if args.dashboard_address.lower() == 'none' else args.dashboard_address
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=dashboard)
+    if args.dashboard_address.lower() == 'none':
+        # no dashboard; the scheduler's small HTTP server (health, metrics) on a free port
+        # rather than the dashboard's 8787
+        options = {'scheduler_kwargs': {'dashboard': False, 'dashboard_address': ':0'}}
+    else:
+        options = {'dashboard_address': args.dashboard_address}
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, **options)
     return Client(cluster), cluster
 
 
@@ -338,9 +351,10 @@ def _run_fleet(args) -> int:
             cluster.close()
     table = write()
     failed = sum(1 for r in rows if r.get('error'))
+    refused = sum(1 for r in rows if not r.get('error') and r.get('refusal'))
     print(f'wrote {args.out}: {table.num_rows} row(s); this run {len(rows)} row(s) from '
-          f'{len(done_inputs)} input(s), {failed} error(s), {wall:.1f} s '
-          f'({(len(rows) - failed) / wall if wall > 0 else 0:.2f} fits/s)')
+          f'{len(done_inputs)} input(s), {failed} error(s), {refused} fit(s) refused as a '
+          f'profile, {wall:.1f} s ({(len(rows) - failed) / wall if wall > 0 else 0:.2f} fits/s)')
     return 1 if failed else 0
 
 

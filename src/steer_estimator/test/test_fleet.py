@@ -148,7 +148,8 @@ def test_tables_of_different_versions_and_error_rows_concatenate(tmp_path):
     merged = fleet.merge_tables(fleet.merge_tables(old, new), broken)
     assert merged.num_rows == 3
     assert merged.column('input').to_pylist() == ['/a.csv', '/b.csv', '/c.csv']
-    assert merged.column('method').to_pylist() == [None, 'thesis', None]
+    # The error row carries the requested method (FitSettings' default).
+    assert merged.column('method').to_pylist() == [None, 'thesis', 'closed-loop']
     assert merged.column('error').to_pylist() == [None, None, '/c.csv: broken']
     assert merged.column('extra_count').to_pylist() == [2.5, 3.0, None]
     out = tmp_path / 't.parquet'
@@ -196,13 +197,17 @@ def test_summary_medians_spread_drift_and_plot(tmp_path, capsys):
                          'K_t': 10.0 * scale, 'T_I': 0.5, 'T_L': 2.0 + 0.01 * k})
     rows.append({'input': '/f/driver_10/broken.csv', 'window_index': 0,
                  'driver_id': 'driver_10', 'error': 'broken'})
+    rows.append({'input': '/f/driver_2/refused.csv', 'window_index': 0, 'driver_id': 'driver_2',
+                 'G*K_p': 1e6, 'G*K_c': 1e6, 'K_t': 1e6, 'T_I': 1e6, 'T_L': 1e6,
+                 'refusal': 'the innovations are far from white'})
     out = tmp_path / 'p.parquet'
     fleet.write_table(fleet.rows_to_table(rows), out)
     quantities, summaries = fleet.summarize(fleet.read_table(out))
     assert quantities == fleet.IDENTIFIABLE_QUANTITIES
     assert [s.driver_id for s in summaries] == ['driver_2', 'driver_10']
     first, second = summaries
-    assert (first.fits, first.errors, second.fits, second.errors) == (5, 0, 5, 1)
+    assert (first.fits, first.errors, first.refused) == (5, 0, 1)    # refused: left out
+    assert (second.fits, second.errors, second.refused) == (5, 1, 0)
     assert first.median['G*K_p'] == pytest.approx(60.0)
     assert first.drift['G*K_p'] == pytest.approx(100 * 5.0 / 60.0)   # 5 per drive, % of median
     assert second.drift['G*K_p'] == pytest.approx(0.0) and second.spread['K_t'] == 0.0
@@ -210,9 +215,9 @@ def test_summary_medians_spread_drift_and_plot(tmp_path, capsys):
     png = tmp_path / 'fleet.png'
     assert main(['--summary', str(out), '--plot', str(png)]) == 0
     printed = capsys.readouterr().out
-    assert re.search(r'^driver_2 +5 +0 ', printed, re.M)
-    assert re.search(r'^driver_10 +5 +1 ', printed, re.M)
-    assert 'population: 2 driver(s), 10 fit(s), 1 error row(s)' in printed
+    assert re.search(r'^driver_2 +5 +0 +1 ', printed, re.M)
+    assert re.search(r'^driver_10 +5 +1 +0 ', printed, re.M)
+    assert 'population: 2 driver(s), 10 fit(s), 1 error row(s), 1 refused fit(s)' in printed
     assert png.stat().st_size > 10000
 
 
@@ -258,6 +263,7 @@ def test_fleet_rows_resume_and_refit_changed_inputs(fleet_dir, tmp_path, capsys)
     for r in fitted:
         assert r['vaf_torque'] > 90 and r['G*K_p'] > 0 and r['K_t_std'] > 0
         assert r['model'] == 'full' and r['initial_state_mode'] == 'zero'
+        assert r['method'] == fleet.FitSettings().method
         assert r['repetitions'] == 1 and r['worker'].startswith('tcp://')
     capsys.readouterr()
 
@@ -286,21 +292,30 @@ def test_fleet_rows_resume_and_refit_changed_inputs(fleet_dir, tmp_path, capsys)
     assert all(fourth[k]['fitted_at'] == third[k]['fitted_at'] for k in fourth if k != key)
 
 
-def test_row_holds_the_numbers_of_steer_fit_json(tmp_path, capsys):
+@pytest.mark.parametrize('method', ['closed-loop', 'thesis'])
+def test_row_holds_the_numbers_of_steer_fit_json(tmp_path, method):
     csv = _drive(tmp_path / 'd' / 'drive.csv', 'relaxed', 3)
     document_path = tmp_path / 'fit.json'
-    assert steer_fit_main([csv, '--repetitions', '1', '--json', str(document_path),
-                           '--no-progress'] + GA) == 0
+    assert steer_fit_main([csv, '--method', method, '--repetitions', '1', '--json',
+                           str(document_path), '--no-progress'] + GA) == 0
     document = json.loads(document_path.read_text())
     out = tmp_path / 'p.parquet'
-    assert main([csv, '--out', str(out), '--workers', '1'] + FAST) == 0
+    assert main([csv, '--out', str(out), '--workers', '1', '--method', method] + FAST) == 0
     (row,) = pq.read_table(out).to_pylist()
+    assert row['method'] == document['method'] == method
     for name, value in document['parameters'].items():
         assert row[name] == value and row[f'{name}_std'] == document['std'][name]
     for combination in document['combinations']:
         assert row[combination['name']] == combination['value']
-    assert row['vaf_wheel_angle'] == document['vaf']['wheel_angle']
+    for key, value in document['vaf'].items():
+        assert row[f'vaf_{key}'] == value
+    for key, value in (document.get('vaf_closed_loop') or {}).items():
+        assert row[f'vaf_closed_loop_{key}'] == value
     assert row['cost'] == document['cost'] and row['n_samples'] == document['n_samples']
+    assert row['refusal'] == document.get('refusal')
+    if method == 'closed-loop':
+        assert row['whiteness_p_value'] == document['whiteness']['p_value']
+        assert row['noise_model_order'] == document['noise_model']['order']
 
 
 def test_windows_are_rows_with_the_initial_state_estimated(tmp_path):
