@@ -1125,8 +1125,8 @@ def _robust_limits(values, fraction: float = 0.05) -> Optional[Tuple[float, floa
 
 
 def _log_axis(axis, limits: Tuple[float, float]) -> None:
-    """Log scale within ``limits``; ticks at 1, 2, 5 (and more) x 10^k over a few decades."""
-    from matplotlib.ticker import FormatStrFormatter, LogLocator, NullFormatter
+    """Log scale within ``limits``, with readable ticks however narrow the range."""
+    from matplotlib.ticker import FormatStrFormatter, LogLocator, MaxNLocator, NullFormatter
     if axis.axis_name == 'x':
         axis.axes.set_xscale('log')
         axis.axes.set_xlim(*limits)
@@ -1134,9 +1134,11 @@ def _log_axis(axis, limits: Tuple[float, float]) -> None:
         axis.axes.set_yscale('log')
         axis.axes.set_ylim(*limits)
     span = limits[1] / limits[0]
-    if span < 1e3:
-        subs = (1.0, 1.5, 2.0, 3.0, 5.0, 7.0) if span < 10 else (1.0, 2.0, 5.0)
-        axis.set_major_locator(LogLocator(subs=subs))
+    if span < 10:
+        axis.set_major_locator(MaxNLocator(5))
+        axis.set_major_formatter(FormatStrFormatter('%g'))
+    elif span < 1e3:
+        axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
         axis.set_major_formatter(FormatStrFormatter('%g'))
     axis.set_minor_formatter(NullFormatter())
 
@@ -1159,6 +1161,7 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
     quantities = list(quantities)
     columns = max(len(quantities), 1)
     figure, axes = plt.subplots(3, columns, figsize=(3.2 * columns, 8.4), squeeze=False)
@@ -1185,6 +1188,7 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
             ax.plot(rank, s.median[q], 'o', color=colour[s.driver_id], ms=3)
         ax.set_title(f'{q}: driver median, IQR', fontsize=9)
         ax.set_xlabel('driver (sorted)', fontsize=8)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax = axes[1][k]
         for s in summaries:
             v = s.values[q]
@@ -1194,6 +1198,7 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
         ax.axhline(1.0, color='k', lw=0.6)
         ax.set_title(f'{q}: drift over drives', fontsize=9)
         ax.set_xlabel('drive', fontsize=8)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         if k == 0:
             ax.set_ylabel('fit / driver median', fontsize=8)
         ax = axes[2][k]
