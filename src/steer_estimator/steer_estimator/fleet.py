@@ -294,7 +294,7 @@ _NAMESPACE_SUFFIX = '/steering/torque'
 
 
 def _bag_info(path: str):
-    from steer_sim.bags import bag_info     # rosbags, not ROS; only for bag inputs
+    from steer_common.bags import bag_info     # rosbags, not ROS; only for bag inputs
     return bag_info(path)
 
 

@@ -185,7 +185,7 @@ def _config(args, settings: FitSettings, topics) -> dict:
 def _topics_from(args):
     if not args.topic:
         return None
-    from steer_sim.bags import parse_topic_overrides    # rosbags only, no ROS
+    from steer_common.bags import parse_topic_overrides    # rosbags only, no ROS
     try:
         return parse_topic_overrides(args.topic)
     except InputDataError as error:

@@ -162,7 +162,7 @@ def test_tables_of_different_versions_and_error_rows_concatenate(tmp_path):
 
 
 def test_driver_id_sources(tmp_path):
-    from steer_sim.bags import write_bag
+    from steer_common.bags import write_bag
     table = closed_loop_run('smooth', 'curvy-road', 6.0, 0.01, 0, 0.0)
     named = tmp_path / 'g' / 'bag_named'
     write_bag(named, table, custom_data={'steer.driver_id': 'alice'})
@@ -407,7 +407,7 @@ def _task_key(row):
 def test_killed_worker_is_retried_against_dask_scheduler_and_workers(tmp_path):
     """``dask scheduler`` + ``dask worker`` from the venv; one worker is SIGKILLed mid-fit."""
     from distributed import Client
-    from steer_sim.bags import write_bag
+    from steer_common.bags import write_bag
     data = tmp_path / 'fleet'
     inputs = [_drive(data / f'driver_{d}' / f'drive_{k}.csv', driver, 10 * d + k)
               for d, driver in enumerate(('smooth', 'tight', 'relaxed')) for k in range(2)]
