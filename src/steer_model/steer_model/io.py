@@ -7,6 +7,7 @@ Columns (SI units): ``t`` [s], ``curvature`` [1/m], ``lateral_error`` [m],
 
 from __future__ import annotations
 
+import array
 import csv
 import dataclasses
 import os
@@ -16,6 +17,7 @@ import numpy as np
 
 __all__ = [
     'SIGNAL_COLUMNS',
+    'MAX_CSV_ROWS',
     'InputDataError',
     'SignalTable',
     'read_signal_csv',
@@ -24,6 +26,11 @@ __all__ = [
 ]
 
 SIGNAL_COLUMNS = ('t', 'curvature', 'lateral_error', 'torque', 'wheel_angle')
+
+#: Most data rows :func:`read_signal_csv` reads by default: 10 million (a day
+#: at 100 Hz is 8.6 million; 400 MB of floats for the five columns).  A file
+#: beyond it is refused at the first extra row instead of filling memory.
+MAX_CSV_ROWS = 10_000_000
 
 
 class InputDataError(ValueError):
@@ -72,62 +79,123 @@ class SignalTable:
                            cut(self.wheel_angle))
 
 
+#: Longest line [characters] of a signal CSV: a line without a newline for longer than this
+#: (binary data, one huge field) is refused before it is held in memory.
+MAX_CSV_LINE = 1 << 16
+
+
+def _bounded_lines(handle, path: str):
+    """Yield the lines of a text file, refusing one longer than :data:`MAX_CSV_LINE`."""
+    number = 0
+    while True:
+        text = handle.readline(MAX_CSV_LINE + 1)
+        if not text:
+            return
+        number += 1
+        if len(text) > MAX_CSV_LINE and not text.endswith(('\n', '\r')):
+            raise InputDataError(f'{path}: line {number} is longer than {MAX_CSV_LINE} '
+                                 'characters (not a signal CSV file?)')
+        yield text
+
+
 def read_signal_csv(path, required: Sequence[str] = SIGNAL_COLUMNS,
-                    min_samples: int = 2) -> SignalTable:
+                    min_samples: int = 2, max_rows: Optional[int] = MAX_CSV_ROWS
+                    ) -> SignalTable:
     """Read a signal CSV (header row, comma-separated) and check it.
+
+    The rows are parsed one at a time into float arrays (8 bytes per value),
+    so memory stays proportional to the numbers read, not to the text.
+
+    Parameters
+    ----------
+    path : path-like
+    required : sequence of str
+        Columns that must be present.
+    min_samples : int
+        Fewest data rows accepted.
+    max_rows : int or None
+        Most data rows accepted (default :data:`MAX_CSV_ROWS`); reading stops
+        with an error at the first row beyond it.  ``None``: no limit.
 
     Raises
     ------
     InputDataError
-        Missing file or columns, non-numeric cells, NaN or infinite values,
-        fewer than ``min_samples`` rows, or time that does not increase.
+        Missing file or columns, a column named twice, not a text file (or a
+        line too long for a CSV field), non-numeric cells, NaN or infinite
+        values, fewer than ``min_samples`` or more than ``max_rows`` rows, or
+        time that does not increase.
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise InputDataError(f'{path}: no such file')
+    line = 1
+    reader = None
     try:
-        with open(path, newline='') as handle:
-            reader = csv.reader(handle)
+        # utf-8-sig: a byte-order mark (spreadsheet exports) is not part of the first name
+        with open(path, newline='', encoding='utf-8-sig') as handle:
+            reader = csv.reader(_bounded_lines(handle, path))
             header = next(reader, None)
             if header is None:
                 raise InputDataError(f'{path}: the file is empty')
             header = [h.strip() for h in header]
-            rows = [row for row in reader if row and any(c.strip() for c in row)]
+            missing = [c for c in required if c not in header]
+            if missing:
+                shown = ', '.join(header)
+                if len(shown) > 200:
+                    shown = shown[:200] + '...'
+                raise InputDataError(f'{path}: missing column(s) {", ".join(missing)} '
+                                     f'(found {shown or "none"})')
+            names = [n for n in SIGNAL_COLUMNS if n in header]
+            twice = [n for n in names if header.count(n) > 1]
+            if twice:
+                raise InputDataError(f'{path}: column(s) {", ".join(twice)} appear more '
+                                     'than once in the header')
+            indices = [header.index(n) for n in names]
+            columns = {n: array.array('d') for n in names}
+            lines = array.array('q')
+            targets = list(zip(names, indices, (columns[n].append for n in names)))
+            for row in reader:
+                line = reader.line_num
+                if not row or not any(c.strip() for c in row):
+                    continue
+                if max_rows is not None and len(lines) >= max_rows:
+                    raise InputDataError(f'{path}: more than {max_rows} data rows (line '
+                                         f'{line}); cut the file into shorter windows')
+                for name, index, append in targets:
+                    try:
+                        append(float(row[index]))
+                    except (IndexError, ValueError):
+                        cell = row[index] if index < len(row) else ''
+                        if len(cell) > 40:
+                            cell = cell[:40] + '...'
+                        raise InputDataError(f'{path}: line {line}: column {name} is not a '
+                                             f'number ({cell!r})') from None
+                lines.append(line)
     except UnicodeDecodeError:
-        raise InputDataError(f'{path}: not a text CSV file') from None
-    missing = [c for c in required if c not in header]
-    if missing:
-        raise InputDataError(f'{path}: missing column(s) {", ".join(missing)} '
-                             f'(found {", ".join(header) or "none"})')
-    if len(rows) < min_samples:
-        raise InputDataError(f'{path}: {len(rows)} data row(s); at least {min_samples} needed')
-    columns = {}
-    for name in SIGNAL_COLUMNS:
-        if name not in header:
-            continue
-        index = header.index(name)
-        values = np.empty(len(rows))
-        for line, row in enumerate(rows, start=2):
-            try:
-                values[line - 2] = float(row[index])
-            except (IndexError, ValueError):
-                cell = row[index] if index < len(row) else ''
-                raise InputDataError(f'{path}: line {line}: column {name} is not a number '
-                                     f'({cell!r})') from None
-        bad = ~np.isfinite(values)
+        raise InputDataError(f'{path}: not a text CSV file (not UTF-8)') from None
+    except csv.Error as error:
+        where = reader.line_num if reader is not None else line
+        raise InputDataError(f'{path}: line {where}: not a CSV file ({error})') from None
+    if len(lines) < min_samples:
+        raise InputDataError(f'{path}: {len(lines)} data row(s); at least {min_samples} needed')
+    values = {n: np.frombuffer(columns[n], dtype=np.float64) for n in names}
+    line_numbers = np.frombuffer(lines, dtype=np.int64)
+    for name in names:
+        bad = ~np.isfinite(values[name])
         if np.any(bad):
             first = int(np.argmax(bad))
-            raise InputDataError(f'{path}: line {first + 2}: column {name} is '
-                                 f'{values[first]} (NaN or infinite values are not allowed)')
-        columns[name] = values
-    t = columns['t']
+            raise InputDataError(f'{path}: line {line_numbers[first]}: column {name} is '
+                                 f'{values[name][first]} (NaN or infinite values are not '
+                                 'allowed)')
+    t = values['t']
     steps = np.diff(t)
     if np.any(steps <= 0):
         first = int(np.argmax(steps <= 0))
-        raise InputDataError(f'{path}: line {first + 3}: time does not increase '
-                             f'(t = {t[first]:g} then {t[first + 1]:g})')
-    return SignalTable(t, columns.get('curvature'), columns.get('lateral_error'),
-                       columns.get('torque'), columns.get('wheel_angle'))
+        what = 'repeated' if steps[first] == 0 else 'going backwards'
+        raise InputDataError(f'{path}: line {line_numbers[first + 1]}: time does not increase '
+                             f'(t = {t[first]:.9g} then {t[first + 1]:.9g}: {what})')
+    return SignalTable(t, values.get('curvature'), values.get('lateral_error'),
+                       values.get('torque'), values.get('wheel_angle'))
 
 
 def write_signal_csv(path, table: SignalTable) -> None:
