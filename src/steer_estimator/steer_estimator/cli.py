@@ -42,7 +42,8 @@ import sys
 from typing import Callable, Dict, Optional
 
 import numpy as np
-from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, read_signal_csv
+from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, check_magnitudes, \
+    read_signal_csv
 from steer_model.parameters import parse_parameter_string
 from steer_model.profiles import get_driver
 
@@ -96,8 +97,9 @@ def load_input(path, topics: Optional[Dict[str, str]] = None) -> SignalTable:
     Raises
     ------
     InputDataError
-        The path does not exist, its format is not supported, or the loader
-        rejects its content.
+        The path does not exist, its format is not supported, the loader
+        rejects its content, or a signal is beyond
+        :data:`steer_model.io.PLAUSIBLE_MAGNITUDE` (a wrong unit).
     """
     path = os.fspath(path)
     if os.path.isdir(path):
@@ -115,8 +117,11 @@ def load_input(path, topics: Optional[Dict[str, str]] = None) -> SignalTable:
     if topics:
         if loader is _load_csv:
             raise InputDataError(f'{path}: --topic applies to bag inputs, not to a CSV file')
-        return loader(path, topics)
-    return loader(path)
+        table = loader(path, topics)
+    else:
+        table = loader(path)
+    check_magnitudes(table, path)
+    return table
 
 
 def parse_truth(text: str, model: str) -> Dict[str, float]:

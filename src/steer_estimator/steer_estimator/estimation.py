@@ -98,12 +98,19 @@ __all__ = [
     'CrossValidationResult',
     'validate_window',
     'prepare_window',
+    'MAX_UPSAMPLING',
     'truth_for_model',
     'fit',
     'estimate',
     'cross_validate',
     'predict',
 ]
+
+#: :func:`prepare_window` refuses a time base whose median step is more than
+#: this many times the model step (a time in milliseconds; data too coarse to
+#: interpolate), or whose resampling would make more than this many times the
+#: samples it has (plus 1,000): a gap of hours.
+MAX_UPSAMPLING = 10.0
 
 #: ``FitSettings.method``: the closed-loop prediction-error method (default) or the thesis's.
 METHOD_CHOICES = ('closed-loop', 'thesis')
@@ -873,7 +880,18 @@ def prepare_window(data: SignalTable, settings: Optional[FitSettings] = None
     if t.size < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         return data, None   # validate_window reports the problem
     steps = np.diff(t)
-    table, resampled = resample_uniform(data, settings.dt)
+    if settings.dt is not None:
+        typical = float(np.median(steps))
+        if typical > MAX_UPSAMPLING * settings.dt:
+            raise InputDataError(
+                f'the samples are {typical:.6g} s apart (median), more than '
+                f'{MAX_UPSAMPLING:g} times the model step {settings.dt:g} s: too coarse to '
+                'resample (is t in seconds? a time in milliseconds looks like this)')
+        # a gap (or a wrong unit) must not blow the window up: at most this many samples
+        limit = int(MAX_UPSAMPLING * t.size) + 1000
+    else:
+        limit = None
+    table, resampled = resample_uniform(data, settings.dt, max_samples=limit)
     if not resampled:
         return table, None
     note = (f'resampled {len(data)} samples (steps {steps.min():g} to {steps.max():g} s) '

@@ -23,6 +23,8 @@ __all__ = [
     'read_signal_csv',
     'write_signal_csv',
     'resample_uniform',
+    'PLAUSIBLE_MAGNITUDE',
+    'check_magnitudes',
 ]
 
 SIGNAL_COLUMNS = ('t', 'curvature', 'lateral_error', 'torque', 'wheel_angle')
@@ -77,6 +79,40 @@ class SignalTable:
         return SignalTable(self.t[start:stop], self.curvature[start:stop],
                            self.lateral_error[start:stop], cut(self.torque),
                            cut(self.wheel_angle))
+
+
+#: Largest magnitude of each signal that can be a steering signal in SI units
+#: (:func:`check_magnitudes`): a curvature of 1/m is a 1 m radius, 50 m of
+#: lateral error is many lanes, 200 N m is ten times what a driver can hold on
+#: a steering wheel, 30 rad are almost five turns of it.  A value beyond is a
+#: wrong unit (mm, degrees, N mm) or not a steering signal.
+PLAUSIBLE_MAGNITUDE = {'curvature': 1.0, 'lateral_error': 50.0, 'torque': 200.0,
+                       'wheel_angle': 30.0}
+_UNITS = {'curvature': '1/m', 'lateral_error': 'm', 'torque': 'N m', 'wheel_angle': 'rad'}
+
+
+def check_magnitudes(table: 'SignalTable', label: str = '') -> None:
+    """Refuse signals beyond :data:`PLAUSIBLE_MAGNITUDE` (a wrong unit).
+
+    Raises
+    ------
+    InputDataError
+        Naming the signal, its largest magnitude and the SI unit expected.
+    """
+    prefix = f'{label}: ' if label else ''
+    for name, limit in PLAUSIBLE_MAGNITUDE.items():
+        values = getattr(table, name, None)
+        if values is None or not len(values):
+            continue
+        values = np.asarray(values, dtype=float)
+        peak = float(np.max(np.abs(values)))
+        if peak > limit:
+            at = int(np.argmax(np.abs(values)))
+            raise InputDataError(
+                f'{prefix}{name} reaches {values[at]:.6g} at t = {table.t[at]:.6g} s, beyond '
+                f'the {limit:g} {_UNITS[name]} a steering signal can have: the signals must be '
+                'SI (t [s], curvature [1/m], lateral_error [m], torque [N m], wheel_angle '
+                '[rad]); a wrong unit (mm, degrees)?')
 
 
 #: Longest line [characters] of a signal CSV: a line without a newline for longer than this
@@ -222,7 +258,7 @@ def write_signal_csv(path, table: SignalTable) -> None:
 
 
 def resample_uniform(table: SignalTable, dt: Optional[float] = None,
-                     rtol: float = 1e-3):
+                     rtol: float = 1e-3, max_samples: Optional[int] = MAX_CSV_ROWS):
     """Resample onto a uniform time base by linear interpolation if needed.
 
     Parameters
@@ -233,6 +269,11 @@ def resample_uniform(table: SignalTable, dt: Optional[float] = None,
     rtol : float
         Relative tolerance on the intervals below which the time base counts
         as uniform already.
+    max_samples : int or None
+        Most samples the resampled table may have (default
+        :data:`MAX_CSV_ROWS`); a time base that would need more (a gap of
+        years, a time in the wrong unit) raises :class:`InputDataError`
+        before anything is allocated.  ``None``: no limit.
 
     Returns
     -------
@@ -245,7 +286,15 @@ def resample_uniform(table: SignalTable, dt: Optional[float] = None,
         raise InputDataError(f'sample time must be positive, got {target!r}')
     if np.all(np.abs(steps - target) <= rtol * target):
         return table, False
-    n = int(np.floor((table.t[-1] - table.t[0]) / target + 1e-9)) + 1
+    span = float(table.t[-1] - table.t[0])
+    count = span / target + 1e-9
+    if not np.isfinite(count) or (max_samples is not None and count >= max_samples):
+        largest = int(np.argmax(steps))
+        raise InputDataError(
+            f'the time base spans {span:.6g} s: resampling it onto {target:g} s steps would '
+            f'make more than {max_samples or 2**63} samples from {len(table)} (largest step '
+            f'{steps[largest]:.6g} s, after t = {table.t[largest]:.6g}); is t in seconds?')
+    n = int(np.floor(count)) + 1
     t_new = table.t[0] + np.arange(n) * target
 
     def interp(a):
