@@ -99,6 +99,7 @@ __all__ = [
     'validate_window',
     'prepare_window',
     'MAX_UPSAMPLING',
+    'MAX_WINDOW_SAMPLES',
     'truth_for_model',
     'fit',
     'estimate',
@@ -111,6 +112,11 @@ __all__ = [
 #: interpolate), or whose resampling would make more than this many times the
 #: samples it has (plus 1,000): a gap of hours.
 MAX_UPSAMPLING = 10.0
+#: Most samples one fit takes (:func:`validate_window`): an hour at 100 Hz.  A
+#: fit's memory grows with its window (measured: 560 MB for an hour, thesis
+#: method), so a longer input is refused rather than exhausting memory; fit it
+#: in windows (``steer-fleet --window-s``).
+MAX_WINDOW_SAMPLES = 360_000
 
 #: ``FitSettings.method``: the closed-loop prediction-error method (default) or the thesis's.
 METHOD_CHOICES = ('closed-loop', 'thesis')
@@ -841,6 +847,11 @@ def validate_window(data: SignalTable, settings: Optional[FitSettings] = None) -
                                  'are not allowed')
     if n < 2:
         raise InputDataError(f'the window has {n} sample(s)')
+    if n > MAX_WINDOW_SAMPLES:
+        span = columns['t'][-1] - columns['t'][0]
+        raise InputDataError(f'the window has {n} samples ({span:.6g} s); one fit takes at '
+                             f'most {MAX_WINDOW_SAMPLES} (memory grows with the window): fit '
+                             'it in windows (steer-fleet --window-s)')
     steps = np.diff(columns['t'])
     if np.any(steps <= 0):
         first = int(np.argmax(steps <= 0))
