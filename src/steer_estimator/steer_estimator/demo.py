@@ -163,11 +163,16 @@ def format_row(profile: dict, truths: List[dict], origin: float = 0.0) -> str:
     changed = truth is not None and truth['since'] > profile['start'] + 1e-9
     vaf = [v for v in (profile['vaf_torque'], profile['vaf_wheel_angle']) if math.isfinite(v)]
     cells = []
-    for name, (value, _) in profile['quantities'].items():
-        cell = f'{name} {value:7.4g}'
+    for name, (value, std) in profile['quantities'].items():
+        cell = f'{name} {value:.4g}'
+        if math.isfinite(std):
+            cell += f'±{std:.2g}'
         if truth is not None and name in truth['quantities'] and not changed:
             reference = truth['quantities'][name]
-            cell += f' ({(value - reference) / reference * 100:+6.1f}%)'
+            cell += f' ({(value - reference) / reference * 100:+.1f}%'
+            if math.isfinite(std) and std > 0:
+                cell += f', {(value - reference) / std:+.1f}σ'
+            cell += ')'
         elif changed:
             cell += ' (switch in window)'
         cells.append(cell)
@@ -705,10 +710,14 @@ def _summary(result: LoopResult, switch_time: float) -> List[str]:
             continue
         errors = {n: (v - truth['quantities'][n]) / truth['quantities'][n] * 100
                   for n, (v, _) in last['quantities'].items() if n in truth['quantities']}
+        z = {n: (v - truth['quantities'][n]) / s for n, (v, s) in last['quantities'].items()
+             if n in truth['quantities'] and math.isfinite(s) and s > 0}
         worst = max(errors, key=lambda n: abs(errors[n])) if errors else None
         cells = ', '.join(f'{n} {e:+.1f}%' for n, e in errors.items())
         lines.append(f'  {label} (window ending {last["t"] - origin:.0f} s): {cells}'
-                     + (f'; worst {worst} {errors[worst]:+.1f}%' if worst else ''))
+                     + (f'; worst {worst} {errors[worst]:+.1f}%' if worst else '')
+                     + (f'; largest |error| / sigma {max(abs(v) for v in z.values()):.1f}'
+                        if z else ''))
     return lines
 
 
