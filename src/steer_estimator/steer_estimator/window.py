@@ -40,12 +40,18 @@ What is counted (:class:`WindowStats`), and what happens:
   simulator restart) -- the buffer is reset and started again from the
   sample; samples of the old run still queued on other topics are dropped
   (``stale``).
+- ``forward_jumps``: a stamp further ahead of the newest step than the ring
+  buffer reaches (a source switching from simulated to wall-clock time, a
+  paused source) -- nothing buffered can be used with it: the buffer is
+  reset as for a restart (the hop grid starts again).
 - ``gaps``: a run of missing steps inside the settled data.  Runs up to
   ``max_interpolate_steps`` long are filled by linear interpolation of each
   missing signal between its neighbours (``interpolated`` counts the filled
   values); longer gaps make every window that contains them non-contiguous:
   no such window is handed out (``gap_windows``) until a contiguous window
-  after the gap exists.
+  after the gap exists.  ``gap_steps`` counts the whole run, also the part
+  that left the ring buffer before the run ended (one topic silent for
+  longer than the buffer).
 - ``evicted``: steps pushed out of the ring buffer.
 - ``skipped_windows``: due windows that were passed over for a newer one.
 - Signals that never arrive, or stop, are named by
@@ -74,6 +80,7 @@ __all__ = [
 SIGNALS = ('curvature', 'lateral_error', 'torque', 'wheel_angle')
 _INDEX = {name: i for i, name in enumerate(SIGNALS)}
 _NONE = np.iinfo(np.int64).min
+_UNCHECKED = -1 << 62
 
 
 class Outcome:
@@ -82,6 +89,7 @@ class Outcome:
     ACCEPTED = 'accepted'
     OUT_OF_ORDER = 'out_of_order'
     RESTART = 'restart'             # accepted, after a reset of the buffer
+    JUMP = 'jump'                   # accepted, after a reset: time jumped forward
     NONFINITE = 'nonfinite'
     DUPLICATE = 'duplicate'
     BURST = 'burst'                 # accepted if nearer to the grid, else dropped
@@ -90,7 +98,7 @@ class Outcome:
     UNKNOWN = 'unknown_signal'
 
     #: Outcomes after which the sample is in the buffer.
-    KEPT = (ACCEPTED, OUT_OF_ORDER, RESTART)
+    KEPT = (ACCEPTED, OUT_OF_ORDER, RESTART, JUMP)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,6 +218,7 @@ class WindowStats:
     stale: int = 0
     unknown: int = 0
     restarts: int = 0
+    forward_jumps: int = 0
     gaps: int = 0
     gap_steps: int = 0
     interpolated: int = 0
@@ -293,7 +302,8 @@ class SignalWindow:
         self._newest = {name: None for name in SIGNALS}   # newest stamp per signal [ns]
         self._next_end: Optional[int] = None   # end step of the next due window
         self._grid_from_newest = False          # after reconfigure: newest window first
-        self._gap_checked = -1 << 62           # steps up to here were checked for gaps
+        self._gap_checked = _UNCHECKED         # steps up to here were checked for gaps
+        self._evicted_complete = _UNCHECKED    # newest complete step evicted unchecked
         self._steps[:] = -1
         self._stamps[:] = _NONE
 
@@ -360,14 +370,19 @@ class SignalWindow:
         cfg = self.config
         newest = self._newest[signal]
         threshold_ns = int(round(cfg.restart_threshold_s * 1e9))
-        restarted = False
+        restarted = None
         if newest is not None and stamp_ns < newest - threshold_ns:
             self._restart()
-            restarted = True
+            restarted = Outcome.RESTART
             newest = None
         elif self._is_stale(signal, stamp_ns, threshold_ns):
             stats.stale += 1
             return Outcome.STALE
+        elif self._head >= 0 and \
+                stamp_ns > self.step_stamp_ns(self._head) + self._capacity * cfg.dt_ns:
+            self._restart(forward=True)
+            restarted = Outcome.JUMP
+            newest = None
         if newest is not None and newest - stamp_ns > int(round(cfg.tolerance_s * 1e9)):
             stats.late += 1          # beyond the out-of-order tolerance
             return Outcome.LATE
@@ -383,8 +398,11 @@ class SignalWindow:
         self._low = step if self._low is None else min(self._low, step)
         slot = step % self._capacity
         if self._steps[slot] != step:          # the slot holds an older step, or nothing
-            if self._steps[slot] >= 0:
+            old = self._steps[slot]
+            if old >= 0:
                 stats.evicted += 1
+                if old > self._gap_checked and (self._stamps[slot] != _NONE).all():
+                    self._evicted_complete = max(self._evicted_complete, int(old))
             self._steps[slot] = step
             self._stamps[slot, :] = _NONE
         held = self._stamps[slot, column]
@@ -406,8 +424,8 @@ class SignalWindow:
         stats.accepted[signal] += 1
         if newest is None or stamp_ns > newest:
             self._newest[signal] = stamp_ns
-        if restarted:
-            return Outcome.RESTART
+        if restarted is not None:
+            return restarted
         if newest is not None and stamp_ns < newest:
             stats.out_of_order += 1
             return Outcome.OUT_OF_ORDER
@@ -421,7 +439,8 @@ class SignalWindow:
         """Whether a sample belongs to the run before a restart (still queued on a topic).
 
         Until a signal delivers a sample of the new run, its samples stamped
-        more than ``restart_threshold`` after the new run's newest step and no
+        more than ``restart_threshold`` away from the new run's newest step
+        (after it: time went backwards; before it: time jumped forward) and no
         later than the newest stamp of any signal before the restart (plus the
         threshold) are taken as stale.
         """
@@ -430,14 +449,17 @@ class SignalWindow:
         old = max(v for v in self._pre_restart_newest.values() if v is not None)
         if self._origin_ns is not None and self._newest[signal] is None:
             head_ns = self._origin_ns + self._head * self.config.dt_ns
-            if head_ns + threshold_ns < stamp_ns <= old + threshold_ns:
+            if stamp_ns <= old + threshold_ns and abs(stamp_ns - head_ns) > threshold_ns:
                 return True
         # this signal delivers the new run now: nothing stale can follow on it
         self._pre_restart_newest[signal] = None
         return False
 
-    def _restart(self) -> None:
-        self.stats.restarts += 1
+    def _restart(self, forward: bool = False) -> None:
+        if forward:
+            self.stats.forward_jumps += 1
+        else:
+            self.stats.restarts += 1
         newest = [v for v in self._newest.values() if v is not None]
         # every signal may still have samples of the old run queued
         self._pre_restart_newest = {name: max(newest) for name in SIGNALS}
@@ -516,7 +538,10 @@ class SignalWindow:
         """Count the runs of missing steps longer than the interpolation limit, once each.
 
         Only settled steps (older than the out-of-order tolerance) are looked
-        at; a run still open at the newest settled step is counted later.
+        at; a run still open at the newest settled step is counted later.  A
+        run that begins before the oldest step the buffer holds (its first
+        steps were evicted while it lasted) is counted from its true start:
+        the step after the last complete one checked or evicted.
         """
         upto = min(self.complete_head(), self._settled_limit())
         start = max(self._gap_checked + 1, self._first_step())
@@ -525,13 +550,17 @@ class SignalWindow:
         missing = ~self._present(start, upto).all(axis=1)
         limit = self.config.max_interpolate_steps
         checked = upto
+        last_complete = max(self._gap_checked, self._evicted_complete)
         for run_start, run_stop in _runs(missing):
+            first = start + run_start
+            if run_start == 0 and last_complete != _UNCHECKED:
+                first = min(first, last_complete + 1)     # its evicted beginning
             if run_stop == missing.size:          # open: may still grow
-                checked = start + run_start - 1
+                checked = first - 1
                 break
-            if run_stop - run_start > limit:
+            if start + run_stop - first > limit:
                 self.stats.gaps += 1
-                self.stats.gap_steps += run_stop - run_start
+                self.stats.gap_steps += start + run_stop - first
         self._gap_checked = max(self._gap_checked, checked)
 
     def window_due(self) -> bool:

@@ -265,3 +265,48 @@ def test_unknown_signal_is_counted():
     window = small()
     assert window.add('speed', 0, 1.0) == Outcome.UNKNOWN
     assert window.stats.unknown == 1
+
+
+def test_time_jumping_forward_beyond_the_buffer_resets_it():
+    # a source switching from simulated to wall-clock stamps: nothing buffered can be
+    # used with the new samples; no absurd gap or skipped-hop counts
+    window = small()
+    feed(window, range(150))
+    assert window.next_window() is not None
+    epoch, skipped = window.epoch, window.stats.skipped_windows
+    wall_ns = 1_717_200_000 * 10 ** 9
+    assert window.add('curvature', wall_ns, value('curvature', 0)) == Outcome.JUMP
+    assert window.stats.forward_jumps == 1 and window.stats.restarts == 0
+    assert window.epoch == epoch + 1 and window.buffered_steps() == 0
+    # a sample of the old clock still queued on another topic is stale
+    assert window.add('torque', 150 * DT_NS, 1.0) == Outcome.STALE
+    for signal in SIGNALS[1:]:
+        assert window.add(signal, wall_ns, value(signal, 0)) == Outcome.ACCEPTED
+    feed(window, range(1, 100), offset_ns=wall_ns)
+    win = window.next_window()
+    assert win is not None and win.epoch == epoch + 1 and win.start_ns == wall_ns
+    assert_rows(win, 0, 100)
+    assert window.stats.gaps == 0 and window.stats.skipped_windows == skipped
+    assert window.stats.stale == 1
+    # a jump within the buffer's reach is a gap, not a reset
+    feed(window, range(130, 200), offset_ns=wall_ns)
+    assert window.stats.forward_jumps == 1
+    window.next_window()
+    assert window.stats.gaps == 1 and window.stats.gap_steps == 30
+
+
+def test_a_topic_silent_longer_than_the_buffer_is_one_gap_of_its_whole_length():
+    window = small()
+    capacity = window.config.capacity
+    silent = range(100, 100 + 3 * capacity)
+    for k in range(100 + 3 * capacity + 150):
+        feed(window, [k], [s for s in SIGNALS if not (s == 'torque' and k in silent)])
+        window.next_window()           # polled as the node's worker does
+    assert window.stats.gaps == 1 and window.stats.gap_steps == len(silent)
+    # the same, polled rarely: the evicted complete steps are not taken for missing ones
+    window = small()
+    for k in range(100 + 3 * capacity + 150):
+        feed(window, [k], [s for s in SIGNALS if not (s == 'torque' and k in silent)])
+        if k % (capacity // 2) == 0:
+            window.next_window()
+    assert window.stats.gaps == 1 and window.stats.gap_steps == len(silent)
