@@ -20,9 +20,13 @@ Modes (:attr:`ControllerSettings.mode`):
 Safety, in the order applied to every sample:
 
 1. *Bad input never reaches the output*: a non-finite sample is not fed to
-   the models (counted) and the assist fades; time going backwards, or a gap
-   longer than ``input_timeout_s``, resets the observer and the driver model
-   (a new run) and the assist fades in again from zero.
+   the models (counted) and the assist fades; time going backwards by more
+   than ``input_timeout_s``, or a gap longer than it, resets the observer and
+   the driver model (a new run) and the assist fades in again from zero.
+   The models step once per sample period ``dt``: samples go onto a grid of
+   ``dt`` from the first sample of a run, and one of a step already stepped
+   -- a duplicate, one delivered out of order, one of a burst faster than
+   the rate -- is not stepped (counted ``skipped``; the assist is held).
 2. *Only stable profiles steer*: a profile whose driver does not keep the
    lane stably with the vehicle is refused and the last good one kept
    (:func:`steer_controller.profile.check_profile`).
@@ -225,8 +229,10 @@ class HumanLikeController:
         self._gain = 0.0
         self._assist = 0.0
         self._last_t: Optional[float] = None
+        self._origin_t = 0.0          # time of the first sample of the run [s]
+        self._last_step = 0           # grid step of the last stepped sample
         self.counters: Dict[str, int] = {
-            'samples': 0, 'nonfinite': 0, 'time_jumps': 0, 'gaps': 0,
+            'samples': 0, 'nonfinite': 0, 'time_jumps': 0, 'gaps': 0, 'skipped': 0,
             'profiles_accepted': 0, 'profiles_refused': 0, 'limited': 0}
         self.last_refusal = ''
         if profile is not None:
@@ -319,17 +325,26 @@ class HumanLikeController:
             self.counters['nonfinite'] += 1
             reason = 'non-finite input'
         else:
-            if self._last_t is not None and t <= self._last_t:
+            step = math.floor((t - self._origin_t) / s.dt + 0.5)
+            if self._last_t is not None and self._last_t - t > s.input_timeout_s:
                 self.counters['time_jumps'] += 1
                 self._restart()
                 self._gain = 0.0
                 reason = 'time went backwards: restarted'
+            elif self._last_t is not None and step <= self._last_step:
+                # a step already stepped: a duplicate, out of order, or a burst
+                self.counters['skipped'] += 1
+                return ControllerOutput(self._assist, math.nan, self._gain,
+                                        self._previous is not None, False, '')
             elif self._last_t is not None and t - self._last_t > s.input_timeout_s:
                 self.counters['gaps'] += 1
                 self._restart()
                 self._gain = 0.0
                 reason = f'input gap of {t - self._last_t:.3g} s: restarted'
+            if self._last_t is None or reason:
+                self._origin_t, step = float(t), 0          # a new run: a new grid
             self._last_t = float(t)
+            self._last_step = step
             state = self._observer.update(wheel_angle, curvature, lateral_error)
             near = self._observer.near_angle(state)
             u = np.array([curvature, near, wheel_angle])

@@ -149,3 +149,28 @@ def test_a_fit_the_estimator_refused_is_not_loaded(tmp_path):
             load(str(fit))
     with pytest.raises(ProfileError, match='refused'):
         profile_from_document(json.loads(fit.read_text()))
+
+
+def test_duplicates_reordered_samples_and_bursts_are_skipped_not_a_restart():
+    # the models step once per sample period: a duplicate, a sample delivered after a
+    # younger one and the extra samples of a burst at 10x the rate are not stepped
+    settings = ControllerSettings(mode='automated')
+    run, _ = remnant_drive(DRIVER, 0.0, 0.0, duration=8.0, seed=4)
+    rows = np.column_stack([run.t, run.curvature, run.lateral_error, run.wheel_angle])
+    clean = HumanLikeController(settings, profile_from_text(DRIVER)).run(*rows.T)
+    faulty = list(rows[:300]) + [rows[299]]                        # a duplicate
+    faulty += [rows[301], rows[300]] + list(rows[302:400])          # two swapped
+    for k in range(400, 500):                                       # a burst at 10x
+        faulty += [rows[k] + (j / 10) * (rows[k + 1] - rows[k]) for j in range(10)]
+    faulty += list(rows[500:])
+    controller = HumanLikeController(settings, profile_from_text(DRIVER))
+    outputs = controller.run(*np.array(faulty).T)
+    assert controller.counters['time_jumps'] == 0 and controller.counters['gaps'] == 0
+    assert controller.counters['skipped'] == 1 + 1 + 100 * 9
+    assert min(o.gain for o in outputs[300:]) == 1.0                # never faded
+    assert outputs[300].assist_torque == outputs[299].assist_torque  # held
+    # the burst's stepped samples are half a step off the grid (interpolated values): after
+    # it, the clean run's assist up to what the observer keeps of that (a few per cent)
+    assist = np.array([o.assist_torque for o in outputs[-300:]])
+    reference = np.array([o.assist_torque for o in clean[-300:]])
+    assert np.max(np.abs(assist - reference)) < 0.05 * np.max(np.abs(reference))
