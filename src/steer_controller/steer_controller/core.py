@@ -26,7 +26,10 @@ Safety, in the order applied to every sample:
    The models step once per sample period ``dt``: samples go onto a grid of
    ``dt`` from the first sample of a run, and one of a step already stepped
    -- a duplicate, one delivered out of order, one of a burst faster than
-   the rate -- is not stepped (counted ``skipped``; the assist is held).
+   the rate -- is not stepped (counted ``skipped``; the assist is held);
+   the models step through missing samples (a non-finite one, a silence
+   shorter than ``input_timeout_s``) with the inputs interpolated
+   (``interpolated``), so that they keep time with the vehicle.
 2. *Only stable profiles steer*: a profile whose driver does not keep the
    lane stably with the vehicle is refused and the last good one kept
    (:func:`steer_controller.profile.check_profile`).
@@ -231,8 +234,10 @@ class HumanLikeController:
         self._last_t: Optional[float] = None
         self._origin_t = 0.0          # time of the first sample of the run [s]
         self._last_step = 0           # grid step of the last stepped sample
+        self._last_inputs = (0.0, 0.0, 0.0)
         self.counters: Dict[str, int] = {
             'samples': 0, 'nonfinite': 0, 'time_jumps': 0, 'gaps': 0, 'skipped': 0,
+            'interpolated': 0,
             'profiles_accepted': 0, 'profiles_refused': 0, 'limited': 0}
         self.last_refusal = ''
         if profile is not None:
@@ -310,6 +315,22 @@ class HumanLikeController:
             limited = True
         return value, limited
 
+    def _advance(self, curvature: float, lateral_error: float, wheel_angle: float) -> float:
+        """Step the observer and the driver model(s) by one sample; return the torque [N m]."""
+        s = self.settings
+        state = self._observer.update(wheel_angle, curvature, lateral_error)
+        u = np.array([curvature, self._observer.near_angle(state), wheel_angle])
+        if self._model is None:
+            return math.nan
+        torque = self._model.step(u)
+        if self._previous is not None:
+            old = self._previous.step(u)
+            self._blend = min(1.0, self._blend + s.dt / s.blend_s)
+            torque = self._blend * torque + (1.0 - self._blend) * old
+            if self._blend >= 1.0:
+                self._previous = None
+        return torque
+
     def step(self, t: float, curvature: float, lateral_error: float,
              wheel_angle: float) -> ControllerOutput:
         """Take one sample [s, 1/m, m, rad] and return the assist torque (see the module).
@@ -343,19 +364,19 @@ class HumanLikeController:
                 reason = f'input gap of {t - self._last_t:.3g} s: restarted'
             if self._last_t is None or reason:
                 self._origin_t, step = float(t), 0          # a new run: a new grid
+            elif step > self._last_step + 1:
+                # missing samples (within input_timeout_s): the models step through them
+                # with the inputs interpolated, so that they keep time with the vehicle
+                missing = step - self._last_step
+                before = self._last_inputs
+                for j in range(1, missing):
+                    self._advance(*(a + (j / missing) * (b - a) for a, b in
+                                    zip(before, (curvature, lateral_error, wheel_angle))))
+                self.counters['interpolated'] += missing - 1
             self._last_t = float(t)
             self._last_step = step
-            state = self._observer.update(wheel_angle, curvature, lateral_error)
-            near = self._observer.near_angle(state)
-            u = np.array([curvature, near, wheel_angle])
-            if self._model is not None:
-                torque = self._model.step(u)
-                if self._previous is not None:
-                    old = self._previous.step(u)
-                    self._blend = min(1.0, self._blend + s.dt / s.blend_s)
-                    torque = self._blend * torque + (1.0 - self._blend) * old
-                    if self._blend >= 1.0:
-                        self._previous = None
+            self._last_inputs = (float(curvature), float(lateral_error), float(wheel_angle))
+            torque = self._advance(curvature, lateral_error, wheel_angle)
         # the fade target: zero without a usable model, profile or input
         if reason == 'non-finite input':
             target = 0.0

@@ -174,3 +174,23 @@ def test_duplicates_reordered_samples_and_bursts_are_skipped_not_a_restart():
     assist = np.array([o.assist_torque for o in outputs[-300:]])
     reference = np.array([o.assist_torque for o in clean[-300:]])
     assert np.max(np.abs(assist - reference)) < 0.05 * np.max(np.abs(reference))
+
+
+def test_missing_samples_within_the_input_timeout_are_stepped_through():
+    # a non-finite sample and 0.1 s without samples: the models step through the missing
+    # samples with interpolated inputs and keep time with the vehicle (stepping the 0.1 s
+    # as one sample left the assist 8 % of its peak off for good)
+    settings = ControllerSettings(mode='automated')
+    run, _ = remnant_drive(DRIVER, 0.0, 0.0, duration=15.0, seed=4)
+    rows = np.column_stack([run.t, run.curvature, run.lateral_error, run.wheel_angle])
+    clean = HumanLikeController(settings, profile_from_text(DRIVER)).run(*rows.T)
+    faulty = rows.copy()
+    faulty[300, 2] = math.nan
+    faulty = np.delete(faulty, range(700, 710), axis=0)
+    controller = HumanLikeController(settings, profile_from_text(DRIVER))
+    outputs = controller.run(*faulty.T)
+    assert controller.counters['gaps'] == 0 and controller.counters['nonfinite'] == 1
+    assert controller.counters['interpolated'] == 1 + 10
+    assist = np.array([o.assist_torque for o in outputs[-500:]])
+    reference = np.array([o.assist_torque for o in clean[-500:]])
+    assert np.max(np.abs(assist - reference)) < 0.01 * np.max(np.abs(reference))
