@@ -516,3 +516,93 @@ def test_fit_policy_global_first_then_warm_refit_on_vaf_loss():
     hinted = FitPolicy(warm_start=False)
     hinted.accepted(first)
     assert hinted.plan() == ('global', None, first)
+
+
+# ---------------------------------------------------------------------------- faults (wiring)
+# The faults themselves, systematically and without ROS: test_faults.py.  Here: that the
+# node passes them through -- wall-clock silence of a topic, the source's and the node's
+# clocks switching.
+def test_a_topic_that_stops_and_returns_is_named_and_the_node_fits_again(context):
+    rows = simulated_rows(14.0, scenario='curvy-road')
+    harness = Harness(context, window_s=6.0, hop_s=6.0, topic_timeout_s=0.5,
+                      diagnostics_period_s=0.2, **FAST_GA)
+    try:
+        harness.send(rows_messages(rows[:300]))
+        # torque stops for 1 s of samples, sent over more than topic_timeout_s of wall time
+        others = [m for m in rows_messages(rows[300:400]) if m[0] != 'torque']
+        for start in range(0, len(others), 30):
+            harness.send(others[start:start + 30])
+            harness.spin_until(lambda: False, 0.08)
+        level, message, values = harness.fresh_diagnostic(
+            'input', lambda level, message, values: message == 'stopped: steering/torque')
+        assert level == DiagnosticStatus.WARN
+        assert values['missing_topics'].startswith('steering/torque (no sample for')
+        harness.send(rows_messages(rows[400:]))
+        assert harness.spin_until(lambda: harness.profiles, 30.0)
+        seen = [s.message for a in harness.diagnostics for s in a.status
+                if s.name == 'estimator: input']
+        assert any(m.endswith('1 gap') for m in seen[seen.index(message):]), seen
+        counters = harness.node.counters()
+        assert counters['received']['torque'] == len(rows) - 100
+        assert counters['gaps'] == 1 and counters['gap_steps'] == 100
+        assert counters['gap_windows'] == 1
+        (profile,) = harness.profiles
+        assert (profile.window_start.sec, profile.window_start.nanosec) == (6, 0)
+    finally:
+        harness.close()
+
+
+def test_the_sources_and_the_nodes_clocks_switching_between_wall_and_sim_time(context):
+    from rosgraph_msgs.msg import Clock
+    from steer_estimator.faults import WALL_EPOCH_NS
+    rows = simulated_rows(21.0, scenario='curvy-road')
+    harness = Harness(context, window_s=6.0, hop_s=6.0, diagnostics_period_s=0.2, **FAST_GA)
+    clock_pub = harness.feeder.create_publisher(Clock, '/clock', 10)
+    wall_s = WALL_EPOCH_NS // 10 ** 9
+    try:
+        # the source on wall time
+        harness.send(rows_messages(rows[:800], offset_ns=WALL_EPOCH_NS))
+        assert harness.spin_until(lambda: len(harness.profiles) == 1, 30.0)
+        assert harness.profiles[0].window_start.sec == wall_s
+        # the node and the source switch to simulated time (/clock at 100 s)
+        (result,) = harness.node.set_parameters([Parameter('use_sim_time', value=True)])
+        assert result.successful
+        clock = Clock()
+        clock.clock.sec = 100
+
+        def clock_arrived():
+            clock_pub.publish(clock)
+            return harness.node.get_clock().now().nanoseconds == 100 * 10 ** 9
+        assert harness.spin_until(clock_arrived, 5.0)
+        harness.send(rows_messages(rows[800:1500]))
+        assert harness.spin_until(lambda: len(harness.profiles) == 2, 30.0)
+        assert (harness.profiles[1].window_start.sec,
+                harness.profiles[1].window_start.nanosec) == (8, 0)
+        level, message, values = harness.fresh_diagnostic(
+            'input', lambda level, message, values: values['restart_resets'] == '1')
+        seen = [s.message for a in harness.diagnostics for s in a.status
+                if s.name == 'estimator: input']
+        assert any('time went backwards: buffer reset (1 restart(s))' in m for m in seen)
+        # the diagnostics run on the steady clock while /clock stands still; the status
+        # is stamped with the node's (simulated) time
+        count = len(harness.diagnostics)
+        assert harness.spin_until(lambda: len(harness.diagnostics) >= count + 3, 5.0)
+        assert harness.status[-1].header.stamp.sec == 100
+        # back to wall time: the stamps jump forward by 54 years
+        (result,) = harness.node.set_parameters([Parameter('use_sim_time', value=False)])
+        assert result.successful
+        harness.send(rows_messages(rows[1500:], offset_ns=WALL_EPOCH_NS))
+        assert harness.spin_until(lambda: len(harness.profiles) == 3, 30.0)
+        assert harness.profiles[2].window_start.sec == wall_s + 15
+        harness.fresh_diagnostic(
+            'input', lambda level, message, values: values['forward_jump_resets'] == '1')
+        seen = [s.message for a in harness.diagnostics for s in a.status
+                if s.name == 'estimator: input']
+        assert any('time jumped forward: buffer reset (1 jump(s))' in m for m in seen)
+        counters = harness.node.counters()
+        assert counters['restarts'] == 1 and counters['forward_jumps'] == 1
+        assert counters['gaps'] == 0 and counters['skipped_windows'] == 0
+        assert counters['fit_errors'] == 0
+        assert harness.status[-1].header.stamp.sec > wall_s
+    finally:
+        harness.close()
