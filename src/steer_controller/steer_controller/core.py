@@ -20,9 +20,16 @@ Modes (:attr:`ControllerSettings.mode`):
 Safety, in the order applied to every sample:
 
 1. *Bad input never reaches the output*: a non-finite sample is not fed to
-   the models (counted) and the assist fades; time going backwards, or a gap
-   longer than ``input_timeout_s``, resets the observer and the driver model
-   (a new run) and the assist fades in again from zero.
+   the models (counted) and the assist fades; time going backwards by more
+   than ``input_timeout_s``, or a gap longer than it, resets the observer and
+   the driver model (a new run) and the assist fades in again from zero.
+   The models step once per sample period ``dt``: samples go onto a grid of
+   ``dt`` from the first sample of a run, and one of a step already stepped
+   -- a duplicate, one delivered out of order, one of a burst faster than
+   the rate -- is not stepped (counted ``skipped``; the assist is held);
+   the models step through missing samples (a non-finite one, a silence
+   shorter than ``input_timeout_s``) with the inputs interpolated
+   (``interpolated``), so that they keep time with the vehicle.
 2. *Only stable profiles steer*: a profile whose driver does not keep the
    lane stably with the vehicle is refused and the last good one kept
    (:func:`steer_controller.profile.check_profile`).
@@ -225,8 +232,12 @@ class HumanLikeController:
         self._gain = 0.0
         self._assist = 0.0
         self._last_t: Optional[float] = None
+        self._origin_t = 0.0          # time of the first sample of the run [s]
+        self._last_step = 0           # grid step of the last stepped sample
+        self._last_inputs = (0.0, 0.0, 0.0)
         self.counters: Dict[str, int] = {
-            'samples': 0, 'nonfinite': 0, 'time_jumps': 0, 'gaps': 0,
+            'samples': 0, 'nonfinite': 0, 'time_jumps': 0, 'gaps': 0, 'skipped': 0,
+            'interpolated': 0,
             'profiles_accepted': 0, 'profiles_refused': 0, 'limited': 0}
         self.last_refusal = ''
         if profile is not None:
@@ -304,6 +315,22 @@ class HumanLikeController:
             limited = True
         return value, limited
 
+    def _advance(self, curvature: float, lateral_error: float, wheel_angle: float) -> float:
+        """Step the observer and the driver model(s) by one sample; return the torque [N m]."""
+        s = self.settings
+        state = self._observer.update(wheel_angle, curvature, lateral_error)
+        u = np.array([curvature, self._observer.near_angle(state), wheel_angle])
+        if self._model is None:
+            return math.nan
+        torque = self._model.step(u)
+        if self._previous is not None:
+            old = self._previous.step(u)
+            self._blend = min(1.0, self._blend + s.dt / s.blend_s)
+            torque = self._blend * torque + (1.0 - self._blend) * old
+            if self._blend >= 1.0:
+                self._previous = None
+        return torque
+
     def step(self, t: float, curvature: float, lateral_error: float,
              wheel_angle: float) -> ControllerOutput:
         """Take one sample [s, 1/m, m, rad] and return the assist torque (see the module).
@@ -319,28 +346,37 @@ class HumanLikeController:
             self.counters['nonfinite'] += 1
             reason = 'non-finite input'
         else:
-            if self._last_t is not None and t <= self._last_t:
+            step = math.floor((t - self._origin_t) / s.dt + 0.5)
+            if self._last_t is not None and self._last_t - t > s.input_timeout_s:
                 self.counters['time_jumps'] += 1
                 self._restart()
                 self._gain = 0.0
                 reason = 'time went backwards: restarted'
+            elif self._last_t is not None and step <= self._last_step:
+                # a step already stepped: a duplicate, out of order, or a burst
+                self.counters['skipped'] += 1
+                return ControllerOutput(self._assist, math.nan, self._gain,
+                                        self._previous is not None, False, '')
             elif self._last_t is not None and t - self._last_t > s.input_timeout_s:
                 self.counters['gaps'] += 1
                 self._restart()
                 self._gain = 0.0
                 reason = f'input gap of {t - self._last_t:.3g} s: restarted'
+            if self._last_t is None or reason:
+                self._origin_t, step = float(t), 0          # a new run: a new grid
+            elif step > self._last_step + 1:
+                # missing samples (within input_timeout_s): the models step through them
+                # with the inputs interpolated, so that they keep time with the vehicle
+                missing = step - self._last_step
+                before = self._last_inputs
+                for j in range(1, missing):
+                    self._advance(*(a + (j / missing) * (b - a) for a, b in
+                                    zip(before, (curvature, lateral_error, wheel_angle))))
+                self.counters['interpolated'] += missing - 1
             self._last_t = float(t)
-            state = self._observer.update(wheel_angle, curvature, lateral_error)
-            near = self._observer.near_angle(state)
-            u = np.array([curvature, near, wheel_angle])
-            if self._model is not None:
-                torque = self._model.step(u)
-                if self._previous is not None:
-                    old = self._previous.step(u)
-                    self._blend = min(1.0, self._blend + s.dt / s.blend_s)
-                    torque = self._blend * torque + (1.0 - self._blend) * old
-                    if self._blend >= 1.0:
-                        self._previous = None
+            self._last_step = step
+            self._last_inputs = (float(curvature), float(lateral_error), float(wheel_angle))
+            torque = self._advance(curvature, lateral_error, wheel_angle)
         # the fade target: zero without a usable model, profile or input
         if reason == 'non-finite input':
             target = 0.0
