@@ -1,4 +1,4 @@
-"""steer-demo's table lines: each quantity with its standard error and its error against the truth."""
+"""steer-demo table lines: each quantity with its standard error and its error to the truth."""
 
 from steer_estimator.demo import format_row, format_truth
 
