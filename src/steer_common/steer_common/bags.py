@@ -54,6 +54,7 @@ import shutil
 import struct
 import sys
 import tempfile
+import time
 import zlib
 from pathlib import Path
 from typing import Any, Dict, Iterable, Iterator, List, Mapping, NamedTuple, Optional, \
@@ -80,6 +81,7 @@ __all__ = [
     'BagMetadata',
     'BagProfile',
     'BagReader',
+    'BagRecorder',
     'BagTopics',
     'DEFAULT_START_TIME_NS',
     'PROFILE_QOS',
@@ -449,24 +451,32 @@ def _crc_of_range(handle, start: int, stop: int) -> int:
     return crc
 
 
-def _check_mcap_file(path: Path, label: str) -> None:
-    """Structure and checksums of an MCAP file (``BagError`` when broken)."""
+def _check_mcap_file(path: Path, label: str) -> bool:
+    """Structure and checksums of an MCAP file (``BagError`` when broken).
+
+    Returns ``True`` for a complete file, ``False`` for an unfinished one: it
+    starts like an MCAP file but does not end with the MCAP end magic (what a
+    recorder killed mid-write leaves, or a copy cut short); its complete
+    records can be recovered (:class:`_UnfinishedMcap`).
+    """
     try:
         size = path.stat().st_size
         with open(path, 'rb') as handle:
             if size == 0:
                 raise BagError(f'{label}: the .mcap file is empty (0 bytes)')
-            if handle.read(len(_MCAP_MAGIC)) != _MCAP_MAGIC:
+            head = handle.read(len(_MCAP_MAGIC))
+            if head != _MCAP_MAGIC:
+                if _MCAP_MAGIC.startswith(head):
+                    raise BagError(f'{label}: the .mcap file is truncated ({size} bytes)')
                 raise BagError(f'{label}: not an MCAP file (the file does not start with '
                                'the MCAP magic)')
             tail_size = _FOOTER_SIZE + len(_MCAP_MAGIC)
             if size < len(_MCAP_MAGIC) + tail_size:
-                raise BagError(f'{label}: the .mcap file is truncated ({size} bytes)')
+                return False
             handle.seek(size - tail_size)
             tail = handle.read(tail_size)
             if tail[-len(_MCAP_MAGIC):] != _MCAP_MAGIC:
-                raise BagError(f'{label}: the .mcap file is truncated (no MCAP end magic; '
-                               'was the recording interrupted?)')
+                return False
             if tail[:9] != b'\x02' + struct.pack('<Q', 20):
                 raise BagError(f'{label}: the .mcap file is corrupted (invalid footer)')
             summary_start, summary_offset_start, summary_crc = struct.unpack_from(
@@ -493,6 +503,303 @@ def _check_mcap_file(path: Path, label: str) -> None:
                                'mismatch)')
     except OSError as error:
         raise BagError(f'{label}: cannot read: {error.strerror or error}') from None
+    return True
+
+
+# ---------------------------------------------------------------------------- unfinished files
+
+#: Largest chunk record read from an unfinished file [bytes, compressed or not].
+_RECOVER_CHUNK_LIMIT = 1 << 28
+
+
+class _Malformed(Exception):
+    """A record of an unfinished MCAP file that cannot be parsed (internal)."""
+
+
+class _Cursor:
+    """Little-endian reads from one record's bytes; :class:`_Malformed` past its end."""
+
+    def __init__(self, data, what: str):
+        self.data = data
+        self.pos = 0
+        self.what = what
+
+    def take(self, n: int) -> bytes:
+        if n < 0 or self.pos + n > len(self.data):
+            raise _Malformed(f'{self.what} runs past the end of its record')
+        out = bytes(self.data[self.pos:self.pos + n])
+        self.pos += n
+        return out
+
+    def u16(self) -> int:
+        return struct.unpack('<H', self.take(2))[0]
+
+    def u32(self) -> int:
+        return struct.unpack('<I', self.take(4))[0]
+
+    def u64(self) -> int:
+        return struct.unpack('<Q', self.take(8))[0]
+
+    def blob(self) -> bytes:
+        return self.take(self.u32())
+
+    def text(self) -> str:
+        try:
+            return self.blob().decode('utf-8')
+        except UnicodeDecodeError:
+            raise _Malformed(f'{self.what} has a string that is not UTF-8') from None
+
+    def rest(self) -> bytes:
+        return self.take(len(self.data) - self.pos)
+
+
+def _decompress_bounded(records: bytes, compression: str, size: int) -> bytes:
+    """Decompress a chunk's records to at most ``size`` bytes (a bomb stops there)."""
+    if compression == '':
+        return records
+    if compression == 'zstd':
+        try:
+            raw = _zstd.ZstdDecompressor().decompress(records, max_length=size + 1)
+        except _zstd.ZstdError as error:
+            raise _Malformed(f'its zstd data cannot be decompressed ({error})') from None
+    elif compression == 'lz4':
+        import lz4.frame
+        try:
+            raw = lz4.frame.LZ4FrameDecompressor().decompress(records, max_length=size + 1)
+        except RuntimeError as error:
+            raise _Malformed(f'its lz4 data cannot be decompressed ({error})') from None
+    else:
+        raise _Malformed(f'unsupported chunk compression {compression!r}')
+    return raw
+
+
+class _UnfinishedMcap:
+    """The complete records of an unfinished MCAP file, read in file order.
+
+    A recorder killed mid-write leaves a file that starts with the MCAP magic
+    and header and whose last record is cut (no index, no footer).  This
+    reads every record up to the cut: schemas, channels and messages, inside
+    chunks (decompressed, CRC-checked when the CRC is set) or not.  Damage
+    within a complete record is :class:`BagError`, never silently skipped;
+    the cut itself, and what follows a Data End record (an interrupted
+    summary), are not read.
+    """
+
+    def __init__(self, path: Path, label: str):
+        self.path = path
+        self.label = label
+        self.size = path.stat().st_size
+        self.schemas: Dict[int, Tuple[str, str, str]] = {}
+        self.channels: Dict[int, Tuple[int, str, str, bytes]] = {}
+        self.counts: Dict[int, int] = {}
+        self.start_time = 0
+        self.end_time = 0
+        self.message_count = 0
+        self.data_end = len(_MCAP_MAGIC)
+        self.ended_cleanly = False
+        previous = None
+        for channel, log_time, _ in self._walk(collect=True):
+            if previous is not None and log_time < previous:
+                raise BagError(f'{label}: the unfinished .mcap file has messages out of time '
+                               'order (it can only be read in file order)')
+            if not self.message_count:
+                self.start_time = log_time
+            previous = log_time
+            self.end_time = log_time
+            self.message_count += 1
+            self.counts[channel] = self.counts.get(channel, 0) + 1
+
+    @property
+    def unread_bytes(self) -> int:
+        """Bytes after the last complete record (the cut record)."""
+        return self.size - self.data_end
+
+    def _corrupted(self, pos: int, why: str) -> BagError:
+        return BagError(f'{self.label}: the .mcap file is unfinished (no MCAP footer) and '
+                        f'corrupted: the record at byte {pos} {why}')
+
+    def _walk(self, collect: bool):
+        """Yield (channel id, log time, data) of every complete message, in file order.
+
+        The first pass (``collect``) reads to the cut; a later one stops where
+        the first stopped (a file still being written may have grown).
+        """
+        limit = self.size if collect else self.data_end
+        with open(self.path, 'rb') as handle:
+            pos = len(_MCAP_MAGIC)
+            handle.seek(pos)
+            first = True
+            while pos + 9 <= limit:
+                head = handle.read(9)
+                if len(head) < 9:
+                    break
+                opcode = head[0]
+                (length,) = struct.unpack_from('<Q', head, 1)
+                if length > limit - pos - 9:
+                    break                   # the record that was being written: the cut
+                if first and opcode != 0x01:
+                    raise self._corrupted(pos, f'(opcode 0x{opcode:02x}) is not the MCAP '
+                                          'header')
+                first = False
+                if opcode == 0x0F:          # Data End: the summary was being written
+                    if collect:
+                        (crc,) = struct.unpack('<I', handle.read(4).ljust(4, b'\0'))
+                        if crc and _crc_of_range(handle, 0, pos) != crc:
+                            raise self._corrupted(pos, '(Data End) has a data section '
+                                                  'checksum that does not match')
+                        self.data_end = self.size
+                        self.ended_cleanly = True
+                    return
+                if opcode in (0x03, 0x04, 0x05, 0x06):
+                    if length > _RECOVER_CHUNK_LIMIT:
+                        raise self._corrupted(pos, f'claims {length} bytes')
+                    body = handle.read(length)
+                    try:
+                        yield from self._record(opcode, body, collect)
+                    except _Malformed as error:
+                        raise self._corrupted(pos, str(error)) from None
+                else:
+                    handle.seek(length, 1)
+                pos += 9 + length
+                if collect:
+                    self.data_end = pos
+
+    def _record(self, opcode: int, body: bytes, collect: bool):
+        if opcode == 0x06:
+            yield from self._chunk(body, collect)
+            return
+        cursor = _Cursor(body, {3: 'schema', 4: 'channel', 5: 'message'}[opcode])
+        if opcode == 0x03:
+            key = cursor.u16()
+            schema = (cursor.text(), cursor.text(), cursor.blob().decode('utf-8', 'replace'))
+            if collect:
+                self.schemas[key] = schema
+        elif opcode == 0x04:
+            key = cursor.u16()
+            schema_id = cursor.u16()
+            topic, encoding = cursor.text(), cursor.text()
+            metadata = cursor.blob()
+            if schema_id not in self.schemas:
+                raise _Malformed(f'(channel {topic!r}) names schema {schema_id}, which '
+                                 'comes nowhere before it')
+            if collect:
+                self.channels[key] = (schema_id, topic, encoding, metadata)
+        else:
+            if len(body) < 22:
+                raise _Malformed(f'is a message of {len(body)} bytes (at least 22)')
+            channel = cursor.u16()
+            cursor.u32()
+            log_time = cursor.u64()
+            cursor.u64()
+            if channel not in self.channels:
+                raise _Malformed(f'is a message on channel {channel}, which comes nowhere '
+                                 'before it')
+            yield channel, log_time, cursor.rest()
+
+    def _chunk(self, body: bytes, collect: bool):
+        cursor = _Cursor(body, 'chunk')
+        cursor.u64()
+        cursor.u64()
+        size = cursor.u64()
+        crc = cursor.u32()
+        compression = cursor.text()
+        records = cursor.take(cursor.u64())
+        if size > _RECOVER_CHUNK_LIMIT:
+            raise _Malformed(f'is a chunk claiming {size} bytes uncompressed')
+        raw = _decompress_bounded(records, compression, size)
+        if len(raw) != size:
+            raise _Malformed(f'is a chunk of {len(raw)} bytes that claims {size}')
+        if crc and zlib.crc32(raw) != crc:
+            raise _Malformed('is a chunk whose checksum does not match')
+        pos = 0
+        while pos < size:
+            if pos + 9 > size:
+                raise _Malformed('is a chunk whose last record is cut')
+            opcode = raw[pos]
+            (length,) = struct.unpack_from('<Q', raw, pos + 1)
+            if length > size - pos - 9:
+                raise _Malformed('is a chunk with a record running past its end')
+            if opcode in (0x03, 0x04, 0x05):
+                yield from self._record(opcode, raw[pos + 9:pos + 9 + length], collect)
+            pos += 9 + length
+
+    def messages(self, channels=None, start=None, stop=None):
+        """Yield ``(channel id, log time, data)`` of the messages in file order.
+
+        Only those of ``channels`` (ids) when given, in ``[start, stop)``.
+        """
+        for channel, log_time, data in self._walk(collect=False):
+            if channels is not None and channel not in channels:
+                continue
+            if (start is not None and log_time < start) or (stop is not None
+                                                            and log_time >= stop):
+                continue
+            yield channel, log_time, data
+
+
+class _RecoveredReader:
+    """What :class:`BagReader` needs of a rosbags ``Reader``, for an unfinished file."""
+
+    def __init__(self, path: Path, label: str, document: Optional[dict]):
+        from rosbags.interfaces import Connection, ConnectionExtRosbag2
+        from rosbags.rosbag2.storage_mcap import get_msgdef, get_qos, Schema
+        self.scan = _UnfinishedMcap(path, label)
+        info = (document or {}).get('rosbag2_bagfile_information') or {}
+        if not isinstance(info, dict):
+            info = {}
+        mode = str(info.get('compression_mode') or '').lower()
+        if mode not in ('', 'none'):
+            raise BagError(f'{label}: the .mcap file is unfinished and the bag uses '
+                           f'{mode} compression; only storage-compressed bags are recovered')
+        hashes = {}
+        for entry in info.get('topics_with_message_count') or []:
+            try:
+                meta = entry['topic_metadata']
+                hashes[(meta['name'], meta['type'])] = str(meta.get('type_description_hash')
+                                                           or '')
+            except (KeyError, TypeError):
+                continue
+        custom = info.get('custom_data')
+        self.custom_data = {str(k): str(v) for k, v in custom.items()} \
+            if isinstance(custom, dict) else {}
+        self.connections = []
+        for key, (schema_id, topic, encoding, metadata) in sorted(self.scan.channels.items()):
+            name, schema_encoding, data = self.scan.schemas[schema_id]
+            if encoding != 'cdr':
+                raise BagError(f'{label}: topic {topic} is serialized as {encoding!r}; only '
+                               'CDR is supported')
+            try:
+                msgdef = get_msgdef(Schema(schema_id, name, schema_encoding, data))
+                qos = get_qos(metadata)
+            except Exception as error:
+                raise BagError(f'{label}: the unfinished .mcap file has a channel that cannot '
+                               f'be read ({topic}: {_reason(error)})') from None
+            self.connections.append(Connection(
+                key, topic, name, msgdef, hashes.get((topic, name), ''),
+                self.scan.counts.get(key, 0), ConnectionExtRosbag2(encoding, qos), None))
+        self.message_count = self.scan.message_count
+        self.start_time = self.scan.start_time
+        self.end_time = self.scan.end_time + 1 if self.message_count else 0
+
+    def messages(self, connections=(), start=None, stop=None):
+        """Yield (connection, log time, data) as rosbags' reader does."""
+        by_id = {c.id: c for c in (connections or self.connections)}
+        for channel, log_time, data in self.scan.messages(set(by_id), start, stop):
+            yield by_id[channel], log_time, data
+
+    def close(self) -> None:
+        """Nothing is held open between reads."""
+
+    def note(self) -> str:
+        """Say what was recovered (for the readers' warnings)."""
+        scan = self.scan
+        span = (scan.end_time - scan.start_time) / 1e9 if scan.message_count else 0.0
+        tail = ('its summary was being written' if scan.ended_cleanly
+                else f'the last {scan.unread_bytes} bytes, a record cut short, are not read')
+        return (f'unfinished recording (the .mcap file has no footer: the recorder was '
+                f'stopped mid-write, or the file was cut short); read the '
+                f'{scan.message_count} messages ({span:.3f} s) of its complete records; '
+                f'{tail}')
 
 
 # ---------------------------------------------------------------------------- info
@@ -531,6 +838,12 @@ class BagInfo:
         Topic name -> :class:`TopicInfo`, in the order stored.
     custom_data : dict
         ``custom_data`` of ``metadata.yaml`` (description of the bag).
+    recovered : str or None
+        ``None`` for a complete bag.  For a bag whose ``.mcap`` file is
+        unfinished (no footer: a recording killed mid-write, or a file cut
+        short), what was recovered: its messages up to the last complete
+        record are read, the counts and times are those of these messages
+        (not of ``metadata.yaml``).  Readers say so (a note, a warning).
     """
 
     path: str
@@ -541,6 +854,7 @@ class BagInfo:
     message_count: int
     topics: Dict[str, TopicInfo]
     custom_data: Dict[str, str]
+    recovered: Optional[str] = None
 
     @property
     def duration(self) -> float:
@@ -582,8 +896,8 @@ class BagMessage(NamedTuple):
     stamp_ns: Optional[int]
 
 
-def _resolve(path) -> Tuple[Path, str, List[Path]]:
-    """(path for rosbags, label, .mcap files to check) or ``BagError``."""
+def _resolve(path) -> Tuple[Path, str, List[Path], Optional[dict]]:
+    """(path for rosbags, label, .mcap files to check, metadata document) or ``BagError``."""
     label = os.fspath(path)
     path = Path(path)
     if not path.exists():
@@ -591,20 +905,21 @@ def _resolve(path) -> Tuple[Path, str, List[Path]]:
     if path.is_dir():
         meta = path / 'metadata.yaml'
         if meta.is_file():
-            return path, label, _storage_files(path, meta, label)
+            files, document = _storage_files(path, meta, label)
+            return path, label, files, document
         mcaps = sorted(path.glob('*.mcap'))
         if len(mcaps) == 1:
-            return mcaps[0], label, mcaps
+            return mcaps[0], label, mcaps, None
         if not mcaps:
             raise BagError(f'{label}: not a rosbag2 bag (no metadata.yaml and no .mcap file)')
         raise BagError(f'{label}: no metadata.yaml and {len(mcaps)} .mcap files; pass one '
                        '.mcap file')
     if path.suffix != '.mcap':
         raise BagError(f'{label}: not a bag (expected a bag directory or a .mcap file)')
-    return path, label, [path]
+    return path, label, [path], None
 
 
-def _storage_files(directory: Path, meta: Path, label: str) -> List[Path]:
+def _storage_files(directory: Path, meta: Path, label: str) -> Tuple[List[Path], dict]:
     from ruamel.yaml import YAML
     try:
         document = YAML(typ='safe').load(meta.read_text(encoding='utf-8'))
@@ -618,12 +933,12 @@ def _storage_files(directory: Path, meta: Path, label: str) -> List[Path]:
                        f'{str(error).splitlines()[0] if str(error) else error!r})') from None
     if storage != 'mcap':
         raise BagError(f'{label}: storage {storage!r}; only MCAP bags are supported')
-    files = [directory / Path(name).name for name in names]
+    files = [directory / Path(str(name)).name for name in names]
     missing = [f.name for f in files if not f.is_file()]
     if missing:
         raise BagError(f'{label}: metadata.yaml lists {", ".join(missing)}, which '
                        'does not exist')
-    return files
+    return files, document
 
 
 class BagReader:
@@ -641,10 +956,14 @@ class BagReader:
     """
 
     def __init__(self, path):
-        self._source, self.label, files = _resolve(path)
-        for file in files:
-            _check_mcap_file(file, self.label if len(files) == 1 else f'{self.label}: '
-                             f'{file.name}')
+        self._source, self.label, files, self._document = _resolve(path)
+        unfinished = [file for file in files
+                      if not _check_mcap_file(file, self.label if len(files) == 1
+                                              else f'{self.label}: {file.name}')]
+        if unfinished and len(files) > 1:
+            raise BagError(f'{self.label}: {unfinished[0].name} is unfinished (no MCAP footer); '
+                           'an unfinished file is only read in a bag of one file')
+        self._unfinished = bool(unfinished)
         self._files = files
         self._reader = None
         self.typestore = None
@@ -660,9 +979,20 @@ class BagReader:
 
     def open(self) -> None:
         """Open the bag (``BagError`` when it cannot be read)."""
+        recovered = None
         try:
-            reader = Reader(self._source)
-            reader.open()
+            if self._unfinished:
+                reader = _RecoveredReader(self._files[0], self.label, self._document)
+                if not reader.message_count:
+                    raise BagError(f'{self.label}: the .mcap file is truncated (unfinished, '
+                                   f'{reader.scan.size} bytes: no complete message before '
+                                   'the cut)')
+                recovered = reader.note()
+            else:
+                reader = Reader(self._source)
+                reader.open()
+        except BagError:
+            raise
         except Exception as error:
             raise BagError(f'{self.label}: cannot read the bag: {_reason(error)}') from None
         self._reader = reader
@@ -682,12 +1012,11 @@ class BagReader:
                     continue
                 topics[conn.topic] = TopicInfo(conn.topic, conn.msgtype, conn.msgcount, qos,
                                                conn.digest)
-            count = reader.message_count
+            count, start, end = _extent(reader)
             self.info = BagInfo(self.label, tuple(str(f) for f in self._files),
-                                self._source.is_dir(),
-                                reader.start_time if count else 0,
-                                reader.end_time - 1 if count else 0, count, topics,
-                                _custom_data(reader))
+                                self._document is not None,
+                                start if count else 0, end - 1 if count else 0, count, topics,
+                                _custom_data(reader), recovered)
         except BaseException:
             self.close()
             raise
@@ -823,7 +1152,29 @@ class BagReader:
                                    '(truncated or inconsistent bag)')
 
 
+def _extent(reader) -> Tuple[int, int, int]:
+    """(message count, first log time, last log time + 1) of the messages themselves.
+
+    For a bag directory, rosbags takes them from ``metadata.yaml``; the
+    storage files' own index is what the messages are (a damaged
+    ``metadata.yaml`` saying the bag starts in 1970 would make a replay wait
+    for decades), so it is used when there is one.  A wrong count per topic
+    is still reported when the messages are read (``check_counts``).
+    """
+    parts = getattr(getattr(reader, 'storage', None), 'storages', None)
+    metas = [getattr(part, 'metadata', None) for part in parts or ()]
+    if metas and all(m is not None for m in metas):
+        count = sum(int(m.message_count) for m in metas)
+        full = [m for m in metas if m.message_count]
+        if not full:
+            return count, 0, 0
+        return count, min(int(m.start_time) for m in full), max(int(m.end_time) for m in full)
+    return int(reader.message_count), int(reader.start_time), int(reader.end_time)
+
+
 def _custom_data(reader) -> Dict[str, str]:
+    if isinstance(getattr(reader, 'custom_data', None), dict):
+        return dict(reader.custom_data)
     storage = getattr(reader, 'storage', None)
     metadata = getattr(storage, 'metadata', None)
     return dict(getattr(metadata, 'custom', None) or {})
@@ -1204,3 +1555,323 @@ def _write_staged(staged: Path, names: BagTopics, columns, stamps, profiles, sig
             writer.write(truth_conn, when,
                          serialize(_profile_message(typestore, profile, when), PROFILE_TYPE))
     _fill_mcap_checksums(staged / f'{staged.name}.mcap')
+
+
+# ---------------------------------------------------------------------------- recording
+
+def _fsync_directory(path: Path) -> None:
+    """Make a rename or a new file in ``path`` durable (where the platform allows)."""
+    try:
+        handle = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(handle)
+    except OSError:
+        pass
+    finally:
+        os.close(handle)
+
+
+class BagRecorder:
+    """Write a bag as the data come, readable after a kill at any moment.
+
+    Unlike :func:`write_bag` (which writes a finished table to a temporary
+    directory and renames it), the recorder writes straight into ``path``:
+
+    * the ``.mcap`` file gets a chunk (zstd-compressed, with its CRC) every
+      ``chunk_s`` seconds of data or ``sync_s`` seconds of wall time,
+      whichever comes first, written to the operating system at once (a
+      SIGKILL loses at most the pending chunk);
+    * every ``sync_s`` seconds the file is fsynced and ``metadata.yaml`` is
+      rewritten (temporary file, fsync, rename), so it exists from the start
+      and names the topics, QoS and ``custom_data`` (its counts lag);
+    * :meth:`close` writes the final ``metadata.yaml`` first, then the MCAP
+      summary and footer.
+
+    A bag whose recorder was killed therefore has a ``metadata.yaml`` and an
+    unfinished ``.mcap`` (no footer), which :class:`BagReader` (and so
+    :func:`read_bag`, ``steer-fit``, ``steer-fleet`` and ``replay``) reads up
+    to its last complete chunk, saying so (:attr:`BagInfo.recovered`).  A
+    closed recording is an ordinary, complete bag (CRCs of the chunks, the
+    data section and the summary filled in).
+
+    Parameters
+    ----------
+    path : path-like
+        Bag directory to create (its ``.mcap`` file is named after it).
+    topics : BagTopics or mapping, optional
+    signals : sequence of str
+        The signals recorded (``curvature`` and ``lateral_error`` at least).
+    ground_truth : bool
+        Create the ground-truth profile topic (:meth:`write_profile`).
+    signal_qos, profile_qos : rosbags Qos
+    speed : float
+        V_x [m/s] for the profiles' identifiable combinations.
+    custom_data : mapping of str to str, optional
+    compression : bool
+        zstd-compress the chunks.
+    chunk_s, sync_s : float
+        Seconds of data per chunk; seconds of wall time between writes to
+        disk (fsync and ``metadata.yaml``), which also bound the wall time a
+        message waits in the pending chunk.
+    overwrite : bool
+        Replace an existing bag at ``path`` (it is removed first).
+
+    Examples
+    --------
+    ::
+
+        with BagRecorder('out/drive', custom_data={'steer.driver': 'smooth'}) as bag:
+            bag.write_profile(stamp, get_driver('smooth'))
+            for stamp, values in samples:          # values: signal name -> float
+                bag.write_sample(stamp, values)
+    """
+
+    def __init__(self, path, topics: Union[None, BagTopics, Mapping[str, str]] = None, *,
+                 signals: Sequence[str] = SIGNAL_NAMES, ground_truth: bool = True,
+                 signal_qos: Qos = SIGNAL_QOS, profile_qos: Qos = PROFILE_QOS,
+                 speed: float = 25.0, custom_data: Optional[Mapping[str, str]] = None,
+                 compression: bool = True, chunk_s: float = 1.0, sync_s: float = 1.0,
+                 overwrite: bool = False):
+        from mcap.writer import CompressionType, Writer as McapWriter
+        from rosbags.rosbag2.metadata import dump_qos_v9
+        self.path = Path(path)
+        self.topics = BagTopics.coerce(topics)
+        signals = tuple(dict.fromkeys(('curvature', 'lateral_error') + tuple(signals)))
+        unknown = [s for s in signals if s not in SIGNAL_NAMES]
+        if unknown:
+            raise BagError(f'unknown signal(s) {", ".join(unknown)} (signals: '
+                           f'{", ".join(SIGNAL_NAMES)})')
+        self.signals = tuple(n for n in SIGNAL_NAMES if n in signals)
+        for key, value in (custom_data or {}).items():
+            if not isinstance(key, str) or not isinstance(value, str):
+                raise BagError(f'custom_data must map str to str, got {key!r}: {value!r}')
+        if not (chunk_s > 0 and sync_s > 0):
+            raise BagError(f'chunk_s and sync_s must be positive, got {chunk_s!r}, {sync_s!r}')
+        self.custom_data = dict(custom_data or {})
+        self.speed = float(speed)
+        self.chunk_ns = int(chunk_s * 1e9)
+        self.sync_s = float(sync_s)
+        if self.path.exists() or self.path.is_symlink():
+            if not overwrite:
+                raise BagError(f'{self.path}: exists already (pass overwrite to replace it)')
+            if not self.path.is_dir():
+                raise BagError(f'{self.path}: exists and is not a directory')
+            shutil.rmtree(self.path)
+        self._typestore = make_typestore()
+        self._dump_qos = dump_qos_v9
+        try:
+            self.path.mkdir(parents=True)
+            self.mcap_path = self.path / f'{self.path.name}.mcap'
+            self._handle = open(self.mcap_path, 'xb')
+        except OSError as error:
+            raise BagError(f'{self.path}: cannot create: {error.strerror or error}') from None
+        self._writer = McapWriter(self._handle, chunk_size=1 << 20,
+                                  compression=CompressionType.ZSTD if compression
+                                  else CompressionType.NONE,
+                                  enable_crcs=True, enable_data_crcs=True)
+        from mcap import __version__ as mcap_version
+        self._writer.start(profile='ros2',
+                           library=f'steer_common.bags.BagRecorder (mcap {mcap_version})')
+        self._channels: Dict[str, dict] = {}
+        self._schemas: Dict[str, int] = {}
+        for name in self.signals:
+            self._add_channel(getattr(self.topics, name), SCALAR_TYPE, signal_qos)
+        if ground_truth:
+            self._add_channel(self.topics.ground_truth, PROFILE_TYPE, profile_qos)
+        self._scalar = self._typestore.types[SCALAR_TYPE]
+        self._last_sample = None
+        self._last_log = None
+        self._chunk_start = None
+        self._pending = 0
+        self._start = None
+        self._end = None
+        self._closed = False
+        now = time.monotonic()
+        self._last_flush = now
+        self._last_sync = now
+        self._write_metadata()
+        os.fsync(self._handle.fileno())
+        _fsync_directory(self.path)
+        _fsync_directory(self.path.absolute().parent)
+
+    # ---------------------------------------------------------------- set-up
+    def _add_channel(self, topic: str, msgtype: str, qos: Qos) -> None:
+        if msgtype not in self._schemas:
+            msgdef, _ = self._typestore.generate_msgdef(msgtype, ros_version=2)
+            encoding = 'ros2idl' if msgdef.startswith('=' * 80 + '\nIDL: ') else 'ros2msg'
+            self._schemas[msgtype] = self._writer.register_schema(msgtype, encoding,
+                                                                  msgdef.encode())
+        from io import StringIO
+        from ruamel.yaml import YAML
+        stream = StringIO()
+        yaml = YAML(typ='safe')
+        yaml.default_flow_style = False
+        yaml.dump(self._dump_qos([qos]), stream)
+        channel = self._writer.register_channel(
+            topic, 'cdr', self._schemas[msgtype],
+            {'offered_qos_profiles': stream.getvalue().strip()})
+        self._channels[topic] = {'id': channel, 'type': msgtype, 'qos': qos, 'count': 0,
+                                 'hash': self._typestore.hash_rihs01(msgtype)}
+
+    # ---------------------------------------------------------------- writing
+    @property
+    def message_count(self) -> int:
+        """Messages written so far."""
+        return sum(c['count'] for c in self._channels.values())
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f'{self.path}: the recording is closed')
+
+    def _write(self, topic: str, stamp: int, data: bytes) -> None:
+        channel = self._channels[topic]
+        self._writer.add_message(channel['id'], stamp, data, stamp)
+        channel['count'] += 1
+        self._pending += 1
+        self._last_log = stamp
+        if self._start is None:
+            self._start = stamp
+        self._end = stamp
+        if self._chunk_start is None:
+            self._chunk_start = stamp
+
+    def _check_stamp(self, stamp) -> int:
+        stamp = int(stamp)
+        if not 0 <= stamp < 2**63:
+            raise BagError(f'stamp {stamp} ns out of range [0, 2^63)')
+        if self._last_log is not None and stamp < self._last_log:
+            raise BagError(f'stamp {_seconds(stamp)} s before the last one written '
+                           f'({_seconds(self._last_log)} s): a recording goes forward in time')
+        return stamp
+
+    def write_sample(self, stamp_ns: int, values: Mapping[str, float]) -> None:
+        """Write one sample of every recorded signal with header stamp = receive time.
+
+        ``values`` maps each recorded signal name to its value (finite);
+        stamps must increase from sample to sample.
+        """
+        self._check_open()
+        stamp = self._check_stamp(stamp_ns)
+        if self._last_sample is not None and stamp <= self._last_sample:
+            raise BagError(f'sample stamp {_seconds(stamp)} s does not increase (last '
+                           f'{_seconds(self._last_sample)} s)')
+        self._flush_before(stamp)
+        row = []
+        for name in self.signals:
+            try:
+                value = float(values[name])
+            except KeyError:
+                raise BagError(f'sample at {_seconds(stamp)} s has no {name}') from None
+            if not math.isfinite(value):
+                raise BagError(f'{name} is {value} at {_seconds(stamp)} s (NaN or infinite '
+                               'values cannot be written)')
+            row.append((name, value))
+        header = _header(self._typestore, stamp)
+        serialize = self._typestore.serialize_cdr
+        for name, value in row:
+            self._write(getattr(self.topics, name), stamp,
+                        serialize(self._scalar(header=header, value=value), SCALAR_TYPE))
+        self._last_sample = stamp
+        self._maybe_flush(stamp)
+
+    def write_profile(self, stamp_ns: int, driver) -> None:
+        """Write a ground-truth ``DriverProfile`` (anything :func:`ground_truth_profile` takes)."""
+        self._check_open()
+        if self.topics.ground_truth not in self._channels:
+            raise BagError('this recording has no ground-truth topic (ground_truth=False)')
+        stamp = self._check_stamp(stamp_ns)
+        self._flush_before(stamp)
+        profile = ground_truth_profile(driver, self.speed)
+        data = self._typestore.serialize_cdr(_profile_message(self._typestore, profile, stamp),
+                                             PROFILE_TYPE)
+        self._write(self.topics.ground_truth, stamp, data)
+        self._maybe_flush(stamp)
+
+    def _flush_before(self, stamp: int) -> None:
+        """Write the pending chunk before a message ``chunk_s`` or more after its first."""
+        if self._chunk_start is not None and stamp - self._chunk_start >= self.chunk_ns:
+            self.flush()
+
+    def _maybe_flush(self, stamp: int) -> None:
+        if time.monotonic() - self._last_flush >= self.sync_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the pending chunk to the file now (and sync when ``sync_s`` has passed)."""
+        self._check_open()
+        if self._pending:
+            self._writer.flush()
+            self._pending = 0
+            self._chunk_start = None
+        now = time.monotonic()
+        self._last_flush = now
+        if now - self._last_sync >= self.sync_s:
+            self.sync()
+
+    def sync(self) -> None:
+        """Make what is written durable: fsync the file, rewrite ``metadata.yaml``."""
+        self._check_open()
+        self._handle.flush()
+        os.fsync(self._handle.fileno())
+        self._write_metadata()
+        self._last_sync = time.monotonic()
+
+    def close(self) -> BagInfo:
+        """Finish the bag (final ``metadata.yaml``, then the MCAP summary); return its info."""
+        if not self._closed:
+            self._closed = True
+            self._write_metadata()
+            self._writer.finish()
+            self._handle.flush()
+            os.fsync(self._handle.fileno())
+            self._handle.close()
+            _fsync_directory(self.path)
+        return bag_info(self.path)
+
+    def __enter__(self) -> 'BagRecorder':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if not self._closed:
+            self.close()
+
+    # ---------------------------------------------------------------- metadata
+    def _write_metadata(self) -> None:
+        from io import StringIO
+        from ruamel.yaml import YAML
+        count = self.message_count
+        start = self._start or 0
+        duration = (self._end - self._start) if count else 0
+        name = self.mcap_path.name
+        info = {
+            'version': 9, 'storage_identifier': 'mcap', 'relative_file_paths': [name],
+            'duration': {'nanoseconds': duration},
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': count,
+            'topics_with_message_count': [
+                {'topic_metadata': {'name': topic, 'type': c['type'],
+                                    'serialization_format': 'cdr',
+                                    'offered_qos_profiles': self._dump_qos([c['qos']]),
+                                    'type_description_hash': c['hash']},
+                 'message_count': c['count']}
+                for topic, c in self._channels.items()],
+            'compression_format': '', 'compression_mode': '',
+            'files': [{'path': name, 'starting_time': {'nanoseconds_since_epoch': start},
+                       'duration': {'nanoseconds': duration}, 'message_count': count}],
+            'custom_data': self.custom_data or None,
+            'ros_distro': 'jazzy',
+        }
+        stream = StringIO()
+        yaml = YAML(typ='safe')
+        yaml.default_flow_style = False
+        yaml.dump({'rosbag2_bagfile_information': info}, stream)
+        target = self.path / 'metadata.yaml'
+        tmp = self.path / '.metadata.yaml.tmp'
+        with open(tmp, 'w', encoding='utf-8') as handle:
+            handle.write(stream.getvalue())
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+        _fsync_directory(self.path)

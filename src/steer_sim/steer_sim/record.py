@@ -5,6 +5,9 @@ Three sources::
     # a signal CSV (t, curvature, lateral_error[, torque, wheel_angle])
     steer-record out/run1 --csv run1.csv
 
+    # rows as they arrive on stdin (a logger, a pipe from another program)
+    my-logger | steer-record out/live --csv -
+
     # closed-loop lane keeping with a driver (optionally switching drivers)
     steer-record out/drive --driver smooth --scenario mixed-road --duration 120 \
         --seed 1 --remnant 0.2 --switch-at 60 --switch-driver tight
@@ -16,30 +19,45 @@ Three sources::
 
 The bag has the four signal topics (``steer_msgs/ScalarStamped``) and, for
 simulated data, the ground-truth ``steer_msgs/DriverProfile`` at the start
-(and at a switch).  See :mod:`steer_common.bags` for the format.  Bad input:
-one line on stderr, exit code 2, nothing written.
+(and at a switch).  See :mod:`steer_common.bags` for the format.
+
+The bag is written as the samples come (:class:`steer_common.bags.BagRecorder`:
+a chunk per second of data or of wall time, ``metadata.yaml`` from the
+start), so it stays readable if ``steer-record`` is killed at any moment:
+the readers recover its messages up to the last chunk written, with a note.
+SIGINT and SIGTERM finish the bag with what was recorded (exit code 130).
+
+Bad input: one line on stderr, exit code 2, nothing written -- except for
+``--csv -``, whose rows cannot be checked before they arrive: a bad row ends
+the recording, the bag keeps the samples before it, and the error line says
+so.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import decimal
 import math
 import os
+import select
+import shutil
+import signal
 import sys
-from typing import List, Optional, Tuple
+from typing import Iterator, List, Optional, Tuple
 
 import numpy as np
 from steer_model.datasets import thesis_step1_data
-from steer_model.io import InputDataError, read_signal_csv, SignalTable
+from steer_model.io import InputDataError, MAX_CSV_LINE, read_signal_csv, SignalTable
 from steer_model.profiles import DIFFERENT_DRIVER_NAME, driver_names, parse_driver, \
     simulator_profile_names
 from steer_model.scenarios import make_scenario, SCENARIOS, scenario_names
 
-from steer_common.bags import BagError, BagTopics, DEFAULT_START_TIME_NS, parse_topic_overrides, \
-    write_bag
+from steer_common.bags import BagError, BagRecorder, BagTopics, DEFAULT_START_TIME_NS, \
+    parse_topic_overrides, SIGNAL_NAMES
 
-__all__ = ['main', 'build_parser', 'simulate_closed_loop', 'identification_data']
+__all__ = ['main', 'build_parser', 'simulate_closed_loop', 'identification_data',
+           'closed_loop_simulation', 'closed_loop_steps', 'stream_csv_rows']
 
 PROG = 'steer-record'
 
@@ -56,6 +74,30 @@ def simulate_closed_loop(driver: str, scenario: str = 'curvy-road',
     from the first sample at or after ``switch_time`` (the vehicle state is
     kept across the switch).  ``ValueError`` for invalid or unstable input.
     """
+    sim = closed_loop_simulation(driver, scenario, duration, dt, seed, remnant_std,
+                                 switch_time, switch_driver, speed)
+    n = sim.total_samples
+    data = np.empty((n, 5))
+    truth = [(0.0, sim.ground_truth())]
+    for k, (row, change) in enumerate(closed_loop_steps(sim)):
+        if change is not None:
+            truth.append((row[0], change))
+        data[k] = row
+    if not np.all(np.isfinite(data)):
+        raise ValueError('the simulation diverged')
+    table = SignalTable(*(data[:, i].copy() for i in range(5)))
+    return table, truth
+
+
+def closed_loop_simulation(driver: str, scenario: str = 'curvy-road',
+                           duration: Optional[float] = None, dt: float = 0.01, seed: int = 0,
+                           remnant_std: float = 0.0, switch_time: float = 0.0,
+                           switch_driver: str = '', speed: Optional[float] = None):
+    """Set up (and check) the closed-loop drive of :func:`simulate_closed_loop`.
+
+    Returns the :class:`steer_sim.simulation.ClosedLoopSimulation`; nothing
+    is simulated yet.  ``ValueError`` for invalid or unstable input.
+    """
     from .simulation import ClosedLoopSimulation, SimulationConfig
     spec = make_scenario(scenario)
     duration = spec.default_duration if duration is None else float(duration)
@@ -66,21 +108,24 @@ def simulate_closed_loop(driver: str, scenario: str = 'curvy-road',
                               remnant_std=float(remnant_std), seed=int(seed), dt=float(dt),
                               duration=duration, switch_time=float(switch_time),
                               switch_driver=switch_driver)
-    sim = ClosedLoopSimulation(config)
-    n = sim.total_samples
-    data = np.empty((n, 5))
-    truth = [(0.0, sim.ground_truth())]
+    return ClosedLoopSimulation(config)
+
+
+def closed_loop_steps(sim) -> Iterator[Tuple[Tuple[float, ...], Optional[object]]]:
+    """Step ``sim`` to its end: ``((t, curvature, lateral_error, torque, wheel_angle), truth)``.
+
+    ``truth`` is the new ground truth when the driver changed at this
+    sample (a switch), else ``None``; the driver at the start is
+    ``sim.ground_truth()`` before the first step.
+    """
     version = sim.truth_version
-    for k in range(n):
+    for _ in range(sim.total_samples):
         s = sim.step()
+        change = None
         if sim.truth_version != version:
             version = sim.truth_version
-            truth.append((s.t, sim.ground_truth()))
-        data[k] = (s.t, s.curvature, s.lateral_error, s.torque, s.wheel_angle)
-    if not np.all(np.isfinite(data)):
-        raise ValueError('the simulation diverged')
-    table = SignalTable(*(data[:, i].copy() for i in range(5)))
-    return table, truth
+            change = sim.ground_truth()
+        yield (s.t, s.curvature, s.lateral_error, s.torque, s.wheel_angle), change
 
 
 def identification_data(driver: str, scenario: str = 'curvy-road',
@@ -125,8 +170,11 @@ def build_parser() -> argparse.ArgumentParser:
         + '\n\ntopics (steer_msgs/msg/ScalarStamped, SI units; rename with --topic NAME=TOPIC):\n'
         + '\n'.join(f'  {name:14s} {topic}' for name, topic in topics.signals().items())
         + f'\n  ground_truth   {topics.ground_truth} (steer_msgs/msg/DriverProfile)\n\n'
-        'header stamps = --start-time + t; receive times = stamps.  Bad input: one line on\n'
-        'stderr and exit code 2; nothing is written.')
+        'header stamps = --start-time + t; receive times = stamps.  The bag is written as\n'
+        'the samples come and stays readable if steer-record is killed (the readers recover\n'
+        'it up to the last chunk written); SIGINT/SIGTERM finish it (exit code 130).\n'
+        'Bad input: one line on stderr and exit code 2; nothing is written (--csv -: a bad\n'
+        'row ends the recording, the bag keeps the rows before it).')
     parser = _Parser(prog=PROG, description='Write steering data (CSV, closed-loop simulation '
                      'or the thesis identification structure) as a rosbag2 MCAP bag that '
                      '`ros2 bag play` plays.', epilog=epilog,
@@ -134,7 +182,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('bag', metavar='OUT_BAG', help='bag directory to create')
     source = parser.add_argument_group('source (one of --csv, --driver, --ident --driver)')
     source.add_argument('--csv', metavar='IN.csv',
-                        help='signal CSV: t, curvature, lateral_error[, torque, wheel_angle]')
+                        help='signal CSV: t, curvature, lateral_error[, torque, wheel_angle]; '
+                        '- reads the rows from stdin as they arrive')
     source.add_argument('--driver', help='driver name or explicit values (simulated data)')
     source.add_argument('--ident', action='store_true',
                         help='identification structure (thesis step 1) instead of closed loop')
@@ -208,41 +257,325 @@ def _check_args(args) -> None:
         raise ValueError(f'--seed must be non-negative, got {args.seed}')
 
 
-def _run(args):
-    _check_args(args)
-    topics = BagTopics.coerce(parse_topic_overrides(args.topic))
-    if not args.force and os.path.lexists(args.bag):
-        raise ValueError(f'{args.bag} exists already (use --force to replace it)')
-    scenario = args.scenario or 'curvy-road'
+#: Wall seconds without a complete line on stdin after which the pending chunk is written.
+IDLE_FLUSH_S = 1.0
+
+
+def stream_csv_rows(stream, required: Tuple[str, ...] = ('t', 'curvature', 'lateral_error'),
+                    idle_s: float = IDLE_FLUSH_S, label: str = '<stdin>'):
+    """Parse a signal CSV from a pipe as its lines arrive.
+
+    Parameters
+    ----------
+    stream : file object with a ``fileno()``
+        Read with :func:`os.read` (nothing waits for a full buffer).
+    required : tuple of str
+        Columns the header must have.
+    idle_s : float
+        Yield ``None`` when no complete line arrived for this long.
+    label : str
+        Name of the stream in error messages.
+
+    Yields
+    ------
+    tuple of str, then tuple of float or None
+        First the signal names of the header (``t`` first, in
+        :data:`steer_model.io.SIGNAL_COLUMNS` order), then one tuple of values
+        per data row in that order, and ``None`` on idle.
+
+    Raises
+    ------
+    InputDataError
+        A bad header, a line over :data:`steer_model.io.MAX_CSV_LINE`
+        characters, a cell that is not a number, NaN or infinite values,
+        time that does not increase, a stream that ends before the header.
+    """
+    fd = stream.fileno()
+    buffer = b''
+    number = 0
+    names = indices = None
+    last_t = None
+
+    def parse(text: str):
+        nonlocal names, indices, last_t
+        try:
+            cells = next(csv.reader([text]), [])
+        except csv.Error as error:
+            raise InputDataError(f'{label}: line {number}: not a CSV line ({error})') from None
+        if names is None:
+            header = [c.strip() for c in cells]
+            if header and header[0].startswith('\ufeff'):
+                header[0] = header[0][1:]
+            missing = [c for c in required if c not in header]
+            if missing:
+                shown = ', '.join(header)[:200]
+                raise InputDataError(f'{label}: missing column(s) {", ".join(missing)} '
+                                     f'(found {shown or "none"})')
+            twice = [n for n in SIGNAL_COLUMNS_ALL if header.count(n) > 1]
+            if twice:
+                raise InputDataError(f'{label}: column(s) {", ".join(twice)} appear more '
+                                     'than once in the header')
+            names = tuple(n for n in SIGNAL_COLUMNS_ALL if n in header)
+            indices = [header.index(n) for n in names]
+            return names
+        if not any(c.strip() for c in cells):
+            return ()
+        row = []
+        for name, index in zip(names, indices):
+            cell = cells[index] if index < len(cells) else ''
+            try:
+                value = float(cell)
+            except ValueError:
+                raise InputDataError(f'{label}: line {number}: column {name} is not a number '
+                                     f'({cell[:40]!r})') from None
+            if not math.isfinite(value):
+                raise InputDataError(f'{label}: line {number}: column {name} is {value} (NaN '
+                                     'or infinite values are not allowed)')
+            row.append(value)
+        if last_t is not None and row[0] <= last_t:
+            what = 'repeated' if row[0] == last_t else 'going backwards'
+            raise InputDataError(f'{label}: line {number}: time does not increase (t = '
+                                 f'{last_t:.9g} then {row[0]:.9g}: {what})')
+        last_t = row[0]
+        return tuple(row)
+
+    def lines_of(data: bytes):
+        nonlocal number
+        for raw in data.split(b'\n'):
+            number += 1
+            try:
+                text = raw.decode('utf-8')
+            except UnicodeDecodeError:
+                raise InputDataError(f'{label}: line {number}: not UTF-8 text') from None
+            if not text.strip():
+                continue
+            item = parse(text.rstrip('\r'))
+            if item != ():
+                yield item
+
+    while True:
+        ready, _, _ = select.select([fd], [], [], idle_s)
+        if not ready:
+            yield None
+            continue
+        block = os.read(fd, 1 << 16)
+        if not block:
+            break
+        buffer += block
+        if b'\n' not in buffer:
+            if len(buffer) > MAX_CSV_LINE:
+                raise InputDataError(f'{label}: line {number + 1} is longer than '
+                                     f'{MAX_CSV_LINE} characters (not a signal CSV?)')
+            continue
+        complete, _, buffer = buffer.rpartition(b'\n')
+        yield from lines_of(complete)
+    if buffer.strip():
+        yield from lines_of(buffer)
+    if names is None:
+        raise InputDataError(f'{label}: the stream ended before a header line')
+
+
+SIGNAL_COLUMNS_ALL = ('t',) + SIGNAL_NAMES
+
+
+class _Stop:
+    """SIGINT/SIGTERM while recording: finish the bag at the next sample."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = {}
+
+    def __enter__(self):
+        if sys.platform != 'win32':
+            for number in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    self._previous[number] = signal.signal(number, self._handle)
+                except ValueError:      # not the main thread: no handler, default behaviour
+                    pass
+        return self
+
+    def _handle(self, signum, frame):
+        self.requested = True
+
+    def __exit__(self, *exc):
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+
+
+class _Partial(Exception):
+    """Bad stdin input after some samples were recorded (the bag keeps them)."""
+
+
+def _stamp(start_ns: int, t: float) -> int:
+    return start_ns + int(np.rint(t * 1e9))
+
+
+def _table_events(table: SignalTable, truth, signals, start_ns: int):
+    """Events of a finished table: profiles before the samples of the same stamp."""
+    stamps = [_stamp(start_ns, t) for t in table.t.tolist()]
+    if stamps and (stamps[0] < 0 or stamps[-1] >= 2**63):
+        raise BagError('header stamps out of range (start time + t must lie in [0, 2^63) ns)')
+    if any(b <= a for a, b in zip(stamps, stamps[1:])):
+        raise BagError('t does not increase at nanosecond resolution')
+    columns = [getattr(table, n) for n in signals[1:]]
+    for name, values in zip(signals[1:], columns):
+        bad = ~np.isfinite(values)
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise BagError(f'{name} is {values[i]} at t = {table.t[i]:g} s (NaN or infinite '
+                           'values cannot be written)')
+    pending = sorted(((float(t), driver) for t, driver in truth), key=lambda item: item[0])
+
+    def generate():
+        rows = zip(table.t.tolist(), *(c.tolist() for c in columns))
+        for row in rows:
+            while pending and pending[0][0] <= row[0]:
+                when, driver = pending.pop(0)
+                yield 'profile', when, driver
+            yield 'sample', row[0], row[1:]
+        for when, driver in pending:
+            yield 'profile', when, driver
+    return generate()
+
+
+def _simulation_events(sim, start_ns: int):
+    duration = sim.total_samples * sim.config.dt
+    if _stamp(start_ns, duration) >= 2**63:
+        raise BagError('header stamps out of range (start time + t must lie in [0, 2^63) ns)')
+
+    def generate():
+        yield 'profile', 0.0, sim.ground_truth()
+        for row, change in closed_loop_steps(sim):
+            if not all(math.isfinite(v) for v in row):
+                raise ValueError(f'the simulation diverged at t = {row[0]:g} s')
+            if change is not None:
+                yield 'profile', row[0], change
+            yield 'sample', row[0], row[1:]
+    return generate()
+
+
+def _stdin_events(stream, label: str = '<stdin>'):
+    rows = stream_csv_rows(stream, label=label)
+    signals = next(rows)
+
+    def generate():
+        for row in rows:
+            if row is None:
+                yield ('idle',)
+            else:
+                yield 'sample', row[0], row[1:]
+    return signals, generate()
+
+
+def _source(args, scenario: str):
+    """(signal names with t first, events, custom data, has ground truth)."""
     custom = {}
+    if args.csv == '-':
+        custom.update({'steer.source': 'csv (stdin)'})
+        signals, events = _stdin_events(sys.stdin)
+        return signals, events, custom, False
     if args.csv:
         table = read_signal_csv(args.csv, required=('t', 'curvature', 'lateral_error'))
-        truth = []
         custom.update({'steer.source': 'csv', 'steer.csv': os.path.basename(args.csv)})
-    elif args.ident:
+        signals = ('t',) + tuple(n for n in SIGNAL_NAMES if getattr(table, n) is not None)
+        return signals, _table_events(table, [], signals, args.start_time_ns), custom, False
+    if args.ident:
         table, truth = identification_data(args.driver, scenario, args.reference_driver,
                                            args.duration, args.dt, args.seed)
         custom.update({'steer.source': 'identification structure', 'steer.driver': args.driver,
                        'steer.scenario': scenario,
                        'steer.reference_driver': args.reference_driver})
-    else:
-        table, truth = simulate_closed_loop(args.driver, scenario, args.duration, args.dt,
-                                            args.seed, args.remnant, args.switch_at,
-                                            args.switch_driver)
-        custom.update({'steer.source': 'closed loop', 'steer.driver': args.driver,
-                       'steer.scenario': scenario, 'steer.remnant_std': f'{args.remnant:g}'})
-        if args.switch_driver:
-            custom['steer.switch'] = f'{args.switch_driver} at {args.switch_at:g} s'
+        truth = [] if args.no_ground_truth else truth
+        return (('t',) + SIGNAL_NAMES, _table_events(table, truth, ('t',) + SIGNAL_NAMES,
+                                                     args.start_time_ns), custom, bool(truth))
+    sim = closed_loop_simulation(args.driver, scenario, args.duration, args.dt, args.seed,
+                                 args.remnant, args.switch_at, args.switch_driver)
+    custom.update({'steer.source': 'closed loop', 'steer.driver': args.driver,
+                   'steer.scenario': scenario, 'steer.remnant_std': f'{args.remnant:g}'})
+    if args.switch_driver:
+        custom['steer.switch'] = f'{args.switch_driver} at {args.switch_at:g} s'
+    events = _simulation_events(sim, args.start_time_ns)
+    if args.no_ground_truth:
+        events = (e for e in events if e[0] != 'profile')
+    return ('t',) + SIGNAL_NAMES, events, custom, not args.no_ground_truth
+
+
+def _remove(path: str) -> None:
+    if os.path.isdir(path) and not os.path.islink(path):
+        shutil.rmtree(path, ignore_errors=True)
+    elif os.path.lexists(path):
+        os.remove(path)
+
+
+def _run(args, stop: Optional[_Stop] = None):
+    """Record; return (samples, seconds, BagInfo, interrupted)."""
+    _check_args(args)
+    topics = BagTopics.coerce(parse_topic_overrides(args.topic))
+    if not args.force and os.path.lexists(args.bag):
+        raise ValueError(f'{args.bag} exists already (use --force to replace it)')
+    scenario = args.scenario or 'curvy-road'
+    signals, events, custom, truth = _source(args, scenario)
     if not args.csv:
         custom.update({'steer.seed': str(args.seed), 'steer.dt': f'{args.dt:g}'})
     if args.description:
         custom['steer.description'] = args.description
-    if args.no_ground_truth:
-        truth = []
-    info = write_bag(args.bag, table, truth, start_time_ns=args.start_time_ns, topics=topics,
-                     custom_data=custom, compression=not args.no_compression,
-                     overwrite=args.force)
-    return table, info
+    stdin = args.csv == '-'
+    # --force: the old bag is kept aside (hidden) until the new one has samples
+    old = None
+    if os.path.lexists(args.bag):
+        parent, name = os.path.split(os.path.abspath(args.bag))
+        old = os.path.join(parent, f'.{name}.replaced-{os.getpid()}')
+        os.rename(args.bag, old)
+    try:
+        recorder = BagRecorder(args.bag, topics, signals=signals[1:], ground_truth=truth,
+                               custom_data=custom, compression=not args.no_compression)
+    except BaseException:
+        if old is not None:
+            os.rename(old, args.bag)
+        raise
+    samples, first, last, interrupted = 0, None, None, False
+    try:
+        for event in events:
+            if stop is not None and stop.requested:
+                interrupted = True
+                break
+            if event[0] == 'idle':
+                recorder.flush()
+                continue
+            stamp = _stamp(args.start_time_ns, event[1])
+            if event[0] == 'profile':
+                recorder.write_profile(stamp, event[2])
+                continue
+            recorder.write_sample(stamp, dict(zip(signals[1:], event[2])))
+            samples += 1
+            first = event[1] if first is None else first
+            last = event[1]
+    except (BagError, InputDataError, ValueError, OSError) as error:
+        recorder.close()
+        if stdin and samples:
+            if old is not None:
+                _remove(old)
+            raise _Partial(f'{error}; the recording ends there: {args.bag} holds the '
+                           f'{samples} samples before it') from None
+        _remove(args.bag)
+        if old is not None:
+            os.rename(old, args.bag)
+        raise
+    except BaseException:       # KeyboardInterrupt outside main's handler, a bug: keep the bag
+        recorder.close()
+        raise
+    info = recorder.close()
+    if not samples:
+        _remove(args.bag)
+        if old is not None:
+            os.rename(old, args.bag)
+        if interrupted:
+            return 0, 0.0, None, True
+        raise InputDataError(f'{"<stdin>" if stdin else "the input"}: no data rows; nothing '
+                             'written')
+    if old is not None:
+        _remove(old)
+    return samples, (last - first), info, interrupted
 
 
 def main(argv=None) -> int:
@@ -253,16 +586,21 @@ def main(argv=None) -> int:
     except SystemExit as done:      # --help (0) or a usage error (2, one line printed)
         return done.code if isinstance(done.code, int) else 2
     try:
-        table, info = _run(args)
-    except (BagError, InputDataError, ValueError, OSError) as error:
+        with _Stop() as stop:
+            samples, seconds, info, interrupted = _run(args, stop)
+    except (BagError, InputDataError, ValueError, OSError, _Partial) as error:
         text = ' '.join(str(error).split()) or type(error).__name__
         print(f'{PROG}: error: {text}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f'{PROG}: interrupted; nothing written', file=sys.stderr)
+    if interrupted:
+        if info is None:
+            print(f'{PROG}: interrupted; nothing written', file=sys.stderr)
+        else:
+            print(f'{PROG}: interrupted; {args.bag} holds the first {samples} samples '
+                  f'({seconds:.2f} s)', file=sys.stderr)
         return 130
     size = sum(os.path.getsize(f) for f in info.storage_files)
-    print(f'wrote {args.bag}: {len(table)} samples, {info.duration:.2f} s, '
+    print(f'wrote {args.bag}: {samples} samples, {info.duration:.2f} s, '
           f'{info.message_count} messages, {size / 1e6:.2f} MB')
     for topic in info.topics.values():
         print(f'  {topic.name:32s} {topic.msgtype:30s} {topic.message_count:7d}')

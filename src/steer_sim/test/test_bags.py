@@ -241,8 +241,9 @@ def copy_with(good_bag, tmp_path, data):
     return bag
 
 
-@pytest.mark.parametrize('keep', [0.99, 0.5, 0.05, 8, 0])
-def test_truncated_mcap(good_bag, tmp_path, keep):
+@pytest.mark.parametrize('keep', [0.3, 0.05, 8, 5, 0])
+def test_truncated_mcap_without_a_complete_message(good_bag, tmp_path, keep):
+    # good.mcap is one chunk (the first 44 %, then indexes): cut in it, nothing is left
     data = (good_bag / 'good.mcap').read_bytes()
     size = keep if isinstance(keep, int) else int(len(data) * keep)
     bag = copy_with(good_bag, tmp_path, data[:size])
@@ -251,12 +252,119 @@ def test_truncated_mcap(good_bag, tmp_path, keep):
             read_bag(path)
 
 
+def recorded_bag(path, table, chunk_s=1.0, truth=None):
+    """Write ``table`` with a BagRecorder (a chunk per ``chunk_s`` of data)."""
+    with bags.BagRecorder(path, chunk_s=chunk_s, sync_s=3600.0) as recorder:
+        if truth is not None:
+            recorder.write_profile(DEFAULT_START_TIME_NS, truth)
+        for k, t in enumerate(table.t.tolist()):
+            recorder.write_sample(DEFAULT_START_TIME_NS + int(np.rint(t * 1e9)),
+                                  {n: getattr(table, n)[k] for n in SIGNALS})
+    return path
+
+
+def chunk_spans(data):
+    """(start, end) byte offsets of each chunk record of a complete MCAP file."""
+    spans, pos = [], 8
+    while pos + 9 <= len(data):
+        opcode = data[pos]
+        length = int.from_bytes(data[pos + 1:pos + 9], 'little')
+        if opcode == 0x0F:
+            break
+        if opcode == 0x06:
+            spans.append((pos, pos + 9 + length))
+        pos += 9 + length
+    return spans
+
+
+def chunk_ends(data):
+    """Byte offsets just after each chunk record of a complete MCAP file."""
+    return [end for _, end in chunk_spans(data)]
+
+
+def test_recorder_round_trip_equals_write_bag(tmp_path):
+    table = random_table(1500)
+    write_bag(tmp_path / 'w', table, [(0.0, get_driver('smooth'))])
+    recorded_bag(tmp_path / 'r', table, truth=get_driver('smooth'))
+    a, meta_a = read_bag(tmp_path / 'w')
+    b, meta_b = read_bag(tmp_path / 'r')
+    for name in ('t',) + SIGNALS:
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert meta_b.ground_truth == meta_a.ground_truth and meta_b.info.recovered is None
+    assert meta_b.info.message_count == 4 * 1500 + 1
+    # a complete file with every CRC, as the mcap library checks them
+    with open(tmp_path / 'r' / 'r.mcap', 'rb') as handle:
+        reader = NonSeekingReader(handle, validate_crcs=True)
+        assert sum(1 for _ in reader.iter_messages()) == 4 * 1500 + 1
+    assert len(chunk_ends((tmp_path / 'r' / 'r.mcap').read_bytes())) == 15
+
+
+def test_unfinished_mcap_is_read_up_to_its_last_complete_chunk(tmp_path):
+    table = random_table(2000)
+    recorded_bag(tmp_path / 'r', table, truth=get_driver('smooth'))
+    full, _ = read_bag(tmp_path / 'r')
+    data = (tmp_path / 'r' / 'r.mcap').read_bytes()
+    ends = chunk_ends(data)
+    assert len(ends) == 20
+    rng = np.random.default_rng(2)
+    cuts = [ends[0], ends[3] + 1, ends[7] - 1, ends[-1]] + \
+        sorted(rng.integers(ends[0], len(data) - 8, 8).tolist())
+    for cut in cuts:
+        bag = tmp_path / f'cut_{cut}'
+        shutil.copytree(tmp_path / 'r', bag)
+        (bag / 'r.mcap').write_bytes(data[:cut])
+        for path in (bag, bag / 'r.mcap'):
+            back, meta = read_bag(path)
+            complete = sum(1 for e in ends if e <= cut)      # chunks before the cut
+            assert len(back) == min(100 * complete, 2000), (cut, path)
+            for name in ('t',) + SIGNALS:      # exactly the first samples, nothing else
+                assert np.array_equal(getattr(back, name), getattr(full, name)[:len(back)])
+            assert 'unfinished recording' in meta.info.recovered
+            assert meta.ground_truth[0].model == 'full'
+            assert meta.info.message_count == 4 * len(back) + 1
+    # the cut inside the first chunk leaves nothing
+    (bag / 'r.mcap').write_bytes(data[:ends[0] - 10])
+    with pytest.raises(BagError, match='truncated .*no complete message'):
+        read_bag(bag)
+
+
+def test_unfinished_mcap_with_damage_before_the_cut_is_an_error(tmp_path):
+    table = random_table(1000)
+    recorded_bag(tmp_path / 'r', table)
+    data = (tmp_path / 'r' / 'r.mcap').read_bytes()
+    spans = chunk_spans(data)
+    cut = bytearray(data[:spans[5][1] + 100])
+    start, end = spans[3]
+    cut[(start + end) // 2] ^= 0x04     # inside the fourth chunk (compressed bytes)
+    (tmp_path / 'x.mcap').write_bytes(bytes(cut))
+    with pytest.raises(BagError, match='unfinished .* corrupted'):
+        read_bag(tmp_path / 'x.mcap')
+
+
+def test_recorder_refuses_bad_samples(tmp_path):
+    with bags.BagRecorder(tmp_path / 'b', ground_truth=False) as recorder:
+        recorder.write_sample(10**9, {n: 0.0 for n in SIGNALS})
+        with pytest.raises(BagError, match='does not increase'):
+            recorder.write_sample(10**9, {n: 0.0 for n in SIGNALS})
+        with pytest.raises(BagError, match='NaN or infinite'):
+            recorder.write_sample(2 * 10**9, {**{n: 0.0 for n in SIGNALS}, 'torque': math.nan})
+        with pytest.raises(BagError, match='has no wheel_angle'):
+            recorder.write_sample(3 * 10**9, {'curvature': 0.0, 'lateral_error': 0.0,
+                                              'torque': 0.0})
+        with pytest.raises(BagError, match='no ground-truth topic'):
+            recorder.write_profile(4 * 10**9, get_driver('smooth'))
+    with pytest.raises(BagError, match='exists already'):
+        bags.BagRecorder(tmp_path / 'b')
+    info = bags.bag_info(tmp_path / 'b')       # the refused samples are not in it
+    assert info.message_count == 4 and info.recovered is None
+
+
 def test_corrupted_bytes_anywhere(good_bag, tmp_path):
     data = (good_bag / 'good.mcap').read_bytes()
     rng = np.random.default_rng(5)
-    positions = sorted(set(rng.integers(0, len(data), 40).tolist())
+    positions = sorted(set(rng.integers(0, len(data) - 8, 40).tolist())
                        | {0, 10, 40, len(data) // 2, len(data) - 50, len(data) - 30,
-                          len(data) - 20, len(data) - 3})
+                          len(data) - 20})
     bag = copy_with(good_bag, tmp_path, data)
     for pos in positions:
         corrupted = bytearray(data)
@@ -265,6 +373,17 @@ def test_corrupted_bytes_anywhere(good_bag, tmp_path):
         with pytest.raises(BagError, match='corrupted|truncated|not an MCAP file') as error:
             read_bag(bag)
         assert str(error.value).startswith(str(bag)), pos
+    # a damaged end magic makes the file "unfinished": read to its Data End record, whose
+    # data-section CRC vouches for every byte before it
+    corrupted = bytearray(data)
+    corrupted[len(data) - 3] ^= 0x10
+    (bag / 'good.mcap').write_bytes(bytes(corrupted))
+    back, meta = read_bag(bag)
+    assert len(back) == 2000 and 'its summary was being written' in meta.info.recovered
+    corrupted[len(data) // 2] ^= 0x10
+    (bag / 'good.mcap').write_bytes(bytes(corrupted))
+    with pytest.raises(BagError, match='unfinished .* corrupted'):
+        read_bag(bag)
     # a whole block of garbage in the middle
     corrupted = bytearray(data)
     corrupted[len(data) // 3:len(data) // 3 + 64] = bytes(range(64))
