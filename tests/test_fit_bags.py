@@ -76,12 +76,26 @@ def test_batch_mode_prints_one_json_line_per_input_in_order(tmp_path, capsys):
     assert (tmp_path / 'all.jsonl').read_text().strip().splitlines() == lines
 
 
-def _truncated_copy(tmp_path):
+def _truncated_copy(tmp_path, fraction=0.1):
     copy = tmp_path / 'truncated'
     shutil.copytree(SET1, copy)
     mcap = copy / 'thesis_simplified_set-1.mcap'
-    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    mcap.write_bytes(mcap.read_bytes()[: int(mcap.stat().st_size * fraction)])
     return copy
+
+
+def test_a_bag_cut_after_some_chunks_is_fitted_with_a_note(tmp_path, capsys):
+    # the shipped bag's first chunks are complete at half its size: a recording killed
+    # there, whose samples up to the cut are fitted, and the note says so
+    bag = _truncated_copy(tmp_path, 0.5)
+    out = tmp_path / 'fit.json'
+    assert steer_fit([str(bag), '--json', str(out)] + FAST) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f'steer-fit: {bag}: note: unfinished recording')
+    document = json.loads(out.read_text())
+    assert document['input_note'].startswith('unfinished recording')
+    whole = load_input(SET1)
+    assert 0 < document['n_samples'] < len(whole)
 
 
 def _bag_without_metadata(tmp_path):

@@ -39,7 +39,7 @@ import argparse
 import json
 import os
 import sys
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict, List, Optional
 
 import numpy as np
 from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, check_magnitudes, \
@@ -69,10 +69,13 @@ def _load_csv(path: str) -> SignalTable:
     return read_signal_csv(path, required=SIGNAL_COLUMNS)
 
 
-def _load_bag(path: str, topics: Optional[Dict[str, str]] = None) -> SignalTable:
-    # steer_sim is imported here so that CSV fits do not pay for rosbags' import.
+def _load_bag(path: str, topics: Optional[Dict[str, str]] = None,
+              notes: Optional[List[str]] = None) -> SignalTable:
+    # steer_common.bags is imported here so that CSV fits do not pay for rosbags' import.
     from steer_common.bags import read_bag
-    table, _ = read_bag(path, topics)
+    table, metadata = read_bag(path, topics)
+    if metadata.info.recovered and notes is not None:
+        notes.append(metadata.info.recovered)
     return table
 
 
@@ -88,11 +91,15 @@ def register_input_loader(key: str, loader: Callable[[str], SignalTable]) -> Non
     INPUT_LOADERS[key.lower()] = loader
 
 
-def load_input(path, topics: Optional[Dict[str, str]] = None) -> SignalTable:
+def load_input(path, topics: Optional[Dict[str, str]] = None,
+               notes: Optional[List[str]] = None) -> SignalTable:
     """Read a window from ``path``, choosing the loader by suffix (or directory).
 
     ``topics`` (``{'torque': '/my/torque', ...}``) renames the signal topics of
-    a bag; it is an error for a CSV input.
+    a bag; it is an error for a CSV input.  ``notes``, a list, receives what
+    the caller should tell the user about an input that was read with a
+    caveat: a bag recovered from an unfinished recording
+    (:attr:`steer_common.bags.BagInfo.recovered`).
 
     Raises
     ------
@@ -114,9 +121,11 @@ def load_input(path, topics: Optional[Dict[str, str]] = None) -> SignalTable:
         what = 'a directory' if key == 'directory' else f'a {key or "suffix-less"} file'
         raise InputDataError(f'{path}: {what} is not a supported input (supported: '
                              f'{supported})')
-    if topics:
-        if loader is _load_csv:
-            raise InputDataError(f'{path}: --topic applies to bag inputs, not to a CSV file')
+    if topics and loader is _load_csv:
+        raise InputDataError(f'{path}: --topic applies to bag inputs, not to a CSV file')
+    if loader is _load_bag:
+        table = _load_bag(path, topics, notes)
+    elif topics:
         table = loader(path, topics)
     else:
         table = loader(path)
@@ -333,18 +342,27 @@ def _topics_from(args) -> Optional[Dict[str, str]]:
 
 
 def _fit_input(path: str, settings: FitSettings, repetitions: int, truth, topics,
-               progress: bool):
-    """Load, prepare and fit one input; return (table, note, EstimateResult)."""
-    table = load_input(path, topics)
+               progress: bool, on_note: Optional[Callable[[str], None]] = None):
+    """Load, prepare and fit one input; return (table, note, input note, EstimateResult).
+
+    ``on_note`` is called with the input note (a recovered bag) before the fit.
+    """
+    notes: List[str] = []
+    table = load_input(path, topics, notes)
+    input_note = '; '.join(notes) or None
+    if input_note and on_note is not None:
+        on_note(input_note)
     table, note = prepare_window(table, settings)
     result = estimate(table, settings, repetitions, truth=truth, progress=progress)
-    return table, note, result
+    return table, note, input_note, result
 
 
-def _document(path: str, result: EstimateResult, note) -> dict:
+def _document(path: str, result: EstimateResult, note, input_note: Optional[str] = None
+              ) -> dict:
     document = result.to_json_dict()
     document['input'] = os.path.abspath(path)
     document['resampled'] = note
+    document['input_note'] = input_note
     return document
 
 
@@ -354,8 +372,9 @@ def _batch_worker(task):
     try:
         import numba
         numba.set_num_threads(threads)
-        _, note, result = _fit_input(path, settings, repetitions, truth, topics, False)
-        return _document(path, result, note)
+        _, note, input_note, result = _fit_input(path, settings, repetitions, truth, topics,
+                                                 False)
+        return _document(path, result, note, input_note)
     except (InputDataError, ValueError, OSError) as error:
         message = ' '.join(str(error).split())
         if not message.startswith(path):
@@ -383,6 +402,10 @@ def _run_batch(args, settings, truth, topics) -> int:
     if args.json:
         _write_text(args.json, '\n'.join(lines) + '\n')
         print(f'wrote {args.json}', file=sys.stderr)
+    for document in documents:
+        if document.get('input_note'):
+            print(f'{PROG}: {document["input"]}: note: {document["input_note"]}',
+                  file=sys.stderr)
     failed = [d for d in documents if 'error' in d]
     for document in failed:
         print(f'{PROG}: error: {document["error"]}', file=sys.stderr)
@@ -402,13 +425,15 @@ def main(argv=None) -> int:
         if len(args.input) > 1:
             return _run_batch(args, settings, truth, topics)
         (source,) = args.input
-        table, note, result = _fit_input(source, settings, args.repetitions, truth, topics,
-                                         not args.no_progress)
+        table, note, input_note, result = _fit_input(
+            source, settings, args.repetitions, truth, topics, not args.no_progress,
+            lambda text: print(f'{PROG}: {source}: note: {text}', file=sys.stderr,
+                               flush=True))
         if note:
             print(f'{PROG}: {source}: {note}', file=sys.stderr)
         print(_summary(result, source, truth))
         if args.json:
-            _write_json(args.json, _document(source, result, note))
+            _write_json(args.json, _document(source, result, note, input_note))
             print(f'wrote {args.json}')
         if args.plot:
             from .plotting import plot_fit, plot_repetitions

@@ -23,8 +23,9 @@ depend on the command line:
   without a change here.
 * **Table** -- :data:`TABLE_SCHEMA` is the fixed, nullable pyarrow schema
   (columns of newer keys follow it); :func:`rows_to_table`,
-  :func:`read_table`, :func:`merge_tables`, :func:`write_table` (temporary
-  file in the same directory, then :func:`os.replace`).
+  :func:`read_table`, :func:`merge_tables`, :func:`write_table` (atomic:
+  a temporary file in the same directory, fsynced, then :func:`os.replace`;
+  a kill at any moment leaves the previous table or the new one, whole).
 * **Scheduling** -- :func:`run_fleet` submits the tasks to a
   ``distributed.Client`` and collects the rows as they finish.
 * **Population view** -- :func:`summarize` (per-driver medians, spread and
@@ -147,6 +148,7 @@ def _schema() -> pa.Schema:
         ('cost', f64), ('stable', flag), ('max_real_eigenvalue', f64), ('excitation_ok', flag),
         ('n_samples', i64), ('dt', f64), ('duration', f64), ('seed', i64),
         ('repetitions', i64), ('best_repetition', i64), ('resampled', string),
+        ('input_note', string),
         ('wall_time', f64), ('wall_time_fit', f64), ('task_wall_time', f64), ('worker', string),
         ('fitted_at', stamp), ('error', string),
     ]
@@ -584,11 +586,12 @@ def _one_numba_thread() -> None:
     numba.set_num_threads(1)
 
 
-def _fitted_row(task: FitTask, table, note, started: float, index: int = 0) -> dict:
+def _fitted_row(task: FitTask, table, note, started: float, index: int = 0,
+                input_note: Optional[str] = None) -> dict:
     from .cli import _document
     from .estimation import estimate
     result = estimate(table, task.settings, task.repetitions, progress=False)
-    row = flatten_document(_document(task.path, result, note))
+    row = flatten_document(_document(task.path, result, note, input_note))
     row.update(_provenance(task, index, float(table.t[0]), float(table.t[-1])))
     row.update({'task_wall_time': time.perf_counter() - started,
                 'worker': _worker_address(), 'fitted_at': _now(), 'error': None})
@@ -605,18 +608,20 @@ def load_prepared(task: FitTask):
 
     Returns
     -------
-    (SignalTable or None, str or None, str or None)
-        The prepared table, the resampling note, and the error message
-        (table ``None``) of an input that cannot be read.
+    (SignalTable or None, str or None, str or None, str or None)
+        The prepared table, the resampling note, the error message (table
+        ``None``) of an input that cannot be read, and the input note (a bag
+        recovered from an unfinished recording; the ``input_note`` column).
     """
     from .cli import load_input
     from .estimation import prepare_window
+    notes: List[str] = []
     try:
-        table = load_input(task.path, task.topics)
+        table = load_input(task.path, task.topics, notes)
         table, note = prepare_window(table, task.settings)
-        return table, note, None
+        return table, note, None, '; '.join(notes) or None
     except (InputDataError, ValueError, OSError) as error:
-        return None, None, _input_error(task, error)
+        return None, None, _input_error(task, error), None
 
 
 def fit_input(task: FitTask) -> List[dict]:
@@ -627,11 +632,11 @@ def fit_input(task: FitTask) -> List[dict]:
     """
     started = time.perf_counter()
     _one_numba_thread()
-    table, note, error = load_prepared(task)
+    table, note, error, input_note = load_prepared(task)
     if error is not None:
         return [error_row(task, error)]
     try:
-        return [_fitted_row(task, table, note, started)]
+        return [_fitted_row(task, table, note, started, input_note=input_note)]
     except (InputDataError, ValueError) as failure:
         return [error_row(task, _input_error(task, failure), 0, float(table.t[0]),
                           float(table.t[-1]))]
@@ -646,7 +651,7 @@ def plan_windows(loaded, task: FitTask):
         ``(start, stop, t_start, t_end)`` per window (samples; seconds of
         the first and last sample), or why there are none.
     """
-    table, _, error = loaded
+    table, _, error, _ = loaded
     if error is not None:
         return error
     t = np.asarray(table.t, dtype=float)
@@ -662,10 +667,10 @@ def fit_window(loaded, task: FitTask, index: int, start: int, stop: int) -> List
     """Worker: fit window ``index`` (samples ``start:stop``) of a loaded input; one row."""
     started = time.perf_counter()
     _one_numba_thread()
-    table, note, _ = loaded
+    table, note, _, input_note = loaded
     window = table.slice(start, stop)
     try:
-        return [_fitted_row(task, window, note, started, index)]
+        return [_fitted_row(task, window, note, started, index, input_note)]
     except (InputDataError, ValueError) as failure:
         return [error_row(task, _input_error(task, failure), index, float(window.t[0]),
                           float(window.t[-1]))]
@@ -783,16 +788,81 @@ def merge_tables(old, new, replaced_inputs: Iterable[str] = ()):
     return table.sort_by([('input', 'ascending'), ('window_index', 'ascending')])
 
 
+def _fsync_directory(directory: str) -> None:
+    try:
+        handle = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(handle)
+    except OSError:
+        pass
+    finally:
+        os.close(handle)
+
+
+def _temporary_pattern(base: str):
+    return re.compile(r'^\.' + re.escape(base) + r'\.tmp(\d+)(?:-\d+)?$')
+
+
+def _remove_stale_temporaries(directory: str, base: str) -> List[str]:
+    """Remove the temporary files of :func:`write_table` calls whose process is gone."""
+    pattern = _temporary_pattern(base)
+    removed = []
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return removed
+    for name in names:
+        match = pattern.match(name)
+        if not match:
+            continue
+        pid = int(match.group(1))
+        if pid != os.getpid():
+            try:
+                os.kill(pid, 0)
+                continue                    # that writer still runs
+            except ProcessLookupError:
+                pass
+            except (PermissionError, OverflowError):
+                continue
+        try:
+            os.remove(os.path.join(directory, name))
+            removed.append(name)
+        except OSError:
+            pass
+    return removed
+
+
+_TEMPORARY_COUNTER = iter(range(1, 1 << 62))
+
+
 def write_table(table, path) -> None:
-    """Write a table as Parquet: a temporary file in the same directory, then rename."""
+    """Write a table as Parquet, atomically.
+
+    The table goes to a temporary file in the same directory
+    (``.NAME.tmpPID-N``), which is flushed and fsynced and then renamed over
+    ``path`` (:func:`os.replace`, atomic on POSIX), and the directory is
+    fsynced.  An error or a kill at any moment leaves ``path`` as it was (the
+    previous table, whole and readable) or the new table, never part of one.
+    A killed writer leaves its temporary file; the next write removes the
+    temporary files of processes that no longer run.
+    """
     import pyarrow.parquet as pq
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
-    tmp = os.path.join(directory, f'.{os.path.basename(path)}.tmp{os.getpid()}')
+    base = os.path.basename(path)
+    _remove_stale_temporaries(directory, base)
+    tmp = os.path.join(directory, f'.{base}.tmp{os.getpid()}-{next(_TEMPORARY_COUNTER)}')
     try:
-        pq.write_table(conform_table(table), tmp)
+        handle = os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), 'wb')
+        with handle:
+            pq.write_table(conform_table(table), handle)
+            handle.flush()
+            os.fsync(handle.fileno())
         os.replace(tmp, path)
+        _fsync_directory(directory)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)

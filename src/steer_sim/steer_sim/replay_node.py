@@ -417,6 +417,8 @@ class ReplayNode(Node):
         self._bag = BagReader(bag)
         self._bag.open()
         info = self._bag.info
+        if info.recovered:
+            self.get_logger().warn(f'{info.path}: {info.recovered}')
         if info.message_count == 0:
             raise ReplayError(f'{info.path}: the bag is empty (no messages; topics: '
                               f'{info.describe_topics()})')

@@ -416,8 +416,8 @@ def broken_copy(short_bag, tmp_path, how):
     shutil.copytree(short_bag, path)
     mcap = path / 'short.mcap'
     data = bytearray(mcap.read_bytes())
-    if how == 'truncated':
-        mcap.write_bytes(bytes(data[:len(data) // 2]))
+    if how == 'truncated':          # inside the bag's only chunk: nothing to recover
+        mcap.write_bytes(bytes(data[:len(data) // 8]))
     elif how == 'corrupted':
         data[len(data) // 3] ^= 0xFF
         mcap.write_bytes(bytes(data))
@@ -466,6 +466,40 @@ def test_bad_input_exits_2_with_one_clear_message(short_bag, tmp_path, capfd, mo
     assert len(errors) == 1, captured.err
     assert message in errors[0] and 'cannot play' in errors[0]
     assert 'Traceback' not in captured.err
+
+
+def test_an_unfinished_recording_plays_what_it_holds(context, tmp_path, capfd, monkeypatch):
+    """A bag whose recorder was killed plays up to its last chunk, with a warning."""
+    table = random_table(np.arange(200) * 0.01)
+    path = tmp_path / 'killed'
+    with bags.BagRecorder(path, chunk_s=0.5, sync_s=3600.0, ground_truth=False) as recorder:
+        for k, t in enumerate(table.t.tolist()):
+            recorder.write_sample(DEFAULT_START_TIME_NS + int(np.rint(t * 1e9)),
+                                  {n: getattr(table, n)[k] for n in bags.SIGNAL_NAMES})
+    mcap = path / 'killed.mcap'
+    data = mcap.read_bytes()
+    chunks = []
+    pos = 8
+    while data[pos] != 0x0F:
+        end = pos + 9 + int.from_bytes(data[pos + 1:pos + 9], 'little')
+        if data[pos] == 0x06:
+            chunks.append(end)
+        pos = end
+    assert len(chunks) == 4
+    mcap.write_bytes(data[:chunks[1] + 40])       # killed while writing the third chunk
+    replay, received = play(context, path, record=list(topic_types(path)), rate=10.0)
+    assert replay.error is None
+    assert all(received.count(topic) == 100 for topic in topic_types(path))
+    capfd.readouterr()
+    with domain_coordinator.domain_id() as domain_id:
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
+        code = main(['replay', str(path), '--ros-args', '-p', 'rate:=100.0',
+                     '--log-level', 'warn'])
+    captured = capfd.readouterr()
+    warnings = [line for line in (captured.err + captured.out).splitlines()
+                if 'unfinished recording' in line]
+    assert code == 0 and len(warnings) == 1 and 'read the 400 messages' in warnings[0]
+    assert 'ERROR' not in captured.err + captured.out
 
 
 def test_constructor_raises_replay_error(context, tmp_path):
