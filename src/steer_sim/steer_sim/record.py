@@ -564,6 +564,7 @@ def _run(args, stop: Optional[_Stop] = None):
     except BaseException:       # KeyboardInterrupt outside main's handler, a bug: keep the bag
         recorder.close()
         raise
+    interrupted = interrupted or (stop is not None and stop.requested)
     info = recorder.close()
     if not samples:
         _remove(args.bag)
