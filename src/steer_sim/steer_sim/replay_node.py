@@ -55,7 +55,8 @@ import rclpy
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.exceptions import InvalidTopicNameException, ParameterException, \
+    ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -517,7 +518,10 @@ class ReplayNode(Node):
         except UnknownMessageType as exc:
             return str(exc)
         qos, how = publisher_qos(topic.msgtype, topic.qos)
-        publisher = self.create_publisher(msg_class, publish_name(topic.name), qos)
+        try:
+            publisher = self.create_publisher(msg_class, publish_name(topic.name), qos)
+        except InvalidTopicNameException as exc:    # a bag not recorded by ROS, or damaged
+            return f'not a valid ROS topic name ({str(exc).splitlines()[0]})'
         if topic.type_hash and topic.type_hash.startswith('RIHS01_'):
             ours = [str(i.topic_type_hash) for i in
                     self.get_publishers_info_by_topic(publisher.topic_name)

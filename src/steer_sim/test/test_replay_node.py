@@ -411,6 +411,20 @@ def test_topics_of_unknown_types_are_skipped(context, tmp_path):
     assert recorder.count('/road/curvature') == 20
 
 
+def test_a_topic_name_ros_does_not_accept_is_skipped_not_a_traceback(context, tmp_path):
+    # found by bench/fuzz_inputs.py: a metadata.yaml naming a topic "/a/%" made
+    # create_publisher raise InvalidTopicNameException out of the node
+    path = tmp_path / 'named'
+    write_bag(path, random_table(np.arange(20) * 0.01))
+    meta = path / 'metadata.yaml'
+    meta.write_text(meta.read_text().replace('name: /steering/torque', 'name: /a/%'))
+    replay, recorder = play(context, path, rate=5.0, record=[
+        '/road/curvature', '/vehicle/lateral_error', '/steering/wheel_angle'])
+    assert set(replay.skipped) == {'/a/%'}
+    assert 'not a valid ROS topic name' in replay.skipped['/a/%']
+    assert recorder.count('/road/curvature') == 20 and replay.error is None
+
+
 def broken_copy(short_bag, tmp_path, how):
     path = tmp_path / 'broken'
     shutil.copytree(short_bag, path)
