@@ -23,7 +23,7 @@ from steer_estimator.cli import load_input, main as steer_fit
 from steer_estimator.estimation import FitSettings, estimate
 from steer_estimator.estimator_node import EstimatorNode
 from steer_msgs.msg import DriverProfile
-from steer_common.bags import write_bag
+from steer_common.bags import BagRecorder, DEFAULT_START_TIME_NS, SIGNAL_NAMES, write_bag
 from steer_common.qos import PROFILE_QOS
 from steer_sim.replay_node import ReplayNode
 
@@ -96,6 +96,27 @@ def test_a_bag_cut_after_some_chunks_is_fitted_with_a_note(tmp_path, capsys):
     assert document['input_note'].startswith('unfinished recording')
     whole = load_input(SET1)
     assert 0 < document['n_samples'] < len(whole)
+
+
+def test_a_recovered_bag_that_cannot_be_fitted_is_one_error_line_with_the_note(tmp_path,
+                                                                                capsys):
+    # found by bench/fuzz_inputs.py: a killed recording holding too little to fit printed
+    # its note and then the error (two lines for a bad input)
+    table = load_input(SET1)
+    bag = tmp_path / 'killed'
+    with BagRecorder(bag, chunk_s=0.5, ground_truth=False) as recorder:
+        for k, t in enumerate(table.t[:300].tolist()):
+            recorder.write_sample(DEFAULT_START_TIME_NS + int(np.rint(t * 1e9)),
+                                  {n: getattr(table, n)[k] for n in SIGNAL_NAMES})
+    mcap = bag / 'killed.mcap'
+    data = mcap.read_bytes()
+    first = 8 + 9 + int.from_bytes(data[9:17], 'little')        # the header, then a chunk
+    end = first + 9 + int.from_bytes(data[first + 1:first + 9], 'little')
+    mcap.write_bytes(data[:end + 100])                           # killed after 0.5 s
+    assert steer_fit([str(bag)] + FAST) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('steer-fit: error: ')
+    assert '(note: unfinished recording' in err[0] and 'read the 200 messages' in err[0]
 
 
 def _bag_without_metadata(tmp_path):

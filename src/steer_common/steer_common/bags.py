@@ -1000,6 +1000,10 @@ class BagReader:
             self.typestore = make_typestore()
             topics = {}
             for conn in reader.connections:
+                if not (isinstance(conn.topic, str) and isinstance(conn.msgtype, str)):
+                    raise BagError(f'{self.label}: invalid metadata.yaml (a topic '
+                                   f'{conn.topic!r} of type {conn.msgtype!r}: names and '
+                                   'types are strings)')
                 qos = tuple(qos_to_dict(q) for q in conn.ext.offered_qos_profiles)
                 known = topics.get(conn.topic)
                 if known is not None:     # several connections (e.g. QoS) of one topic

@@ -345,7 +345,8 @@ def _fit_input(path: str, settings: FitSettings, repetitions: int, truth, topics
                progress: bool, on_note: Optional[Callable[[str], None]] = None):
     """Load, prepare and fit one input; return (table, note, input note, EstimateResult).
 
-    ``on_note`` is called with the input note (a recovered bag) before the fit.
+    ``on_note`` is called with the input note (a recovered bag) before the fit
+    (so that a caller can name it when the fit fails).
     """
     notes: List[str] = []
     table = load_input(path, topics, notes)
@@ -369,16 +370,19 @@ def _document(path: str, result: EstimateResult, note, input_note: Optional[str]
 def _batch_worker(task):
     """Fit one input of a batch in a worker process; never raises."""
     path, settings, repetitions, truth, topics, threads = task
+    notes: List[str] = []
     try:
         import numba
         numba.set_num_threads(threads)
         _, note, input_note, result = _fit_input(path, settings, repetitions, truth, topics,
-                                                 False)
+                                                 False, notes.append)
         return _document(path, result, note, input_note)
     except (InputDataError, ValueError, OSError) as error:
         message = ' '.join(str(error).split())
         if not message.startswith(path):
             message = f'{path}: {message}'
+        if notes:
+            message += f' (note: {notes[0]})'
         return {'input': os.path.abspath(path), 'error': message}
 
 
@@ -418,6 +422,7 @@ def main(argv=None) -> int:
         args = build_parser().parse_args(argv)
     except SystemExit as exit_:   # usage errors (one line, code 2) and --help (0)
         return int(exit_.code or 0)
+    input_notes: List[str] = []
     try:
         settings = _settings_from(args)
         truth = None if args.truth is None else parse_truth(args.truth, args.model)
@@ -427,8 +432,9 @@ def main(argv=None) -> int:
         (source,) = args.input
         table, note, input_note, result = _fit_input(
             source, settings, args.repetitions, truth, topics, not args.no_progress,
-            lambda text: print(f'{PROG}: {source}: note: {text}', file=sys.stderr,
-                               flush=True))
+            input_notes.append)
+        if input_note:
+            print(f'{PROG}: {source}: note: {input_note}', file=sys.stderr)
         if note:
             print(f'{PROG}: {source}: {note}', file=sys.stderr)
         print(_summary(result, source, truth))
@@ -450,6 +456,8 @@ def main(argv=None) -> int:
             print(f'wrote {args.plot} and {second}')
     except (InputDataError, ValueError, OSError) as error:
         message = ' '.join(str(error).split())
+        if input_notes:         # one line: why it failed, and what the input was
+            message += f' (note: {input_notes[0]})'
         print(f'{PROG}: error: {message}', file=sys.stderr)
         return 2
     return 0

@@ -558,17 +558,18 @@ def _provenance(task: FitTask, index: int = 0, start: Optional[float] = None,
 
 
 def error_row(task: FitTask, message: str, index: int = 0, start: Optional[float] = None,
-              end: Optional[float] = None) -> dict:
+              end: Optional[float] = None, input_note: Optional[str] = None) -> dict:
     """Make the row of an input (or window) that could not be fitted.
 
     Provenance, the requested model, output and method, ``fitted_at`` (when
-    the row was made) and ``error``; every fitted number is null.
+    the row was made), ``error`` and ``input_note`` (a bag read from an
+    unfinished recording); every fitted number is null.
     """
     row = _provenance(task, index, start, end)
     row.update({'model': task.settings.model, 'output': task.settings.output,
                 'method': getattr(task.settings, 'method', None),
                 'initial_state_mode': task.settings.initial_state,
-                'fitted_at': _now(), 'error': message})
+                'fitted_at': _now(), 'error': message, 'input_note': input_note})
     return row
 
 
@@ -639,7 +640,7 @@ def fit_input(task: FitTask) -> List[dict]:
         return [_fitted_row(task, table, note, started, input_note=input_note)]
     except (InputDataError, ValueError) as failure:
         return [error_row(task, _input_error(task, failure), 0, float(table.t[0]),
-                          float(table.t[-1]))]
+                          float(table.t[-1]), input_note)]
 
 
 def plan_windows(loaded, task: FitTask):
@@ -673,7 +674,7 @@ def fit_window(loaded, task: FitTask, index: int, start: int, stop: int) -> List
         return [_fitted_row(task, window, note, started, index, input_note)]
     except (InputDataError, ValueError) as failure:
         return [error_row(task, _input_error(task, failure), index, float(window.t[0]),
-                          float(window.t[-1]))]
+                          float(window.t[-1]), input_note)]
 
 
 # ---------------------------------------------------------------------------- table

@@ -703,3 +703,32 @@ def test_cli_help(capsys):
     for text in ('--ident', '--csv', '--switch-driver', '/steering/torque', 'table-3-3-set-5',
                  'exit code 2'):
         assert text in out
+
+
+# ---------------------------------------------------------------------------- fuzz findings
+
+def test_metadata_topic_type_that_is_not_a_string_is_invalid_metadata(good_bag, tmp_path):
+    # found by bench/fuzz_inputs.py: "type: [1, 2]" in metadata.yaml reached replay as a
+    # list (AttributeError: 'list' object has no attribute 'split')
+    bag = tmp_path / 'typed'
+    shutil.copytree(good_bag, bag)
+    meta = bag / 'metadata.yaml'
+    meta.write_text(meta.read_text().replace('type: steer_msgs/msg/ScalarStamped',
+                                             'type: [1, 2]', 1))
+    with pytest.raises(BagError, match=r'invalid metadata.yaml \(a topic .* of type \[1, 2\]'):
+        bags.bag_info(bag)
+
+
+def test_the_bag_extent_comes_from_the_mcap_index_not_metadata_yaml(good_bag, tmp_path):
+    # found by bench/fuzz_inputs.py: "nanoseconds_since_epoch: -1" in metadata.yaml made
+    # replay schedule the first message 46 years after the start (a hang)
+    bag = tmp_path / 'dated'
+    shutil.copytree(good_bag, bag)
+    meta = bag / 'metadata.yaml'
+    meta.write_text(meta.read_text().replace(f'nanoseconds_since_epoch: {DEFAULT_START_TIME_NS}',
+                                             'nanoseconds_since_epoch: -1'))
+    assert 'nanoseconds_since_epoch: -1' in meta.read_text()
+    info = bags.bag_info(bag)
+    assert info.start_time_ns == DEFAULT_START_TIME_NS
+    assert info.end_time_ns == DEFAULT_START_TIME_NS + 1999 * 10_000_000
+    assert info.message_count == 4 * 2000 + 1
