@@ -823,7 +823,8 @@ def validate_window(data: SignalTable, settings: Optional[FitSettings] = None) -
         values, time that does not increase, a non-uniform time base or one
         at another step than ``settings.dt`` (resample with
         :func:`prepare_window`), fewer than ``settings.min_duration`` seconds,
-        or an identified output that is identically zero.
+        more than :data:`MAX_WINDOW_SAMPLES` samples, or an identified output
+        that is identically zero.
     """
     settings = settings or FitSettings()
     columns = {}
