@@ -39,7 +39,7 @@ A fit of an input that is still valid costs about 2 s (the engine, not the
 reader); ``--fit-budget B`` fits only the first B of them per reader and
 checks the rest up to the fit (``steer_estimator.cli.load_input`` +
 ``prepare_window`` + ``validate_window``; ``fleet.load_prepared``), which is
-what the CI subset does (``tests/test_fuzz_inputs.py``).
+what the CI subset does (``tests/test_fuzz.py``: 200 cases, ``fit_budget=1``).
 
 Usage::
 
@@ -96,6 +96,9 @@ class Base:
     meta_text: str           # its metadata.yaml
     shipped: Dict[str, Path]
     huge_mb: float
+    recorded_dir: Path        # the same drive written by BagRecorder (a chunk per second)
+    recorded_mcap: bytes
+    recorded_meta: tuple      # its metadata.yaml when the recording started, and at the end
 
     def mcap_source(self, rng) -> tuple:
         """(bag directory, mcap bytes) of the generated bag or, one time in four, a shipped one."""
@@ -112,7 +115,7 @@ def make_base(root: Path, huge_mb: float = 50.0) -> Base:
     from steer_model.datasets import closed_loop_run
     from steer_model.io import write_signal_csv
     from steer_model.profiles import get_driver
-    from steer_common.bags import write_bag
+    from steer_common.bags import BagRecorder, DEFAULT_START_TIME_NS, SIGNAL_NAMES, write_bag
     root.mkdir(parents=True, exist_ok=True)
     table = closed_loop_run('smooth', 'mixed-road', duration=8.0, seed=1, remnant_std=0.05)
     write_signal_csv(root / 'good.csv', table)
@@ -121,8 +124,17 @@ def make_base(root: Path, huge_mb: float = 50.0) -> Base:
     write_bag(bag, table, [(0.0, get_driver('smooth'))],
               custom_data={'steer.driver': 'smooth', 'steer.source': 'fuzz base'})
     shipped = {n: REPO / 'bags' / n for n in SHIPPED_BAGS if (REPO / 'bags' / n).is_dir()}
+    recorded = root / 'recorded_bag'
+    with BagRecorder(recorded, custom_data={'steer.driver': 'smooth'}, sync_s=3600.0) as bag_:
+        initial_meta = (recorded / 'metadata.yaml').read_text()
+        bag_.write_profile(DEFAULT_START_TIME_NS, get_driver('smooth'))
+        for k, t in enumerate(table.t.tolist()):
+            bag_.write_sample(DEFAULT_START_TIME_NS + int(np.rint(t * 1e9)),
+                              {n: float(getattr(table, n)[k]) for n in SIGNAL_NAMES})
     return Base(root, text, text.splitlines()[1:], bag, next(bag.glob('*.mcap')).read_bytes(),
-                (bag / 'metadata.yaml').read_text(), shipped, huge_mb)
+                (bag / 'metadata.yaml').read_text(), shipped, huge_mb, recorded,
+                (recorded / 'recorded_bag.mcap').read_bytes(),
+                (initial_meta, (recorded / 'metadata.yaml').read_text()))
 
 
 # ---------------------------------------------------------------------------- damage helpers
@@ -523,7 +535,7 @@ def mcap_huge_claim(base: Base, rng, out: Path) -> tuple:
     chunks = chunk_positions(bytes(data))
     how = str(rng.choice(['chunk-uncompressed-size', 'chunk-records-length', 'record-length',
                           'zstd-bomb', 'footer-offset', 'header-string']))
-    huge = int(rng.choice([2**31, 2**40, 2**62, 2**64 - 1]))
+    huge = (2**31, 2**40, 2**62, 2**64 - 1)[int(rng.integers(4))]
     if how == 'chunk-uncompressed-size' and chunks:
         struct.pack_into('<Q', data, chunks[0] + 9 + 16, huge)
     elif how == 'chunk-records-length' and chunks:
@@ -550,6 +562,23 @@ def mcap_huge_claim(base: Base, rng, out: Path) -> tuple:
     else:
         struct.pack_into('<I', data, len(MCAP_MAGIC) + 9, 2**31 - 1)
     return f'{how} ({source.name})', mcap_target(base, rng, out, bytes(data), source)
+
+
+def bag_killed(base: Base, rng, out: Path) -> tuple:
+    """The bag of a recording killed at a random byte (BagRecorder: a chunk per second).
+
+    Its metadata.yaml is the one written when the recording started or the
+    final one (a kill between the final metadata.yaml and the MCAP footer).
+    """
+    data = base.recorded_mcap
+    at = int(rng.integers(0, len(data)))
+    which = int(rng.integers(2))
+    meta = base.recorded_meta[which]
+    if rng.random() < 0.25:
+        return f'at byte {at} of {len(data)}, bare .mcap', \
+            write_bytes(out / 'killed.mcap', data[:at])
+    return f'at byte {at} of {len(data)}, {("initial", "final")[which]} metadata.yaml', \
+        bag_copy(base.recorded_dir, out / 'bag', mcap=data[:at], meta=meta)
 
 
 # ---------------------------------------------------------------------------- metadata cases
@@ -667,7 +696,8 @@ def meta_yaml_bomb(base: Base, rng, out: Path) -> tuple:
         size = int(min(base.huge_mb, 20) * 1e6)
         meta = text.rstrip('\n') + '\n  custom_extra: "' + 'x' * size + '"\n'
     elif how == 'python-tag':
-        meta = text.replace('ros_distro: rosbags', 'ros_distro: !!python/object/apply:os.getcwd []')
+        meta = text.replace('ros_distro: rosbags',
+                            'ros_distro: !!python/object/apply:os.getcwd []')
     elif how == 'anchors-in-topics':
         meta = text.replace('  topics_with_message_count:', '  topics_with_message_count: &t')
         meta = meta.rstrip('\n') + '\n  more_topics: *t\n'
@@ -691,6 +721,7 @@ KINDS: Dict[str, Callable] = {
     'csv_spliced': csv_spliced, 'csv_huge': csv_huge,
     'mcap_truncated': mcap_truncated, 'mcap_bitflip': mcap_bitflip,
     'mcap_spliced': mcap_spliced, 'mcap_nocrc': mcap_nocrc, 'mcap_huge_claim': mcap_huge_claim,
+    'bag_killed': bag_killed,
     'meta_truncated': meta_truncated, 'meta_bitflip': meta_bitflip,
     'meta_spliced': meta_spliced, 'meta_values': meta_values, 'meta_yaml_bomb': meta_yaml_bomb,
 }
@@ -908,7 +939,7 @@ def run_fleet_reader(path: Path, timeout: float, fit: bool) -> Outcome:
                 if fit:
                     rows = fleet.fit_input(task)
                 else:
-                    table, _, error = fleet.load_prepared(task)
+                    table, _, error, _ = fleet.load_prepared(task)
                     rows = [fleet.error_row(task, error)] if error is not None else None
         except Hang as hang:
             trace = hang
@@ -995,8 +1026,9 @@ def run(cases: int = 200, seed: int = 0, kinds: Optional[Sequence[str]] = None,
     results: List[Case] = []
     try:
         base = make_base(root / 'base', huge_mb)
-        # warm the engine (numba compilation) outside the timed cases
-        run_steer_fit(root / 'base' / 'good.csv', 600.0, True)
+        if fit_budget is None or fit_budget > 0:
+            # warm the engine (numba compilation) outside the timed cases
+            run_steer_fit(root / 'base' / 'good.csv', 600.0, True)
         for index, kind in enumerate(case_kinds(cases, kinds)):
             rng = np.random.default_rng([seed, index])
             out = root / f'case_{index:05d}'
@@ -1148,6 +1180,18 @@ def fleet_batch(count: int, seed: int, huge_mb: float = 5.0, timeout: float = 60
 
 # ---------------------------------------------------------------------------- command line
 
+@contextlib.contextmanager
+def ros_domain():
+    """Keep ``ROS_DOMAIN_ID`` when it is set, else take a free one (domain_coordinator)."""
+    if os.environ.get('ROS_DOMAIN_ID'):
+        yield os.environ['ROS_DOMAIN_ID']
+        return
+    import domain_coordinator
+    with domain_coordinator.domain_id() as domain_id:
+        os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+        yield domain_id
+
+
 def main(argv=None) -> int:
     """Run the fuzz from the command line; 0 when nothing failed."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -1168,7 +1212,6 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('MPLBACKEND', 'Agg')
-    import domain_coordinator
 
     def report(case):
         for o in case.outcomes:
@@ -1176,8 +1219,7 @@ def main(argv=None) -> int:
                 print(f'case {case.index} {case.kind} [{case.variant}] {o.reader}: {o.status} '
                       f'{o.detail}', flush=True)
 
-    with domain_coordinator.domain_id() as domain_id:
-        os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    with ros_domain():
         result = run(args.cases, args.seed, args.kinds.split(',') if args.kinds else None,
                      args.fit_budget, args.huge_mb, args.timeout,
                      Path(args.keep) if args.keep else None, args.readers.split(','), report)

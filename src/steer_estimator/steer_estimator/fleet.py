@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import hashlib
 import json
 import math
@@ -295,9 +296,28 @@ def config_hash(config: Mapping) -> str:
 _NAMESPACE_SUFFIX = '/steering/torque'
 
 
-def _bag_info(path: str):
+def _file_signature(path: str) -> tuple:
+    """(name, size, mtime) of a file or of every file of a directory: changes with its bytes."""
+    try:
+        if os.path.isdir(path):
+            return tuple((e.name, e.stat().st_size, e.stat().st_mtime_ns)
+                         for e in sorted(os.scandir(path), key=lambda e: e.name)
+                         if e.is_file())
+        stat = os.stat(path)
+        return ((os.path.basename(path), stat.st_size, stat.st_mtime_ns),)
+    except OSError:
+        return ()
+
+
+@functools.lru_cache(maxsize=256)
+def _cached_bag_info(path: str, signature: tuple):
     from steer_common.bags import bag_info     # rosbags, not ROS; only for bag inputs
     return bag_info(path)
+
+
+def _bag_info(path: str):
+    """:func:`steer_common.bags.bag_info`, opened once for driver_id and recorded_at."""
+    return _cached_bag_info(os.path.abspath(path), _file_signature(path))
 
 
 def _topic_driver_id(path: str, topics: Optional[Mapping[str, str]]) -> Optional[str]:

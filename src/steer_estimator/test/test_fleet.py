@@ -185,6 +185,11 @@ def test_driver_id_sources(tmp_path):
     assert fleet.recorded_at(named) == datetime.datetime(2016, 1, 1,
                                                          tzinfo=datetime.timezone.utc)
     assert fleet.recorded_at(csv) is None
+    # the bag's info is read once for both (cached) and again when its files change
+    write_bag(named, table, custom_data={'steer.driver_id': 'carol'}, start_time_ns=10**18,
+              overwrite=True)
+    assert fleet.driver_id(named, 'topic') == ('carol', None)
+    assert fleet.recorded_at(named).year == 2001
 
 
 def test_summary_medians_spread_drift_and_plot(tmp_path, capsys):

@@ -168,6 +168,10 @@ def _duration(value: Any) -> Optional[Duration]:
     return Duration(nanoseconds=ns)
 
 
+#: Deepest history a recorded QoS profile may ask for (what rclpy can pass to rmw).
+MAX_QOS_DEPTH = 2**31 - 1
+
+
 def qos_from_dict(profile: Mapping[str, Any]) -> QoSProfile:
     """Make a QoSProfile from an offered profile of ``metadata.yaml`` (a plain dict).
 
@@ -175,7 +179,7 @@ def qos_from_dict(profile: Mapping[str, Any]) -> QoSProfile:
     reliability, durability, deadline, lifespan, liveliness,
     liveliness_lease_duration, avoid_ros_namespace_conventions).  Durations of
     0 or "infinite" (2^63 - 1 ns) mean the default.  Raises ``ValueError``
-    for unknown or ``unknown`` policies.
+    for unknown or ``unknown`` policies and a depth over :data:`MAX_QOS_DEPTH`.
     """
     history = _policy(HistoryPolicy, profile.get('history', 'keep_last'), 'history')
     reliability = _policy(ReliabilityPolicy, profile['reliability'], 'reliability')
@@ -186,6 +190,8 @@ def qos_from_dict(profile: Mapping[str, Any]) -> QoSProfile:
         if policy.name == 'UNKNOWN':
             raise ValueError(f'{type(policy).__name__} unknown')
     depth = int(profile.get('depth', 0))
+    if depth > MAX_QOS_DEPTH:       # rmw takes an int32 (a larger one was a TypeError)
+        raise ValueError(f'depth {depth} is larger than {MAX_QOS_DEPTH}')
     if history == HistoryPolicy.KEEP_LAST and depth <= 0:
         depth = 10
     kwargs = dict(history=history, depth=max(depth, 1), reliability=reliability,

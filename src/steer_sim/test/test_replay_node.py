@@ -379,6 +379,27 @@ def test_qos_from_the_metadata_and_fallbacks():
     assert 'unusable' in how
 
 
+def test_a_recorded_depth_rmw_cannot_take_falls_back(tmp_path, capfd, monkeypatch):
+    # found by bench/fuzz_inputs.py: "depth: 99999999999" in metadata.yaml was a TypeError
+    # from create_publisher (rmw takes an int32 depth)
+    signal = dict(bags.qos_to_dict(bags.SIGNAL_QOS), depth=99_999_999_999)
+    qos, how = publisher_qos(bags.SCALAR_TYPE, (signal,))
+    assert qos == SIGNAL_QOS and 'depth 99999999999 is larger than 2147483647' in how
+    assert qos_from_dict(dict(signal, depth=2**31 - 1)).depth == 2**31 - 1
+    # that metadata.yaml no longer matches the .mcap's channels: one clear error
+    path = tmp_path / 'deep'
+    write_bag(path, random_table(np.arange(20) * 0.01))
+    meta = path / 'metadata.yaml'
+    meta.write_text(meta.read_text().replace('depth: 1000', 'depth: 99999999999', 1))
+    with domain_coordinator.domain_id() as domain_id:
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
+        code = main(['replay', str(path), '--ros-args', '--log-level', 'warn'])
+    captured = capfd.readouterr()
+    errors = [line for line in (captured.err + captured.out).splitlines() if 'ERROR' in line]
+    assert code == 2 and len(errors) == 1 and 'Traceback' not in captured.err
+    assert 'cannot play' in errors[0] and 'inconsistent bag' in errors[0]
+
+
 # ---------------------------------------------------------------------------- bad input
 
 def unknown_type_bag(path, with_signal):
