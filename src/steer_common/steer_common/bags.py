@@ -759,9 +759,7 @@ class _RecoveredReader:
                                                            or '')
             except (KeyError, TypeError):
                 continue
-        custom = info.get('custom_data')
-        self.custom_data = {str(k): str(v) for k, v in custom.items()} \
-            if isinstance(custom, dict) else {}
+        self.custom_data = _custom_mapping(info.get('custom_data'), label)
         self.connections = []
         for key, (schema_id, topic, encoding, metadata) in sorted(self.scan.channels.items()):
             name, schema_encoding, data = self.scan.schemas[schema_id]
@@ -1020,7 +1018,7 @@ class BagReader:
             self.info = BagInfo(self.label, tuple(str(f) for f in self._files),
                                 self._document is not None,
                                 start if count else 0, end - 1 if count else 0, count, topics,
-                                _custom_data(reader), recovered)
+                                _custom_data(reader, self.label), recovered)
         except BaseException:
             self.close()
             raise
@@ -1176,12 +1174,22 @@ def _extent(reader) -> Tuple[int, int, int]:
     return int(reader.message_count), int(reader.start_time), int(reader.end_time)
 
 
-def _custom_data(reader) -> Dict[str, str]:
-    if isinstance(getattr(reader, 'custom_data', None), dict):
+def _custom_mapping(value, label: str) -> Dict[str, str]:
+    """``custom_data`` of ``metadata.yaml`` as str -> str (``BagError`` unless a mapping)."""
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise BagError(f'{label}: invalid metadata.yaml (custom_data is a '
+                       f'{type(value).__name__}, not a mapping of names to strings)')
+    return {str(k): '' if v is None else str(v) for k, v in value.items()}
+
+
+def _custom_data(reader, label: str) -> Dict[str, str]:
+    if isinstance(reader, _RecoveredReader):
         return dict(reader.custom_data)
     storage = getattr(reader, 'storage', None)
     metadata = getattr(storage, 'metadata', None)
-    return dict(getattr(metadata, 'custom', None) or {})
+    return _custom_mapping(getattr(metadata, 'custom', None), label)
 
 
 def _seconds(ns) -> str:

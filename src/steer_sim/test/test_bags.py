@@ -732,3 +732,24 @@ def test_the_bag_extent_comes_from_the_mcap_index_not_metadata_yaml(good_bag, tm
     assert info.start_time_ns == DEFAULT_START_TIME_NS
     assert info.end_time_ns == DEFAULT_START_TIME_NS + 1999 * 10_000_000
     assert info.message_count == 4 * 2000 + 1
+
+
+@pytest.mark.parametrize('value', ['[1]', '"text"', '42'])
+def test_custom_data_that_is_not_a_mapping_is_invalid_metadata(good_bag, tmp_path, value):
+    # found by bench/fuzz_inputs.py: "custom_data: [1]" was a TypeError out of every reader
+    bag = tmp_path / 'custom'
+    shutil.copytree(good_bag, bag)
+    meta = bag / 'metadata.yaml'
+    text = meta.read_text()
+    assert 'custom_data: null' in text
+    meta.write_text(text.replace('custom_data: null', f'custom_data: {value}'))
+    with pytest.raises(BagError, match=r'invalid metadata.yaml \(custom_data is a \w+, not a '
+                       'mapping'):
+        read_bag(bag)
+    # the same metadata.yaml beside an unfinished .mcap (the recovery path)
+    data = (bag / 'good.mcap').read_bytes()
+    (bag / 'good.mcap').write_bytes(data[:len(data) - 100])
+    with pytest.raises(BagError, match='custom_data is a'):
+        read_bag(bag)
+    meta.write_text(text.replace('custom_data: null', 'custom_data: {steer.driver_id: 7}'))
+    assert bags.bag_info(bag).custom_data == {'steer.driver_id': '7'}
