@@ -1181,7 +1181,14 @@ def _custom_mapping(value, label: str) -> Dict[str, str]:
     if not isinstance(value, Mapping):
         raise BagError(f'{label}: invalid metadata.yaml (custom_data is a '
                        f'{type(value).__name__}, not a mapping of names to strings)')
-    return {str(k): '' if v is None else str(v) for k, v in value.items()}
+    result = {}
+    for key, item in value.items():
+        if item is not None and not isinstance(item, (str, int, float, bool)):
+            # never str() it: a YAML alias bomb is cheap as shared lists, not as text
+            raise BagError(f'{label}: invalid metadata.yaml (custom_data {str(key)[:40]!r} is '
+                           f'a {type(item).__name__}, not a string)')
+        result[str(key)] = '' if item is None else str(item)
+    return result
 
 
 def _custom_data(reader, label: str) -> Dict[str, str]:

@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -753,3 +754,19 @@ def test_custom_data_that_is_not_a_mapping_is_invalid_metadata(good_bag, tmp_pat
         read_bag(bag)
     meta.write_text(text.replace('custom_data: null', 'custom_data: {steer.driver_id: 7}'))
     assert bags.bag_info(bag).custom_data == {'steer.driver_id': '7'}
+
+
+def test_a_yaml_alias_bomb_in_custom_data_is_refused_at_once(good_bag, tmp_path):
+    # found by bench/fuzz_inputs.py: nine levels of aliases (9^8 strings when expanded) in
+    # custom_data hung every reader once the values were turned into text
+    bag = tmp_path / 'laughs'
+    shutil.copytree(good_bag, bag)
+    meta = bag / 'metadata.yaml'
+    lines = ['  custom_data:', '    a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    lines += [f'    {chr(97 + k)}: &{chr(97 + k)} [' + ','.join([f'*{chr(96 + k)}'] * 9) + ']'
+              for k in range(1, 9)]
+    meta.write_text(meta.read_text().replace('  custom_data: null\n', '\n'.join(lines) + '\n'))
+    started = time.perf_counter()
+    with pytest.raises(BagError, match=r"custom_data 'a' is a \w+, not a string"):
+        read_bag(bag)
+    assert time.perf_counter() - started < 10
