@@ -27,9 +27,14 @@ nanosecond and values exactly.
 
 Integrity: the writer fills in the MCAP CRC-32 checksums (chunks, data
 section, summary) that rosbags leaves at zero, and the reader checks them, so
-a corrupted or truncated file is an error (:class:`BagError`) rather than
-silently wrong data.  Files are written in a temporary directory next to the
-target and renamed, so an interrupted write leaves nothing half-written.
+a corrupted file is an error (:class:`BagError`) rather than silently wrong
+data.  :func:`write_bag` writes in a temporary directory next to the target
+and renames it, so an interrupted write leaves nothing half-written.
+:class:`BagRecorder` writes a recording as it comes, in place, so that a
+kill at any moment leaves a readable bag: an *unfinished* ``.mcap`` (it
+starts as an MCAP file but has no footer) is read up to its last complete
+record, every complete chunk checked, and :attr:`BagInfo.recovered` says so;
+one cut before its first complete message is "truncated" (:class:`BagError`).
 
 API for the replay node and ``steer-fit``
 ------------------------------------------
@@ -41,6 +46,7 @@ API for the replay node and ``steer-fit``
   bytes for ``Publisher.publish(bytes)``, header stamp).
 - :func:`bag_info` -- topics, types, counts and offered QoS without decoding.
 - :func:`write_bag` -- write a table (and ground-truth profiles) as a bag.
+- :class:`BagRecorder` -- write samples and profiles as they come (``steer-record``).
 """
 
 from __future__ import annotations
