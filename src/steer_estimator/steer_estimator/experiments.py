@@ -602,9 +602,11 @@ def _controller_section(md: List[str], out_dir: str, config: ExperimentConfig) -
     duration = config.accuracy_duration
     share = 0.10
     fits = {}
+    drives = {}
     for index, name in enumerate(CONTROLLER_DRIVERS):
         data, truth = remnant_drive(get_driver(name), share, 1200.0, duration=duration,
                                     seed=config.seed + 10 + index)
+        drives[name] = data
         result = fit(data, FitSettings(seed=config.seed))
         fits[name] = {'parameters': result.parameters, 'refusal': result.refusal,
                       'vaf_closed_loop': result.vaf_closed_loop,
@@ -678,12 +680,37 @@ def _controller_section(md: List[str], out_dir: str, config: ExperimentConfig) -
                    'method says its parameters are not determined rather than hand out a '
                    'profile that would not steer like it.' if name == 'salvucci-gray' else '')
                   + '\n')
+    # a refused driver, fitted by output error instead (the thesis's method: the model
+    # re-simulated, so the fit is the cybernetic driver whose simulated drive is closest to
+    # the data -- the better criterion when the driver is outside the model family)
+    output_error = {}
+    for name in refused:
+        result = fit(drives[name], FitSettings(seed=config.seed, method='thesis'))
+        spec = DriverSpec(f'{name} (output error)', 'full', result.parameters, 'fit', True)
+        try:
+            run = closed_loop_run(spec, signals=calm)
+        except ValueError:
+            continue
+        row = [vaf(own[driver].wheel_angle, run.wheel_angle) for driver in CONTROLLER_DRIVERS]
+        i = CONTROLLER_DRIVERS.index(name)
+        closest = CONTROLLER_DRIVERS[int(np.nanargmax(row))]
+        output_error[name] = {'parameters': result.parameters, 'wheel_angle_vaf': row,
+                              'closest_driver': closest}
+        cells = ', '.join(f'{driver} {value:.1f}' for driver, value in
+                          zip(CONTROLLER_DRIVERS, row))
+        md.append(f'Fitted by output error instead (`--method thesis`, the same drive), the '
+                  f'controller of `{name}` reaches a wheel-angle VAF of {row[i]:.1f} % against '
+                  f'its own driver ({cells}): it steers '
+                  + ('most like its own driver.' if closest == name else
+                     f'most like `{closest}`, so the diagonal does not dominate for `{name}` '
+                     'with either method: within the cybernetic family this driver is hardly '
+                     f'distinguishable from `{closest}` on this road.') + '\n')
     _plot_matrix(os.path.join(out_dir, 'fig_controller_matrix.png'), wheel,
                  CONTROLLER_DRIVERS)
     md.append('![controller matrix](fig_controller_matrix.png)\n')
     return {'drivers': list(CONTROLLER_DRIVERS), 'wheel_angle_vaf': wheel.tolist(),
             'lateral_error_vaf': lateral.tolist(), 'diagonal_dominates': bool(diagonal),
-            'refused': refused,
+            'refused': refused, 'output_error': output_error,
             'fits': fits}
 
 

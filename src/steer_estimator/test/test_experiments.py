@@ -62,3 +62,24 @@ def test_quick_accuracy_separates_the_methods(quick_report):
 def test_bad_repetitions_exit_code(capsys):
     assert main(['--quick', '--repetitions', '0', '--out', '/nonexistent']) == 2
     assert 'repetitions' in capsys.readouterr().err
+
+
+def test_quick_controller_matrix_and_the_refused_drivers_output_error_row(quick_report):
+    out, results = quick_report
+    text = (out / 'README.md').read_text()
+    assert 'controller individualized to each driver' in text
+    assert (out / 'fig_controller_matrix.png').stat().st_size > 5000
+    section = results['controller']
+    drivers = section['drivers']
+    assert len(section['wheel_angle_vaf']) == len(drivers)
+    assert all(len(row) == len(drivers) for row in section['wheel_angle_vaf'])
+    verdict = 'yes' if section['diagonal_dominates'] else 'NO'
+    assert f'by its own controller): {verdict}.' in text
+    # every refused fit is named, and refitted by output error over the same drive
+    for name in section['refused']:
+        assert f'The fit of `{name}` was refused' in text
+        assert name in section['output_error'], name
+        row = section['output_error'][name]['wheel_angle_vaf']
+        assert len(row) == len(drivers) and all(v == v for v in row)
+        assert section['output_error'][name]['closest_driver'] in drivers
+    assert set(section['output_error']) <= set(section['refused'])
