@@ -35,15 +35,13 @@ from typing import Dict, List, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-import rclpy
-import rclpy.logging
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from steer_common.parameter_ranges import float_range
 from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common.spin import run_node
 from steer_model.parameters import VehicleParameters
 from steer_msgs.msg import DriverProfile, ScalarStamped
 
@@ -349,24 +347,7 @@ class ControllerNode(Node):
 
 def main(args: Optional[list] = None) -> int:
     """Run the controller until Ctrl-C; return the exit code."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = ControllerNode()
-        except ControllerConfigError as exc:
-            rclpy.logging.get_logger('controller').error(f'invalid configuration: {exc}')
-            return 1
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(ControllerNode, (ControllerConfigError,), 'controller', args)
 
 
 if __name__ == '__main__':

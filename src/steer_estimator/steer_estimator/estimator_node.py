@@ -54,16 +54,14 @@ from typing import List, Optional
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-import rclpy
-import rclpy.logging
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
 from steer_common.parameter_ranges import float_range, int_range
 from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common.spin import run_node
 
 from .estimation import METHOD_DEFAULTS, fit
 from .online import (DiagnosticReport, FitPolicy, GroundTruth, identifiable_quantities,
@@ -399,24 +397,7 @@ class EstimatorNode(Node):
 
 def main(args: Optional[list] = None) -> int:
     """Run the estimator until Ctrl-C; return the exit code."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = EstimatorNode()
-        except EstimatorConfigError as exc:
-            rclpy.logging.get_logger('estimator').error(f'invalid configuration: {exc}')
-            return 1
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(EstimatorNode, (EstimatorConfigError,), 'estimator', args)
 
 
 if __name__ == '__main__':

@@ -61,11 +61,8 @@ from typing import Dict, List, Optional
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-import rclpy
-import rclpy.logging
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -75,6 +72,7 @@ from steer_msgs.msg import DriverProfile, ScalarStamped
 
 from steer_common.parameter_ranges import float_range, int_range
 from steer_common.qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common.spin import run_node
 from .simulation import ClosedLoopSimulation, RUNTIME_FIELDS, SimulationConfig
 
 __all__ = ['SimulatorNode', 'SimulatorConfigError', 'main', 'SIGNAL_TOPICS']
@@ -556,25 +554,7 @@ class SimulatorNode(Node):
 
 def main(args: Optional[list] = None) -> int:
     """Run the simulator until ``duration`` is simulated or Ctrl-C; return the exit code."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = SimulatorNode()
-        except SimulatorConfigError as exc:
-            rclpy.logging.get_logger('simulator').error(f'invalid configuration: {exc}')
-            return 1
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not node.finished.is_set():
-            executor.spin_once(timeout_sec=0.1)
-        return 0
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(SimulatorNode, (SimulatorConfigError,), 'simulator', args, until_finished=True)
 
 
 if __name__ == '__main__':
