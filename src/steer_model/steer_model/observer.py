@@ -28,13 +28,19 @@ noise is discretized exactly (Van Loan, 1978).
 
 Why hand-written: scipy has no Kalman smoother, and the state-space classes
 of statsmodels would add a dependency and its time-series model layer for a
-five-state linear filter; the loops below are compiled with numba (about a
-millisecond for 6,000 samples).
+five-state linear filter; the loops below are compiled with numba.  The
+covariance recursion and the gains do not depend on the signals (one scalar
+measurement every sample), so they are computed once per window length and
+kept (:func:`_covariances`; about 25 ms for 6,000 samples, measured on a
+busy 2-core machine), and a window costs the state recursion only (about 5 ms).
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import functools
+import threading
 from typing import Optional, Tuple
 
 import numba
@@ -169,40 +175,119 @@ def _process_noise(A: np.ndarray, intensity: np.ndarray, dt: float) -> np.ndarra
 
 
 @numba.njit(cache=True)
-def _kalman(Phi, B, B_next, Q, R, x0, P0, u, z, smooth,
-            states, variances):  # pragma: no cover - compiled
-    # Kalman filter with the scalar measurement z = x[3] + noise, then (smooth)
-    # the Rauch-Tung-Striebel backward pass.  u (N, m) with the first-order hold:
-    # x[k+1] = Phi x[k] + B u[k] + B_next u[k+1].
+def _kalman_covariances(Phi, Q, R, P0, N, smooth, gains, smoother_gains,
+                        variances):  # pragma: no cover - compiled
+    # The data-independent half of the Kalman filter / RTS smoother: the
+    # covariance recursion, the filter gains gains[k] (n,) and the smoother
+    # gains smoother_gains[k] (n, n), and the variances of the estimates.
+    # With the scalar measurement x[3] + noise every sample, none of it
+    # depends on the signals (see _kalman_states for the other half).
     n = Phi.shape[0]
-    N = z.shape[0]
-    predicted = np.empty((N, n))
     predicted_cov = np.empty((N, n, n))
     filtered_cov = np.empty((N, n, n))
-    x = x0.copy()
     P = P0.copy()
     for k in range(N):
         if k > 0:
-            x = Phi @ x + B @ u[k - 1] + B_next @ u[k]
             P = Phi @ P @ Phi.T + Q
-        predicted[k] = x
         predicted_cov[k] = P
         s = P[3, 3] + R
         gain = P[:, 3] / s
-        x = x + gain * (z[k] - x[3])
+        gains[k] = gain
         P = P - np.outer(gain, P[3, :])
         P = 0.5 * (P + P.T)
-        states[k] = x
         filtered_cov[k] = P
     if smooth:
         for k in range(N - 2, -1, -1):
             J = np.linalg.solve(predicted_cov[k + 1], Phi @ filtered_cov[k]).T
-            states[k] = states[k] + J @ (states[k + 1] - predicted[k + 1])
+            smoother_gains[k] = J
             P = filtered_cov[k] + J @ (filtered_cov[k + 1] - predicted_cov[k + 1]) @ J.T
             filtered_cov[k] = 0.5 * (P + P.T)
     for k in range(N):
         for i in range(n):
             variances[k, i] = filtered_cov[k, i, i]
+
+
+@numba.njit(cache=True)
+def _kalman_states(Phi, B, B_next, gains, smoother_gains, x0, u, z, smooth,
+                   states):  # pragma: no cover - compiled
+    # The signal half: the filter's state update with the gains of
+    # _kalman_covariances, then (smooth) the Rauch-Tung-Striebel backward pass.
+    # u (N, m) with the first-order hold: x[k+1] = Phi x[k] + B u[k] + B_next u[k+1].
+    # The expressions are those of the one-pass filter this replaced, so the
+    # states are the same to the last bit.
+    n = Phi.shape[0]
+    N = z.shape[0]
+    predicted = np.empty((N, n))
+    x = x0.copy()
+    for k in range(N):
+        if k > 0:
+            x = Phi @ x + B @ u[k - 1] + B_next @ u[k]
+        predicted[k] = x
+        gain = gains[k]
+        x = x + gain * (z[k] - x[3])
+        states[k] = x
+    if smooth:
+        for k in range(N - 2, -1, -1):
+            J = smoother_gains[k]
+            states[k] = states[k] + J @ (states[k + 1] - predicted[k + 1])
+
+
+#: Covariance halves of recent windows (:func:`_covariances`), most recent last.
+_COVARIANCE_CACHE: 'collections.OrderedDict' = collections.OrderedDict()
+_COVARIANCE_CACHE_SIZE = 8
+_COVARIANCE_LOCK = threading.Lock()
+
+
+def _covariances(Phi, Q, R, P0, N: int, smooth: bool):
+    """Filter gains, smoother gains and variances of a window of ``N`` samples.
+
+    They depend on the model and the window length only, not on the signals,
+    and cost nine tenths of a smoother run (the 5 x 5 covariance recursion
+    and a solve per sample, against a matrix-vector product or two for the
+    states).  Successive windows of an estimator (a refit of the shifted
+    window, the online estimator's windows) have the same length and model,
+    so the last few are kept (read-only arrays).
+    """
+    key = (Phi.tobytes(), Q.tobytes(), float(R), P0.tobytes(), int(N), bool(smooth))
+    with _COVARIANCE_LOCK:
+        cached = _COVARIANCE_CACHE.get(key)
+        if cached is not None:
+            _COVARIANCE_CACHE.move_to_end(key)
+            return cached
+    n = Phi.shape[0]
+    gains = np.empty((N, n))
+    smoother_gains = np.zeros((N, n, n))
+    variances = np.empty((N, n))
+    _kalman_covariances(Phi, Q, R, P0, N, smooth, gains, smoother_gains, variances)
+    for array in (gains, smoother_gains, variances):
+        array.setflags(write=False)
+    cached = (gains, smoother_gains, variances)
+    with _COVARIANCE_LOCK:
+        _COVARIANCE_CACHE[key] = cached
+        while len(_COVARIANCE_CACHE) > _COVARIANCE_CACHE_SIZE:
+            _COVARIANCE_CACHE.popitem(last=False)
+    return cached
+
+
+@functools.lru_cache(maxsize=16)
+def _discrete_model(vehicle: VehicleParameters, dt: float, settings: ObserverSettings):
+    """FOH model, process and measurement noise, initial covariance (read-only arrays).
+
+    Cached: an estimator makes an observer for every window, with the same
+    vehicle, sample time and settings (two matrix exponentials each).
+    """
+    continuous = observer_system(vehicle)
+    discrete = discretize(continuous, dt, 'foh')
+    intensity = np.zeros((5, 5))
+    intensity[2, 2] = settings.heading_rate_std ** 2
+    intensity[4, 4] = settings.lateral_force_rate_std ** 2
+    arrays = (np.ascontiguousarray(discrete.A), np.ascontiguousarray(discrete.B),
+              np.ascontiguousarray(discrete.B_next), _process_noise(continuous.A, intensity, dt),
+              np.diag(np.square(settings.initial_std)))
+    for array in arrays:
+        array.setflags(write=False)
+    Phi, B, B_next, Q, P0 = arrays
+    return Phi, B, B_next, Q, settings.lateral_error_std ** 2, P0
 
 
 class VehicleObserver:
@@ -224,17 +309,8 @@ class VehicleObserver:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f'sample time must be positive, got {dt!r}')
         self.dt = float(dt)
-        continuous = observer_system(self.vehicle)
-        discrete = discretize(continuous, self.dt, 'foh')
-        self._Phi = np.ascontiguousarray(discrete.A)
-        self._B = np.ascontiguousarray(discrete.B)
-        self._B_next = np.ascontiguousarray(discrete.B_next)
-        intensity = np.zeros((5, 5))
-        intensity[2, 2] = self.settings.heading_rate_std ** 2
-        intensity[4, 4] = self.settings.lateral_force_rate_std ** 2
-        self._Q = _process_noise(continuous.A, intensity, self.dt)
-        self._R = self.settings.lateral_error_std ** 2
-        self._P0 = np.diag(np.square(self.settings.initial_std))
+        (self._Phi, self._B, self._B_next, self._Q, self._R,
+         self._P0) = _discrete_model(self.vehicle, self.dt, self.settings)
         self.reset()
 
     # ------------------------------------------------------------------ windows
@@ -252,9 +328,10 @@ class VehicleObserver:
         x0 = np.zeros(5)
         x0[_MEASURED] = z[0]
         states = np.empty((z.size, 5))
-        variances = np.empty((z.size, 5))
-        _kalman(self._Phi, self._B, self._B_next, self._Q, self._R, x0, self._P0, u, z,
-                smooth, states, variances)
+        gains, smoother_gains, variances = _covariances(self._Phi, self._Q, self._R,
+                                                        self._P0, z.size, smooth)
+        _kalman_states(self._Phi, self._B, self._B_next, gains, smoother_gains, x0, u, z,
+                       smooth, states)
         return VehicleStates(states, np.sqrt(np.maximum(variances, 0.0)), self.vehicle.l_p)
 
     def smooth(self, wheel_angle, curvature, lateral_error) -> VehicleStates:

@@ -173,3 +173,27 @@ def test_random_drivers_keep_the_lane_and_are_none_of_the_profiles():
         assert np.max(np.abs(run.lateral_error)) <= 0.8
         assert all(driver.values != p.values for p in SIMULATOR_PROFILES.values())
     assert drivers[0].values != drivers[1].values
+
+
+def test_observer_covariances_are_shared_by_windows_of_one_length():
+    # the gains do not depend on the signals: two windows of one length share them,
+    # and each window's states are those of its own run from an empty cache
+    from steer_model import observer as observer_module
+    run, _ = remnant_drive(get_driver('smooth'), 0.2, 1200.0, duration=30.0, seed=2)
+    first, second = slice(0, 2000), slice(1000, 3000)
+    observer = VehicleObserver()
+    observer_module._COVARIANCE_CACHE.clear()
+    alone = observer.smooth(run.wheel_angle[second], run.curvature[second],
+                            run.lateral_error[second])
+    observer_module._COVARIANCE_CACHE.clear()
+    observer.smooth(run.wheel_angle[first], run.curvature[first], run.lateral_error[first])
+    assert len(observer_module._COVARIANCE_CACHE) == 1
+    shared = VehicleObserver().smooth(run.wheel_angle[second], run.curvature[second],
+                                      run.lateral_error[second])
+    assert len(observer_module._COVARIANCE_CACHE) == 1
+    np.testing.assert_array_equal(shared.states, alone.states)
+    np.testing.assert_array_equal(shared.std, alone.std)
+    # another length, another entry; the filter's gains are not the smoother's
+    observer.filter(run.wheel_angle[first], run.curvature[first], run.lateral_error[first])
+    observer.smooth(run.wheel_angle[:500], run.curvature[:500], run.lateral_error[:500])
+    assert len(observer_module._COVARIANCE_CACHE) == 3
