@@ -4,7 +4,8 @@ The estimator simulates the model tens of thousands of times per fit, so the
 time loop is compiled with numba (the loop is inherently sequential in time;
 numpy can only vectorize it over the population, which leaves a Python loop of
 one iteration per sample).  The compiled kernel runs the members of a batch
-in parallel threads.  Results do not depend on the number of threads.
+in parallel threads, a batch of fewer than :data:`SERIAL_BATCH` members in the
+calling thread.  Results do not depend on the number of threads.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Optional
 import numba
 import numpy as np
 
-from ._kernels import KERNELS
+from ._kernels import KERNELS, SERIAL_KERNELS, STRUCTURED_KERNELS
 from .parameters import VehicleParameters
 from .statespace import StateSpace, build_system
 
@@ -29,6 +30,14 @@ __all__ = [
     'DiscreteStepper',
 ]
 
+
+#: Batches smaller than this run in the calling thread (the ``_serial`` kernels): a
+#: Levenberg-Marquardt evaluation simulates one to three members, for which
+#: waking numba's threads costs more than they gain -- on a busy machine tens
+#: of times more (measured, 6,000 samples of the 8-state regressor filters, one
+#: member: 0.34 ms in the calling thread, 10 ms through the thread pool with
+#: the two cores shared by other jobs).
+SERIAL_BATCH = 4
 
 #: Input holds of :func:`discretize`.
 HOLDS = ('zoh', 'foh')
@@ -220,6 +229,32 @@ def _lsim_kernel(Ad, Bd, C, D, u, x0, y, targets, weights, sse,
                     x[r, b] = xn[r, b]
 
 
+_ZERO_MASKS: dict = {}
+
+
+def _structured_kernel(Ad, Bd, C, D, serial: bool):
+    """Return the kernel of a sparsity pattern the system has (``_kernelgen.STRUCTURED``), or None.
+
+    The system qualifies when every member is exactly zero outside the
+    pattern (a non-finite member does not); the kernel then gives the dense
+    kernel's outputs with the zero terms left out.
+    """
+    shape = (Ad.shape[-1], Bd.shape[-1], C.shape[0])
+    entry = STRUCTURED_KERNELS.get(shape)
+    if entry is None:
+        return None
+    pattern, parallel_kernel, serial_kernel = entry
+    zeros = _ZERO_MASKS.get(shape)
+    if zeros is None:
+        zeros = _ZERO_MASKS[shape] = tuple(
+            np.array([[c == '0' for c in row] for row in pattern[key]]) for key in 'ABCD')
+    zero_A, zero_B, zero_C, zero_D = zeros
+    if not (np.all(Ad[:, zero_A] == 0.0) and np.all(Bd[:, zero_B] == 0.0)
+            and np.all(C[zero_C] == 0.0) and np.all(D[zero_D] == 0.0)):
+        return None
+    return serial_kernel if serial else parallel_kernel
+
+
 def _run_kernel(system: StateSpace, inputs, x0, store: bool, targets=None, weights=None):
     """Check shapes, convert to the kernel's layout and run it."""
     if system.dt is None:
@@ -271,7 +306,12 @@ def _run_kernel(system: StateSpace, inputs, x0, store: bool, targets=None, weigh
                      else np.ascontiguousarray(weights, dtype=float))
         if weights_a.shape != (n_steps,):
             raise ValueError(f'weights must have shape ({n_steps},), got {weights_a.shape}')
-    kernel = KERNELS.get((n, m, p))
+    serial = n_batch < SERIAL_BATCH
+    kernel = _structured_kernel(Ad, Bd, C, D, serial)
+    if kernel is None:
+        kernel = KERNELS.get((n, m, p))
+        if kernel is not None and serial:
+            kernel = SERIAL_KERNELS[(n, m, p)]
     with np.errstate(all='ignore'):
         if kernel is not None:
             y = np.empty((n_batch, n_steps if store else 0, p))

@@ -1,5 +1,7 @@
 """Physics identities and behaviour of the steer_model package."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.integrate
@@ -11,7 +13,8 @@ from steer_model import (VehicleParameters, build_system, discretize, get_driver
 from steer_model._kernelgen import module_source
 from steer_model.datasets import closed_loop_run, thesis_step1_data
 from steer_model.scenarios import make_scenario, scenario_names
-from steer_model.statespace import steering_column_matrices, vehicle_lateral_matrices
+from steer_model.statespace import (StateSpace, steering_column_matrices,
+                                    vehicle_lateral_matrices)
 
 TABLE_2_2 = dict(K_p=0.11, K_c=7.78, T_I=2.96, T_L=1.53, tau_p=0.001, K_r=2.46, K_t=6.15)
 VEHICLE = VehicleParameters()
@@ -272,3 +275,62 @@ def test_driver_structure_is_the_identification_structure_without_the_column():
     eigenvalues = np.sort(np.linalg.eigvals(system.A).real)
     assert eigenvalues[-1] == pytest.approx(0.0, abs=1e-12)
     assert eigenvalues[-2] < 0
+
+
+def test_serial_and_structured_kernels_give_the_dense_kernels_outputs_bitwise():
+    import importlib
+    simulate_module = importlib.import_module('steer_model.simulate')
+    from steer_model._kernels import KERNELS, SERIAL_KERNELS, STRUCTURED_KERNELS
+    rng = np.random.default_rng(8)
+    # every shape: the members of a batch in threads or in the calling thread
+    for shape, parallel in KERNELS.items():
+        n, m, p = shape
+        Ad = rng.standard_normal((3, n, n)) * 0.3 / n
+        Bd = rng.standard_normal((3, n, m))
+        C, D = rng.standard_normal((p, n)), rng.standard_normal((p, m))
+        u, x0 = rng.standard_normal((1, 500, m)), rng.standard_normal((3, n))
+        targets, weights = rng.standard_normal((500, p)), rng.random(500)
+        outputs = []
+        for kernel in (parallel, SERIAL_KERNELS[shape]):
+            y, sse = np.empty((3, 500, p)), np.empty((3, p))
+            kernel(Ad, Bd, C, D, u, x0, y, targets, weights, sse)
+            outputs.append((y, sse))
+        np.testing.assert_array_equal(outputs[0][0], outputs[1][0])
+        np.testing.assert_array_equal(outputs[0][1], outputs[1][1])
+    # a system with the regressor filters' pattern: lsim takes the structured kernel,
+    # with the dense kernel's outputs to the last bit
+    pattern = STRUCTURED_KERNELS[(8, 6, 4)][0]
+    masks = {k: np.array([[c == '1' for c in row] for row in pattern[k]]) for k in 'ABCD'}
+    A = np.where(masks['A'], rng.uniform(-1.0, -0.1, (8, 8)), 0.0)
+    B = rng.standard_normal((8, 3)) * masks['B'][:, :3]
+    system = discretize(StateSpace(A[None].repeat(5, 0), B[None].repeat(5, 0),
+                                   masks['C'].astype(float), np.zeros((4, 3)), None,
+                                   tuple('x%d' % i for i in range(8)), ('a', 'b', 'c'),
+                                   ('p', 'q', 'r', 's')), 0.01, 'foh')
+    inputs = rng.standard_normal((2000, 3)).cumsum(axis=0)
+    assert simulate_module._structured_kernel(
+        system.A, np.concatenate([system.B, system.B_next], axis=-1), system.C,
+        np.zeros((4, 6)), False) is STRUCTURED_KERNELS[(8, 6, 4)][1]
+    structured = lsim(system, inputs)
+    one = lsim(_member(system, 0), inputs)      # a batch of one: the serial kernel
+    saved = dict(STRUCTURED_KERNELS)
+    STRUCTURED_KERNELS.clear()
+    try:
+        dense = lsim(system, inputs)
+        dense_one = lsim(_member(system, 0), inputs)
+    finally:
+        STRUCTURED_KERNELS.update(saved)
+    np.testing.assert_array_equal(structured, dense)
+    np.testing.assert_array_equal(one, dense_one)
+    # a system that breaks the pattern gets the dense kernel
+    broken = dataclasses.replace(system, A=system.A + 1e-9)
+    assert simulate_module._structured_kernel(
+        broken.A, np.concatenate([broken.B, broken.B_next], axis=-1), broken.C,
+        np.zeros((4, 6)), True) is None
+    np.testing.assert_allclose(lsim(broken, inputs), dense, rtol=1e-3, atol=1e-3)
+
+
+def _member(system, index):
+    """Member ``index`` of a batched system, as a batch of one."""
+    return dataclasses.replace(system, A=system.A[index:index + 1], B=system.B[index:index + 1],
+                               B_next=system.B_next[index:index + 1])
