@@ -354,6 +354,8 @@ class DriverWindow:
                              else ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p'))
         self._time = np.arange(self.n_samples) * self.dt
         self._whitened = None
+        self._last_member = None          # see _member
+        self._last_evaluation = None      # see evaluate
         self._energy = float(self.torque[self.skip:] @ self.torque[self.skip:])
         if not self._energy > 0:
             raise ValueError('the measured torque is identically zero; the closed-loop method '
@@ -579,16 +581,72 @@ class DriverWindow:
             Also compute the Jacobian.
         step : float
             Forward-difference step in ``log T_I``, ``log tau_p``.
+
+        Notes
+        -----
+        The last point's innovations are kept (the arrays are shared: do not
+        modify them): Levenberg-Marquardt asks for the residual and then the
+        Jacobian at the same point, and scipy's driver evaluates the start
+        twice.  A repeated point costs nothing, the Jacobian adds the two
+        perturbed filters only.
         """
         a = np.asarray(ar, dtype=float).ravel()
-        order = a.size
         coefficients = self.coefficients(z)
-        T_I, tau_p = np.full(3 if jacobian else 1, coefficients.T_I), \
-            np.full(3 if jacobian else 1, coefficients.tau_p)
-        if jacobian:
-            T_I[1] *= np.exp(step)
-            tau_p[2] *= np.exp(step)
-        regressors, nuisance = self.regressors(T_I, tau_p)
+        key = (np.asarray(z, dtype=float).tobytes(), a.tobytes())
+        if self._last_evaluation is None or self._last_evaluation[0] != key:
+            self._last_evaluation = (key, self._innovations(coefficients, a))
+        value, internals = self._last_evaluation[1]
+        if not jacobian or not value.valid:
+            return value
+        regressors, nuisance, whiten, basis = internals
+        c, error, nuisance_w = value.nuisance, value.error, value.nuisance_whitened
+        # the two members of the forward differences; the unperturbed one is the
+        # residual's own (a batch of three before: the same numbers, the members of
+        # a batch do not interact)
+        factor = np.exp(step)
+        T_I, tau_p = coefficients.T_I, coefficients.tau_p
+        perturbed, perturbed_nuisance = self.regressors(np.array([T_I * factor, T_I]),
+                                                        np.array([tau_p, tau_p * factor]))
+        beta = coefficients.beta
+        names = self.search_names
+        jac_z = -(whiten(regressors) @ self.coefficient_jacobian(z))
+        for k, name in enumerate(('T_I', 'tau_p')):
+            d_output = ((perturbed[k] - regressors) @ beta
+                        + (perturbed_nuisance[k] - nuisance) @ c) / step
+            jac_z[:, names.index(name)] -= whiten(d_output)
+        n = error.size
+        order = a.size
+        start = n - jac_z.shape[0]
+        jac = np.empty((jac_z.shape[0], jac_z.shape[1] + order))
+        jac[:, :jac_z.shape[1]] = jac_z
+        if order:
+            # column i - 1 is the error delayed by i samples, error[start - i:n - i]
+            jac[:, jac_z.shape[1]:] = np.lib.stride_tricks.sliding_window_view(
+                error[start - order:n - 1], order)[:, ::-1]
+        if not np.all(np.isfinite(jac)):
+            return _Evaluation(value.innovations, error, c, None, nuisance_w, False)
+        if basis is None:
+            basis = internals[3] = _orthonormal_basis(nuisance_w)
+        jac -= basis @ (basis.T @ jac)
+        return _Evaluation(value.innovations, error, c, jac, nuisance_w, True)
+
+    def _member(self, T_I: float, tau_p: float) -> Tuple[np.ndarray, np.ndarray]:
+        """Regressors and nuisance regressors of one (T_I, tau_p), shapes (N, 4), (N, 2).
+
+        The last member is kept: Levenberg-Marquardt asks for the residual and
+        then the Jacobian at the same point, and the fit's last steps for the
+        torque there.
+        """
+        key = (float(T_I), float(tau_p))
+        if self._last_member is None or self._last_member[0] != key:
+            regressors, nuisance = self.regressors([T_I], [tau_p])
+            self._last_member = (key, regressors[0], nuisance[0])
+        return self._last_member[1], self._last_member[2]
+
+    def _innovations(self, coefficients: _Coefficients, a: np.ndarray):
+        """:meth:`evaluate` without the Jacobian, and what the Jacobian reuses."""
+        order = a.size
+        regressors, nuisance = self._member(coefficients.T_I, coefficients.tau_p)
         polynomial = np.concatenate([[1.0], a])
         start = max(order, self.skip)
 
@@ -597,40 +655,23 @@ class DriverWindow:
                 x = scipy.signal.lfilter(polynomial, [1.0], x, axis=0)
             return x[start:]
 
-        beta = coefficients.beta
         with np.errstate(all='ignore'):
-            base = self.torque - regressors[0] @ beta
+            base = self.torque - regressors @ coefficients.beta
             base_w = whiten(base)
-            nuisance_w = whiten(nuisance[0])
+            nuisance_w = whiten(nuisance)
         if not (np.all(np.isfinite(base_w)) and np.all(np.isfinite(nuisance_w))):
-            return _Evaluation(None, None, None, None, None, False)
+            return _Evaluation(None, None, None, None, None, False), None
         c = np.linalg.lstsq(nuisance_w, base_w, rcond=1e-10)[0]
         innovations = base_w - nuisance_w @ c
-        error = base - nuisance[0] @ c
-        if not jacobian:
-            return _Evaluation(innovations, error, c, None, nuisance_w, True)
-        columns = [-(whiten(regressors[0]) @ self.coefficient_jacobian(z))]
-        names = self.search_names
-        jac_z = columns[0]
-        for k, name in ((1, 'T_I'), (2, 'tau_p')):
-            d_output = ((regressors[k] - regressors[0]) @ beta
-                        + (nuisance[k] - nuisance[0]) @ c) / step
-            jac_z[:, names.index(name)] -= whiten(d_output)
-        n = error.size
-        lagged = (np.column_stack([error[start - i:n - i] for i in range(1, order + 1)])
-                  if order else np.zeros((n - start, 0)))
-        jac = np.concatenate([jac_z, lagged], axis=1)
-        if not np.all(np.isfinite(jac)):
-            return _Evaluation(innovations, error, c, None, nuisance_w, False)
-        basis = _orthonormal_basis(nuisance_w)
-        jac = jac - basis @ (basis.T @ jac)
-        return _Evaluation(innovations, error, c, jac, nuisance_w, True)
+        error = base - nuisance @ c
+        return (_Evaluation(innovations, error, c, None, nuisance_w, True),
+                [regressors, nuisance, whiten, None])
 
     def simulate_torque(self, z: np.ndarray, c: np.ndarray) -> np.ndarray:
         """Driver model's torque ``T(z) + nuisance @ c`` over the window [N m]."""
         coefficients = self.coefficients(z)
-        regressors, nuisance = self.regressors([coefficients.T_I], [coefficients.tau_p])
-        return regressors[0] @ coefficients.beta + nuisance[0] @ c
+        regressors, nuisance = self._member(coefficients.T_I, coefficients.tau_p)
+        return regressors @ coefficients.beta + nuisance @ c
 
     @property
     def scale(self) -> float:

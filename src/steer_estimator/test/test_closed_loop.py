@@ -112,6 +112,26 @@ def test_whitened_regressors_are_the_regressors_of_the_whitened_inputs():
                                rtol=1e-6, atol=1e-6 * np.abs(plain).max())
 
 
+def test_repeated_points_give_the_same_numbers_as_a_fresh_window():
+    # evaluate keeps the last point (Levenberg-Marquardt asks for the residual, then
+    # the Jacobian there); what it returns must not depend on what was asked before
+    run, _ = remnant_drive('relaxed', 0.15, 1200.0, duration=20.0, seed=2)
+    states = VehicleObserver().smooth(run.wheel_angle, run.curvature, run.lateral_error)
+    args = (run.curvature, states.near_angle, run.wheel_angle, run.torque, 0.01)
+    used = DriverWindow(*args)
+    z = used.search_vector(get_driver('relaxed').values)
+    ar = np.array(NoiseModel.fit(used.profile_residual(0.37, 0.09), 6).coefficients)
+    for point, noise, step in ((z, ar, 1e-6), (z, ar, 1e-4), (z + 0.01, ar, 1e-6),
+                               (z + 0.01, (), 1e-6), (z, ar, 1e-6)):
+        used.evaluate(point, noise)
+        repeated = used.evaluate(point, noise, jacobian=True, step=step)
+        fresh = DriverWindow(*args).evaluate(point, noise, jacobian=True, step=step)
+        for name in ('innovations', 'error', 'nuisance', 'jacobian', 'nuisance_whitened'):
+            np.testing.assert_array_equal(getattr(repeated, name), getattr(fresh, name))
+        np.testing.assert_array_equal(used.simulate_torque(point, fresh.nuisance),
+                                      DriverWindow(*args).simulate_torque(point, fresh.nuisance))
+
+
 def test_jacobian_matches_finite_differences():
     run, _ = remnant_drive('relaxed', 0.15, 1200.0, duration=20.0, seed=2)
     states = VehicleObserver().smooth(run.wheel_angle, run.curvature, run.lateral_error)
