@@ -61,6 +61,7 @@ import time
 from typing import Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
+from steer_model.blas import single_threaded as single_threaded_blas
 from steer_model.io import InputDataError, SignalTable, resample_uniform
 from steer_model.observer import ObserverSettings
 from steer_model.simulate import lsim
@@ -1109,10 +1110,13 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
     settings = settings or FitSettings()
     dt = validate_window(data, settings)
     truth_values = None if truth is None else truth_for_model(truth, settings.model)
-    excitation = _check_excitation(data, settings)
     if settings.method == 'closed-loop':
-        return _fit_closed_loop(data, settings, dt, initial, truth_values, excitation, progress,
-                                start_time, hint)
+        # small matrices: OpenBLAS's threads cost more than they bring (steer_model.blas)
+        with single_threaded_blas():
+            excitation = _check_excitation(data, settings)
+            return _fit_closed_loop(data, settings, dt, initial, truth_values, excitation,
+                                    progress, start_time, hint)
+    excitation = _check_excitation(data, settings)
     u = np.column_stack([data.curvature, data.lateral_error]).astype(float)
     y = np.column_stack([data.torque, data.wheel_angle]).astype(float)
     objective = _objective(settings, u, y, dt, 1)

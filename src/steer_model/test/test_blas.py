@@ -1,0 +1,41 @@
+"""steer_model.blas: one OpenBLAS thread inside the block, the counts restored after."""
+
+import threading
+
+import numpy as np
+
+from steer_model import blas
+
+
+def test_single_threaded_sets_one_thread_and_restores_the_counts():
+    before = blas.openblas_threads()
+    assert before, 'numpy and scipy bundle OpenBLAS: it should be found'
+    with blas.single_threaded():
+        assert blas.openblas_threads() == [1] * len(before)
+        with blas.single_threaded():                 # re-entrant
+            assert blas.openblas_threads() == [1] * len(before)
+        assert blas.openblas_threads() == [1] * len(before)
+        x = np.random.default_rng(0).standard_normal((3000, 30))
+        np.testing.assert_allclose(np.linalg.svd(x, compute_uv=False)[0] ** 2,
+                                   np.linalg.eigvalsh(x.T @ x)[-1], rtol=1e-10)
+    assert blas.openblas_threads() == before
+
+
+def test_single_threaded_blocks_in_threads_share_the_setting():
+    before = blas.openblas_threads()
+    inside, release = threading.Event(), threading.Event()
+
+    def worker():
+        with blas.single_threaded():
+            inside.set()
+            release.wait(10)
+
+    thread = threading.Thread(target=worker)
+    thread.start()
+    assert inside.wait(10)
+    with blas.single_threaded():
+        pass                                         # leaving first does not restore
+    assert blas.openblas_threads() == [1] * len(before)
+    release.set()
+    thread.join(10)
+    assert blas.openblas_threads() == before
