@@ -651,9 +651,21 @@ class DriverWindow:
         start = max(order, self.skip)
 
         def whiten(x):
-            if order:
-                x = scipy.signal.lfilter(polynomial, [1.0], x, axis=0)
-            return x[start:]
+            # A(q) x from sample `start` on: what scipy.signal.lfilter(polynomial,
+            # [1], x, axis=0)[start:] returns -- it convolves each column with
+            # np.convolve -- without its per-call overhead and without the first
+            # samples, which are dropped (start >= order: full overlaps only, the
+            # same dot products).  Column-major like lfilter's result, so that the
+            # products with it take the same BLAS paths (the same last bits).
+            if not order:
+                return x[start:]
+            segment = x[start - order:]
+            if x.ndim == 1:
+                return np.convolve(polynomial, segment, mode='valid')
+            out = np.empty((x.shape[0] - start, x.shape[1]), order='F')
+            for column in range(x.shape[1]):
+                out[:, column] = np.convolve(polynomial, segment[:, column], mode='valid')
+            return out
 
         with np.errstate(all='ignore'):
             base = self.torque - regressors @ coefficients.beta

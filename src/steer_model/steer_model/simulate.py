@@ -274,7 +274,12 @@ def _run_kernel(system: StateSpace, inputs, x0, store: bool, targets=None, weigh
         # First-order hold: the kernel sees [u[k], u[k+1] of the FOH inputs]
         # as inputs, with matrix [B, B_next of those columns].
         B = np.concatenate([B, system.B_next[..., first_order]], axis=-1)
-        u = np.concatenate([u, next_samples(u)[..., first_order]], axis=-1)
+        # [u, next_samples(u)[..., first_order]], built in place (one copy of the inputs)
+        held = np.empty(u.shape[:-1] + (m + len(first_order),))
+        held[..., :m] = u
+        held[..., :-1, m:] = u[..., 1:, first_order]
+        held[..., -1:, m:] = u[..., -1:, first_order]
+        u = held
         D = np.concatenate([D, np.zeros((D.shape[0], len(first_order)))], axis=1)
         m = B.shape[-1]
     Ad = np.ascontiguousarray(system.A.reshape((-1, n, n)), dtype=float)
