@@ -10,7 +10,8 @@ run on this machine:
   (T_I, tau_p) at 25 Hz, LM screening, joint prediction-error LM with AR(32)),
   median of a few seeds;
 * a warm-started refit (LM from the global estimate and its noise model, on the
-  window shifted by 10 s), median of a few;
+  window shifted by 10 s), median of a few, with its CPU time (less sensitive
+  to other jobs than the wall time);
 * a naive baseline measured in the same run: every simulation the default fit
   runs (counted: members x samples of the regressor filters), done one
   candidate at a time as a Python loop over the samples with the FOH matrices
@@ -119,11 +120,19 @@ def main(argv=None):
     fit_cpu = statistics.median(cpu_times)
     samples = statistics.median(n for _, n in fits)
 
-    warm_times = []
+    warm_times, warm_cpu_times, warm_samples = [], [], []
     for repeat in range(args.repeats):
-        warm = fit(shifted, settings, initial=fits[repeat % len(fits)][0])
+        cpu_start = time.process_time()
+        with _Counter() as counter:
+            warm = fit(shifted, settings, initial=fits[repeat % len(fits)][0])
+        warm_cpu_times.append(time.process_time() - cpu_start)
         warm_times.append(warm.wall_time)
+        warm_samples.append(counter.samples)
     warm_time = statistics.median(warm_times)
+    warm_cpu = statistics.median(warm_cpu_times)
+    print(f'  warm refits: {", ".join(f"{t:.3f}" for t in warm_times)} s wall, '
+          f'{", ".join(f"{t:.3f}" for t in warm_cpu_times)} s CPU; '
+          f'{statistics.median(warm_samples) / 1e6:.2f} M simulated samples', flush=True)
 
     # naive: the same simulated samples, one candidate at a time in Python
     from steer_model.observer import VehicleObserver
@@ -157,6 +166,7 @@ def main(argv=None):
         ('ratio naive / default fit', f'{ratio:.0f}x', ''),
         ('warm-started refit, window shifted 10 s (median)', f'{warm_time:.3f} s',
          f'<= {TARGET_WARM_S:g} s: {"ok" if warm_time <= TARGET_WARM_S else "MISSED"}'),
+        ('  CPU time of the process (all threads, median)', f'{warm_cpu:.3f} s', ''),
         ('ratio naive fit / warm refit', f'{warm_ratio:.0f}x', ''),
         ('load average (1 min) at start / end',
          f'{load_start:.1f} / {os.getloadavg()[0]:.1f}', 'other jobs slow the wall times'),
@@ -172,7 +182,10 @@ def main(argv=None):
                        'simulated_samples': samples,
                        'naive_per_sample_s': naive_per_sample, 'naive_fit_s': naive_fit,
                        'ratio': ratio, 'warm_start_s': warm_time,
-                       'warm_start_s_all': warm_times}, handle, indent=2)
+                       'warm_start_s_all': warm_times, 'warm_start_cpu_s': warm_cpu,
+                       'warm_start_cpu_s_all': warm_cpu_times,
+                       'load_average_start_end': [load_start, os.getloadavg()[0]]},
+                      handle, indent=2)
     return 0
 
 
