@@ -587,7 +587,7 @@ class DriverWindow:
         The last point's innovations are kept (the arrays are shared: do not
         modify them): Levenberg-Marquardt asks for the residual and then the
         Jacobian at the same point, and scipy's driver evaluates the start
-        twice.  A repeated point costs nothing, the Jacobian adds the two
+        again.  A repeated point costs nothing, the Jacobian adds the two
         perturbed filters only.
         """
         a = np.asarray(ar, dtype=float).ravel()
