@@ -1,4 +1,4 @@
-"""Run OpenBLAS in the calling thread for the duration of a small computation.
+"""Run the BLAS in the calling thread for the duration of a small computation.
 
 Why.  The closed-loop fit's linear algebra is small -- tall matrices of a
 few thousand rows and at most 38 columns, the 8 x N Hankel matrices of the
@@ -17,94 +17,57 @@ closed-loop fits, the covariance's SVD differs by about 1e-14 relative
 between one and two threads, nothing else.  Inside :func:`single_threaded`
 the result is the same on any number of cores.
 
-How.  ``openblas_set_num_threads`` of every OpenBLAS library the process has
-loaded (numpy's and scipy's wheels each bundle one, with prefixed symbol
-names), found in ``/proc/self/maps`` -- what ``threadpoolctl`` does for
-OpenBLAS, without the dependency.  Elsewhere (no ``/proc``, another BLAS)
-:func:`single_threaded` changes nothing.
+How.  :mod:`threadpoolctl` finds the BLAS libraries the process has loaded
+(numpy's and scipy's wheels each bundle an OpenBLAS) and sets their thread
+counts; this module adds only what it does not do: re-entrant blocks shared
+by threads (the limit is per process), restored when the last one leaves.
 """
 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import threading
-from typing import List, Optional, Tuple
+from typing import List, Optional
 
 import numpy.linalg  # noqa: F401 -- loads numpy's OpenBLAS before the look-up
 import scipy.linalg  # noqa: F401 -- and scipy's
+from threadpoolctl import ThreadpoolController
 
 __all__ = ['openblas_threads', 'single_threaded']
 
-# (getter, setter) symbol names of OpenBLAS builds: plain, 64-bit integer
-# interface, and the scipy-openblas builds that numpy's and scipy's wheels carry
-_SYMBOLS = tuple((f'{prefix}openblas_get_num_threads{suffix}',
-                  f'{prefix}openblas_set_num_threads{suffix}')
-                 for prefix in ('', 'scipy_') for suffix in ('', '64_'))
-
 _lock = threading.Lock()
 _depth = 0
-_saved: List[Tuple[object, object, int]] = []
-_libraries: Optional[list] = None
+_limiter = None
+_controller: Optional[ThreadpoolController] = None
 
 
-def _loaded_openblas() -> list:
-    """Return ``(get, set)`` functions of every loaded OpenBLAS library.
-
-    Looked up once, at the first call (reading ``/proc/self/maps`` takes about
-    a millisecond); numpy's and scipy's libraries are loaded by then (this
-    module imports both).
-    """
-    global _libraries
-    if _libraries is not None:
-        return _libraries
-    try:
-        with open('/proc/self/maps') as maps:
-            fields = [line.split(None, 5) for line in maps if 'openblas' in line.lower()]
-    except OSError:
-        fields = []
-    found = []
-    for path in sorted({f[5].strip() for f in fields if len(f) == 6}):
-        try:
-            library = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for get_name, set_name in _SYMBOLS:
-            getter = getattr(library, get_name, None)
-            setter = getattr(library, set_name, None)
-            if getter is not None and setter is not None:
-                getter.restype = ctypes.c_int
-                setter.argtypes = [ctypes.c_int]
-                found.append((getter, setter))
-                break
-    _libraries = found
-    return found
+def _blas() -> ThreadpoolController:
+    """Return the controller of the loaded BLAS libraries (looked up once, ~1 ms)."""
+    global _controller
+    if _controller is None:
+        _controller = ThreadpoolController().select(user_api='blas')
+    return _controller
 
 
 def openblas_threads() -> List[int]:
-    """Return the thread count of every loaded OpenBLAS library (empty: none found)."""
+    """Return the thread count of every loaded BLAS library (empty: none found)."""
     with _lock:
-        return [int(getter()) for getter, _ in _loaded_openblas()]
+        return [int(library.num_threads) for library in _blas().lib_controllers]
 
 
 @contextlib.contextmanager
 def single_threaded():
-    """Run the enclosed block with one OpenBLAS thread, then restore the counts.
+    """Run the enclosed block with one BLAS thread, then restore the counts.
 
     Re-entrant, and shared by threads: the first block to enter sets one
-    thread, the last to leave restores what was set before.  OpenBLAS's
+    thread, the last to leave restores what was set before.  The BLAS
     setting is per process, so other threads' BLAS calls run single-threaded
     meanwhile too.
     """
-    global _depth
+    global _depth, _limiter
     with _lock:
         if _depth == 0:
-            _saved.clear()
-            for getter, setter in _loaded_openblas():
-                count = int(getter())
-                if count != 1:
-                    setter(1)
-                    _saved.append((getter, setter, count))
+            _limiter = _blas().limit(limits=1)
         _depth += 1
     try:
         yield
@@ -112,6 +75,5 @@ def single_threaded():
         with _lock:
             _depth -= 1
             if _depth == 0:
-                for _, setter, count in _saved:
-                    setter(count)
-                _saved.clear()
+                _limiter.restore_original_limits()
+                _limiter = None
