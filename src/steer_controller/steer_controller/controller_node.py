@@ -150,6 +150,7 @@ class ControllerNode(Node):
         self._last_wall = time.monotonic()
         self._counts = {'received': 0, 'late': 0, 'dropped_pending': 0, 'published': 0,
                         'profiles_received': 0, 'idle_steps': 0}
+        self._received = {signal: 0 for signal in SIGNAL_TOPICS}
         self._last_output = None
         self._assist_pub = self.create_publisher(ScalarStamped, ASSIST_TOPIC, SIGNAL_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
@@ -248,6 +249,7 @@ class ControllerNode(Node):
         ready = []
         with self._lock:
             self._counts['received'] += 1
+            self._received[signal] += 1
             if self._last_stamp_ns is not None and stamp <= self._last_stamp_ns and \
                     self._last_stamp_ns - stamp < 1_000_000_000:
                 self._counts['late'] += 1          # older than the last stepped sample
@@ -339,10 +341,17 @@ class ControllerNode(Node):
         self._diag_pub.publish(msg)
 
     def counters(self) -> dict:
-        """Return a snapshot of the counters, for the tests and the demo."""
+        """Return a snapshot of the counters, for the tests, the demo and the soak.
+
+        Besides the core's and the node's counters: ``received_<signal>`` per
+        input topic and ``pending``, the stamps waiting for their other
+        signals (at most :data:`MAX_PENDING`).
+        """
         with self._lock:
             result = dict(self._core.counters)
             result.update(self._counts)
+            result.update({f'received_{signal}': n for signal, n in self._received.items()})
+            result['pending'] = len(self._pending)
             result['last_refusal'] = self._core.last_refusal
             return result
 

@@ -974,9 +974,16 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ for tests and the demo
     def counters(self) -> dict:
-        """Return a snapshot of the window statistics and the fit counters."""
+        """Return a snapshot of the window statistics and the fit counters.
+
+        Also the buffer: ``buffered_samples`` (complete rows held) of
+        ``buffer_capacity`` steps, and ``fitting`` (a fit is running).
+        """
         with self._lock:
             result = self._window.stats.as_dict()
+            result.update(buffered_samples=int(self._window.buffered_steps()),
+                          buffer_capacity=int(self._window.config.capacity),
+                          fitting=not self._idle.is_set())
             result.update(fits_done=self._fits_done, fits_rejected=self._fits_rejected,
                           fit_errors=self._fit_errors, published=self._published,
                           global_fits=self._global_fits, warm_start_fits=self._warm_fits,

@@ -47,7 +47,10 @@ Lockstep (``lockstep``, as fast as possible only): a controller in the loop
 torque stamped like it; the simulator steps the next sample as soon as that
 answer arrives (and after ``LOCKSTEP_TIMEOUT`` s of wall time without one,
 counted), so the assist always acts from the next sample on -- one sample of
-latency, as in a synchronous simulator, whatever the machine's speed.
+latency, as in a synchronous simulator, whatever the machine's speed.  Only
+the time the executor runs counts towards the timeout: a tick counts at most
+``LOCKSTEP_STALL`` s, so a blocked executor (a fit holding the GIL, a loaded
+machine) is not taken for a silent controller.
 """
 
 from __future__ import annotations
@@ -95,8 +98,13 @@ AFAP_PERIOD = 0.01
 MIN_REALTIME_PERIOD = 0.001
 #: Longest a timer callback keeps stepping [s] (the executor is free after it).
 MAX_TICK_WALL = 0.05
-#: Lockstep: wall time [s] the simulator waits for the assist of a sample.
+#: Lockstep: wall time [s] the simulator waits for the assist of a sample (while the
+#: executor runs, see LOCKSTEP_STALL).
 LOCKSTEP_TIMEOUT = 1.0
+#: Lockstep: a timer tick counts at most this long [s] towards LOCKSTEP_TIMEOUT.  A longer
+#: gap between ticks means the executor was blocked (a fit holding the GIL, a loaded
+#: machine), and the answer may be waiting in a queue that was not taken yet.
+LOCKSTEP_STALL = 0.1
 #: Real-time backlog [s, wall] above which it is dropped (resync).
 MAX_BACKLOG = 0.5
 #: Diagnostics period [s, wall].
@@ -223,6 +231,8 @@ class SimulatorNode(Node):
         self._lockstep = bool(p['lockstep'])
         self._awaiting_ns: Optional[int] = None   # lockstep: the sample whose assist is due
         self._awaiting_since = 0.0
+        self._awaited = 0.0                       # lockstep: running time waited [s]
+        self._last_tick = 0.0
         self._lockstep_timeouts = 0
         self._lock = threading.RLock()
         #: Set when ``duration`` has been simulated.
@@ -242,6 +252,7 @@ class SimulatorNode(Node):
         self._resyncs = 0
         self._assist_rejected = 0
         self._assist_messages = 0
+        self._truths_published = 0
         self._last_stamp_ns = 0
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._wall_start = time.monotonic()
@@ -360,10 +371,18 @@ class SimulatorNode(Node):
         if self._pace_origin is None:
             self._first_tick()
         if self._lockstep:
+            now = time.monotonic()
             with self._lock:
                 awaiting = self._awaiting_ns
+                if awaiting is not None:
+                    # a tick after a stall counts LOCKSTEP_STALL at most: the answer may
+                    # be in a queue that the blocked executor has not taken yet
+                    waited = now - max(self._awaiting_since, self._last_tick)
+                    self._awaited += min(max(waited, 0.0), LOCKSTEP_STALL)
+                awaited = self._awaited
+            self._last_tick = now
             if awaiting is not None:
-                if time.monotonic() - self._awaiting_since < LOCKSTEP_TIMEOUT:
+                if awaited < LOCKSTEP_TIMEOUT:
                     return
                 self._lockstep_timeouts += 1
                 self.get_logger().warn(
@@ -379,6 +398,7 @@ class SimulatorNode(Node):
             with self._lock:
                 self._awaiting_ns = None if self._sim.done else self._last_stamp_ns
                 self._awaiting_since = time.monotonic()
+                self._awaited = 0.0
 
     def _on_realtime_tick(self) -> None:
         if not self._ready():
@@ -478,10 +498,31 @@ class SimulatorNode(Node):
         msg.vaf_closed_loop_lateral_error = math.nan
         msg.std_inflation = 1.0
         self._truth_pub.publish(msg)
+        self._truths_published += 1
         pairs = zip(truth.combination_names, truth.combination_values)
         combinations = ''.join(f', {n}={v:.4g}' for n, v in pairs)
         self.get_logger().info(f'ground truth: driver {truth.driver!r} ({truth.model}) '
                                f'since {truth.since:g} s{combinations}')
+
+    def counters(self) -> dict:
+        """Return a snapshot of the counters, for the tests, the demo and the soak.
+
+        ``samples`` is the number of simulated samples (each one message on
+        every signal topic and, as fast as possible, on ``/clock``);
+        ``truths_published`` the ground-truth messages (start, switches,
+        changes); the rest as in the diagnostics.
+        """
+        with self._lock:
+            sim = self._sim
+            return {'samples': sim.index, 'sim_time_s': sim.t, 'driver': sim.driver_text,
+                    'switch_pending': sim.switch_pending,
+                    'truths_published': self._truths_published,
+                    'assist_messages': self._assist_messages,
+                    'assist_rejected': self._assist_rejected,
+                    'assist_expirations': sim.assist_expirations,
+                    'lockstep_timeouts': self._lockstep_timeouts,
+                    'overruns': self._overruns, 'resyncs': self._resyncs,
+                    'finished': self.finished.is_set()}
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()

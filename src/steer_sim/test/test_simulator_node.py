@@ -362,3 +362,36 @@ def test_lockstep_steps_on_each_answer_and_on_after_a_timeout(context):
     # lockstep or not, nothing is lost: consecutive stamps
     stamps = [stamp for stamp, _ in recorder.samples['wheel_angle']]
     assert set(np.diff(stamps)) == {10_000_000}
+
+
+def test_lockstep_does_not_take_a_blocked_executor_for_a_silent_controller(context):
+    # found by bench/soak.py: a fit holding the GIL (or a loaded machine) blocks the executor
+    # for more than LOCKSTEP_TIMEOUT; in the first wait after it the controller's answer is
+    # published, but the simulator's timer ran before the answer was taken and counted a
+    # timeout (stepping the next sample without its assist)
+    import steer_sim.simulator_node as simulator_node
+    recorder = Recorder(context)
+    answers = recorder.node.create_publisher(ScalarStamped, 'steering/assist_torque', SIGNAL_QOS)
+
+    def answer(msg):
+        reply = ScalarStamped()
+        reply.header.stamp = msg.header.stamp
+        answers.publish(reply)
+
+    recorder.node.create_subscription(ScalarStamped, 'steering/wheel_angle', answer, SIGNAL_QOS)
+    # the recorder (the controller) is added before the simulator: in a wait where both
+    # are ready, its subscriptions run first, then the simulator's timer
+    sim, executor = start(context, recorder, realtime_factor=0.0, lockstep=True,
+                          wait_for_subscribers=1, duration=20.0)
+    try:
+        assert spin_until(executor, lambda: recorder.count() >= 100, 20.0)
+        for _ in range(2):
+            time.sleep(1.5 * simulator_node.LOCKSTEP_TIMEOUT)     # the executor is blocked
+            reached = recorder.count() + 50
+            assert spin_until(executor, lambda: recorder.count() >= reached, 20.0)
+        assert sim.counters()['lockstep_timeouts'] == 0
+    finally:
+        executor.shutdown()
+        sim.destroy_node()
+    stamps = [stamp for stamp, _ in recorder.samples['wheel_angle']]
+    assert set(np.diff(stamps)) == {10_000_000}

@@ -1,0 +1,145 @@
+"""``bench/soak.py`` in short: its loop loses nothing and its bookkeeping adds up.
+
+One simulated minute (a driver switch every 20 s, a sample every 5 s, 10 s
+windows every 5 s) through :func:`run_soak` on a private context and a free
+domain, then the outputs written and read back: so the soak script cannot
+rot silently between the (hand-run) soaks.  No timing is checked.
+"""
+
+import importlib.util
+import math
+import os
+
+import domain_coordinator
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.logging import LoggingSeverity
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DURATION = 60.0
+SWITCH_EVERY = 20.0
+SAMPLE_EVERY = 5.0
+
+
+def load_soak():
+    """Import ``bench/soak.py`` (``bench/`` is not a package)."""
+    spec = importlib.util.spec_from_file_location('soak', os.path.join(ROOT, 'bench',
+                                                                       'soak.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+soak = load_soak()
+
+
+@pytest.fixture(scope='module')
+def run():
+    """Run one short soak for every test of the module."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    with domain_coordinator.domain_id() as domain_id:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain_id)
+        try:
+            result = soak.run_soak(
+                hours=DURATION / 3600.0, switch_every_s=SWITCH_EVERY,
+                sample_every_s=SAMPLE_EVERY, latency_window_s=30.0, warmup_s=10.0,
+                batch_size=8, estimator_parameters={'window_s': 10.0, 'hop_s': 5.0},
+                context=ctx, log_level=LoggingSeverity.ERROR, timeout=300.0)
+        finally:
+            ctx.try_shutdown()
+    return result
+
+
+def test_no_sample_is_lost_on_any_topic(run):
+    assert not run.timed_out
+    samples = int(DURATION * 100)
+    assert run.simulator['samples'] == samples and run.simulator['finished']
+    assert run.lost == 0, run.topics
+    rows = {(r['topic'], r['subscriber']): r for r in run.topics}
+    for topic in ('road/curvature', 'vehicle/lateral_error', 'steering/torque',
+                  'steering/wheel_angle'):
+        assert rows[(topic, 'estimator')]['received'] == samples
+    for topic in ('road/curvature', 'vehicle/lateral_error', 'steering/wheel_angle'):
+        assert rows[(topic, 'controller')]['received'] == samples
+    # the controller answered every sample (idle fades come on top); the simulator got each
+    assert rows[('steering/assist_torque', 'simulator')]['published'] >= samples
+    # what the subscribers saw missing: nothing
+    assert run.estimator['late'] == run.estimator['gaps'] == run.estimator['interpolated'] == 0
+    assert run.controller['late'] == run.controller['dropped_pending'] == 0
+    assert run.controller['pending'] == 0 and run.controller['samples'] == samples
+
+
+def test_drivers_switch_in_turn_and_the_truths_arrive(run):
+    assert run.switches == [(SWITCH_EVERY, 'tight'), (2 * SWITCH_EVERY, 'relaxed')]
+    rows = {(r['topic'], r['subscriber']): r for r in run.topics}
+    truth = rows[('driver_profile/ground_truth', 'soak_monitor')]
+    assert truth['published'] == truth['received'] == 3         # the start and two switches
+
+
+def test_profiles_and_fits_add_up(run):
+    est = run.estimator
+    assert est['windows'] >= 1 and est['fit_errors'] == 0
+    assert est['fits_done'] == est['published'] + est['fits_rejected']
+    rows = {(r['topic'], r['subscriber']): r for r in run.topics}
+    for who in ('controller', 'soak_monitor'):
+        assert rows[('driver_profile', who)]['received'] == est['published']
+    assert run.profiles.rows == est['published']
+    assert run.controller['profiles_accepted'] + run.controller['profiles_refused'] == \
+        est['published']
+    if run.profiles.rows:
+        assert all(w > 0 for w in run.profiles['fit_wall_time'])
+
+
+def test_the_series_samples_the_whole_drive(run):
+    series = run.series
+    t = series['t_sim']
+    assert t[0] == 0.0 and t[-1] == DURATION
+    assert all(b > a for a, b in zip(t, t[1:]))
+    # one row at the start, one per SAMPLE_EVERY crossed before the end, one at the end
+    assert series.rows == int(DURATION / SAMPLE_EVERY) + 1
+    assert all(r > 0 for r in series['rss_mb']) and all(n >= 1 for n in series['threads'])
+    assert max(series['backlog_max']) < run.conditions['signal_depth']
+    assert all(1 <= b <= 8 for b in series['batch_size'])
+    assert series['samples'][-1] == DURATION * 100
+    assert series['fits_done'][-1] == run.estimator['fits_done']
+    assert series['profiles_received'][-1] == run.profiles.rows
+    assert len(series.columns['rss_mb']) == series.rows
+
+
+def test_outputs_are_written_and_read_back(run, tmp_path):
+    summary = soak.summarize(run, warmup_s=10.0)
+    assert summary['lost_total'] == 0 and summary['switches'] == 2
+    assert math.isfinite(summary['rss_slope_mb_per_sim_hour'])
+    assert summary['threads']['max'] >= summary['threads']['min'] >= 1
+    lines = soak.report_lines(run, summary)
+    assert any('lost in total: 0' in line for line in lines)
+    paths = soak.write_outputs(run, summary, str(tmp_path))
+    names = {os.path.basename(p) for p in paths}
+    assert {'samples.csv', 'profiles.csv', 'summary.json', 'soak_memory.png',
+            'soak_latency.png', 'soak_drops.png'} <= names
+    back = soak.load_result(str(tmp_path))
+    assert back.series.rows == run.series.rows
+    assert back.series['t_sim'] == run.series['t_sim']
+    assert back.topics == run.topics
+    again = soak.summarize(back, warmup_s=10.0)
+    assert again['rss_slope_mb_per_sim_hour'] == pytest.approx(
+        summary['rss_slope_mb_per_sim_hour'], rel=1e-4)
+
+
+def test_helpers():
+    assert soak.percentile([3.0, 1.0, 2.0], 50) == 2.0
+    assert soak.percentile([1.0, 2.0], 100) == 2.0
+    assert math.isnan(soak.percentile([], 50))
+    assert soak.fit_slope([0, 1, 2, 3], [1.0, 3.0, 5.0, 7.0]) == pytest.approx(2.0)
+    assert math.isnan(soak.fit_slope([0, 1], [0.0, 1.0]))
+    status = soak.proc_status()
+    assert status['rss_mb'] > 0 and status['threads'] >= 1
+    with pytest.raises(ValueError):
+        soak.run_soak(hours=0.0)
+    with pytest.raises(ValueError):
+        soak.run_soak(hours=0.01, pace='sometimes')
+    with pytest.raises(SystemExit) as exit_info:
+        soak.main(['--help'])
+    assert exit_info.value.code == 0
