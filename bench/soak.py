@@ -203,7 +203,8 @@ class Series:
 def _csv_value(value: float):
     if math.isnan(value):
         return ''
-    return int(value) if value.is_integer() and abs(value) < 2 ** 53 else f'{value:.6g}'
+    # repr: the shortest text that reads back to the same float (the CSV is reread by --replot)
+    return int(value) if value.is_integer() and abs(value) < 2 ** 53 else repr(value)
 
 
 def percentile(values: Sequence[float], q: float) -> float:
@@ -563,7 +564,8 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
         # (the simulator itself waits for one subscriber per topic, the torque has one)
         expected = {topic: 2 if name in CONTROLLER_SIGNALS else 1
                     for name, topic in SIGNAL_TOPICS.items()}
-        ready_by = time.monotonic() + 30.0
+        setup_start = time.monotonic()
+        ready_by = setup_start + 30.0
         while time.monotonic() < ready_by and not all(
                 simulator.count_subscribers(topic) >= n for topic, n in expected.items()):
             executor.spin_once(timeout_sec=0.05)
@@ -571,6 +573,7 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
             executor.spin_once(timeout_sec=0.01)
         executor.add_node(simulator)
         start = time.monotonic()
+        result.conditions['discovery_wall_s'] = start - setup_start
         deadline = start + timeout
         while context.ok() and not simulator.finished.is_set():
             executor.spin_once(timeout_sec=0.05)
@@ -589,6 +592,7 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
                 break
         for _ in range(10):
             executor.spin_once(timeout_sec=0.01)
+        result.conditions['drain_wall_s'] = time.monotonic() - start - result.sim_wall_time
         if trace_malloc:
             if not snapshots:
                 snapshots.append(tracemalloc.take_snapshot())
@@ -610,6 +614,11 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
         result.topics = [{'topic': topic, 'subscriber': who, 'published': int(p),
                           'received': int(r), 'lost': int(p - r)} for topic, who, p, r in rows]
         result.conditions['load_end'] = list(os.getloadavg())
+        # publishers seen per topic: one each, or other processes on the domain cross-talk
+        result.conditions['publishers'] = {
+            topic: monitor.count_publishers(topic)
+            for topic in list(SIGNAL_TOPICS.values()) + ['steering/assist_torque',
+                                                         PROFILE_TOPIC, GROUND_TRUTH_TOPIC]}
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)

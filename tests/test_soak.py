@@ -1,9 +1,10 @@
 """``bench/soak.py`` in short: its loop loses nothing and its bookkeeping adds up.
 
-One simulated minute (a driver switch every 20 s, a sample every 5 s, 10 s
+90 simulated seconds (a driver switch every 30 s, a sample every 5 s, 20 s
 windows every 5 s) through :func:`run_soak` on a private context and a free
 domain, then the outputs written and read back: so the soak script cannot
-rot silently between the (hand-run) soaks.  No timing is checked.
+rot silently between the (hand-run) soaks.  No timing is checked; the run
+takes about 45 s of wall time.
 """
 
 import importlib.util
@@ -17,8 +18,12 @@ from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DURATION = 60.0
-SWITCH_EVERY = 20.0
+DURATION = 90.0
+SWITCH_EVERY = 30.0
+WINDOW = 20.0
+#: Two drivers whose 20 s windows are published at the default remnant (the 'relaxed'
+#: driver's are mostly refused: too little excitation in 20 s).
+DRIVERS = ('smooth', 'tight')
 SAMPLE_EVERY = 5.0
 
 
@@ -45,7 +50,8 @@ def run():
             result = soak.run_soak(
                 hours=DURATION / 3600.0, switch_every_s=SWITCH_EVERY,
                 sample_every_s=SAMPLE_EVERY, latency_window_s=30.0, warmup_s=10.0,
-                batch_size=8, estimator_parameters={'window_s': 10.0, 'hop_s': 5.0},
+                drivers=DRIVERS, batch_size=8,
+                estimator_parameters={'window_s': WINDOW, 'hop_s': 5.0},
                 context=ctx, log_level=LoggingSeverity.ERROR, timeout=300.0)
         finally:
             ctx.try_shutdown()
@@ -57,6 +63,8 @@ def test_no_sample_is_lost_on_any_topic(run):
     samples = int(DURATION * 100)
     assert run.simulator['samples'] == samples and run.simulator['finished']
     assert run.lost == 0, run.topics
+    # nobody else on the domain: one publisher per signal (cross-talk would show here)
+    assert set(run.conditions['publishers'].values()) == {1}, run.conditions['publishers']
     rows = {(r['topic'], r['subscriber']): r for r in run.topics}
     for topic in ('road/curvature', 'vehicle/lateral_error', 'steering/torque',
                   'steering/wheel_angle'):
@@ -69,10 +77,34 @@ def test_no_sample_is_lost_on_any_topic(run):
     assert run.estimator['late'] == run.estimator['gaps'] == run.estimator['interpolated'] == 0
     assert run.controller['late'] == run.controller['dropped_pending'] == 0
     assert run.controller['pending'] == 0 and run.controller['samples'] == samples
+    # the controller core stepped every sample once: none skipped (duplicate, burst), none
+    # interpolated over (a hole), no restart, nothing non-finite
+    for key in ('skipped', 'interpolated', 'gaps', 'time_jumps', 'nonfinite'):
+        assert run.controller[key] == 0, key
+    assert run.estimator['duplicates'] == run.estimator['bursts'] == 0
+    assert run.estimator['restarts'] == 0
+
+
+def test_memory_and_queues_stay_bounded(run):
+    series = run.series
+    # the estimator's ring buffer and the controller's pending stamps never exceed their
+    # bounds; the window buffer fills to a window and no further than its capacity
+    capacity = run.estimator['buffer_capacity']
+    assert 0 < max(series['est_buffered']) <= capacity
+    assert max(series['ctl_pending_max']) <= 1000
+    # threads: the executor's, DDS's and the estimator's one fit worker -- no thread per fit
+    # (a dozen fits ran) and none left over
+    assert max(series['threads']) - min(series['threads']) <= 2
+    # resident memory after the warm-up: a minute cannot show a slope below 1 MB/h, but a
+    # leak per sample or per fit (a kept window, a growing list) shows as tens of MB here
+    # (after the first fit: it imports and compiles the engine, some 50 MB)
+    after = [rss for done, rss in zip(series['fits_done'], series['rss_mb']) if done >= 1]
+    assert len(after) >= 5
+    assert max(after) - min(after) < 30.0, after
 
 
 def test_drivers_switch_in_turn_and_the_truths_arrive(run):
-    assert run.switches == [(SWITCH_EVERY, 'tight'), (2 * SWITCH_EVERY, 'relaxed')]
+    assert run.switches == [(SWITCH_EVERY, 'tight'), (2 * SWITCH_EVERY, 'smooth')]
     rows = {(r['topic'], r['subscriber']): r for r in run.topics}
     truth = rows[('driver_profile/ground_truth', 'soak_monitor')]
     assert truth['published'] == truth['received'] == 3         # the start and two switches
@@ -88,8 +120,15 @@ def test_profiles_and_fits_add_up(run):
     assert run.profiles.rows == est['published']
     assert run.controller['profiles_accepted'] + run.controller['profiles_refused'] == \
         est['published']
-    if run.profiles.rows:
-        assert all(w > 0 for w in run.profiles['fit_wall_time'])
+    assert all(w > 0 for w in run.profiles['fit_wall_time'])
+    # profiles keep coming: before the first switch and after each one (a window ending
+    # after the switch holds the new driver)
+    ends = run.profiles['t']
+    assert any(WINDOW <= t < SWITCH_EVERY for t in ends), ends
+    for switch, _ in run.switches:
+        assert any(t > switch for t in ends), (switch, ends)
+    # the controller took them: at least one accepted
+    assert run.controller['profiles_accepted'] >= 1
 
 
 def test_the_series_samples_the_whole_drive(run):

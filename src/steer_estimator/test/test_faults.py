@@ -497,3 +497,41 @@ def test_the_estimator_survives_a_worker_callback_that_is_slow_and_a_stop_mid_fi
     assert time.monotonic() - begin < 1.0
     assert not estimator._worker.is_alive()
     assert estimator.counters()['fit_errors'] == 0 and estimator.counters()['fits_done'] == 0
+
+
+def test_counters_report_the_buffer_and_a_running_fit(drive):
+    # what bench/soak.py samples: the ring buffer's fill against its capacity, and whether a
+    # fit is running (the node forwards these counters)
+    table, _ = drive
+    started, release = threading.Event(), threading.Event()
+
+    def held_engine(*args, **kwargs):
+        started.set()
+        release.wait(10.0)
+        raise RuntimeError('released')
+
+    estimator = OnlineEstimator(CONFIG, fit_function=held_engine)
+    counters = estimator.counters()
+    capacity = counters['buffer_capacity']
+    assert counters['buffered_samples'] == 0 and not counters['fitting']
+    assert capacity >= CONFIG.window_s * RATE
+    estimator.start()
+    try:
+        for sample in stream_from_table(part(table, 5.0)):
+            estimator.add_sample(sample.signal, sample.stamp_ns, sample.value)
+        assert estimator.counters()['buffered_samples'] == 5 * RATE
+        for sample in stream_from_table(part(table, 60.0)):
+            if sample.stamp_ns >= 5 * S:
+                estimator.add_sample(sample.signal, sample.stamp_ns, sample.value)
+        assert started.wait(10.0)
+        counters = estimator.counters()
+        # 60 s went in; the buffer holds its capacity, no more (the oldest rows evicted)
+        assert counters['fitting'] and counters['buffered_samples'] == capacity
+        assert counters['evicted'] == 60 * RATE - capacity
+        release.set()
+        assert estimator.wait_idle(10.0)
+        assert not estimator.counters()['fitting']
+        assert estimator.counters()['fit_errors'] >= 1
+    finally:
+        release.set()
+        estimator.stop()
