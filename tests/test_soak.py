@@ -1,7 +1,7 @@
 """``bench/soak.py`` in short: its loop loses nothing and its bookkeeping adds up.
 
 90 simulated seconds (a driver switch every 30 s, a sample every 5 s, 20 s
-windows every 5 s) through :func:`run_soak` on a private context and a free
+windows every 10 s) through :func:`run_soak` on a private context and a free
 domain, then the outputs written and read back: so the soak script cannot
 rot silently between the (hand-run) soaks.  No timing is checked; the run
 takes about 45 s of wall time.
@@ -21,6 +21,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DURATION = 90.0
 SWITCH_EVERY = 30.0
 WINDOW = 20.0
+HOP = 10.0
 #: Two drivers whose 20 s windows are published at the default remnant (the 'relaxed'
 #: driver's are mostly refused: too little excitation in 20 s).
 DRIVERS = ('smooth', 'tight')
@@ -51,7 +52,7 @@ def run():
                 hours=DURATION / 3600.0, switch_every_s=SWITCH_EVERY,
                 sample_every_s=SAMPLE_EVERY, latency_window_s=30.0, warmup_s=10.0,
                 drivers=DRIVERS, batch_size=8,
-                estimator_parameters={'window_s': WINDOW, 'hop_s': 5.0},
+                estimator_parameters={'window_s': WINDOW, 'hop_s': HOP},
                 context=ctx, log_level=LoggingSeverity.ERROR, timeout=300.0)
         finally:
             ctx.try_shutdown()
@@ -113,6 +114,13 @@ def test_drivers_switch_in_turn_and_the_truths_arrive(run):
 def test_profiles_and_fits_add_up(run):
     est = run.estimator
     assert est['windows'] >= 1 and est['fit_errors'] == 0
+    # every window on the hop grid (ends at 19.99, 24.99, ... 89.99 s) was fitted or skipped
+    # for a newer one while a fit ran -- none dropped for want of data (gap_windows: the
+    # soak found windows lost when a fit ended more than 5.5 s after one fell due)
+    grid = int((DURATION - WINDOW) / HOP) + 1
+    assert est['gap_windows'] == 0
+    assert est['windows'] + est['skipped_windows'] == grid, est
+    assert est['fits_done'] == est['windows']
     assert est['fits_done'] == est['published'] + est['fits_rejected']
     rows = {(r['topic'], r['subscriber']): r for r in run.topics}
     for who in ('controller', 'soak_monitor'):

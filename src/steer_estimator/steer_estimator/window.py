@@ -14,7 +14,9 @@ phase of the source's stamps, and stamps that jitter around it land in the
 right slot.  A step is a row of the window when
 all four signals of it are present.  Rows live in a ring buffer of
 ``capacity`` steps (memory is bounded; when the newest step moves on, the
-oldest steps are evicted and counted).
+oldest steps are evicted and counted); it holds a window, the tolerance and
+at least a hop more, so the newest due window is whole however late a slow
+fit lets the caller take it.
 
 Windows.  The windows handed out for fitting are ``window_steps`` long and
 end on a hop grid: the first ends at the first step where ``window_steps``
@@ -124,7 +126,8 @@ class WindowConfig:
         gaps.
     extra_s : float
         Buffer beyond ``window_s + tolerance_s`` (so a window can be taken
-        while new samples arrive).
+        while new samples arrive); at least ``hop_s`` is kept whatever it is
+        (see :attr:`capacity`).
     """
 
     rate_hz: float = 100.0
@@ -193,8 +196,17 @@ class WindowConfig:
 
     @property
     def capacity(self) -> int:
-        """Ring-buffer length in steps."""
-        return self.window_steps + self.tolerance_steps + self._steps(self.extra_s) + 1
+        """Ring-buffer length in steps.
+
+        A window, the out-of-order tolerance and ``extra_s``, but never less
+        than a hop beyond the tolerance: the newest due window ends less than
+        a hop before the newest complete step, so it is still whole however
+        late it is taken (after a long fit; with less, a window taken more
+        than ``extra_s + tolerance_s`` after it fell due had lost its first
+        rows and was dropped).
+        """
+        extra = max(self._steps(self.extra_s), self.hop_steps)
+        return self.window_steps + self.tolerance_steps + extra + 1
 
     def replace(self, **changes) -> 'WindowConfig':
         """Return a validated copy with some settings changed."""

@@ -246,6 +246,23 @@ def test_a_slow_consumer_gets_the_newest_window_and_skipped_hops_are_counted():
     assert_rows(win, 300, 100)
 
 
+@pytest.mark.parametrize('late_steps', [1, 40, 99])
+def test_a_due_window_taken_up_to_a_hop_late_is_whole(late_steps):
+    # found by bench/soak.py (60 s windows every 10 s, fits of 3-7 s): a window that fell
+    # due while a fit was running was lost when the fit ended more than extra_s +
+    # tolerance_s after the due point -- its first rows had left the ring buffer -- and it
+    # was counted as a gap window without any gap; the buffer must reach back a whole hop
+    window = small(window_s=1.0, hop_s=1.0, extra_s=0.2)
+    feed(window, range(100))
+    assert window.next_window().end_step == 99
+    feed(window, range(100, 200 + late_steps))     # due at 199, taken late_steps later
+    win = window.next_window()
+    assert win is not None and win.end_step == 199 and win.skipped == 0
+    assert_rows(win, 100, 100)
+    assert window.stats.gap_windows == 0 and window.stats.gaps == 0
+    assert window.config.capacity >= 100 + 100 + 10
+
+
 def test_reconfigure_keeps_the_samples_and_validates():
     window = small(extra_s=2.0)
     feed(window, range(250))
