@@ -702,10 +702,22 @@ def summarize(result: SoakResult, warmup_s: float) -> dict:
     return summary
 
 
+def _mode(result: SoakResult) -> str:
+    """Describe how the simulator was paced (lockstep, or the batch sizes used)."""
+    c = result.conditions
+    if c['lockstep']:
+        return 'lockstep'
+    if c.get('pace') != 'adaptive':
+        return f'batch_size {c["batch_size"]} fixed'
+    used = [b for b in result.series.columns.get('batch_min', ()) if math.isfinite(b)]
+    low = int(min(used)) if used else c['batch_size']
+    return f'batch_size {low}-{c["batch_size"]} adaptive'
+
+
 def report_lines(result: SoakResult, summary: dict) -> List[str]:
     """Return the human-readable report of a run."""
     c = result.conditions
-    mode = 'lockstep' if c['lockstep'] else f'batch_size {c["batch_size"]}'
+    mode = _mode(result)
     rss = summary['rss_mb']
     lat = summary['fit_latency_s']
     fits = summary['fits']
@@ -737,7 +749,8 @@ def report_lines(result: SoakResult, summary: dict) -> List[str]:
         f'{result.estimator.get("buffer_capacity")}); controller pending '
         f'{summary["controller_pending_max"]:.0f}',
         f'  fits: {fits["fits_done"]} done of {fits["windows"]} windows '
-        f'({fits["skipped_windows"]} hops skipped while fitting), {fits["published"]} '
+        f'({fits["skipped_windows"]} hops skipped while fitting, {fits["gap_windows"]} not '
+        f'whole), {fits["published"]} '
         f'published, {fits["fits_rejected"]} rejected, {fits["fit_errors"]} failed; '
         f'{fits["global_fits"]} global, {fits["warm_start_fits"]} warm starts',
         f'  fit latency: p50 {lat["p50"]:.3f} s, p99 {lat["p99"]:.3f} s, max '
@@ -793,7 +806,7 @@ def plot(result: SoakResult, summary: dict, out: str) -> List[str]:
     c = result.conditions
     series = result.series
     t_h = series['t_sim_h']
-    mode = 'lockstep' if c['lockstep'] else f'batch_size {c["batch_size"]}'
+    mode = _mode(result)
     load = summary['load_average']
     subtitle = (f'{c["hours"]:g} h simulated in {summary["drive_wall_time_s"] / 60:.0f} min '
                 f'wall ({mode}); load average {load["during_min"]:.1f}-'
