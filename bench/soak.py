@@ -126,8 +126,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--hop', type=float, default=10.0,
                         help='estimator hop_s (10, as steer-demo --control)')
     parser.add_argument('--tracemalloc', action='store_true',
-                        help='trace Python allocations (slower): snapshots at the end of the '
-                             'warm-up and at the end, the top differences in tracemalloc.txt')
+                        help='trace Python allocations (slow: the loop ran at 0.2x real time '
+                             'on 2 cores): snapshots at the end of the warm-up and at the end, '
+                             'the top differences in tracemalloc.txt')
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS domain id (default: a free one from domain_coordinator, so '
                              'that other loops on this machine cannot cross-talk)')
