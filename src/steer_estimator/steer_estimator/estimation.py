@@ -61,6 +61,7 @@ import time
 from typing import Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
+from steer_model.blas import single_threaded as single_threaded_blas
 from steer_model.io import InputDataError, SignalTable, resample_uniform
 from steer_model.observer import ObserverSettings
 from steer_model.simulate import lsim
@@ -98,12 +99,25 @@ __all__ = [
     'CrossValidationResult',
     'validate_window',
     'prepare_window',
+    'MAX_UPSAMPLING',
+    'MAX_WINDOW_SAMPLES',
     'truth_for_model',
     'fit',
     'estimate',
     'cross_validate',
     'predict',
 ]
+
+#: :func:`prepare_window` refuses a time base whose median step is more than
+#: this many times the model step (a time in milliseconds; data too coarse to
+#: interpolate), or whose resampling would make more than this many times the
+#: samples it has (plus 1,000): a gap of hours.
+MAX_UPSAMPLING = 10.0
+#: Most samples one fit takes (:func:`validate_window`): an hour at 100 Hz.  A
+#: fit's memory grows with its window (measured: 560 MB for an hour, thesis
+#: method), so a longer input is refused rather than exhausting memory; fit it
+#: in windows (``steer-fleet --window-s``).
+MAX_WINDOW_SAMPLES = 360_000
 
 #: ``FitSettings.method``: the closed-loop prediction-error method (default) or the thesis's.
 METHOD_CHOICES = ('closed-loop', 'thesis')
@@ -810,7 +824,8 @@ def validate_window(data: SignalTable, settings: Optional[FitSettings] = None) -
         values, time that does not increase, a non-uniform time base or one
         at another step than ``settings.dt`` (resample with
         :func:`prepare_window`), fewer than ``settings.min_duration`` seconds,
-        or an identified output that is identically zero.
+        more than :data:`MAX_WINDOW_SAMPLES` samples, or an identified output
+        that is identically zero.
     """
     settings = settings or FitSettings()
     columns = {}
@@ -834,6 +849,11 @@ def validate_window(data: SignalTable, settings: Optional[FitSettings] = None) -
                                  'are not allowed')
     if n < 2:
         raise InputDataError(f'the window has {n} sample(s)')
+    if n > MAX_WINDOW_SAMPLES:
+        span = columns['t'][-1] - columns['t'][0]
+        raise InputDataError(f'the window has {n} samples ({span:.6g} s); one fit takes at '
+                             f'most {MAX_WINDOW_SAMPLES} (memory grows with the window): fit '
+                             'it in windows (steer-fleet --window-s)')
     steps = np.diff(columns['t'])
     if np.any(steps <= 0):
         first = int(np.argmax(steps <= 0))
@@ -873,7 +893,18 @@ def prepare_window(data: SignalTable, settings: Optional[FitSettings] = None
     if t.size < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         return data, None   # validate_window reports the problem
     steps = np.diff(t)
-    table, resampled = resample_uniform(data, settings.dt)
+    if settings.dt is not None:
+        typical = float(np.median(steps))
+        if typical > MAX_UPSAMPLING * settings.dt:
+            raise InputDataError(
+                f'the samples are {typical:.6g} s apart (median), more than '
+                f'{MAX_UPSAMPLING:g} times the model step {settings.dt:g} s: too coarse to '
+                'resample (is t in seconds? a time in milliseconds looks like this)')
+        # a gap (or a wrong unit) must not blow the window up: at most this many samples
+        limit = int(MAX_UPSAMPLING * t.size) + 1000
+    else:
+        limit = None
+    table, resampled = resample_uniform(data, settings.dt, max_samples=limit)
     if not resampled:
         return table, None
     note = (f'resampled {len(data)} samples (steps {steps.min():g} to {steps.max():g} s) '
@@ -1109,10 +1140,13 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
     settings = settings or FitSettings()
     dt = validate_window(data, settings)
     truth_values = None if truth is None else truth_for_model(truth, settings.model)
-    excitation = _check_excitation(data, settings)
     if settings.method == 'closed-loop':
-        return _fit_closed_loop(data, settings, dt, initial, truth_values, excitation, progress,
-                                start_time, hint)
+        # small matrices: OpenBLAS's threads cost more than they bring (steer_model.blas)
+        with single_threaded_blas():
+            excitation = _check_excitation(data, settings)
+            return _fit_closed_loop(data, settings, dt, initial, truth_values, excitation,
+                                    progress, start_time, hint)
+    excitation = _check_excitation(data, settings)
     u = np.column_stack([data.curvature, data.lateral_error]).astype(float)
     y = np.column_stack([data.torque, data.wheel_angle]).astype(float)
     objective = _objective(settings, u, y, dt, 1)

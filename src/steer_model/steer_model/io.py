@@ -7,6 +7,7 @@ Columns (SI units): ``t`` [s], ``curvature`` [1/m], ``lateral_error`` [m],
 
 from __future__ import annotations
 
+import array
 import csv
 import dataclasses
 import os
@@ -16,14 +17,22 @@ import numpy as np
 
 __all__ = [
     'SIGNAL_COLUMNS',
+    'MAX_CSV_ROWS',
     'InputDataError',
     'SignalTable',
     'read_signal_csv',
     'write_signal_csv',
     'resample_uniform',
+    'PLAUSIBLE_MAGNITUDE',
+    'check_magnitudes',
 ]
 
 SIGNAL_COLUMNS = ('t', 'curvature', 'lateral_error', 'torque', 'wheel_angle')
+
+#: Most data rows :func:`read_signal_csv` reads by default: 10 million (a day
+#: at 100 Hz is 8.6 million; 400 MB of floats for the five columns).  A file
+#: beyond it is refused at the first extra row instead of filling memory.
+MAX_CSV_ROWS = 10_000_000
 
 
 class InputDataError(ValueError):
@@ -72,62 +81,157 @@ class SignalTable:
                            cut(self.wheel_angle))
 
 
-def read_signal_csv(path, required: Sequence[str] = SIGNAL_COLUMNS,
-                    min_samples: int = 2) -> SignalTable:
-    """Read a signal CSV (header row, comma-separated) and check it.
+#: Largest magnitude of each signal that can be a steering signal in SI units
+#: (:func:`check_magnitudes`): a curvature of 1/m is a 1 m radius, 50 m of
+#: lateral error is many lanes, 200 N m is ten times what a driver can hold on
+#: a steering wheel, 30 rad are almost five turns of it.  A value beyond is a
+#: wrong unit (mm, degrees, N mm) or not a steering signal.
+PLAUSIBLE_MAGNITUDE = {'curvature': 1.0, 'lateral_error': 50.0, 'torque': 200.0,
+                       'wheel_angle': 30.0}
+_UNITS = {'curvature': '1/m', 'lateral_error': 'm', 'torque': 'N m', 'wheel_angle': 'rad'}
+
+
+def check_magnitudes(table: 'SignalTable', label: str = '') -> None:
+    """Refuse signals beyond :data:`PLAUSIBLE_MAGNITUDE` (a wrong unit).
 
     Raises
     ------
     InputDataError
-        Missing file or columns, non-numeric cells, NaN or infinite values,
-        fewer than ``min_samples`` rows, or time that does not increase.
+        Naming the signal, its largest magnitude and the SI unit expected.
+    """
+    prefix = f'{label}: ' if label else ''
+    for name, limit in PLAUSIBLE_MAGNITUDE.items():
+        values = getattr(table, name, None)
+        if values is None or not len(values):
+            continue
+        values = np.asarray(values, dtype=float)
+        peak = float(np.max(np.abs(values)))
+        if peak > limit:
+            at = int(np.argmax(np.abs(values)))
+            raise InputDataError(
+                f'{prefix}{name} reaches {values[at]:.6g} at t = {table.t[at]:.6g} s, beyond '
+                f'the {limit:g} {_UNITS[name]} a steering signal can have: the signals must be '
+                'SI (t [s], curvature [1/m], lateral_error [m], torque [N m], wheel_angle '
+                '[rad]); a wrong unit (mm, degrees)?')
+
+
+#: Longest line [characters] of a signal CSV: a line without a newline for longer than this
+#: (binary data, one huge field) is refused before it is held in memory.
+MAX_CSV_LINE = 1 << 16
+
+
+def _bounded_lines(handle, path: str):
+    """Yield the lines of a text file, refusing one longer than :data:`MAX_CSV_LINE`."""
+    number = 0
+    while True:
+        text = handle.readline(MAX_CSV_LINE + 1)
+        if not text:
+            return
+        number += 1
+        if len(text) > MAX_CSV_LINE and not text.endswith(('\n', '\r')):
+            raise InputDataError(f'{path}: line {number} is longer than {MAX_CSV_LINE} '
+                                 'characters (not a signal CSV file?)')
+        yield text
+
+
+def read_signal_csv(path, required: Sequence[str] = SIGNAL_COLUMNS,
+                    min_samples: int = 2, max_rows: Optional[int] = MAX_CSV_ROWS
+                    ) -> SignalTable:
+    """Read a signal CSV (header row, comma-separated) and check it.
+
+    The rows are parsed one at a time into float arrays (8 bytes per value),
+    so memory stays proportional to the numbers read, not to the text.
+
+    Parameters
+    ----------
+    path : path-like
+    required : sequence of str
+        Columns that must be present.
+    min_samples : int
+        Fewest data rows accepted.
+    max_rows : int or None
+        Most data rows accepted (default :data:`MAX_CSV_ROWS`); reading stops
+        with an error at the first row beyond it.  ``None``: no limit.
+
+    Raises
+    ------
+    InputDataError
+        Missing file or columns, a column named twice, not a text file (or a
+        line too long for a CSV field), non-numeric cells, NaN or infinite
+        values, fewer than ``min_samples`` or more than ``max_rows`` rows, or
+        time that does not increase.
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise InputDataError(f'{path}: no such file')
+    line = 1
+    reader = None
     try:
-        with open(path, newline='') as handle:
-            reader = csv.reader(handle)
+        # utf-8-sig: a byte-order mark (spreadsheet exports) is not part of the first name
+        with open(path, newline='', encoding='utf-8-sig') as handle:
+            reader = csv.reader(_bounded_lines(handle, path))
             header = next(reader, None)
             if header is None:
                 raise InputDataError(f'{path}: the file is empty')
             header = [h.strip() for h in header]
-            rows = [row for row in reader if row and any(c.strip() for c in row)]
+            missing = [c for c in required if c not in header]
+            if missing:
+                shown = ', '.join(header)
+                if len(shown) > 200:
+                    shown = shown[:200] + '...'
+                raise InputDataError(f'{path}: missing column(s) {", ".join(missing)} '
+                                     f'(found {shown or "none"})')
+            names = [n for n in SIGNAL_COLUMNS if n in header]
+            twice = [n for n in names if header.count(n) > 1]
+            if twice:
+                raise InputDataError(f'{path}: column(s) {", ".join(twice)} appear more '
+                                     'than once in the header')
+            indices = [header.index(n) for n in names]
+            columns = {n: array.array('d') for n in names}
+            lines = array.array('q')
+            targets = list(zip(names, indices, (columns[n].append for n in names)))
+            for row in reader:
+                line = reader.line_num
+                if not row or not any(c.strip() for c in row):
+                    continue
+                if max_rows is not None and len(lines) >= max_rows:
+                    raise InputDataError(f'{path}: more than {max_rows} data rows (line '
+                                         f'{line}); cut the file into shorter windows')
+                for name, index, append in targets:
+                    try:
+                        append(float(row[index]))
+                    except (IndexError, ValueError):
+                        cell = row[index] if index < len(row) else ''
+                        if len(cell) > 40:
+                            cell = cell[:40] + '...'
+                        raise InputDataError(f'{path}: line {line}: column {name} is not a '
+                                             f'number ({cell!r})') from None
+                lines.append(line)
     except UnicodeDecodeError:
-        raise InputDataError(f'{path}: not a text CSV file') from None
-    missing = [c for c in required if c not in header]
-    if missing:
-        raise InputDataError(f'{path}: missing column(s) {", ".join(missing)} '
-                             f'(found {", ".join(header) or "none"})')
-    if len(rows) < min_samples:
-        raise InputDataError(f'{path}: {len(rows)} data row(s); at least {min_samples} needed')
-    columns = {}
-    for name in SIGNAL_COLUMNS:
-        if name not in header:
-            continue
-        index = header.index(name)
-        values = np.empty(len(rows))
-        for line, row in enumerate(rows, start=2):
-            try:
-                values[line - 2] = float(row[index])
-            except (IndexError, ValueError):
-                cell = row[index] if index < len(row) else ''
-                raise InputDataError(f'{path}: line {line}: column {name} is not a number '
-                                     f'({cell!r})') from None
-        bad = ~np.isfinite(values)
+        raise InputDataError(f'{path}: not a text CSV file (not UTF-8)') from None
+    except csv.Error as error:
+        where = reader.line_num if reader is not None else line
+        raise InputDataError(f'{path}: line {where}: not a CSV file ({error})') from None
+    if len(lines) < min_samples:
+        raise InputDataError(f'{path}: {len(lines)} data row(s); at least {min_samples} needed')
+    values = {n: np.frombuffer(columns[n], dtype=np.float64) for n in names}
+    line_numbers = np.frombuffer(lines, dtype=np.int64)
+    for name in names:
+        bad = ~np.isfinite(values[name])
         if np.any(bad):
             first = int(np.argmax(bad))
-            raise InputDataError(f'{path}: line {first + 2}: column {name} is '
-                                 f'{values[first]} (NaN or infinite values are not allowed)')
-        columns[name] = values
-    t = columns['t']
+            raise InputDataError(f'{path}: line {line_numbers[first]}: column {name} is '
+                                 f'{values[name][first]} (NaN or infinite values are not '
+                                 'allowed)')
+    t = values['t']
     steps = np.diff(t)
     if np.any(steps <= 0):
         first = int(np.argmax(steps <= 0))
-        raise InputDataError(f'{path}: line {first + 3}: time does not increase '
-                             f'(t = {t[first]:g} then {t[first + 1]:g})')
-    return SignalTable(t, columns.get('curvature'), columns.get('lateral_error'),
-                       columns.get('torque'), columns.get('wheel_angle'))
+        what = 'repeated' if steps[first] == 0 else 'going backwards'
+        raise InputDataError(f'{path}: line {line_numbers[first + 1]}: time does not increase '
+                             f'(t = {t[first]:.9g} then {t[first + 1]:.9g}: {what})')
+    return SignalTable(t, values.get('curvature'), values.get('lateral_error'),
+                       values.get('torque'), values.get('wheel_angle'))
 
 
 def write_signal_csv(path, table: SignalTable) -> None:
@@ -154,7 +258,7 @@ def write_signal_csv(path, table: SignalTable) -> None:
 
 
 def resample_uniform(table: SignalTable, dt: Optional[float] = None,
-                     rtol: float = 1e-3):
+                     rtol: float = 1e-3, max_samples: Optional[int] = MAX_CSV_ROWS):
     """Resample onto a uniform time base by linear interpolation if needed.
 
     Parameters
@@ -165,6 +269,11 @@ def resample_uniform(table: SignalTable, dt: Optional[float] = None,
     rtol : float
         Relative tolerance on the intervals below which the time base counts
         as uniform already.
+    max_samples : int or None
+        Most samples the resampled table may have (default
+        :data:`MAX_CSV_ROWS`); a time base that would need more (a gap of
+        years, a time in the wrong unit) raises :class:`InputDataError`
+        before anything is allocated.  ``None``: no limit.
 
     Returns
     -------
@@ -177,7 +286,15 @@ def resample_uniform(table: SignalTable, dt: Optional[float] = None,
         raise InputDataError(f'sample time must be positive, got {target!r}')
     if np.all(np.abs(steps - target) <= rtol * target):
         return table, False
-    n = int(np.floor((table.t[-1] - table.t[0]) / target + 1e-9)) + 1
+    span = float(table.t[-1] - table.t[0])
+    count = span / target + 1e-9
+    if not np.isfinite(count) or (max_samples is not None and count >= max_samples):
+        largest = int(np.argmax(steps))
+        raise InputDataError(
+            f'the time base spans {span:.6g} s: resampling it onto {target:g} s steps would '
+            f'make more than {max_samples or 2**63} samples from {len(table)} (largest step '
+            f'{steps[largest]:.6g} s, after t = {table.t[largest]:.6g}); is t in seconds?')
+    n = int(np.floor(count)) + 1
     t_new = table.t[0] + np.arange(n) * target
 
     def interp(a):

@@ -55,7 +55,8 @@ import rclpy
 import rclpy.logging
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.exceptions import InvalidTopicNameException, ParameterException, \
+    ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -167,6 +168,10 @@ def _duration(value: Any) -> Optional[Duration]:
     return Duration(nanoseconds=ns)
 
 
+#: Deepest history a recorded QoS profile may ask for (what rclpy can pass to rmw).
+MAX_QOS_DEPTH = 2**31 - 1
+
+
 def qos_from_dict(profile: Mapping[str, Any]) -> QoSProfile:
     """Make a QoSProfile from an offered profile of ``metadata.yaml`` (a plain dict).
 
@@ -174,7 +179,7 @@ def qos_from_dict(profile: Mapping[str, Any]) -> QoSProfile:
     reliability, durability, deadline, lifespan, liveliness,
     liveliness_lease_duration, avoid_ros_namespace_conventions).  Durations of
     0 or "infinite" (2^63 - 1 ns) mean the default.  Raises ``ValueError``
-    for unknown or ``unknown`` policies.
+    for unknown or ``unknown`` policies and a depth over :data:`MAX_QOS_DEPTH`.
     """
     history = _policy(HistoryPolicy, profile.get('history', 'keep_last'), 'history')
     reliability = _policy(ReliabilityPolicy, profile['reliability'], 'reliability')
@@ -185,6 +190,8 @@ def qos_from_dict(profile: Mapping[str, Any]) -> QoSProfile:
         if policy.name == 'UNKNOWN':
             raise ValueError(f'{type(policy).__name__} unknown')
     depth = int(profile.get('depth', 0))
+    if depth > MAX_QOS_DEPTH:       # rmw takes an int32 (a larger one was a TypeError)
+        raise ValueError(f'depth {depth} is larger than {MAX_QOS_DEPTH}')
     if history == HistoryPolicy.KEEP_LAST and depth <= 0:
         depth = 10
     kwargs = dict(history=history, depth=max(depth, 1), reliability=reliability,
@@ -417,6 +424,8 @@ class ReplayNode(Node):
         self._bag = BagReader(bag)
         self._bag.open()
         info = self._bag.info
+        if info.recovered:
+            self.get_logger().warn(f'{info.path}: {info.recovered}')
         if info.message_count == 0:
             raise ReplayError(f'{info.path}: the bag is empty (no messages; topics: '
                               f'{info.describe_topics()})')
@@ -515,7 +524,10 @@ class ReplayNode(Node):
         except UnknownMessageType as exc:
             return str(exc)
         qos, how = publisher_qos(topic.msgtype, topic.qos)
-        publisher = self.create_publisher(msg_class, publish_name(topic.name), qos)
+        try:
+            publisher = self.create_publisher(msg_class, publish_name(topic.name), qos)
+        except InvalidTopicNameException as exc:    # a bag not recorded by ROS, or damaged
+            return f'not a valid ROS topic name ({str(exc).splitlines()[0]})'
         if topic.type_hash and topic.type_hash.startswith('RIHS01_'):
             ours = [str(i.topic_type_hash) for i in
                     self.get_publishers_info_by_topic(publisher.topic_name)

@@ -379,6 +379,27 @@ def test_qos_from_the_metadata_and_fallbacks():
     assert 'unusable' in how
 
 
+def test_a_recorded_depth_rmw_cannot_take_falls_back(tmp_path, capfd, monkeypatch):
+    # found by bench/fuzz_inputs.py: "depth: 99999999999" in metadata.yaml was a TypeError
+    # from create_publisher (rmw takes an int32 depth)
+    signal = dict(bags.qos_to_dict(bags.SIGNAL_QOS), depth=99_999_999_999)
+    qos, how = publisher_qos(bags.SCALAR_TYPE, (signal,))
+    assert qos == SIGNAL_QOS and 'depth 99999999999 is larger than 2147483647' in how
+    assert qos_from_dict(dict(signal, depth=2**31 - 1)).depth == 2**31 - 1
+    # that metadata.yaml no longer matches the .mcap's channels: one clear error
+    path = tmp_path / 'deep'
+    write_bag(path, random_table(np.arange(20) * 0.01))
+    meta = path / 'metadata.yaml'
+    meta.write_text(meta.read_text().replace('depth: 1000', 'depth: 99999999999', 1))
+    with domain_coordinator.domain_id() as domain_id:
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
+        code = main(['replay', str(path), '--ros-args', '--log-level', 'warn'])
+    captured = capfd.readouterr()
+    errors = [line for line in (captured.err + captured.out).splitlines() if 'ERROR' in line]
+    assert code == 2 and len(errors) == 1 and 'Traceback' not in captured.err
+    assert 'cannot play' in errors[0] and 'inconsistent bag' in errors[0]
+
+
 # ---------------------------------------------------------------------------- bad input
 
 def unknown_type_bag(path, with_signal):
@@ -411,13 +432,27 @@ def test_topics_of_unknown_types_are_skipped(context, tmp_path):
     assert recorder.count('/road/curvature') == 20
 
 
+def test_a_topic_name_ros_does_not_accept_is_skipped_not_a_traceback(context, tmp_path):
+    # found by bench/fuzz_inputs.py: a metadata.yaml naming a topic "/a/%" made
+    # create_publisher raise InvalidTopicNameException out of the node
+    path = tmp_path / 'named'
+    write_bag(path, random_table(np.arange(20) * 0.01))
+    meta = path / 'metadata.yaml'
+    meta.write_text(meta.read_text().replace('name: /steering/torque', 'name: /a/%'))
+    replay, recorder = play(context, path, rate=5.0, record=[
+        '/road/curvature', '/vehicle/lateral_error', '/steering/wheel_angle'])
+    assert set(replay.skipped) == {'/a/%'}
+    assert 'not a valid ROS topic name' in replay.skipped['/a/%']
+    assert recorder.count('/road/curvature') == 20 and replay.error is None
+
+
 def broken_copy(short_bag, tmp_path, how):
     path = tmp_path / 'broken'
     shutil.copytree(short_bag, path)
     mcap = path / 'short.mcap'
     data = bytearray(mcap.read_bytes())
-    if how == 'truncated':
-        mcap.write_bytes(bytes(data[:len(data) // 2]))
+    if how == 'truncated':          # inside the bag's only chunk: nothing to recover
+        mcap.write_bytes(bytes(data[:len(data) // 8]))
     elif how == 'corrupted':
         data[len(data) // 3] ^= 0xFF
         mcap.write_bytes(bytes(data))
@@ -466,6 +501,40 @@ def test_bad_input_exits_2_with_one_clear_message(short_bag, tmp_path, capfd, mo
     assert len(errors) == 1, captured.err
     assert message in errors[0] and 'cannot play' in errors[0]
     assert 'Traceback' not in captured.err
+
+
+def test_an_unfinished_recording_plays_what_it_holds(context, tmp_path, capfd, monkeypatch):
+    """A bag whose recorder was killed plays up to its last chunk, with a warning."""
+    table = random_table(np.arange(200) * 0.01)
+    path = tmp_path / 'killed'
+    with bags.BagRecorder(path, chunk_s=0.5, sync_s=3600.0, ground_truth=False) as recorder:
+        for k, t in enumerate(table.t.tolist()):
+            recorder.write_sample(DEFAULT_START_TIME_NS + int(np.rint(t * 1e9)),
+                                  {n: getattr(table, n)[k] for n in bags.SIGNAL_NAMES})
+    mcap = path / 'killed.mcap'
+    data = mcap.read_bytes()
+    chunks = []
+    pos = 8
+    while data[pos] != 0x0F:
+        end = pos + 9 + int.from_bytes(data[pos + 1:pos + 9], 'little')
+        if data[pos] == 0x06:
+            chunks.append(end)
+        pos = end
+    assert len(chunks) == 4
+    mcap.write_bytes(data[:chunks[1] + 40])       # killed while writing the third chunk
+    replay, received = play(context, path, record=list(topic_types(path)), rate=10.0)
+    assert replay.error is None
+    assert all(received.count(topic) == 100 for topic in topic_types(path))
+    capfd.readouterr()
+    with domain_coordinator.domain_id() as domain_id:
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
+        code = main(['replay', str(path), '--ros-args', '-p', 'rate:=100.0',
+                     '--log-level', 'warn'])
+    captured = capfd.readouterr()
+    warnings = [line for line in (captured.err + captured.out).splitlines()
+                if 'unfinished recording' in line]
+    assert code == 0 and len(warnings) == 1 and 'read the 400 messages' in warnings[0]
+    assert 'ERROR' not in captured.err + captured.out
 
 
 def test_constructor_raises_replay_error(context, tmp_path):
