@@ -4,7 +4,7 @@
 windows every 10 s) through :func:`run_soak` on a private context and a free
 domain, then the outputs written and read back: so the soak script cannot
 rot silently between the (hand-run) soaks.  No timing is checked; the run
-takes about 45 s of wall time.
+takes 15 to 80 s of wall time, depending on the load.
 """
 
 import importlib.util
@@ -40,9 +40,18 @@ def load_soak():
 soak = load_soak()
 
 
+def warm_up_the_engine():
+    """Fit one window first: a cold numba cache compiles for a minute inside the first fit."""
+    from steer_estimator.estimation import fit, FitSettings
+    from steer_model.datasets import remnant_drive
+    table, _ = remnant_drive('smooth', 0.2, 0.0, 'mixed-road', duration=WINDOW, seed=1)
+    fit(table, FitSettings())
+
+
 @pytest.fixture(scope='module')
 def run():
     """Run one short soak for every test of the module."""
+    warm_up_the_engine()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     with domain_coordinator.domain_id() as domain_id:
         ctx = Context()

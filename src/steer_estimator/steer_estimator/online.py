@@ -1153,8 +1153,16 @@ class OnlineEstimator:
             return result
 
     def idle(self) -> bool:
-        """Whether no fit is running and no window is due right now."""
-        return self._idle.is_set() and not self._wake.is_set()
+        """Whether no fit is running and no window is due right now.
+
+        Under the lock that the worker holds while it takes a window and
+        marks itself busy, so there is no moment in between that looks idle
+        (the worker has cleared its wake-up flag but not taken the due window
+        yet; ``bench/soak.py`` once stopped waiting there, before the last fit).
+        """
+        with self._lock:
+            return (self._idle.is_set() and not self._wake.is_set()
+                    and not self.window.window_due())
 
     def fitting(self) -> bool:
         """Whether a fit is running now."""

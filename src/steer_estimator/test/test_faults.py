@@ -535,3 +535,16 @@ def test_counters_report_the_buffer_and_a_running_fit(drive):
     finally:
         release.set()
         estimator.stop()
+
+
+def test_idle_is_false_while_a_window_is_due_even_after_the_wake_up(drive):
+    # the worker clears its wake-up flag and only then takes the due window; idle() in
+    # between said True (bench/soak.py's drain stopped there, one fit short)
+    table, _ = drive
+    estimator = OnlineEstimator(CONFIG, fit_function=lambda *a, **k: 'unused')
+    assert estimator.idle()
+    for sample in stream_from_table(part(table, 21.0)):
+        estimator.add_sample(sample.signal, sample.stamp_ns, sample.value)
+    assert estimator.window_due() and not estimator.idle()
+    estimator._wake.clear()             # the worker woke up, has not taken the window yet
+    assert not estimator.idle()
