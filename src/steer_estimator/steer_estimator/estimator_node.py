@@ -372,7 +372,11 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ for tests and the demo
     def counters(self) -> dict:
-        """Return a snapshot of the window statistics and the fit counters."""
+        """Return a snapshot of the window statistics and the fit counters.
+
+        :meth:`OnlineEstimator.counters`, including the buffer
+        (``buffered_samples``, ``buffer_capacity``, ``fitting``).
+        """
         return self._core.counters()
 
     def idle(self) -> bool:

@@ -1132,9 +1132,16 @@ class OnlineEstimator:
 
     # ------------------------------------------------------------------ queries
     def counters(self) -> dict:
-        """Return a snapshot of the window statistics and the fit counters."""
+        """Return a snapshot of the window statistics and the fit counters.
+
+        Also the buffer: ``buffered_samples`` (complete rows held) of
+        ``buffer_capacity`` steps, and ``fitting`` (a fit is running).
+        """
         with self._lock:
             result = self.window.stats.as_dict()
+            result.update(buffered_samples=int(self.window.buffered_steps()),
+                          buffer_capacity=int(self.window.config.capacity),
+                          fitting=not self._idle.is_set())
             counts = self._counts
             result.update(fits_done=counts['fits_done'], fits_rejected=counts['fits_rejected'],
                           fit_errors=counts['fit_errors'], published=counts['published'],
@@ -1146,8 +1153,16 @@ class OnlineEstimator:
             return result
 
     def idle(self) -> bool:
-        """Whether no fit is running and no window is due right now."""
-        return self._idle.is_set() and not self._wake.is_set()
+        """Whether no fit is running and no window is due right now.
+
+        Under the lock that the worker holds while it takes a window and
+        marks itself busy, so there is no moment in between that looks idle
+        (the worker has cleared its wake-up flag but not taken the due window
+        yet; ``bench/soak.py`` once stopped waiting there, before the last fit).
+        """
+        with self._lock:
+            return (self._idle.is_set() and not self._wake.is_set()
+                    and not self.window.window_due())
 
     def fitting(self) -> bool:
         """Whether a fit is running now."""
