@@ -34,12 +34,13 @@ import time
 from typing import Dict, List, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from steer_common.parameter_ranges import float_range
+from steer_common.parameter_ranges import (coerce_to_double, declare_parameter_table,
+                                           double_parameters, float_range)
 from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from steer_common.spin import run_node
 from steer_model.parameters import VehicleParameters
@@ -97,7 +98,7 @@ _PARAMETERS = {
                              {'floating_point_range': float_range(0.05, 60.0),
                               'read_only': True}, False),
 }
-_FLOAT_PARAMETERS = tuple(n for n, (d, *_rest) in _PARAMETERS.items() if isinstance(d, float))
+_FLOAT_PARAMETERS = double_parameters(_PARAMETERS)
 
 
 def _stamp_s(stamp) -> float:
@@ -119,17 +120,8 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('controller', **kwargs)
-        for name in _FLOAT_PARAMETERS:
-            override = self._parameter_overrides.get(name)
-            if override is not None:
-                self._parameter_overrides[name] = self._coerce(override)
         try:
-            for name, (default, text, extra, runtime) in _PARAMETERS.items():
-                descriptor = ParameterDescriptor(name=name, description=text, **extra)
-                if not runtime:
-                    descriptor.read_only = True
-                self.declare_parameter(name, default, descriptor)
-            values = {name: self.get_parameter(name).value for name in _PARAMETERS}
+            values = declare_parameter_table(self, _PARAMETERS)
             settings = self._settings(values)
             fixed = self._fixed_profile(values['profile'])
             self._core = HumanLikeController(settings)
@@ -172,9 +164,7 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ configuration
     @staticmethod
     def _coerce(param: Parameter) -> Parameter:
-        if param.name in _FLOAT_PARAMETERS and param.type_ == Parameter.Type.INTEGER:
-            return Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
-        return param
+        return coerce_to_double(param, _FLOAT_PARAMETERS)
 
     @staticmethod
     def _settings(values: dict) -> ControllerSettings:

@@ -53,13 +53,14 @@ from typing import List, Optional
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
-from steer_common.parameter_ranges import float_range, int_range
+from steer_common.parameter_ranges import (coerce_to_double, declare_parameter_table,
+                                           double_parameters, float_range, int_range)
 from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from steer_common.spin import run_node
 
@@ -182,7 +183,7 @@ _PARAMETERS = {
                              {'floating_point_range': float_range(0.05, 60.0),
                               'read_only': True}, False),
 }
-_FLOAT_PARAMETERS = tuple(n for n, (d, *_rest) in _PARAMETERS.items() if isinstance(d, float))
+_FLOAT_PARAMETERS = double_parameters(_PARAMETERS)
 #: Parameters that can change at run time.
 RUNTIME_PARAMETERS = tuple(n for n, spec in _PARAMETERS.items() if spec[3])
 
@@ -218,18 +219,8 @@ class EstimatorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('estimator', **kwargs)
-        # command-line overrides (-p window_s:=20) arrive as integers: make them doubles
-        for name in _FLOAT_PARAMETERS:
-            override = self._parameter_overrides.get(name)
-            if override is not None:
-                self._parameter_overrides[name] = self._coerce(override)
         try:
-            for name, (default, text, extra, runtime) in _PARAMETERS.items():
-                descriptor = ParameterDescriptor(name=name, description=text, **extra)
-                if not runtime:
-                    descriptor.read_only = True
-                self.declare_parameter(name, default, descriptor)
-            values = {name: self.get_parameter(name).value for name in _PARAMETERS}
+            values = declare_parameter_table(self, _PARAMETERS)
             config = OnlineConfig.from_values(values)
         except (ValueError, TypeError, ParameterException) as exc:
             self.destroy_node()
@@ -281,9 +272,7 @@ class EstimatorNode(Node):
     @staticmethod
     def _coerce(param: Parameter) -> Parameter:
         """Make an integer value for a double parameter a double (``ros2 param set ... 20``)."""
-        if param.name in _FLOAT_PARAMETERS and param.type_ == Parameter.Type.INTEGER:
-            return Parameter(param.name, Parameter.Type.DOUBLE, float(param.value))
-        return param
+        return coerce_to_double(param, _FLOAT_PARAMETERS)
 
     def _on_pre_set_parameters(self, parameters: List[Parameter]) -> List[Parameter]:
         return [self._coerce(p) for p in parameters]
