@@ -75,6 +75,8 @@ CONTROLLER_SIGNALS = ('curvature', 'lateral_error', 'wheel_angle')
 CHECK_PERIOD = 0.05
 #: Goal of the issue: RSS slope after the warm-up [MB per simulated hour].
 SLOPE_GOAL_MB_PER_H = 1.0
+#: Simulated seconds per block of the RSS floor (the minimum of each block, between fits).
+FLOOR_BLOCK_S = 600.0
 #: Adaptive pacing: halve batch_size when a subscription has more than this many
 #: messages waiting (a tenth of the depth of 1000) ...
 PACE_HIGH = 100
@@ -645,6 +647,14 @@ def summarize(result: SoakResult, warmup_s: float) -> dict:
     slope = fit_slope([t_h[i] for i in after], [rss[i] for i in after])
     half = [i for i in after if t_h[i] >= t_h[-1] / 2]
     slope_half = fit_slope([t_h[i] for i in half], [rss[i] for i in half])
+    # the floor: RSS swings by 10 MB with each fit; the minimum of every FLOOR_BLOCK_S of
+    # simulated time is the memory held between fits, and its slope the growth
+    floors: Dict[int, tuple] = {}
+    for i in after:
+        block = int((t_h[i] * 3600.0 - warmup_s) // FLOOR_BLOCK_S)
+        if block not in floors or rss[i] < floors[block][1]:
+            floors[block] = (t_h[i], rss[i])
+    floor_slope = fit_slope([v[0] for v in floors.values()], [v[1] for v in floors.values()])
     blocks = series['py_blocks']
     block_slope = fit_slope([t_h[i] for i in after], [blocks[i] for i in after])
     latencies = result.profiles['fit_wall_time'] if result.profiles.rows else []
@@ -665,6 +675,8 @@ def summarize(result: SoakResult, warmup_s: float) -> dict:
                    'max': max(rss), 'peak_hwm': max(series['hwm_mb'])},
         'rss_slope_mb_per_sim_hour': slope,
         'rss_slope_second_half_mb_per_sim_hour': slope_half,
+        'rss_floor_slope_mb_per_sim_hour': floor_slope,
+        'rss_floor_mb': [v[1] for _, v in sorted(floors.items())],
         'py_blocks': {'start': blocks[0], 'after_warmup': blocks[warm_index],
                       'end': blocks[-1]},
         'py_blocks_slope_per_sim_hour': block_slope,
@@ -735,8 +747,9 @@ def report_lines(result: SoakResult, summary: dict) -> List[str]:
         f'warm-up ({c["warmup_s"] / 60:g} min), {rss["end"]:.1f} MB at the end (max '
         f'{rss["max"]:.1f}, peak {rss["peak_hwm"]:.1f}); slope after the warm-up '
         f'{summary["rss_slope_mb_per_sim_hour"]:+.3f} MB per simulated hour (second half '
-        f'{summary["rss_slope_second_half_mb_per_sim_hour"]:+.3f}; goal < '
-        f'{SLOPE_GOAL_MB_PER_H:g})',
+        f'{summary["rss_slope_second_half_mb_per_sim_hour"]:+.3f}; of the '
+        f'{FLOOR_BLOCK_S / 60:g}-min minima {summary["rss_floor_slope_mb_per_sim_hour"]:+.3f}; '
+        f'goal < {SLOPE_GOAL_MB_PER_H:g})',
         f'  Python blocks: {summary["py_blocks"]["start"]:.0f} -> '
         f'{summary["py_blocks"]["after_warmup"]:.0f} -> {summary["py_blocks"]["end"]:.0f} '
         f'({summary["py_blocks_slope_per_sim_hour"]:+.0f} per simulated hour after the '
