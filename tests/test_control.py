@@ -7,7 +7,8 @@ the controller's assist torque is applied from the next sample on.
 
 import numpy as np
 import pytest
-from steer_controller import ControllerSettings, HumanLikeController, profile_from_text
+from steer_controller import ControllerSettings, HumanLikeController, profile_from_text, \
+    shared_authority_limit
 from steer_estimator.metrics import vaf
 from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
 
@@ -57,6 +58,43 @@ def test_shared_mode_takes_about_authority_of_the_humans_torque():
         assert ratio == pytest.approx(1.0 / (1.0 + authority), abs=0.03), (authority, ratio)
         # the human reacts to the help, so the drive is close to, not the same as, alone
         assert vaf(human[:, 3], shared[:, 3]) > 95.0
+
+
+def test_the_shared_loops_the_check_refuses_do_oscillate():
+    # the human drives like `stiff` (remnant 0.2 N m) and the controller carries stiff's own
+    # profile: where the check says no, the real loop (simulator: vehicle, column, human, the
+    # assist a sample late) amplifies the remnant or oscillates at the torque limit
+    profile = profile_from_text('stiff')
+    settings = ControllerSettings(mode='shared')
+    limit = shared_authority_limit(profile, min_damping=settings.min_damping)
+    unstable_from = shared_authority_limit(profile)               # damping not required
+    assert 0.2 <= limit < unstable_from < 0.9
+    alone = drive(hands_off=False, driver='stiff', duration=60.0, remnant=0.2)
+    late = slice(2000, None)
+
+    def steering_torque(run):                                     # the human's plus the assist
+        return np.sqrt(np.mean((run[late, 2] + run[late, 4]) ** 2))
+
+    results = {}
+    for authority in (limit, limit + 0.15, unstable_from + 0.2):
+        shared = settings.replace(authority=authority)
+        if authority > limit:
+            assert 'acceptable up to authority' in \
+                HumanLikeController(shared).set_profile(profile)
+            # what the check prevents, forced past it (the settings replaced directly)
+            controller = HumanLikeController(shared.replace(authority=0.0), profile)
+            controller.settings = shared
+        else:
+            controller = HumanLikeController(shared, profile)
+        run = drive(hands_off=False, controller=controller, driver='stiff', duration=60.0,
+                    remnant=0.2)
+        results[authority] = (steering_torque(run) / steering_torque(alone),
+                              controller.counters['limited'] / len(run))
+    (safe, safe_limited), (damped, _), (unstable, unstable_limited) = results.values()
+    assert safe < 1.8 and safe_limited == 0.0
+    assert damped > 2.5 * safe                     # lightly damped: the remnant amplified
+    assert unstable_limited > 0.3                  # unstable: held only by the torque limit
+    assert unstable > damped
 
 
 def test_torque_and_rate_limits_hold():

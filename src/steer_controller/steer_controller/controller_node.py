@@ -73,6 +73,10 @@ _PARAMETERS = {
              {'additional_constraints': 'automated or shared'}, True),
     'authority': (0.5, 'shared mode: share of the controller\'s torque applied',
                   {'floating_point_range': float_range(0.0, 1.0)}, True),
+    'min_damping': (0.04, 'smallest damping ratio of the loop (the profile alone; shared: the '
+                          'driver plus the assist at every authority up to authority); a '
+                          'profile or an authority below it is refused',
+                    {'floating_point_range': float_range(0.0, 1.0)}, True),
     'blend_s': (2.0, 'a new profile is crossfaded in over this long [s]',
                 {'floating_point_range': float_range(0.0, 60.0)}, True),
     'max_torque': (5.0, 'largest assist torque [N m]',
@@ -176,6 +180,7 @@ class ControllerNode(Node):
             max_torque_rate=float(values['max_torque_rate']),
             profile_timeout_s=float(values['profile_timeout_s']),
             input_timeout_s=float(values['input_timeout_s']), fade_s=float(values['fade_s']),
+            min_damping=float(values['min_damping']),
             dt=1.0 / float(values['rate_hz']),
             vehicle=VehicleParameters(V_x=float(values['speed'])))
 
@@ -203,12 +208,12 @@ class ControllerNode(Node):
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         with self._lock:
-            if fixed is not None:
-                reason = self._core.set_profile(fixed)
-                if reason is not None:
-                    return SetParametersResult(successful=False,
-                                               reason=f'profile refused: {reason}')
-            self._core.reconfigure(settings)
+            # the profile that will steer is checked under the new settings: a mode or
+            # authority at which it and the driver together are unstable is refused
+            reason = self._core.reconfigure(settings, fixed)
+            if reason is not None:
+                what = 'profile' if fixed is not None else 'settings'
+                return SetParametersResult(successful=False, reason=f'{what} refused: {reason}')
             self._fixed = bool(values['profile'].strip())
             self._values = values
         return SetParametersResult(successful=True)
@@ -298,6 +303,7 @@ class ControllerNode(Node):
                 'mode': settings.mode, 'authority': f'{settings.authority:g}',
                 'profile': (profile.source if profile is not None else 'none'),
                 'profile_fixed': str(self._fixed),
+                'shared_authority_limit': f'{core.authority_limit:.3g}',
                 'gain': f'{output.gain:.3f}' if output else '0',
                 'assist_torque_nm': f'{output.assist_torque:.4g}' if output else '0',
                 'driver_torque_nm': (f'{output.driver_torque:.4g}' if output and

@@ -32,7 +32,13 @@ Safety, in the order applied to every sample:
    (``interpolated``), so that they keep time with the vehicle.
 2. *Only stable profiles steer*: a profile whose driver does not keep the
    lane stably with the vehicle is refused and the last good one kept
-   (:func:`steer_controller.profile.check_profile`).
+   (:func:`steer_controller.profile.check_profile`).  In shared mode the
+   loop of a driver like the profile plus the assist (the column feels
+   ``1 + authority`` times the driver's torque) must be stable too, at every
+   authority from 0 up; and every mode damped to at least ``min_damping``
+   (a lightly damped loop amplifies the driver's remnant).  A change of mode
+   or authority that would break this is refused
+   (:meth:`HumanLikeController.reconfigure`).
 3. *Profile changes are blended*, never stepped: the new profile's model
    runs beside the old one and the torque crossfades over ``blend_s``.
 4. *Stale profile or stale input fades the assist to zero* (over ``fade_s``):
@@ -54,7 +60,7 @@ from steer_model.parameters import VehicleParameters
 from steer_model.simulate import discretize
 from steer_model.statespace import build_system
 
-from .profile import Profile, check_profile
+from .profile import Profile, check_profile, shared_authority_limit
 
 __all__ = [
     'MODES',
@@ -94,6 +100,12 @@ class ControllerSettings:
     stability_margin : float
         A profile must keep the lane with its slowest closed-loop pole below
         ``-stability_margin`` [1/s].
+    min_damping : float
+        Every mode of the loop (the profile alone; in shared mode the driver
+        and the assist together, at every authority up to ``authority``) must
+        have at least this damping ratio [-].  The default 0.04 keeps the
+        simulator's drivers' steering torque within about 1.8 times their own
+        (remnant 0.2 N m); at 0.02 it grows four- to elevenfold.
     dt : float
         Sample time [s].
     vehicle : VehicleParameters
@@ -109,6 +121,7 @@ class ControllerSettings:
     input_timeout_s: float = 0.2
     fade_s: float = 0.5
     stability_margin: float = 0.0
+    min_damping: float = 0.04
     dt: float = 0.01
     vehicle: VehicleParameters = dataclasses.field(default_factory=VehicleParameters)
     observer: Optional[ObserverSettings] = None
@@ -119,7 +132,8 @@ class ControllerSettings:
         checks = (('authority', 0.0, 1.0), ('blend_s', 0.0, None), ('max_torque', 0.0, None),
                   ('max_torque_rate', 0.0, None), ('profile_timeout_s', 0.0, None),
                   ('input_timeout_s', 0.0, None), ('fade_s', 0.0, None),
-                  ('stability_margin', 0.0, None), ('dt', 0.0, None))
+                  ('stability_margin', 0.0, None), ('min_damping', 0.0, 1.0),
+                  ('dt', 0.0, None))
         for name, lower, upper in checks:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
@@ -135,6 +149,11 @@ class ControllerSettings:
     def gain(self) -> float:
         """Share of the controller's torque the assist applies (1 automated)."""
         return 1.0 if self.mode == 'automated' else float(self.authority)
+
+    @property
+    def shared_authority(self) -> float:
+        """Authority at which the shared loop is checked (0 in automated mode: no human torque)."""
+        return float(self.authority) if self.mode == 'shared' else 0.0
 
     def replace(self, **changes) -> 'ControllerSettings':
         """Return a copy with some settings changed (validated)."""
@@ -211,6 +230,12 @@ class DriverModel:
         return float(self._C @ self._x)
 
 
+def _check(profile: Profile, settings: ControllerSettings) -> Optional[str]:
+    """:func:`check_profile` of ``profile`` under ``settings`` (shared loop in shared mode)."""
+    return check_profile(profile, settings.vehicle, settings.stability_margin,
+                         settings.shared_authority, settings.min_damping)
+
+
 class HumanLikeController:
     """The controller of the module docstring.
 
@@ -240,6 +265,7 @@ class HumanLikeController:
             'interpolated': 0,
             'profiles_accepted': 0, 'profiles_refused': 0, 'limited': 0}
         self.last_refusal = ''
+        self._limit_cache = None
         if profile is not None:
             reason = self.set_profile(profile)
             if reason is not None:
@@ -251,6 +277,26 @@ class HumanLikeController:
         """The profile steering now (the new one during a blend)."""
         return None if self._model is None else self._model.profile
 
+    @property
+    def authority_limit(self) -> float:
+        """Largest authority up to which shared control with this profile is acceptable.
+
+        Stable and damped (``stability_margin``, ``min_damping``), a multiple
+        of 0.05 (:func:`steer_controller.profile.shared_authority_limit`);
+        ``nan`` without a profile.
+        """
+        profile = self.profile
+        if profile is None:
+            return math.nan
+        key = (self.settings.vehicle, self.settings.stability_margin, self.settings.min_damping)
+        cache = self._limit_cache
+        if cache is None or cache[0] is not profile or cache[1] != key:
+            limit = shared_authority_limit(profile, self.settings.vehicle,
+                                           self.settings.stability_margin,
+                                           self.settings.min_damping)
+            self._limit_cache = cache = (profile, key, limit)
+        return cache[2]
+
     def set_profile(self, profile: Profile) -> Optional[str]:
         """Take a new profile; return why it is refused (``None``: accepted).
 
@@ -258,7 +304,7 @@ class HumanLikeController:
         profile keeps steering).  An accepted one is crossfaded in over
         ``blend_s`` (at once when there was none).
         """
-        reason = check_profile(profile, self.settings.vehicle, self.settings.stability_margin)
+        reason = _check(profile, self.settings)
         if reason is not None:
             self.counters['profiles_refused'] += 1
             self.last_refusal = reason
@@ -272,12 +318,35 @@ class HumanLikeController:
         self.counters['profiles_accepted'] += 1
         return None
 
-    def reconfigure(self, settings: ControllerSettings) -> None:
+    def reconfigure(self, settings: ControllerSettings,
+                    profile: Optional[Profile] = None) -> Optional[str]:
         """Change the settings (mode, authority, limits, timeouts) from the next sample.
+
+        Parameters
+        ----------
+        settings : ControllerSettings
+        profile : Profile, optional
+            Take this profile with the new settings (as :meth:`set_profile`).
+
+        Returns
+        -------
+        str or None
+            Why the change is refused (``None``: applied).  The profile that
+            would steer (``profile``, else the current one) is checked under
+            the new settings: a mode or authority at which the driver and the
+            assist together are unstable is refused, and nothing changes.
 
         A change of the vehicle, the sample time or the observer restarts the
         observer and the driver models.
         """
+        candidate = profile if profile is not None else self.profile
+        if candidate is not None:
+            reason = _check(candidate, settings)
+            if reason is not None:
+                if profile is not None:
+                    self.counters['profiles_refused'] += 1
+                self.last_refusal = reason
+                return reason
         structural = (settings.vehicle != self.settings.vehicle or settings.dt != self.settings.dt
                       or settings.observer != self.settings.observer)
         self.settings = settings
@@ -288,6 +357,9 @@ class HumanLikeController:
             self._previous = None
             self._blend = 1.0
             self._restart()
+        if profile is not None:
+            return self.set_profile(profile)
+        return None
 
     # ------------------------------------------------------------------ stepping
     def _restart(self) -> None:

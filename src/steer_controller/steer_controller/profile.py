@@ -12,8 +12,11 @@ where they came from.  Sources:
 * explicit values or a named driver (``steer_model.profiles``).
 
 :func:`check_profile` says why a profile must not steer: parameters outside
-the model's domain, or a driver that does not keep the lane stably with the
-vehicle (closed-loop eigenvalues).
+the model's domain, a driver that does not keep the lane stably with the
+vehicle (closed-loop eigenvalues), or, in shared control, a driver and the
+assist that together do not (the driver's torque and ``authority`` times a copy
+of it, at every authority a fade passes through), or a loop so lightly damped
+that it would amplify the driver's remnant (``min_damping``).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import numpy as np
 from steer_model.parameters import VehicleParameters, parameter_names, validate_driver_parameters
 from steer_model.profiles import DRIVER_FILE_SUFFIXES, driver_from_document, parse_driver, \
     read_driver_document
-from steer_model.stability import max_real_eigenvalue
+from steer_model.stability import min_damping_ratio, shared_loop_eigenvalues
 
 __all__ = [
     'Profile',
@@ -37,7 +40,11 @@ __all__ = [
     'profile_from_document',
     'profile_from_message',
     'profile_from_text',
+    'shared_authority_limit',
 ]
+
+#: Largest step between the authorities at which the shared loop is checked [-].
+AUTHORITY_STEP = 0.05
 
 
 class ProfileError(ValueError):
@@ -132,8 +139,62 @@ def profile_from_text(text: str) -> Profile:
     return _from_spec(spec, text)
 
 
+def _authority_grid(authority: float) -> np.ndarray:
+    """Return authorities from 0 to ``authority``, at most :data:`AUTHORITY_STEP` apart."""
+    steps = max(1, int(math.ceil(authority / AUTHORITY_STEP - 1e-9)))
+    return np.linspace(0.0, authority, steps + 1)
+
+
+def _loop_margins(profile: Profile, vehicle: Optional[VehicleParameters],
+                  authorities: np.ndarray):
+    """Return the shared loop's poles, slowest real part and smallest damping per authority."""
+    poles = shared_loop_eigenvalues(profile.vector(), vehicle, profile.model, authorities)
+    return poles, poles.real.max(axis=-1), min_damping_ratio(poles)
+
+
+def _acceptable(worst: np.ndarray, damping: np.ndarray, margin: float,
+                min_damping: float) -> np.ndarray:
+    return np.isfinite(worst) & (worst < -margin) & np.isfinite(damping) & \
+        (damping >= min_damping)
+
+
+def shared_authority_limit(profile: Profile, vehicle: Optional[VehicleParameters] = None,
+                           margin: float = 0.0, min_damping: float = 0.0,
+                           upper: float = 1.0) -> float:
+    """Return the largest authority up to which shared control is stable and damped.
+
+    A multiple of :data:`AUTHORITY_STEP`: every authority from 0 up to the
+    returned one keeps the shared loop
+    (:func:`steer_model.stability.shared_loop_eigenvalues`) with its slowest
+    pole below ``-margin`` [1/s] and every mode's damping ratio at least
+    ``min_damping``; 0 when not even the driver alone does.  ``nan`` for
+    parameters outside the model's domain.
+    """
+    try:
+        grid = _authority_grid(upper)
+        _, worst, damping = _loop_margins(profile, vehicle, grid)
+    except ValueError:
+        return math.nan
+    good = _acceptable(worst, damping, margin, min_damping)
+    if good.all():
+        return float(upper)
+    first_bad = int(np.argmin(good))
+    return round(float(grid[first_bad - 1]), 9) if first_bad > 0 else 0.0
+
+
+def _mode(poles: np.ndarray, worst_damped: bool) -> str:
+    """Describe the slowest (or the least damped) mode of a set of poles."""
+    magnitude = np.abs(poles)
+    ratio = np.where(magnitude > 0, -poles.real / np.where(magnitude > 0, magnitude, 1.0), 0.0)
+    k = int(np.argmin(ratio)) if worst_damped else int(np.argmax(poles.real))
+    frequency = abs(poles[k].imag) / (2 * math.pi)
+    return (f'pole {poles[k].real:+.3f}{poles[k].imag:+.2f}j 1/s, damping ratio {ratio[k]:.3f}'
+            f'{f" at {frequency:.2f} Hz" if frequency > 0 else ""}')
+
+
 def check_profile(profile: Profile, vehicle: Optional[VehicleParameters] = None,
-                  margin: float = 0.0) -> Optional[str]:
+                  margin: float = 0.0, authority: float = 0.0,
+                  min_damping: float = 0.0) -> Optional[str]:
     """Why ``profile`` must not steer, or ``None``.
 
     Parameters
@@ -143,6 +204,17 @@ def check_profile(profile: Profile, vehicle: Optional[VehicleParameters] = None,
     margin : float
         Required stability margin [1/s]: the slowest closed-loop pole's real
         part must be below ``-margin``.
+    authority : float
+        Shared control: the assist adds ``authority`` times the profile's
+        torque to the driver's own.  The loop of a driver like the profile
+        plus that assist is checked at every authority from 0 (a fade
+        starting; the driver alone) to ``authority``.  0: the profile steers
+        alone (automated mode, or the driver alone).
+    min_damping : float
+        Smallest damping ratio allowed of any mode of the loop [-].  A
+        lightly damped loop amplifies the driver's remnant: measured in the
+        simulator, a loop at damping 0.04 carries 1.3 to 1.8 times the
+        driver's own steering torque, at 0.02 four to eleven times.
     """
     values = profile.vector()
     if not np.all(np.isfinite(values)):
@@ -151,8 +223,24 @@ def check_profile(profile: Profile, vehicle: Optional[VehicleParameters] = None,
         validate_driver_parameters(values[None, :], parameter_names(profile.model))
     except ValueError as error:
         return str(error)
-    worst = float(max_real_eigenvalue(values, vehicle, profile.model, 'closed'))
-    if not math.isfinite(worst) or worst >= -margin:
+    grid = _authority_grid(float(authority)) if authority > 0 else np.zeros(1)
+    poles, worst, damping = _loop_margins(profile, vehicle, grid)
+    if not (np.isfinite(worst[0]) and worst[0] < -margin):
         return (f'the driver does not keep the lane stably with this vehicle (slowest '
-                f'closed-loop pole {worst:+.3f} 1/s, margin {margin:g} 1/s)')
-    return None
+                f'closed-loop pole {worst[0]:+.3f} 1/s, margin {margin:g} 1/s)')
+    if not damping[0] >= min_damping:
+        return (f'the driver\'s loop with this vehicle is lightly damped ({_mode(poles[0], True)}'
+                f'; at least {min_damping:g} required)')
+    good = _acceptable(worst, damping, margin, min_damping)
+    if good.all():
+        return None
+    first = int(np.argmin(good))
+    unstable = not (np.isfinite(worst[first]) and worst[first] < -margin)
+    what = ('do not keep the lane stably' if unstable else
+            'are lightly damped, amplifying the driver\'s remnant')
+    demand = (f'margin {margin:g} 1/s' if unstable else f'damping ratio at least {min_damping:g}')
+    limit = shared_authority_limit(profile, vehicle, margin, min_damping, float(authority))
+    return (f'in shared control at authority {authority:g} the driver and the assist together '
+            f'{what} ({_mode(poles[first], not unstable)} at authority {grid[first]:.3g}, '
+            f'{demand}); with this profile shared control is acceptable up to authority '
+            f'{limit:.3g}')

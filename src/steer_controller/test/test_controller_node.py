@@ -135,13 +135,13 @@ def test_bad_start_up_parameters_are_refused_with_the_reason(context):
 
 def test_run_time_parameters_are_validated_and_applied(context):
     node = ControllerNode(context=context, parameter_overrides=[
-        Parameter('profile', value='smooth')])
+        Parameter('profile', value='relaxed')])
     try:
         assert not node.set_parameters([Parameter('mode', value='fly')])[0].successful
         assert not node.set_parameters([Parameter('authority', value=1.5)])[0].successful
         refused = node.set_parameters([Parameter('profile', value='table-2-2')])[0]
         assert not refused.successful and 'does not keep the lane' in refused.reason
-        assert node._core.profile.source == 'smooth'            # the good one kept
+        assert node._core.profile.source == 'relaxed'           # the good one kept
         assert node.set_parameters([Parameter('authority', value=1)])[0].successful  # int ok
         assert node._core.settings.authority == 1.0
         assert node.set_parameters([Parameter('mode', value='automated')])[0].successful
@@ -149,6 +149,41 @@ def test_run_time_parameters_are_validated_and_applied(context):
         assert not node.set_parameters([Parameter('speed', value=30.0)])[0].successful
     finally:
         node.destroy_node()
+
+
+def test_an_authority_the_shared_loop_cannot_take_is_refused(context):
+    # stiff plus 0.9 x a copy of its torque oscillates, plus 0.5 x is lightly damped
+    node = ControllerNode(context=context, parameter_overrides=[
+        Parameter('profile', value='stiff'), Parameter('mode', value='automated')])
+    try:
+        refused = node.set_parameters_atomically([Parameter('mode', value='shared'),
+                                                  Parameter('authority', value=0.9)])
+        assert not refused.successful and 'settings refused' in refused.reason
+        assert 'acceptable up to authority' in refused.reason
+        assert node._core.settings.mode == 'automated'              # nothing changed
+        assert node.get_parameter('authority').value == 0.5
+        damped = node.set_parameters([Parameter('mode', value='shared')])[0]
+        assert not damped.successful and 'lightly damped' in damped.reason
+        assert node.set_parameters_atomically([Parameter('mode', value='shared'),
+                                               Parameter('authority', value=0.3)]).successful
+        # a profile that can take it, with the authority, in one call
+        both = node.set_parameters_atomically([Parameter('profile', value='relaxed'),
+                                               Parameter('authority', value=0.9)])
+        assert both.successful, both.reason
+        assert node._core.settings.authority == 0.9
+        assert node._core.profile.source == 'relaxed'
+        back = node.set_parameters([Parameter('profile', value='stiff')])[0]
+        assert not back.successful and 'profile refused' in back.reason
+        # the damping requirement is a parameter: without it only stability is required
+        assert node.set_parameters_atomically([
+            Parameter('profile', value='stiff'), Parameter('authority', value=0.5),
+            Parameter('min_damping', value=0.0)]).successful
+        assert node._core.settings.min_damping == 0.0
+    finally:
+        node.destroy_node()
+    with pytest.raises(ControllerConfigError, match='acceptable up to authority'):
+        ControllerNode(context=context, parameter_overrides=[
+            Parameter('profile', value='stiff'), Parameter('authority', value=0.9)])
 
 
 def test_the_node_steers_like_the_core_on_the_same_samples(context):
@@ -202,6 +237,7 @@ def test_a_profile_from_the_topic_steers_and_a_bad_one_is_refused(context):
         assert status.level == status.OK and 'refused' in status.message
         assert 'does not keep the lane' in values['last_refusal']
         assert values['mode'] == 'shared' and values['profile'] == 'driver_profile'
+        assert values['shared_authority_limit'] == '0.9'      # smooth: 1 if not for damping
     finally:
         harness.close()
 

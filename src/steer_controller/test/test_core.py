@@ -9,7 +9,7 @@ from steer_model.datasets import remnant_drive
 
 from steer_controller import (ControllerSettings, HumanLikeController, ProfileError,
                               check_profile, load_profile, profile_from_document,
-                              profile_from_text)
+                              profile_from_text, shared_authority_limit)
 
 DRIVER = 'smooth'
 
@@ -24,6 +24,51 @@ def test_an_unstable_profile_is_refused_and_the_last_good_one_kept():
     assert 'does not keep the lane' in check_profile(thesis)
     with pytest.raises(ValueError, match='does not keep the lane'):
         HumanLikeController(ControllerSettings(), thesis)
+
+
+def test_shared_control_is_refused_where_driver_and_assist_together_are_unstable():
+    stiff = profile_from_text('stiff')
+    unstable_from = shared_authority_limit(stiff)                 # stability alone
+    # stiff alone is stable; with (1 + authority) times its torque, no longer above ~0.55
+    assert 0.3 <= unstable_from < 0.8
+    assert check_profile(stiff) is None
+    assert check_profile(stiff, authority=unstable_from) is None
+    reason = check_profile(stiff, authority=unstable_from + 0.1)
+    assert 'do not keep the lane stably' in reason
+    assert f'acceptable up to authority {unstable_from:.3g}' in reason
+    # and well before that the loop is lightly damped
+    limit = shared_authority_limit(stiff, min_damping=0.04)
+    assert 0.1 <= limit < unstable_from
+    reason = check_profile(stiff, authority=unstable_from, min_damping=0.04)
+    assert 'lightly damped' in reason and f'acceptable up to authority {limit:.3g}' in reason
+    assert 'lightly damped' in check_profile(stiff, min_damping=0.5)   # alone, too
+    assert shared_authority_limit(profile_from_text('relaxed'), min_damping=0.04) == 1.0
+    # a profile, a change of authority, a change of mode: each checked in shared mode
+    high = ControllerSettings(mode='shared', authority=limit + 0.2)
+    assert high.min_damping == 0.04
+    controller = HumanLikeController(high)
+    assert 'together are lightly damped' in controller.set_profile(stiff)
+    assert controller.profile is None and controller.counters['profiles_refused'] == 1
+    with pytest.raises(ValueError, match='acceptable up to authority'):
+        HumanLikeController(high, stiff)
+    automated = ControllerSettings(mode='automated')          # hands off: the profile alone
+    controller = HumanLikeController(automated, stiff)
+    assert controller.authority_limit == limit
+    reason = controller.reconfigure(high)
+    assert reason is not None and controller.settings == automated   # nothing changed
+    assert controller.last_refusal == reason
+    assert controller.reconfigure(high.replace(authority=limit)) is None
+    assert controller.settings.authority == limit
+    # without the damping requirement the same authority is only checked for stability
+    assert controller.reconfigure(high.replace(min_damping=0.0)) is None
+    assert controller.authority_limit == unstable_from
+    # a new profile together with new settings: the new one is what is checked
+    assert controller.reconfigure(high, profile_from_text('relaxed')) is None
+    assert controller.profile.source == 'relaxed' and controller.settings == high
+    assert controller.authority_limit == 1.0
+    assert 'together' in controller.reconfigure(high, stiff)
+    assert controller.profile.source == 'relaxed'
+    assert math.isnan(HumanLikeController(high).authority_limit)
 
 
 def test_profile_changes_are_blended_not_stepped():

@@ -7,10 +7,13 @@ from typing import Optional
 import numpy as np
 
 from .parameters import VehicleParameters
-from .statespace import build_system
+from .statespace import CLOSED_INPUTS, CLOSED_STATES, build_system
 
 __all__ = [
     'max_real_eigenvalue',
+    'shared_loop_eigenvalues',
+    'shared_loop_max_real_eigenvalue',
+    'min_damping_ratio',
     'is_stable',
     'require_stable',
     'UnstableModelError',
@@ -37,6 +40,79 @@ def max_real_eigenvalue(params, vehicle: Optional[VehicleParameters] = None,
     """
     system = build_system(params, vehicle, model, structure, **kwargs)
     return np.linalg.eigvals(system.A).real.max(axis=-1)
+
+
+def shared_loop_eigenvalues(params, vehicle: Optional[VehicleParameters] = None,
+                            model: str = 'full', authority=0.0, **kwargs) -> np.ndarray:
+    """Eigenvalues of a driver assisted by a copy of itself [1/s], batched.
+
+    Haptic shared control with the driver's own profile: the driver keeps
+    steering and the assist adds ``authority`` times the profile's torque, so
+    the steering column (Eq. 2-11) feels ``(1 + authority)`` times the
+    driver's torque ``T_dr = x_3`` (Eq. A-10).  In the closed-loop structure
+    that is the assist input fed back from ``x_3``::
+
+        A_shared = A + authority * B[:, assist_torque] x_3^T
+
+    the same loop as a driver whose ``K_r`` and ``K_t`` are ``1 + authority``
+    times larger.  With ``authority = 0`` it is the closed-loop structure's
+    ``A``.  The observer of a controller adds only its own (stable) error
+    poles when its vehicle model is right (separation).
+
+    Parameters
+    ----------
+    params : mapping or array_like, shape (..., n_parameters)
+    vehicle : VehicleParameters, optional
+    model : {'full', 'simplified'}
+    authority : float or array_like
+        Share of the profile's torque the assist adds [-], broadcast against
+        the batch of ``params``.
+
+    Returns
+    -------
+    ndarray, shape (..., 9), complex
+    """
+    system = build_system(params, vehicle, model, 'closed', **kwargs)
+    gain = np.asarray(authority, dtype=float)
+    if not np.all(np.isfinite(gain)):
+        raise ValueError('authority must be finite')
+    feedback = np.zeros(system.A.shape[-2:])
+    feedback[:, CLOSED_STATES.index('x_3')] = 1.0
+    assist = system.B[..., :, CLOSED_INPUTS.index('assist_torque')]
+    return np.linalg.eigvals(system.A + gain[..., None, None] * (assist[..., :, None] * feedback))
+
+
+def shared_loop_max_real_eigenvalue(params, vehicle: Optional[VehicleParameters] = None,
+                                    model: str = 'full', authority=0.0, **kwargs):
+    """Largest real part of :func:`shared_loop_eigenvalues` [1/s].
+
+    Returns
+    -------
+    float or ndarray
+        Negative for an asymptotically stable shared loop.
+    """
+    return shared_loop_eigenvalues(params, vehicle, model, authority, **kwargs).real.max(axis=-1)
+
+
+def min_damping_ratio(eigenvalues) -> np.ndarray:
+    """Smallest damping ratio ``-Re(lambda) / |lambda|`` of a set of poles [-].
+
+    Parameters
+    ----------
+    eigenvalues : array_like, shape (..., n)
+        Continuous-time poles [1/s].
+
+    Returns
+    -------
+    ndarray, shape (...)
+        1 for real stable poles only, 0 for a pole on the imaginary axis
+        (or at 0), negative when unstable.  A lightly damped mode (ratio
+        near 0) amplifies noise near its frequency by about ``1 / (2 ratio)``.
+    """
+    poles = np.asarray(eigenvalues)
+    magnitude = np.abs(poles)
+    ratio = np.where(magnitude > 0, -poles.real / np.where(magnitude > 0, magnitude, 1.0), 0.0)
+    return ratio.min(axis=-1)
 
 
 def is_stable(params, vehicle=None, model='full', structure='ident', margin: float = 0.0,

@@ -10,6 +10,7 @@ import scipy.linalg
 from steer_model import (VehicleParameters, build_system, discretize, get_driver, lsim,
                          max_real_eigenvalue, simulate, simulator_profile_names,
                          sum_squared_error, thesis_tables)
+from steer_model.stability import shared_loop_max_real_eigenvalue
 from steer_model._kernelgen import module_source
 from steer_model.datasets import closed_loop_run, thesis_step1_data
 from steer_model.scenarios import make_scenario, scenario_names
@@ -86,6 +87,29 @@ def test_every_simulator_profile_is_closed_loop_stable(name):
     run = closed_loop_run(name, 'curvy-road', seed=1, remnant_std=0.2)
     assert np.all(np.isfinite(run.lateral_error))
     assert np.abs(run.lateral_error).max() < 1.0
+
+
+@pytest.mark.parametrize('name', ['smooth', 'stiff', 'tight'])
+def test_the_shared_loop_is_the_driver_with_its_torque_scaled(name):
+    # the column feels (1 + a) T_dr: the same loop as a driver whose K_r and K_t are both
+    # (1 + a) times larger (G = K_r V_x + K_t scales with them, Eq. A-10), x_3 scaled
+    spec = get_driver(name)
+    assert spec.model == 'full'
+    values = spec.values
+    authorities = np.array([0.0, 0.3, 0.7, 1.0])
+    shared = shared_loop_max_real_eigenvalue(spec.values, authority=authorities)
+    for authority, pole in zip(authorities, shared):
+        scaled = dict(values, K_r=values['K_r'] * (1 + authority),
+                      K_t=values['K_t'] * (1 + authority))
+        full = build_system(scaled, structure='closed')
+        assert pole == pytest.approx(np.linalg.eigvals(full.A).real.max(), abs=1e-9)
+    assert shared[0] == pytest.approx(max_real_eigenvalue(spec.values, structure='closed'))
+    # batched over drivers and authorities at once
+    batch = np.tile(list(values.values()), (4, 1))
+    both = shared_loop_max_real_eigenvalue(batch, authority=authorities)
+    np.testing.assert_allclose(both, shared)
+    with pytest.raises(ValueError, match='authority'):
+        shared_loop_max_real_eigenvalue(spec.values, authority=np.nan)
 
 
 def test_different_driver_keeps_the_lane():
