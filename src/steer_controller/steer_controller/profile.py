@@ -43,6 +43,8 @@ __all__ = [
     'shared_authority_limit',
 ]
 
+#: The cybernetic driver models a profile can be of (``steer_model.parameters``).
+MODELS = ('full', 'simplified')
 #: Largest step between the authorities at which the shared loop is checked [-].
 AUTHORITY_STEP = 0.05
 
@@ -81,6 +83,11 @@ class Profile:
 
 
 def _from_spec(spec, source: str, stamp=None) -> Profile:
+    if spec.model not in MODELS:
+        # the simulator's other driver family (Salvucci & Gray): not a cybernetic profile
+        raise ProfileError(f'{source or "profile"}: {spec.model!r} is not a cybernetic driver '
+                           f'profile (models {", ".join(MODELS)}); fit one to a drive of this '
+                           f'driver with steer-fit and use its JSON')
     return Profile(spec.model, dict(spec.values), source, stamp)
 
 
@@ -216,7 +223,14 @@ def check_profile(profile: Profile, vehicle: Optional[VehicleParameters] = None,
         simulator, a loop at damping 0.04 carries 1.3 to 1.8 times the
         driver's own steering torque, at 0.02 four to eleven times.
     """
-    values = profile.vector()
+    if profile.model not in MODELS:
+        return f'unknown model {profile.model!r}: expected {" or ".join(MODELS)}'
+    if profile.model not in MODELS:
+        return f'unknown model {profile.model!r}: expected {" or ".join(MODELS)}'
+    try:
+        values = profile.vector()
+    except KeyError as error:
+        return f'the profile has no value for {error.args[0]}'
     if not np.all(np.isfinite(values)):
         return 'the profile has non-finite parameters'
     try:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from steer_model.datasets import remnant_drive
 
-from steer_controller import (ControllerSettings, HumanLikeController, ProfileError,
+from steer_controller import (ControllerSettings, HumanLikeController, Profile, ProfileError,
                               check_profile, load_profile, profile_from_document,
                               profile_from_text, shared_authority_limit)
 
@@ -182,6 +182,16 @@ def test_profiles_load_from_fit_json_driver_profile_yaml_and_names(tmp_path):
         load_profile(str(tmp_path / 'empty.json'))
     assert profile_from_text('K_p=0.6,K_c=8,T_I=0.37,T_L=1.15,tau_p=0.01,K_r=1.7,'
                              'K_t=8.6').model == 'full'
+
+
+def test_a_driver_that_is_not_a_cybernetic_profile_is_refused_with_the_reason():
+    with pytest.raises(ProfileError, match='not a cybernetic driver profile'):
+        profile_from_text('salvucci-gray')
+    assert 'unknown model' in check_profile(Profile('salvucci-gray', {'k_far': 1.0}))
+    assert 'no value for K_c' in check_profile(Profile('full', {'K_p': 0.2}))
+    controller = HumanLikeController(ControllerSettings())
+    assert 'unknown model' in controller.set_profile(Profile('other', {}))
+    assert controller.profile is None
 
 
 def test_a_fit_the_estimator_refused_is_not_loaded(tmp_path):
