@@ -118,6 +118,39 @@ def run_once(root, out, workers, fit_options):
     return code, wall, rss
 
 
+def driver_accuracy(table_path, truth):
+    """Relative errors of each driver's median (``steer-fleet --summary``) against the truth.
+
+    Returns ``{quantity: {median_abs, p90_abs, max_abs, within_15, drivers}}``
+    over the drivers with at least one accepted fit.
+    """
+    table = fleet.read_table(table_path)
+    quantities, summaries = fleet.summarize(table, QUANTITIES)
+    by_driver = {}
+    for path, driver in truth.items():
+        by_driver.setdefault(os.path.basename(os.path.dirname(path)), driver)
+    V_x = VehicleParameters().V_x
+    errors = {q: [] for q in quantities}
+    for summary in summaries:
+        driver = by_driver.get(summary.driver_id)
+        if driver is None:
+            continue
+        values = driver.values
+        expected = dict(identifiable_combinations(values, V_x), T_I=values['T_I'],
+                        T_L=values['T_L'])
+        for q in quantities:
+            if np.isfinite(summary.median[q]):
+                errors[q].append(summary.median[q] / expected[q] - 1.0)
+    result = {}
+    for q, e in errors.items():
+        e = np.abs(np.array(e))
+        if e.size:
+            result[q] = {'median_abs': float(np.median(e)), 'p90_abs': float(np.percentile(e, 90)),
+                         'max_abs': float(e.max()), 'within_15': float(np.mean(e <= TOLERANCE)),
+                         'drivers': int(e.size)}
+    return result
+
+
 def accuracy(table_path, truth, accepted_only=False):
     """Relative errors of the identifiable quantities against the truth, per drive.
 
@@ -266,6 +299,17 @@ def main(argv=None):
                   f'{100 * row["median"]:>+8.1f}% {100 * row["within_15"]:>9.0f}%')
     if rows and rows[0].get('method') is not None:
         print(f'  method: {rows[0]["method"]}')
+    per_driver = driver_accuracy(table_path, truth)
+    if per_driver:
+        accuracy_summary['per_driver'] = per_driver
+        count = max(row['drivers'] for row in per_driver.values())
+        print(f'accuracy of the per-driver medians (steer-fleet --summary: the median of each '
+              f'driver\'s accepted fits, {count} drivers) against the truth:')
+        print(f'  {"quantity":<8} {"median |e|":>10} {"p90 |e|":>8} {"max |e|":>8} '
+              f'{"within 15%":>10}')
+        for q, row in per_driver.items():
+            print(f'  {q:<8} {100 * row["median_abs"]:>9.1f}% {100 * row["p90_abs"]:>7.1f}% '
+                  f'{100 * row["max_abs"]:>7.1f}% {100 * row["within_15"]:>9.0f}%')
 
     if args.summary_plot:
         table = fleet.read_table(results[max(results)]['table'])
