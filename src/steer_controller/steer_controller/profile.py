@@ -30,7 +30,7 @@ import numpy as np
 from steer_model.parameters import VehicleParameters, parameter_names, validate_driver_parameters
 from steer_model.profiles import DRIVER_FILE_SUFFIXES, driver_from_document, parse_driver, \
     read_driver_document
-from steer_model.stability import min_damping_ratio, shared_loop_eigenvalues
+from steer_model.stability import damping_ratios, min_damping_ratio, shared_loop_eigenvalues
 
 __all__ = [
     'Profile',
@@ -182,17 +182,20 @@ def shared_authority_limit(profile: Profile, vehicle: Optional[VehicleParameters
         _, worst, damping = _loop_margins(profile, vehicle, grid)
     except ValueError:
         return math.nan
-    good = _acceptable(worst, damping, margin, min_damping)
+    return _limit(grid, _acceptable(worst, damping, margin, min_damping))
+
+
+def _limit(grid: np.ndarray, good: np.ndarray) -> float:
+    """Return the last authority of ``grid`` before the first one that is not ``good``."""
     if good.all():
-        return float(upper)
+        return float(grid[-1])
     first_bad = int(np.argmin(good))
     return round(float(grid[first_bad - 1]), 9) if first_bad > 0 else 0.0
 
 
 def _mode(poles: np.ndarray, worst_damped: bool) -> str:
     """Describe the slowest (or the least damped) mode of a set of poles."""
-    magnitude = np.abs(poles)
-    ratio = np.where(magnitude > 0, -poles.real / np.where(magnitude > 0, magnitude, 1.0), 0.0)
+    ratio = damping_ratios(poles)
     k = int(np.argmin(ratio)) if worst_damped else int(np.argmax(poles.real))
     frequency = abs(poles[k].imag) / (2 * math.pi)
     return (f'pole {poles[k].real:+.3f}{poles[k].imag:+.2f}j 1/s, damping ratio {ratio[k]:.3f}'
@@ -253,7 +256,7 @@ def check_profile(profile: Profile, vehicle: Optional[VehicleParameters] = None,
     what = ('do not keep the lane stably' if unstable else
             'are lightly damped, amplifying the driver\'s remnant')
     demand = (f'margin {margin:g} 1/s' if unstable else f'damping ratio at least {min_damping:g}')
-    limit = shared_authority_limit(profile, vehicle, margin, min_damping, float(authority))
+    limit = _limit(grid, good)           # the same grid as shared_authority_limit's
     return (f'in shared control at authority {authority:g} the driver and the assist together '
             f'{what} ({_mode(poles[first], not unstable)} at authority {grid[first]:.3g}, '
             f'{demand}); with this profile shared control is acceptable up to authority '

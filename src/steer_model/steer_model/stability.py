@@ -13,6 +13,7 @@ __all__ = [
     'max_real_eigenvalue',
     'shared_loop_eigenvalues',
     'shared_loop_max_real_eigenvalue',
+    'damping_ratios',
     'min_damping_ratio',
     'is_stable',
     'require_stable',
@@ -94,8 +95,8 @@ def shared_loop_max_real_eigenvalue(params, vehicle: Optional[VehicleParameters]
     return shared_loop_eigenvalues(params, vehicle, model, authority, **kwargs).real.max(axis=-1)
 
 
-def min_damping_ratio(eigenvalues) -> np.ndarray:
-    """Smallest damping ratio ``-Re(lambda) / |lambda|`` of a set of poles [-].
+def damping_ratios(eigenvalues) -> np.ndarray:
+    """Damping ratio ``-Re(lambda) / |lambda|`` of each pole [-].
 
     Parameters
     ----------
@@ -104,15 +105,19 @@ def min_damping_ratio(eigenvalues) -> np.ndarray:
 
     Returns
     -------
-    ndarray, shape (...)
-        1 for real stable poles only, 0 for a pole on the imaginary axis
-        (or at 0), negative when unstable.  A lightly damped mode (ratio
-        near 0) amplifies noise near its frequency by about ``1 / (2 ratio)``.
+    ndarray, shape (..., n)
+        1 for a real stable pole, 0 for a pole on the imaginary axis (or at
+        0), negative when unstable.  A lightly damped mode (ratio near 0)
+        amplifies noise near its frequency by about ``1 / (2 ratio)``.
     """
     poles = np.asarray(eigenvalues)
     magnitude = np.abs(poles)
-    ratio = np.where(magnitude > 0, -poles.real / np.where(magnitude > 0, magnitude, 1.0), 0.0)
-    return ratio.min(axis=-1)
+    return np.where(magnitude > 0, -poles.real / np.where(magnitude > 0, magnitude, 1.0), 0.0)
+
+
+def min_damping_ratio(eigenvalues) -> np.ndarray:
+    """Smallest :func:`damping_ratios` of a set of poles [-], shape ``(...)``."""
+    return damping_ratios(eigenvalues).min(axis=-1)
 
 
 def is_stable(params, vehicle=None, model='full', structure='ident', margin: float = 0.0,
