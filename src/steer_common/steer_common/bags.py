@@ -71,7 +71,7 @@ from rosbags.interfaces import MessageDefinitionFormat, Qos, QosDurability, QosH
     QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestore, Stores
-from steer_model.io import InputDataError, SignalTable
+from steer_model.io import InputDataError, SignalTable, fsync_directory
 from steer_model.parameters import identifiable_combinations, parameter_names
 from steer_model.statespace import SIMPLIFIED_NMS_REFERENCE
 
@@ -1584,20 +1584,6 @@ def _write_staged(staged: Path, names: BagTopics, columns, stamps, profiles, sig
 
 # ---------------------------------------------------------------------------- recording
 
-def _fsync_directory(path: Path) -> None:
-    """Make a rename or a new file in ``path`` durable (where the platform allows)."""
-    try:
-        handle = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(handle)
-    except OSError:
-        pass
-    finally:
-        os.close(handle)
-
-
 class BagRecorder:
     """Write a bag as the data come, readable after a kill at any moment.
 
@@ -1718,8 +1704,8 @@ class BagRecorder:
         self._last_sync = now
         self._write_metadata()
         os.fsync(self._handle.fileno())
-        _fsync_directory(self.path)
-        _fsync_directory(self.path.absolute().parent)
+        fsync_directory(self.path)
+        fsync_directory(self.path.absolute().parent)
 
     # ---------------------------------------------------------------- set-up
     def _add_channel(self, topic: str, msgtype: str, qos: Qos) -> None:
@@ -1852,7 +1838,7 @@ class BagRecorder:
             self._handle.flush()
             os.fsync(self._handle.fileno())
             self._handle.close()
-            _fsync_directory(self.path)
+            fsync_directory(self.path)
         return bag_info(self.path)
 
     def __enter__(self) -> 'BagRecorder':
@@ -1899,4 +1885,4 @@ class BagRecorder:
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, target)
-        _fsync_directory(self.path)
+        fsync_directory(self.path)

@@ -51,7 +51,7 @@ from typing import Callable, Dict, Iterable, List, Mapping, Optional, Sequence, 
 
 import numpy as np
 import pyarrow as pa
-from steer_model.io import InputDataError
+from steer_model.io import InputDataError, fsync_directory
 from steer_model.parameters import COMBINATION_NAMES, FULL_PARAMETER_NAMES
 
 from .estimation import FitSettings
@@ -809,19 +809,6 @@ def merge_tables(old, new, replaced_inputs: Iterable[str] = ()):
     return table.sort_by([('input', 'ascending'), ('window_index', 'ascending')])
 
 
-def _fsync_directory(directory: str) -> None:
-    try:
-        handle = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(handle)
-    except OSError:
-        pass
-    finally:
-        os.close(handle)
-
-
 def _temporary_pattern(base: str):
     return re.compile(r'^\.' + re.escape(base) + r'\.tmp(\d+)(?:-\d+)?$')
 
@@ -883,7 +870,7 @@ def write_table(table, path) -> None:
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
-        _fsync_directory(directory)
+        fsync_directory(directory)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)

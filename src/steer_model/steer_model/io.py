@@ -25,6 +25,7 @@ __all__ = [
     'resample_uniform',
     'PLAUSIBLE_MAGNITUDE',
     'check_magnitudes',
+    'fsync_directory',
 ]
 
 SIGNAL_COLUMNS = ('t', 'curvature', 'lateral_error', 'torque', 'wheel_angle')
@@ -255,6 +256,24 @@ def write_signal_csv(path, table: SignalTable) -> None:
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def fsync_directory(path) -> None:
+    """Make a rename or a new file in the directory ``path`` durable.
+
+    ``fsync`` of the directory itself (POSIX); silently nothing where the
+    platform or the file system does not allow it.
+    """
+    try:
+        handle = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(handle)
+    except OSError:
+        pass
+    finally:
+        os.close(handle)
 
 
 def resample_uniform(table: SignalTable, dt: Optional[float] = None,
