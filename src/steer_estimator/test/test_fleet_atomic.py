@@ -102,6 +102,10 @@ def test_sigkill_at_any_moment_leaves_a_whole_table(tmp_path):
                                       stdout=subprocess.PIPE, text=True)
             assert writer.stdout.readline().strip() == 'ready'
         assert kills_mid_write >= 3, 'the kills did not land in the middle of writes'
+        # the last writer too is killed in the middle of a write, so that a dead writer's
+        # temporary file is there for the next write to remove
+        while not _temporaries(tmp_path) and time.monotonic() < deadline:
+            time.sleep(0.001)
     finally:
         writer.kill()
         writer.wait(timeout=30)
