@@ -7,8 +7,8 @@ the controller's assist torque is applied from the next sample on.
 
 import numpy as np
 import pytest
-from steer_controller import ControllerSettings, HumanLikeController, profile_from_text, \
-    shared_authority_limit
+from steer_controller import ControllerSettings, HumanLikeController, check_assist, \
+    profile_from_text, shared_authority_limit
 from steer_estimator.metrics import vaf
 from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
 
@@ -95,6 +95,47 @@ def test_the_shared_loops_the_check_refuses_do_oscillate():
     assert damped > 2.5 * safe                     # lightly damped: the remnant amplified
     assert unstable_limited > 0.3                  # unstable: held only by the torque limit
     assert unstable > damped
+
+
+def test_an_assist_that_does_not_suit_the_driver_now_is_faded_and_had_to_be():
+    # the human drives like `stiff` (remnant 0.2 N m) while the assist still runs smooth's
+    # profile (accepted earlier); the estimator's stiff-like profile is refused (stiff's own
+    # shared loop), but it says who is driving: that pair is lightly damped above 0.5
+    smooth, stiff = profile_from_text('smooth'), profile_from_text('stiff')
+    authority = 0.7
+    settings = ControllerSettings(mode='shared', authority=authority)
+    assert check_assist(stiff, smooth, authority=0.5, min_damping=settings.min_damping) is None
+    assert 'lightly damped' in check_assist(stiff, smooth, authority=authority,
+                                            min_damping=settings.min_damping)
+    alone = drive(hands_off=False, driver='stiff', duration=60.0, remnant=0.2)
+    late = slice(2000, None)
+
+    def steering_torque(run):                                     # the human's plus the assist
+        return np.sqrt(np.mean((run[late, 2] + run[late, 4]) ** 2))
+
+    ratios = {}
+    for share in (0.5, authority):            # without the estimate: smooth's assist goes on
+        controller = HumanLikeController(settings.replace(authority=share), smooth)
+        run = drive(hands_off=False, controller=controller, driver='stiff', duration=60.0,
+                    remnant=0.2)
+        ratios[share] = steering_torque(run) / steering_torque(alone)
+    assert ratios[0.5] < 1.9
+    assert ratios[authority] > 2.0 * ratios[0.5]                  # the remnant amplified
+
+    class Told(HumanLikeController):
+        """The controller, told the estimator's stiff-like profile at 10 s."""
+
+        def step(self, t, *signals):
+            if t >= 10.0 and self.counters['profiles_refused'] == 0:
+                assert 'lightly damped' in self.set_profile(stiff)
+            return super().step(t, *signals)
+
+    controller = Told(settings, smooth)
+    run = drive(hands_off=False, controller=controller, driver='stiff', duration=60.0,
+                remnant=0.2)
+    assert controller.mismatch and controller.counters['mismatch_fades'] == 1
+    assert np.all(run[late, 4] == 0.0)                            # faded: the human alone
+    assert steering_torque(run) / steering_torque(alone) == pytest.approx(1.0, abs=0.1)
 
 
 def test_torque_and_rate_limits_hold():

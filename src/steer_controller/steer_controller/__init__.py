@@ -8,10 +8,11 @@ their stability check; ``steer_controller.controller_node`` -- the ROS 2 node
 """
 
 from .core import ControllerOutput, ControllerSettings, DriverModel, HumanLikeController, MODES
-from .profile import (Profile, ProfileError, check_profile, load_profile, profile_from_document,
-                      profile_from_message, profile_from_text, shared_authority_limit)
+from .profile import (Profile, ProfileError, check_assist, check_profile, load_profile,
+                      profile_from_document, profile_from_message, profile_from_text,
+                      shared_authority_limit)
 
 __all__ = ['ControllerOutput', 'ControllerSettings', 'DriverModel', 'HumanLikeController',
-           'MODES', 'Profile', 'ProfileError', 'check_profile', 'load_profile',
+           'MODES', 'Profile', 'ProfileError', 'check_assist', 'check_profile', 'load_profile',
            'profile_from_document', 'profile_from_message', 'profile_from_text',
            'shared_authority_limit']

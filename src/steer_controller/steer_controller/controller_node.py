@@ -22,7 +22,9 @@ Published
     fading assist every ``input_timeout_s``.
 ``/diagnostics``
     ``diagnostic_msgs/DiagnosticArray`` every ``diagnostics_period_s`` (wall):
-    status ``controller`` (mode, profile, fade, limits, refusals, counters).
+    status ``controller`` (mode, profile, fade, limits, refusals, counters;
+    ``mismatch``: why the profile kept does not suit the driver now estimated,
+    when a refused profile faded the assist).
 """
 
 from __future__ import annotations
@@ -232,10 +234,17 @@ class ControllerNode(Node):
             self.get_logger().warn(f'profile refused: {error}', throttle_duration_sec=5.0)
             return
         with self._lock:
+            was_mismatched = bool(self._core.mismatch)
             reason = self._core.set_profile(profile)
+            mismatch = self._core.mismatch
         if reason is not None:
             self.get_logger().warn(f'profile of {_stamp_s(msg.header.stamp):.2f} s refused, '
                                    f'keeping the last good one: {reason}')
+        if mismatch and not was_mismatched:
+            self.get_logger().warn(f'assist fading: {mismatch}')
+        elif was_mismatched and not mismatch:
+            self.get_logger().info('the profile kept suits the driver estimated again: '
+                                   'assist fading in')
 
     def _on_signal(self, signal: str, msg: ScalarStamped) -> None:
         stamp = _stamp_ns(msg.header.stamp)
@@ -310,6 +319,7 @@ class ControllerNode(Node):
                                      math.isfinite(output.driver_torque) else 'nan'),
                 'blending': str(output.blending) if output else 'False',
                 'last_refusal': core.last_refusal or 'none',
+                'mismatch': core.mismatch or 'none',
             }
             values.update({k: str(v) for k, v in core.counters.items()})
             values.update({k: str(v) for k, v in self._counts.items()})

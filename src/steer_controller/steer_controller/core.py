@@ -39,6 +39,13 @@ Safety, in the order applied to every sample:
    (a lightly damped loop amplifies the driver's remnant).  A change of mode
    or authority that would break this is refused
    (:meth:`HumanLikeController.reconfigure`).
+   A refused profile is still the best estimate of the driver steering now:
+   in shared mode, when the loop of *that* driver with the assist of the
+   profile kept is unstable or lightly damped at some authority up to
+   ``authority`` (:func:`steer_controller.profile.check_assist`), the assist
+   fades to zero (counted ``mismatch_fades``) until a profile is accepted,
+   or a newer estimate, or a change of the settings, makes the pair
+   acceptable again.
 3. *Profile changes are blended*, never stepped: the new profile's model
    runs beside the old one and the torque crossfades over ``blend_s``.
 4. *Stale profile or stale input fades the assist to zero* (over ``fade_s``):
@@ -60,7 +67,7 @@ from steer_model.parameters import VehicleParameters
 from steer_model.simulate import discretize
 from steer_model.statespace import build_system
 
-from .profile import Profile, check_profile, shared_authority_limit
+from .profile import Profile, check_assist, check_profile, shared_authority_limit
 
 __all__ = [
     'MODES',
@@ -263,8 +270,10 @@ class HumanLikeController:
         self.counters: Dict[str, int] = {
             'samples': 0, 'nonfinite': 0, 'time_jumps': 0, 'gaps': 0, 'skipped': 0,
             'interpolated': 0,
-            'profiles_accepted': 0, 'profiles_refused': 0, 'limited': 0}
+            'profiles_accepted': 0, 'profiles_refused': 0, 'limited': 0, 'mismatch_fades': 0}
         self.last_refusal = ''
+        self._estimate: Optional[Profile] = None   # the newest profile offered
+        self.mismatch = ''
         self._limit_cache = None
         if profile is not None:
             reason = self.set_profile(profile)
@@ -304,10 +313,12 @@ class HumanLikeController:
         profile keeps steering).  An accepted one is crossfaded in over
         ``blend_s`` (at once when there was none).
         """
+        self._estimate = profile
         reason = _check(profile, self.settings)
         if reason is not None:
             self.counters['profiles_refused'] += 1
             self.last_refusal = reason
+            self._update_mismatch()
             return reason
         model = DriverModel(profile, self.settings)
         if self._model is not None and self.settings.blend_s > 0:
@@ -316,7 +327,23 @@ class HumanLikeController:
             self._previous, self._blend = None, 1.0
         self._model = model
         self.counters['profiles_accepted'] += 1
+        self._update_mismatch()
         return None
+
+    def _update_mismatch(self) -> None:
+        """Check the profile steering against the newest estimate of the driver.
+
+        Sets :attr:`mismatch`: why the assist is faded ('' when it is not).
+        """
+        s = self.settings
+        reason = None
+        if self._model is not None and self._estimate is not None and \
+                self._estimate is not self._model.profile and s.mode == 'shared':
+            reason = check_assist(self._estimate, self._model.profile, s.vehicle,
+                                  s.stability_margin, s.shared_authority, s.min_damping)
+        if reason and not self.mismatch:
+            self.counters['mismatch_fades'] += 1
+        self.mismatch = reason or ''
 
     def reconfigure(self, settings: ControllerSettings,
                     profile: Optional[Profile] = None) -> Optional[str]:
@@ -359,6 +386,7 @@ class HumanLikeController:
             self._restart()
         if profile is not None:
             return self.set_profile(profile)
+        self._update_mismatch()
         return None
 
     # ------------------------------------------------------------------ stepping
@@ -454,6 +482,8 @@ class HumanLikeController:
             target = 0.0
         elif self._model is None:
             target, reason = 0.0, 'no profile'
+        elif self.mismatch:
+            target, reason = 0.0, self.mismatch
         elif s.profile_timeout_s > 0 and self._model.profile.stamp is not None and \
                 math.isfinite(t) and t - self._model.profile.stamp > s.profile_timeout_s:
             target = 0.0

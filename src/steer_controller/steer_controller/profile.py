@@ -17,6 +17,10 @@ vehicle (closed-loop eigenvalues), or, in shared control, a driver and the
 assist that together do not (the driver's torque and ``authority`` times a copy
 of it, at every authority a fade passes through), or a loop so lightly damped
 that it would amplify the driver's remnant (``min_damping``).
+:func:`check_assist` says why a profile must not assist a driver who is
+estimated to be someone else (the controller keeps its last good profile
+when a new one is refused; the new one is then the best estimate of the
+driver it assists).
 """
 
 from __future__ import annotations
@@ -30,12 +34,14 @@ import numpy as np
 from steer_model.parameters import VehicleParameters, parameter_names, validate_driver_parameters
 from steer_model.profiles import DRIVER_FILE_SUFFIXES, driver_from_document, parse_driver, \
     read_driver_document
-from steer_model.stability import damping_ratios, min_damping_ratio, shared_loop_eigenvalues
+from steer_model.stability import (assisted_loop_eigenvalues, damping_ratios, min_damping_ratio,
+                                   shared_loop_eigenvalues)
 
 __all__ = [
     'Profile',
     'ProfileError',
     'check_profile',
+    'check_assist',
     'load_profile',
     'profile_from_document',
     'profile_from_message',
@@ -228,8 +234,6 @@ def check_profile(profile: Profile, vehicle: Optional[VehicleParameters] = None,
     """
     if profile.model not in MODELS:
         return f'unknown model {profile.model!r}: expected {" or ".join(MODELS)}'
-    if profile.model not in MODELS:
-        return f'unknown model {profile.model!r}: expected {" or ".join(MODELS)}'
     try:
         values = profile.vector()
     except KeyError as error:
@@ -261,3 +265,63 @@ def check_profile(profile: Profile, vehicle: Optional[VehicleParameters] = None,
             f'{what} ({_mode(poles[first], not unstable)} at authority {grid[first]:.3g}, '
             f'{demand}); with this profile shared control is acceptable up to authority '
             f'{limit:.3g}')
+
+
+def _describe(profile: Profile) -> str:
+    """Name a profile for a message: its source and, when stamped, its time."""
+    name = profile.source or 'a profile'
+    return name if profile.stamp is None else f'{name} of {profile.stamp:.2f} s'
+
+
+def check_assist(human: Profile, assist: Profile, vehicle: Optional[VehicleParameters] = None,
+                 margin: float = 0.0, authority: float = 0.0,
+                 min_damping: float = 0.0) -> Optional[str]:
+    """Why ``assist`` must not assist the driver ``human`` in shared control, or ``None``.
+
+    The loop of the driver ``human`` plus ``authority`` times the torque of
+    another profile, ``assist``
+    (:func:`steer_model.stability.assisted_loop_eigenvalues`), is checked at
+    every authority from 0 to ``authority`` (a fade passes through them all)
+    for the slowest pole below ``-margin`` [1/s] and every damping ratio at
+    least ``min_damping``.  When the driver alone (authority 0) already
+    fails, the assist is not what makes the loop fail: ``None``
+    (:func:`check_profile` of ``human`` says why).  ``None`` also for
+    ``authority`` 0 (no assist) and for profiles :func:`check_profile`
+    refuses as such (nothing can be said of their loop).
+
+    Parameters
+    ----------
+    human : Profile
+        The best estimate of the driver steering now.
+    assist : Profile
+        The profile whose torque the assist applies.
+    vehicle : VehicleParameters, optional
+    margin, authority, min_damping : float
+        As :func:`check_profile`.
+    """
+    if not authority > 0:
+        return None
+    for profile in (human, assist):
+        if profile.model not in MODELS:
+            return None
+        try:
+            values = profile.vector()
+            validate_driver_parameters(values[None, :], parameter_names(profile.model))
+        except (KeyError, ValueError):
+            return None
+    grid = _authority_grid(float(authority))
+    poles = assisted_loop_eigenvalues(human.vector(), assist.vector(), vehicle, human.model,
+                                      assist.model, grid)
+    worst, damping = poles.real.max(axis=-1), min_damping_ratio(poles)
+    good = _acceptable(worst, damping, margin, min_damping)
+    if not good[0] or good.all():
+        return None
+    first = int(np.argmin(good))
+    unstable = not (np.isfinite(worst[first]) and worst[first] < -margin)
+    what = ('does not keep the lane stably' if unstable else
+            'is lightly damped, amplifying the driver\'s remnant')
+    demand = (f'margin {margin:g} 1/s' if unstable else f'damping ratio at least {min_damping:g}')
+    return (f'the driver now estimated ({_describe(human)}) with the assist of '
+            f'{_describe(assist)} at authority {authority:g} {what} '
+            f'({_mode(poles[first], not unstable)} at authority {grid[first]:.3g}, {demand}); '
+            f'together they are acceptable up to authority {_limit(grid, good):.3g}')

@@ -242,6 +242,34 @@ def test_a_profile_from_the_topic_steers_and_a_bad_one_is_refused(context):
         harness.close()
 
 
+def test_a_refused_estimate_unsuited_to_the_kept_profile_fades_the_assist(context):
+    rows = human_drive(duration=6.0, driver='stiff')   # the road bends from 2 s on
+    harness = Harness(context, mode='shared', authority=0.6, fade_s=0.2,
+                      diagnostics_period_s=0.1)
+    try:
+        harness.profile_pub.publish(estimate_message('smooth', 0.0))
+        assert spin_until(harness.executor, lambda: harness.node._core.profile is not None, 5.0)
+        harness.feed(rows[:350])
+        assert harness.wait_assist(350)
+        assert np.max(np.abs([v for t, v in harness.assist if t > 2.5])) > 0.05
+        # the estimator now says stiff: refused at 0.6, and smooth's assist does not suit it
+        harness.profile_pub.publish(estimate_message('stiff', 3.5))
+        assert spin_until(harness.executor,
+                          lambda: harness.node.counters()['mismatch_fades'] == 1, 5.0)
+        harness.feed(rows[350:])
+        assert harness.wait_assist(len(rows))
+        assert all(v == 0.0 for t, v in harness.assist if t > 4.0)
+        harness.diagnostics.clear()
+        assert spin_until(harness.executor, lambda: harness.diagnostics, 5.0)
+        values, status = harness.last_diagnostic()
+        assert status.level == status.WARN and 'assist faded: the driver now estimated' \
+            in status.message
+        assert 'acceptable up to authority 0.5' in values['mismatch']
+        assert values['mismatch_fades'] == '1' and values['profiles_refused'] == '1'
+    finally:
+        harness.close()
+
+
 def test_the_assist_fades_to_zero_when_the_inputs_stop(context):
     rows = human_drive(duration=4.0)
     harness = Harness(context, profile='smooth', mode='automated', input_timeout_s=0.05,

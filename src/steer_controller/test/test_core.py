@@ -8,7 +8,7 @@ import pytest
 from steer_model.datasets import remnant_drive
 
 from steer_controller import (ControllerSettings, HumanLikeController, Profile, ProfileError,
-                              check_profile, load_profile, profile_from_document,
+                              check_assist, check_profile, load_profile, profile_from_document,
                               profile_from_text, shared_authority_limit)
 
 DRIVER = 'smooth'
@@ -69,6 +69,51 @@ def test_shared_control_is_refused_where_driver_and_assist_together_are_unstable
     assert 'together' in controller.reconfigure(high, stiff)
     assert controller.profile.source == 'relaxed'
     assert math.isnan(HumanLikeController(high).authority_limit)
+
+
+def test_a_refused_estimate_that_the_kept_profile_does_not_suit_fades_the_assist():
+    # the assist runs smooth's profile; the estimator then says the driver is stiff-like.
+    # stiff is refused at authority 0.6 (its own shared loop), and stiff's loop with
+    # smooth's assist is lightly damped above 0.5: the assist must not go on
+    smooth, stiff = profile_from_text('smooth'), profile_from_text('stiff')
+    stiff = stiff._replace_stamp(3.0)
+    assert check_assist(stiff, smooth, authority=0.5, min_damping=0.04) is None
+    reason = check_assist(stiff, smooth, authority=0.6, min_damping=0.04)
+    assert 'stiff of 3.00 s' in reason and 'assist of smooth' in reason
+    assert 'lightly damped' in reason and 'acceptable up to authority 0.5' in reason
+    assert check_assist(stiff, stiff, authority=0.0) is None                  # no assist
+    assert check_assist(profile_from_text('table-2-2'), smooth, authority=0.6) is None
+    settings = ControllerSettings(mode='shared', authority=0.6, fade_s=0.2)
+    controller = HumanLikeController(settings, smooth)
+    run, _ = remnant_drive('stiff', 0.1, 0.0, duration=8.0, seed=4)
+
+    def steps(first, last):
+        return [controller.step(run.t[k], run.curvature[k], run.lateral_error[k],
+                                run.wheel_angle[k]) for k in range(first, last)]
+
+    assert steps(0, 100)[-1].gain == 1.0
+    assert 'together are lightly damped' in controller.set_profile(stiff)
+    assert controller.profile is smooth and controller.mismatch == reason
+    assert controller.counters['mismatch_fades'] == 1
+    faded = steps(100, 200)
+    assert faded[-1].gain == 0.0 and faded[-1].assist_torque == 0.0
+    assert faded[-1].reason == reason and math.isfinite(faded[-1].driver_torque)
+    # the same estimate again: still faded, counted once
+    controller.set_profile(stiff)
+    assert controller.counters['mismatch_fades'] == 1 and controller.mismatch
+    # a lower authority at which the pair is acceptable: the assist fades in again
+    assert controller.reconfigure(settings.replace(authority=0.5)) is None
+    assert controller.mismatch == '' and steps(200, 300)[-1].gain == 1.0
+    # back up: the newest estimate is remembered, and refused the same way
+    assert controller.reconfigure(settings) is None
+    assert controller.mismatch == reason and controller.counters['mismatch_fades'] == 2
+    assert steps(300, 400)[-1].gain == 0.0
+    # an accepted profile ends it
+    assert controller.set_profile(profile_from_text('relaxed')) is None
+    assert controller.mismatch == '' and steps(400, 500)[-1].gain == 1.0
+    # a refused profile whose driver fails alone is not blamed on the assist
+    assert 'does not keep the lane' in controller.set_profile(profile_from_text('table-2-2'))
+    assert controller.mismatch == '' and steps(500, 600)[-1].gain == 1.0
 
 
 def test_profile_changes_are_blended_not_stepped():

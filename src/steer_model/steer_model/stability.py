@@ -13,6 +13,7 @@ __all__ = [
     'max_real_eigenvalue',
     'shared_loop_eigenvalues',
     'shared_loop_max_real_eigenvalue',
+    'assisted_loop_eigenvalues',
     'damping_ratios',
     'min_damping_ratio',
     'is_stable',
@@ -81,6 +82,68 @@ def shared_loop_eigenvalues(params, vehicle: Optional[VehicleParameters] = None,
     feedback[:, CLOSED_STATES.index('x_3')] = 1.0
     assist = system.B[..., :, CLOSED_INPUTS.index('assist_torque')]
     return np.linalg.eigvals(system.A + gain[..., None, None] * (assist[..., :, None] * feedback))
+
+
+#: Indices in :data:`~steer_model.statespace.CLOSED_STATES` of the driver's
+#: own states (lag, delay, torque), the rest being the vehicle's and the column's.
+_DRIVER_STATES = tuple(CLOSED_STATES.index(name) for name in ('x_1', 'x_2', 'x_3'))
+
+
+def assisted_loop_eigenvalues(human, assist, vehicle: Optional[VehicleParameters] = None,
+                              human_model: str = 'full', assist_model: str = 'full',
+                              authority=0.0, **kwargs) -> np.ndarray:
+    """Eigenvalues of a driver assisted by the profile of *another* driver [1/s], batched.
+
+    Haptic shared control when the profile steering the assist is not the
+    driver's (the driver changed, or the assist still runs an older
+    profile): the human's closed loop (Eq. 2-9 to 2-11, A-1 to A-18) plus a
+    second copy of the driver's states (lag, delay, torque; Eq. A-3, A-9,
+    A-18) with the assist profile's parameters, fed by the same vehicle and
+    column, whose torque ``x_3'`` the column feels ``authority`` times::
+
+        [ A_h                       authority * b_assist e_3^T ]
+        [ A_a[driver, vehicle]      A_a[driver, driver]        ]
+
+    With ``assist`` equal to ``human`` the eigenvalues are those of
+    :func:`shared_loop_eigenvalues` and the driver-alone poles of the
+    difference of the two copies (which nothing excites).  As there, the
+    controller's observer only adds its own error poles (separation).
+
+    Parameters
+    ----------
+    human, assist : mapping or array_like, shape (..., n_parameters)
+        Parameters of the driver steering and of the assist's profile
+        (broadcast against each other and ``authority``).
+    vehicle : VehicleParameters, optional
+    human_model, assist_model : {'full', 'simplified'}
+    authority : float or array_like
+        Share of the assist profile's torque applied [-].
+
+    Returns
+    -------
+    ndarray, shape (..., 12), complex
+        The human loop's 9 states (:data:`~steer_model.statespace.CLOSED_STATES`)
+        and the assist's 3 driver states.
+    """
+    human_system = build_system(human, vehicle, human_model, 'closed', **kwargs)
+    assist_system = build_system(assist, vehicle, assist_model, 'closed', **kwargs)
+    gain = np.asarray(authority, dtype=float)
+    if not np.all(np.isfinite(gain)):
+        raise ValueError('authority must be finite')
+    A_h, A_a = human_system.A, assist_system.A
+    batch = np.broadcast_shapes(A_h.shape[:-2], A_a.shape[:-2], gain.shape)
+    n = A_h.shape[-1]
+    driver = list(_DRIVER_STATES)
+    others = [k for k in range(n) if k not in driver]
+    A = np.zeros(batch + (n + 3, n + 3))
+    A[..., :n, :n] = A_h
+    # the assist's driver states: their own dynamics, and their inputs from the
+    # vehicle and the column (the same states as the human's)
+    A[..., n:, n:] = A_a[..., driver, :][..., :, driver]
+    A[..., n:, others] = A_a[..., driver, :][..., :, others]
+    assist_input = human_system.B[..., :, CLOSED_INPUTS.index('assist_torque')]
+    A[..., :n, n + 2] = gain[..., None] * assist_input
+    return np.linalg.eigvals(A)
 
 
 def shared_loop_max_real_eigenvalue(params, vehicle: Optional[VehicleParameters] = None,

@@ -10,7 +10,8 @@ import scipy.linalg
 from steer_model import (VehicleParameters, build_system, discretize, get_driver, lsim,
                          max_real_eigenvalue, simulate, simulator_profile_names,
                          sum_squared_error, thesis_tables)
-from steer_model.stability import shared_loop_max_real_eigenvalue
+from steer_model.stability import (assisted_loop_eigenvalues, shared_loop_eigenvalues,
+                                   shared_loop_max_real_eigenvalue)
 from steer_model._kernelgen import module_source
 from steer_model.datasets import closed_loop_run, thesis_step1_data
 from steer_model.scenarios import make_scenario, scenario_names
@@ -110,6 +111,45 @@ def test_the_shared_loop_is_the_driver_with_its_torque_scaled(name):
     np.testing.assert_allclose(both, shared)
     with pytest.raises(ValueError, match='authority'):
         shared_loop_max_real_eigenvalue(spec.values, authority=np.nan)
+
+
+def test_the_assisted_loop_of_two_drivers_reduces_to_the_shared_and_the_plain_loops():
+    human, assist = get_driver('stiff').values, get_driver('smooth').values
+    names = list(human)
+
+    def driver_alone_poles(values):
+        return np.linalg.eigvals(build_system(values, structure='driver_only').A)
+
+    def same(a, b):
+        np.testing.assert_allclose(np.sort_complex(a), np.sort_complex(b), atol=1e-9)
+
+    # a driver assisted by its own profile: the shared loop, and the difference of the two
+    # copies of the driver's states, which follows the driver's own (stable) dynamics
+    for authority in (0.0, 0.4, 0.9):
+        same(assisted_loop_eigenvalues(human, human, authority=authority),
+             np.concatenate([shared_loop_eigenvalues(human, authority=authority),
+                             driver_alone_poles(human)]))
+    # no authority: the human's loop, and the assist's states driven but not driving
+    same(assisted_loop_eigenvalues(human, assist, authority=0.0),
+         np.concatenate([np.linalg.eigvals(build_system(human, structure='closed').A),
+                         driver_alone_poles(assist)]))
+    # a simplified assist profile is the full one with the reference K_r, K_t
+    from steer_model.statespace import SIMPLIFIED_NMS_REFERENCE
+    simplified = [assist[n] for n in ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')]
+    same(assisted_loop_eigenvalues(human, simplified, assist_model='simplified', authority=0.5),
+         assisted_loop_eigenvalues(human, dict(assist, **SIMPLIFIED_NMS_REFERENCE),
+                                   authority=0.5))
+    # another driver's assist changes the loop, and batches broadcast
+    mixed = assisted_loop_eigenvalues(human, assist, authority=0.5)
+    assert np.max(np.abs(np.sort_complex(mixed) - np.sort_complex(
+        assisted_loop_eigenvalues(human, human, authority=0.5)))) > 1e-3
+    batch = assisted_loop_eigenvalues(np.tile([human[n] for n in names], (3, 1)),
+                                      [assist[n] for n in names],
+                                      authority=np.array([0.0, 0.5, 1.0]))
+    assert batch.shape == (3, 12)
+    same(batch[1], mixed)
+    with pytest.raises(ValueError, match='authority'):
+        assisted_loop_eigenvalues(human, assist, authority=np.inf)
 
 
 def test_different_driver_keeps_the_lane():
