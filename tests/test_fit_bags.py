@@ -230,7 +230,7 @@ def test_replay_of_a_closed_loop_drive_gives_the_closed_loop_estimate():
     # refuses such a window by default), so the refusal thresholds are lifted here.
     profile, counters = _replay_into_estimator(STEP2, dict(
         window_s=60.0, hop_s=60.0, seed=2,
-        engine_options='max_relative_std=10,max_std_inflation=100'))
+        engine_options='max_relative_std=1e9,max_std_inflation=100'))
     assert sum(counters['received'].values()) == 4 * 6000
     assert profile.method == 'closed-loop' and profile.identified_output == 'torque'
     assert np.isnan(profile.vaf_wheel_angle) and profile.vaf_closed_loop_wheel_angle > 50

@@ -141,7 +141,8 @@ def test_profiles_and_fits_add_up(run):
     # profiles keep coming: before the first switch and after each one (a window ending
     # after the switch holds the new driver)
     ends = run.profiles['t']
-    assert any(WINDOW <= t < SWITCH_EVERY for t in ends), ends
+    # (the first window ends at 19.99 s, its last sample: a whole window before the switch)
+    assert any(WINDOW - HOP / 2 <= t < SWITCH_EVERY for t in ends), ends
     for switch, _ in run.switches:
         assert any(t > switch for t in ends), (switch, ends)
     # the controller took them: at least one accepted

@@ -33,6 +33,7 @@ __all__ = [
     'run_accuracy',
     'summarize',
     'plot_accuracy',
+    'plot_remnant_spectrum',
 ]
 
 #: The identifiable quantities of the full model at constant speed.
@@ -57,6 +58,11 @@ class AccuracyCase:
         Drive length [s].
     population, generations : int or None
         GA size (``None``: the method's default).
+    remnant_bandwidth : float
+        Cut-off of the remnant's low-pass [Hz]
+        (:func:`steer_model.scenarios.remnant_torque`).
+    basin_check : bool
+        Closed-loop method: :attr:`FitSettings.basin_check`.
     """
 
     driver: str
@@ -67,6 +73,8 @@ class AccuracyCase:
     duration: float = 60.0
     population: Optional[int] = None
     generations: Optional[int] = None
+    remnant_bandwidth: float = 2.0
+    basin_check: bool = True
 
 
 def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
@@ -74,16 +82,27 @@ def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
                    methods: Sequence[str] = ('closed-loop', 'thesis'),
                    drivers: Sequence[str] = ('smooth', 'tight', 'relaxed', 'stiff', 'random'),
                    duration: float = 60.0, population: Optional[int] = None,
-                   generations: Optional[int] = None) -> List[AccuracyCase]:
-    """Return the grid of cases: ``seeds`` drives per (share, gusts), drivers in turn."""
+                   generations: Optional[int] = None,
+                   remnant_bandwidths: Sequence[float] = (2.0,),
+                   basin_checks: Sequence[bool] = (True,)) -> List[AccuracyCase]:
+    """Return the grid of cases: ``seeds`` drives per (share, gusts, bandwidth), drivers in turn.
+
+    Every drive is fitted once per method and, for the closed-loop method,
+    once per entry of ``basin_checks``.
+    """
     cases = []
-    for share in shares:
-        for gust in gusts:
-            for seed in range(seeds):
-                driver = drivers[seed % len(drivers)]
-                for method in methods:
-                    cases.append(AccuracyCase(driver, float(share), float(gust), seed, method,
-                                              duration, population, generations))
+    for bandwidth in remnant_bandwidths:
+        for share in shares:
+            for gust in gusts:
+                for seed in range(seeds):
+                    driver = drivers[seed % len(drivers)]
+                    for method in methods:
+                        checks = basin_checks if method == 'closed-loop' else (True,)
+                        for check in checks:
+                            cases.append(AccuracyCase(driver, float(share), float(gust), seed,
+                                                      method, duration, population,
+                                                      generations, float(bandwidth),
+                                                      bool(check)))
     return cases
 
 
@@ -120,17 +139,19 @@ def run_case(case: AccuracyCase) -> dict:
         driver = random_driver(rng) if case.driver == 'random' else get_driver(case.driver)
         try:
             data, truth = remnant_drive(driver, case.remnant_share, case.gust_amplitude,
-                                        duration=case.duration, seed=case.seed)
+                                        duration=case.duration, seed=case.seed,
+                                        remnant_bandwidth=case.remnant_bandwidth)
         except ValueError as error:
             if 'caps the remnant share' not in str(error):
                 raise
             # this driver's reaction to its remnant caps the share: drive at the cap
             cap = float(str(error).rsplit('at most ', 1)[1].rstrip(')'))
             data, truth = remnant_drive(driver, 0.95 * cap, case.gust_amplitude,
-                                        duration=case.duration, seed=case.seed)
+                                        duration=case.duration, seed=case.seed,
+                                        remnant_bandwidth=case.remnant_bandwidth)
         settings = FitSettings(method=case.method, model='full', output='both',
                                population=case.population, generations=case.generations,
-                               seed=case.seed,
+                               seed=case.seed, basin_check=case.basin_check,
                                initial_state='estimate' if case.method == 'thesis' else 'zero')
         result = fit(data, settings, truth=driver.values)
         estimate = _quantities(result.parameters, settings.vehicle.V_x)
@@ -178,12 +199,13 @@ def run_accuracy(cases: Iterable[AccuracyCase], jobs: Optional[int] = None,
 
 
 def summarize(rows: Sequence[dict]) -> List[dict]:
-    """Per (method, share, gusts): mean and largest |error|, 2-sigma coverage.
+    """Per (method, share, gusts, bandwidth, basin check): mean and largest |error|, coverage.
 
     Returns
     -------
     list of dict
-        ``method``, ``remnant_share``, ``gust_amplitude``, ``cases``,
+        ``method``, ``remnant_share``, ``gust_amplitude``,
+        ``remnant_bandwidth``, ``basin_check``, ``cases``,
         ``failed``, ``refused`` (closed-loop fits the node would not publish),
         and per quantity ``mean_abs_error``, ``max_abs_error``, ``coverage``
         (share of cases whose 2-sigma interval holds the truth; ``None``
@@ -194,12 +216,14 @@ def summarize(rows: Sequence[dict]) -> List[dict]:
     """
     groups: Dict[tuple, List[dict]] = {}
     for row in rows:
-        key = (row['method'], row['remnant_share'], row['gust_amplitude'])
+        key = (row['method'], row['remnant_share'], row['gust_amplitude'],
+               row.get('remnant_bandwidth', 2.0), row.get('basin_check', True))
         groups.setdefault(key, []).append(row)
     summary = []
-    for (method, share, gust), members in sorted(groups.items()):
+    for (method, share, gust, bandwidth, check), members in sorted(groups.items()):
         fitted = [m for m in members if m.get('error') is None]
         entry = {'method': method, 'remnant_share': share, 'gust_amplitude': gust,
+                 'remnant_bandwidth': bandwidth, 'basin_check': check,
                  'cases': len(members), 'failed': len(members) - len(fitted),
                  'refused': sum(1 for m in fitted if m.get('refusal'))}
         published = [m for m in fitted if not m.get('refusal')]
@@ -261,6 +285,45 @@ def plot_accuracy(path: str, rows: Sequence[dict]) -> None:
     axes[0].set_ylabel('|relative error| [%]')
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc='upper center', ncol=4, fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_remnant_spectrum(path: str, rows: Sequence[dict]) -> None:
+    """PNG: |relative error| of every quantity against the remnant's low-pass cut-off.
+
+    Closed-loop fits the estimator would publish, with the basin check (the
+    default) and without it; the median as a line.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fitted = [r for r in rows if r.get('error') is None and not r.get('refusal')]
+    fig, axes = plt.subplots(1, len(QUANTITIES), figsize=(4.0 * len(QUANTITIES), 3.8),
+                             sharey=True)
+    styles = ((True, 'tab:blue', 'basin check (default)', -0.03),
+              (False, 'tab:gray', 'no basin check', 0.03))
+    for ax, name in zip(axes, QUANTITIES):
+        for check, colour, label, jitter in styles:
+            group = [r for r in fitted if bool(r.get('basin_check', True)) == check]
+            if not group:
+                continue
+            x = np.array([r['remnant_bandwidth'] for r in group])
+            y = np.array([abs(r['quantities'][name]['error']) * 100 for r in group])
+            ax.scatter(x * np.exp(jitter), np.maximum(y, 1e-3), s=9, alpha=0.45,
+                       color=colour, label=label)
+            bands = sorted(set(x.tolist()))
+            ax.plot(bands, [np.median(y[x == b]) for b in bands], color=colour, lw=1.5)
+        ax.set_xscale('log')
+        ax.set_yscale('log')
+        ax.set_title(name)
+        ax.set_xlabel('remnant low-pass cut-off [Hz]')
+        ax.grid(True, which='both', alpha=0.3)
+    axes[0].set_ylabel('|relative error| [%]')
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc='upper center', ncol=2, fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.9))
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -524,6 +524,76 @@ class DriverWindow:
         cost[~np.isfinite(cost)] = 1e3
         return np.minimum(cost, 1e3)
 
+    def joint_profile(self, members, order: int, floor_variance: float = 0.0,
+                      iterations: int = 2):
+        """Concentrated *joint* cost of a batch of ``[T_I, tau_p]``, each with its own noise model.
+
+        For every member: the coefficients by least squares (output error),
+        then ``iterations`` rounds of an AR(``order``) noise model fitted to
+        its residual (:meth:`NoiseModel.fit`) and the coefficients again by
+        least squares on the whitened data (iterated generalized least
+        squares).  Unlike :meth:`profile_costs` with one noise model for the
+        whole batch, each member is judged by the noise model of its own
+        residual -- a noise model taken from one basin's residual favours that
+        basin.
+
+        Parameters
+        ----------
+        members : array_like, shape (P, 2)
+        order : int
+        floor_variance : float
+            As :meth:`NoiseModel.fit`.
+        iterations : int
+
+        Returns
+        -------
+        costs : ndarray, shape (P,)
+            Energy of each member's innovations (its own whitening) [N^2 m^2].
+        coefficients : ndarray, shape (P, n_columns)
+            The last least-squares coefficients (regressors, then nuisance).
+        noise : list of NoiseModel
+        """
+        X, y, solution = self._profile(members, None)
+        costs = np.full(len(X), np.inf)
+        models = []
+        for p in range(len(X)):
+            regressors, target, beta = X[p], y[p], solution[p]
+            noise = NoiseModel((), 1.0)
+            with np.errstate(all='ignore'):
+                for _ in range(max(1, iterations)):
+                    if not np.all(np.isfinite(beta)):
+                        break
+                    noise = NoiseModel.fit(target - regressors @ beta, order, floor_variance)
+                    whitened, whitened_target = noise.whiten(regressors), noise.whiten(target)
+                    beta = np.linalg.lstsq(whitened, whitened_target, rcond=None)[0]
+                innovations = whitened_target - whitened @ beta
+            if np.all(np.isfinite(innovations)):
+                costs[p] = float(innovations @ innovations)
+            solution[p] = beta
+            models.append(noise)
+        return costs, solution, models
+
+    def search_vector_from_coefficients(self, T_I: float, tau_p: float, coefficients,
+                                        floors: dict) -> np.ndarray:
+        """Log-parameters ``z`` of least-squares coefficients at (T_I, tau_p).
+
+        Coefficients of the wrong sign are replaced by the positive
+        ``floors`` (by :attr:`search_names`), as :meth:`initial_coefficients`.
+        """
+        solution = np.asarray(coefficients, dtype=float)
+        V = self.vehicle.V_x
+        gkp = solution[0]
+        gkc = -(solution[1] + solution[2]) * V
+        T_L = T_I * solution[1] / (solution[1] + solution[2]) if gkc != 0 else -1.0
+        values = {'T_I': T_I, 'tau_p': tau_p, 'T_L': T_L}
+        if self.model == 'full':
+            values.update({'G*K_p': gkp, 'G*K_c': gkc, 'K_t': -solution[3]})
+        else:
+            G = self._gain_reference
+            values.update({'K_p': gkp / G, 'K_c': gkc / G})
+        return np.log([values[n] if np.isfinite(values[n]) and values[n] > 0 else floors[n]
+                       for n in self.search_names])
+
     def profile_residual(self, T_I: float, tau_p: float) -> np.ndarray:
         """Output error of the least-squares fit at (T_I, tau_p), from the burn-in on."""
         X, y, solution = self._profile([[T_I, tau_p]], None)
@@ -545,18 +615,7 @@ class DriverWindow:
             y = y + self.reference['K_t'] * regressors[0, :, 3]
             X = np.concatenate([regressors[0, :, :3], nuisance[0]], axis=1)
         solution = np.linalg.lstsq(X, y, rcond=None)[0]
-        V = self.vehicle.V_x
-        gkp = solution[0]
-        gkc = -(solution[1] + solution[2]) * V
-        T_L = T_I * solution[1] / (solution[1] + solution[2]) if gkc != 0 else -1.0
-        values = {'T_I': T_I, 'tau_p': tau_p, 'T_L': T_L}
-        if self.model == 'full':
-            values.update({'G*K_p': gkp, 'G*K_c': gkc, 'K_t': -solution[3]})
-        else:
-            G = self._gain_reference
-            values.update({'K_p': gkp / G, 'K_c': gkc / G})
-        return np.log([values[n] if np.isfinite(values[n]) and values[n] > 0 else floors[n]
-                       for n in self.search_names])
+        return self.search_vector_from_coefficients(T_I, tau_p, solution, floors)
 
     # ------------------------------------------------------------ residuals
     def evaluate(self, z: np.ndarray, ar=(), jacobian: bool = False,
@@ -756,6 +815,9 @@ class ClosedLoopOutcome:
     rounds : int
         Noise-model rounds (iterated generalized least squares).
     screening : list of dict or None
+    basin : dict or None
+        What the basin check did (:func:`_basin_check`); ``None`` when it
+        did not run (a warm start, ``basin_check`` off, a white noise model).
     """
 
     z: np.ndarray
@@ -771,6 +833,7 @@ class ClosedLoopOutcome:
     ga: object
     skip: int
     screening: Optional[list]
+    basin: Optional[dict] = None
 
 
 def _model_jacobian(window: DriverWindow, z: np.ndarray, parameters: dict,
@@ -880,6 +943,74 @@ def _stage(progress, index: int, stages: int):
 
 def _sane(z: np.ndarray) -> bool:
     return bool(np.all(np.isfinite(z)) and np.all(np.abs(z) < np.log(1e6)))
+
+
+#: Basin check (:func:`_basin_check`): the delays of the grid [s] and the
+#: number of T_I values (log-spaced over the bounds) and of joint refinements.
+BASIN_TAU_P = (0.003, 0.01, 0.02, 0.04, 0.07, 0.1)
+BASIN_T_I_POINTS = 7
+BASIN_REFINEMENTS = 3
+#: Largest number of residual evaluations of one refinement of the basin check.
+BASIN_MAX_NFEV = 60
+
+
+def _basin_check(window: DriverWindow, z: np.ndarray, ar: np.ndarray, info: dict, bounds: dict,
+                 floors: dict, floor_variance: float, order: int, max_nfev: Optional[int],
+                 lm_options: dict, min_distance: float = 0.5):
+    """Look for a lower joint optimum in another (T_I, tau_p) basin; keep the lowest.
+
+    Why.  The delay tau_p and the gains trade along a direction the data
+    determine weakly, and the joint criterion (parameters and noise model)
+    often has a second basin at tau_p -> 0 with lower gains.  The GA's
+    noise model is the one of its first, output-error stage's residual; a
+    noise model taken from one basin's residual favours that basin, and the
+    iterated fit stays where it started.  Measured with a remnant low-passed
+    at 0.5 Hz (20 % of the torque variance): the fit ended at tau_p -> 0 with
+    the gains 35-65 % low in 10 drives of 10, while the joint criterion was
+    lower near the truth in all 10.  Here every member of a grid of
+    (T_I, tau_p) over the bounds is judged by the noise model of its own
+    residual (:meth:`DriverWindow.joint_profile`); the best members at least
+    ``min_distance`` from the fit in ``(log T_I, log tau_p)`` are refined
+    jointly like the fit (at most :data:`BASIN_MAX_NFEV` evaluations each),
+    and a refinement replaces the fit only when its joint criterion is lower
+    -- the check can only lower the cost.
+
+    Returns
+    -------
+    z, ar, info
+        The lowest joint optimum (the fit's own when no refinement beats it).
+    basin : dict
+        ``members``, ``refined`` (their ``[T_I, tau_p]`` starts and costs),
+        ``replaced`` (bool) and ``fit_cost``.
+    """
+    lower_T_I, upper_T_I = bounds['T_I']
+    lower_tau, upper_tau = bounds['tau_p']
+    T_I_grid = np.geomspace(max(lower_T_I, 0.05), upper_T_I, BASIN_T_I_POINTS)
+    here = np.array([np.exp(z[window.search_names.index(n)]) for n in ('T_I', 'tau_p')])
+    T_I_grid = np.append(T_I_grid, here[0])
+    taus = [t for t in BASIN_TAU_P if lower_tau <= t <= upper_tau] or [upper_tau]
+    # member 0: the fit's own (T_I, tau_p), judged the same way as the grid
+    members = np.array([here] + [[a, b] for a in T_I_grid for b in taus])
+    costs, coefficients, noises = window.joint_profile(members, order, floor_variance)
+    # the fit's own basin is refined already: only members away from it that the
+    # concentrated joint criterion puts below the fit's own point
+    away = np.linalg.norm(np.log(members) - np.log(here), axis=1) >= min_distance
+    ranked = [int(k) for k in np.argsort(costs) if np.isfinite(costs[k]) and away[k]
+              and costs[k] < costs[0]]
+    best = (info['cost'], z, ar, info)
+    refined = []
+    budget = BASIN_MAX_NFEV if max_nfev is None else min(BASIN_MAX_NFEV, max_nfev)
+    for k in ranked[:BASIN_REFINEMENTS]:
+        T_I, tau_p = members[k]
+        z_start = window.search_vector_from_coefficients(T_I, tau_p, coefficients[k], floors)
+        z_k, ar_k, info_k = _lm(window, z_start, noises[k].coefficients, True, budget,
+                                floor_variance=floor_variance, **lm_options)
+        refined.append({'start': [float(T_I), float(tau_p)], 'cost': info_k['cost']})
+        if _sane(z_k) and info_k['cost'] < best[0]:
+            best = (info_k['cost'], z_k, ar_k, info_k)
+    basin = {'members': int(len(members)), 'refined': refined,
+             'replaced': best[1] is not z, 'fit_cost': float(info['cost'])}
+    return best[1], best[2], best[3], basin
 
 
 def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, settings,
@@ -1001,6 +1132,11 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
                                        floor_variance).coefficients)
     z, ar, info = _lm(window, z, () if ar is None else ar, order > 0, settings.lm_max_nfev,
                       floor_variance=floor_variance, **lm_options)
+    basin = None
+    if initial is None and settings.basin_check and order > 0 and _sane(z):
+        z, ar, info, basin = _basin_check(window, z, ar, info, bounds, floors, floor_variance,
+                                          order, settings.lm_max_nfev, lm_options,
+                                          settings.lm_start_distance)
     if not _sane(z):
         raise ValueError('the closed-loop fit ran away (parameters beyond 1e-6 .. 1e6); the '
                          'window does not determine the driver')
@@ -1019,7 +1155,7 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     return ClosedLoopOutcome(z, parameters, names, noise, final.innovations * scale,
                              _model_jacobian(window, z, parameters, jac_z), final.nuisance,
                              window.simulate_torque(z, final.nuisance), states, info, ga,
-                             window.skip, screening)
+                             window.skip, screening, basin)
 
 
 def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,

@@ -298,6 +298,12 @@ class FitSettings:
         Closed-loop method: order of the AR noise model of the remnant (0:
         white; 32 whitens a remnant low-passed at 2 Hz at 100 Hz, see
         :class:`steer_estimator.closed_loop.NoiseModel`).
+    basin_check : bool
+        Closed-loop method, global fits: after the fit, judge a grid of
+        (T_I, tau_p) over the bounds, each member with the noise model of its
+        own residual, refine the best jointly and keep the lowest joint
+        criterion (``closed_loop._basin_check``: with a slow remnant the fit
+        otherwise ends in a basin at tau_p -> 0 with the gains far too low).
     noise_floor : float
         Closed-loop method: standard deviation of a white floor under the
         remnant, relative to the measured torque's standard deviation (a
@@ -371,6 +377,7 @@ class FitSettings:
     jacobian_step: float = 1e-6
     covariance_step: float = 1e-4
     noise_order: int = 32
+    basin_check: bool = True
     noise_floor: float = 1e-3
     relative_std_floor: float = 1e-3
     max_relative_std: float = 0.3
@@ -589,6 +596,11 @@ class FitResult:
     screening : list of dict or None
         The short LM runs from each GA start (GA rate), when there were
         several starts.
+    basin_check : dict or None
+        Closed-loop method, global fits: what the basin check did
+        (``members`` judged, the ``refined`` starts ``[T_I, tau_p]`` and their
+        joint costs, ``replaced``: whether one beat the fit, ``fit_cost``);
+        ``None`` when it did not run.
     initial_state : dict or None
         Thesis method: fitted initial state by state name
         (``initial_state='estimate'``; units of
@@ -650,6 +662,7 @@ class FitResult:
     dt: float
     screening: Optional[List[dict]] = None
     initial_state: Optional[Dict[str, float]] = None
+    basin_check: Optional[dict] = None
     method: str = 'thesis'
     vaf_closed_loop: Optional[Dict[str, float]] = None
     noise_model: Optional[dict] = None
@@ -711,6 +724,7 @@ class FitResult:
                 'evaluations': self.ga_evaluations, 'best_cost': self.ga_cost},
             'lm': self.lm.to_json_dict(),
             'lm_screening': self.screening,
+            'basin_check': self.basin_check,
             'initial_state': self.initial_state,
             'n_samples': self.n_samples,
             'dt': self.dt,
@@ -1354,7 +1368,8 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
         None if ga is None else ga.history.tolist(), 0 if ga is None else ga.evaluations,
         None if ga is None else ga.best_cost, lm, len(torque), dt, outcome.screening, nuisance,
         method='closed-loop', vaf_closed_loop=closed_vaf, noise_model=outcome.noise.to_json_dict(),
-        whiteness=whiteness, std_inflation=inflation, refusal=refusal)
+        whiteness=whiteness, std_inflation=inflation, refusal=refusal,
+        basin_check=outcome.basin)
 
 
 def _progress_bars(repetitions: int, generations: int):

@@ -93,6 +93,10 @@ class ExperimentConfig:
     accuracy_duration: float = 60.0
     accuracy_thesis_population: Optional[int] = None
     accuracy_thesis_generations: Optional[int] = None
+    accuracy_bandwidth: float = 2.0
+    spectrum_bandwidths: tuple = (0.5, 1.0, 5.0)
+    spectrum_share: float = 0.2
+    spectrum_gust: float = 1200.0
 
     @classmethod
     def quick(cls) -> 'ExperimentConfig':
@@ -100,7 +104,8 @@ class ExperimentConfig:
         return cls(repetitions=2, population=40, generations=12, duration=30.0,
                    sobol_samples=128, sets=('set-1', 'set-3'), accuracy_shares=(0.0, 0.2),
                    accuracy_gusts=(1200.0,), accuracy_seeds=2, accuracy_duration=30.0,
-                   accuracy_thesis_population=30, accuracy_thesis_generations=5)
+                   accuracy_thesis_population=30, accuracy_thesis_generations=5,
+                   spectrum_bandwidths=(0.5,))
 
 
 def _settings(config: ExperimentConfig, model: str, output: str) -> FitSettings:
@@ -512,6 +517,73 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
     return results
 
 
+def _accuracy_cells(entry: dict) -> List[str]:
+    """Table cells of one accuracy summary entry: fits, refused, then per quantity.
+
+    The closed-loop method's errors and coverage are those of its published
+    fits (the node's); the thesis method refuses nothing.
+    """
+    from .accuracy import QUANTITIES
+
+    closed = entry['method'] == 'closed-loop'
+    prefix = 'published_' if closed else ''
+    cells = [f'{entry["cases"] - entry["failed"]}/{entry["cases"]}',
+             str(entry['refused']) if closed else '—']
+    for name in QUANTITIES:
+        q = entry[name]
+        if q[f'{prefix}mean_abs_error'] is None:
+            cells.append('—')
+            continue
+        cover = q[f'{prefix}coverage']
+        sigma = q['median_relative_std']
+        cells.append(f'{100 * q[f"{prefix}mean_abs_error"]:.1f} / '
+                     f'{100 * q[f"{prefix}max_abs_error"]:.0f} %, '
+                     f'{"—" if cover is None else f"{100 * cover:.0f} %"}, '
+                     f'{"—" if sigma is None else f"{100 * sigma:.2g} %"}')
+    return cells
+
+
+def _spectrum_section(md: List[str], out_dir: str, config: ExperimentConfig,
+                      summary: List[dict], rows: List[dict]) -> None:
+    """Write the remnant-spectrum part of section 7 (the cases ran with the others)."""
+    from .accuracy import QUANTITIES, plot_remnant_spectrum
+
+    entries = [e for e in summary if e['method'] == 'closed-loop'
+               and e['remnant_share'] == config.spectrum_share
+               and e['gust_amplitude'] == config.spectrum_gust]
+    if not config.spectrum_bandwidths or not entries:
+        return
+    md.append('\n### The remnant\'s spectrum\n')
+    md.append('A real driver\'s remnant need not have the simulator\'s spectrum (white noise '
+              f'through a 2nd-order low-pass at {config.accuracy_bandwidth:g} Hz).  The same '
+              f'drives at {100 * config.spectrum_share:.0f} % remnant and gusts up to '
+              f'{config.spectrum_gust:.0f} N, {config.accuracy_seeds} seeds per row, with the '
+              'low-pass at other cut-offs, fitted by the closed-loop method with and without '
+              'its basin check (`FitSettings.basin_check`, the default: a grid of (T_I, '
+              'tau_p), each member judged by the noise model of its own residual, the best '
+              'refined jointly; the fit is replaced only by a lower joint criterion).\n')
+    headers = ['remnant low-pass [Hz]', 'basin check', 'fits', 'refused']
+    headers += [f'{q}: mean / max abs err, 2σ cover, σ' for q in QUANTITIES]
+    table = [[f'{e["remnant_bandwidth"]:g}', 'yes' if e['basin_check'] else 'no']
+             + _accuracy_cells(e) for e in sorted(entries, key=lambda e: (
+                 e['remnant_bandwidth'], not e['basin_check']))]
+    md.append(_table(headers, table))
+    plot_remnant_spectrum(os.path.join(out_dir, 'fig_accuracy_spectrum.png'), [
+        r for r in rows if r['method'] == 'closed-loop'
+        and r['remnant_share'] == config.spectrum_share
+        and r['gust_amplitude'] == config.spectrum_gust])
+    md.append('\n![accuracy against the remnant\'s spectrum](fig_accuracy_spectrum.png)\n')
+    md.append('Reading it.  A remnant in the driver\'s own band (a low-pass well below 2 Hz) '
+              'moves the car the way the driver\'s steering does.  The genetic algorithm '
+              'judges its population with one noise model, the one of its first, '
+              'output-error stage\'s residual; such a noise model favours the basin it came '
+              'from, and without the check the fit ends at tau_p -> 0 with the gains tens of '
+              'percent low and confidently stated.  Judged with its own noise model, the basin '
+              'near the truth has the lower joint criterion; the check finds it.  Where the '
+              'fit was right (the simulator\'s 2 Hz and faster remnants) the check changes '
+              'nothing or little.\n')
+
+
 def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
                       progress: bool) -> dict:
     """Run the accuracy-against-remnant Monte Carlo and write its section."""
@@ -524,7 +596,21 @@ def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
         cases += accuracy_cases(config.accuracy_shares, config.accuracy_gusts,
                                 config.accuracy_seeds, (method,),
                                 duration=config.accuracy_duration, population=population,
-                                generations=generations)
+                                generations=generations,
+                                remnant_bandwidths=(config.accuracy_bandwidth,))
+    if config.spectrum_bandwidths:
+        # the remnant's spectrum: closed loop, with and without the basin check (the
+        # main grid's drives at the default cut-off give the check's row there)
+        cases += accuracy_cases((config.spectrum_share,), (config.spectrum_gust,),
+                                config.accuracy_seeds, ('closed-loop',),
+                                duration=config.accuracy_duration,
+                                remnant_bandwidths=tuple(config.spectrum_bandwidths),
+                                basin_checks=(True, False))
+        cases += accuracy_cases((config.spectrum_share,), (config.spectrum_gust,),
+                                config.accuracy_seeds, ('closed-loop',),
+                                duration=config.accuracy_duration,
+                                remnant_bandwidths=(config.accuracy_bandwidth,),
+                                basin_checks=(False,))
     rows = run_accuracy(cases, progress=progress)
     summary = summarize(rows)
     md.append('## 7. Accuracy against remnant (beyond the thesis)\n')
@@ -546,27 +632,15 @@ def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
     headers = ['method', 'remnant', 'gusts [N]', 'fits', 'refused']
     headers += [f'{q}: mean / max abs err, 2σ cover, σ' for q in QUANTITIES]
     table_rows = []
-    for entry in summary:
-        closed = entry['method'] == 'closed-loop'
-        prefix = 'published_' if closed else ''
-        cells = [entry['method'], f'{100 * entry["remnant_share"]:.0f} %',
-                 f'{entry["gust_amplitude"]:.0f}',
-                 f'{entry["cases"] - entry["failed"]}/{entry["cases"]}',
-                 str(entry['refused']) if closed else '—']
-        for name in QUANTITIES:
-            q = entry[name]
-            if q[f'{prefix}mean_abs_error'] is None:
-                cells.append('—')
-                continue
-            cover = q[f'{prefix}coverage']
-            sigma = q['median_relative_std']
-            cells.append(f'{100 * q[f"{prefix}mean_abs_error"]:.1f} / '
-                         f'{100 * q[f"{prefix}max_abs_error"]:.0f} %, '
-                         f'{"—" if cover is None else f"{100 * cover:.0f} %"}, '
-                         f'{"—" if sigma is None else f"{100 * sigma:.2g} %"}')
-        table_rows.append(cells)
+    main = [e for e in summary if e['remnant_bandwidth'] == config.accuracy_bandwidth
+            and e['basin_check']]
+    for entry in main:
+        table_rows.append([entry['method'], f'{100 * entry["remnant_share"]:.0f} %',
+                           f'{entry["gust_amplitude"]:.0f}'] + _accuracy_cells(entry))
     md.append(_table(headers, table_rows))
-    plot_accuracy(os.path.join(out_dir, 'fig_accuracy_remnant.png'), rows)
+    main_rows = [r for r in rows if r['remnant_bandwidth'] == config.accuracy_bandwidth
+                 and r['basin_check']]
+    plot_accuracy(os.path.join(out_dir, 'fig_accuracy_remnant.png'), main_rows)
     md.append('\n![accuracy against remnant](fig_accuracy_remnant.png)\n')
     md.append('Reading it.  The thesis method, on these closed-loop drives, is off by several '
               'to tens of percent even without remnant (one repetition of its GA, as each '
@@ -577,13 +651,16 @@ def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
               'estimates are unbiased on average and its 2-sigma intervals hold the truth in '
               'about 70 to 95 % of the published fits, and its errors are what 60 s of such '
               'data can tell: the stated standard errors (σ column) are of the size of the '
-              'errors, and the Cramér-Rao bound of the driver model at the true parameters, '
-              'every parameter free, is 7 to 12 % for the gains of `smooth` and `relaxed` at '
-              '5 to 35 % remnant (with the delay tau_p known it would be 2 to 9 %: the gains '
-              'trade with the weakly determined delay, and the driver\'s torque is nearly '
-              'collinear with its own wheel angle where the road alone excites it).  The '
-              'refused windows are those whose standard errors exceed 30 %.  Longer windows '
-              'shrink the errors as 1/sqrt(duration).\n')
+              'errors.  The Cramér-Rao bound of the driver model at the true parameters, the '
+              'AR(32) noise model estimated with them (as the method must: the remnant\'s '
+              'spectrum is not known), is 8 to 14 % for the gains at 20 % remnant (`smooth`, '
+              '60 s); with the remnant\'s spectrum known it would be 4 to 6 %, because in '
+              'closed loop the driver\'s inputs carry the past remnant, so its spectrum and '
+              'the gains are estimated from the same signals; the delay tau_p is the weakest '
+              'direction, and the gains trade with it.  The refused windows are those whose '
+              'standard errors exceed 30 %.  Longer windows shrink the errors as '
+              '1/sqrt(duration).\n')
+    _spectrum_section(md, out_dir, config, summary, rows)
     return {'summary': summary, 'rows': rows}
 
 

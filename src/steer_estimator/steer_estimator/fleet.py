@@ -109,7 +109,7 @@ _IGNORED_KEYS = frozenset((
     'input', 'parameter_names', 'parameters', 'std', 'combinations', 'covariance',
     'correlation', 'identifiability', 'excitation', 'truth', 'euclidean_distance',
     'relative_error', 'combination_relative_error', 'ga', 'lm', 'lm_screening',
-    'initial_state', 'repetitions', 'settings', 'unidentifiable', 'weak'))
+    'basin_check', 'initial_state', 'repetitions', 'settings', 'unidentifiable', 'weak'))
 
 
 def _schema() -> pa.Schema:

@@ -309,6 +309,60 @@ def test_global_search_finds_the_lowest_cost_basin_on_the_step_2_bag():
     assert sum(c <= 1.01 * best for c in costs) >= 0.95 * len(costs), costs
 
 
+def test_coefficients_and_log_parameters_convert_both_ways():
+    spec = get_driver('relaxed')
+    run, _ = remnant_drive(spec, 0.0, 0.0, duration=10.0, seed=1)
+    for model, values in (('full', spec.values),
+                          ('simplified', {n: spec.values[n] for n in
+                                          ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')})):
+        window = DriverWindow(run.curvature, np.zeros_like(run.t), run.wheel_angle, run.torque,
+                              run.dt, model)
+        z = window.search_vector(values)
+        c = window.coefficients(z)
+        back = window.search_vector_from_coefficients(c.T_I, c.tau_p, c.beta, {})
+        np.testing.assert_allclose(back, z, rtol=0, atol=1e-12)
+    # a coefficient of the wrong sign is replaced by its floor
+    floors = {n: 1e-3 for n in window.search_names}
+    wrong = window.search_vector_from_coefficients(c.T_I, c.tau_p, -c.beta, floors)
+    assert wrong[window.search_names.index('K_p')] == pytest.approx(np.log(1e-3))
+
+
+@pytest.fixture(scope='module')
+def slow_remnant_fits():
+    """Drives whose remnant is low-passed at 0.5 Hz (20 %), fitted with and without the check."""
+    fits = []
+    for name, seed in (('stiff', 3), ('smooth', 5)):
+        spec = get_driver(name)
+        run, _ = remnant_drive(spec, 0.2, 0.0, duration=60.0, seed=seed, remnant_bandwidth=0.5)
+        fits.append((spec, fit(run, FitSettings(seed=seed), truth=spec.values),
+                     fit(run, FitSettings(seed=seed, basin_check=False), truth=spec.values)))
+    return fits
+
+
+def test_the_basin_check_finds_the_driver_under_a_slow_remnant(slow_remnant_fits):
+    # a remnant in the driver's own band: the GA's noise model (from its output-error
+    # stage) leads the fit to tau_p -> 0 with the gains far too low and confident; judged
+    # with each member's own noise model, the basin near the truth has the lower cost
+    for spec, checked, unchecked in slow_remnant_fits:
+        errors, z = _errors_and_z(checked, spec.values)
+        assert max(abs(errors[n]) for n in ('G*K_p', 'G*K_c', 'K_t')) < 0.12, errors
+        assert max(abs(v) for v in z.values()) < 3.0, z
+        assert checked.parameters['tau_p'] > 0.5 * spec.values['tau_p']
+        assert checked.cost < unchecked.cost                 # the check only lowers it
+        old_errors, old_z = _errors_and_z(unchecked, spec.values)
+        assert unchecked.parameters['tau_p'] < 0.01
+        assert min(old_errors[n] for n in ('G*K_p', 'G*K_c', 'K_t')) < -0.3, old_errors
+        assert max(abs(v) for v in old_z.values()) > 4.0    # confidently wrong
+
+
+def test_the_basin_check_leaves_a_fit_in_the_right_basin_alone():
+    spec = get_driver('smooth')
+    run, _ = remnant_drive(spec, 0.2, 1200.0, duration=60.0, seed=0)
+    checked = fit(run, FitSettings(seed=0))
+    unchecked = fit(run, FitSettings(seed=0, basin_check=False))
+    assert checked.parameters == unchecked.parameters and checked.cost == unchecked.cost
+
+
 _REPRODUCE = """
 import json
 from steer_estimator import FitSettings, fit

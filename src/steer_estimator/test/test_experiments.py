@@ -24,6 +24,7 @@ def test_quick_report_has_every_section_and_figure(quick_report):
                     'Accuracy against remnant'):
         assert section in text
     assert 'fig_accuracy_remnant.png' in text
+    assert "The remnant's spectrum" in text and 'fig_accuracy_spectrum.png' in text
     figures = re.findall(r'!\[[^\]]*\]\(([^)]+)\)', text)
     assert len(figures) >= 12
     for figure in figures:
@@ -52,7 +53,16 @@ def test_quick_report_finds_the_full_models_null_direction(quick_report):
 def test_quick_accuracy_separates_the_methods(quick_report):
     # noise-free drives: both exact; remnant at 20 %: the thesis method far off
     _, results = quick_report
-    summary = {(e['method'], e['remnant_share']): e for e in results['accuracy']['summary']}
+    entries = results['accuracy']['summary']
+    summary = {(e['method'], e['remnant_share']): e for e in entries
+               if e['remnant_bandwidth'] == 2.0 and e['basin_check']}
+    assert len(summary) == sum(e['remnant_bandwidth'] == 2.0 and e['basin_check']
+                               for e in entries)
+    # the remnant's spectrum: the slow remnant's drives fitted with and without the check
+    spectrum = {(e['remnant_bandwidth'], e['basin_check']): e for e in entries
+                if e['method'] == 'closed-loop' and e['remnant_share'] == 0.2}
+    assert set(spectrum) == {(0.5, True), (0.5, False), (2.0, True), (2.0, False)}
+    assert all(e['cases'] == 2 and e['failed'] == 0 for e in spectrum.values())
     for method in ('closed-loop', 'thesis'):
         assert summary[(method, 0.0)]['G*K_c']['max_abs_error'] < 0.02
     assert summary[('thesis', 0.2)]['G*K_c']['mean_abs_error'] > 0.2
