@@ -34,6 +34,7 @@ __all__ = [
     'summarize',
     'plot_accuracy',
     'plot_remnant_spectrum',
+    'cramer_rao_bound',
 ]
 
 #: The identifiable quantities of the full model at constant speed.
@@ -327,3 +328,65 @@ def plot_remnant_spectrum(path: str, rows: Sequence[dict]) -> None:
     fig.tight_layout(rect=(0, 0, 1, 0.9))
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def cramer_rao_bound(data, truth, settings=None, noise_order: int = 32) -> Dict[str, dict]:
+    """Cramér-Rao bound of the closed-loop method's parameters on a simulated drive.
+
+    The information of the prediction-error criterion (Gaussian innovations)
+    at the *true* driver parameters, with the noise model an AR model fitted
+    to the *true* remnant (known only in simulation): ``J^T J / s**2`` with
+    ``J`` the Jacobian of the whitened innovations
+    (:meth:`steer_estimator.closed_loop.DriverWindow.evaluate`, nuisance
+    coefficients projected out) and ``s**2`` their variance.  The vehicle
+    states come from the observer as in a fit.
+
+    Parameters
+    ----------
+    data : SignalTable
+        The drive (:func:`steer_model.datasets.remnant_drive`).
+    truth : DriveTruth
+        Its driver and remnant.
+    settings : FitSettings, optional
+        Model, vehicle, observer and burn-in (default: the defaults).
+    noise_order : int
+        Order of the AR model of the remnant.
+
+    Returns
+    -------
+    dict
+        ``'joint'``: one-sigma relative bound [-] of each log-parameter
+        (:attr:`DriverWindow.search_names`: ``G*K_p``, ``G*K_c``, ``K_t``,
+        ``T_I``, ``T_L``, ``tau_p`` for the full model) with the AR
+        coefficients estimated too -- what an estimator that does not know the
+        remnant's spectrum can reach; ``'noise_known'``: the same with the
+        spectrum known (never larger: a Schur complement).  In closed loop the
+        driver's inputs carry the past remnant, so the two differ.
+    """
+    from steer_model.observer import ObserverSettings, VehicleObserver
+
+    from .closed_loop import DriverWindow, NoiseModel
+    from .estimation import FitSettings
+
+    settings = settings or FitSettings()
+    states = VehicleObserver(settings.vehicle, data.dt, settings.observer or ObserverSettings()
+                             ).smooth(data.wheel_angle, data.curvature, data.lateral_error)
+    window = DriverWindow(data.curvature, states.near_angle, data.wheel_angle, data.torque,
+                          data.dt, settings.model, settings.vehicle, burn_in=settings.burn_in)
+    values = truth.driver.values
+    if settings.model == 'simplified':
+        values = {n: values[n] for n in ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')}
+    z = window.search_vector(values)
+    if not np.any(truth.remnant):
+        raise ValueError('the drive has no remnant: the bound is zero')
+    noise = NoiseModel.fit(truth.remnant[window.skip:], noise_order)
+    evaluation = window.evaluate(z, noise.coefficients, jacobian=True,
+                                 step=settings.covariance_step)
+    if evaluation.jacobian is None:
+        raise ValueError('the driver model is not finite at the true parameters')
+    information = evaluation.jacobian.T @ evaluation.jacobian / np.var(evaluation.innovations)
+    n = len(window.search_names)
+    joint = np.sqrt(np.diag(np.linalg.inv(information))[:n])
+    known = np.sqrt(np.diag(np.linalg.inv(information[:n, :n])))
+    return {'joint': dict(zip(window.search_names, joint.tolist())),
+            'noise_known': dict(zip(window.search_names, known.tolist()))}
