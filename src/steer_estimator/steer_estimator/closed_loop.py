@@ -559,15 +559,18 @@ class DriverWindow:
         for p in range(len(X)):
             regressors, target, beta = X[p], y[p], solution[p]
             noise = NoiseModel((), 1.0)
+            innovations = None
             with np.errstate(all='ignore'):
                 for _ in range(max(1, iterations)):
-                    if not np.all(np.isfinite(beta)):
+                    residual = target - regressors @ beta
+                    if not (np.all(np.isfinite(beta)) and np.all(np.isfinite(residual))):
+                        innovations = None       # a member outside the model's domain
                         break
-                    noise = NoiseModel.fit(target - regressors @ beta, order, floor_variance)
+                    noise = NoiseModel.fit(residual, order, floor_variance)
                     whitened, whitened_target = noise.whiten(regressors), noise.whiten(target)
                     beta = np.linalg.lstsq(whitened, whitened_target, rcond=None)[0]
-                innovations = whitened_target - whitened @ beta
-            if np.all(np.isfinite(innovations)):
+                    innovations = whitened_target - whitened @ beta
+            if innovations is not None and np.all(np.isfinite(innovations)):
                 costs[p] = float(innovations @ innovations)
             solution[p] = beta
             models.append(noise)

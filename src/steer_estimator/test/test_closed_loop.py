@@ -350,6 +350,23 @@ def test_coefficients_and_log_parameters_convert_both_ways():
     assert wrong[window.search_names.index('K_p')] == pytest.approx(np.log(1e-3))
 
 
+def test_joint_profile_judges_each_member_by_its_own_noise_model():
+    spec = get_driver('tight')
+    run, truth = remnant_drive(spec, 0.2, 0.0, duration=30.0, seed=2)
+    states = VehicleObserver().smooth(run.wheel_angle, run.curvature, run.lateral_error)
+    window = DriverWindow(run.curvature, states.near_angle, run.wheel_angle, run.torque, run.dt)
+    members = np.array([[spec.values['T_I'], spec.values['tau_p']], [2.0, 0.1]])
+    costs, coefficients, noises = window.joint_profile(members, 16)
+    # the first member's noise model is the one of its residual: it whitens it
+    X, y, _ = window._profile(members[:1], None)
+    innovations = noises[0].whiten(y[0]) - noises[0].whiten(X[0]) @ coefficients[0]
+    assert costs[0] == pytest.approx(float(innovations @ innovations), rel=1e-9)
+    assert costs[0] < costs[1] and len(noises[1].coefficients) == 16
+    # data the model cannot take: every member is inf, nothing raises
+    window.torque[500] = np.nan
+    assert np.all(np.isinf(window.joint_profile(members, 16)[0]))
+
+
 @pytest.fixture(scope='module')
 def slow_remnant_fits():
     """Drives whose remnant is low-passed at 0.5 Hz (20 %), fitted with and without the check."""
