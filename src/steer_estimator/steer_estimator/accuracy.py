@@ -300,6 +300,7 @@ def plot_remnant_spectrum(path: str, rows: Sequence[dict]) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fitted = [r for r in rows if r.get('error') is None and not r.get('refusal')]
     fig, axes = plt.subplots(1, len(QUANTITIES), figsize=(4.0 * len(QUANTITIES), 3.8),
@@ -319,6 +320,10 @@ def plot_remnant_spectrum(path: str, rows: Sequence[dict]) -> None:
             ax.plot(bands, [np.median(y[x == b]) for b in bands], color=colour, lw=1.5)
         ax.set_xscale('log')
         ax.set_yscale('log')
+        cut_offs = sorted({r['remnant_bandwidth'] for r in fitted})
+        ax.set_xticks(cut_offs)
+        ax.set_xticklabels([f'{b:g}' for b in cut_offs])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_title(name)
         ax.set_xlabel('remnant low-pass cut-off [Hz]')
         ax.grid(True, which='both', alpha=0.3)
