@@ -255,16 +255,26 @@ def check_profile(profile: Profile, vehicle: Optional[VehicleParameters] = None,
     good = _acceptable(worst, damping, margin, min_damping)
     if good.all():
         return None
-    first = int(np.argmin(good))
-    unstable = not (np.isfinite(worst[first]) and worst[first] < -margin)
+    unstable, where = _first_failure(grid, poles, worst, good, margin, min_damping)
     what = ('do not keep the lane stably' if unstable else
             'are lightly damped, amplifying the driver\'s remnant')
-    demand = (f'margin {margin:g} 1/s' if unstable else f'damping ratio at least {min_damping:g}')
     limit = _limit(grid, good)           # the same grid as shared_authority_limit's
     return (f'in shared control at authority {authority:g} the driver and the assist together '
-            f'{what} ({_mode(poles[first], not unstable)} at authority {grid[first]:.3g}, '
-            f'{demand}); with this profile shared control is acceptable up to authority '
+            f'{what} ({where}); with this profile shared control is acceptable up to authority '
             f'{limit:.3g}')
+
+
+def _first_failure(grid, poles, worst, good, margin: float, min_damping: float):
+    """Describe the first authority of ``grid`` that is not ``good``.
+
+    Returns whether the loop is unstable there (else lightly damped) and the
+    mode, the authority and the requirement it misses, for a message.
+    """
+    first = int(np.argmin(good))
+    unstable = not (np.isfinite(worst[first]) and worst[first] < -margin)
+    demand = (f'margin {margin:g} 1/s' if unstable else f'damping ratio at least {min_damping:g}')
+    return unstable, (f'{_mode(poles[first], not unstable)} at authority {grid[first]:.3g}, '
+                      f'{demand}')
 
 
 def _describe(profile: Profile) -> str:
@@ -301,27 +311,21 @@ def check_assist(human: Profile, assist: Profile, vehicle: Optional[VehicleParam
     """
     if not authority > 0:
         return None
-    for profile in (human, assist):
-        if profile.model not in MODELS:
-            return None
-        try:
-            values = profile.vector()
-            validate_driver_parameters(values[None, :], parameter_names(profile.model))
-        except (KeyError, ValueError):
-            return None
+    # either profile refused as such, or the driver failing alone: not the pair's doing
+    if check_profile(human, vehicle, margin, 0.0, min_damping) is not None or \
+            check_profile(assist, vehicle, margin) is not None:
+        return None
     grid = _authority_grid(float(authority))
     poles = assisted_loop_eigenvalues(human.vector(), assist.vector(), vehicle, human.model,
                                       assist.model, grid)
     worst, damping = poles.real.max(axis=-1), min_damping_ratio(poles)
     good = _acceptable(worst, damping, margin, min_damping)
     if not good[0] or good.all():
+        # (at authority 0 the assist's states drive nothing: nothing to blame it for)
         return None
-    first = int(np.argmin(good))
-    unstable = not (np.isfinite(worst[first]) and worst[first] < -margin)
+    unstable, where = _first_failure(grid, poles, worst, good, margin, min_damping)
     what = ('does not keep the lane stably' if unstable else
             'is lightly damped, amplifying the driver\'s remnant')
-    demand = (f'margin {margin:g} 1/s' if unstable else f'damping ratio at least {min_damping:g}')
     return (f'the driver now estimated ({_describe(human)}) with the assist of '
-            f'{_describe(assist)} at authority {authority:g} {what} '
-            f'({_mode(poles[first], not unstable)} at authority {grid[first]:.3g}, {demand}); '
+            f'{_describe(assist)} at authority {authority:g} {what} ({where}); '
             f'together they are acceptable up to authority {_limit(grid, good):.3g}')
