@@ -279,16 +279,8 @@ def plot_accuracy(path: str, rows: Sequence[dict]) -> None:
                                   if r['method'] == method and r['remnant_share'] == share])
                        for share in shares]
             ax.plot(100 * np.array(shares), medians, color=colours.get(method, 'k'), lw=1.5)
-        ax.set_yscale('log')
-        ax.set_title(name)
         ax.set_xlabel('remnant [% of torque variance]')
-        ax.grid(True, which='both', alpha=0.3)
-    axes[0].set_ylabel('|relative error| [%]')
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc='upper center', ncol=4, fontsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 0.9))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _finish_error_figure(fig, axes, path, legend_columns=4)
 
 
 def plot_remnant_spectrum(path: str, rows: Sequence[dict]) -> None:
@@ -319,17 +311,25 @@ def plot_remnant_spectrum(path: str, rows: Sequence[dict]) -> None:
             bands = sorted(set(x.tolist()))
             ax.plot(bands, [np.median(y[x == b]) for b in bands], color=colour, lw=1.5)
         ax.set_xscale('log')
-        ax.set_yscale('log')
         cut_offs = sorted({r['remnant_bandwidth'] for r in fitted})
         ax.set_xticks(cut_offs)
         ax.set_xticklabels([f'{b:g}' for b in cut_offs])
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-        ax.set_title(name)
         ax.set_xlabel('remnant low-pass cut-off [Hz]')
+    _finish_error_figure(fig, axes, path, legend_columns=2)
+
+
+def _finish_error_figure(fig, axes, path: str, legend_columns: int) -> None:
+    """Log |error| axes titled by :data:`QUANTITIES`, one legend on top; save and close."""
+    import matplotlib.pyplot as plt
+
+    for ax, name in zip(axes, QUANTITIES):
+        ax.set_yscale('log')
+        ax.set_title(name)
         ax.grid(True, which='both', alpha=0.3)
     axes[0].set_ylabel('|relative error| [%]')
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc='upper center', ncol=2, fontsize=8)
+    fig.legend(handles, labels, loc='upper center', ncol=legend_columns, fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.9))
     fig.savefig(path, dpi=110)
     plt.close(fig)
