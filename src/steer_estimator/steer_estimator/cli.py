@@ -312,12 +312,27 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
                      f'largest autocorrelation {whiteness["max_abs_autocorrelation"]:.3f} '
                      f'(2/sqrt(N) = {whiteness["bound"]:.3f}); standard errors inflated '
                      f'{best.std_inflation:.2f} times')
+        basin = best.basin_check
+        if basin is not None:
+            lines.append(f'  basin check: {_basin_line(basin, best.parameters)}')
     lines.append(f'  identifiability: {best.identifiability.summary()}')
     if best.refusal:
         lines.append(f'  NOT A PROFILE: {best.refusal}')
     if truth:
         lines.append(f'  Euclidean distance to the truth (Eq. 3-5): {best.euclidean_distance:.4g}')
     return '\n'.join(lines)
+
+
+def _basin_line(basin: dict, parameters: dict) -> str:
+    """One line on what the basin check (engine step 6) did."""
+    if basin['replaced']:
+        return (f'a lower joint criterion in another basin replaced the first fit (T_I '
+                f'{parameters["T_I"]:.3g} s, tau_p {parameters["tau_p"]:.3g} s; '
+                f'{len(basin["refined"])} of {basin["members"]} grid points refined)')
+    if basin['refined']:
+        return (f'the fit kept its basin ({len(basin["refined"])} other basins refined, none '
+                f'lower)')
+    return f'the fit kept its basin ({basin["members"]} grid points, none lower)'
 
 
 def _settings_from(args) -> FitSettings:

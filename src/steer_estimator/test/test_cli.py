@@ -155,6 +155,29 @@ def test_closed_loop_method_is_the_default_and_says_what_it_did(drive_csv, tmp_p
         assert abs(error * combination['value'] / (1 + error)) < 3 * combination['std'], (
             combination, error)
     assert png.stat().st_size > 1000
+    assert 'basin check: the fit kept its basin' in captured.out
+    assert document['basin_check']['replaced'] is False
+    assert document['basin_check']['members'] > 1
+
+
+def test_the_basin_check_says_when_it_replaced_the_fit(tmp_path, capsys):
+    # a remnant low-passed at 0.5 Hz: the first fit ends at tau_p -> 0, the check finds
+    # the driver's basin (test_closed_loop.py has the numbers)
+    from steer_model.datasets import remnant_drive
+    run, _ = remnant_drive('stiff', 0.2, 0.0, duration=60.0, seed=3, remnant_bandwidth=0.5)
+    path = tmp_path / 'slow.csv'
+    write_signal_csv(path, run)
+    out = tmp_path / 'slow.json'
+    assert main([str(path), '--no-progress', '--repetitions', '1', '--seed', '3',
+                 '--json', str(out)]) == 0
+    captured = capsys.readouterr()
+    assert 'basin check: a lower joint criterion in another basin replaced the first fit' \
+        in captured.out
+    document = json.loads(out.read_text())
+    basin = document['basin_check']
+    assert basin['replaced'] is True and basin['refined']
+    assert min(r['cost'] for r in basin['refined']) < basin['fit_cost']
+    assert document['parameters']['tau_p'] > 0.045
 
 
 def test_closed_loop_method_refuses_to_fit_the_wheel_angle(drive_csv, capsys):
