@@ -701,7 +701,8 @@ class OnlineEstimator:
         self.policy = self._config.policy()
         self._counts = {name: 0 for name in ('fits_done', 'fits_rejected', 'fit_errors',
                                              'published', 'global_fits', 'warm_start_fits',
-                                             'global_refits', 'callback_errors')}
+                                             'global_refits', 'callback_errors',
+                                             'basin_replaced')}
         self._last_error = ''
         self._last = _FitRecord()
         self._state = 'waiting'
@@ -854,7 +855,7 @@ class OnlineEstimator:
         try:
             result = self._fit(window.table, settings, initial=initial, progress=self._progress,
                                hint=hint)
-            self._count_fit(result.kind)
+            self._count_fit(result)
             with self._lock:
                 refit = self.policy.refit_reason(result)
             if refit is not None:
@@ -863,7 +864,7 @@ class OnlineEstimator:
                 self._log.info(f'{refit}: global refit of the same window (driver change?)')
                 global_reason = refit
                 result = self._fit(window.table, settings, progress=self._progress)
-                self._count_fit(result.kind)
+                self._count_fit(result)
             with self._lock:
                 reason = self.policy.judge(result)
                 if reason is None:
@@ -884,9 +885,12 @@ class OnlineEstimator:
         except Exception as exc:  # noqa: B902 -- any failure of a fit must not stop the node
             return self._failed(window, kind, exc, time.perf_counter() - wall)
 
-    def _count_fit(self, kind: str) -> None:
+    def _count_fit(self, result: FitResult) -> None:
         with self._lock:
-            self._counts['global_fits' if kind == 'global' else 'warm_start_fits'] += 1
+            self._counts['global_fits' if result.kind == 'global' else 'warm_start_fits'] += 1
+            basin = getattr(result, 'basin_check', None)
+            if basin is not None and basin['replaced']:
+                self._counts['basin_replaced'] += 1
 
     def _truth_for(self, window: Window) -> Tuple[Optional[GroundTruth], bool]:
         """Return the truth in force at the window's end and whether it changed inside it."""
@@ -1103,6 +1107,7 @@ class OnlineEstimator:
             'global_fits': str(counts['global_fits']),
             'warm_start_fits': str(counts['warm_start_fits']),
             'global_refits_triggered': str(counts['global_refits']),
+            'basin_check_replaced': str(counts['basin_replaced']),
             'windows_fitted': str(stats.windows),
             'skipped_windows': str(stats.skipped_windows),
             'gap_windows': str(stats.gap_windows),
@@ -1148,6 +1153,7 @@ class OnlineEstimator:
                           global_fits=counts['global_fits'],
                           warm_start_fits=counts['warm_start_fits'],
                           global_refits=counts['global_refits'],
+                          basin_replaced=counts['basin_replaced'],
                           callback_errors=counts['callback_errors'], state=self._state,
                           last_message=self._last.message)
             return result

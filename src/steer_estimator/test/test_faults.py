@@ -548,3 +548,18 @@ def test_idle_is_false_while_a_window_is_due_even_after_the_wake_up(drive):
     assert estimator.window_due() and not estimator.idle()
     estimator._wake.clear()             # the worker woke up, has not taken the window yet
     assert not estimator.idle()
+
+
+def test_the_node_counts_fits_whose_basin_check_found_a_lower_basin():
+    # a remnant low-passed at 0.5 Hz (in the driver's own band): the first fit of the
+    # window ends at tau_p -> 0, the basin check replaces it (test_closed_loop.py), and the
+    # estimator's counters and its fit report say so
+    table, truth = remnant_drive('stiff', 0.2, 0.0, duration=61.0, seed=3,
+                                 remnant_bandwidth=0.5)
+    run = run_estimator(stream_from_table(table), OnlineConfig(window_s=60.0, hop_s=60.0,
+                                                               seed=3))
+    assert run.counters['global_fits'] == 1 and run.counters['basin_replaced'] == 1
+    assert run.reports[-1][2].values['basin_check_replaced'] == '1'
+    (profile,) = run.profiles
+    values = dict(zip(profile.parameter_names, profile.values))
+    assert values['tau_p'] > 0.5 * truth.driver.values['tau_p']
