@@ -299,6 +299,7 @@ def plot_remnant_spectrum(path: str, rows: Sequence[dict]) -> None:
                              sharey=True)
     styles = ((True, 'tab:blue', 'basin check (default)', -0.03),
               (False, 'tab:gray', 'no basin check', 0.03))
+    cut_offs = sorted({r['remnant_bandwidth'] for r in fitted})
     for ax, name in zip(axes, QUANTITIES):
         for check, colour, label, jitter in styles:
             group = [r for r in fitted if bool(r.get('basin_check', True)) == check]
@@ -311,7 +312,6 @@ def plot_remnant_spectrum(path: str, rows: Sequence[dict]) -> None:
             bands = sorted(set(x.tolist()))
             ax.plot(bands, [np.median(y[x == b]) for b in bands], color=colour, lw=1.5)
         ax.set_xscale('log')
-        cut_offs = sorted({r['remnant_bandwidth'] for r in fitted})
         ax.set_xticks(cut_offs)
         ax.set_xticklabels([f'{b:g}' for b in cut_offs])
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
@@ -373,17 +373,14 @@ def cramer_rao_bound(data, truth, settings=None, noise_order: int = 32) -> Dict[
     from .closed_loop import DriverWindow, NoiseModel
     from .estimation import FitSettings
 
+    if not np.any(truth.remnant):
+        raise ValueError('the drive has no remnant: the bound is zero')
     settings = settings or FitSettings()
     states = VehicleObserver(settings.vehicle, data.dt, settings.observer or ObserverSettings()
                              ).smooth(data.wheel_angle, data.curvature, data.lateral_error)
     window = DriverWindow(data.curvature, states.near_angle, data.wheel_angle, data.torque,
                           data.dt, settings.model, settings.vehicle, burn_in=settings.burn_in)
-    values = truth.driver.values
-    if settings.model == 'simplified':
-        values = {n: values[n] for n in ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')}
-    z = window.search_vector(values)
-    if not np.any(truth.remnant):
-        raise ValueError('the drive has no remnant: the bound is zero')
+    z = window.search_vector(truth.driver.values)     # (reads the model's own names)
     noise = NoiseModel.fit(truth.remnant[window.skip:], noise_order)
     evaluation = window.evaluate(z, noise.coefficients, jacobian=True,
                                  step=settings.covariance_step)

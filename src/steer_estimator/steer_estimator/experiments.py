@@ -517,6 +517,17 @@ def run_experiments(out_dir: str, config: ExperimentConfig, progress: bool = Tru
     return results
 
 
+def _in_main_grid(item: dict, config: ExperimentConfig) -> bool:
+    """Whether an accuracy row or summary entry belongs to section 7's main grid."""
+    return item['remnant_bandwidth'] == config.accuracy_bandwidth and item['basin_check']
+
+
+def _in_spectrum(item: dict, config: ExperimentConfig) -> bool:
+    """Whether an accuracy row or summary entry belongs to the remnant-spectrum part."""
+    return (item['method'] == 'closed-loop' and item['remnant_share'] == config.spectrum_share
+            and item['gust_amplitude'] == config.spectrum_gust)
+
+
 def _accuracy_cells(entry: dict) -> List[str]:
     """Table cells of one accuracy summary entry: fits, refused, then per quantity.
 
@@ -548,9 +559,7 @@ def _spectrum_section(md: List[str], out_dir: str, config: ExperimentConfig,
     """Write the remnant-spectrum part of section 7 (the cases ran with the others)."""
     from .accuracy import QUANTITIES, plot_remnant_spectrum
 
-    entries = [e for e in summary if e['method'] == 'closed-loop'
-               and e['remnant_share'] == config.spectrum_share
-               and e['gust_amplitude'] == config.spectrum_gust]
+    entries = [e for e in summary if _in_spectrum(e, config)]
     if not config.spectrum_bandwidths or not entries:
         return
     md.append('\n### The remnant\'s spectrum\n')
@@ -568,10 +577,8 @@ def _spectrum_section(md: List[str], out_dir: str, config: ExperimentConfig,
              + _accuracy_cells(e) for e in sorted(entries, key=lambda e: (
                  e['remnant_bandwidth'], not e['basin_check']))]
     md.append(_table(headers, table))
-    plot_remnant_spectrum(os.path.join(out_dir, 'fig_accuracy_spectrum.png'), [
-        r for r in rows if r['method'] == 'closed-loop'
-        and r['remnant_share'] == config.spectrum_share
-        and r['gust_amplitude'] == config.spectrum_gust])
+    plot_remnant_spectrum(os.path.join(out_dir, 'fig_accuracy_spectrum.png'),
+                          [r for r in rows if _in_spectrum(r, config)])
     md.append('\n![accuracy against the remnant\'s spectrum](fig_accuracy_spectrum.png)\n')
     md.append('Reading it.  A remnant in the driver\'s own band (a low-pass well below 2 Hz) '
               'moves the car the way the driver\'s steering does.  The genetic algorithm '
@@ -632,15 +639,12 @@ def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
     headers = ['method', 'remnant', 'gusts [N]', 'fits', 'refused']
     headers += [f'{q}: mean / max abs err, 2σ cover, σ' for q in QUANTITIES]
     table_rows = []
-    main = [e for e in summary if e['remnant_bandwidth'] == config.accuracy_bandwidth
-            and e['basin_check']]
-    for entry in main:
+    for entry in (e for e in summary if _in_main_grid(e, config)):
         table_rows.append([entry['method'], f'{100 * entry["remnant_share"]:.0f} %',
                            f'{entry["gust_amplitude"]:.0f}'] + _accuracy_cells(entry))
     md.append(_table(headers, table_rows))
-    main_rows = [r for r in rows if r['remnant_bandwidth'] == config.accuracy_bandwidth
-                 and r['basin_check']]
-    plot_accuracy(os.path.join(out_dir, 'fig_accuracy_remnant.png'), main_rows)
+    plot_accuracy(os.path.join(out_dir, 'fig_accuracy_remnant.png'),
+                  [r for r in rows if _in_main_grid(r, config)])
     md.append('\n![accuracy against remnant](fig_accuracy_remnant.png)\n')
     md.append('Reading it.  The thesis method, on these closed-loop drives, is off by several '
               'to tens of percent even without remnant (one repetition of its GA, as each '
