@@ -50,8 +50,10 @@ maximum-likelihood route the thesis recommends in its conclusions:
    not feed back into the inputs within a sample are what makes a
    closed-loop estimate consistent (Ljung, *System Identification*, 1999,
    section 13.4).  The remnant is smooth (its innovations are a few
-   percent of it), so the AR order must be high (32 by default) for the
-   innovations to come out white.
+   percent of it), so the AR order must not be low (16 by default: AR(4)
+   leaves the innovations coloured, AR(16) inflates their standard errors
+   by 1.02; AR(32), white to 1.005, made the gains' errors 1.5-2 times
+   larger, see :class:`~steer_estimator.estimation.FitSettings`).
 
 Uncertainty.  The standard errors are the prediction-error method's
 asymptotic covariance ``s**2 (J^T J)^-1`` with ``J`` the Jacobian of the
@@ -821,6 +823,13 @@ class ClosedLoopOutcome:
     basin : dict or None
         What the basin check did (:func:`_basin_check`); ``None`` when it
         did not run (a warm start, ``basin_check`` off, a white noise model).
+    profile : dict or None
+        The basin check's grid as a profile likelihood: ``members`` (P, 2)
+        ``[T_I, tau_p]``, ``costs`` (P,) their concentrated joint costs,
+        ``values`` the search quantities at each member (by
+        :attr:`DriverWindow.search_names`, NaN where a coefficient has the
+        wrong sign) and ``samples``, the innovations per cost; ``None`` when
+        the check did not run.
     """
 
     z: np.ndarray
@@ -837,6 +846,7 @@ class ClosedLoopOutcome:
     skip: int
     screening: Optional[list]
     basin: Optional[dict] = None
+    profile: Optional[dict] = None
 
 
 def _model_jacobian(window: DriverWindow, z: np.ndarray, parameters: dict,
@@ -985,6 +995,8 @@ def _basin_check(window: DriverWindow, z: np.ndarray, ar: np.ndarray, info: dict
     basin : dict
         ``members``, ``refined`` (their ``[T_I, tau_p]`` starts and costs),
         ``replaced`` (bool) and ``fit_cost``.
+    profile : dict
+        The grid as a profile likelihood (:attr:`ClosedLoopOutcome.profile`).
     """
     lower_T_I, upper_T_I = bounds['T_I']
     lower_tau, upper_tau = bounds['tau_p']
@@ -1013,7 +1025,14 @@ def _basin_check(window: DriverWindow, z: np.ndarray, ar: np.ndarray, info: dict
             best = (info_k['cost'], z_k, ar_k, info_k)
     basin = {'members': int(len(members)), 'refined': refined,
              'replaced': best[1] is not z, 'fit_cost': float(info['cost'])}
-    return best[1], best[2], best[3], basin
+    unknown = {n: np.nan for n in window.search_names}
+    with np.errstate(invalid='ignore', divide='ignore'):
+        values = np.exp([window.search_vector_from_coefficients(T_I, tau_p, c, unknown)
+                         for (T_I, tau_p), c in zip(members, coefficients)])
+    profile = {'members': members, 'costs': costs,
+               'values': dict(zip(window.search_names, values.T)),
+               'samples': window.n_samples - window.skip - order}   # as joint_profile's
+    return best[1], best[2], best[3], basin, profile
 
 
 def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, settings,
@@ -1135,9 +1154,9 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
                                        floor_variance).coefficients)
     z, ar, info = _lm(window, z, () if ar is None else ar, order > 0, settings.lm_max_nfev,
                       floor_variance=floor_variance, **lm_options)
-    basin = None
+    basin = profile = None
     if initial is None and settings.basin_check and order > 0 and _sane(z):
-        z, ar, info, basin = _basin_check(window, z, ar, info, bounds, floors, floor_variance,
+        z, ar, info, basin, profile = _basin_check(window, z, ar, info, bounds, floors, floor_variance,
                                           order, settings.lm_max_nfev, lm_options,
                                           settings.lm_start_distance)
     if not _sane(z):
@@ -1158,7 +1177,7 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     return ClosedLoopOutcome(z, parameters, names, noise, final.innovations * scale,
                              _model_jacobian(window, z, parameters, jac_z), final.nuisance,
                              window.simulate_torque(z, final.nuisance), states, info, ga,
-                             window.skip, screening, basin)
+                             window.skip, screening, basin, profile)
 
 
 def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,

@@ -296,14 +296,34 @@ class FitSettings:
         Central-difference step in log-parameters of the final Jacobian.
     noise_order : int
         Closed-loop method: order of the AR noise model of the remnant (0:
-        white; 32 whitens a remnant low-passed at 2 Hz at 100 Hz, see
-        :class:`steer_estimator.closed_loop.NoiseModel`).
+        white; see :class:`steer_estimator.closed_loop.NoiseModel`).  16
+        whitens a remnant low-passed at 0.5-5 Hz at 100 Hz to a standard
+        error inflation of 1.02.  Measured by Monte Carlo (30 drives per
+        row, named and random drivers, 5-35 % remnant, with and without
+        gusts): against AR(32) the gains' mean errors at 20 % remnant drop
+        from 10-14 % to 6-8 % (2 Hz remnant), 10-14 % to 8-11 % (0.5 Hz) and
+        7-10 % to 5-7 % (5 Hz), with 2-sigma coverage up from 83-88 % to
+        88-98 %; at 1 Hz about equal.  Each AR coefficient is estimated from
+        the same closed-loop signals as the gains; 32 of them cost
+        accuracy that a smoother noise model does not.
     basin_check : bool
         Closed-loop method, global fits: after the fit, judge a grid of
         (T_I, tau_p) over the bounds, each member with the noise model of its
         own residual, refine the best jointly and keep the lowest joint
         criterion (``closed_loop._basin_check``: with a slow remnant the fit
         otherwise ends in a basin at tau_p -> 0 with the gains far too low).
+    profile_confidence : float
+        Closed-loop method, global fits with the basin check: the standard
+        errors are widened to reach every (T_I, tau_p) of the basin check's
+        grid that the profile likelihood keeps at this confidence (a
+        likelihood-ratio test, one degree of freedom: twice the
+        log-likelihood below its best by less than ``chi2.ppf(level, 1)``,
+        3.84 at 0.95).  When the likelihood has two basins (a delay and
+        high gains, or no delay and lower gains) the curvature at the best
+        one says nothing about the other; the interval must span both
+        (Venzon & Moolgavkar 1988; Raue et al. 2009).  0 turns it off.
+        Measured: 2-sigma coverage of the gains 83-85 % -> 91-94 % with a
+        1 Hz remnant, 92-93 % -> 97-100 % at 2 Hz.
     noise_floor : float
         Closed-loop method: standard deviation of a white floor under the
         remnant, relative to the measured torque's standard deviation (a
@@ -376,8 +396,9 @@ class FitSettings:
     loading_threshold: float = DEFAULT_LOADING_THRESHOLD
     jacobian_step: float = 1e-6
     covariance_step: float = 1e-4
-    noise_order: int = 32
+    noise_order: int = 16
     basin_check: bool = True
+    profile_confidence: float = 0.95
     noise_floor: float = 1e-3
     relative_std_floor: float = 1e-3
     max_relative_std: float = 0.3
@@ -413,6 +434,9 @@ class FitSettings:
             raise ValueError(f'generations must not be negative, got {self.ga_generations}')
         if self.noise_order < 0:
             raise ValueError(f'noise_order must not be negative, got {self.noise_order}')
+        if not (np.isfinite(self.profile_confidence) and 0.0 <= self.profile_confidence < 1.0):
+            raise ValueError(f'profile_confidence must be in [0, 1), got '
+                             f'{self.profile_confidence!r}')
         if not (np.isfinite(self.max_relative_std) and self.max_relative_std > 0.0):
             raise ValueError(f'max_relative_std must be positive, got {self.max_relative_std!r}')
         if not (np.isfinite(self.relative_std_floor) and self.relative_std_floor >= 0.0):
@@ -599,7 +623,9 @@ class FitResult:
     basin_check : dict or None
         Closed-loop method, global fits: what the basin check did
         (``members`` judged, the ``refined`` starts ``[T_I, tau_p]`` and their
-        joint costs, ``replaced``: whether one beat the fit, ``fit_cost``);
+        joint costs, ``replaced``: whether one beat the fit, ``fit_cost``,
+        and ``profile``: the profile-likelihood set of its grid and the
+        standard errors it widened, see :attr:`FitSettings.profile_confidence`);
         ``None`` when it did not run.
     initial_state : dict or None
         Thesis method: fitted initial state by state name
@@ -1273,6 +1299,76 @@ def _inflate(report: IdentifiabilityReport, uncertainty: Uncertainty, factor: fl
                                                 floor * abs(combination['value'])))
 
 
+def _profile_widening(report: IdentifiabilityReport, uncertainty: Uncertainty,
+                      profile: Optional[dict], inflation: float, parameters: Mapping,
+                      confidence: float) -> Optional[dict]:
+    """Widen the standard errors to the profile likelihood's plausible grid, in place.
+
+    ``profile`` is the basin check's grid (:attr:`ClosedLoopOutcome.profile`):
+    each member's concentrated joint cost ``C_k`` over ``samples``
+    innovations.  Twice the log-likelihood ratio of a member against the
+    grid's best is ``samples log(C_k / C_min)``, divided by ``inflation**2``
+    (coloured innovations carry less information than their count).  The
+    members below ``chi2.ppf(confidence, 1)`` are in the profile-likelihood
+    confidence set; every quantity's standard error becomes at least the
+    distance from the estimate to the farthest of their values over
+    ``sqrt(chi2.ppf(confidence, 1))`` (1.96 at 0.95), so the stated interval
+    at that confidence reaches them.  Covariance diagonals follow (the
+    correlations stay the local curvature's).
+
+    Returns
+    -------
+    dict or None
+        ``confidence``, ``threshold``, ``plausible`` (members in the set) of
+        ``members``, ``ranges`` (by name: ``[low, high]`` of the estimate and
+        the set's values) and ``widened`` (by name: the factor on the
+        standard error, where above 1); ``None`` when there is no grid.
+    """
+    if profile is None or not confidence:
+        return None
+    import scipy.stats
+
+    threshold = float(scipy.stats.chi2.ppf(confidence, 1))
+    costs = np.asarray(profile['costs'], dtype=float)
+    values = {name: np.asarray(v, dtype=float) for name, v in profile['values'].items()}
+    usable = np.isfinite(costs) & (costs > 0) & np.all(
+        [np.isfinite(v) for v in values.values()], axis=0)
+    if not usable.any():
+        return None
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ratio = profile['samples'] * np.log(costs / costs[usable].min()) / inflation ** 2
+    plausible = usable & (ratio < threshold)
+    ranges, widened = {}, {}
+    reach_scale = math.sqrt(threshold)
+
+    estimates = {c['name']: c['value'] for c in report.combinations if c['name'] in values}
+    estimates.update({name: parameters[name] for name in values if name in parameters})
+    for name, estimate in estimates.items():
+        members = values[name][plausible]
+        ranges[name] = [float(min(estimate, members.min())), float(max(estimate, members.max()))]
+
+    def widen(name, std):
+        needed = max(ranges[name][1] - estimates[name], estimates[name] - ranges[name][0])
+        needed /= reach_scale
+        if needed > std:
+            widened[name] = needed / std if std > 0 else math.inf
+            return needed
+        return std
+
+    for combination in report.combinations:
+        if combination['name'] in ranges and combination['std'] is not None:
+            combination['std'] = widen(combination['name'], combination['std'])
+    for i, name in enumerate(uncertainty.names):
+        if name in ranges and uncertainty.std[name] is not None:
+            std = widen(name, uncertainty.std[name])
+            uncertainty.std[name] = float(std)
+            uncertainty.covariance[i, i] = std ** 2
+            uncertainty.log_covariance[i, i] = (std / abs(parameters[name])) ** 2
+    return {'confidence': float(confidence), 'threshold': threshold,
+            'plausible': int(plausible.sum()), 'members': int(len(costs)),
+            'ranges': ranges, 'widened': widened}
+
+
 #: Identifiable quantities whose relative standard error :attr:`FitSettings.max_relative_std`
 #: bounds (the full model's combinations, or the simplified model's parameters, and the
 #: time constants).
@@ -1281,8 +1377,12 @@ _DETERMINED = ('T_I', 'T_L')
 
 def _closed_loop_refusal(settings: FitSettings, worst: float, inflation: float,
                          whiteness: dict, torque_vaf: float, report, uncertainty,
-                         parameters: dict) -> Optional[str]:
-    """Why a closed-loop fit should not be used as a profile (``None``: nothing)."""
+                         parameters: dict, profile: Optional[dict] = None) -> Optional[str]:
+    """Why a closed-loop fit should not be used as a profile (``None``: nothing).
+
+    ``profile``: :func:`_profile_widening`'s summary (says in the message
+    when the worst standard error was widened to another basin).
+    """
     if not worst < 0:
         return (f'the fitted driver does not keep the lane stably (closed-loop eigenvalue '
                 f'real part {worst:+.3f} 1/s)')
@@ -1306,10 +1406,15 @@ def _closed_loop_refusal(settings: FitSettings, worst: float, inflation: float,
             relative[name] = uncertainty.std[name] / abs(parameters[name])
     worst_name = max(relative, key=relative.get) if relative else None
     if worst_name is not None and relative[worst_name] > settings.max_relative_std:
+        basins = ''
+        if profile and worst_name in profile['widened'] and 'tau_p' in profile['ranges']:
+            low, high = profile['ranges']['tau_p']
+            basins = (f'; the likelihood allows delays tau_p from {1e3 * low:.0f} to '
+                      f'{1e3 * high:.0f} ms')
         return (f'the window does not determine the driver: {worst_name} is known only to '
                 f'{100 * relative[worst_name]:.0f} % (one sigma; more than '
-                f'{100 * settings.max_relative_std:.0f} %): too little excitation beyond the '
-                f'road for this remnant (a longer window helps)')
+                f'{100 * settings.max_relative_std:.0f} %{basins}): too little excitation '
+                f'beyond the road for this remnant (a longer window helps)')
     return None
 
 
@@ -1344,6 +1449,11 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
     whiteness = innovation_whiteness(outcome.innovations, fitted=outcome.noise.order)
     inflation = max(1.0, float(whiteness['std_inflation']))
     _inflate(report, uncertainty, inflation, parameters, settings.relative_std_floor)
+    basin = outcome.basin
+    profile = _profile_widening(report, uncertainty, outcome.profile, inflation, parameters,
+                                settings.profile_confidence)
+    if profile is not None:
+        basin = dict(basin, profile=profile)
     uncertainty.residual_whiteness = {'torque': {
         k: whiteness[k] for k in ('correlation_samples', 'effective_samples', 'std_inflation')}}
     skip = outcome.skip
@@ -1352,7 +1462,7 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
                                         torque, outcome.states, dt, settings.model,
                                         settings.vehicle, skip)
     refusal = _closed_loop_refusal(settings, worst, inflation, whiteness, vafs['torque'],
-                                   report, uncertainty, parameters)
+                                   report, uncertainty, parameters, profile)
     lm_info = outcome.lm
     lm = LMResult(theta, lm_info['cost'], lm_info['start_cost'],
                   lm_info['function_evaluations'], lm_info['jacobian_evaluations'],
@@ -1369,7 +1479,7 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
         None if ga is None else ga.best_cost, lm, len(torque), dt, outcome.screening, nuisance,
         method='closed-loop', vaf_closed_loop=closed_vaf, noise_model=outcome.noise.to_json_dict(),
         whiteness=whiteness, std_inflation=inflation, refusal=refusal,
-        basin_check=outcome.basin)
+        basin_check=basin)
 
 
 def _progress_bars(repetitions: int, generations: int):

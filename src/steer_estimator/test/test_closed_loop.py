@@ -384,14 +384,18 @@ def test_the_basin_check_finds_the_driver_under_a_slow_remnant(slow_remnant_fits
     # stage) leads the fit to tau_p -> 0 with the gains far too low and confident; judged
     # with each member's own noise model, the basin near the truth has the lower cost
     for spec, checked, unchecked in slow_remnant_fits:
+        gains = ('G*K_p', 'G*K_c', 'K_t')
         errors, z = _errors_and_z(checked, spec.values)
-        assert max(abs(errors[n]) for n in ('G*K_p', 'G*K_c', 'K_t')) < 0.12, errors
+        old_errors, old_z = _errors_and_z(unchecked, spec.values)
+        # within what the window allows (stated sigma 11-13 % on `stiff`) and a third of
+        # the unchecked fit's error at most
+        assert max(abs(errors[n]) for n in gains) < 0.15, errors
+        assert max(abs(errors[n]) for n in gains) < 0.3 * max(abs(old_errors[n]) for n in gains)
         assert max(abs(v) for v in z.values()) < 3.0, z
         assert checked.parameters['tau_p'] > 0.5 * spec.values['tau_p']
         assert checked.cost < unchecked.cost                 # the check only lowers it
-        old_errors, old_z = _errors_and_z(unchecked, spec.values)
         assert unchecked.parameters['tau_p'] < 0.01
-        assert min(old_errors[n] for n in ('G*K_p', 'G*K_c', 'K_t')) < -0.3, old_errors
+        assert min(old_errors[n] for n in gains) < -0.3, old_errors
         assert max(abs(v) for v in old_z.values()) > 4.0    # confidently wrong
 
 
@@ -401,6 +405,99 @@ def test_the_basin_check_leaves_a_fit_in_the_right_basin_alone():
     checked = fit(run, FitSettings(seed=0))
     unchecked = fit(run, FitSettings(seed=0, basin_check=False))
     assert checked.parameters == unchecked.parameters and checked.cost == unchecked.cost
+
+
+
+# --- the profile likelihood's second basin -----------------------------------------------------
+
+def _synthetic_profile_case(costs, tau_values, inflation=1.0, confidence=0.95):
+    """A fit at tau_p = 0.05 s with 1 % standard errors and a grid of two-member profiles."""
+    from steer_estimator.estimation import _profile_widening
+    from steer_estimator.identifiability import IdentifiabilityReport, Uncertainty
+    names = ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')
+    parameters = dict(K_p=1.0, K_c=2.0, T_I=0.5, T_L=1.0, tau_p=0.05)
+    std = {n: 0.01 * v for n, v in parameters.items()}
+    covariance = np.diag([s ** 2 for s in std.values()])
+    uncertainty = Uncertainty(names, covariance.copy(), dict(std), np.eye(5),
+                              np.diag(np.full(5, 1e-4)), {}, {})
+    report = IdentifiabilityReport.__new__(IdentifiabilityReport)
+    report.combinations = []
+    members = np.array([[0.5, tau] for tau in tau_values])
+    values = {n: np.full(len(members), parameters[n]) for n in names}
+    values['tau_p'] = members[:, 1]
+    values['K_p'] = 1.0 + 10 * (members[:, 1] - 0.05)       # the gain trades with the delay
+    profile = {'members': members, 'costs': np.asarray(costs, dtype=float), 'values': values,
+               'samples': 1000}
+    summary = _profile_widening(report, uncertainty, profile, inflation, parameters, confidence)
+    return summary, uncertainty
+
+
+def test_profile_widening_reaches_the_other_basin_the_likelihood_allows():
+    # member 1 (tau_p 0.01 s, K_p 0.6) is 1000 log(1.003) = 3.0 below the best in twice
+    # the log-likelihood: inside the 95 % set (3.84); member 2 (8.0 above) is not
+    summary, uncertainty = _synthetic_profile_case([1.0, 1.003, 1.008], [0.05, 0.01, 0.15])
+    assert summary['plausible'] == 2 and summary['members'] == 3
+    assert summary['threshold'] == pytest.approx(3.841, abs=1e-3)
+    assert summary['ranges']['tau_p'] == pytest.approx([0.01, 0.05])
+    assert summary['ranges']['K_p'] == pytest.approx([0.6, 1.0])
+    # 1.96 sigma reaches the other basin: sigma = 0.4 / 1.96; a 40-fold widening
+    assert uncertainty.std['K_p'] == pytest.approx(0.4 / np.sqrt(3.841), rel=1e-3)
+    assert summary['widened']['K_p'] == pytest.approx(0.4 / np.sqrt(3.841) / 0.01, rel=1e-3)
+    assert uncertainty.covariance[0, 0] == pytest.approx(uncertainty.std['K_p'] ** 2)
+    # quantities that do not change across the set keep their standard errors
+    assert uncertainty.std['T_I'] == 0.005 and 'T_I' not in summary['widened']
+
+
+def test_profile_widening_counts_coloured_innovations_as_less_information():
+    # inflation 1.5: the ratio 8.0 becomes 8.0 / 2.25 = 3.6, inside the set
+    summary, uncertainty = _synthetic_profile_case([1.0, 1.003, 1.008], [0.05, 0.01, 0.15],
+                                                   inflation=1.5)
+    assert summary['plausible'] == 3
+    assert summary['ranges']['K_p'] == pytest.approx([0.6, 2.0])
+    assert uncertainty.std['K_p'] == pytest.approx(1.0 / np.sqrt(3.841), rel=1e-3)
+
+
+def test_profile_widening_never_narrows_and_is_off_at_zero_confidence():
+    summary, uncertainty = _synthetic_profile_case([1.0, 1.1, 1.2], [0.05, 0.01, 0.15])
+    assert summary['plausible'] == 1 and summary['widened'] == {}
+    assert uncertainty.std['K_p'] == 0.01                   # the local curvature's
+    assert _synthetic_profile_case([1.0, 1.003], [0.05, 0.01], confidence=0.0)[0] is None
+    with pytest.raises(ValueError, match='profile_confidence'):
+        FitSettings(profile_confidence=1.0)
+
+
+@pytest.fixture(scope='module')
+def two_basin_fits():
+    """1 Hz remnant (20 %): drives whose likelihood has a second basin in the delay."""
+    fits = []
+    for name, seed in (('smooth', 0), ('tight', 1)):
+        spec = get_driver(name)
+        run, _ = remnant_drive(spec, 0.2, 0.0, duration=60.0, seed=seed, remnant_bandwidth=1.0)
+        fits.append((spec, fit(run, FitSettings(seed=seed), truth=spec.values),
+                     fit(run, FitSettings(seed=seed, profile_confidence=0.0),
+                         truth=spec.values)))
+    return fits
+
+
+def test_a_second_basin_widens_the_interval_to_cover_the_driver(two_basin_fits):
+    for spec, widened, local in two_basin_fits:
+        assert widened.parameters == local.parameters        # the estimate is the same
+        assert 'profile' in widened.basin_check and 'profile' not in local.basin_check
+        for a, b in zip(widened.combinations, local.combinations):
+            assert a['std'] >= b['std']
+        _, z_local = _errors_and_z(local, spec.values)
+        _, z = _errors_and_z(widened, spec.values)
+        gains = ('G*K_p', 'G*K_c', 'K_t')
+        assert max(abs(z_local[n]) for n in gains) > 2.5, z_local     # local: overconfident
+        assert max(abs(z[n]) for n in gains) < 2.0, z                   # widened: covers
+        assert widened.basin_check['profile']['widened']
+    smooth_widened, smooth_local = two_basin_fits[0][1:]
+    # the delay collapsed (tau_p -> 0, gains 40-50 % low): with the local curvature the fit
+    # was published 17 sigma off; the widened errors refuse it and say why
+    assert smooth_local.refusal is None
+    assert 'the likelihood allows delays tau_p from' in smooth_widened.refusal
+    # the other one is published, its interval holding the driver
+    assert two_basin_fits[1][1].refusal is None
 
 
 _REPRODUCE = """
