@@ -335,7 +335,8 @@ def _finish_error_figure(fig, axes, path: str, legend_columns: int) -> None:
     plt.close(fig)
 
 
-def cramer_rao_bound(data, truth, settings=None, noise_order: int = 32) -> Dict[str, dict]:
+def cramer_rao_bound(data, truth, settings=None,
+                     noise_order: Optional[int] = None) -> Dict[str, dict]:
     """Cramér-Rao bound of the closed-loop method's parameters on a simulated drive.
 
     The information of the prediction-error criterion (Gaussian innovations)
@@ -354,8 +355,8 @@ def cramer_rao_bound(data, truth, settings=None, noise_order: int = 32) -> Dict[
         Its driver and remnant.
     settings : FitSettings, optional
         Model, vehicle, observer and burn-in (default: the defaults).
-    noise_order : int
-        Order of the AR model of the remnant.
+    noise_order : int, optional
+        Order of the AR model of the remnant (default: the settings').
 
     Returns
     -------
@@ -381,7 +382,8 @@ def cramer_rao_bound(data, truth, settings=None, noise_order: int = 32) -> Dict[
     window = DriverWindow(data.curvature, states.near_angle, data.wheel_angle, data.torque,
                           data.dt, settings.model, settings.vehicle, burn_in=settings.burn_in)
     z = window.search_vector(truth.driver.values)     # (reads the model's own names)
-    noise = NoiseModel.fit(truth.remnant[window.skip:], noise_order)
+    order = settings.noise_order if noise_order is None else noise_order
+    noise = NoiseModel.fit(truth.remnant[window.skip:], order)
     evaluation = window.evaluate(z, noise.coefficients, jacobian=True,
                                  step=settings.covariance_step)
     if evaluation.jacobian is None:

@@ -315,12 +315,28 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
         basin = best.basin_check
         if basin is not None:
             lines.append(f'  basin check: {_basin_line(basin, best.parameters)}')
+            if basin.get('profile'):
+                lines.append(f'  profile likelihood: {_profile_line(basin["profile"])}')
     lines.append(f'  identifiability: {best.identifiability.summary()}')
     if best.refusal:
         lines.append(f'  NOT A PROFILE: {best.refusal}')
     if truth:
         lines.append(f'  Euclidean distance to the truth (Eq. 3-5): {best.euclidean_distance:.4g}')
     return '\n'.join(lines)
+
+
+def _profile_line(profile: dict) -> str:
+    """One line on the profile-likelihood set of the basin check's grid (engine step 7)."""
+    text = (f'{profile["plausible"]} of {profile["members"]} grid points within the '
+            f'{100 * profile["confidence"]:g} % set')
+    if 'tau_p' in profile['ranges']:
+        low, high = profile['ranges']['tau_p']
+        text += f' (tau_p {1e3 * low:.3g} to {1e3 * high:.3g} ms)'
+    widened = profile['widened']
+    if not widened:
+        return text + '; standard errors as the local curvature gives them'
+    return text + '; standard errors widened to reach them: ' + ', '.join(
+        f'{name} x{factor:.2g}' for name, factor in widened.items())
 
 
 def _basin_line(basin: dict, parameters: dict) -> str:

@@ -743,6 +743,24 @@ class DriverWindow:
         return (_Evaluation(innovations, error, c, None, nuisance_w, True),
                 [regressors, nuisance, whiten, None])
 
+    def output_error_nuisance(self, z: np.ndarray) -> np.ndarray:
+        """Nuisance coefficients [N m] that best fit the plain torque at ``z``.
+
+        Ordinary least squares on ``T_measured - T(z)`` from the burn-in on.
+        The whitened criterion determines them poorly where the whitening
+        filter suppresses them: the initial state's mode ``exp(-t/T_I)`` and
+        the offset are smooth, and a slow remnant's AR polynomial is nearly
+        zero at low frequencies (measured: a 76 N m mode with a 0.5 Hz
+        remnant, the model's torque VAF 0 % instead of 80 %).  For the torque
+        the fit reports (its VAF, :func:`steer_estimator.predict`) they come
+        from here; the parameters and their covariance are unaffected (the
+        nuisance is projected out of both).
+        """
+        coefficients = self.coefficients(z)
+        regressors, nuisance = self._member(coefficients.T_I, coefficients.tau_p)
+        residual = self.torque - regressors @ coefficients.beta
+        return np.linalg.lstsq(nuisance[self.skip:], residual[self.skip:], rcond=None)[0]
+
     def simulate_torque(self, z: np.ndarray, c: np.ndarray) -> np.ndarray:
         """Driver model's torque ``T(z) + nuisance @ c`` over the window [N m]."""
         coefficients = self.coefficients(z)
@@ -1156,9 +1174,9 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
                       floor_variance=floor_variance, **lm_options)
     basin = profile = None
     if initial is None and settings.basin_check and order > 0 and _sane(z):
-        z, ar, info, basin, profile = _basin_check(window, z, ar, info, bounds, floors, floor_variance,
-                                          order, settings.lm_max_nfev, lm_options,
-                                          settings.lm_start_distance)
+        z, ar, info, basin, profile = _basin_check(
+            window, z, ar, info, bounds, floors, floor_variance, order, settings.lm_max_nfev,
+            lm_options, settings.lm_start_distance)
     if not _sane(z):
         raise ValueError('the closed-loop fit ran away (parameters beyond 1e-6 .. 1e6); the '
                          'window does not determine the driver')
@@ -1166,6 +1184,7 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     if final.jacobian is None:
         raise ValueError('the closed-loop fit ended where the model is not finite')
     noise = NoiseModel(tuple(float(v) for v in ar), float(np.var(final.innovations)))
+    nuisance = window.output_error_nuisance(z)
     parameters = window.physical(z, K_r)
     scale = window.scale
     jacobian = final.jacobian * scale
@@ -1175,8 +1194,8 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
         basis = _orthonormal_basis(jac_noise)
         jac_z = jac_z - basis @ (basis.T @ jac_z)
     return ClosedLoopOutcome(z, parameters, names, noise, final.innovations * scale,
-                             _model_jacobian(window, z, parameters, jac_z), final.nuisance,
-                             window.simulate_torque(z, final.nuisance), states, info, ga,
+                             _model_jacobian(window, z, parameters, jac_z), nuisance,
+                             window.simulate_torque(z, nuisance), states, info, ga,
                              window.skip, screening, basin, profile)
 
 

@@ -656,7 +656,7 @@ def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
               'about 70 to 95 % of the published fits, and its errors are what 60 s of such '
               'data can tell: the stated standard errors (σ column) are of the size of the '
               'errors.  The Cramér-Rao bound of the driver model at the true parameters, the '
-              'AR(32) noise model estimated with them (as the method must: the remnant\'s '
+              'AR(16) noise model estimated with them (as the method must: the remnant\'s '
               'spectrum is not known), is 8 to 14 % for the gains at 20 % remnant (`smooth`, '
               '60 s); with the remnant\'s spectrum known it would be 4 to 6 %, because in '
               'closed loop the driver\'s inputs carry the past remnant, so its spectrum and '

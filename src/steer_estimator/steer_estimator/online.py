@@ -702,7 +702,7 @@ class OnlineEstimator:
         self._counts = {name: 0 for name in ('fits_done', 'fits_rejected', 'fit_errors',
                                              'published', 'global_fits', 'warm_start_fits',
                                              'global_refits', 'callback_errors',
-                                             'basin_replaced')}
+                                             'basin_replaced', 'profile_widened')}
         self._last_error = ''
         self._last = _FitRecord()
         self._state = 'waiting'
@@ -891,6 +891,8 @@ class OnlineEstimator:
             basin = getattr(result, 'basin_check', None)
             if basin is not None and basin['replaced']:
                 self._counts['basin_replaced'] += 1
+            if basin is not None and basin.get('profile') and basin['profile']['widened']:
+                self._counts['profile_widened'] += 1
 
     def _truth_for(self, window: Window) -> Tuple[Optional[GroundTruth], bool]:
         """Return the truth in force at the window's end and whether it changed inside it."""
@@ -1108,6 +1110,7 @@ class OnlineEstimator:
             'warm_start_fits': str(counts['warm_start_fits']),
             'global_refits_triggered': str(counts['global_refits']),
             'basin_check_replaced': str(counts['basin_replaced']),
+            'profile_widened': str(counts['profile_widened']),
             'windows_fitted': str(stats.windows),
             'skipped_windows': str(stats.skipped_windows),
             'gap_windows': str(stats.gap_windows),
@@ -1154,6 +1157,7 @@ class OnlineEstimator:
                           warm_start_fits=counts['warm_start_fits'],
                           global_refits=counts['global_refits'],
                           basin_replaced=counts['basin_replaced'],
+                          profile_widened=counts['profile_widened'],
                           callback_errors=counts['callback_errors'], state=self._state,
                           last_message=self._last.message)
             return result

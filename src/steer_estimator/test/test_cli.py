@@ -135,15 +135,15 @@ def test_closed_loop_method_is_the_default_and_says_what_it_did(drive_csv, tmp_p
     rc = main([drive_csv, *CLOSED, '--truth', 'smooth', '--json', str(out), '--plot', str(png)])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
-    assert 'method closed-loop' in captured.out and 'noise model AR(32)' in captured.out
+    assert 'method closed-loop' in captured.out and 'noise model AR(16)' in captured.out
     assert 'closed loop:' in captured.out
     document = json.loads(out.read_text())
     assert document['method'] == 'closed-loop'
     assert document['settings']['method'] == 'closed-loop'
     assert set(document['vaf_closed_loop']) == {'torque', 'wheel_angle', 'lateral_error'}
     assert document['vaf']['wheel_angle'] is None and 60 < document['vaf']['torque'] < 95
-    assert document['noise_model']['order'] == 32
-    assert len(document['noise_model']['coefficients']) == 32
+    assert document['noise_model']['order'] == 16
+    assert len(document['noise_model']['coefficients']) == 16
     for key in ('q_statistic', 'p_value', 'std_inflation', 'max_abs_autocorrelation'):
         assert key in document['whiteness'], key
     assert document['std_inflation'] >= 1.0
@@ -158,6 +158,15 @@ def test_closed_loop_method_is_the_default_and_says_what_it_did(drive_csv, tmp_p
     assert 'basin check: the fit kept its basin' in captured.out
     assert document['basin_check']['replaced'] is False
     assert document['basin_check']['members'] > 1
+    # the profile likelihood's set on the basin check's grid, and what it widened
+    profile = document['basin_check']['profile']
+    assert 1 <= profile['plausible'] <= profile['members'] == document['basin_check']['members']
+    assert profile['threshold'] == pytest.approx(3.84, abs=0.01)
+    low, high = profile['ranges']['G*K_p']
+    value = next(c['value'] for c in document['combinations'] if c['name'] == 'G*K_p')
+    assert low <= value <= high
+    assert f'profile likelihood: {profile["plausible"]} of {profile["members"]} grid points' \
+        in captured.out
 
 
 def test_the_basin_check_says_when_it_replaced_the_fit(tmp_path, capsys):

@@ -394,6 +394,10 @@ def test_the_basin_check_finds_the_driver_under_a_slow_remnant(slow_remnant_fits
         assert max(abs(v) for v in z.values()) < 3.0, z
         assert checked.parameters['tau_p'] > 0.5 * spec.values['tau_p']
         assert checked.cost < unchecked.cost                 # the check only lowers it
+        # the model's torque, its initial state and offset by least squares on the plain
+        # torque (the whitened criterion leaves them loose under a slow remnant)
+        assert checked.vaf['torque'] > 60.0, checked.vaf
+        assert abs(checked.initial_state['mode_T_I']) < 5.0, checked.initial_state
         assert unchecked.parameters['tau_p'] < 0.01
         assert min(old_errors[n] for n in gains) < -0.3, old_errors
         assert max(abs(v) for v in old_z.values()) > 4.0    # confidently wrong
@@ -407,11 +411,10 @@ def test_the_basin_check_leaves_a_fit_in_the_right_basin_alone():
     assert checked.parameters == unchecked.parameters and checked.cost == unchecked.cost
 
 
-
 # --- the profile likelihood's second basin -----------------------------------------------------
 
 def _synthetic_profile_case(costs, tau_values, inflation=1.0, confidence=0.95):
-    """A fit at tau_p = 0.05 s with 1 % standard errors and a grid of two-member profiles."""
+    """Widen a fit at tau_p = 0.05 s with 1 % standard errors over a grid along tau_p."""
     from steer_estimator.estimation import _profile_widening
     from steer_estimator.identifiability import IdentifiabilityReport, Uncertainty
     names = ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')

@@ -560,6 +560,10 @@ def test_the_node_counts_fits_whose_basin_check_found_a_lower_basin():
                                                                seed=3))
     assert run.counters['global_fits'] == 1 and run.counters['basin_replaced'] == 1
     assert run.reports[-1][2].values['basin_check_replaced'] == '1'
+    # the delay-free basin it left stays inside the profile likelihood's 95 % set: the
+    # standard errors were widened to reach it, and the report counts that too
+    assert run.counters['profile_widened'] == 1
+    assert run.reports[-1][2].values['profile_widened'] == '1'
     (profile,) = run.profiles
     values = dict(zip(profile.parameter_names, profile.values))
     assert values['tau_p'] > 0.5 * truth.driver.values['tau_p']
