@@ -367,16 +367,22 @@ def test_joint_profile_judges_each_member_by_its_own_noise_model():
     assert np.all(np.isinf(window.joint_profile(members, 16)[0]))
 
 
+def _fits_with_and_without(cases, remnant_bandwidth, **without):
+    """(driver, default fit, fit with the ``without`` settings) of 60-s drives, 20 % remnant."""
+    fits = []
+    for name, seed in cases:
+        spec = get_driver(name)
+        run, _ = remnant_drive(spec, 0.2, 0.0, duration=60.0, seed=seed,
+                               remnant_bandwidth=remnant_bandwidth)
+        fits.append((spec, fit(run, FitSettings(seed=seed), truth=spec.values),
+                     fit(run, FitSettings(seed=seed, **without), truth=spec.values)))
+    return fits
+
+
 @pytest.fixture(scope='module')
 def slow_remnant_fits():
     """Drives whose remnant is low-passed at 0.5 Hz (20 %), fitted with and without the check."""
-    fits = []
-    for name, seed in (('stiff', 3), ('smooth', 5)):
-        spec = get_driver(name)
-        run, _ = remnant_drive(spec, 0.2, 0.0, duration=60.0, seed=seed, remnant_bandwidth=0.5)
-        fits.append((spec, fit(run, FitSettings(seed=seed), truth=spec.values),
-                     fit(run, FitSettings(seed=seed, basin_check=False), truth=spec.values)))
-    return fits
+    return _fits_with_and_without((('stiff', 3), ('smooth', 5)), 0.5, basin_check=False)
 
 
 def test_the_basin_check_finds_the_driver_under_a_slow_remnant(slow_remnant_fits):
@@ -472,14 +478,7 @@ def test_profile_widening_never_narrows_and_is_off_at_zero_confidence():
 @pytest.fixture(scope='module')
 def two_basin_fits():
     """1 Hz remnant (20 %): drives whose likelihood has a second basin in the delay."""
-    fits = []
-    for name, seed in (('smooth', 0), ('tight', 1)):
-        spec = get_driver(name)
-        run, _ = remnant_drive(spec, 0.2, 0.0, duration=60.0, seed=seed, remnant_bandwidth=1.0)
-        fits.append((spec, fit(run, FitSettings(seed=seed), truth=spec.values),
-                     fit(run, FitSettings(seed=seed, profile_confidence=0.0),
-                         truth=spec.values)))
-    return fits
+    return _fits_with_and_without((('smooth', 0), ('tight', 1)), 1.0, profile_confidence=0.0)
 
 
 def test_a_second_basin_widens_the_interval_to_cover_the_driver(two_basin_fits):
