@@ -588,7 +588,13 @@ def _spectrum_section(md: List[str], out_dir: str, config: ExperimentConfig,
               'percent low and confidently stated.  Judged with its own noise model, the basin '
               'near the truth has the lower joint criterion; the check finds it.  Where the '
               'fit was right (the simulator\'s 2 Hz and faster remnants) the check changes '
-              'nothing or little.\n')
+              'nothing or little.  Near 1 Hz the likelihood itself often has two basins '
+              'that 60 s cannot tell apart (a delay with higher gains, or none with lower '
+              'gains); the check\'s grid is a profile likelihood, and the standard errors '
+              'are widened to reach every grid point in its 95 % set '
+              '(`FitSettings.profile_confidence`, engine step 7), so such fits state the '
+              'ambiguity and the widest are refused.  The rows without the check have no '
+              'grid, so no widening either.\n')
 
 
 def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
@@ -653,7 +659,8 @@ def _accuracy_section(md: List[str], out_dir: str, config: ExperimentConfig,
               'percent with remnant, and its 2-sigma intervals almost never hold the truth.  '
               'The closed-loop method recovers noise-free drives to 0.05 %; with remnant its '
               'estimates are unbiased on average and its 2-sigma intervals hold the truth in '
-              'about 70 to 95 % of the published fits, and its errors are what 60 s of such '
+              'about 80 to 100 % of the published fits (the gains: 82 to 100 %), and its '
+              'errors are what 60 s of such '
               'data can tell: the stated standard errors (σ column) are of the size of the '
               'errors.  The Cramér-Rao bound of the driver model at the true parameters, the '
               'AR(16) noise model estimated with them (as the method must: the remnant\'s '
