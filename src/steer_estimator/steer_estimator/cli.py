@@ -336,7 +336,7 @@ def _profile_line(profile: dict) -> str:
     if not widened:
         return text + '; standard errors as the local curvature gives them'
     return text + '; standard errors widened to reach them: ' + ', '.join(
-        f'{name} x{factor:.2g}' for name, factor in widened.items())
+        name if factor is None else f'{name} x{factor:.2g}' for name, factor in widened.items())
 
 
 def _basin_line(basin: dict, parameters: dict) -> str:

@@ -322,8 +322,11 @@ class FitSettings:
         high gains, or no delay and lower gains) the curvature at the best
         one says nothing about the other; the interval must span both
         (Venzon & Moolgavkar 1988; Raue et al. 2009).  0 turns it off.
-        Measured: 2-sigma coverage of the gains 83-85 % -> 91-94 % with a
-        1 Hz remnant, 92-93 % -> 97-100 % at 2 Hz.
+        Measured (Monte Carlo as for ``noise_order``, AR(16) with and
+        without it): 2-sigma coverage of the gains 69-87 % -> 88-100 % with
+        a 1 Hz remnant, 84-97 % -> 96-100 % at 0.5 Hz, 89-98 % -> 91-100 % at
+        2 Hz; the widest ones are refused (of 180 drives 78 -> 104 at 1 Hz,
+        55 -> 81 at 0.5 Hz, 39 -> 44 at 2 Hz).
     noise_floor : float
         Closed-loop method: standard deviation of a white floor under the
         remnant, relative to the measured torque's standard deviation (a
@@ -1351,7 +1354,7 @@ def _profile_widening(report: IdentifiabilityReport, uncertainty: Uncertainty,
         needed = max(ranges[name][1] - estimates[name], estimates[name] - ranges[name][0])
         needed /= reach_scale
         if needed > std:
-            widened[name] = needed / std if std > 0 else math.inf
+            widened[name] = needed / std if std > 0 else None     # (JSON has no inf)
             return needed
         return std
 
