@@ -21,7 +21,7 @@ import concurrent.futures
 import dataclasses
 import multiprocessing
 import os
-from typing import Dict, Iterable, List, Optional, Sequence
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -64,6 +64,9 @@ class AccuracyCase:
         (:func:`steer_model.scenarios.remnant_torque`).
     basin_check : bool
         Closed-loop method: :attr:`FitSettings.basin_check`.
+    settings : tuple of (str, value) pairs
+        More :class:`FitSettings` fields to set (e.g. ``(('noise_order',
+        32),)``): the Monte Carlo of a setting (``bench/accuracy_settings.py``).
     """
 
     driver: str
@@ -76,6 +79,12 @@ class AccuracyCase:
     generations: Optional[int] = None
     remnant_bandwidth: float = 2.0
     basin_check: bool = True
+    settings: Tuple[Tuple[str, Any], ...] = ()
+
+
+def _settings_key(settings) -> Tuple[Tuple[str, Any], ...]:
+    """Hashable, ordered form of a case's ``settings`` (also from a JSON row's lists)."""
+    return tuple(sorted((str(name), value) for name, value in (settings or ())))
 
 
 def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
@@ -85,11 +94,13 @@ def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
                    duration: float = 60.0, population: Optional[int] = None,
                    generations: Optional[int] = None,
                    remnant_bandwidths: Sequence[float] = (2.0,),
-                   basin_checks: Sequence[bool] = (True,)) -> List[AccuracyCase]:
+                   basin_checks: Sequence[bool] = (True,),
+                   settings: Sequence[Mapping[str, Any]] = ({},)) -> List[AccuracyCase]:
     """Return the grid of cases: ``seeds`` drives per (share, gusts, bandwidth), drivers in turn.
 
     Every drive is fitted once per method and, for the closed-loop method,
-    once per entry of ``basin_checks``.
+    once per entry of ``basin_checks`` and of ``settings`` (mappings of more
+    :class:`FitSettings` fields).
     """
     cases = []
     for bandwidth in remnant_bandwidths:
@@ -98,12 +109,13 @@ def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
                 for seed in range(seeds):
                     driver = drivers[seed % len(drivers)]
                     for method in methods:
-                        checks = basin_checks if method == 'closed-loop' else (True,)
-                        for check in checks:
-                            cases.append(AccuracyCase(driver, float(share), float(gust), seed,
-                                                      method, duration, population,
-                                                      generations, float(bandwidth),
-                                                      bool(check)))
+                        closed = method == 'closed-loop'
+                        for check in basin_checks if closed else (True,):
+                            for extra in settings if closed else ({},):
+                                cases.append(AccuracyCase(
+                                    driver, float(share), float(gust), seed, method, duration,
+                                    population, generations, float(bandwidth), bool(check),
+                                    _settings_key(dict(extra).items())))
     return cases
 
 
@@ -150,10 +162,12 @@ def run_case(case: AccuracyCase) -> dict:
             data, truth = remnant_drive(driver, 0.95 * cap, case.gust_amplitude,
                                         duration=case.duration, seed=case.seed,
                                         remnant_bandwidth=case.remnant_bandwidth)
-        settings = FitSettings(method=case.method, model='full', output='both',
-                               population=case.population, generations=case.generations,
-                               seed=case.seed, basin_check=case.basin_check,
-                               initial_state='estimate' if case.method == 'thesis' else 'zero')
+        fields = dict(method=case.method, model='full', output='both',
+                      population=case.population, generations=case.generations,
+                      seed=case.seed, basin_check=case.basin_check,
+                      initial_state='estimate' if case.method == 'thesis' else 'zero')
+        fields.update(case.settings)
+        settings = FitSettings(**fields)
         result = fit(data, settings, truth=driver.values)
         estimate = _quantities(result.parameters, settings.vehicle.V_x)
         true = _quantities(driver.values, settings.vehicle.V_x)
@@ -200,13 +214,14 @@ def run_accuracy(cases: Iterable[AccuracyCase], jobs: Optional[int] = None,
 
 
 def summarize(rows: Sequence[dict]) -> List[dict]:
-    """Per (method, share, gusts, bandwidth, basin check): mean and largest |error|, coverage.
+    """Per (method, share, gusts, bandwidth, basin check, settings): |error| and coverage.
 
     Returns
     -------
     list of dict
         ``method``, ``remnant_share``, ``gust_amplitude``,
-        ``remnant_bandwidth``, ``basin_check``, ``cases``,
+        ``remnant_bandwidth``, ``basin_check``, ``settings`` (dict of the
+        extra :class:`FitSettings` fields), ``cases``,
         ``failed``, ``refused`` (closed-loop fits the node would not publish),
         and per quantity ``mean_abs_error``, ``max_abs_error``, ``coverage``
         (share of cases whose 2-sigma interval holds the truth; ``None``
@@ -218,13 +233,16 @@ def summarize(rows: Sequence[dict]) -> List[dict]:
     groups: Dict[tuple, List[dict]] = {}
     for row in rows:
         key = (row['method'], row['remnant_share'], row['gust_amplitude'],
-               row.get('remnant_bandwidth', 2.0), row.get('basin_check', True))
+               row.get('remnant_bandwidth', 2.0), row.get('basin_check', True),
+               _settings_key(row.get('settings')))
         groups.setdefault(key, []).append(row)
     summary = []
-    for (method, share, gust, bandwidth, check), members in sorted(groups.items()):
+    # (the settings' values may not compare with each other: sorted by their repr)
+    for (method, share, gust, bandwidth, check, extra), members in sorted(
+            groups.items(), key=lambda item: item[0][:5] + (repr(item[0][5]),)):
         fitted = [m for m in members if m.get('error') is None]
         entry = {'method': method, 'remnant_share': share, 'gust_amplitude': gust,
-                 'remnant_bandwidth': bandwidth, 'basin_check': check,
+                 'remnant_bandwidth': bandwidth, 'basin_check': check, 'settings': dict(extra),
                  'cases': len(members), 'failed': len(members) - len(fitted),
                  'refused': sum(1 for m in fitted if m.get('refusal'))}
         published = [m for m in fitted if not m.get('refusal')]

@@ -298,9 +298,10 @@ class FitSettings:
         Closed-loop method: order of the AR noise model of the remnant (0:
         white; see :class:`steer_estimator.closed_loop.NoiseModel`).  16
         whitens a remnant low-passed at 0.5-5 Hz at 100 Hz to a standard
-        error inflation of 1.02.  Measured by Monte Carlo (30 drives per
-        row, named and random drivers, 5-35 % remnant, with and without
-        gusts): against AR(32) the gains' mean errors at 20 % remnant drop
+        error inflation of 1.02.  Measured by Monte Carlo
+        (``bench/accuracy_settings.py``; 30 drives per row, named and random
+        drivers, 5-35 % remnant, with and without gusts, no widening by
+        ``profile_confidence``): against AR(32) the gains' mean errors at 20 % remnant drop
         from 10-14 % to 6-8 % (2 Hz remnant), 10-14 % to 8-11 % (0.5 Hz) and
         7-10 % to 5-7 % (5 Hz), with 2-sigma coverage up from 83-88 % to
         88-98 %; at 1 Hz about equal.  Each AR coefficient is estimated from
