@@ -66,6 +66,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error('--seeds must be at least 1')
+    if args.jobs is not None and args.jobs < 1:
+        parser.error('--jobs must be at least 1')
     from steer_estimator import FitSettings
     for extra in args.settings:
         try:
@@ -73,13 +75,9 @@ def main(argv=None) -> int:
         except (TypeError, ValueError) as error:     # an unknown or invalid field
             print(f'accuracy_settings: --settings {json.dumps(extra)}: {error}', file=sys.stderr)
             return 2
-    try:
-        cases = accuracy_cases(args.shares, args.gusts, args.seeds, ('closed-loop',),
-                               remnant_bandwidths=args.bandwidths, settings=args.settings)
-        rows = run_accuracy(cases, args.jobs, progress=not args.no_progress)
-    except (TypeError, ValueError) as error:
-        print(f'accuracy_settings: {error}', file=sys.stderr)
-        return 2
+    cases = accuracy_cases(args.shares, args.gusts, args.seeds, ('closed-loop',),
+                           remnant_bandwidths=args.bandwidths, settings=args.settings)
+    rows = run_accuracy(cases, args.jobs, progress=not args.no_progress)
     summary = summarize(rows)
     print('settings | remnant low-pass [Hz] | share | gusts [N] | fits | refused | published: '
           f'mean |error| {" ".join(QUANTITIES)} [%] | 2-sigma coverage [%]')

@@ -9,6 +9,8 @@ import importlib.util
 import json
 from pathlib import Path
 
+import pytest
+
 from steer_estimator.accuracy import accuracy_cases, run_case, summarize
 
 REPO = Path(__file__).resolve().parents[1]
@@ -55,3 +57,6 @@ def test_bad_settings_exit_2_before_any_fit(capsys):
     assert 'no_such_field' in capsys.readouterr().err
     assert bench.main(['--settings', '{"noise_order": -1}', '--no-progress']) == 2
     assert 'noise_order must not be negative' in capsys.readouterr().err
+    with pytest.raises(SystemExit) as usage:
+        bench.main(['--jobs', '0'])
+    assert usage.value.code == 2 and '--jobs must be at least 1' in capsys.readouterr().err
