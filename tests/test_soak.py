@@ -4,7 +4,14 @@
 windows every 10 s) through :func:`run_soak` on a private context and a free
 domain, then the outputs written and read back: so the soak script cannot
 rot silently between the (hand-run) soaks.  No timing is checked; the run
-takes 15 to 80 s of wall time, depending on the load.
+takes 20 to 80 s of wall time, depending on the load.
+
+The simulator runs at most 4 samples per 10 ms tick (4x real time): the soak
+runs every node in one process, so the estimator's fit thread shares the GIL
+with the simulator's publishing.  At 8 samples per tick a 20 s fit took 6 to
+7 s of wall time (0.3 s alone) and only 3 of the 8 windows were fitted, the
+first one late in the drive -- too few profiles and memory samples after it
+to check anything; at 4 per tick every window was fitted (about 2 s each).
 """
 
 import importlib.util
@@ -60,7 +67,7 @@ def run():
             result = soak.run_soak(
                 hours=DURATION / 3600.0, switch_every_s=SWITCH_EVERY,
                 sample_every_s=SAMPLE_EVERY, latency_window_s=30.0, warmup_s=10.0,
-                drivers=DRIVERS, batch_size=8,
+                drivers=DRIVERS, batch_size=4,
                 estimator_parameters={'window_s': WINDOW, 'hop_s': HOP},
                 context=ctx, log_level=LoggingSeverity.ERROR, timeout=300.0)
         finally:
@@ -103,7 +110,7 @@ def test_memory_and_queues_stay_bounded(run):
     assert 0 < max(series['est_buffered']) <= capacity
     assert max(series['ctl_pending_max']) <= 1000
     # threads: the executor's, DDS's and the estimator's one fit worker -- no thread per fit
-    # (a dozen fits ran) and none left over
+    # (eight fits ran) and none left over
     assert max(series['threads']) - min(series['threads']) <= 2
     # resident memory after the warm-up: a minute cannot show a slope below 1 MB/h, but a
     # leak per sample or per fit (a kept window, a growing list) shows as tens of MB here
@@ -158,7 +165,7 @@ def test_the_series_samples_the_whole_drive(run):
     assert series.rows == int(DURATION / SAMPLE_EVERY) + 1
     assert all(r > 0 for r in series['rss_mb']) and all(n >= 1 for n in series['threads'])
     assert max(series['backlog_max']) < run.conditions['signal_depth']
-    assert all(1 <= b <= 8 for b in series['batch_size'])
+    assert all(1 <= b <= 4 for b in series['batch_size'])
     assert series['samples'][-1] == DURATION * 100
     assert series['fits_done'][-1] == run.estimator['fits_done']
     assert series['profiles_received'][-1] == run.profiles.rows
