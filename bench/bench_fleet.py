@@ -20,7 +20,9 @@ drive) with driver remnant ``--remnant`` -- as CSV files
   efficiency;
 * the accuracy against the truth of every identifiable quantity (``G*K_p``,
   ``G*K_c``, ``K_t``, ``T_I``, ``T_L``): median and 90th percentile of the
-  absolute relative error, and the share of drives within 15 %.
+  absolute relative error, and the share of drives within 15 %; the same
+  for each driver's median and pooled profile (``steer-fleet --summary``),
+  with the share of drivers whose truth the pooled 2 sigma interval holds.
 
 Usage::
 
@@ -118,8 +120,13 @@ def run_once(root, out, workers, fit_options):
     return code, wall, rss
 
 
-def driver_accuracy(table_path, truth):
-    """Relative errors of each driver's median (``steer-fleet --summary``) against the truth.
+def driver_accuracy(table_path, truth, statistic='median'):
+    """Relative errors of each driver's summary (``steer-fleet --summary``) against the truth.
+
+    ``statistic``: ``'median'`` (the median of the driver's accepted fits) or
+    ``'pooled'`` (the pooled profile, :func:`steer_estimator.fleet.pooled_estimate`;
+    its rows add ``coverage_2sigma``, the share of drivers whose truth lies
+    within 1.96 of its standard errors).
 
     Returns ``{quantity: {median_abs, p90_abs, max_abs, within_15, drivers}}``
     over the drivers with at least one accepted fit.
@@ -131,6 +138,7 @@ def driver_accuracy(table_path, truth):
         by_driver.setdefault(os.path.basename(os.path.dirname(path)), driver)
     V_x = VehicleParameters().V_x
     errors = {q: [] for q in quantities}
+    z = {q: [] for q in quantities}
     for summary in summaries:
         driver = by_driver.get(summary.driver_id)
         if driver is None:
@@ -139,8 +147,11 @@ def driver_accuracy(table_path, truth):
         expected = dict(identifiable_combinations(values, V_x), T_I=values['T_I'],
                         T_L=values['T_L'])
         for q in quantities:
-            if np.isfinite(summary.median[q]):
-                errors[q].append(summary.median[q] / expected[q] - 1.0)
+            value = summary.median[q] if statistic == 'median' else summary.pooled[q]
+            if np.isfinite(value):
+                errors[q].append(value / expected[q] - 1.0)
+                if statistic == 'pooled':
+                    z[q].append((value - expected[q]) / summary.pooled_std[q])
     result = {}
     for q, e in errors.items():
         e = np.abs(np.array(e))
@@ -148,6 +159,8 @@ def driver_accuracy(table_path, truth):
             result[q] = {'median_abs': float(np.median(e)), 'p90_abs': float(np.percentile(e, 90)),
                          'max_abs': float(e.max()), 'within_15': float(np.mean(e <= TOLERANCE)),
                          'drivers': int(e.size)}
+            if z[q]:
+                result[q]['coverage_2sigma'] = float(np.mean(np.abs(z[q]) <= 1.96))
     return result
 
 
@@ -299,17 +312,24 @@ def main(argv=None):
                   f'{100 * row["median"]:>+8.1f}% {100 * row["within_15"]:>9.0f}%')
     if rows and rows[0].get('method') is not None:
         print(f'  method: {rows[0]["method"]}')
-    per_driver = driver_accuracy(table_path, truth)
-    if per_driver:
-        accuracy_summary['per_driver'] = per_driver
+    for statistic in ('median', 'pooled'):
+        per_driver = driver_accuracy(table_path, truth, statistic)
+        if not per_driver:
+            continue
+        accuracy_summary['per_driver' if statistic == 'median' else 'per_driver_pooled'] = \
+            per_driver
         count = max(row['drivers'] for row in per_driver.values())
-        print(f'accuracy of the per-driver medians (steer-fleet --summary: the median of each '
-              f'driver\'s accepted fits, {count} drivers) against the truth:')
+        what = ('the median of each driver\'s accepted fits' if statistic == 'median' else
+                'each driver\'s accepted fits weighted by their standard errors')
+        print(f'accuracy of the per-driver {statistic} profiles (steer-fleet --summary: {what}, '
+              f'{count} drivers) against the truth:')
         print(f'  {"quantity":<8} {"median |e|":>10} {"p90 |e|":>8} {"max |e|":>8} '
-              f'{"within 15%":>10}')
+              f'{"within 15%":>10}' + (f' {"in 2 sigma":>10}' if statistic == 'pooled' else ''))
         for q, row in per_driver.items():
             print(f'  {q:<8} {100 * row["median_abs"]:>9.1f}% {100 * row["p90_abs"]:>7.1f}% '
-                  f'{100 * row["max_abs"]:>7.1f}% {100 * row["within_15"]:>9.0f}%')
+                  f'{100 * row["max_abs"]:>7.1f}% {100 * row["within_15"]:>9.0f}%'
+                  + (f' {100 * row["coverage_2sigma"]:>9.0f}%' if 'coverage_2sigma' in row
+                     else ''))
 
     if args.summary_plot:
         table = fleet.read_table(results[max(results)]['table'])

@@ -29,7 +29,9 @@ depend on the command line:
 * **Scheduling** -- :func:`run_fleet` submits the tasks to a
   ``distributed.Client`` and collects the rows as they finish.
 * **Population view** -- :func:`summarize` (per-driver medians, spread and
-  drift of the identifiable quantities) and :func:`plot_summary`.
+  drift of the identifiable quantities, and each driver's pooled profile
+  over the drives, :func:`pooled_estimate`), :func:`drivers_table` and
+  :func:`plot_summary`.
 
 Units are SI as in the engine: times [s], gains in the model's units (see
 :mod:`steer_model.parameters`), VAF [%].
@@ -84,7 +86,9 @@ __all__ = [
     'plan_tasks',
     'run_fleet',
     'DriverSummary',
+    'pooled_estimate',
     'summarize',
+    'drivers_table',
     'format_summary',
     'plot_summary',
 ]
@@ -845,8 +849,12 @@ def _remove_stale_temporaries(directory: str, base: str) -> List[str]:
 _TEMPORARY_COUNTER = iter(range(1, 1 << 62))
 
 
-def write_table(table, path) -> None:
+def write_table(table, path, conform: bool = True) -> None:
     """Write a table as Parquet, atomically.
+
+    A fleet table is cast to :data:`TABLE_SCHEMA` first
+    (:func:`conform_table`); ``conform=False`` writes ``table`` as it is
+    (e.g. :func:`drivers_table`).
 
     The table goes to a temporary file in the same directory
     (``.NAME.tmpPID-N``), which is flushed and fsynced and then renamed over
@@ -866,7 +874,7 @@ def write_table(table, path) -> None:
     try:
         handle = os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), 'wb')
         with handle:
-            pq.write_table(conform_table(table), handle)
+            pq.write_table(conform_table(table) if conform else table, handle)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
@@ -1064,6 +1072,17 @@ class DriverSummary:
         fits.  Drive order: ``recorded_at``, then input path, then window.
     values : dict
         Each quantity's values in drive order (``nan`` where missing).
+    pooled, pooled_std : dict
+        The driver's profile over all its fits, with its standard error
+        (model units; :func:`pooled_estimate`: the drives weighted by their
+        own standard errors, the error scaled up by ``consistency`` where
+        the drives disagree more than their errors say); ``nan`` where no
+        fit has a standard error.
+    consistency : dict
+        Birge ratio of the drives about the pooled value,
+        ``sqrt(chi2 / (n - 1))``: about 1 when the drives agree within
+        their standard errors, well above 1 when the driver varied between
+        drives (or the errors are too small); ``nan`` with fewer than 2.
     """
 
     driver_id: str
@@ -1074,6 +1093,66 @@ class DriverSummary:
     spread: Dict[str, float]
     drift: Dict[str, float]
     values: Dict[str, np.ndarray]
+    pooled: Dict[str, float] = dataclasses.field(default_factory=dict)
+    pooled_std: Dict[str, float] = dataclasses.field(default_factory=dict)
+    consistency: Dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+def pooled_estimate(values, stds) -> Tuple[float, float, float, int]:
+    """One quantity of one driver, pooled over drives by inverse variance.
+
+    Each fit's value comes with its standard error (the engine's, already
+    inflated where its residuals stay coloured).  The fits are combined by
+    their inverse variances -- the maximum-likelihood combination of
+    independent drives of one unchanged driver -- so ``n`` drives of equal
+    quality give about ``1/sqrt(n)`` of one drive's error.  Positive
+    quantities (gains, time constants) are pooled in log space: their
+    errors scale with the value, so pooling the values themselves would
+    favour low estimates (when every value of the quantity is positive;
+    otherwise, e.g. a delay ``tau_p`` estimated at 0, the values are
+    pooled as they are).  Where the drives scatter more than their errors
+    say (Birge ratio ``R = sqrt(chi2 / (n - 1)) > 1``: the driver changed
+    between drives, or the errors are too small), the pooled error is
+    scaled by ``R`` -- the usual treatment of inconsistent measurements
+    (Birge 1932; the Particle Data Group's scale factor).
+
+    Parameters
+    ----------
+    values, stds : array_like
+        Estimates and their standard errors, one per fit (model units).
+        Fits whose value or error is missing, not finite, or whose error
+        is not positive are left out.
+
+    Returns
+    -------
+    (float, float, float, int)
+        Pooled value, its standard error (scaled by ``max(1, R)``), the
+        Birge ratio ``R`` (``nan`` for one fit) and the number of fits
+        used; ``(nan, nan, nan, 0)`` when none can be used.
+    """
+    values = np.asarray(values, dtype=float)
+    stds = np.asarray(stds, dtype=float)
+    if values.shape != stds.shape:
+        raise ValueError(f'values {values.shape} and stds {stds.shape} differ in shape')
+    use = np.isfinite(values) & np.isfinite(stds) & (stds > 0)
+    values, stds = values[use], stds[use]
+    n = int(values.size)
+    if not n:
+        return math.nan, math.nan, math.nan, 0
+    logarithmic = bool(np.all(values > 0))
+    # delta method: the log's standard error is the relative standard error
+    y, s = (np.log(values), stds / values) if logarithmic else (values, stds)
+    weights = 1.0 / s ** 2
+    centre = float(np.sum(weights * y) / np.sum(weights))
+    error = float(1.0 / math.sqrt(np.sum(weights)))
+    birge = (math.sqrt(float(np.sum(weights * (y - centre) ** 2)) / (n - 1))
+             if n >= 2 else math.nan)
+    if n >= 2:
+        error *= max(1.0, birge)
+    if logarithmic:
+        centre = math.exp(centre)
+        error *= centre
+    return centre, error, birge, n
 
 
 def _natural_key(text: str):
@@ -1128,10 +1207,12 @@ def summarize(table, quantities: Optional[Sequence[str]] = None
         refused = [i for i in rows if not columns['error'][i] and refusals[i]]
         good = [i for i in rows if not columns['error'][i] and not refusals[i]]
         values, median, spread, drift = {}, {}, {}, {}
+        pooled, pooled_std, consistency = {}, {}, {}
         for q in quantities:
-            v = np.array([np.nan if columns[q][i] is None else columns[q][i] for i in good],
-                         dtype=float) if q in columns else np.full(len(good), np.nan)
+            v = _floats(columns, q, good)
             values[q] = v
+            pooled[q], pooled_std[q], consistency[q], _ = pooled_estimate(
+                v, _floats(columns, f'{q}_std', good))
             finite = v[np.isfinite(v)]
             m = float(np.median(finite)) if finite.size else math.nan
             median[q] = m
@@ -1141,8 +1222,45 @@ def summarize(table, quantities: Optional[Sequence[str]] = None
             drift[q] = (100.0 * float(np.polyfit(index, v[index], 1)[0]) / abs(m)
                         if index.size >= 3 and m != 0 else math.nan)
         summaries.append(DriverSummary(driver, len(good), len(rows) - len(good) - len(refused),
-                                       len(refused), median, spread, drift, values))
+                                       len(refused), median, spread, drift, values,
+                                       pooled, pooled_std, consistency))
     return quantities, summaries
+
+
+def _floats(columns: Mapping[str, list], name: str, rows: Sequence[int]) -> np.ndarray:
+    """Column ``name`` at ``rows`` as floats (``nan`` for nulls and for a missing column)."""
+    if name not in columns:
+        return np.full(len(rows), np.nan)
+    column = columns[name]
+    return np.array([np.nan if column[i] is None else column[i] for i in rows], dtype=float)
+
+
+def drivers_table(quantities: Sequence[str], summaries: Sequence[DriverSummary]):
+    """One row per driver: the pooled profile, its errors and the summary statistics.
+
+    Columns: ``driver_id``, ``fits``, ``errors``, ``refused``, and per
+    quantity ``q`` the pooled value ``q`` and its standard error ``q_std``
+    (:func:`pooled_estimate`), ``q_consistency`` (Birge ratio),
+    ``q_median``, ``q_spread`` [%] and ``q_drift`` [%/drive] (see
+    :class:`DriverSummary`); floats are null where not defined.
+
+    Returns
+    -------
+    pyarrow.Table
+    """
+    def column(values):
+        return pa.array([v if v is not None and math.isfinite(v) else None for v in values],
+                        type=pa.float64())
+    data = {'driver_id': pa.array([s.driver_id for s in summaries], type=pa.string())}
+    for name in ('fits', 'errors', 'refused'):
+        data[name] = pa.array([getattr(s, name) for s in summaries], type=pa.int64())
+    for q in quantities:
+        data[q] = column([s.pooled.get(q, math.nan) for s in summaries])
+        data[f'{q}_std'] = column([s.pooled_std.get(q, math.nan) for s in summaries])
+        data[f'{q}_consistency'] = column([s.consistency.get(q, math.nan) for s in summaries])
+        for statistic in ('median', 'spread', 'drift'):
+            data[f'{q}_{statistic}'] = column([getattr(s, statistic)[q] for s in summaries])
+    return pa.table(data)
 
 
 def _fmt(value: float, digits: int = 4) -> str:
@@ -1150,9 +1268,11 @@ def _fmt(value: float, digits: int = 4) -> str:
 
 
 def format_summary(quantities: Sequence[str], summaries: Sequence[DriverSummary]) -> str:
-    """Text table: one line per driver (median, spread %, drift %/drive), then the population.
+    """Text tables: per driver median, spread, drift; the pooled profiles; the population.
 
-    Per driver: fits used, error rows (``err``) and refused fits (``ref``).
+    Per driver: fits used, error rows (``err``) and refused fits (``ref``);
+    then each driver's pooled value ± standard error and Birge ratio ``R``
+    (:func:`pooled_estimate`).
 
     The population lines give, per quantity, the median of the drivers'
     medians, the spread between drivers (robust, of the medians) and the
@@ -1167,6 +1287,20 @@ def format_summary(quantities: Sequence[str], summaries: Sequence[DriverSummary]
         line = f'{s.driver_id[:16]:<16} {s.fits:>5} {s.errors:>4} {s.refused:>4}'
         for q in quantities:
             line += f'  {_fmt(s.median[q]):>11} {_fmt(s.spread[q], 3):>6} {_fmt(s.drift[q], 2):>6}'
+        lines.append(line)
+    lines += ['', 'pooled profile per driver (the fits weighted by their standard errors; '
+              '± one standard error, scaled by R where R > 1; R: Birge ratio, about 1 when '
+              'the drives agree within their errors)']
+    head = f'{"driver":<16} {"fits":>5}'
+    for q in quantities:
+        head += f'  {q:>20} {"R":>5}'
+    lines.append(head)
+    for s in summaries:
+        line = f'{s.driver_id[:16]:<16} {s.fits:>5}'
+        for q in quantities:
+            value, error = s.pooled.get(q, math.nan), s.pooled_std.get(q, math.nan)
+            text = f'{_fmt(value)}±{_fmt(error, 2)}' if math.isfinite(value) else '-'
+            line += f'  {text:>20} {_fmt(s.consistency.get(q, math.nan), 2):>5}'
         lines.append(line)
     fits = sum(s.fits for s in summaries)
     errors = sum(s.errors for s in summaries)
@@ -1226,8 +1360,10 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
     """PNG of the population: per-driver medians and spread, drift, scatter.
 
     Row 1: each driver's median (dot) and interquartile range (bar) per
-    quantity, drivers sorted by that median.  Row 2: drift -- every fit
-    over its driver's median, over the drive number, one line per driver.
+    quantity, drivers sorted by that median, and beside them (black) the
+    95 % interval of the driver's pooled value (:func:`pooled_estimate`).
+    Row 2: drift -- every fit over its driver's median, over the drive
+    number, one line per driver.
     Row 3: the population scatter of pairs of quantities, every fit a small
     dot and every driver's median a large one, drivers as colours.  Axes are
     logarithmic (the quantities are positive and scatter over decades when
@@ -1264,7 +1400,11 @@ def plot_summary(path, quantities: Sequence[str], summaries: Sequence[DriverSumm
             low, high = np.percentile(v, [25, 75]) if v.size else (np.nan, np.nan)
             ax.plot([rank, rank], [low, high], color=colour[s.driver_id], lw=1.5, alpha=0.7)
             ax.plot(rank, s.median[q], 'o', color=colour[s.driver_id], ms=3)
-        ax.set_title(f'{q}: driver median, IQR', fontsize=9)
+            pooled, error = s.pooled.get(q, math.nan), s.pooled_std.get(q, math.nan)
+            if math.isfinite(pooled) and math.isfinite(error):
+                low, high = max(pooled - 1.96 * error, pooled / 100.0), pooled + 1.96 * error
+                ax.plot([rank + 0.3] * 2, [low, high], color='k', lw=0.7, alpha=0.8)
+        ax.set_title(f'{q}: median, IQR; pooled 95 % (black)', fontsize=9)
         ax.set_xlabel('driver (sorted)', fontsize=8)
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax = axes[1][k]

@@ -11,7 +11,7 @@
                 [--initial-state zero|estimate] [--topic NAME=TOPIC ...]
                 [--retries R] [--refit none|errors|all] [--checkpoint-s T]
                 [--dashboard-address ADDR] [--no-progress]
-    steer-fleet --summary PROFILES.parquet [--plot fleet.png]
+    steer-fleet --summary PROFILES.parquet [--plot fleet.png] [--drivers-out DRIVERS.parquet]
 
 INPUTs are CSV files, rosbag2 directories, ``.mcap`` files, or directories
 searched recursively for them (:func:`steer_estimator.fleet.discover_inputs`).
@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--summary', metavar='PROFILES.parquet',
                         help='instead of fitting: per-driver medians, spread and drift of a table')
     parser.add_argument('--plot', metavar='FLEET.png', help='with --summary: population plot')
+    parser.add_argument('--drivers-out', metavar='DRIVERS.parquet',
+                        help='with --summary: write one row per driver (its pooled profile '
+                        'with standard errors, medians, spread, drift)')
     cluster = parser.add_argument_group('cluster')
     cluster.add_argument('--scheduler', metavar='tcp://HOST:PORT',
                          help='address of a running Dask scheduler (default: start a '
@@ -273,6 +276,10 @@ def _run_summary(args) -> int:
                            title=f'{os.path.basename(args.summary)}: {len(summaries)} drivers, '
                            f'{sum(s.fits for s in summaries)} fits')
         print(f'wrote {args.plot}')
+    if args.drivers_out:
+        fleet.write_table(fleet.drivers_table(quantities, summaries), args.drivers_out,
+                          conform=False)
+        print(f'wrote {args.drivers_out}')
     return 0
 
 
@@ -284,6 +291,8 @@ def _run_fleet(args) -> int:
         raise UsageError('--out PROFILES.parquet is required')
     if args.plot:
         raise UsageError('--plot goes with --summary')
+    if args.drivers_out:
+        raise UsageError('--drivers-out goes with --summary')
     settings = _settings_from(args)
     topics = _topics_from(args)
     try:

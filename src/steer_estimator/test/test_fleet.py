@@ -226,6 +226,79 @@ def test_summary_medians_spread_drift_and_plot(tmp_path, capsys):
     assert png.stat().st_size > 10000
 
 
+def test_pooled_estimate_weights_by_the_errors_in_log_space():
+    # equal relative errors: the geometric mean, the error shrinks by sqrt(n)
+    value, error, birge, n = fleet.pooled_estimate([50.0, 60.0, 55.0], [5.0, 6.0, 5.5])
+    assert n == 3 and value == pytest.approx((50.0 * 60.0 * 55.0) ** (1 / 3))
+    logs = np.log([50.0, 60.0, 55.0])
+    expected_birge = np.sqrt(np.sum((logs - logs.mean()) ** 2) / 0.01 / 2)
+    assert birge == pytest.approx(expected_birge)
+    assert error == pytest.approx(value * 0.1 / np.sqrt(3))      # R < 1: not scaled down
+    # a precise drive dominates
+    value, _, _, _ = fleet.pooled_estimate([50.0, 100.0], [0.5, 50.0])
+    assert 50.0 < value < 50.1
+    # drives that disagree beyond their errors: the error is scaled by R
+    value, error, birge, n = fleet.pooled_estimate([10.0, 20.0, 10.0, 20.0], [0.1, 0.2] * 2)
+    assert value == pytest.approx(np.sqrt(200.0))
+    assert birge == pytest.approx(np.sqrt(4 * (np.log(2) / 2) ** 2 / 1e-4 / 3))   # about 40
+    assert error / value == pytest.approx(0.01 / 2 * birge)
+    # one drive: its own value and error, no ratio
+    assert fleet.pooled_estimate([3.0], [0.3])[:2] == pytest.approx((3.0, 0.3))
+    assert np.isnan(fleet.pooled_estimate([3.0], [0.3])[2])
+    # a value at or below zero (a delay at 0): pooled as it is
+    value, error, _, _ = fleet.pooled_estimate([0.0, 0.01], [0.01, 0.01])
+    assert value == pytest.approx(0.005) and error == pytest.approx(0.01 / np.sqrt(2))
+    # unusable fits are left out; none usable is nan
+    assert fleet.pooled_estimate([5.0, np.nan, 7.0, 9.0], [0.5, 1.0, np.nan, 0.0])[3] == 1
+    assert np.isnan(fleet.pooled_estimate([5.0], [np.nan])[0])
+    assert fleet.pooled_estimate([], [])[3] == 0
+    with pytest.raises(ValueError, match='differ in shape'):
+        fleet.pooled_estimate([1.0, 2.0], [0.1])
+
+
+def test_pooled_estimate_covers_the_truth_at_its_stated_error():
+    rng = np.random.default_rng(3)
+    truth, hits, trials = 40.0, 0, 2000
+    for _ in range(trials):
+        relative = rng.uniform(0.05, 0.2, size=5)           # drives of different quality
+        values = truth * np.exp(relative * rng.standard_normal(5))
+        value, error, _, _ = fleet.pooled_estimate(values, relative * values)
+        hits += abs(value - truth) <= 1.96 * error
+    # the Birge scaling only widens: at least the nominal 95 %, not much more
+    assert 0.94 <= hits / trials <= 0.995
+
+
+def test_summary_pools_each_driver_and_writes_a_drivers_table(tmp_path, capsys):
+    rows = []
+    for k, (value, std) in enumerate(((50.0, 5.0), (60.0, 6.0), (55.0, 5.5))):
+        rows.append({'input': f'/f/anna/drive_{k}.csv', 'window_index': 0, 'driver_id': 'anna',
+                     'G*K_p': value, 'G*K_p_std': std, 'G*K_c': 500.0, 'G*K_c_std': 50.0,
+                     'K_t': 10.0, 'T_I': 0.5, 'T_I_std': 0.05, 'T_L': 2.0, 'T_L_std': 0.2})
+    rows.append({'input': '/f/anna/refused.csv', 'window_index': 0, 'driver_id': 'anna',
+                 'G*K_p': 1e6, 'G*K_p_std': 1.0, 'refusal': 'the innovations are far from white'})
+    out, drivers = tmp_path / 'p.parquet', tmp_path / 'drivers.parquet'
+    fleet.write_table(fleet.rows_to_table(rows), out)
+    (summary,) = fleet.summarize(fleet.read_table(out))[1]
+    expected = fleet.pooled_estimate([50.0, 60.0, 55.0], [5.0, 6.0, 5.5])
+    assert summary.pooled['G*K_p'] == pytest.approx(expected[0])     # the refused fit is out
+    assert summary.pooled_std['G*K_p'] == pytest.approx(expected[1])
+    assert summary.pooled['G*K_c'] == pytest.approx(500.0)
+    assert summary.pooled_std['G*K_c'] == pytest.approx(50.0 / np.sqrt(3))
+    assert np.isnan(summary.pooled['K_t'])                          # no standard errors
+    assert main(['--summary', str(out), '--drivers-out', str(drivers)]) == 0
+    printed = capsys.readouterr().out
+    assert 'pooled profile per driver' in printed
+    assert re.search(r'^anna +3 +54\.8\d*±3\.2', printed, re.M), printed
+    table = pq.read_table(drivers).to_pylist()
+    assert len(table) == 1 and table[0]['driver_id'] == 'anna' and table[0]['fits'] == 3
+    assert table[0]['refused'] == 1 and table[0]['K_t'] is None
+    assert table[0]['G*K_p'] == pytest.approx(expected[0])
+    assert table[0]['G*K_p_std'] == pytest.approx(expected[1])
+    assert table[0]['G*K_p_consistency'] == pytest.approx(expected[2])
+    assert table[0]['G*K_p_median'] == pytest.approx(55.0)
+    assert table[0]['T_I_consistency'] == pytest.approx(0.0)
+
+
 @pytest.mark.parametrize('argv, message', [
     ([], 'give INPUT'),
     (['{dir}'], '--out'),
@@ -237,6 +310,8 @@ def test_summary_medians_spread_drift_and_plot(tmp_path, capsys):
     (['{dir}', '--out', '{dir}/bad.parquet'], 'not a readable Parquet file'),
     (['{dir}/empty', '--out', '{out}'], 'no inputs'),
     (['{dir}', '--summary', '{out}'], '--summary takes no INPUT'),
+    (['{dir}', '--out', '{out}', '--drivers-out', '{dir}/d.parquet'],
+     '--drivers-out goes with --summary'),
 ])
 def test_bad_usage_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     (tmp_path / 'empty').mkdir()
