@@ -749,7 +749,7 @@ def conform_table(table):
             if column.type != field.type:
                 try:
                     column = column.cast(field.type)
-                except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as error:
+                except pa.ArrowException as error:        # invalid, type, not implemented
                     raise ValueError(f'column {field.name}: {column.type} cannot be read as '
                                      f'{field.type} ({_one_line(error)})') from None
         else:

@@ -59,6 +59,10 @@ def test_an_exception_during_the_write_leaves_the_previous_table(tmp_path, monke
     with pytest.raises(ValueError, match='cannot be read as int64'):
         fleet.write_table(pa.table({'input': ['/x.csv'], 'seed': ['not an integer']}), out)
     assert out.read_bytes() == before and _temporaries(tmp_path) == []
+    # nor one pyarrow has no cast for at all (a list where a string belongs)
+    with pytest.raises(ValueError, match='list<item: int64> cannot be read as string'):
+        fleet.write_table(pa.table({'input': [[1, 2]]}), out)
+    assert out.read_bytes() == before and _temporaries(tmp_path) == []
 
 
 WRITER = textwrap.dedent('''
