@@ -35,6 +35,7 @@ __all__ = [
     'plot_accuracy',
     'plot_remnant_spectrum',
     'cramer_rao_bound',
+    'EFFICIENT_MEDIAN',
 ]
 
 #: The identifiable quantities of the full model at constant speed.
@@ -67,6 +68,11 @@ class AccuracyCase:
     settings : tuple of (str, value) pairs
         More :class:`FitSettings` fields to set (e.g. ``(('noise_order',
         32),)``): the Monte Carlo of a setting (``bench/accuracy_settings.py``).
+    bound : bool
+        Closed-loop method with remnant: also compute the drive's own
+        Cramér-Rao bound (:func:`cramer_rao_bound`, ``'joint'``, with the
+        fit's settings), so that each error can be judged against what the
+        drive allows (``bench/efficiency.py``).
     """
 
     driver: str
@@ -80,6 +86,7 @@ class AccuracyCase:
     remnant_bandwidth: float = 2.0
     basin_check: bool = True
     settings: Tuple[Tuple[str, Any], ...] = ()
+    bound: bool = False
 
 
 def _settings_key(settings) -> Tuple[Tuple[str, Any], ...]:
@@ -95,12 +102,13 @@ def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
                    generations: Optional[int] = None,
                    remnant_bandwidths: Sequence[float] = (2.0,),
                    basin_checks: Sequence[bool] = (True,),
-                   settings: Sequence[Mapping[str, Any]] = ({},)) -> List[AccuracyCase]:
+                   settings: Sequence[Mapping[str, Any]] = ({},),
+                   bound: bool = False) -> List[AccuracyCase]:
     """Return the grid of cases: ``seeds`` drives per (share, gusts, bandwidth), drivers in turn.
 
     Every drive is fitted once per method and, for the closed-loop method,
     once per entry of ``basin_checks`` and of ``settings`` (mappings of more
-    :class:`FitSettings` fields).
+    :class:`FitSettings` fields); ``bound``: :attr:`AccuracyCase.bound`.
     """
     cases = []
     for bandwidth in remnant_bandwidths:
@@ -115,7 +123,7 @@ def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
                                 cases.append(AccuracyCase(
                                     driver, float(share), float(gust), seed, method, duration,
                                     population, generations, float(bandwidth), bool(check),
-                                    _settings_key(dict(extra).items())))
+                                    _settings_key(dict(extra).items()), bool(bound)))
     return cases
 
 
@@ -135,8 +143,12 @@ def run_case(case: AccuracyCase) -> dict:
         The case's fields, ``driver_values``, ``remnant_share_actual``,
         ``remnant_std`` [N m], and per quantity ``error`` (relative),
         ``z`` ((estimate - truth) / std, ``None`` without a std) and
-        ``covered`` (``|z| <= 2``); ``vaf``, ``vaf_closed_loop``,
-        ``std_inflation``, ``refusal``, ``wall_time`` [s]; or ``error``.
+        ``covered`` (``|z| <= 2``); with :attr:`AccuracyCase.bound` also
+        ``bound`` (the drive's one-sigma Cramér-Rao bound, relative) and
+        ``error_over_bound`` (``log(estimate / truth) / bound``: about
+        standard normal for an efficient estimator); ``vaf``,
+        ``vaf_closed_loop``, ``std_inflation``, ``refusal``, ``wall_time``
+        [s]; or ``error``.
     """
     import numba
     numba.set_num_threads(1)
@@ -180,6 +192,13 @@ def run_case(case: AccuracyCase) -> dict:
                                 'error': estimate[name] / true[name] - 1.0,
                                 'std': std[name], 'z': z,
                                 'covered': None if z is None else bool(abs(z) <= 2.0)}
+        if case.bound and case.method == 'closed-loop' and case.remnant_share > 0:
+            bound = cramer_rao_bound(data, truth, settings)['joint']
+            for name in QUANTITIES:
+                entry = quantities[name]
+                entry['bound'] = bound[name]
+                entry['error_over_bound'] = (float(np.log(entry['estimate'] / entry['truth']))
+                                             / bound[name])
         row.update({'driver_values': dict(driver.values),
                     'remnant_share_actual': truth.remnant_share,
                     'remnant_std': truth.remnant_std, 'quantities': quantities,
@@ -228,7 +247,16 @@ def summarize(rows: Sequence[dict]) -> List[dict]:
         without standard errors), ``median_relative_std`` (the stated
         uncertainty), and the same three of the fits that are not refused
         (``published_mean_abs_error``, ``published_max_abs_error``,
-        ``published_coverage``).
+        ``published_coverage``).  Rows with bounds (:attr:`AccuracyCase.bound`)
+        add, over the fitted cases: ``median_bound`` (the drives' one-sigma
+        Cramér-Rao bound, relative), ``median_abs_error_over_bound``
+        (:data:`EFFICIENT_MEDIAN`, 0.674, for an efficient estimator),
+        ``within_2_bounds`` (0.95 for one), ``within_tolerance`` (share
+        within 15 %), ``tolerance_reachable`` (share of drives whose bound
+        makes 15 % two sigma or more: where any unbiased estimator is
+        within 15 % in 95 % of repetitions) and ``median_std_over_bound``
+        (stated standard error over the bound); the same of the published
+        fits with the prefix ``published_``.
     """
     groups: Dict[tuple, List[dict]] = {}
     for row in rows:
@@ -260,8 +288,36 @@ def summarize(rows: Sequence[dict]) -> List[dict]:
                         for m in fitted if m['quantities'][name]['std']]
             entry[name]['median_relative_std'] = float(np.median(relative)) if relative \
                 else None
+            for prefix, group in (('', fitted), ('published_', published)):
+                bounded = [m['quantities'][name] for m in group
+                           if m['quantities'][name].get('bound')]
+                if bounded:
+                    entry[name].update({prefix + key: value
+                                        for key, value in _bound_summary(bounded).items()})
         summary.append(entry)
     return summary
+
+
+#: Median of ``|x|`` for a standard normal ``x``: ``median_abs_error_over_bound`` of
+#: an efficient, unbiased estimator.
+EFFICIENT_MEDIAN = 0.6744897501960817
+
+
+def _bound_summary(quantities: Sequence[dict], tolerance: float = 0.15) -> dict:
+    """Errors of one quantity against each drive's own Cramér-Rao bound."""
+    bound = np.array([q['bound'] for q in quantities])
+    ratio = np.abs([q['error_over_bound'] for q in quantities])
+    stated = np.array([q['std'] / abs(q['estimate']) if q['std'] else np.nan
+                       for q in quantities]) / bound
+    error = np.abs([q['estimate'] / q['truth'] - 1.0 for q in quantities])
+    return {
+        'median_bound': float(np.median(bound)),
+        'median_abs_error_over_bound': float(np.median(ratio)),
+        'within_2_bounds': float(np.mean(ratio <= 2.0)),
+        'within_tolerance': float(np.mean(error <= tolerance)),
+        'tolerance_reachable': float(np.mean(2.0 * bound <= np.log1p(tolerance))),
+        'median_std_over_bound': (float(np.nanmedian(stated)) if np.isfinite(stated).any()
+                                  else None)}
 
 
 def plot_accuracy(path: str, rows: Sequence[dict]) -> None:

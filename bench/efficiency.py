@@ -1,0 +1,126 @@
+#!/usr/bin/env python3
+r"""Is the closed-loop method at the information limit?  Errors against each drive's bound.
+
+The accuracy Monte Carlo (:mod:`steer_estimator.accuracy`) says how far the
+fits are from the truth; this says how far they *could* be.  For every drive
+(:func:`steer_model.datasets.remnant_drive`: 60 s of ``mixed-road``, remnant
+at ``--shares`` of the torque variance, gusts) it fits the driver with the
+default settings and computes the drive's own Cramér-Rao bound
+(:func:`steer_estimator.accuracy.cramer_rao_bound`, ``'joint'``: the noise
+model estimated as well, as a real estimator must).  Per share and
+identifiable quantity it prints, over the fitted drives and over the
+published ones (not refused):
+
+* the median bound (one sigma, relative);
+* the median of ``|log(estimate / truth)| / bound``: 0.674 for an efficient
+  unbiased estimator (the median of ``|N(0, 1)|``), more for a method that
+  falls short of the bound;
+* the share within two bounds (0.95 for an efficient one) and within 15 %;
+* ``reach``: the share of drives whose bound makes 15 % two sigma or more --
+  the only drives where *any* unbiased estimator is within 15 % in 95 % of
+  repetitions;
+* the median stated standard error over the bound (1 when the fit states
+  what the data allow).
+
+Example (the run in ``bench/README.md``; about 4 min on 2 cores)::
+
+    .venv/bin/python bench/efficiency.py --shares 0.11,0.2 --seeds 100 --drivers random
+    .venv/bin/python bench/efficiency.py --shares 0.2 --seeds 80
+
+Exit codes: 0 when every drive fitted, 1 if any failed, 2 on bad usage.
+"""
+
+import argparse
+import json
+import sys
+
+from steer_estimator.accuracy import EFFICIENT_MEDIAN, QUANTITIES, accuracy_cases, \
+    run_accuracy, summarize
+
+NAMED = ('smooth', 'tight', 'relaxed', 'stiff')
+
+
+def _floats(text):
+    try:
+        values = tuple(float(v) for v in text.split(','))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a comma-separated list of numbers')
+    return values
+
+
+def _drivers(text):
+    names = tuple(n.strip() for n in text.split(',') if n.strip())
+    unknown = [n for n in names if n not in NAMED + ('random',)]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f'unknown driver(s) {", ".join(unknown) if unknown else repr(text)}: choose from '
+            f'{", ".join(NAMED + ("random",))}')
+    return names
+
+
+def format_summary(summary) -> str:
+    """Text table of :func:`steer_estimator.accuracy.summarize` entries with bounds."""
+    lines = []
+    for entry in summary:
+        lines.append(f'share {entry["remnant_share"]:.2f}, gusts {entry["gust_amplitude"]:.0f} '
+                     f'N: {entry["cases"]} drives, {entry["failed"]} failed, '
+                     f'{entry["refused"]} refused as a profile')
+        for prefix, label in (('', 'fitted'), ('published_', 'published')):
+            if f'{prefix}median_bound' not in entry[QUANTITIES[0]]:
+                continue
+            lines.append(f'  {label:<10} {"bound":>6} {"|e|/bound":>9} {"in 2 bounds":>11} '
+                         f'{"in 15%":>6} {"reach":>6} {"std/bound":>9}   (efficient: '
+                         f'{EFFICIENT_MEDIAN:.2f}, 95 %)')
+            for q in QUANTITIES:
+                row = {key[len(prefix):]: value for key, value in entry[q].items()
+                       if key.startswith(prefix)}
+                if 'median_bound' not in row:
+                    continue
+                stated = row['median_std_over_bound']
+                lines.append(
+                    f'  {q:<10} {100 * row["median_bound"]:5.1f}% '
+                    f'{row["median_abs_error_over_bound"]:9.2f} '
+                    f'{100 * row["within_2_bounds"]:10.0f}% '
+                    f'{100 * row["within_tolerance"]:5.0f}% '
+                    f'{100 * row["tolerance_reachable"]:5.0f}% '
+                    + (f'{stated:9.2f}' if stated is not None else f'{"-":>9}'))
+    return '\n'.join(lines)
+
+
+def main(argv=None) -> int:
+    """Run the drives and print the table; 0 when all fitted, 1 if any failed, 2 bad usage."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--shares', type=_floats, default=(0.2,), metavar='S,...',
+                        help='remnant shares of the torque variance (default 0.2)')
+    parser.add_argument('--gusts', type=float, default=1200.0, metavar='N',
+                        help='largest wind gust [N] (default 1200)')
+    parser.add_argument('--seeds', type=int, default=20, help='drives per share (default 20)')
+    parser.add_argument('--drivers', type=_drivers, default=NAMED, metavar='NAME,...',
+                        help='drivers in turn: named profiles and/or random (default: the '
+                        'four named profiles)')
+    parser.add_argument('--jobs', type=int, default=None, help='processes (default: the CPUs)')
+    parser.add_argument('--json', metavar='OUT.json', help='write the rows and the summary')
+    parser.add_argument('--no-progress', action='store_true')
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error('--seeds must be at least 1')
+    if args.jobs is not None and args.jobs < 1:
+        parser.error('--jobs must be at least 1')
+    if not all(0.0 < s < 1.0 for s in args.shares):
+        parser.error('--shares must be in (0, 1): the bound needs a remnant')
+    cases = accuracy_cases(args.shares, (args.gusts,), args.seeds, ('closed-loop',),
+                           drivers=args.drivers, bound=True)
+    rows = run_accuracy(cases, args.jobs, progress=not args.no_progress)
+    summary = summarize(rows)
+    print(format_summary(summary))
+    if args.json:
+        with open(args.json, 'w') as handle:
+            json.dump({'rows': rows, 'summary': summary}, handle, indent=1, default=str)
+    failed = [r for r in rows if r.get('error')]
+    for row in failed:
+        print(f'failed: {row["driver"]} seed {row["seed"]}: {row["error"]}', file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
