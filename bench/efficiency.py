@@ -25,7 +25,8 @@ published ones (not refused):
 Example (the run in ``bench/README.md``; about 4 min on 2 cores)::
 
     .venv/bin/python bench/efficiency.py --shares 0.11,0.2 --seeds 100 --drivers random
-    .venv/bin/python bench/efficiency.py --shares 0.2 --seeds 80
+    .venv/bin/python bench/efficiency.py --shares 0.05,0.2,0.35 --seeds 40
+    .venv/bin/python bench/efficiency.py --shares 0.2 --seeds 40 --duration 30   # online windows
 
 Exit codes: 0 when every drive fitted, 1 if any failed, 2 on bad usage.
 """
@@ -95,6 +96,8 @@ def main(argv=None) -> int:
     parser.add_argument('--gusts', type=float, default=1200.0, metavar='N',
                         help='largest wind gust [N] (default 1200)')
     parser.add_argument('--seeds', type=int, default=20, help='drives per share (default 20)')
+    parser.add_argument('--duration', type=float, default=60.0, metavar='S',
+                        help='drive length [s] (default 60; the online windows are 30)')
     parser.add_argument('--drivers', type=_drivers, default=NAMED, metavar='NAME,...',
                         help='drivers in turn: named profiles and/or random (default: the '
                         'four named profiles)')
@@ -106,12 +109,15 @@ def main(argv=None) -> int:
         parser.error('--seeds must be at least 1')
     if args.jobs is not None and args.jobs < 1:
         parser.error('--jobs must be at least 1')
+    if not args.duration >= 10.0:
+        parser.error('--duration must be at least 10 s')
     if not all(0.0 < s < 1.0 for s in args.shares):
         parser.error('--shares must be in (0, 1): the bound needs a remnant')
     cases = accuracy_cases(args.shares, (args.gusts,), args.seeds, ('closed-loop',),
-                           drivers=args.drivers, bound=True)
+                           drivers=args.drivers, duration=args.duration, bound=True)
     rows = run_accuracy(cases, args.jobs, progress=not args.no_progress)
     summary = summarize(rows)
+    print(f'{args.duration:g} s drives of mixed-road, drivers {", ".join(args.drivers)} in turn')
     print(format_summary(summary))
     if args.json:
         with open(args.json, 'w') as handle:

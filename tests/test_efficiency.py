@@ -85,6 +85,7 @@ def test_the_bench_prints_the_table_and_refuses_bad_usage(capsys):
     for argv, message in ((['--shares', '0'], '--shares must be in (0, 1)'),
                           (['--drivers', 'bogus'], 'unknown driver(s) bogus'),
                           (['--seeds', '0'], '--seeds must be at least 1'),
+                          (['--duration', '5'], '--duration must be at least 10 s'),
                           (['--shares', 'x'], 'not a comma-separated list')):
         with pytest.raises(SystemExit) as usage:
             bench.main(argv)

@@ -532,3 +532,46 @@ def test_a_fit_that_kills_its_workers_too_often_is_an_error_row(tmp_path):
     for row in rows.values():
         assert row['error'] is None or 'KilledWorker' in row['error'], row['error']
     assert sum(1 for r in rows.values() if r['error'] is None) >= 2
+
+
+def test_pooled_profiles_of_remnant_laden_drives_against_a_dask_scheduler(tmp_path, capsys):
+    """Issue 10's accuracy through ``dask scheduler`` + ``dask worker``, per driver.
+
+    One 60 s drive at realistic remnant determines the gains to about 10 %
+    (one sigma): no fit is within 15 % on every drive.  Five drives of one
+    driver, pooled by ``--summary``, determine them to about 4.5 %: each
+    driver's pooled profile within 15 % and within 3.5 of its stated errors.
+    Measured margins (2026-12-20): ``smooth``'s gains come out 10-13 % low at
+    -2.7 to -2.9 sigma (its drives are about 0.3 bounds low on average,
+    ``bench/README.md`` efficiency.py, which pooling five drives makes about
+    0.6 pooled sigma), ``tight`` within 8 % and 1 sigma.
+    """
+    from distributed import Client
+    from steer_model.parameters import VehicleParameters, identifiable_combinations
+    from steer_model.profiles import get_driver
+    data = tmp_path / 'fleet'
+    drivers = ('smooth', 'tight')
+    for d, driver in enumerate(drivers):
+        for k in range(5):
+            write_signal_csv(data / driver / f'drive_{k}.csv',
+                             closed_loop_run(driver, 'mixed-road', 60.0, 0.01, 100 * d + k, 0.2))
+    out, table = tmp_path / 'fleet.parquet', tmp_path / 'drivers.parquet'
+    with _dask_cluster(tmp_path) as address, Client(address, timeout=30) as client:
+        client.wait_for_workers(2, timeout=60)
+        assert main([str(data), '--out', str(out), '--scheduler', address, '--no-progress']) == 0
+    rows = _rows(out)
+    assert len(rows) == 10 and all(r['error'] is None for r in rows.values())
+    assert main(['--summary', str(out), '--drivers-out', str(table)]) == 0
+    capsys.readouterr()
+    pooled = {r['driver_id']: r for r in pq.read_table(table).to_pylist()}
+    assert sorted(pooled) == sorted(drivers)
+    for driver in drivers:
+        values = get_driver(driver).values
+        truth = dict(identifiable_combinations(values, VehicleParameters().V_x),
+                     T_I=values['T_I'], T_L=values['T_L'])
+        row = pooled[driver]
+        assert row['fits'] >= 3, row
+        for q in fleet.IDENTIFIABLE_QUANTITIES:
+            error = row[q] / truth[q] - 1.0
+            z = (row[q] - truth[q]) / row[f'{q}_std']
+            assert abs(error) <= 0.15 and abs(z) <= 3.5, (driver, q, error, z)
