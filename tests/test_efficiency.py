@@ -44,6 +44,20 @@ def test_a_case_with_bound_carries_the_bound_of_its_own_drive():
         assert 0.8 < q['std'] / abs(q['estimate']) / q['bound'] < 3.0
 
 
+def test_a_bound_that_cannot_be_computed_leaves_the_fit(monkeypatch):
+    from steer_estimator import accuracy
+
+    def no_bound(*args, **kwargs):
+        raise ValueError('the driver model is not finite at the true parameters')
+    monkeypatch.setattr(accuracy, 'cramer_rao_bound', no_bound)
+    row = run_case(AccuracyCase('tight', 0.2, 0.0, 1, 'closed-loop', duration=30.0, bound=True))
+    assert row['error'] is None and 'not finite' in row['bound_error']
+    assert all('bound' not in q and np.isfinite(q['estimate'])
+               for q in row['quantities'].values())
+    (entry,) = summarize([row])
+    assert 'median_bound' not in entry['G*K_p']
+
+
 def _row(errors, bound, refusal=None, std=0.1):
     quantities = {name: {'estimate': 1.0 + errors, 'truth': 1.0, 'error': errors,
                          'std': std * (1.0 + errors), 'z': None, 'covered': None,

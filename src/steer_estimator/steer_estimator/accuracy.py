@@ -146,7 +146,8 @@ def run_case(case: AccuracyCase) -> dict:
         ``covered`` (``|z| <= 2``); with :attr:`AccuracyCase.bound` also
         ``bound`` (the drive's one-sigma Cramér-Rao bound, relative) and
         ``error_over_bound`` (``log(estimate / truth) / bound``: about
-        standard normal for an efficient estimator); ``vaf``,
+        standard normal for an efficient estimator; ``bound_error`` says
+        why a bound could not be computed, the fit stays); ``vaf``,
         ``vaf_closed_loop``, ``std_inflation``, ``refusal``, ``wall_time``
         [s]; or ``error``.
     """
@@ -192,13 +193,21 @@ def run_case(case: AccuracyCase) -> dict:
                                 'error': estimate[name] / true[name] - 1.0,
                                 'std': std[name], 'z': z,
                                 'covered': None if z is None else bool(abs(z) <= 2.0)}
+        bound_error = None
         if case.bound and case.method == 'closed-loop' and case.remnant_share > 0:
-            bound = cramer_rao_bound(data, truth, settings)['joint']
+            try:
+                bound = cramer_rao_bound(data, truth, settings)['joint']
+            except (ValueError, np.linalg.LinAlgError) as error:
+                # the fit stands; only its yardstick is missing
+                bound, bound_error = {}, ' '.join(str(error).split())
             for name in QUANTITIES:
                 entry = quantities[name]
-                entry['bound'] = bound[name]
-                entry['error_over_bound'] = (float(np.log(entry['estimate'] / entry['truth']))
-                                             / bound[name])
+                if bound.get(name):
+                    entry['bound'] = bound[name]
+                    entry['error_over_bound'] = (
+                        float(np.log(entry['estimate'] / entry['truth'])) / bound[name])
+        if bound_error is not None:
+            row['bound_error'] = bound_error
         row.update({'driver_values': dict(driver.values),
                     'remnant_share_actual': truth.remnant_share,
                     'remnant_std': truth.remnant_std, 'quantities': quantities,
