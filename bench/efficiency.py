@@ -20,7 +20,10 @@ published ones (not refused):
   the only drives where *any* unbiased estimator is within 15 % in 95 % of
   repetitions;
 * the median stated standard error over the bound (1 when the fit states
-  what the data allow).
+  what the data allow);
+* per named driver, the mean signed error in bounds with its standard error
+  (0 within about two for an unbiased estimator): a bias that pooling drives
+  would expose.
 
 Example (the run in ``bench/README.md``; about 4 min on 2 cores)::
 
@@ -88,6 +91,34 @@ def format_summary(summary) -> str:
     return '\n'.join(lines)
 
 
+def format_bias(rows) -> str:
+    """Per share and named driver: the mean signed error in bounds, with its standard error.
+
+    An efficient unbiased estimator gives 0 within about two standard
+    errors; a driver whose quantity stays off by more is biased there (a
+    per-drive bias matters once drives are pooled: ``steer-fleet --summary``).
+    Random drivers are left out: each is another driver.
+    """
+    import numpy as np
+    groups = {}
+    for row in rows:
+        if row.get('error') is None and row['driver'] != 'random':
+            groups.setdefault((row['remnant_share'], row['driver']), []).append(row)
+    if not groups:
+        return ''
+    lines = ['mean signed error in bounds (± its standard error), per driver:']
+    for (share, driver), members in sorted(groups.items()):
+        parts = []
+        for q in QUANTITIES:
+            z = np.array([m['quantities'][q]['error_over_bound'] for m in members
+                          if 'error_over_bound' in m['quantities'][q]])
+            parts.append(f'{q} {z.mean():+.2f}±{z.std(ddof=1) / np.sqrt(z.size):.2f}'
+                         if z.size >= 2 else f'{q} -')
+        lines.append(f'  share {share:.2f} {driver:<8} ({len(members)} drives)  '
+                     + '  '.join(parts))
+    return '\n'.join(lines)
+
+
 def main(argv=None) -> int:
     """Run the drives and print the table; 0 when all fitted, 1 if any failed, 2 bad usage."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -119,6 +150,9 @@ def main(argv=None) -> int:
     summary = summarize(rows)
     print(f'{args.duration:g} s drives of mixed-road, drivers {", ".join(args.drivers)} in turn')
     print(format_summary(summary))
+    bias = format_bias(rows)
+    if bias:
+        print(bias)
     if args.json:
         with open(args.json, 'w') as handle:
             json.dump({'rows': rows, 'summary': summary}, handle, indent=1, default=str)

@@ -7,6 +7,7 @@ they say, and that the bench script refuses bad usage with exit code 2.
 """
 
 import importlib.util
+import re
 from pathlib import Path
 
 import numpy as np
@@ -90,10 +91,11 @@ def test_summary_judges_the_errors_against_the_bounds():
 
 def test_the_bench_prints_the_table_and_refuses_bad_usage(capsys):
     bench = _bench()
-    assert bench.main(['--seeds', '1', '--drivers', 'tight', '--jobs', '1',
+    assert bench.main(['--seeds', '2', '--drivers', 'tight', '--jobs', '1',
                        '--no-progress']) == 0
     out = capsys.readouterr().out
-    assert 'share 0.20, gusts 1200 N: 1 drives, 0 failed' in out
+    assert re.search(r'share 0\.20 tight +\(2 drives\) +G\*K_p [+-]\d\.\d\d±\d\.\d\d', out), out
+    assert 'share 0.20, gusts 1200 N: 2 drives, 0 failed' in out
     assert '|e|/bound' in out and len([line for line in out.splitlines()
                                        if line.strip().startswith('G*K_p')]) >= 1
     for argv, message in ((['--shares', '0'], '--shares must be in (0, 1)'),
