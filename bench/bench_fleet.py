@@ -120,16 +120,17 @@ def run_once(root, out, workers, fit_options):
     return code, wall, rss
 
 
-def driver_accuracy(table_path, truth, statistic='median'):
+def driver_accuracy(table_path, truth):
     """Relative errors of each driver's summary (``steer-fleet --summary``) against the truth.
 
-    ``statistic``: ``'median'`` (the median of the driver's accepted fits) or
-    ``'pooled'`` (the pooled profile, :func:`steer_estimator.fleet.pooled_estimate`;
-    its rows add ``coverage_2sigma``, the share of drivers whose truth lies
+    Two statistics from one :func:`steer_estimator.fleet.summarize`:
+    ``'median'`` (the median of the driver's accepted fits) and ``'pooled'``
+    (the pooled profile, :func:`steer_estimator.fleet.pooled_estimate`; its
+    rows add ``coverage_2sigma``, the share of drivers whose truth lies
     within 1.96 of its standard errors).
 
-    Returns ``{quantity: {median_abs, p90_abs, max_abs, within_15, drivers}}``
-    over the drivers with at least one accepted fit.
+    Returns ``{statistic: {quantity: {median_abs, p90_abs, max_abs,
+    within_15, drivers}}}`` over the drivers with at least one accepted fit.
     """
     table = fleet.read_table(table_path)
     quantities, summaries = fleet.summarize(table, QUANTITIES)
@@ -137,7 +138,7 @@ def driver_accuracy(table_path, truth, statistic='median'):
     for path, driver in truth.items():
         by_driver.setdefault(os.path.basename(os.path.dirname(path)), driver)
     V_x = VehicleParameters().V_x
-    errors = {q: [] for q in quantities}
+    errors = {statistic: {q: [] for q in quantities} for statistic in ('median', 'pooled')}
     z = {q: [] for q in quantities}
     for summary in summaries:
         driver = by_driver.get(summary.driver_id)
@@ -147,20 +148,24 @@ def driver_accuracy(table_path, truth, statistic='median'):
         expected = dict(identifiable_combinations(values, V_x), T_I=values['T_I'],
                         T_L=values['T_L'])
         for q in quantities:
-            value = summary.median[q] if statistic == 'median' else summary.pooled[q]
-            if np.isfinite(value):
-                errors[q].append(value / expected[q] - 1.0)
-                if statistic == 'pooled':
-                    z[q].append((value - expected[q]) / summary.pooled_std[q])
+            if np.isfinite(summary.median[q]):
+                errors['median'][q].append(summary.median[q] / expected[q] - 1.0)
+            if np.isfinite(summary.pooled[q]):
+                errors['pooled'][q].append(summary.pooled[q] / expected[q] - 1.0)
+                z[q].append((summary.pooled[q] - expected[q]) / summary.pooled_std[q])
     result = {}
-    for q, e in errors.items():
-        e = np.abs(np.array(e))
-        if e.size:
-            result[q] = {'median_abs': float(np.median(e)), 'p90_abs': float(np.percentile(e, 90)),
-                         'max_abs': float(e.max()), 'within_15': float(np.mean(e <= TOLERANCE)),
-                         'drivers': int(e.size)}
-            if z[q]:
-                result[q]['coverage_2sigma'] = float(np.mean(np.abs(z[q]) <= 1.96))
+    for statistic, by_quantity in errors.items():
+        result[statistic] = {}
+        for q, e in by_quantity.items():
+            e = np.abs(np.array(e))
+            if not e.size:
+                continue
+            row = {'median_abs': float(np.median(e)), 'p90_abs': float(np.percentile(e, 90)),
+                   'max_abs': float(e.max()), 'within_15': float(np.mean(e <= TOLERANCE)),
+                   'drivers': int(e.size)}
+            if statistic == 'pooled':
+                row['coverage_2sigma'] = float(np.mean(np.abs(z[q]) <= 1.96))
+            result[statistic][q] = row
     return result
 
 
@@ -312,8 +317,7 @@ def main(argv=None):
                   f'{100 * row["median"]:>+8.1f}% {100 * row["within_15"]:>9.0f}%')
     if rows and rows[0].get('method') is not None:
         print(f'  method: {rows[0]["method"]}')
-    for statistic in ('median', 'pooled'):
-        per_driver = driver_accuracy(table_path, truth, statistic)
+    for statistic, per_driver in driver_accuracy(table_path, truth).items():
         if not per_driver:
             continue
         accuracy_summary['per_driver' if statistic == 'median' else 'per_driver_pooled'] = \
