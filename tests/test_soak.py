@@ -6,12 +6,14 @@ domain, then the outputs written and read back: so the soak script cannot
 rot silently between the (hand-run) soaks.  No timing is checked; the run
 takes 20 to 80 s of wall time, depending on the load.
 
-The simulator runs at most 4 samples per 10 ms tick (4x real time): the soak
-runs every node in one process, so the estimator's fit thread shares the GIL
-with the simulator's publishing.  At 8 samples per tick a 20 s fit took 6 to
-7 s of wall time (0.3 s alone) and only 3 of the 8 windows were fitted, the
-first one late in the drive -- too few profiles and memory samples after it
-to check anything; at 4 per tick every window was fitted (about 2 s each).
+The soak runs every node in one process.  With the estimator's fits in a
+thread (``fit_isolation:=thread``), sharing the GIL with the simulator's
+publishing, a 20 s fit took 5 to 7 s of wall time (0.3 s alone) and only 3 or
+4 of the 8 windows were fitted -- which ones depended on the machine's speed,
+so whether a profile came after each driver switch did too (a fresh-clone CI
+failed that way).  The node's default, fits in a child process, took 0.3 to
+0.7 s per window here and fitted all 8.  The simulator runs at most 4 samples
+per 10 ms tick (4x real time), which leaves a slow machine a margin.
 """
 
 import importlib.util

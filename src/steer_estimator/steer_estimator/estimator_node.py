@@ -38,7 +38,10 @@ Published
 Fitting
 -------
 See :mod:`steer_estimator.online`: fits run in the core's worker thread, one
-at a time, so the subscriptions are never blocked.  The first fit (and the
+at a time, so the subscriptions are never blocked.  With ``fit_isolation``
+``process`` (the default) that thread hands each fit to a child process
+(:class:`~steer_estimator.fit_process.FitProcess`), so a fit does not share
+the GIL with the callbacks of nodes composed into the same process.  The first fit (and the
 first after a method, model or output change or a source restart) is global
 (GA + LM); later ones follow ``fit_strategy`` (warm starts, or global fits
 with the last estimate as one more start); a warm start that loses VAF, or
@@ -65,6 +68,7 @@ from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from steer_common.spin import run_node
 
 from .estimation import METHOD_DEFAULTS, fit
+from .fit_process import FIT_ISOLATIONS, FitProcess, FitProcessError
 from .online import (DiagnosticReport, FitPolicy, GroundTruth, identifiable_quantities,
                      MAX_WINDOW_S, OnlineConfig, OnlineEstimator, parse_engine_options,
                      ProfileRecord, SAMPLE_PROBLEMS, SIGNAL_TOPICS, StatusSnapshot)
@@ -177,6 +181,12 @@ _PARAMETERS = {
                         'a signal topic silent this long (wall time) is reported '
                         'missing by name [s]',
                         {'floating_point_range': float_range(0.1, 3600.0)}, True),
+    'fit_isolation': ('process',
+                      'where the fits run: process (a child process started with the node: '
+                      'a fit keeps its speed beside busy Python code in the same process, '
+                      'e.g. nodes composed into one process) or thread (in the node\'s '
+                      'process, sharing its GIL)',
+                      {'additional_constraints': 'process or thread', 'read_only': True}, False),
     'use_ground_truth': (True, 'subscribe driver_profile/ground_truth to report errors '
                                '(never used by the fit)', {'read_only': True}, False),
     'diagnostics_period_s': (1.0, 'period of /diagnostics and estimator/status [s, wall]',
@@ -225,12 +235,23 @@ class EstimatorNode(Node):
         except (ValueError, TypeError, ParameterException) as exc:
             self.destroy_node()
             raise EstimatorConfigError(str(exc)) from None
+        if values['fit_isolation'] not in FIT_ISOLATIONS:
+            self.destroy_node()
+            raise EstimatorConfigError(f"fit_isolation must be process or thread, got "
+                                       f"{values['fit_isolation']!r}")
         self._values = values
+        self._fit_process = FitProcess() if values['fit_isolation'] == 'process' else None
+        if self._fit_process is not None:
+            try:
+                self._fit_process.launch()     # imports the engine while the window fills
+            except FitProcessError as exc:
+                self.get_logger().error(f'{exc}: the fits will try again')
         self._status_lock = threading.Lock()
         self._profile_pub = self.create_publisher(DriverProfile, PROFILE_TOPIC, PROFILE_QOS)
         self._status_pub = self.create_publisher(EstimatorStatus, STATUS_TOPIC, PROFILE_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        self._core = OnlineEstimator(config, fit_function=_engine_fit, logger=self.get_logger(),
+        self._core = OnlineEstimator(config, fit_function=self._fit_process or _engine_fit,
+                                     logger=self.get_logger(),
                                      on_state=self._publish_status,
                                      on_profile=self._publish_profile)
         self._subs = [
@@ -253,7 +274,8 @@ class EstimatorNode(Node):
             f'method {settings.method}, {settings.model} model, output {settings.output}, '
             f'initial state {settings.initial_state}, window {window.window_s:g} s hop '
             f'{window.hop_s:g} s at {window.rate_hz:g} Hz, GA {settings.ga_population} x '
-            f'{settings.ga_generations} seed {settings.seed}, min_vaf {config.min_vaf:g} %')
+            f'{settings.ga_generations} seed {settings.seed}, min_vaf {config.min_vaf:g} %, '
+            f'fits in a {values["fit_isolation"]}')
 
     # the core's parts, for tests and tools
     @property
@@ -381,10 +403,13 @@ class EstimatorNode(Node):
         return self._core.wait_idle(timeout)
 
     def destroy_node(self):
-        """Stop the fit worker (a running GA is cancelled), then destroy the node."""
+        """Stop the fit worker (a running GA is cancelled) and the fit process, then destroy."""
         core = getattr(self, '_core', None)
         if core is not None:
             core.stop(timeout=30.0)
+        fit_process = getattr(self, '_fit_process', None)
+        if fit_process is not None:
+            fit_process.close()
         return super().destroy_node()
 
 

@@ -141,10 +141,13 @@ def rows_messages(rows, offset_ns=0, rng=None):
     return messages
 
 
-@pytest.mark.parametrize('method', ['closed-loop', 'thesis'])
-def test_node_fit_equals_offline_fit_of_the_same_window(context, method):
+@pytest.mark.parametrize('method, isolation', [('closed-loop', 'process'),
+                                               ('thesis', 'thread')])
+def test_node_fit_equals_offline_fit_of_the_same_window(context, method, isolation):
     rows = simulated_rows(10.0)
-    harness = Harness(context, window_s=10.0, hop_s=10.0, seed=3, method=method, **FAST_GA)
+    harness = Harness(context, window_s=10.0, hop_s=10.0, seed=3, method=method,
+                      fit_isolation=isolation, **FAST_GA)
+    assert (harness.node._fit_process is not None) == (isolation == 'process')
     try:
         harness.send(rows_messages(rows, rng=np.random.default_rng(1)))
         assert harness.spin_until(lambda: harness.profiles, 30.0)
@@ -289,7 +292,9 @@ def test_a_topic_that_never_arrives_is_named(context):
 
 def test_an_exception_inside_a_fit_is_an_error_diagnostic(context, monkeypatch):
     rows = simulated_rows(8.0)
-    harness = Harness(context, window_s=6.0, hop_s=1.0, diagnostics_period_s=0.2, **FAST_GA)
+    # in a thread: the engine replaced here is the one that runs (a child process has its own)
+    harness = Harness(context, window_s=6.0, hop_s=1.0, diagnostics_period_s=0.2,
+                      fit_isolation='thread', **FAST_GA)
     calls = []
 
     def broken_fit(*args, **kwargs):
@@ -314,6 +319,27 @@ def test_an_exception_inside_a_fit_is_an_error_diagnostic(context, monkeypatch):
     finally:
         harness.close()
     assert calls == [1]
+
+
+def test_a_fit_process_that_dies_is_started_again_and_the_node_keeps_fitting(context):
+    import signal
+    rows = simulated_rows(8.0)
+    harness = Harness(context, window_s=6.0, hop_s=1.0, **FAST_GA)
+    try:
+        fit_process = harness.node._fit_process
+        harness.send(rows_messages(rows[:610]))
+        assert harness.spin_until(lambda: harness.profiles, 30.0)
+        first = fit_process.pid
+        assert first is not None and first != os.getpid() and fit_process.starts == 1
+        os.kill(first, signal.SIGKILL)
+        harness.send(rows_messages(rows[610:720]))
+        assert harness.spin_until(lambda: len(harness.profiles) >= 2, 30.0)
+        assert fit_process.starts == 2 and fit_process.pid not in (None, first)
+        assert harness.node.counters()['fit_errors'] == 0
+    finally:
+        harness.close()
+    # destroying the node stops its fit process
+    assert fit_process.pid is None
 
 
 def test_windows_failing_excitation_or_min_vaf_are_rejected_with_the_reason(context):
@@ -435,6 +461,7 @@ def test_parameters_change_at_run_time_atomically(context):
     ({'model': 'nope'}, 'unknown model'),
     ({'window_s': 10.0, 'hop_s': 20.0}, 'must not exceed'),
     ({'engine_options': 'population=5'}, 'unknown or reserved'),
+    ({'fit_isolation': 'fork'}, 'process or thread'),
 ])
 def test_invalid_start_parameters_raise_with_the_reason(context, parameters, reason):
     with pytest.raises(EstimatorConfigError, match=reason):
