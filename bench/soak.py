@@ -127,6 +127,10 @@ def _parser() -> argparse.ArgumentParser:
                         help='estimator window_s (60, as steer-demo --control)')
     parser.add_argument('--hop', type=float, default=10.0,
                         help='estimator hop_s (10, as steer-demo --control)')
+    parser.add_argument('--fit-isolation', choices=('process', 'thread'), default='process',
+                        help='the estimator\'s fit_isolation: process (its default: fits in a '
+                             'child process) or thread (fits share this process\'s GIL with '
+                             'every node of the soak)')
     parser.add_argument('--tracemalloc', action='store_true',
                         help='trace Python allocations (slow: the loop ran at 0.2x real time '
                              'on 2 cores): snapshots at the end of the warm-up and at the end, '
@@ -145,9 +149,26 @@ def _parser() -> argparse.ArgumentParser:
 
 
 # ---------------------------------------------------------------------------- process
-def proc_status() -> Dict[str, float]:
-    """Return ``rss_mb``, ``hwm_mb`` and ``threads`` of this process (Linux ``/proc``)."""
+def proc_status(pid='self') -> Dict[str, float]:
+    """Return ``rss_mb``, ``hwm_mb`` and ``threads`` of a process (Linux ``/proc``).
+
+    ``pid``: ``'self'`` (this process), or another's id; NaN values when it
+    is gone.
+    """
     values = {'rss_mb': math.nan, 'hwm_mb': math.nan, 'threads': math.nan}
+    if pid != 'self':
+        try:
+            with open(f'/proc/{int(pid)}/status') as status:
+                for line in status:
+                    key, _, rest = line.partition(':')
+                    if key in ('VmRSS', 'VmHWM'):
+                        values['rss_mb' if key == 'VmRSS' else 'hwm_mb'] = \
+                            int(rest.split()[0]) / 1024.0
+                    elif key == 'Threads':
+                        values['threads'] = int(rest)
+        except (OSError, ValueError):
+            pass
+        return values
     try:
         with open('/proc/self/status') as status:
             for line in status:
@@ -348,7 +369,9 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
         ``backlog_est_<signal>``, ``backlog_ctl_<signal>``, ``backlog_assist`` (now)
         and ``backlog_max`` (largest since the last row), ``lost_est``,
         ``lost_ctl``, ``lost_assist`` (published - received, including in flight),
-        ``est_buffered``, ``ctl_pending``, ``ctl_pending_max``, the estimator's
+        ``fit_rss_mb`` and ``fit_process_starts`` (the estimator's fit process;
+        NaN and 0 when it fits in a thread), ``est_buffered``, ``ctl_pending``,
+        ``ctl_pending_max``, the estimator's
         ``fits_done``, ``fits_rejected``, ``fit_errors``, ``published``,
         ``skipped_windows``, ``late``, ``evicted``, ``gaps``, the controller's
         ``ctl_samples``, ``ctl_late``, ``ctl_dropped_pending``,
@@ -493,6 +516,10 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
             row['lost_est'] = sum(current[f'backlog_est_{s}'] for s in SIGNALS)
             row['lost_ctl'] = sum(current[f'backlog_ctl_{s}'] for s in CONTROLLER_SIGNALS)
             row['lost_assist'] = current['backlog_assist']
+            # the estimator's fit process (its default): its memory is not in this one's
+            child = proc_status(est['fit_process_pid']) if est.get('fit_process_pid') else {}
+            row['fit_rss_mb'] = child.get('rss_mb', math.nan)
+            row['fit_process_starts'] = est.get('fit_process_starts', 0)
             row['est_buffered'] = est['buffered_samples']
             row['fitting'] = 1.0 if est['fitting'] else 0.0
             row['est_interpolated'] = est['interpolated']
@@ -681,6 +708,7 @@ def summarize(result: SoakResult, warmup_s: float) -> dict:
                       'end': blocks[-1]},
         'py_blocks_slope_per_sim_hour': block_slope,
         'gc_objects': {'start': at(0, 'gc_objects'), 'end': at(-1, 'gc_objects')},
+        'fit_process_rss_mb': _fit_process_rss(series),
         'threads': {'min': min(series['threads']), 'max': max(series['threads']),
                     'end': at(-1, 'threads')},
         'backlog_max': {name: max(series[name]) for name in backlog_columns},
@@ -715,6 +743,18 @@ def summarize(result: SoakResult, warmup_s: float) -> dict:
     return summary
 
 
+def _fit_process_rss(series: Series) -> dict:
+    """Return the fit process's RSS [MB] after its first fit (min, max, end) and its starts."""
+    rows = [(rss, starts) for rss, done, starts in zip(
+        series.columns.get('fit_rss_mb', ()), series['fits_done'],
+        series.columns.get('fit_process_starts', ())) if done >= 1 and math.isfinite(rss)]
+    values = [rss for rss, _ in rows]
+    return {'min': min(values) if values else math.nan,
+            'max': max(values) if values else math.nan,
+            'end': values[-1] if values else math.nan,
+            'starts': max((s for _, s in rows), default=0)}
+
+
 def _mode(result: SoakResult) -> str:
     """Describe how the simulator was paced (lockstep, or the batch sizes used)."""
     c = result.conditions
@@ -735,6 +775,7 @@ def report_lines(result: SoakResult, summary: dict) -> List[str]:
     lat = summary['fit_latency_s']
     fits = summary['fits']
     load = summary['load_average']
+    child = summary.get('fit_process_rss_mb') or {'starts': 0}
     lines = [
         f'soak: {c["hours"]:g} h simulated ({summary["simulated_s"]:.0f} s) in '
         f'{summary["drive_wall_time_s"]:.0f} s wall ({summary["realtime_factor"]:.2f}x real '
@@ -756,6 +797,9 @@ def report_lines(result: SoakResult, summary: dict) -> List[str]:
         f'warm-up); gc objects {summary["gc_objects"]["start"]:.0f} -> '
         f'{summary["gc_objects"]["end"]:.0f}',
         f'  threads: {summary["threads"]["min"]:.0f} .. {summary["threads"]["max"]:.0f}',
+        f'  fit process RSS after its first fit: {child["min"]:.1f} .. {child["max"]:.1f} MB '
+        f'(end {child["end"]:.1f}), started {child["starts"]:.0f} time(s)'
+        if child['starts'] else '  fits in the estimator\'s thread (no fit process)',
         '  queues (max): backlog ' + ', '.join(
             f'{k[len("backlog_"):]} {v:.0f}' for k, v in summary['backlog_max'].items()
             if k != 'backlog_max') + f' (depth {c["signal_depth"]}); estimator buffer '
@@ -854,6 +898,10 @@ def plot(result: SoakResult, summary: dict, out: str) -> List[str]:
         ax.plot([xs[0], xs[-1]], [my + slope * (xs[0] - mx), my + slope * (xs[-1] - mx)],
                 color='tab:red', lw=1.5,
                 label=f'fit after the warm-up: {slope:+.2f} MB per simulated hour')
+    child = series.columns.get('fit_rss_mb')
+    if child is not None and any(math.isfinite(v) for v in child):
+        ax.plot(t_h, list(child), '.-', ms=3, lw=0.8, color='tab:purple',
+                label='RSS of the fit process')
     ax.axvspan(0, warm, color='tab:orange', alpha=0.1, label='warm-up')
     mark_switches(ax)
     ax.set_ylabel('RSS [MB]')
@@ -1002,9 +1050,9 @@ def main(argv: Optional[list] = None) -> int:
     mode = 'lockstep' if args.lockstep else f'batch_size {args.batch_size} ({args.pace})'
     print(f'soak.py: {hours:g} h simulated, a switch every {switch_every:g} s through '
           f'{", ".join(DRIVERS)}, {mode}, remnant {args.remnant:g} N m, estimator window '
-          f'{args.window:g} s hop {args.hop:g} s, controller shared (authority '
-          f'{args.authority:g}); samples every {sample_every:g} s to {args.out}/; load '
-          f'average {os.getloadavg()[0]:.2f}', flush=True)
+          f'{args.window:g} s hop {args.hop:g} s, fits in a {args.fit_isolation}, controller '
+          f'shared (authority {args.authority:g}); samples every {sample_every:g} s to '
+          f'{args.out}/; load average {os.getloadavg()[0]:.2f}', flush=True)
 
     def on_sample(row, result):
         print(f'  {row["t_sim"] / 60:7.1f} min  wall {row["wall"]:7.1f} s  RSS '
@@ -1023,7 +1071,8 @@ def main(argv: Optional[list] = None) -> int:
                             warmup_s=warmup, batch_size=args.batch_size, pace=args.pace,
                             lockstep=args.lockstep, authority=args.authority,
                             remnant=args.remnant, scenario=args.scenario, seed=args.seed,
-                            estimator_parameters={'window_s': args.window, 'hop_s': args.hop},
+                            estimator_parameters={'window_s': args.window, 'hop_s': args.hop,
+                                                  'fit_isolation': args.fit_isolation},
                             trace_malloc=args.tracemalloc, context=ctx, on_sample=on_sample,
                             log_level=LoggingSeverity.WARN, timeout=timeout)
         finally:

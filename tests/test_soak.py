@@ -120,6 +120,13 @@ def test_memory_and_queues_stay_bounded(run):
     after = [rss for done, rss in zip(series['fits_done'], series['rss_mb']) if done >= 1]
     assert len(after) >= 5
     assert max(after) - min(after) < 30.0, after
+    # the fits ran in the estimator's child process (its default): its memory too, and it
+    # was started once (never died, no fit cancelled)
+    child = [rss for done, rss in zip(series['fits_done'], series['fit_rss_mb']) if done >= 1]
+    assert len(child) >= 5 and all(math.isfinite(rss) and rss > 0 for rss in child), child
+    assert max(child) - min(child) < 30.0, child
+    assert set(series['fit_process_starts']) == {1.0}
+    assert run.estimator['fit_process_pid'] not in (0, os.getpid())
 
 
 def test_drivers_switch_in_turn_and_the_truths_arrive(run):
@@ -181,6 +188,8 @@ def test_outputs_are_written_and_read_back(run, tmp_path):
     assert summary['threads']['max'] >= summary['threads']['min'] >= 1
     lines = soak.report_lines(run, summary)
     assert any('lost in total: 0' in line for line in lines)
+    assert summary['fit_process_rss_mb']['starts'] == 1
+    assert any('fit process RSS after its first fit' in line for line in lines)
     paths = soak.write_outputs(run, summary, str(tmp_path))
     names = {os.path.basename(p) for p in paths}
     assert {'samples.csv', 'profiles.csv', 'summary.json', 'soak_memory.png',

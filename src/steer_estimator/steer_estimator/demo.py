@@ -84,6 +84,10 @@ def _parser() -> argparse.ArgumentParser:
                         help='GA generations (0: the method\'s default)')
     parser.add_argument('--fit-seed', type=int, default=0, help='GA seed (0)')
     parser.add_argument('--min-vaf', type=float, default=50.0, help='min_vaf [%%] (50)')
+    parser.add_argument('--fit-isolation', default='process', choices=('process', 'thread'),
+                        help='the estimator\'s fit_isolation: process (its default: fits in a '
+                             'child process, not sharing this process\'s GIL with the '
+                             'simulator) or thread')
     parser.add_argument('--batch-size', type=int, default=3,
                         help='as fast as possible: samples per 10 ms tick (3: about 3x real '
                              'time, so that most hops get a fit on two cores)')
@@ -747,7 +751,7 @@ def _main_control(args) -> int:
     parameters = {'window_s': window, 'hop_s': hop, 'output': args.output,
                   'method': args.method, 'population': args.population,
                   'generations': args.generations, 'seed': args.fit_seed,
-                  'min_vaf': args.min_vaf}
+                  'min_vaf': args.min_vaf, 'fit_isolation': args.fit_isolation}
     try:
         result = run_control_loop(duration=args.duration, scenario=args.scenario,
                                   driver=args.driver, remnant=args.remnant, seed=args.seed,
@@ -802,7 +806,7 @@ def main(argv: Optional[list] = None) -> int:
     parameters = {'window_s': args.window, 'hop_s': args.hop, 'output': args.output,
                   'method': args.method, 'population': args.population,
                   'generations': args.generations, 'seed': args.fit_seed,
-                  'min_vaf': args.min_vaf}
+                  'min_vaf': args.min_vaf, 'fit_isolation': args.fit_isolation}
     try:
         result = run_loop(duration=args.duration, scenario=args.scenario, driver=args.driver,
                           switch_driver=args.switch_driver, switch_time=switch_time,

@@ -386,9 +386,16 @@ class EstimatorNode(Node):
         """Return a snapshot of the window statistics and the fit counters.
 
         :meth:`OnlineEstimator.counters`, including the buffer
-        (``buffered_samples``, ``buffer_capacity``, ``fitting``).
+        (``buffered_samples``, ``buffer_capacity``, ``fitting``), and the fit
+        process: ``fit_process_pid`` (0 when none runs, or fits are in a thread)
+        and ``fit_process_starts`` (more than one: it died or a fit was
+        cancelled, and it was started again).
         """
-        return self._core.counters()
+        counts = self._core.counters()
+        fit_process = self._fit_process
+        counts['fit_process_pid'] = (fit_process.pid or 0) if fit_process is not None else 0
+        counts['fit_process_starts'] = fit_process.starts if fit_process is not None else 0
+        return counts
 
     def idle(self) -> bool:
         """Whether no fit is running and no window is due right now."""
