@@ -38,8 +38,8 @@ Throughput.  As fast as possible the simulator steps ``--batch-size``
 samples per 10 ms timer tick (at most ``batch_size * 100`` samples/s), and
 rclpy's executor takes one message per ready subscription per wait: the
 backlog grows whenever a tick publishes more than the executor takes in
-10 ms (the fit thread holds the GIL while it runs), and above 1000 per topic
-samples are lost.  ``--lockstep`` runs the simulator in lockstep with the
+10 ms (with ``--fit-isolation thread`` the fit thread also holds the GIL
+while it runs), and above 1000 per topic samples are lost.  ``--lockstep`` runs the simulator in lockstep with the
 controller instead (each sample waits for its assist, as ``steer-demo
 --control`` does): no batch, no backlog, as fast as the round trip.
 
@@ -153,24 +153,12 @@ def proc_status(pid='self') -> Dict[str, float]:
     """Return ``rss_mb``, ``hwm_mb`` and ``threads`` of a process (Linux ``/proc``).
 
     ``pid``: ``'self'`` (this process), or another's id; NaN values when it
-    is gone.
+    is gone (this process without ``/proc``: the peak and the thread count
+    from :mod:`resource` and :mod:`threading`).
     """
     values = {'rss_mb': math.nan, 'hwm_mb': math.nan, 'threads': math.nan}
-    if pid != 'self':
-        try:
-            with open(f'/proc/{int(pid)}/status') as status:
-                for line in status:
-                    key, _, rest = line.partition(':')
-                    if key in ('VmRSS', 'VmHWM'):
-                        values['rss_mb' if key == 'VmRSS' else 'hwm_mb'] = \
-                            int(rest.split()[0]) / 1024.0
-                    elif key == 'Threads':
-                        values['threads'] = int(rest)
-        except (OSError, ValueError):
-            pass
-        return values
     try:
-        with open('/proc/self/status') as status:
+        with open(f'/proc/{pid}/status') as status:
             for line in status:
                 key, _, rest = line.partition(':')
                 if key == 'VmRSS':
@@ -180,9 +168,10 @@ def proc_status(pid='self') -> Dict[str, float]:
                 elif key == 'Threads':
                     values['threads'] = int(rest)
     except OSError:
-        import resource
-        values['hwm_mb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        values['threads'] = threading.active_count()
+        if pid == 'self':
+            import resource
+            values['hwm_mb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+            values['threads'] = threading.active_count()
     return values
 
 
