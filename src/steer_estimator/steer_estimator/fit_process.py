@@ -75,11 +75,18 @@ def _serve(conn) -> None:
     try:
         from .estimation import fit
     except BaseException as exc:  # noqa: B902 -- reported to the parent, then exit
-        conn.send(('error', _portable(exc)))
+        try:
+            conn.send(('error', _portable(exc)))
+        except OSError:
+            pass
         return
-    conn.send(('ready', os.getpid()))
+    try:
+        conn.send(('ready', os.getpid()))
+    except OSError:                     # the parent is gone already (BrokenPipeError)
+        return
 
     def progress(generation, generations, best_cost):
+        # (a parent that is gone raises OSError here: the fit ends, the send below returns)
         conn.send(('progress', (generation, generations, best_cost)))
 
     while True:
@@ -98,7 +105,7 @@ def _serve(conn) -> None:
             reply = ('error', _portable(exc))
         try:
             conn.send(reply)
-        except (BrokenPipeError, OSError):
+        except OSError:                 # the parent is gone (BrokenPipeError)
             return
 
 
