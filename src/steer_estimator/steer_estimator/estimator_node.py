@@ -41,11 +41,12 @@ See :mod:`steer_estimator.online`: fits run in the core's worker thread, one
 at a time, so the subscriptions are never blocked.  With ``fit_isolation``
 ``process`` (the default) that thread hands each fit to a child process
 (:class:`~steer_estimator.fit_process.FitProcess`), so a fit does not share
-the GIL with the callbacks of nodes composed into the same process.  The first fit (and the
-first after a method, model or output change or a source restart) is global
-(GA + LM); later ones follow ``fit_strategy`` (warm starts, or global fits
-with the last estimate as one more start); a warm start that loses VAF, or
-that the engine refuses, is redone globally on the same window.
+the GIL with the callbacks of nodes composed into the same process.  The
+first fit (and the first after a method, model or output change or a source
+restart) is global (GA + LM); later ones follow ``fit_strategy`` (warm
+starts, or global fits with the last estimate as one more start); a warm
+start that loses VAF, or that the engine refuses, is redone globally on the
+same window.
 """
 
 from __future__ import annotations
