@@ -74,6 +74,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.signal
 import scipy.stats
+from steer_model.lpv import check_speed, interval_speeds, is_constant_speed
 from steer_model.observer import ObserverSettings, VehicleObserver, VehicleStates
 from steer_model.parameters import VehicleParameters, parameter_names
 from steer_model.simulate import discretize, lsim
@@ -82,10 +83,12 @@ from steer_model.statespace import (SIMPLIFIED_NMS_REFERENCE, StateSpace, build_
 
 from .ga import run_ga
 from .identifiability import residual_whiteness
+from .lpv_regressors import LPV_REGRESSOR_NAMES, lpv_regressors
 
 __all__ = [
     'REGRESSOR_NAMES',
     'NUISANCE_NAMES',
+    'LPV_NUISANCE_NAMES',
     'NoiseModel',
     'innovation_whiteness',
     'DriverWindow',
@@ -100,6 +103,11 @@ __all__ = [
 REGRESSOR_NAMES = ('far', 'near', 'near_lag', 'wheel')
 #: Nuisance regressors: free responses of the driver's states and an offset.
 NUISANCE_NAMES = ('mode_T_I', 'offset')
+#: At a changing speed (:mod:`steer_estimator.lpv_regressors`): the initial
+#: state's mode and a near-point-angle offset (a steady crab in a side wind, which
+#: the lateral error cannot tell from none) reach the torque through the gains
+#: ``G_k / V_k``, so they come as ``1 / V`` and ``nu / V`` too.
+LPV_NUISANCE_NAMES = ('mode_T_I', 'mode_T_I_v', 'offset', 'near_offset', 'near_offset_v')
 _GRID = 2.0 ** -36       # see steer_estimator.lm: reproducible MINPACK runs
 
 
@@ -301,7 +309,7 @@ class _Coefficients:
 
     T_I: float
     tau_p: float
-    beta: np.ndarray          # (4,) coefficients of REGRESSOR_NAMES
+    beta: np.ndarray          # (4,) coefficients of REGRESSOR_NAMES (7 of LPV_REGRESSOR_NAMES)
 
 
 class DriverWindow:
@@ -324,19 +332,28 @@ class DriverWindow:
         Seconds at the start left out of the criterion [s]: the fast free
         responses of the driver's initial state (``exp(-2t/tau_p)``,
         ``exp(-t/T_N)``) have decayed by then.
+    speed : array_like, shape (N,), optional
+        Measured speed [m/s].  A constant one is the vehicle's ``V_x``; one
+        that changes makes the window frozen-speed LPV
+        (:mod:`steer_estimator.lpv_regressors`): the regressors and the
+        coefficients of :data:`LPV_REGRESSOR_NAMES`, the nuisance of
+        :data:`LPV_NUISANCE_NAMES`, the combinations at the reference speed
+        :attr:`reference_speed` (the window's mean), and ``K_r`` a parameter
+        of the search (the full model).
 
     Notes
     -----
     Parameterization of the search (*identifiable* parameters, logarithms):
-    full model ``log [G*K_p, G*K_c, K_t, T_I, T_L, tau_p]``, simplified
+    full model ``log [G*K_p, G*K_c, K_t, T_I, T_L, tau_p]`` (and ``K_r`` when
+    the speed changes; ``G = K_r V + K_t`` at the reference speed), simplified
     ``log [K_p, K_c, T_I, T_L, tau_p]`` (:attr:`search_names`).
     """
 
     def __init__(self, curvature, near_angle, wheel_angle, torque, dt: float,
                  model: str = 'full', vehicle: Optional[VehicleParameters] = None,
                  decimation: int = 1, nms_reference: Optional[dict] = None,
-                 burn_in: float = 1.0):
-        self.vehicle = vehicle or VehicleParameters()
+                 burn_in: float = 1.0, speed=None):
+        vehicle = vehicle or VehicleParameters()
         self.model = model
         step = int(decimation)
         inputs = np.column_stack([curvature, near_angle, wheel_angle]).astype(float)
@@ -344,6 +361,24 @@ class DriverWindow:
         self.torque = np.ascontiguousarray(np.asarray(torque, dtype=float)[::step])
         self.dt = float(dt) * step
         self.n_samples = self.torque.size
+        self.lpv = False
+        self.speed = None
+        if speed is not None:
+            speed = check_speed(speed, inputs.shape[0])[::step]
+            if is_constant_speed(speed):
+                if speed[0] != vehicle.V_x:
+                    vehicle = vehicle.replace(V_x=float(speed[0]))
+            else:
+                self.lpv = True
+                self.speed = np.ascontiguousarray(speed)
+                reference = float(np.mean(speed))
+                vehicle = vehicle.replace(V_x=reference)
+                middle = interval_speeds(speed)
+                self._gain = np.ascontiguousarray(1.0 / middle)
+                self._nu = np.ascontiguousarray(middle / reference - 1.0)
+                self._sample_gain = 1.0 / speed
+                self._sample_nu = speed / reference - 1.0
+        self.vehicle = vehicle
         self.skip = int(round(burn_in / self.dt))
         if self.n_samples - self.skip < 10:
             raise ValueError(f'the window of {self.n_samples} samples is too short for the '
@@ -354,6 +389,8 @@ class DriverWindow:
         self.reference = reference
         self.search_names = (('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L', 'tau_p') if model == 'full'
                              else ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p'))
+        if self.lpv and model == 'full':
+            self.search_names = self.search_names + ('K_r',)
         self._time = np.arange(self.n_samples) * self.dt
         self._whitened = None
         self._last_member = None          # see _member
@@ -365,56 +402,96 @@ class DriverWindow:
 
     # ------------------------------------------------------------ coefficients
     @property
+    def reference_speed(self) -> float:
+        """Speed [m/s] of ``G = K_r V + K_t`` in the combinations (the window's mean when LPV)."""
+        return float(self.vehicle.V_x)
+
+    @property
+    def regressor_names(self) -> tuple:
+        """Names of the regressors (:data:`REGRESSOR_NAMES`, or the LPV ones)."""
+        return LPV_REGRESSOR_NAMES if self.lpv else REGRESSOR_NAMES
+
+    @property
+    def nuisance_names(self) -> tuple:
+        """Names of the nuisance regressors."""
+        return LPV_NUISANCE_NAMES if self.lpv else NUISANCE_NAMES
+
+    @property
     def _gain_reference(self) -> float:
         """Simplified model: ``G = K_r V_x + K_t`` of the fixed block."""
         return self.reference['K_r'] * self.vehicle.V_x + self.reference['K_t']
+
+    def _share(self, K_r: float, K_t: float) -> float:
+        """``lambda = K_r V_ref / (K_r V_ref + K_t)``: the internal model's share of ``G``."""
+        internal = K_r * self.vehicle.V_x
+        return internal / (internal + K_t)
 
     def coefficients(self, z: np.ndarray) -> _Coefficients:
         """Regressor coefficients of the log-parameters ``z`` (:attr:`search_names`)."""
         values = np.exp(z)
         V = self.vehicle.V_x
         if self.model == 'full':
-            gkp, gkc, k_t, T_I, T_L, tau_p = values
+            gkp, gkc, k_t, T_I, T_L, tau_p = values[:6]
+            share = self._share(values[6], k_t) if self.lpv else 0.0
         else:
             k_p, k_c, T_I, T_L, tau_p = values
             G = self._gain_reference
             gkp, gkc, k_t = G * k_p, G * k_c, self.reference['K_t']
+            share = self._share(self.reference['K_r'], k_t)
         ratio = T_L / T_I
-        beta = np.array([gkp, -(gkc / V) * ratio, -(gkc / V) * (1.0 - ratio), -k_t])
+        if not self.lpv:
+            beta = np.array([gkp, -(gkc / V) * ratio, -(gkc / V) * (1.0 - ratio), -k_t])
+        else:
+            base = np.array([gkp, -gkc * ratio, -gkc * (1.0 - ratio)])
+            beta = np.concatenate([base, [-k_t], share * base])
         return _Coefficients(float(T_I), float(tau_p), beta)
 
     def coefficient_jacobian(self, z: np.ndarray) -> np.ndarray:
-        """Return ``d beta / d z`` through the coefficients only, shape (4, len(z)).
+        """Return ``d beta / d z`` through the coefficients only, shape (n_beta, len(z)).
 
         T_I and tau_p also move the filters; that part is not included here.
         """
         c = self.coefficients(z)
         b = c.beta
         names = self.search_names
-        jac = np.zeros((4, len(names)))
-        ratio_term = -b[1]                          # (G K_c / V) T_L / T_I
+        jac = np.zeros((b.size, len(names)))
+        blocks = [(0, 1, 2)] + ([(4, 5, 6)] if self.lpv else [])
+        share = None
+        if self.lpv:
+            values = np.exp(np.asarray(z, dtype=float))
+            share = (self._share(values[6], values[2]) if self.model == 'full'
+                     else self._share(self.reference['K_r'], self.reference['K_t']))
         for j, name in enumerate(names):
-            if name in ('G*K_p', 'K_p'):
-                jac[0, j] = b[0]
-            elif name in ('G*K_c', 'K_c'):
-                jac[1, j], jac[2, j] = b[1], b[2]
-            elif name == 'K_t':
+            for far, near, lag in blocks:
+                ratio_term = -b[near]                       # G K_c T_L / T_I (/ V)
+                if name in ('G*K_p', 'K_p'):
+                    jac[far, j] = b[far]
+                elif name in ('G*K_c', 'K_c'):
+                    jac[near, j], jac[lag, j] = b[near], b[lag]
+                elif name == 'T_L':
+                    jac[near, j], jac[lag, j] = -ratio_term, ratio_term
+                elif name == 'T_I':
+                    jac[near, j], jac[lag, j] = ratio_term, -ratio_term
+            if name == 'K_t':
                 jac[3, j] = b[3]
-            elif name == 'T_L':
-                jac[1, j], jac[2, j] = -ratio_term, ratio_term
-            elif name == 'T_I':
-                jac[1, j], jac[2, j] = ratio_term, -ratio_term
+                if self.lpv:      # d log(lambda) / d log(K_t) = -(1 - lambda)
+                    jac[4:7, j] = -(1.0 - share) * b[4:7]
+            elif name == 'K_r':   # d log(lambda) / d log(K_r) = 1 - lambda
+                jac[4:7, j] = (1.0 - share) * b[4:7]
         return jac
 
     def physical(self, z: np.ndarray, K_r: Optional[float] = None) -> dict:
         """Return the model parameters of ``z``.
 
-        Full model: ``K_r`` picks the point on the unidentifiable line (default
-        the simplified model's reference).
+        Full model at a constant speed: ``K_r`` picks the point on the
+        unidentifiable line (default the simplified model's reference); when
+        the speed changes ``K_r`` is part of ``z``.
         """
         values = dict(zip(self.search_names, np.exp(np.asarray(z, dtype=float)).tolist()))
         if self.model == 'simplified':
             return {n: values[n] for n in parameter_names('simplified')}
+        if 'K_r' in values:
+            K_r = values['K_r']
         K_r = self.reference['K_r'] if K_r is None else float(K_r)
         G = K_r * self.vehicle.V_x + values['K_t']
         return {'K_p': values['G*K_p'] / G, 'K_c': values['G*K_c'] / G, 'T_I': values['T_I'],
@@ -425,8 +502,11 @@ class DriverWindow:
         if self.model == 'simplified':
             return np.log([parameters[n] for n in self.search_names])
         G = parameters['K_r'] * self.vehicle.V_x + parameters['K_t']
-        return np.log([G * parameters['K_p'], G * parameters['K_c'], parameters['K_t'],
-                       parameters['T_I'], parameters['T_L'], parameters['tau_p']])
+        values = [G * parameters['K_p'], G * parameters['K_c'], parameters['K_t'],
+                  parameters['T_I'], parameters['T_L'], parameters['tau_p']]
+        if self.lpv:
+            values.append(parameters['K_r'])
+        return np.log(values)
 
     # ------------------------------------------------------------ simulation
     def regressors(self, T_I, tau_p, noise: Optional['NoiseModel'] = None
@@ -453,11 +533,28 @@ class DriverWindow:
         """
         T_I = np.atleast_1d(np.asarray(T_I, dtype=float))
         tau_p = np.atleast_1d(np.asarray(tau_p, dtype=float))
+        t = self._time
+        if self.lpv:
+            # time-varying filters: A(q) is applied to their outputs (it does not
+            # commute with them), from a zero past as for the inputs at constant speed
+            with np.errstate(all='ignore'):
+                system = discretize(regressor_system(T_I, tau_p, self.vehicle), self.dt, 'foh')
+                y = lpv_regressors(system, self.inputs, self._gain, self._nu)
+                if noise is not None and noise.coefficients:
+                    self._whitened_inputs(noise)
+                    y = _fir(noise.polynomial, y)
+            mode = np.exp(-t[None, :] / T_I[:, None]) * self._sample_gain[None, :]
+            nuisance = np.empty((T_I.size, self.n_samples, 5))
+            nuisance[:, :, 0] = mode
+            nuisance[:, :, 1] = mode * self._sample_nu[None, :]
+            nuisance[:, :, 2] = 1.0
+            nuisance[:, :, 3] = self._sample_gain[None, :]
+            nuisance[:, :, 4] = (self._sample_gain * self._sample_nu)[None, :]
+            return y, nuisance
         inputs = self.inputs if noise is None else self._whitened_inputs(noise)
         with np.errstate(all='ignore'):
             system = discretize(regressor_system(T_I, tau_p, self.vehicle), self.dt, 'foh')
             y = lsim(system, inputs)
-        t = self._time
         nuisance = np.empty((T_I.size, self.n_samples, 2))
         nuisance[:, :, 0] = np.exp(-t[None, :] / T_I[:, None])
         nuisance[:, :, 1] = 1.0
@@ -471,6 +568,24 @@ class DriverWindow:
                                   polynomial, [1.0], self.inputs, axis=0)),
                               scipy.signal.lfilter(polynomial, [1.0], self.torque))
         return self._whitened[1]
+
+    def _design(self, regressors: np.ndarray, nuisance: np.ndarray, y: np.ndarray):
+        """Least-squares design ``X`` and target of regressors (P, M, r), nuisance, torque (M,).
+
+        Full model: every regressor's coefficient is free (at a changing speed
+        seven: the constraint that the ``_v`` coefficients are ``lambda`` times
+        their twins' is relaxed, which only lowers the concentrated cost).
+        Simplified: the wheel coefficient is fixed (``-K_t`` of the reference
+        block) and, at a changing speed, so is ``lambda``.
+        """
+        if self.model == 'full':
+            return np.concatenate([regressors, nuisance], axis=2), y
+        y = y[None, :] + self.reference['K_t'] * regressors[:, :, 3]
+        base = regressors[:, :, :3]
+        if self.lpv:
+            share = self._share(self.reference['K_r'], self.reference['K_t'])
+            base = base + share * regressors[:, :, 4:7]
+        return np.concatenate([base, nuisance], axis=2), y
 
     def residual_count(self, order: int) -> int:
         """Return the number of innovations with an AR polynomial of ``order``."""
@@ -487,13 +602,7 @@ class DriverWindow:
         start = self.skip if noise is None else max(noise.order, self.skip)
         regressors, nuisance = regressors[:, start:], nuisance[:, start:]
         torque = self.torque if noise is None else self._whitened[2]
-        y = torque[start:]
-        if self.model == 'full':
-            X = np.concatenate([regressors, nuisance], axis=2)
-        else:
-            # the wheel coefficient is fixed (-K_t of the reference block)
-            y = y[None, :] + self.reference['K_t'] * regressors[:, :, 3]
-            X = np.concatenate([regressors[:, :, :3], nuisance], axis=2)
+        X, y = self._design(regressors, nuisance, torque[start:])
         y = np.broadcast_to(y, X.shape[:2])
         with np.errstate(all='ignore'):
             transposed = X.transpose(0, 2, 1)
@@ -586,13 +695,20 @@ class DriverWindow:
         ``floors`` (by :attr:`search_names`), as :meth:`initial_coefficients`.
         """
         solution = np.asarray(coefficients, dtype=float)
-        V = self.vehicle.V_x
+        V = 1.0 if self.lpv else self.vehicle.V_x     # the LPV regressors carry the 1 / V
         gkp = solution[0]
         gkc = -(solution[1] + solution[2]) * V
         T_L = T_I * solution[1] / (solution[1] + solution[2]) if gkc != 0 else -1.0
         values = {'T_I': T_I, 'tau_p': tau_p, 'T_L': T_L}
         if self.model == 'full':
             values.update({'G*K_p': gkp, 'G*K_c': gkc, 'K_t': -solution[3]})
+            if self.lpv:
+                # lambda = K_r V / G: the _v coefficients over their twins', by least squares
+                base, varying = solution[:3], solution[4:7]
+                with np.errstate(all='ignore'):
+                    share = float(base @ varying / (base @ base))
+                    values['K_r'] = (share * values['K_t'] / ((1.0 - share) * self.vehicle.V_x)
+                                     if 0.0 < share < 1.0 else -1.0)
         else:
             G = self._gain_reference
             values.update({'K_p': gkp / G, 'K_c': gkc / G})
@@ -613,12 +729,8 @@ class DriverWindow:
         """
         regressors, nuisance = self.regressors([T_I], [tau_p])
         regressors, nuisance = regressors[:, self.skip:], nuisance[:, self.skip:]
-        y = self.torque[self.skip:].copy()
-        if self.model == 'full':
-            X = np.concatenate([regressors[0], nuisance[0]], axis=1)
-        else:
-            y = y + self.reference['K_t'] * regressors[0, :, 3]
-            X = np.concatenate([regressors[0, :, :3], nuisance[0]], axis=1)
+        X, y = self._design(regressors, nuisance, self.torque[self.skip:].copy())
+        X, y = X[0], np.broadcast_to(y, X.shape[:2])[0]
         solution = np.linalg.lstsq(X, y, rcond=None)[0]
         return self.search_vector_from_coefficients(T_I, tau_p, solution, floors)
 
@@ -785,6 +897,19 @@ class _Evaluation:
     valid: bool
 
 
+def _fir(polynomial: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A(q) x`` along axis 1 of ``x`` (P, N, r) from a zero past.
+
+    What ``scipy.signal.lfilter(polynomial, [1], x, axis=1)`` returns, as a
+    few whole-array multiply-adds: lfilter runs a 3-D array one column at a
+    time through ``numpy.apply_along_axis`` (measured: a third of an LPV fit).
+    """
+    out = polynomial[0] * x
+    for lag in range(1, polynomial.size):
+        out[:, lag:] += polynomial[lag] * x[:, :-lag]
+    return out
+
+
 def _orthonormal_basis(columns: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
     """Orthonormal basis of the span of ``columns`` (rank-revealing).
 
@@ -841,6 +966,10 @@ class ClosedLoopOutcome:
     basin : dict or None
         What the basin check did (:func:`_basin_check`); ``None`` when it
         did not run (a warm start, ``basin_check`` off, a white noise model).
+    reference_speed : float
+        Speed [m/s] of ``G`` in the combinations (:attr:`DriverWindow.reference_speed`).
+    nuisance_names : tuple of str
+        Names of ``nuisance`` (:data:`NUISANCE_NAMES` or :data:`LPV_NUISANCE_NAMES`).
     profile : dict or None
         The basin check's grid as a profile likelihood: ``members`` (P, 2)
         ``[T_I, tau_p]``, ``costs`` (P,) their concentrated joint costs,
@@ -865,6 +994,8 @@ class ClosedLoopOutcome:
     screening: Optional[list]
     basin: Optional[dict] = None
     profile: Optional[dict] = None
+    reference_speed: Optional[float] = None
+    nuisance_names: tuple = NUISANCE_NAMES
 
 
 def _model_jacobian(window: DriverWindow, z: np.ndarray, parameters: dict,
@@ -875,7 +1006,9 @@ def _model_jacobian(window: DriverWindow, z: np.ndarray, parameters: dict,
     names = parameter_names('full')
     V = window.vehicle.V_x
     G = parameters['K_r'] * V + parameters['K_t']
-    transform = np.zeros((6, 7))     # d z_i / d log theta_j
+    transform = np.zeros((len(window.search_names), 7))     # d z_i / d log theta_j
+    if 'K_r' in window.search_names:
+        transform[window.search_names.index('K_r'), names.index('K_r')] = 1.0
     transform[0, names.index('K_p')] = 1.0
     transform[1, names.index('K_c')] = 1.0
     transform[2, names.index('K_t')] = 1.0
@@ -1057,7 +1190,8 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
                     initial: Optional[dict] = None, initial_noise: Optional[NoiseModel] = None,
                     progress: Optional[Callable[[int, int, float], None]] = None,
                     states: Optional[VehicleStates] = None,
-                    hint: Optional[dict] = None) -> ClosedLoopOutcome:
+                    hint: Optional[dict] = None, speed=None,
+                    sensors: Optional[dict] = None) -> ClosedLoopOutcome:
     """Fit the driver alone by prediction error (see the module docstring).
 
     Parameters
@@ -1082,6 +1216,12 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     hint : dict, optional
         Global fit: model parameters that are one more Levenberg-Marquardt
         start (screened with the GA's).
+    speed : array_like, shape (N,), optional
+        Measured speed [m/s] (frozen-speed LPV when it changes; default the
+        vehicle's ``V_x``).
+    sensors : dict, optional
+        Vehicle sensors for the observer by name (``yaw_rate``,
+        ``heading_error``, ``lateral_acceleration``; arrays of shape (N,)).
 
     Returns
     -------
@@ -1091,10 +1231,10 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     burn_in = settings.burn_in
     if states is None:
         observer = VehicleObserver(vehicle, dt, settings.observer or ObserverSettings())
-        states = observer.smooth(wheel_angle, curvature, lateral_error)
+        states = observer.smooth(wheel_angle, curvature, lateral_error, speed, **(sensors or {}))
     near_angle = states.near_angle
     window = DriverWindow(curvature, near_angle, wheel_angle, torque, dt, settings.model,
-                          vehicle, burn_in=burn_in)
+                          vehicle, burn_in=burn_in, speed=speed)
     names = window.search_names
     lower_bounds, upper_bounds = settings.bounds_arrays()
     bounds = {n: (lower_bounds[i], upper_bounds[i])
@@ -1113,7 +1253,7 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     if initial is None:
         ga_window = window if settings.ga_step == 1 else DriverWindow(
             curvature, near_angle, wheel_angle, torque, dt, settings.model, vehicle,
-            settings.ga_step, burn_in=burn_in)
+            settings.ga_step, burn_in=burn_in, speed=speed)
         lower = np.array([bounds['T_I'][0], bounds['tau_p'][0]])
         upper = np.array([bounds['T_I'][1], bounds['tau_p'][1]])
         rng = np.random.default_rng(settings.seed)
@@ -1196,18 +1336,21 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     return ClosedLoopOutcome(z, parameters, names, noise, final.innovations * scale,
                              _model_jacobian(window, z, parameters, jac_z), nuisance,
                              window.simulate_torque(z, nuisance), states, info, ga,
-                             window.skip, screening, basin, profile)
+                             window.skip, screening, basin, profile, window.reference_speed,
+                             window.nuisance_names)
 
 
 def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,
                          states: VehicleStates, dt: float, model: str,
-                         vehicle: VehicleParameters) -> Tuple[Optional[np.ndarray], float]:
+                         vehicle: VehicleParameters, speed=None
+                         ) -> Tuple[Optional[np.ndarray], float]:
     """Drive the measured road in closed loop with the fitted driver.
 
     From the curvature alone (no wind, no remnant), from the window's first
     state: the observer's vehicle states, the measured wheel angle (its rate
     by a finite difference), the driver's lag and delay states at their
     steady state for the first inputs and its torque at the measured torque.
+    At the measured ``speed`` when given (frozen-speed LPV).
 
     Returns
     -------
@@ -1215,27 +1358,41 @@ def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,
         ``torque`` [N m], ``wheel_angle`` [rad], ``lateral_error`` [m];
         ``None`` when the closed loop is unstable.
     max_real_eigenvalue : float
-        Of the closed-loop system [1/s].
+        Of the closed-loop system [1/s] (the largest over the speeds).
     """
     from steer_model.statespace import CLOSED_INPUT_HOLD
 
+    varying = speed is not None and not is_constant_speed(speed)
+    if speed is not None and not varying and float(speed[0]) != vehicle.V_x:
+        vehicle = vehicle.replace(V_x=float(speed[0]))
     closed = build_system(parameters, vehicle, model, 'closed', validate=False)
     worst = float(np.linalg.eigvals(closed.A).real.max())
+    basis = None
+    if varying:
+        from steer_model.lpv import speed_basis
+        basis = speed_basis(lambda v: build_system(parameters, v, model, 'closed',
+                                                   validate=False), vehicle)
+        grid = np.linspace(float(np.min(speed)), float(np.max(speed)), 9)
+        worst = max(worst, float(np.linalg.eigvals(basis.matrices(grid)[0]).real.max()))
     if not worst < 0:
         return None, worst
     full = dict(zip(('K_p', 'K_c', 'T_I', 'T_L', 'tau_p', 'K_r', 'K_t'),
                     to_full_parameters([parameters[n] for n in parameter_names(model)],
                                        model).tolist()))
     near = states.near_angle[0]
-    x_2 = full['K_p'] * vehicle.D_far * curvature[0] - full['K_c'] / vehicle.V_x * near
+    V0 = float(speed[0]) if varying else vehicle.V_x
+    x_2 = full['K_p'] * vehicle.D_far * curvature[0] - full['K_c'] / V0 * near
     rate = (wheel_angle[1] - wheel_angle[0]) / dt if len(wheel_angle) > 1 else 0.0
     x0 = np.array([states.V_y[0], states.r[0], states.psi_L[0], wheel_angle[0], rate,
                    near, x_2, torque[0], states.lateral_error[0]])
-    system = discretize(closed, dt, CLOSED_INPUT_HOLD)
     u = np.zeros((len(curvature), 4))
     u[:, 0] = curvature
     with np.errstate(all='ignore'):
-        y = lsim(system, u, x0)
+        if varying:
+            from steer_model.lpv import discretize_varying, lsim_varying
+            y = lsim_varying(discretize_varying(basis, speed, dt, CLOSED_INPUT_HOLD), u, x0)
+        else:
+            y = lsim(discretize(closed, dt, CLOSED_INPUT_HOLD), u, x0)
     if not np.all(np.isfinite(y)):
         return None, worst
     return y, worst
@@ -1243,7 +1400,7 @@ def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,
 
 def closed_loop_vaf(parameters: dict, curvature, lateral_error, wheel_angle, torque,
                     states: VehicleStates, dt: float, model: str, vehicle: VehicleParameters,
-                    skip: int = 0) -> Tuple[Optional[dict], float]:
+                    skip: int = 0, speed=None) -> Tuple[Optional[dict], float]:
     """VAF of :func:`closed_loop_response` against the measured signals.
 
     Returns
@@ -1257,7 +1414,7 @@ def closed_loop_vaf(parameters: dict, curvature, lateral_error, wheel_angle, tor
     from .metrics import vaf
 
     y, worst = closed_loop_response(parameters, curvature, wheel_angle, torque, states, dt,
-                                    model, vehicle)
+                                    model, vehicle, speed)
     if y is None:
         return None, worst
     return ({'torque': vaf(torque[skip:], y[skip:, 0]),

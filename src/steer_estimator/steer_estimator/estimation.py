@@ -62,8 +62,9 @@ from typing import Callable, Dict, List, Mapping, Optional, Tuple, Union
 
 import numpy as np
 from steer_model.blas import single_threaded as single_threaded_blas
-from steer_model.io import InputDataError, SignalTable, resample_uniform
-from steer_model.observer import ObserverSettings
+from steer_model.io import OPTIONAL_COLUMNS, InputDataError, SignalTable, resample_uniform
+from steer_model.lpv import DEFAULT_MIN_SPEED, is_constant_speed
+from steer_model.observer import SENSORS, ObserverSettings
 from steer_model.simulate import lsim
 from steer_model.parameters import (COMBINATION_NAMES, FULL_PARAMETER_NAMES,
                                     VehicleParameters, identifiable_combinations,
@@ -98,6 +99,7 @@ __all__ = [
     'EstimateResult',
     'CrossValidationResult',
     'validate_window',
+    'usable_stretch',
     'prepare_window',
     'MAX_UPSAMPLING',
     'MAX_WINDOW_SAMPLES',
@@ -342,6 +344,17 @@ class FitSettings:
         Closed-loop method: noise model of the vehicle-state observer
         (:class:`steer_model.observer.ObserverSettings`; ``None``: its
         defaults).
+    min_speed : float
+        Slowest speed [m/s] the model is used at (the single-track model
+        fails near standstill): of a window with a ``speed`` signal, the
+        longest stretch at or above it is fitted and the other samples are
+        excluded (:attr:`FitResult.excluded_samples`); a window with too
+        little of it is refused.
+    sensors : tuple of str
+        Closed-loop method: the vehicle sensors the observer fuses when the
+        window has them (:data:`steer_model.observer.SENSORS`: ``yaw_rate``,
+        ``heading_error``, ``lateral_acceleration``); their noise is in
+        ``observer``.  An empty tuple uses the thesis's signals only.
     max_std_inflation : float
         Closed-loop method: the standard errors are multiplied by the
         innovations' ``std_inflation`` (square root of their integrated
@@ -409,6 +422,8 @@ class FitSettings:
     burn_in: float = 1.0
     observer: Optional[ObserverSettings] = None
     max_std_inflation: float = 2.0
+    min_speed: float = DEFAULT_MIN_SPEED
+    sensors: Tuple[str, ...] = SENSORS
 
     def __post_init__(self):
         if self.method not in METHOD_CHOICES:
@@ -455,6 +470,14 @@ class FitSettings:
                              f'{self.max_std_inflation!r}')
         if self.observer is not None and not isinstance(self.observer, ObserverSettings):
             raise ValueError('observer must be a steer_model.observer.ObserverSettings')
+        if not (np.isfinite(self.min_speed) and self.min_speed > 0.0):
+            raise ValueError(f'min_speed must be positive, got {self.min_speed!r}')
+        sensors = tuple(self.sensors)
+        unknown = [n for n in sensors if n not in SENSORS]
+        if unknown:
+            raise ValueError(f'unknown sensor(s) {", ".join(map(str, unknown))}; known: '
+                             f'{", ".join(SENSORS)}')
+        object.__setattr__(self, 'sensors', sensors)
         if self.elite_count is not None and not 0 <= self.elite_count < self.ga_population:
             raise ValueError(f'elite_count must be in [0, population), got {self.elite_count}')
         if self.lm_starts < 1:
@@ -661,6 +684,20 @@ class FitResult:
         the fitted driver not closed-loop stable, innovations far from
         white, identifiable quantities not determined to
         ``max_relative_std``); ``None`` when nothing is wrong.
+    reference_speed : float or None
+        Speed [m/s] of ``G = K_r V + K_t`` in the combinations: the window's
+        mean speed, or the constant one (``None`` for the thesis method,
+        which uses ``settings.vehicle.V_x``).
+    speed_range : tuple of float or None
+        Slowest and fastest speed of the fitted samples [m/s].
+    excluded_samples : int
+        Samples of the window slower than ``settings.min_speed`` that were
+        left out (the longest stretch above it was fitted).
+    sensors : tuple of str
+        The measurements the observer used (``lateral_error`` and any of
+        :data:`steer_model.observer.SENSORS`); empty for the thesis method.
+    vehicle : str
+        The vehicle's name (:attr:`steer_model.parameters.VehicleParameters.label`).
     """
 
     model: str
@@ -699,6 +736,11 @@ class FitResult:
     whiteness: Optional[dict] = None
     std_inflation: float = 1.0
     refusal: Optional[str] = None
+    reference_speed: Optional[float] = None
+    speed_range: Optional[Tuple[float, float]] = None
+    excluded_samples: int = 0
+    sensors: Tuple[str, ...] = ()
+    vehicle: str = 'thesis-sedan'
 
     @property
     def vector(self) -> np.ndarray:
@@ -739,6 +781,11 @@ class FitResult:
             'whiteness': self.whiteness,
             'std_inflation': self.std_inflation,
             'refusal': self.refusal,
+            'vehicle': self.vehicle,
+            'reference_speed': self.reference_speed,
+            'speed_range': None if self.speed_range is None else list(self.speed_range),
+            'excluded_samples': self.excluded_samples,
+            'sensors': list(self.sensors),
             'identifiability': self.identifiability.to_json_dict(),
             'residual_variance': self.uncertainty.residual_variance,
             'residual_whiteness': self.uncertainty.residual_whiteness,
@@ -881,6 +928,14 @@ def validate_window(data: SignalTable, settings: Optional[FitSettings] = None) -
         if values.ndim != 1:
             raise InputDataError(f'{name} must be one-dimensional, got shape {values.shape}')
         columns[name] = values
+    for name in OPTIONAL_COLUMNS:
+        values = getattr(data, name, None)
+        if values is None:
+            continue
+        values = np.asarray(values, dtype=float)
+        if values.ndim != 1:
+            raise InputDataError(f'{name} must be one-dimensional, got shape {values.shape}')
+        columns[name] = values
     n = columns['t'].size
     for name, values in columns.items():
         if values.size != n:
@@ -891,6 +946,11 @@ def validate_window(data: SignalTable, settings: Optional[FitSettings] = None) -
             raise InputDataError(f'{name} is {values[first]} at sample {first} '
                                  f'(t = {columns["t"][first]:g} s); NaN or infinite values '
                                  'are not allowed')
+    if 'speed' in columns and np.any(columns['speed'] < 0):
+        first = int(np.argmax(columns['speed'] < 0))
+        raise InputDataError(f'speed is {columns["speed"][first]:g} m/s at sample {first} '
+                             f'(t = {columns["t"][first]:g} s): negative speeds (reversing) are '
+                             'not modelled')
     if n < 2:
         raise InputDataError(f'the window has {n} sample(s)')
     if n > MAX_WINDOW_SAMPLES:
@@ -917,6 +977,43 @@ def validate_window(data: SignalTable, settings: Optional[FitSettings] = None) -
             raise InputDataError(f'the measured {name} is identically zero; it cannot be '
                                  'identified')
     return dt
+
+
+def usable_stretch(data: SignalTable, settings: Optional[FitSettings] = None
+                   ) -> Tuple[SignalTable, int]:
+    """Return the longest stretch of a window at or above ``settings.min_speed``.
+
+    The single-track model divides by the speed and fails near standstill, so
+    a window's slow samples (a stop, a crawl in a queue) are excluded: the
+    longest run of consecutive samples at or above the minimum speed is kept.
+    A window without a ``speed`` signal is returned as it is.
+
+    Returns
+    -------
+    (SignalTable, int)
+        The stretch, and the number of samples excluded.
+
+    Raises
+    ------
+    steer_model.io.InputDataError
+        No sample at or above the minimum speed.
+    """
+    settings = settings or FitSettings()
+    speed = getattr(data, 'speed', None)
+    if speed is None:
+        return data, 0
+    fast = np.asarray(speed, dtype=float) >= settings.min_speed
+    if np.all(fast):
+        return data, 0
+    if not np.any(fast):
+        raise InputDataError(f'the car is slower than the minimum speed {settings.min_speed:g} '
+                             f'm/s throughout the window (at most {np.max(speed):.3g} m/s): the '
+                             'single-track model does not hold near standstill')
+    edges = np.diff(np.concatenate([[0], fast.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    longest = int(np.argmax(stops - starts))
+    start, stop = int(starts[longest]), int(stops[longest])
+    return data.slice(start, stop), len(data) - (stop - start)
 
 
 def prepare_window(data: SignalTable, settings: Optional[FitSettings] = None
@@ -1182,14 +1279,32 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
     """
     start_time = time.perf_counter()
     settings = settings or FitSettings()
+    validate_window(data, settings.replace(min_duration=1e-9))
+    data, excluded = usable_stretch(data, settings)
+    if excluded:
+        try:
+            validate_window(data, settings)
+        except InputDataError as error:
+            raise InputDataError(f'{excluded} samples are slower than the minimum speed '
+                                 f'{settings.min_speed:g} m/s and were left out; the longest '
+                                 f'stretch above it: {error}') from None
     dt = validate_window(data, settings)
     truth_values = None if truth is None else truth_for_model(truth, settings.model)
     if settings.method == 'closed-loop':
         # small matrices: OpenBLAS's threads cost more than they bring (steer_model.blas)
         with single_threaded_blas():
             excitation = _check_excitation(data, settings)
-            return _fit_closed_loop(data, settings, dt, initial, truth_values, excitation,
-                                    progress, start_time, hint)
+            result = _fit_closed_loop(data, settings, dt, initial, truth_values, excitation,
+                                      progress, start_time, hint)
+        result.excluded_samples = excluded
+        return result
+    if data.speed is not None and not is_constant_speed(data.speed):
+        raise InputDataError('the thesis method simulates the vehicle at one speed and this '
+                             f'window\'s speed changes ({np.min(data.speed):.3g} to '
+                             f'{np.max(data.speed):.3g} m/s); use method closed-loop, which '
+                             'evaluates the model at the measured speed')
+    if data.speed is not None and float(data.speed[0]) != settings.vehicle.V_x:
+        settings = settings.replace(vehicle=settings.vehicle.replace(V_x=float(data.speed[0])))
     excitation = _check_excitation(data, settings)
     u = np.column_stack([data.curvature, data.lateral_error]).astype(float)
     y = np.column_stack([data.torque, data.wheel_angle]).astype(float)
@@ -1249,7 +1364,8 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
                      uncertainty, excitation, worst < 0, worst, truth_values, distance, errors,
                      combo_errors, time.perf_counter() - start_time, seed, ga_history,
                      ga_evaluations, ga_cost, lm, objective.n_samples, dt, screening,
-                     initial_state, method='thesis')
+                     initial_state, method='thesis', reference_speed=settings.vehicle.V_x,
+                     vehicle=settings.vehicle.label)
 
 
 def vaf_summary(result: FitResult) -> str:
@@ -1264,18 +1380,23 @@ def vaf_summary(result: FitResult) -> str:
     return ', '.join(parts)
 
 
-def _truth_errors(parameters: dict, truth_values: Optional[dict], settings: FitSettings):
-    """Euclidean distance (Eq. 3-5), relative errors, and those of the combinations."""
+def _truth_errors(parameters: dict, truth_values: Optional[dict], settings: FitSettings,
+                  speed: Optional[float] = None):
+    """Euclidean distance (Eq. 3-5), relative errors, and those of the combinations.
+
+    The combinations at ``speed`` [m/s] (default the vehicle's ``V_x``).
+    """
     if truth_values is None:
         return None, None, None
+    V = settings.vehicle.V_x if speed is None else float(speed)
     names = settings.parameter_names
     distance = euclidean_distance(parameters, truth_values, names)
     errors = relative_error(parameters, truth_values)
     combo_errors = None
     if settings.model == 'full':
         combo_errors = relative_error(
-            identifiable_combinations(parameters, settings.vehicle.V_x),
-            identifiable_combinations(truth_values, settings.vehicle.V_x))
+            identifiable_combinations(parameters, V),
+            identifiable_combinations(truth_values, V))
         combo_errors = {n: combo_errors[n] for n in COMBINATION_NAMES}
     return distance, errors, combo_errors
 
@@ -1441,14 +1562,19 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
     hint_parameters = None
     if hint is not None and initial is None:
         hint_parameters = dict(zip(names, _start_vector(hint, settings).tolist()))
+    speed = None if data.speed is None else np.asarray(data.speed, dtype=float)
+    sensors = {n: np.asarray(getattr(data, n), dtype=float) for n in settings.sensors
+               if getattr(data, n, None) is not None}
     outcome = fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt, settings,
                               initial_parameters, initial_noise,
-                              progress if initial is None else None, hint=hint_parameters)
+                              progress if initial is None else None, hint=hint_parameters,
+                              speed=speed, sensors=sensors)
+    reference_speed = float(outcome.reference_speed)
     parameters = {n: float(outcome.parameters[n]) for n in names}
     theta = np.array([parameters[n] for n in names])
     report, uncertainty = analyze_jacobian(
         outcome.jacobian, outcome.innovations, names, theta, ('torque',), settings.model,
-        settings.vehicle.V_x, settings.unidentifiable_rtol, settings.weak_rtol,
+        reference_speed, settings.unidentifiable_rtol, settings.weak_rtol,
         settings.loading_threshold)
     whiteness = innovation_whiteness(outcome.innovations, fitted=outcome.noise.order)
     inflation = max(1.0, float(whiteness['std_inflation']))
@@ -1464,7 +1590,7 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
     vafs = {'torque': vaf(torque[skip:], outcome.torque_model[skip:]), 'wheel_angle': None}
     closed_vaf, worst = closed_loop_vaf(parameters, curvature, lateral_error, wheel_angle,
                                         torque, outcome.states, dt, settings.model,
-                                        settings.vehicle, skip)
+                                        settings.vehicle, skip, speed)
     refusal = _closed_loop_refusal(settings, worst, inflation, whiteness, vafs['torque'],
                                    report, uncertainty, parameters, profile)
     lm_info = outcome.lm
@@ -1472,8 +1598,10 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
                   lm_info['function_evaluations'], lm_info['jacobian_evaluations'],
                   lm_info['status'], lm_info['message'], lm_info['valid'])
     ga = outcome.ga
-    distance, errors, combo_errors = _truth_errors(parameters, truth_values, settings)
-    nuisance = dict(zip(NUISANCE_NAMES, np.asarray(outcome.nuisance, dtype=float).tolist()))
+    distance, errors, combo_errors = _truth_errors(parameters, truth_values, settings,
+                                                   reference_speed)
+    nuisance = dict(zip(outcome.nuisance_names,
+                        np.asarray(outcome.nuisance, dtype=float).tolist()))
     return FitResult(
         settings.model, settings.output, kind, names, parameters, uncertainty.std,
         uncertainty.covariance, uncertainty.correlation, vafs, lm_info['cost'], report,
@@ -1483,7 +1611,9 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
         None if ga is None else ga.best_cost, lm, len(torque), dt, outcome.screening, nuisance,
         method='closed-loop', vaf_closed_loop=closed_vaf, noise_model=outcome.noise.to_json_dict(),
         whiteness=whiteness, std_inflation=inflation, refusal=refusal,
-        basin_check=basin)
+        basin_check=basin, reference_speed=reference_speed,
+        speed_range=None if speed is None else (float(speed.min()), float(speed.max())),
+        sensors=tuple(outcome.states.measurements), vehicle=settings.vehicle.label)
 
 
 def _progress_bars(repetitions: int, generations: int):

@@ -15,6 +15,7 @@ from typing import Optional
 import numpy as np
 
 from .io import SignalTable
+from .lpv import check_speed, discretize_varying, is_constant_speed, lsim_varying, speed_basis
 from .parameters import FULL_PARAMETER_NAMES, VehicleParameters, thesis_tables
 from .profiles import DriverSpec, get_driver
 from .salvucci_gray import SalvucciGrayParameters, salvucci_gray_system
@@ -26,6 +27,8 @@ from .statespace import CLOSED_INPUT_HOLD, build_system
 __all__ = [
     'closed_loop_system_for',
     'closed_loop_run',
+    'closed_loop_simulation',
+    'sensor_signals',
     'DriveTruth',
     'remnant_drive',
     'gust_series',
@@ -35,29 +38,101 @@ __all__ = [
 ]
 
 
-def closed_loop_system_for(driver: DriverSpec, vehicle: Optional[VehicleParameters] = None):
+def closed_loop_system_for(driver: DriverSpec, vehicle: Optional[VehicleParameters] = None,
+                           wind_lever_arm: float = 0.0, check: bool = True):
     """Continuous closed-loop system of a named or explicit driver.
 
     Raises ``ValueError`` (:class:`~steer_model.stability.UnstableModelError`)
-    when the driver does not keep the lane stably.
+    when the driver does not keep the lane stably at the vehicle's ``V_x``
+    (``check``).  ``wind_lever_arm`` [m]: where the lateral force acts ahead of
+    the centre of gravity (:func:`steer_model.statespace.build_system`).
     """
     if driver.model == 'salvucci-gray':
         params = SalvucciGrayParameters(**driver.values)
-        system = salvucci_gray_system(params, vehicle)
+        system = salvucci_gray_system(params, vehicle, wind_lever_arm)
         worst = np.linalg.eigvals(system.A).real.max()
-        if worst >= 0:
+        if check and worst >= 0:
             raise ValueError(f'two-point driver parameters give an unstable closed loop '
                              f'(largest eigenvalue real part {worst:+.3f} 1/s)')
         return system
-    require_stable(driver.values, vehicle, driver.model, 'closed')
-    return build_system(driver.values, vehicle, driver.model, 'closed')
+    if check:
+        require_stable(driver.values, vehicle, driver.model, 'closed')
+    return build_system(driver.values, vehicle, driver.model, 'closed',
+                        wind_lever_arm=wind_lever_arm)
+
+
+def _check_stable_over(spec: DriverSpec, vehicle: VehicleParameters, speeds: np.ndarray,
+                       wind_lever_arm: float, basis) -> None:
+    """Refuse a driver whose closed loop is unstable at any of ``speeds`` (frozen)."""
+    A, _ = basis.matrices(speeds)
+    worst = np.linalg.eigvals(A).real.max(axis=-1)
+    if np.any(worst >= 0):
+        k = int(np.argmax(worst))
+        raise ValueError(f'the driver does not keep the lane stably at {speeds[k]:.4g} m/s '
+                         f'(closed-loop eigenvalue real part {worst[k]:+.3f} 1/s); it is '
+                         f'stable only at some of the speeds {speeds.min():.4g} to '
+                         f'{speeds.max():.4g} m/s')
+
+
+def closed_loop_simulation(spec: DriverSpec, inputs: np.ndarray, dt: float, speed=None,
+                           vehicle: Optional[VehicleParameters] = None,
+                           wind_lever_arm: float = 0.0):
+    """Simulate the closed loop; return outputs (N, 3), states (N, n) and the speed (N,).
+
+    At a constant speed (``speed`` ``None`` or constant) the time-invariant
+    system at that speed; otherwise frozen-speed LPV (:mod:`steer_model.lpv`),
+    after checking that the driver keeps the lane stably at every speed of the
+    run.  Inputs :data:`~steer_model.statespace.CLOSED_INPUTS`, held as
+    :data:`~steer_model.statespace.CLOSED_INPUT_HOLD`.
+    """
+    vehicle = vehicle or VehicleParameters()
+    n = inputs.shape[0]
+    speed = np.full(n, vehicle.V_x) if speed is None else check_speed(speed, n)
+    if is_constant_speed(speed):
+        v = vehicle if speed[0] == vehicle.V_x else vehicle.replace(V_x=float(speed[0]))
+        system = discretize(closed_loop_system_for(spec, v, wind_lever_arm), dt,
+                            CLOSED_INPUT_HOLD)
+        y = lsim(system, inputs)
+        states_system = dataclasses.replace(
+            system, C=np.eye(system.A.shape[0]), D=np.zeros((system.A.shape[0], 4)))
+        states = lsim(states_system, inputs)
+        return y, states, speed
+    basis = speed_basis(lambda v: closed_loop_system_for(spec, v, wind_lever_arm, False),
+                        vehicle)
+    distinct = np.unique(np.concatenate([speed, 0.5 * (speed[:-1] + speed[1:])]))
+    _check_stable_over(spec, vehicle, distinct, wind_lever_arm, basis)
+    system = discretize_varying(basis, speed, dt, CLOSED_INPUT_HOLD)
+    y, states = lsim_varying(system, inputs, return_states=True)
+    return y, states, speed
+
+
+def sensor_signals(states: np.ndarray, speed: np.ndarray, inputs: np.ndarray,
+                   vehicle: Optional[VehicleParameters] = None) -> dict:
+    """Return the vehicle sensors of a closed-loop run, noise-free (``SENSOR_SIGNALS``).
+
+    ``states`` of the closed loop (the cybernetic driver's or the two-point
+    driver's: ``V_y, r, psi_L, delta_sw`` first), ``speed`` (N,) [m/s],
+    ``inputs`` (N, 4) (:data:`~steer_model.statespace.CLOSED_INPUTS`).  The
+    lateral acceleration at the centre of gravity is ``V_y' + V_x r``
+    [m/s^2], ``V_y'`` from Eq. 2-9 with the wind force.
+    """
+    v = vehicle or VehicleParameters()
+    V_y, r, psi_L, delta = states[:, 0], states[:, 1], states[:, 2], states[:, 3]
+    V = np.asarray(speed, dtype=float)
+    C_f, C_r, l_f, l_r, m = v.C_alpha_f, v.C_alpha_r, v.l_f, v.l_r, v.m
+    V_y_rate = (-2.0 * (C_f + C_r) / (m * V) * V_y
+                + (-V - 2.0 * (C_f * l_f - C_r * l_r) / (m * V)) * r
+                + 2.0 * C_f / (m * v.S_r) * delta + inputs[:, 1] / m)
+    return {'speed': V.copy(), 'yaw_rate': r.copy(), 'heading_error': psi_L.copy(),
+            'lateral_acceleration': V_y_rate + V * r}
 
 
 def closed_loop_run(driver, scenario: str = 'curvy-road', duration: Optional[float] = None,
                     dt: float = 0.01, seed: int = 0, remnant_std: float = 0.0,
                     vehicle: Optional[VehicleParameters] = None,
-                    signals: Optional[ScenarioSignals] = None) -> SignalTable:
-    """Simulate closed-loop lane keeping and return the four signals.
+                    signals: Optional[ScenarioSignals] = None, sensors: bool = False,
+                    wind_lever_arm: float = 0.0) -> SignalTable:
+    """Simulate closed-loop lane keeping and return the signals.
 
     Parameters
     ----------
@@ -67,8 +142,20 @@ def closed_loop_run(driver, scenario: str = 'curvy-road', duration: Optional[flo
         Name of a built-in scenario (ignored when ``signals`` is given).
     duration, dt, seed, remnant_std
         See :meth:`steer_model.scenarios.Scenario.sample`.
+    vehicle : VehicleParameters, optional
+        The car; its ``V_x`` is replaced by the scenario's speed.
     signals : ScenarioSignals, optional
-        Pre-sampled scenario signals.
+        Pre-sampled scenario signals.  Their ``speed`` (a profile) is the
+        car's speed; a speed that changes makes the run frozen-speed LPV
+        (:mod:`steer_model.lpv`).
+    sensors : bool
+        Also return the sensors a car measures, noise-free: ``speed``,
+        ``yaw_rate``, ``heading_error``, ``lateral_acceleration``
+        (:func:`sensor_signals`); the table then has every optional column.
+        A run whose speed changes always has ``speed``.  A constant
+        scenario speed is only a default: the vehicle's ``V_x`` drives.
+    wind_lever_arm : float
+        Where the wind force acts ahead of the centre of gravity [m].
 
     Notes
     -----
@@ -79,10 +166,21 @@ def closed_loop_run(driver, scenario: str = 'curvy-road', duration: Optional[flo
     spec = get_driver(driver) if isinstance(driver, str) else driver
     if signals is None:
         signals = make_scenario(scenario).sample(duration, dt, seed, remnant_std)
-    system = discretize(closed_loop_system_for(spec, vehicle), dt, CLOSED_INPUT_HOLD)
-    y = lsim(system, signals.closed_loop_inputs())
-    return SignalTable(signals.t.copy(), signals.curvature.copy(), y[:, 2].copy(),
-                       y[:, 0].copy(), y[:, 1].copy())
+    vehicle = vehicle or VehicleParameters()
+    inputs = signals.closed_loop_inputs()
+    # a constant scenario speed is a default: the vehicle's V_x drives (as it always
+    # has); a speed profile drives the run
+    speed = None if signals.speed is None or is_constant_speed(signals.speed) \
+        else signals.speed
+    y, states, speed_used = closed_loop_simulation(spec, inputs, dt, speed, vehicle,
+                                                   wind_lever_arm)
+    table = SignalTable(signals.t.copy(), signals.curvature.copy(), y[:, 2].copy(),
+                        y[:, 0].copy(), y[:, 1].copy())
+    if sensors:
+        table = table.replace(**sensor_signals(states, speed_used, inputs, vehicle))
+    elif speed is not None:
+        table = table.replace(speed=speed_used.copy())
+    return table
 
 
 def gust_series(t: np.ndarray, amplitude: float, rng: np.random.Generator) -> np.ndarray:
@@ -130,7 +228,8 @@ class DriveTruth:
 def remnant_drive(driver, remnant_share: float, gust_amplitude: float = 1200.0,
                   scenario: str = 'mixed-road', duration: float = 60.0, dt: float = 0.01,
                   seed: int = 0, vehicle: Optional[VehicleParameters] = None,
-                  remnant_bandwidth: float = 2.0):
+                  remnant_bandwidth: float = 2.0, wind_lever_arm: float = 0.0,
+                  speed=None, sensors: bool = False):
     """Drive closed loop with the remnant at a given share of the torque variance.
 
     Real drivers' remnant (control noise) is 10 to 40 % of their output
@@ -151,6 +250,13 @@ def remnant_drive(driver, remnant_share: float, gust_amplitude: float = 1200.0,
         Largest gust [N] (0: no wind).
     scenario, duration, dt, seed, vehicle, remnant_bandwidth
         As :func:`closed_loop_run` and :func:`steer_model.scenarios.remnant_torque`.
+    wind_lever_arm : float
+        Where the gusts act ahead of the centre of gravity [m] (0: at it).
+    speed : array_like, shape (N,), optional
+        A speed profile [m/s] (frozen-speed LPV); default the scenario's speed
+        if it has a profile, else the vehicle's ``V_x``.
+    sensors : bool
+        Return the vehicle sensors too (:func:`closed_loop_run`).
 
     Returns
     -------
@@ -161,12 +267,18 @@ def remnant_drive(driver, remnant_share: float, gust_amplitude: float = 1200.0,
     spec = get_driver(driver) if isinstance(driver, str) else driver
     base = make_scenario(scenario).sample(duration, dt, seed, 0.0)
     t = base.t
+    if speed is None:
+        speed = base.speed
+    speed = check_speed(speed, t.size)
     force = gust_series(t, gust_amplitude, np.random.default_rng([seed, 4]))
     unit = remnant_torque(t, 1.0, remnant_bandwidth, np.random.default_rng([seed, 3]))
-    system = discretize(closed_loop_system_for(spec, vehicle), dt, CLOSED_INPUT_HOLD)
+    vehicle = vehicle or VehicleParameters()
+    run_speed = None if is_constant_speed(speed) else speed
     zeros = np.zeros_like(t)
-    forced = lsim(system, np.column_stack([base.curvature, force, zeros, zeros]))[:, 0]
-    response = lsim(system, np.column_stack([zeros, zeros, unit, zeros]))[:, 0]
+    forced = closed_loop_simulation(spec, np.column_stack([base.curvature, force, zeros, zeros]),
+                                    dt, run_speed, vehicle, wind_lever_arm)[0][:, 0]
+    response = closed_loop_simulation(spec, np.column_stack([zeros, zeros, unit, zeros]), dt,
+                                      run_speed, vehicle, wind_lever_arm)[0][:, 0]
     scale = 0.0
     if remnant_share > 0:
         # share * var(forced + s response) = s**2 var(unit), a quadratic in s
@@ -180,8 +292,10 @@ def remnant_drive(driver, remnant_share: float, gust_amplitude: float = 1200.0,
                              f'{np.var(unit) / np.var(response):.3g})')
         scale = (-b + np.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
     remnant = scale * unit
-    signals = ScenarioSignals(t, base.curvature, force, remnant, base.speed)
-    run = closed_loop_run(spec, signals=signals, dt=dt, vehicle=vehicle)
+    signals = ScenarioSignals(t, base.curvature, force, remnant,
+                              speed if run_speed is not None else base.speed)
+    run = closed_loop_run(spec, signals=signals, dt=dt, vehicle=vehicle, sensors=sensors,
+                          wind_lever_arm=wind_lever_arm)
     share = float(np.var(remnant) / np.var(run.torque)) if remnant_share > 0 else 0.0
     return run, DriveTruth(spec, share, float(np.std(remnant)), remnant, force)
 

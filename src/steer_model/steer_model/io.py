@@ -2,7 +2,10 @@
 
 Columns (SI units): ``t`` [s], ``curvature`` [1/m], ``lateral_error`` [m],
 ``torque`` [N m] (driver torque on the steering wheel), ``wheel_angle`` [rad]
-(steering-wheel angle).  Left positive (REP 103).
+(steering-wheel angle), and optionally the signals a car measures
+(:data:`OPTIONAL_COLUMNS`): ``speed`` [m/s], ``yaw_rate`` [rad/s],
+``heading_error`` [rad] (the heading to the lane, psi_L) and
+``lateral_acceleration`` [m/s^2].  Left positive (REP 103).
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import numpy as np
 
 __all__ = [
     'SIGNAL_COLUMNS',
+    'OPTIONAL_COLUMNS',
+    'ALL_COLUMNS',
     'MAX_CSV_ROWS',
     'InputDataError',
     'SignalTable',
@@ -29,6 +34,11 @@ __all__ = [
 ]
 
 SIGNAL_COLUMNS = ('t', 'curvature', 'lateral_error', 'torque', 'wheel_angle')
+#: Columns a table may have besides :data:`SIGNAL_COLUMNS`: measured speed
+#: [m/s] (the model is then evaluated at it, :mod:`steer_model.lpv`) and the
+#: vehicle sensors the observer fuses (:mod:`steer_model.observer`).
+OPTIONAL_COLUMNS = ('speed', 'yaw_rate', 'heading_error', 'lateral_acceleration')
+ALL_COLUMNS = SIGNAL_COLUMNS + OPTIONAL_COLUMNS
 
 #: Most data rows :func:`read_signal_csv` reads by default: 10 million (a day
 #: at 100 Hz is 8.6 million; 400 MB of floats for the five columns).  A file
@@ -42,13 +52,30 @@ class InputDataError(ValueError):
 
 @dataclasses.dataclass
 class SignalTable:
-    """Sampled signals, each a float array of shape (N,); outputs may be ``None``."""
+    """Sampled signals, each a float array of shape (N,); outputs may be ``None``.
+
+    The :data:`OPTIONAL_COLUMNS` (speed and vehicle sensors) are ``None``
+    where not measured.
+    """
 
     t: np.ndarray
     curvature: np.ndarray
     lateral_error: np.ndarray
     torque: Optional[np.ndarray] = None
     wheel_angle: Optional[np.ndarray] = None
+    speed: Optional[np.ndarray] = None
+    yaw_rate: Optional[np.ndarray] = None
+    heading_error: Optional[np.ndarray] = None
+    lateral_acceleration: Optional[np.ndarray] = None
+
+    @property
+    def sensors(self) -> tuple:
+        """Names of the optional columns present (:data:`OPTIONAL_COLUMNS` order)."""
+        return tuple(n for n in OPTIONAL_COLUMNS if getattr(self, n) is not None)
+
+    def replace(self, **changes) -> 'SignalTable':
+        """Return a copy with some columns replaced (e.g. ``speed=None``)."""
+        return dataclasses.replace(self, **changes)
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -77,9 +104,7 @@ class SignalTable:
         """Return the samples ``start:stop``."""
         def cut(a):
             return None if a is None else a[start:stop]
-        return SignalTable(self.t[start:stop], self.curvature[start:stop],
-                           self.lateral_error[start:stop], cut(self.torque),
-                           cut(self.wheel_angle))
+        return SignalTable(*(cut(getattr(self, n)) for n in ALL_COLUMNS))
 
 
 #: Largest magnitude of each signal that can be a steering signal in SI units
@@ -88,8 +113,11 @@ class SignalTable:
 #: a steering wheel, 30 rad are almost five turns of it.  A value beyond is a
 #: wrong unit (mm, degrees, N mm) or not a steering signal.
 PLAUSIBLE_MAGNITUDE = {'curvature': 1.0, 'lateral_error': 50.0, 'torque': 200.0,
-                       'wheel_angle': 30.0}
-_UNITS = {'curvature': '1/m', 'lateral_error': 'm', 'torque': 'N m', 'wheel_angle': 'rad'}
+                       'wheel_angle': 30.0, 'speed': 100.0, 'yaw_rate': 5.0,
+                       'heading_error': 1.6, 'lateral_acceleration': 30.0}
+_UNITS = {'curvature': '1/m', 'lateral_error': 'm', 'torque': 'N m', 'wheel_angle': 'rad',
+          'speed': 'm/s', 'yaw_rate': 'rad/s', 'heading_error': 'rad',
+          'lateral_acceleration': 'm/s^2'}
 
 
 def check_magnitudes(table: 'SignalTable', label: str = '') -> None:
@@ -113,7 +141,8 @@ def check_magnitudes(table: 'SignalTable', label: str = '') -> None:
                 f'{prefix}{name} reaches {values[at]:.6g} at t = {table.t[at]:.6g} s, beyond '
                 f'the {limit:g} {_UNITS[name]} a steering signal can have: the signals must be '
                 'SI (t [s], curvature [1/m], lateral_error [m], torque [N m], wheel_angle '
-                '[rad]); a wrong unit (mm, degrees)?')
+                '[rad], speed [m/s], yaw_rate [rad/s], heading_error [rad], '
+                'lateral_acceleration [m/s^2]); a wrong unit (mm, degrees, km/h)?')
 
 
 #: Longest line [characters] of a signal CSV: a line without a newline for longer than this
@@ -182,7 +211,7 @@ def read_signal_csv(path, required: Sequence[str] = SIGNAL_COLUMNS,
                     shown = shown[:200] + '...'
                 raise InputDataError(f'{path}: missing column(s) {", ".join(missing)} '
                                      f'(found {shown or "none"})')
-            names = [n for n in SIGNAL_COLUMNS if n in header]
+            names = [n for n in ALL_COLUMNS if n in header]
             twice = [n for n in names if header.count(n) > 1]
             if twice:
                 raise InputDataError(f'{path}: column(s) {", ".join(twice)} appear more '
@@ -231,12 +260,11 @@ def read_signal_csv(path, required: Sequence[str] = SIGNAL_COLUMNS,
         what = 'repeated' if steps[first] == 0 else 'going backwards'
         raise InputDataError(f'{path}: line {line_numbers[first + 1]}: time does not increase '
                              f'(t = {t[first]:.9g} then {t[first + 1]:.9g}: {what})')
-    return SignalTable(t, values.get('curvature'), values.get('lateral_error'),
-                       values.get('torque'), values.get('wheel_angle'))
+    return SignalTable(t, *(values.get(n) for n in ALL_COLUMNS[1:]))
 
 
 def write_signal_csv(path, table: SignalTable) -> None:
-    """Write a signal table as CSV with the columns of :data:`SIGNAL_COLUMNS`.
+    """Write a signal table as CSV: the columns of :data:`ALL_COLUMNS` it has.
 
     The file is written to a temporary name and renamed, so a failure never
     leaves half a file.
@@ -245,7 +273,7 @@ def write_signal_csv(path, table: SignalTable) -> None:
     directory = os.path.dirname(path)
     if directory:
         os.makedirs(directory, exist_ok=True)
-    names = [n for n in SIGNAL_COLUMNS if getattr(table, n) is not None]
+    names = [n for n in ALL_COLUMNS if getattr(table, n) is not None]
     data = np.column_stack([getattr(table, n) for n in names])
     tmp = f'{path}.tmp{os.getpid()}'
     try:
@@ -318,5 +346,4 @@ def resample_uniform(table: SignalTable, dt: Optional[float] = None,
 
     def interp(a):
         return None if a is None else np.interp(t_new, table.t, a)
-    return SignalTable(t_new, interp(table.curvature), interp(table.lateral_error),
-                       interp(table.torque), interp(table.wheel_angle)), True
+    return SignalTable(t_new, *(interp(getattr(table, n)) for n in ALL_COLUMNS[1:])), True

@@ -2,22 +2,60 @@
 
 The cybernetic driver sees the near-point angle ``theta_near = e / l_p +
 2 psi_L`` (Eq. 2-13, 2-15), but the heading error to the lane ``psi_L`` is
-rarely measured.  Integrating it open loop from the measured wheel angle
-drifts wherever the vehicle model misses a disturbance (wind, road camber).
-This observer reconstructs the vehicle states from what *is* measured --
-steering-wheel angle and road curvature as inputs, lateral error as the
-measurement -- on the single-track model (Eq. 2-9, 2-10) with the unknown
-lateral force at the centre of gravity (wind gusts) as a random-walk state:
+not always measured.  Integrating it open loop from the measured wheel angle
+drifts wherever the vehicle model misses a disturbance (wind, road camber,
+ruts).  This observer reconstructs the vehicle states from what *is*
+measured -- steering-wheel angle and road curvature as inputs; the lateral
+error, and each of yaw rate, heading error and lateral acceleration where the
+car measures them -- on the single-track model (Eq. 2-9, 2-10) with the
+unknown disturbances as random-walk states:
 
-====  ================  ==========================================
- #    state             dynamics
-====  ================  ==========================================
- 0    ``V_y`` [m/s]     Eq. 2-9 plus ``F_y / m``
- 1    ``r`` [rad/s]     Eq. 2-10
- 2    ``psi_L`` [rad]   ``r - V_x rho``
- 3    ``e`` [m]         ``V_y + V_x psi_L`` (measured)
- 4    ``F_y`` [N]       random walk, ``lateral_force_rate_std``
-====  ================  ==========================================
+====  =====================  ==============================================
+ #    state                  dynamics
+====  =====================  ==============================================
+ 0    ``V_y`` [m/s]          Eq. 2-9 plus ``F_y / m``
+ 1    ``r`` [rad/s]          Eq. 2-10 plus ``M_z / I_z``
+ 2    ``psi_L`` [rad]        ``r - V_x rho``
+ 3    ``e`` [m]              ``V_y + V_x psi_L``
+ 4    ``F_y`` [N]            random walk, ``lateral_force_rate_std``
+ 5    ``M_z`` [N m]          Gauss-Markov, ``yaw_moment_std``, ``yaw_moment_time``
+====  =====================  ==============================================
+
+``F_y`` is a lateral force at the centre of gravity and ``M_z`` a yaw moment
+about it: together any lateral force at any point (side wind at its centre of
+pressure, ahead of the centre of gravity on a car) and the moments of road
+bank and ruts.  The yaw moment is a first-order Gauss-Markov process (a
+stationary standard deviation and a correlation time), not a random walk:
+a constant yaw moment balanced by a lateral force and a heading offset (the
+car crabbing in a steady side wind) changes neither the lateral error nor
+the yaw rate, and a random walk would let that direction wander without
+bound.
+
+Which model (``ObserverSettings.yaw_moment_model``, default ``'auto'``): the
+yaw moment is a state when a yaw rate or a heading error is measured, which
+observe it; with the lateral error alone (or with the lateral acceleration,
+which does not see a moment either) it is left out.  Measured on closed-loop
+drives with 1.2 kN gusts: with the lateral error alone, modelling the moment
+cut the near-point angle's error under gusts 0.3 m ahead of the centre of
+gravity only from 170-240 % of its standard deviation to 110-160 %, and
+raised it under gusts at the centre of gravity from 0.002 % to 2 %; with the
+yaw rate measured it falls to 0.005-0.14 % in every case.  Without a yaw
+sensor the information is not in the data; the estimator's standard errors
+say what that costs.
+
+Measurements (:data:`MEASUREMENTS`): the lateral error always; ``yaw_rate``
+(``r``), ``heading_error`` (``psi_L``) and ``lateral_acceleration`` (``V_y' +
+V_x r``, which reads the wheel angle and the disturbances directly) when
+given, each with its white noise (:class:`ObserverSettings`).  With the
+lateral error alone, the yaw moment is seen only through the third
+derivative of the lateral error; a yaw-rate or heading measurement observes
+it directly.  What the data leave unknown shows in the smoother's
+covariance, which :meth:`VehicleObserver.posterior_draws` samples (the
+estimator turns it into the parameters' standard errors).
+
+Speed.  Given a speed signal, the model is evaluated at it sample by sample
+(frozen-speed LPV, :mod:`steer_model.lpv`); without one at the vehicle's
+``V_x``.
 
 The driver's parameters do not enter: the observer runs once per window.
 :meth:`VehicleObserver.smooth` (forward Kalman filter, backward RTS pass) is
@@ -28,11 +66,11 @@ noise is discretized exactly (Van Loan, 1978).
 
 Why hand-written: scipy has no Kalman smoother, and the state-space classes
 of statsmodels would add a dependency and its time-series model layer for a
-five-state linear filter; the loops below are compiled with numba.  The
-covariance recursion and the gains do not depend on the signals (one scalar
-measurement every sample), so they are computed once per window length and
-kept (:func:`_covariances`; 30 to 50 ms for 6,000 samples, measured on a
-busy 2-core machine), and a window costs the state recursion only (3 to 7 ms).
+six-state linear filter; the loops below are compiled with numba.  The
+covariance recursion and the gains do not depend on the signals' values, only
+on which sensors there are, the speed and the window length; they are kept
+for recent windows (:func:`_covariances`), so that a window costs the state
+recursion only (3 to 7 ms for 6,000 samples).
 """
 
 from __future__ import annotations
@@ -40,30 +78,44 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
+import hashlib
 import threading
-from typing import Optional, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numba
 import numpy as np
-import scipy.linalg
 
+from .lpv import check_speed, interval_speeds, is_constant_speed, speed_basis
 from .parameters import VehicleParameters
-from .simulate import discretize
+from .simulate import _expm_batched, discretize
 from .statespace import StateSpace, vehicle_lateral_matrices
 
 __all__ = [
     'OBSERVER_STATES',
     'OBSERVER_INPUTS',
+    'MEASUREMENTS',
+    'SENSORS',
+    'YAW_MOMENT_MODELS',
     'ObserverSettings',
     'VehicleStates',
     'VehicleObserver',
     'observer_system',
 ]
 
-OBSERVER_STATES = ('V_y', 'r', 'psi_L', 'lateral_error', 'lateral_force')
+OBSERVER_STATES = ('V_y', 'r', 'psi_L', 'lateral_error', 'lateral_force', 'yaw_moment')
 #: Inputs of the observer's model: steering-wheel angle [rad], curvature [1/m].
 OBSERVER_INPUTS = ('wheel_angle', 'curvature')
-_MEASURED = 3      # the lateral error is the measurement
+#: What the observer can be corrected by; the lateral error is always measured.
+MEASUREMENTS = ('lateral_error', 'yaw_rate', 'heading_error', 'lateral_acceleration')
+#: The optional measurements (vehicle sensors).
+SENSORS = MEASUREMENTS[1:]
+_LATERAL_ERROR = 3
+_BASE_STATES = 5        # the states without the yaw moment
+#: ``ObserverSettings.yaw_moment_model``.
+YAW_MOMENT_MODELS = ('auto', 'always', 'never')
+#: Resolution [m/s] of the speeds at which the observer's model is discretized
+#: over a window whose speed changes (:func:`_model`).
+SPEED_QUANTUM = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +128,8 @@ class ObserverSettings:
         Measurement noise of the lateral error [m].  With the defaults the
         near-point angle of a noise-free closed-loop drive with 1.2 kN gusts
         is reconstructed within 2e-5 of its standard deviation; with 0.5 to
-        2 cm of noise on the lateral error within 0.6 to 2.5 % (measured).
+        2 cm of noise on the lateral error within 0.6 to 2.5 % (measured,
+        force at the centre of gravity only).
     lateral_force_rate_std : float
         Intensity of the random walk of the lateral force [N/sqrt(s)]: how
         fast wind gusts may change (``1 - cos`` gusts of 1.2 kN over 1 to 3 s
@@ -89,26 +142,66 @@ class ObserverSettings:
         camber).  It keeps the smoother's covariances regular; 1e-3 would
         already cost 0.25 % of the near-point angle.
     initial_std : tuple of float
-        Standard deviation of the initial state, per :data:`OBSERVER_STATES`
-        (the window starts while driving: the state is unknown).
+        Standard deviation of the initial state of the first five states of
+        :data:`OBSERVER_STATES` (the window starts while driving: the state
+        is unknown).
+    yaw_moment_model : {'auto', 'always', 'never'}
+        Whether the yaw moment is a state: ``'auto'`` when a yaw rate or a
+        heading error is measured (module docstring).
+    yaw_moment_std : float
+        Stationary standard deviation of the yaw moment [N m].  Gusts of
+        1.2 kN acting 0.3 m ahead of the centre of gravity give up to 360 N m.
+    yaw_moment_time : float
+        Correlation time of the yaw moment [s] (a gust lasts 1 to 3 s).
+    yaw_rate_std : float
+        Noise of a yaw-rate sensor [rad/s] (an ESC gyro: about 2e-3).
+    heading_error_std : float
+        Noise of a heading-error measurement [rad] (a lane camera: about 2e-3).
+    lateral_acceleration_std : float
+        Noise of a lateral accelerometer [m/s^2] (about 0.05).
     """
 
     lateral_error_std: float = 0.01
     lateral_force_rate_std: float = 1e4
     heading_rate_std: float = 1e-5
     initial_std: Tuple[float, ...] = (1.0, 0.3, 0.1, 1.0, 3000.0)
+    yaw_moment_model: str = 'auto'
+    yaw_moment_std: float = 300.0
+    yaw_moment_time: float = 2.0
+    yaw_rate_std: float = 2e-3
+    heading_error_std: float = 2e-3
+    lateral_acceleration_std: float = 0.05
 
     def __post_init__(self):
-        for name in ('lateral_error_std', 'lateral_force_rate_std', 'heading_rate_std'):
+        for name in ('lateral_error_std', 'lateral_force_rate_std', 'heading_rate_std',
+                     'yaw_moment_std', 'yaw_moment_time', 'yaw_rate_std', 'heading_error_std',
+                     'lateral_acceleration_std'):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f'{name} must be positive, got {value!r}')
+        if self.yaw_moment_model not in YAW_MOMENT_MODELS:
+            raise ValueError(f'yaw_moment_model must be one of {", ".join(YAW_MOMENT_MODELS)}, '
+                             f'got {self.yaw_moment_model!r}')
         initial = tuple(float(v) for v in self.initial_std)
-        if len(initial) != len(OBSERVER_STATES) or not all(
-                np.isfinite(v) and v > 0 for v in initial):
-            raise ValueError(f'initial_std must be {len(OBSERVER_STATES)} positive values '
-                             f'({", ".join(OBSERVER_STATES)}), got {self.initial_std!r}')
+        if len(initial) != _BASE_STATES or not all(np.isfinite(v) and v > 0 for v in initial):
+            raise ValueError(f'initial_std must be {_BASE_STATES} positive values '
+                             f'({", ".join(OBSERVER_STATES[:_BASE_STATES])}), got '
+                             f'{self.initial_std!r}')
         object.__setattr__(self, 'initial_std', initial)
+
+    def models_yaw_moment(self, measurements: Sequence[str]) -> bool:
+        """Whether the model has the yaw-moment state with these measurements."""
+        if self.yaw_moment_model == 'auto':
+            return 'yaw_rate' in measurements or 'heading_error' in measurements
+        return self.yaw_moment_model == 'always'
+
+    def n_states(self, measurements: Sequence[str] = ('lateral_error',)) -> int:
+        """Return the number of states of the model (5 or 6) with these measurements."""
+        return _BASE_STATES + int(self.models_yaw_moment(measurements))
+
+    def measurement_std(self, name: str) -> float:
+        """Noise of measurement ``name`` (:data:`MEASUREMENTS`)."""
+        return float(getattr(self, f'{name}_std'))
 
 
 @dataclasses.dataclass
@@ -117,21 +210,31 @@ class VehicleStates:
 
     Attributes
     ----------
-    states : ndarray, shape (N, 5)
-        Estimates of :data:`OBSERVER_STATES` at every sample.
-    std : ndarray, shape (N, 5)
+    states : ndarray, shape (N, n)
+        Estimates of :data:`OBSERVER_STATES` (the first ``n``: five without
+        the yaw moment) at every sample.
+    std : ndarray, shape (N, n)
         Their standard deviations (square roots of the covariance diagonal).
     l_p : float
         Near-point distance [m] of the vehicle, for :attr:`near_angle`.
+    measurements : tuple of str
+        What corrected the estimates (:data:`MEASUREMENTS`).
+    near_angle_std : ndarray, shape (N,) or None
+        Standard deviation of :attr:`near_angle` (``None`` when not computed).
     """
 
     states: np.ndarray
     std: np.ndarray
     l_p: float
+    measurements: Tuple[str, ...] = ('lateral_error',)
+    near_angle_std: Optional[np.ndarray] = None
 
     def __getattr__(self, name):
         if name in OBSERVER_STATES:
-            return self.states[:, OBSERVER_STATES.index(name)]
+            index = OBSERVER_STATES.index(name)
+            if index >= self.states.shape[1]:
+                return np.zeros(self.states.shape[0])
+            return self.states[:, index]
         raise AttributeError(name)
 
     @property
@@ -140,110 +243,161 @@ class VehicleStates:
         return self.states[:, 3] / self.l_p + 2.0 * self.states[:, 2]
 
 
-def observer_system(vehicle: Optional[VehicleParameters] = None) -> StateSpace:
+def observer_system(vehicle: Optional[VehicleParameters] = None,
+                    yaw_moment_time: Optional[float] = 2.0) -> StateSpace:
     """Continuous model of the observer: states :data:`OBSERVER_STATES`.
 
-    Inputs :data:`OBSERVER_INPUTS`; output the lateral error.
+    Inputs :data:`OBSERVER_INPUTS`; output the lateral error.  With
+    ``yaw_moment_time`` [s] ``None`` the yaw moment is left out.
     """
+    yaw_moment = yaw_moment_time is not None
     v = vehicle or VehicleParameters()
+    n = _BASE_STATES + int(yaw_moment)
     Av, Bv = vehicle_lateral_matrices(v)
-    A = np.zeros((5, 5))
-    B = np.zeros((5, 2))
+    A = np.zeros((n, n))
+    B = np.zeros((n, 2))
     A[0:2, 0:2] = Av
     B[0:2, 0] = Bv[:, 0]
     A[0, 4] = 1.0 / v.m           # lateral force at the centre of gravity (Eq. 2-1)
+    if yaw_moment:
+        A[1, 5] = 1.0 / v.I_z     # yaw moment about the centre of gravity
+        A[5, 5] = -1.0 / yaw_moment_time
     A[2, 1] = 1.0                 # psi_L' = r - V_x rho
     B[2, 1] = -v.V_x
     A[3, 0] = 1.0                 # e' = V_y + V_x psi_L
     A[3, 2] = v.V_x
-    C = np.zeros((1, 5))
-    C[0, _MEASURED] = 1.0
-    return StateSpace(A, B, C, np.zeros((1, 2)), None, OBSERVER_STATES, OBSERVER_INPUTS,
+    C = np.zeros((1, n))
+    C[0, _LATERAL_ERROR] = 1.0
+    return StateSpace(A, B, C, np.zeros((1, 2)), None, OBSERVER_STATES[:n], OBSERVER_INPUTS,
                       ('lateral_error',))
 
 
-def _process_noise(A: np.ndarray, intensity: np.ndarray, dt: float) -> np.ndarray:
-    """Exact discrete process-noise covariance (Van Loan's method)."""
-    n = A.shape[0]
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = -A * dt
-    M[:n, n:] = intensity * dt
-    M[n:, n:] = A.T * dt
-    E = scipy.linalg.expm(M)
-    Q = E[n:, n:].T @ E[:n, n:]
-    return 0.5 * (Q + Q.T)
+def _measurement_rows(system: StateSpace, names: Sequence[str], speed: float):
+    """``H`` (p, n) and the feedthrough ``J`` (p, 2) of the measurements at one speed."""
+    n = system.A.shape[-1]
+    H = np.zeros((len(names), n))
+    J = np.zeros((len(names), 2))
+    for row, name in enumerate(names):
+        if name == 'lateral_error':
+            H[row, 3] = 1.0
+        elif name == 'yaw_rate':
+            H[row, 1] = 1.0
+        elif name == 'heading_error':
+            H[row, 2] = 1.0
+        elif name == 'lateral_acceleration':
+            # a_y = V_y' + V_x r at the centre of gravity
+            H[row] = system.A[0]
+            H[row, 1] += speed
+            J[row] = system.B[0]
+        else:
+            raise ValueError(f'unknown measurement {name!r}; known: {", ".join(MEASUREMENTS)}')
+    return H, J
+
+
+def _process_noise_batched(A: np.ndarray, intensity: np.ndarray, dt: float) -> np.ndarray:
+    """Exact discrete process-noise covariance (Van Loan's method), batched over ``A``."""
+    n = A.shape[-1]
+    M = np.zeros(A.shape[:-2] + (2 * n, 2 * n))
+    M[..., :n, :n] = -A * dt
+    M[..., :n, n:] = intensity * dt
+    M[..., n:, n:] = np.swapaxes(A, -1, -2) * dt
+    E = _expm_batched(M)
+    Q = np.swapaxes(E[..., n:, n:], -1, -2) @ E[..., :n, n:]
+    return 0.5 * (Q + np.swapaxes(Q, -1, -2))
 
 
 @numba.njit(cache=True)
-def _kalman_covariances(Phi, Q, R, P0, N, smooth, gains, smoother_gains,
-                        variances):  # pragma: no cover - compiled
+def _kalman_covariances(Phi, Q, index, H, R, P0, smooth, gains, smoother_gains,
+                        variances, near_variance, l_p):  # pragma: no cover - compiled
     # The data-independent half of the Kalman filter / RTS smoother: the
-    # covariance recursion, the filter gains gains[k] (n,) and the smoother
-    # gains smoother_gains[k] (n, n), and the variances of the estimates.
-    # With the scalar measurement x[3] + noise every sample, none of it
-    # depends on the signals (see _kalman_states for the other half).
-    n = Phi.shape[0]
+    # covariance recursion, the filter gains gains[k] (n, p) and the smoother
+    # gains smoother_gains[k] (n, n), the variances of the estimates and of the
+    # near-point angle e / l_p + 2 psi_L.  Phi[j], Q[j] of interval k: j =
+    # index[k]; H[k] (p, n) of sample k.  None of it depends on the signals.
+    N = H.shape[0]
+    n = Phi.shape[1]
     predicted_cov = np.empty((N, n, n))
     filtered_cov = np.empty((N, n, n))
     P = P0.copy()
     for k in range(N):
         if k > 0:
-            P = Phi @ P @ Phi.T + Q
+            j = index[k - 1]
+            P = Phi[j] @ P @ Phi[j].T + Q[j]
         predicted_cov[k] = P
-        s = P[3, 3] + R
-        gain = P[:, 3] / s
+        Hk = H[k]
+        S = Hk @ P @ Hk.T + R
+        PHt = P @ Hk.T
+        gain = np.linalg.solve(S, PHt.T).T           # P H^T S^-1, (n, p)
         gains[k] = gain
-        P = P - np.outer(gain, P[3, :])
+        P = P - gain @ (Hk @ P)
         P = 0.5 * (P + P.T)
         filtered_cov[k] = P
     if smooth:
         for k in range(N - 2, -1, -1):
-            J = np.linalg.solve(predicted_cov[k + 1], Phi @ filtered_cov[k]).T
+            j = index[k]
+            J = np.linalg.solve(predicted_cov[k + 1], Phi[j] @ filtered_cov[k]).T
             smoother_gains[k] = J
             P = filtered_cov[k] + J @ (filtered_cov[k + 1] - predicted_cov[k + 1]) @ J.T
             filtered_cov[k] = 0.5 * (P + P.T)
     for k in range(N):
         for i in range(n):
             variances[k, i] = filtered_cov[k, i, i]
+        near_variance[k] = (filtered_cov[k, 3, 3] / (l_p * l_p)
+                            + 4.0 * filtered_cov[k, 3, 2] / l_p + 4.0 * filtered_cov[k, 2, 2])
 
 
 @numba.njit(cache=True)
-def _kalman_states(Phi, B, B_next, gains, smoother_gains, x0, u, z, smooth,
+def _kalman_states(Phi, B, B_next, index, H, Jd, gains, smoother_gains, x0, u, z, smooth,
                    states):  # pragma: no cover - compiled
     # The signal half: the filter's state update with the gains of
     # _kalman_covariances, then (smooth) the Rauch-Tung-Striebel backward pass.
-    # u (N, m) with the first-order hold: x[k+1] = Phi x[k] + B u[k] + B_next u[k+1].
-    # The arithmetic is that of the one-pass filter this replaced (the same
-    # matrix-vector products, the sums in the same order), so the states are
-    # the same to the last bit; the products write into buffers (no array
-    # allocated per sample: 3 times faster).
-    n = Phi.shape[0]
+    # u (N, m) with the first-order hold: x[k+1] = Phi x[k] + B u[k] + B_next u[k+1];
+    # the measurements z[k] (p,) = H[k] x[k] + Jd[k] u[k] + noise.  The products
+    # write into buffers (no array allocated per sample).
     N = z.shape[0]
+    n = Phi.shape[1]
+    p = z.shape[1]
+    m = u.shape[1]
     predicted = np.empty((N, n))
     x = x0.copy()
     t1 = np.empty(n)
-    t2 = np.empty(n)
-    t3 = np.empty(n)
     d = np.empty(n)
+    innovation = np.empty(p)
     for k in range(N):
         if k > 0:
-            np.dot(Phi, x, t1)
-            np.dot(B, u[k - 1], t2)
-            np.dot(B_next, u[k], t3)
+            j = index[k - 1]
             for i in range(n):
-                x[i] = t1[i] + t2[i] + t3[i]
+                acc = 0.0
+                for c in range(n):
+                    acc += Phi[j, i, c] * x[c]
+                for c in range(m):
+                    acc += B[j, i, c] * u[k - 1, c] + B_next[j, i, c] * u[k, c]
+                t1[i] = acc
+            for i in range(n):
+                x[i] = t1[i]
         predicted[k] = x
-        innovation = z[k] - x[3]
+        for r in range(p):
+            acc = z[k, r]
+            for c in range(n):
+                acc -= H[k, r, c] * x[c]
+            for c in range(m):
+                acc -= Jd[k, r, c] * u[k, c]
+            innovation[r] = acc
         for i in range(n):
-            x[i] = x[i] + gains[k, i] * innovation
+            acc = x[i]
+            for r in range(p):
+                acc += gains[k, i, r] * innovation[r]
+            x[i] = acc
         states[k] = x
     if smooth:
         for k in range(N - 2, -1, -1):
             for i in range(n):
                 d[i] = states[k + 1, i] - predicted[k + 1, i]
-            np.dot(smoother_gains[k], d, t1)
             for i in range(n):
-                states[k, i] = states[k, i] + t1[i]
+                acc = 0.0
+                for c in range(n):
+                    acc += smoother_gains[k, i, c] * d[c]
+                states[k, i] = states[k, i] + acc
 
 
 #: Covariance halves of recent windows (:func:`_covariances`), most recent last.
@@ -252,30 +406,33 @@ _COVARIANCE_CACHE_SIZE = 8
 _COVARIANCE_LOCK = threading.Lock()
 
 
-def _covariances(Phi, Q, R, P0, N: int, smooth: bool):
+def _covariances(model: '_Model', H: np.ndarray, R: np.ndarray, N: int, smooth: bool, key):
     """Filter gains, smoother gains and variances of a window of ``N`` samples.
 
-    They depend on the model and the window length only, not on the signals,
-    and cost nine tenths of a smoother run (the 5 x 5 covariance recursion
-    and a solve per sample, against a matrix-vector product or two for the
-    states).  Successive windows of an estimator (a refit of the shifted
-    window, the online estimator's windows) have the same length and model,
-    so the last few are kept (read-only arrays).
+    They depend on the model (vehicle, speeds, settings), the measurements
+    and the window length only, not on the signals' values, and cost nine
+    tenths of a smoother run (the covariance recursion and a solve per
+    sample, against a matrix-vector product or two for the states).
+    Successive windows of an estimator (a refit of the shifted window, the
+    online estimator's windows at a constant speed) have the same length and
+    model, so the last few are kept (read-only arrays).
     """
-    key = (Phi.tobytes(), Q.tobytes(), float(R), P0.tobytes(), int(N), bool(smooth))
     with _COVARIANCE_LOCK:
         cached = _COVARIANCE_CACHE.get(key)
         if cached is not None:
             _COVARIANCE_CACHE.move_to_end(key)
             return cached
-    n = Phi.shape[0]
-    gains = np.empty((N, n))
+    n = model.Phi.shape[1]
+    p = H.shape[1]
+    gains = np.empty((N, n, p))
     smoother_gains = np.zeros((N, n, n))
     variances = np.empty((N, n))
-    _kalman_covariances(Phi, Q, R, P0, N, smooth, gains, smoother_gains, variances)
-    for array in (gains, smoother_gains, variances):
+    near_variance = np.empty(N)
+    _kalman_covariances(model.Phi, model.Q, model.index, H, R, model.P0, smooth, gains,
+                        smoother_gains, variances, near_variance, model.l_p)
+    for array in (gains, smoother_gains, variances, near_variance):
         array.setflags(write=False)
-    cached = (gains, smoother_gains, variances)
+    cached = (gains, smoother_gains, variances, near_variance)
     with _COVARIANCE_LOCK:
         _COVARIANCE_CACHE[key] = cached
         while len(_COVARIANCE_CACHE) > _COVARIANCE_CACHE_SIZE:
@@ -283,25 +440,95 @@ def _covariances(Phi, Q, R, P0, N: int, smooth: bool):
     return cached
 
 
+@dataclasses.dataclass(frozen=True)
+class _Model:
+    """Discrete observer model over a window (read-only arrays)."""
+
+    Phi: np.ndarray          # (K, n, n)
+    B: np.ndarray            # (K, n, 2)
+    B_next: np.ndarray       # (K, n, 2)
+    Q: np.ndarray            # (K, n, n)
+    index: np.ndarray        # (N - 1,) interval -> model
+    P0: np.ndarray           # (n, n)
+    speeds: np.ndarray       # (N,) sample speeds
+    continuous: StateSpace   # at the first sample's speed (for the measurement rows)
+    l_p: float
+    key: bytes
+
+
+def _intensity(settings: ObserverSettings, moment: bool) -> np.ndarray:
+    n = _BASE_STATES + int(moment)
+    intensity = np.zeros((n, n))
+    intensity[2, 2] = settings.heading_rate_std ** 2
+    intensity[4, 4] = settings.lateral_force_rate_std ** 2
+    if moment:
+        intensity[5, 5] = 2.0 * settings.yaw_moment_std ** 2 / settings.yaw_moment_time
+    return intensity
+
+
+def _initial_covariance(settings: ObserverSettings, moment: bool) -> np.ndarray:
+    initial = list(settings.initial_std)
+    if moment:
+        initial.append(settings.yaw_moment_std)
+    return np.diag(np.square(initial))
+
+
 @functools.lru_cache(maxsize=16)
-def _discrete_model(vehicle: VehicleParameters, dt: float, settings: ObserverSettings):
-    """FOH model, process and measurement noise, initial covariance (read-only arrays).
+def _constant_model(vehicle: VehicleParameters, dt: float, settings: ObserverSettings,
+                    moment: bool):
+    """FOH model, process noise, initial covariance at the vehicle's speed (read-only).
 
     Cached: an estimator makes an observer for every window, with the same
     vehicle, sample time and settings (two matrix exponentials each).
     """
-    continuous = observer_system(vehicle)
+    continuous = observer_system(vehicle, _time(settings, moment))
     discrete = discretize(continuous, dt, 'foh')
-    intensity = np.zeros((5, 5))
-    intensity[2, 2] = settings.heading_rate_std ** 2
-    intensity[4, 4] = settings.lateral_force_rate_std ** 2
-    arrays = (np.ascontiguousarray(discrete.A), np.ascontiguousarray(discrete.B),
-              np.ascontiguousarray(discrete.B_next), _process_noise(continuous.A, intensity, dt),
-              np.diag(np.square(settings.initial_std)))
+    arrays = (np.ascontiguousarray(discrete.A[None]), np.ascontiguousarray(discrete.B[None]),
+              np.ascontiguousarray(discrete.B_next[None]),
+              _process_noise_batched(continuous.A, _intensity(settings, moment), dt)[None],
+              _initial_covariance(settings, moment))
     for array in arrays:
         array.setflags(write=False)
-    Phi, B, B_next, Q, P0 = arrays
-    return Phi, B, B_next, Q, settings.lateral_error_std ** 2, P0
+    return arrays + (continuous,)
+
+
+def _time(settings: ObserverSettings, moment: bool) -> Optional[float]:
+    return settings.yaw_moment_time if moment else None
+
+
+@functools.lru_cache(maxsize=16)
+def _basis(vehicle: VehicleParameters, yaw_moment_time: Optional[float]):
+    return speed_basis(lambda v: observer_system(v, yaw_moment_time), vehicle)
+
+
+def _model(vehicle: VehicleParameters, dt: float, settings: ObserverSettings,
+           speeds: Optional[np.ndarray], n: int, moment: bool) -> _Model:
+    """Return the discrete model over ``n`` samples at ``speeds`` (or the vehicle's)."""
+    if speeds is None or is_constant_speed(speeds):
+        speed = vehicle.V_x if speeds is None else float(speeds[0])
+        v = vehicle if speed == vehicle.V_x else vehicle.replace(V_x=speed)
+        Phi, B, B_next, Q, P0, continuous = _constant_model(v, dt, settings, moment)
+        index = np.zeros(max(n - 1, 0), dtype=np.int64)
+        key = ('constant', v, float(dt), settings, moment)
+        return _Model(Phi, B, B_next, Q, index, P0, np.full(n, speed), continuous, v.l_p,
+                      repr(key).encode())
+    basis = _basis(vehicle.replace(V_x=25.0), _time(settings, moment))
+    # the interval speeds to SPEED_QUANTUM: a state estimator's model need not be
+    # exact to 1e-4 of the speed, and a window then needs ~1,000 matrix
+    # exponentials rather than one per sample
+    quantized = np.round(interval_speeds(speeds) / SPEED_QUANTUM) * SPEED_QUANTUM
+    distinct, index = np.unique(quantized, return_inverse=True)
+    continuous = basis.system(distinct)
+    discrete = discretize(continuous, dt, 'foh')
+    Q = _process_noise_batched(continuous.A, _intensity(settings, moment), dt)
+    digest = hashlib.sha1(np.ascontiguousarray(speeds).tobytes()).hexdigest()
+    key = ('varying', vehicle.replace(V_x=25.0), float(dt), settings, moment, digest)
+    return _Model(np.ascontiguousarray(discrete.A), np.ascontiguousarray(discrete.B),
+                  np.ascontiguousarray(discrete.B_next), Q,
+                  np.ascontiguousarray(index, dtype=np.int64),
+                  _initial_covariance(settings, moment),
+                  np.asarray(speeds, dtype=float), basis.system([float(speeds[0])]).select(0),
+                  vehicle.l_p, repr(key).encode())
 
 
 class VehicleObserver:
@@ -310,7 +537,8 @@ class VehicleObserver:
     Parameters
     ----------
     vehicle : VehicleParameters, optional
-        Thesis Table 2-1 by default.
+        Thesis Table 2-1 by default; its ``V_x`` is the speed when no speed
+        signal is given.
     dt : float
         Sample time [s] of the signals.
     settings : ObserverSettings, optional
@@ -323,32 +551,96 @@ class VehicleObserver:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f'sample time must be positive, got {dt!r}')
         self.dt = float(dt)
-        (self._Phi, self._B, self._B_next, self._Q, self._R,
-         self._P0) = _discrete_model(self.vehicle, self.dt, self.settings)
+        self._online_models = collections.OrderedDict()
         self.reset()
 
     # ------------------------------------------------------------------ windows
-    def _run(self, wheel_angle, curvature, lateral_error, smooth: bool) -> VehicleStates:
+    def _signals(self, wheel_angle, curvature, lateral_error, speed, sensors):
         signals = [np.asarray(x, dtype=float).ravel()
                    for x in (wheel_angle, curvature, lateral_error)]
         sizes = [x.size for x in signals]
         if len(set(sizes)) != 1 or sizes[0] == 0:
             raise ValueError('wheel_angle, curvature and lateral_error must be non-empty and '
                              f'of equal length, got {", ".join(map(str, sizes))} samples')
+        n = sizes[0]
         u = np.ascontiguousarray(np.column_stack(signals[:2]))
-        z = np.ascontiguousarray(signals[2])
+        names = ['lateral_error']
+        columns = [signals[2]]
+        for name in SENSORS:
+            values = sensors.get(name)
+            if values is None:
+                continue
+            values = np.asarray(values, dtype=float).ravel()
+            if values.size != n:
+                raise ValueError(f'{name} has {values.size} samples, the other signals {n}')
+            names.append(name)
+            columns.append(values)
+        unknown = [k for k, v in sensors.items() if k not in SENSORS and v is not None]
+        if unknown:
+            raise ValueError(f'unknown sensor(s) {", ".join(unknown)}; known: '
+                             f'{", ".join(SENSORS)}')
+        z = np.ascontiguousarray(np.column_stack(columns))
         if not (np.all(np.isfinite(u)) and np.all(np.isfinite(z))):
             raise ValueError('the observer needs finite signals')
-        x0 = np.zeros(5)
-        x0[_MEASURED] = z[0]
-        states = np.empty((z.size, 5))
-        gains, smoother_gains, variances = _covariances(self._Phi, self._Q, self._R,
-                                                        self._P0, z.size, smooth)
-        _kalman_states(self._Phi, self._B, self._B_next, gains, smoother_gains, x0, u, z,
-                       smooth, states)
-        return VehicleStates(states, np.sqrt(np.maximum(variances, 0.0)), self.vehicle.l_p)
+        if speed is not None:
+            speed = check_speed(speed, n)
+        return u, z, tuple(names), speed
 
-    def smooth(self, wheel_angle, curvature, lateral_error) -> VehicleStates:
+    def _measurement_model(self, model: _Model, names: Tuple[str, ...], n: int):
+        """Per-sample ``H`` (N, p, n), ``J`` (N, p, 2) and ``R`` (p, p)."""
+        R = np.diag([self.settings.measurement_std(name) ** 2 for name in names])
+        speeds = model.speeds
+        if 'lateral_acceleration' in names and not is_constant_speed(speeds):
+            moment = model.Phi.shape[1] > _BASE_STATES
+            basis = _basis(self.vehicle.replace(V_x=25.0), _time(self.settings, moment))
+            H0, J0 = _measurement_rows(model.continuous, names, float(speeds[0]))
+            H = np.repeat(H0[None], n, axis=0)
+            J = np.repeat(J0[None], n, axis=0)
+            row = names.index('lateral_acceleration')
+            # a_y = V_y' + V r: row 0 of the model at each sample's speed
+            A0, A1, A2 = (a[0] for a in basis.A)
+            B0, B1, B2 = (b[0] for b in basis.B)
+            v = speeds[:, None]
+            H[:, row] = A0 + v * A1 + A2 / v
+            H[:, row, 1] += speeds
+            J[:, row] = B0 + v * B1 + B2 / v
+        else:
+            H0, J0 = _measurement_rows(model.continuous, names, float(speeds[0]))
+            H = np.ascontiguousarray(np.broadcast_to(H0, (n,) + H0.shape))
+            J = np.ascontiguousarray(np.broadcast_to(J0, (n,) + J0.shape))
+        return np.ascontiguousarray(H), np.ascontiguousarray(J), R
+
+    def _run(self, wheel_angle, curvature, lateral_error, smooth: bool, speed=None,
+             **sensors) -> VehicleStates:
+        u, z, names, speed = self._signals(wheel_angle, curvature, lateral_error, speed,
+                                           sensors)
+        n = z.shape[0]
+        moment = self.settings.models_yaw_moment(names)
+        model = _model(self.vehicle, self.dt, self.settings, speed, n, moment)
+        H, J, R = self._measurement_model(model, names, n)
+        x0 = self._initial_state(z[0], names)
+        key = (model.key, names, n, bool(smooth), H.tobytes() if 'lateral_acceleration'
+               in names else b'')
+        gains, smoother_gains, variances, near_variance = _covariances(model, H, R, n, smooth,
+                                                                       key)
+        states = np.empty((n, model.Phi.shape[1]))
+        _kalman_states(model.Phi, model.B, model.B_next, model.index, H, J, gains,
+                       smoother_gains, x0, u, z, smooth, states)
+        return VehicleStates(states, np.sqrt(np.maximum(variances, 0.0)), self.vehicle.l_p,
+                             names, np.sqrt(np.maximum(near_variance, 0.0)))
+
+    def _initial_state(self, z0: np.ndarray, names: Tuple[str, ...]) -> np.ndarray:
+        """Prior mean of the first state: zero but what the first sample measures."""
+        x0 = np.zeros(_BASE_STATES + int(self.settings.models_yaw_moment(names)))
+        x0[_LATERAL_ERROR] = z0[0]
+        if 'yaw_rate' in names:
+            x0[1] = z0[names.index('yaw_rate')]
+        if 'heading_error' in names:
+            x0[2] = z0[names.index('heading_error')]
+        return x0
+
+    def smooth(self, wheel_angle, curvature, lateral_error, speed=None, *,
+               yaw_rate=None, heading_error=None, lateral_acceleration=None) -> VehicleStates:
         """Smoothed states of a recorded window (each estimate uses the whole window).
 
         Parameters
@@ -359,16 +651,83 @@ class VehicleObserver:
             Road curvature [1/m].
         lateral_error : array_like, shape (N,)
             Lateral error [m] (left positive).
+        speed : array_like, shape (N,), optional
+            Measured speed [m/s] (default: the vehicle's ``V_x`` throughout).
+        yaw_rate, heading_error, lateral_acceleration : array_like, shape (N,), optional
+            Vehicle sensors [rad/s, rad, m/s^2], fused where given.
 
         Returns
         -------
         VehicleStates
         """
-        return self._run(wheel_angle, curvature, lateral_error, True)
+        return self._run(wheel_angle, curvature, lateral_error, True, speed,
+                         yaw_rate=yaw_rate, heading_error=heading_error,
+                         lateral_acceleration=lateral_acceleration)
 
-    def filter(self, wheel_angle, curvature, lateral_error) -> VehicleStates:
+    def filter(self, wheel_angle, curvature, lateral_error, speed=None, *, yaw_rate=None,
+               heading_error=None, lateral_acceleration=None) -> VehicleStates:
         """Causal (filtered) states: each estimate uses the samples up to its own."""
-        return self._run(wheel_angle, curvature, lateral_error, False)
+        return self._run(wheel_angle, curvature, lateral_error, False, speed,
+                         yaw_rate=yaw_rate, heading_error=heading_error,
+                         lateral_acceleration=lateral_acceleration)
+
+    def posterior_draws(self, states: VehicleStates, draws: int, rng: np.random.Generator,
+                        speed=None) -> np.ndarray:
+        """Draws of the smoother's error in the near-point angle, shape (draws, N).
+
+        The simulation smoother of Durbin & Koopman (2002): a window of
+        states and measurements is simulated from the observer's own model
+        (process noise, initial state, measurement noise; no inputs, the
+        model is linear), smoothed like the data, and the difference between
+        the simulated and the smoothed near-point angle is one draw of the
+        error the smoother makes on the data -- with its correlation over
+        time, which the per-sample :attr:`VehicleStates.near_angle_std`
+        leaves out.
+
+        Parameters
+        ----------
+        states : VehicleStates
+            A :meth:`smooth` result (its measurements are simulated).
+        draws : int
+        rng : numpy.random.Generator
+        speed : array_like, optional
+            The speed the states were smoothed at.
+        """
+        names = states.measurements
+        n = states.states.shape[0]
+        speed = None if speed is None else check_speed(speed, n)
+        model = _model(self.vehicle, self.dt, self.settings, speed, n,
+                       self.settings.models_yaw_moment(names))
+        H, J, R = self._measurement_model(model, names, n)
+        key = (model.key, names, n, True, H.tobytes() if 'lateral_acceleration'
+               in names else b'')
+        gains, smoother_gains, _, _ = _covariances(model, H, R, n, True, key)
+        size = model.Phi.shape[1]
+        # square roots of the process noise (positive semi-definite) and of P0
+        values, vectors = np.linalg.eigh(model.Q)
+        roots = vectors * np.sqrt(np.maximum(values, 0.0))[..., None, :]
+        P0_root = np.linalg.cholesky(model.P0)
+        R_root = np.sqrt(np.diag(R))
+        zeros_u = np.zeros((n, 2))
+        zero_j = np.zeros_like(J)
+        zero_b = np.zeros_like(model.B)
+        result = np.empty((int(draws), n))
+        x = np.empty((n, size))
+        smoothed = np.empty((n, size))
+        for draw in range(int(draws)):
+            noise = rng.standard_normal((n, size))
+            x[0] = P0_root @ noise[0]
+            for k in range(1, n):
+                j = model.index[k - 1]
+                x[k] = model.Phi[j] @ x[k - 1] + roots[j] @ noise[k]
+            z = np.einsum('kpn,kn->kp', H, x) + rng.standard_normal((n, len(names))) * R_root
+            start = self._initial_state(z[0], names)
+            _kalman_states(model.Phi, zero_b, zero_b, model.index, H, zero_j, gains,
+                           smoother_gains, start, zeros_u, np.ascontiguousarray(z), True,
+                           smoothed)
+            error = x - smoothed
+            result[draw] = error[:, 3] / self.vehicle.l_p + 2.0 * error[:, 2]
+        return result
 
     # ------------------------------------------------------------------ online
     def reset(self) -> None:
@@ -376,29 +735,62 @@ class VehicleObserver:
         self._x = None
         self._P = None
         self._u_last = None
+        self._speed_last = None
+        self._moment = None
 
-    def update(self, wheel_angle: float, curvature: float, lateral_error: float) -> np.ndarray:
-        """Take one sample and return the filtered state estimate, shape (5,).
+    def _online_model(self, speed: float):
+        """Discrete model at one interval speed (an LRU of the last few speeds)."""
+        key = (speed, self._moment)
+        model = self._online_models.get(key)
+        if model is None:
+            v = self.vehicle if speed == self.vehicle.V_x else self.vehicle.replace(V_x=speed)
+            Phi, B, B_next, Q, P0, continuous = _constant_model(v, self.dt, self.settings,
+                                                                self._moment)
+            model = (Phi[0], B[0], B_next[0], Q[0], continuous)
+            self._online_models[key] = model
+            while len(self._online_models) > 64:
+                self._online_models.popitem(last=False)
+        else:
+            self._online_models.move_to_end(key)
+        return model
+
+    def update(self, wheel_angle: float, curvature: float, lateral_error: float,
+               speed: Optional[float] = None, **sensors) -> np.ndarray:
+        """Take one sample and return the filtered state estimate, shape (n,).
 
         The same filter as :meth:`filter`, one sample at a time (a
-        controller's observer).  Non-finite values raise ``ValueError`` and
-        change nothing.
+        controller's observer); ``speed`` [m/s] and the sensors (keyword
+        arguments of :data:`SENSORS`) as there.  The model (with or without
+        the yaw moment) is chosen by the sensors of the first sample after
+        :meth:`reset`; a later sample without a sensor is corrected by the
+        others.  Non-finite values raise ``ValueError`` and change nothing.
         """
         u = np.array([wheel_angle, curvature], dtype=float)
-        z = float(lateral_error)
-        if not (np.all(np.isfinite(u)) and np.isfinite(z)):
+        names = ['lateral_error'] + [k for k in SENSORS if sensors.get(k) is not None]
+        unknown = [k for k in sensors if k not in SENSORS]
+        if unknown:
+            raise ValueError(f'unknown sensor(s) {", ".join(unknown)}')
+        z = np.array([lateral_error] + [sensors[k] for k in names[1:]], dtype=float)
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(z))):
             raise ValueError('the observer needs finite signals')
+        speed = self.vehicle.V_x if speed is None else float(check_speed([speed])[0])
         if self._x is None:
-            x = np.zeros(5)
-            x[_MEASURED] = z
-            P = self._P0.copy()
+            self._moment = self.settings.models_yaw_moment(names)
+            x = np.zeros(_BASE_STATES + int(self._moment))
+            x[_LATERAL_ERROR] = z[0]
+            P = _initial_covariance(self.settings, self._moment)
         else:
-            x = self._Phi @ self._x + self._B @ self._u_last + self._B_next @ u
-            P = self._Phi @ self._P @ self._Phi.T + self._Q
-        gain = P[:, _MEASURED] / (P[_MEASURED, _MEASURED] + self._R)
-        x = x + gain * (z - x[_MEASURED])
-        P = P - np.outer(gain, P[_MEASURED, :])
-        self._x, self._P, self._u_last = x, 0.5 * (P + P.T), u
+            interval = speed if self._speed_last == speed else 0.5 * (speed + self._speed_last)
+            Phi, B, B_next, Q, _ = self._online_model(interval)
+            x = Phi @ self._x + B @ self._u_last + B_next @ u
+            P = Phi @ self._P @ Phi.T + Q
+        continuous = self._online_model(speed)[4]
+        H, J = _measurement_rows(continuous, names, speed)
+        S = H @ P @ H.T + np.diag([self.settings.measurement_std(k) ** 2 for k in names])
+        gain = np.linalg.solve(S, H @ P).T
+        x = x + gain @ (z - H @ x - J @ u)
+        P = P - gain @ (H @ P)
+        self._x, self._P, self._u_last, self._speed_last = x, 0.5 * (P + P.T), u, speed
         return x.copy()
 
     def near_angle(self, state) -> float:

@@ -89,6 +89,10 @@ class VehicleParameters:
         Far-point distance [m] (Eq. 2-14).
     T_N : float
         Neuromuscular time constant of the driver's arm [s] (Eq. 2-21).
+    name : str
+        Name of the vehicle (a vehicle file's ``name``, see
+        :mod:`steer_model.vehicles`); empty for parameters made in code.
+        :attr:`label` names the thesis's car when every value is Table 2-1's.
     """
 
     V_x: float = 25.0
@@ -105,9 +109,14 @@ class VehicleParameters:
     l_p: float = 5.0
     D_far: float = 20.0
     T_N: float = T_N_DEFAULT
+    name: str = ''
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise ValueError(f'vehicle name must be a string, got {self.name!r}')
         for field in dataclasses.fields(self):
+            if field.name == 'name':
+                continue
             value = getattr(self, field.name)
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(
@@ -115,6 +124,25 @@ class VehicleParameters:
             if value <= 0.0:
                 raise ValueError(
                     f'vehicle parameter {field.name} must be positive, got {value!r}')
+
+    @property
+    def label(self) -> str:
+        """The vehicle's name; ``'thesis-sedan'`` or ``'custom'`` for an unnamed one.
+
+        An unnamed vehicle whose every value except ``V_x`` is Table 2-1's is
+        the thesis's car.
+        """
+        if self.name:
+            return self.name
+        reference = VehicleParameters(V_x=self.V_x)
+        same = all(getattr(self, f.name) == getattr(reference, f.name)
+                   for f in dataclasses.fields(self) if f.name != 'name')
+        return 'thesis-sedan' if same else 'custom'
+
+    def numeric_dict(self) -> dict:
+        """Return the numeric fields by name (without ``name``)."""
+        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)
+                if f.name != 'name'}
 
     @property
     def wheelbase(self) -> float:

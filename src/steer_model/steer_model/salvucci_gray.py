@@ -90,13 +90,16 @@ class SalvucciGrayParameters:
 
 
 def salvucci_gray_system(driver: Optional[SalvucciGrayParameters] = None,
-                         vehicle: Optional[VehicleParameters] = None) -> StateSpace:
+                         vehicle: Optional[VehicleParameters] = None,
+                         wind_lever_arm: float = 0.0) -> StateSpace:
     """Closed-loop lane keeping with the two-point driver (continuous time).
 
     Inputs and outputs are those of
     :func:`steer_model.statespace.closed_loop_system`: inputs curvature
     [1/m], lateral force [N], remnant torque [N m], assist torque [N m];
     outputs driver torque [N m], steering-wheel angle [rad], lateral error [m].
+    ``wind_lever_arm`` [m]: where the lateral force acts ahead of the centre
+    of gravity (see :func:`steer_model.statespace.build_system`).
     """
     d = driver or SalvucciGrayParameters()
     v = vehicle or VehicleParameters()
@@ -109,6 +112,7 @@ def salvucci_gray_system(driver: Optional[SalvucciGrayParameters] = None,
     A[iVy:ir + 1, iVy:ir + 1] = Av
     A[iVy:ir + 1, idl] = Bv[:, 0]
     B[iVy, 1] = 1.0 / v.m
+    B[ir, 1] = float(wind_lever_arm) / v.I_z     # the force's yaw moment about the CG
     A[ipsi, ir] = 1.0
     B[ipsi, 0] = -v.V_x
     A[ie, iVy] = 1.0

@@ -39,6 +39,7 @@ __all__ = [
     'CLOSED_STATES',
     'CLOSED_INPUTS',
     'CLOSED_INPUT_HOLD',
+    'SENSOR_SIGNALS',
     'OUTPUTS',
     'CLOSED_OUTPUTS',
     'DRIVER_STATES',
@@ -64,6 +65,11 @@ CLOSED_STATES = IDENT_STATES + ('lateral_error',)
 #: gravity (wind gust) [N], driver remnant torque [N m], external (assist)
 #: torque on the steering column [N m].
 CLOSED_INPUTS = ('curvature', 'lateral_force', 'remnant_torque', 'assist_torque')
+#: Sensor signals a car or a driving simulator measures besides the thesis's
+#: three (lateral error, torque, wheel angle): speed [m/s], yaw rate [rad/s],
+#: heading error to the lane psi_L [rad], lateral acceleration at the centre
+#: of gravity ``V_y' + V_x r`` [m/s^2].  Left positive.
+SENSOR_SIGNALS = ('speed', 'yaw_rate', 'heading_error', 'lateral_acceleration')
 #: How the closed-loop inputs are held between samples when discretized
 #: (:func:`steer_model.simulate.discretize`): road curvature, wind force and
 #: remnant are continuous signals (first-order hold), the assist torque is a
@@ -209,7 +215,8 @@ def steering_column_matrices(vehicle: VehicleParameters):
             np.array([[0.0], [1.0 / v.J_w]]))
 
 
-def _assemble(full_params: np.ndarray, vehicle: VehicleParameters, closed: bool):
+def _assemble(full_params: np.ndarray, vehicle: VehicleParameters, closed: bool,
+              wind_lever_arm: float = 0.0):
     """Vectorized assembly over the leading axes of ``full_params`` (..., 7)."""
     v = vehicle
     batch = full_params.shape[:-1]
@@ -274,8 +281,10 @@ def _assemble(full_params: np.ndarray, vehicle: VehicleParameters, closed: bool)
     A[..., 7, 8] = b_x3_e
     B[..., 6, 0] = b_x2_rho
     B[..., 7, 0] = b_x3_rho
-    # Lateral force at the centre of gravity (wind gust), Eq. 2-1.
+    # Lateral force (wind gust), Eq. 2-1, acting wind_lever_arm ahead of the
+    # centre of gravity: the force and a yaw moment wind_lever_arm * F_y.
     B[..., 0, 1] = 1.0 / v.m
+    B[..., 1, 1] = wind_lever_arm / v.I_z
     # Remnant and assist torques act on the steering column like T_dr.
     B[..., 4, 2] = Bc[1, 0]
     B[..., 4, 3] = Bc[1, 0]
@@ -291,7 +300,7 @@ def _assemble(full_params: np.ndarray, vehicle: VehicleParameters, closed: bool)
 def build_system(params, vehicle: Optional[VehicleParameters] = None,
                  model: str = 'full', structure: str = 'ident',
                  nms_reference: Optional[dict] = None,
-                 validate: bool = True) -> StateSpace:
+                 validate: bool = True, wind_lever_arm: float = 0.0) -> StateSpace:
     """Continuous state space of the human-vehicle model for a batch of drivers.
 
     Parameters
@@ -311,8 +320,16 @@ def build_system(params, vehicle: Optional[VehicleParameters] = None,
     validate : bool
         Raise ``ValueError`` for invalid parameter sets (see
         :func:`validate_driver_parameters`).
+    wind_lever_arm : float
+        Closed loop: distance [m] of the point where the lateral force input
+        acts ahead of the centre of gravity (the side wind's centre of
+        pressure; negative behind it).  The force then also gives the yaw
+        moment ``wind_lever_arm * F_y``.  0: at the centre of gravity.
     """
     vehicle = vehicle or VehicleParameters()
+    wind_lever_arm = float(wind_lever_arm)
+    if not np.isfinite(wind_lever_arm):
+        raise ValueError(f'wind_lever_arm must be finite, got {wind_lever_arm!r}')
     array = as_parameter_array(params, model)
     if validate:
         validate_driver_parameters(array, parameter_names(model))
@@ -321,7 +338,7 @@ def build_system(params, vehicle: Optional[VehicleParameters] = None,
         raise ValueError(f"unknown structure {structure!r}: expected one of "
                          f"{', '.join(STRUCTURES)}")
     closed = structure == 'closed'
-    A, B, C, D = _assemble(full, vehicle, closed)
+    A, B, C, D = _assemble(full, vehicle, closed, wind_lever_arm)
     if structure == 'driver':
         return _driver_from_ident(A, B)
     if structure == 'driver_only':

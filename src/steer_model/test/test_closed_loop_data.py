@@ -129,7 +129,9 @@ def test_observer_reconstructs_the_heading_and_the_wind():
     observer.reset()
     online = np.array([observer.update(a, c, e) for a, c, e in
                        zip(run.wheel_angle, run.curvature, run.lateral_error)])
-    np.testing.assert_allclose(online, filtered.states, rtol=1e-9, atol=1e-12)
+    # to rounding (the two sum the same products in other orders)
+    scale = np.abs(filtered.states).max(axis=0)
+    np.testing.assert_allclose(online, filtered.states, rtol=1e-9, atol=1e-12 * scale.max())
 
 
 def test_observer_refuses_bad_signals():

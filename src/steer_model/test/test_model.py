@@ -24,7 +24,8 @@ VEHICLE = VehicleParameters()
 
 def test_table_2_1_is_the_default_vehicle():
     assert thesis_tables()['table_2_1_vehicle'] == {
-        k: v for k, v in VEHICLE.as_dict().items() if k != 'T_N'}
+        k: v for k, v in VEHICLE.as_dict().items() if k not in ('T_N', 'name')}
+    assert VEHICLE.label == 'thesis-sedan' and VEHICLE.replace(m=1500.0).label == 'custom'
     assert VEHICLE.T_N == 0.1
 
 
