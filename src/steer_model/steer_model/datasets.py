@@ -131,7 +131,7 @@ def closed_loop_run(driver, scenario: str = 'curvy-road', duration: Optional[flo
                     dt: float = 0.01, seed: int = 0, remnant_std: float = 0.0,
                     vehicle: Optional[VehicleParameters] = None,
                     signals: Optional[ScenarioSignals] = None, sensors: bool = False,
-                    wind_lever_arm: float = 0.0) -> SignalTable:
+                    wind_lever_arm: float = 0.0, speed=None) -> SignalTable:
     """Simulate closed-loop lane keeping and return the signals.
 
     Parameters
@@ -156,6 +156,9 @@ def closed_loop_run(driver, scenario: str = 'curvy-road', duration: Optional[flo
         scenario speed is only a default: the vehicle's ``V_x`` drives.
     wind_lever_arm : float
         Where the wind force acts ahead of the centre of gravity [m].
+    speed : float or array_like, shape (N,), optional
+        The speed [m/s], constant or a profile: overrides the scenario's and
+        the vehicle's.
 
     Notes
     -----
@@ -169,16 +172,22 @@ def closed_loop_run(driver, scenario: str = 'curvy-road', duration: Optional[flo
     vehicle = vehicle or VehicleParameters()
     inputs = signals.closed_loop_inputs()
     # a constant scenario speed is a default: the vehicle's V_x drives (as it always
-    # has); a speed profile drives the run
-    speed = None if signals.speed is None or is_constant_speed(signals.speed) \
-        else signals.speed
+    # has); a speed profile drives the run, and an explicit speed overrides both
+    explicit = speed is not None
+    if speed is not None:
+        speed = check_speed(np.broadcast_to(np.asarray(speed, dtype=float), signals.t.shape))
+        if is_constant_speed(speed):
+            vehicle = vehicle.replace(V_x=float(speed[0]))
+            speed = None
+    elif signals.speed is not None and not is_constant_speed(signals.speed):
+        speed = signals.speed
     y, states, speed_used = closed_loop_simulation(spec, inputs, dt, speed, vehicle,
                                                    wind_lever_arm)
     table = SignalTable(signals.t.copy(), signals.curvature.copy(), y[:, 2].copy(),
                         y[:, 0].copy(), y[:, 1].copy())
     if sensors:
         table = table.replace(**sensor_signals(states, speed_used, inputs, vehicle))
-    elif speed is not None:
+    elif speed is not None or explicit:
         table = table.replace(speed=speed_used.copy())
     return table
 
@@ -295,7 +304,7 @@ def remnant_drive(driver, remnant_share: float, gust_amplitude: float = 1200.0,
     signals = ScenarioSignals(t, base.curvature, force, remnant,
                               speed if run_speed is not None else base.speed)
     run = closed_loop_run(spec, signals=signals, dt=dt, vehicle=vehicle, sensors=sensors,
-                          wind_lever_arm=wind_lever_arm)
+                          wind_lever_arm=wind_lever_arm, speed=run_speed)
     share = float(np.var(remnant) / np.var(run.torque)) if remnant_share > 0 else 0.0
     return run, DriveTruth(spec, share, float(np.std(remnant)), remnant, force)
 
@@ -328,7 +337,8 @@ def thesis_step1_data(params=None, model: str = 'full', scenario: str = 'curvy-r
 
 
 def random_driver(rng: np.random.Generator, vehicle=None, margin: float = 0.25,
-                  max_lateral_error: float = 0.8, max_tries: int = 20000) -> DriverSpec:
+                  max_lateral_error: float = 0.8, max_tries: int = 20000,
+                  speeds: Optional[tuple] = None) -> DriverSpec:
     """Draw a lane-keeping full-model driver that is none of the named ones.
 
     The same search as the simulator profiles' (module docstring): every
@@ -346,6 +356,9 @@ def random_driver(rng: np.random.Generator, vehicle=None, margin: float = 0.25,
     max_lateral_error : float
         Largest lateral error on the noise-free ``curvy-road`` [m].
     max_tries : int
+    speeds : (float, float), optional
+        A speed range [m/s]: the driver must keep the margin at every speed of
+        it (nine speeds checked, frozen), for drives whose speed changes.
 
     Returns
     -------
@@ -357,9 +370,13 @@ def random_driver(rng: np.random.Generator, vehicle=None, margin: float = 0.25,
               'K_r': 1e-1, 'K_t': 1.0}
     lower = np.log([max(float(table['lower'][n]), floors[n]) for n in FULL_PARAMETER_NAMES])
     upper = np.log([float(table['upper'][n]) for n in FULL_PARAMETER_NAMES])
+    vehicle = vehicle or VehicleParameters()
+    checked = [vehicle] if speeds is None else [
+        vehicle.replace(V_x=float(v)) for v in np.linspace(speeds[0], speeds[1], 9)]
     for _ in range(max_tries):
         candidate = np.exp(rng.uniform(lower, upper))
-        if not max_real_eigenvalue(candidate, vehicle, 'full', 'closed') < -margin:
+        if not all(max_real_eigenvalue(candidate, v, 'full', 'closed') < -margin
+                   for v in checked):
             continue
         values = {n: float(f'{v:.4g}') for n, v in zip(FULL_PARAMETER_NAMES, candidate)}
         spec = DriverSpec('random', 'full', values, 'random lane-keeping driver', True)

@@ -780,7 +780,9 @@ class VehicleObserver:
             x[_LATERAL_ERROR] = z[0]
             P = _initial_covariance(self.settings, self._moment)
         else:
-            interval = speed if self._speed_last == speed else 0.5 * (speed + self._speed_last)
+            # the interval's speed, quantized as the windows' (:func:`_model`)
+            interval = speed if self._speed_last == speed else float(
+                np.round(0.5 * (speed + self._speed_last) / SPEED_QUANTUM) * SPEED_QUANTUM)
             Phi, B, B_next, Q, _ = self._online_model(interval)
             x = Phi @ self._x + B @ self._u_last + B_next @ u
             P = Phi @ self._P @ Phi.T + Q

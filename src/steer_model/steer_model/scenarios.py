@@ -1,8 +1,10 @@
-"""Driving scenarios: road curvature, wind gusts and driver remnant, all seeded.
+"""Driving scenarios: road curvature, speed, wind gusts and driver remnant, all seeded.
 
-A :class:`Scenario` samples everything a closed-loop run needs on a time grid.
-Speed is carried as a profile ``V_x(t)`` so that a varying speed can come
-later; the model currently requires it to be constant over a run.
+A :class:`Scenario` samples everything a closed-loop run needs on a time grid,
+the speed as a profile ``V_x(t)``: constant for most scenarios, and for the
+``*-speed`` ones a driver's speed (:func:`speed_profile`: slower in bends,
+accelerating out of them, cruising at changing speeds, within 10 to 30 m/s and
+2 m/s^2), which makes a run frozen-speed LPV (:mod:`steer_model.lpv`).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ __all__ = [
     'bend_curvature',
     'gust_force',
     'remnant_torque',
+    'speed_profile',
 ]
 
 
@@ -72,6 +75,59 @@ def remnant_torque(t: np.ndarray, std: float, bandwidth: float,
     return std * filtered / filtered.std()
 
 
+def speed_profile(t: np.ndarray, curvature: np.ndarray, rng: np.random.Generator,
+                  low: float = 10.0, high: float = 30.0, max_acceleration: float = 2.0,
+                  max_lateral_acceleration: float = 3.0) -> np.ndarray:
+    """A driver's speed [m/s] on a road: slower in bends, accelerating out of them.
+
+    Cruise speeds drawn between ``low`` and ``high`` every 8 to 20 s, capped
+    in bends so that ``V^2 |rho|`` stays below ``max_lateral_acceleration``
+    (looking 3 s ahead: the driver brakes before the bend), then limited to
+    ``|dV/dt| <= max_acceleration`` by a forward and a backward pass and
+    smoothed over 2 s (so the acceleration changes smoothly too).
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Uniform time [s].
+    curvature : ndarray, shape (N,)
+        Road curvature [1/m].
+    rng : numpy.random.Generator
+    low, high : float
+        Speed range [m/s].
+    max_acceleration : float
+        Largest longitudinal acceleration and deceleration [m/s^2].
+    max_lateral_acceleration : float
+        Largest lateral acceleration in bends [m/s^2].
+    """
+    n = t.size
+    if n < 2:
+        return np.full(n, 0.5 * (low + high))
+    dt = float(t[1] - t[0])
+    cruise = np.empty(n)
+    start = 0
+    while start < n:
+        length = max(1, int(round(rng.uniform(8.0, 20.0) / dt)))
+        cruise[start:start + length] = rng.uniform(low, high)
+        start += length
+    ahead = max(1, int(round(3.0 / dt)))
+    padded = np.concatenate([np.abs(curvature), np.full(ahead, np.abs(curvature[-1]))])
+    window = np.lib.stride_tricks.sliding_window_view(padded, ahead + 1)[:n].max(axis=1)
+    with np.errstate(divide='ignore'):
+        bend = np.sqrt(max_lateral_acceleration / np.maximum(window, 1e-9))
+    target = np.clip(np.minimum(cruise, bend), low, high)
+    step = max_acceleration * dt * 0.9       # headroom for the smoothing below
+    speed = target.copy()
+    for k in range(1, n):                    # accelerate no faster than the limit
+        speed[k] = min(speed[k], speed[k - 1] + step)
+    for k in range(n - 2, -1, -1):           # brake no harder than the limit
+        speed[k] = min(speed[k], speed[k + 1] + step)
+    width = max(1, int(round(2.0 / dt)))
+    kernel = np.ones(width) / width
+    smooth = np.convolve(np.pad(speed, (width, width), mode='edge'), kernel, mode='same')
+    return np.clip(smooth[width:width + n], low, high)
+
+
 @dataclasses.dataclass
 class ScenarioSignals:
     """Sampled scenario signals, each of shape (N,).
@@ -104,11 +160,17 @@ class Scenario:
     default_duration : float
         Natural length of the scenario [s]; the road repeats after it.
     speed : float
-        Longitudinal speed [m/s] (constant for now).
+        Longitudinal speed [m/s]: the constant speed, or the nominal one of a
+        speed profile.
     curvature_fn : callable
         ``curvature_fn(t, rng) -> curvature [1/m]`` over one period.
     gusts : bool
         Whether seeded random wind gusts are added.
+    gust_amplitude : float
+        Largest gust [N].
+    varying_speed : bool
+        The speed follows :func:`speed_profile` (10 to 30 m/s) instead of
+        being constant.
     """
 
     name: str
@@ -118,6 +180,7 @@ class Scenario:
     curvature_fn: Callable
     gusts: bool = False
     gust_amplitude: float = 800.0
+    varying_speed: bool = False
 
     def sample(self, duration: Optional[float] = None, dt: float = 0.01, seed: int = 0,
                remnant_std: float = 0.0, remnant_bandwidth: float = 2.0) -> ScenarioSignals:
@@ -157,7 +220,11 @@ class Scenario:
                                     * gust_rng.uniform(0.5, 1.0))
                 start += length + gust_rng.uniform(3.0, 9.0)
         remnant = remnant_torque(t, remnant_std, remnant_bandwidth, remnant_rng)
-        return ScenarioSignals(t, curvature, force, remnant, np.full_like(t, self.speed))
+        if self.varying_speed:
+            speed = speed_profile(t, curvature, np.random.default_rng([seed, 5]))
+        else:
+            speed = np.full_like(t, self.speed)
+        return ScenarioSignals(t, curvature, force, remnant, speed)
 
 
 def _curvy_road(t, rng):
@@ -198,6 +265,13 @@ SCENARIOS: Dict[str, Scenario] = {
                                gusts=True, gust_amplitude=1200.0),
     'curvy-windy': Scenario('curvy-windy', 'the curvy road with seeded wind gusts', 50.0, 25.0,
                             _curvy_road, gusts=True),
+    'mixed-road-speed': Scenario('mixed-road-speed', 'the mixed road with wind gusts at a '
+                                 'speed that changes (10 to 30 m/s, slower in bends, |a| <= '
+                                 '2 m/s^2)', 300.0, 20.0, _mixed_road, gusts=True,
+                                 varying_speed=True),
+    'curvy-road-speed': Scenario('curvy-road-speed', 'the curvy road at a speed that changes '
+                                 '(10 to 30 m/s, |a| <= 2 m/s^2)', 50.0, 20.0, _curvy_road,
+                                 varying_speed=True),
 }
 
 

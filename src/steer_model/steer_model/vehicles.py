@@ -136,6 +136,12 @@ def vehicle_names() -> list:
 
 
 def _number(key: str, value, where: str) -> float:
+    if isinstance(value, str):
+        # YAML 1.1 reads 1e8 (no dot) as text: take a number written that way
+        try:
+            value = float(value)
+        except ValueError:
+            pass
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise VehicleFileError(f'{where}: {key} must be a number [{_UNITS[key]}], got '
                                f'{value!r}')
