@@ -78,7 +78,7 @@ def remnant_torque(t: np.ndarray, std: float, bandwidth: float,
 def speed_profile(t: np.ndarray, curvature: np.ndarray, rng: np.random.Generator,
                   low: float = 10.0, high: float = 30.0, max_acceleration: float = 2.0,
                   max_lateral_acceleration: float = 3.0) -> np.ndarray:
-    """A driver's speed [m/s] on a road: slower in bends, accelerating out of them.
+    """Return a driver's speed [m/s] on a road: slower in bends, faster out of them.
 
     Cruise speeds drawn between ``low`` and ``high`` every 8 to 20 s, capped
     in bends so that ``V^2 |rho|`` stays below ``max_lateral_acceleration``
