@@ -7,6 +7,7 @@
               [--repetitions N] [--seed S] [--population P] [--generations G]
               [--truth K_p=..,...|SETNAME] [--json OUT.json] [--plot OUT.png]
               [--initial-state zero|estimate] [--topic NAME=TOPIC ...] [--jobs J]
+              [--vehicle NAME|FILE] [--speed V] [--sensors LIST|none] [--min-speed V]
               [--no-progress]
 
 INPUT is a CSV with the columns ``t, curvature, lateral_error, torque,
@@ -28,6 +29,14 @@ the fitted model's outputs plus ``<OUT>_parameters.png`` with the estimates of
 every repetition.  Bad input gives one line on stderr and exit code 2; output
 files are written to a temporary name and renamed, never half-written.
 
+The car: ``--vehicle`` names a shipped vehicle or a vehicle file
+(:mod:`steer_model.vehicles`); a bag that records its vehicle needs none.
+The speed: a ``speed`` column (or bag topic) is used sample by sample (the
+model at the measured speed, frozen-speed LPV); without one, ``--speed`` or
+the vehicle's default speed.  The vehicle sensors in the input
+(``yaw_rate``, ``heading_error``, ``lateral_acceleration``) are fused by
+the observer unless ``--sensors`` says otherwise.
+
 Input formats are pluggable: :func:`load_input` dispatches on the file
 suffix (or ``'directory'`` for a directory) through :data:`INPUT_LOADERS`;
 :func:`register_input_loader` adds a format (e.g. rosbag2 ``.mcap``).
@@ -44,8 +53,11 @@ from typing import Callable, Dict, List, Optional
 import numpy as np
 from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, check_magnitudes, \
     read_signal_csv
+from steer_model.lpv import DEFAULT_MIN_SPEED
+from steer_model.observer import SENSORS
 from steer_model.parameters import parse_parameter_string
 from steer_model.profiles import get_driver
+from steer_model.vehicles import VehicleFileError, load_vehicle
 
 from .estimation import (INITIAL_STATE_CHOICES, METHOD_CHOICES, METHOD_DEFAULTS, MODEL_CHOICES,
                          OUTPUT_CHOICES, EstimateResult, FitSettings, estimate, predict,
@@ -70,12 +82,15 @@ def _load_csv(path: str) -> SignalTable:
 
 
 def _load_bag(path: str, topics: Optional[Dict[str, str]] = None,
-              notes: Optional[List[str]] = None) -> SignalTable:
+              notes: Optional[List[str]] = None, vehicles: Optional[List] = None
+              ) -> SignalTable:
     # steer_common.bags is imported here so that CSV fits do not pay for rosbags' import.
     from steer_common.bags import read_bag
     table, metadata = read_bag(path, topics)
     if metadata.info.recovered and notes is not None:
         notes.append(metadata.info.recovered)
+    if vehicles is not None:
+        vehicles.append(getattr(metadata, 'vehicle', None))
     return table
 
 
@@ -92,14 +107,16 @@ def register_input_loader(key: str, loader: Callable[[str], SignalTable]) -> Non
 
 
 def load_input(path, topics: Optional[Dict[str, str]] = None,
-               notes: Optional[List[str]] = None) -> SignalTable:
+               notes: Optional[List[str]] = None, vehicles: Optional[List] = None
+               ) -> SignalTable:
     """Read a window from ``path``, choosing the loader by suffix (or directory).
 
     ``topics`` (``{'torque': '/my/torque', ...}``) renames the signal topics of
     a bag; it is an error for a CSV input.  ``notes``, a list, receives what
     the caller should tell the user about an input that was read with a
     caveat: a bag recovered from an unfinished recording
-    (:attr:`steer_common.bags.BagInfo.recovered`).
+    (:attr:`steer_common.bags.BagInfo.recovered`).  ``vehicles``, a list,
+    receives the vehicle a bag records (``VehicleParameters`` or ``None``).
 
     Raises
     ------
@@ -124,7 +141,7 @@ def load_input(path, topics: Optional[Dict[str, str]] = None,
     if topics and loader is _load_csv:
         raise InputDataError(f'{path}: --topic applies to bag inputs, not to a CSV file')
     if loader is _load_bag:
-        table = _load_bag(path, topics, notes)
+        table = _load_bag(path, topics, notes, vehicles)
     elif topics:
         table = loader(path, topics)
     else:
@@ -230,6 +247,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--jobs', type=int, default=None, metavar='J',
                         help='parallel processes in batch mode (default: CPUs, at most the '
                         'number of inputs)')
+    parser.add_argument('--vehicle', metavar='NAME|FILE', default=None,
+                        help='the car: a shipped vehicle (thesis-sedan, compact-hatchback) or '
+                        'a vehicle file (YAML/JSON, see steer_model.vehicles); default: the '
+                        'one a bag records, else thesis-sedan')
+    parser.add_argument('--speed', type=float, default=None, metavar='V',
+                        help='constant speed [m/s] of an input without a speed column '
+                        '(default: the vehicle\'s default speed)')
+    parser.add_argument('--sensors', default=None, metavar='LIST|none',
+                        help='vehicle sensors of the input the observer fuses, '
+                        f'comma-separated ({", ".join(SENSORS)}); none: the lateral error '
+                        'only (default: every one the input has)')
+    parser.add_argument('--min-speed', type=float, default=DEFAULT_MIN_SPEED, metavar='V',
+                        help='slower samples are left out (the single-track model fails '
+                        f'near standstill) [m/s] (default {DEFAULT_MIN_SPEED:g})')
     parser.add_argument('--no-progress', action='store_true',
                         help='no progress bars on stderr')
     return parser
@@ -275,6 +306,8 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
              f'{identified}, {len(result.repetitions)} repetition(s), GA '
              f'{settings.ga_population} x {settings.ga_generations}, '
              f'{result.wall_time:.1f} s']
+    lines.append(f'  vehicle {best.vehicle}; ' + _speed_line(best)
+                 + (f'; observer measured {", ".join(best.sensors)}' if best.sensors else ''))
     second = 'VAF w %' if best.method == 'thesis' else 'VAFcl w%'
     header = f'{"rep":>4} {"seed":>5} {"cost":>10} {"VAF T %":>8} {second:>8}  ' + \
         ' '.join(f'{n:>9}' for n in names)
@@ -289,15 +322,20 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
     lines += ['', f'best repetition {result.best_index} (* above):',
               f'  {"parameter":<10} {"estimate":>11} {"std":>11}'
               + (f' {"truth":>9} {"rel.err":>9}' if truth else '') + '  flag']
+    determined = best.determined()
     for n in names:
         flag = 'unidentifiable' if best.identifiability.unidentifiable[n] else (
             'weak' if best.identifiability.weak[n] else '')
+        if not flag and not determined.get(n, True):
+            flag = f'not determined (sigma > {100 * settings.max_relative_std:.0f} %)'
         row = f'  {n:<10} {best.parameters[n]:>11.5g} {_fmt(best.std[n]):>11}'
         if truth:
             row += f' {truth[n]:>9.4g} {best.relative_error[n]:>+9.2%}'
         lines.append(row + f'  {flag}')
     if best.combinations:
-        lines.append('  identifiable combinations (G = K_r V_x + K_t):')
+        at = (f', V_x = {best.reference_speed:.4g} m/s' if best.reference_speed is not None
+              else '')
+        lines.append(f'  identifiable combinations (G = K_r V_x + K_t{at}):')
         for combo in best.combinations:
             row = f'  {combo["name"]:<10} {combo["value"]:>11.5g} {_fmt(combo["std"]):>11}'
             if truth and best.combination_relative_error:
@@ -323,6 +361,19 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
     if truth:
         lines.append(f'  Euclidean distance to the truth (Eq. 3-5): {best.euclidean_distance:.4g}')
     return '\n'.join(lines)
+
+
+def _speed_line(best) -> str:
+    """Where the fit's speed came from, in a few words."""
+    low, high = best.speed_range or (best.reference_speed, best.reference_speed)
+    if low is None:
+        return 'speed unknown'
+    text = (f'speed {low:.4g} m/s (constant)' if low == high else
+            f'speed {low:.4g} to {high:.4g} m/s (the model at the measured speed; '
+            f'combinations at the mean {best.reference_speed:.4g} m/s)')
+    if best.excluded_samples:
+        text += (f'; {best.excluded_samples} samples below the minimum speed left out')
+    return text
 
 
 def _profile_line(profile: dict) -> str:
@@ -360,9 +411,46 @@ def _settings_from(args) -> FitSettings:
         raise ValueError(f'--population must be at least 2, got {args.population}')
     if args.generations is not None and args.generations < 0:
         raise ValueError(f'--generations must not be negative, got {args.generations}')
-    return FitSettings(method=args.method, model=args.model, output=args.output,
-                       population=args.population, generations=args.generations,
-                       seed=args.seed, initial_state=args.initial_state)
+    if args.speed is not None and not (np.isfinite(args.speed) and args.speed > 0):
+        raise ValueError(f'--speed must be a positive speed in m/s, got {args.speed}')
+    if not (np.isfinite(args.min_speed) and args.min_speed > 0):
+        raise ValueError(f'--min-speed must be positive, got {args.min_speed}')
+    sensors = SENSORS
+    if args.sensors is not None:
+        text = args.sensors.strip()
+        sensors = () if text.lower() == 'none' else tuple(
+            n.strip() for n in text.split(',') if n.strip())
+        unknown = [n for n in sensors if n not in SENSORS]
+        if unknown:
+            raise ValueError(f'--sensors: unknown sensor(s) {", ".join(unknown)} (known: '
+                             f'{", ".join(SENSORS)}, or none)')
+    vehicle = None
+    if args.vehicle is not None:
+        vehicle_file = load_vehicle(args.vehicle)
+        note = vehicle_file.defaulted_note()
+        if note:
+            print(f'{PROG}: {note}', file=sys.stderr)
+        vehicle = vehicle_file.parameters
+    options = dict(method=args.method, model=args.model, output=args.output,
+                   population=args.population, generations=args.generations,
+                   seed=args.seed, initial_state=args.initial_state, sensors=sensors,
+                   min_speed=args.min_speed)
+    if vehicle is not None:
+        options['vehicle'] = vehicle
+    return FitSettings(**options)
+
+
+def _apply_speed(table: SignalTable, settings: FitSettings, speed: Optional[float],
+                 source: str) -> SignalTable:
+    """Give a table without a speed signal the ``--speed`` (refused with one)."""
+    if table.speed is not None:
+        if speed is not None:
+            raise InputDataError(f'{source}: the input has a speed signal; --speed is for '
+                                 'inputs without one')
+        return table
+    if speed is None:
+        return table
+    return table.replace(speed=np.full(len(table), float(speed)))
 
 
 def _topics_from(args) -> Optional[Dict[str, str]]:
@@ -373,17 +461,24 @@ def _topics_from(args) -> Optional[Dict[str, str]]:
 
 
 def _fit_input(path: str, settings: FitSettings, repetitions: int, truth, topics,
-               progress: bool, on_note: Optional[Callable[[str], None]] = None):
+               progress: bool, on_note: Optional[Callable[[str], None]] = None,
+               speed: Optional[float] = None, vehicle_given: bool = True):
     """Load, prepare and fit one input; return (table, note, input note, EstimateResult).
 
     ``on_note`` is called with the input note (a recovered bag) before the fit
-    (so that a caller can name it when the fit fails).
+    (so that a caller can name it when the fit fails).  ``speed``: the
+    ``--speed`` of an input without a speed signal.  Without
+    ``vehicle_given``, a bag's recorded vehicle is used.
     """
     notes: List[str] = []
-    table = load_input(path, topics, notes)
+    recorded: List = []
+    table = load_input(path, topics, notes, recorded)
     input_note = '; '.join(notes) or None
     if input_note and on_note is not None:
         on_note(input_note)
+    if recorded and recorded[0] is not None and not vehicle_given:
+        settings = settings.replace(vehicle=recorded[0])
+    table = _apply_speed(table, settings, speed, path)
     table, note = prepare_window(table, settings)
     result = estimate(table, settings, repetitions, truth=truth, progress=progress)
     return table, note, input_note, result
@@ -400,13 +495,13 @@ def _document(path: str, result: EstimateResult, note, input_note: Optional[str]
 
 def _batch_worker(task):
     """Fit one input of a batch in a worker process; never raises."""
-    path, settings, repetitions, truth, topics, threads = task
+    path, settings, repetitions, truth, topics, threads, speed, vehicle_given = task
     notes: List[str] = []
     try:
         import numba
         numba.set_num_threads(threads)
         _, note, input_note, result = _fit_input(path, settings, repetitions, truth, topics,
-                                                 False, notes.append)
+                                                 False, notes.append, speed, vehicle_given)
         return _document(path, result, note, input_note)
     except (InputDataError, ValueError, OSError) as error:
         message = ' '.join(str(error).split())
@@ -427,7 +522,8 @@ def _run_batch(args, settings, truth, topics) -> int:
     if jobs < 1:
         raise ValueError(f'--jobs must be at least 1, got {jobs}')
     threads = max(1, cpus // jobs)
-    tasks = [(path, settings, args.repetitions, truth, topics, threads) for path in args.input]
+    tasks = [(path, settings, args.repetitions, truth, topics, threads, args.speed,
+              args.vehicle is not None) for path in args.input]
     # 'spawn': the parent may hold numba/OpenMP threads, which do not survive fork.
     context = multiprocessing.get_context('spawn')
     with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
@@ -463,7 +559,8 @@ def main(argv=None) -> int:
         (source,) = args.input
         table, note, input_note, result = _fit_input(
             source, settings, args.repetitions, truth, topics, not args.no_progress,
-            input_notes.append)
+            input_notes.append, args.speed, args.vehicle is not None)
+        settings = result.settings
         if input_note:
             print(f'{PROG}: {source}: note: {input_note}', file=sys.stderr)
         if note:
@@ -485,7 +582,7 @@ def main(argv=None) -> int:
                              truth, result.best_index,
                              title=f'{args.model} model: estimates per repetition')
             print(f'wrote {args.plot} and {second}')
-    except (InputDataError, ValueError, OSError) as error:
+    except (InputDataError, VehicleFileError, ValueError, OSError) as error:
         message = ' '.join(str(error).split())
         if input_notes:         # one line: why it failed, and what the input was
             message += f' (note: {input_notes[0]})'

@@ -77,8 +77,7 @@ from .ga import FITNESS_TRANSFORMS, SPACES, run_ga
 from .identifiability import (DEFAULT_LOADING_THRESHOLD, DEFAULT_UNIDENTIFIABLE_RTOL,
                               DEFAULT_WEAK_RTOL, IdentifiabilityReport, Uncertainty,
                               analyze_jacobian)
-from .closed_loop import (NUISANCE_NAMES, NoiseModel, closed_loop_vaf, fit_closed_loop,
-                          innovation_whiteness)
+from .closed_loop import NoiseModel, closed_loop_vaf, fit_closed_loop, innovation_whiteness
 from .lm import LMResult, refine_lm
 from .metrics import euclidean_distance, relative_error, vaf
 from .initial_state import InitialStateObjective
@@ -752,6 +751,26 @@ class FitResult:
         """Identifiable combinations with standard errors (full model; else empty)."""
         return self.identifiability.combinations
 
+    def determined(self, max_relative_std: float = 0.3) -> Dict[str, bool]:
+        """Whether the window determines each parameter and combination.
+
+        Determined: identifiable (a standard error) and known to
+        ``max_relative_std`` (one sigma, relative).  At a constant speed K_p,
+        K_c and K_r are not (only their combinations are); a speed that changes
+        enough separates them -- this says, per window, whether it did.
+        """
+        result = {}
+        for name in self.parameter_names:
+            std = self.std.get(name)
+            value = self.parameters[name]
+            result[name] = bool(std is not None and value != 0
+                                and std / abs(value) <= max_relative_std)
+        for combination in self.combinations:
+            std, value = combination['std'], combination['value']
+            result[combination['name']] = bool(std is not None and value
+                                               and std / abs(value) <= max_relative_std)
+        return result
+
     @property
     def duration(self) -> float:
         """Window length ``n_samples * dt`` [s]."""
@@ -781,6 +800,7 @@ class FitResult:
             'whiteness': self.whiteness,
             'std_inflation': self.std_inflation,
             'refusal': self.refusal,
+            'determined': self.determined(),
             'vehicle': self.vehicle,
             'reference_speed': self.reference_speed,
             'speed_range': None if self.speed_range is None else list(self.speed_range),
@@ -1153,19 +1173,24 @@ def _predict_closed_loop(parameters: dict, data: SignalTable, settings: FitSetti
 
     signals = {n: np.asarray(getattr(data, n), dtype=float)
                for n in ('curvature', 'lateral_error', 'wheel_angle', 'torque')}
+    speed = None if data.speed is None else np.asarray(data.speed, dtype=float)
+    sensors = {n: np.asarray(getattr(data, n), dtype=float) for n in settings.sensors
+               if getattr(data, n, None) is not None}
     states = VehicleObserver(settings.vehicle, dt, settings.observer).smooth(
-        signals['wheel_angle'], signals['curvature'], signals['lateral_error'])
+        signals['wheel_angle'], signals['curvature'], signals['lateral_error'], speed,
+        **sensors)
     window = DriverWindow(signals['curvature'], states.near_angle, signals['wheel_angle'],
                           signals['torque'], dt, settings.model, settings.vehicle,
-                          burn_in=settings.burn_in)
-    coefficients = np.zeros(len(NUISANCE_NAMES))
+                          burn_in=settings.burn_in, speed=speed)
+    names = window.nuisance_names
+    coefficients = np.zeros(len(names))
     if nuisance:
-        coefficients = np.array([float(nuisance.get(n, 0.0)) for n in NUISANCE_NAMES])
+        coefficients = np.array([float(nuisance.get(n, 0.0)) for n in names])
     torque = window.simulate_torque(window.search_vector(parameters), coefficients)
     torque[:window.skip] = np.nan      # the burn-in: outside the criterion
     closed, _ = closed_loop_response(parameters, signals['curvature'], signals['wheel_angle'],
                                      signals['torque'], states, dt, settings.model,
-                                     settings.vehicle)
+                                     settings.vehicle, speed)
     if closed is None:
         closed = np.full((len(torque), 3), np.nan)
     return SignalTable(np.asarray(data.t, float).copy(), signals['curvature'].copy(),
