@@ -14,6 +14,12 @@ Subscribed
     ``steer_msgs/ScalarStamped``, QoS :data:`steer_common.qos.SIGNAL_QOS` (best
     effort, volatile, keep last 1000; matches best-effort and reliable
     publishers).  Aligned by ``header.stamp``, not by arrival.
+``vehicle/speed`` [m/s], ``vehicle/yaw_rate`` [rad/s], ``vehicle/heading_error`` [rad],
+``vehicle/lateral_acceleration`` [m/s^2] (optional)
+    The same type and QoS.  Where the car publishes them: the model is
+    evaluated at the measured speed (without it at the ``speed`` parameter,
+    else the vehicle's default), and the observer fuses the sensors named by
+    ``sensors``.
 ``driver_profile/ground_truth`` (optional, ``use_ground_truth``)
     ``steer_msgs/DriverProfile``, QoS :data:`steer_common.qos.PROFILE_QOS`.  Only
     used to report the estimate's errors in the log and the diagnostics; it
@@ -72,7 +78,8 @@ from .estimation import METHOD_DEFAULTS, fit
 from .fit_process import FIT_ISOLATIONS, FitProcess, FitProcessError
 from .online import (DiagnosticReport, FitPolicy, GroundTruth, identifiable_quantities,
                      MAX_WINDOW_S, OnlineConfig, OnlineEstimator, parse_engine_options,
-                     ProfileRecord, SAMPLE_PROBLEMS, SIGNAL_TOPICS, StatusSnapshot)
+                     ProfileRecord, SAMPLE_PROBLEMS, SIGNAL_TOPICS, ALL_SIGNAL_TOPICS,
+                     StatusSnapshot)
 
 __all__ = ['EstimatorNode', 'EstimatorConfigError', 'FitPolicy', 'SIGNAL_TOPICS',
            'PROFILE_TOPIC', 'STATUS_TOPIC', 'GROUND_TRUTH_TOPIC', 'identifiable_quantities',
@@ -178,6 +185,32 @@ _PARAMETERS = {
                           'missing samples up to this long are interpolated; '
                           'longer gaps stop the fits until a contiguous window exists [s]',
                           {'floating_point_range': float_range(0.0, 10.0)}, True),
+    'vehicle': (_D.vehicle,
+                'the car: a shipped vehicle (thesis-sedan, compact-hatchback) or the path '
+                'of a vehicle file (YAML/JSON, steer_model.vehicles); empty: thesis-sedan',
+                {'read_only': True}, False),
+    'speed': (_D.speed,
+              'constant speed [m/s] of windows without a vehicle/speed signal; 0: the '
+              'vehicle\'s default speed',
+              {'floating_point_range': float_range(0.0, 100.0)}, True),
+    'min_speed': (_D.min_speed,
+                  'samples slower than this are left out of the fits (the single-track '
+                  'model fails near standstill) [m/s]',
+                  {'floating_point_range': float_range(0.1, 50.0)}, True),
+    'sensors': (_D.sensors,
+                'vehicle sensors the observer fuses when the car publishes them, '
+                'comma-separated (yaw_rate, heading_error, lateral_acceleration), or none',
+                {}, True),
+    'lateral_error_std': (_D.lateral_error_std, 'noise of the lateral error [m, 1 sigma]',
+                          {'floating_point_range': float_range(1e-6, 10.0)}, True),
+    'yaw_rate_std': (_D.yaw_rate_std, 'noise of the yaw-rate sensor [rad/s, 1 sigma]',
+                     {'floating_point_range': float_range(1e-7, 10.0)}, True),
+    'heading_error_std': (_D.heading_error_std,
+                          'noise of the heading-error measurement [rad, 1 sigma]',
+                          {'floating_point_range': float_range(1e-7, 10.0)}, True),
+    'lateral_acceleration_std': (_D.lateral_acceleration_std,
+                                 'noise of the lateral accelerometer [m/s^2, 1 sigma]',
+                                 {'floating_point_range': float_range(1e-6, 100.0)}, True),
     'topic_timeout_s': (_D.topic_timeout_s,
                         'a signal topic silent this long (wall time) is reported '
                         'missing by name [s]',
@@ -259,7 +292,7 @@ class EstimatorNode(Node):
             self.create_subscription(ScalarStamped, topic,
                                      lambda msg, signal=signal: self._on_signal(signal, msg),
                                      SIGNAL_QOS)
-            for signal, topic in SIGNAL_TOPICS.items()]
+            for signal, topic in ALL_SIGNAL_TOPICS.items()]
         if values['use_ground_truth']:
             self._truth_sub = self.create_subscription(DriverProfile, GROUND_TRUTH_TOPIC,
                                                        self._on_truth, PROFILE_QOS)
@@ -276,7 +309,9 @@ class EstimatorNode(Node):
             f'initial state {settings.initial_state}, window {window.window_s:g} s hop '
             f'{window.hop_s:g} s at {window.rate_hz:g} Hz, GA {settings.ga_population} x '
             f'{settings.ga_generations} seed {settings.seed}, min_vaf {config.min_vaf:g} %, '
-            f'fits in a {values["fit_isolation"]}')
+            f'fits in a {values["fit_isolation"]}; vehicle {settings.vehicle.label}, speed '
+            f'from vehicle/speed (else {settings.vehicle.V_x:g} m/s), sensors '
+            f'{", ".join(settings.sensors) or "none"} where published')
 
     # the core's parts, for tests and tools
     @property
@@ -326,7 +361,7 @@ class EstimatorNode(Node):
         stamp = _stamp_ns(msg.header.stamp)
         problem = SAMPLE_PROBLEMS.get(self._core.add_sample(signal, stamp, msg.value))
         if problem is not None:
-            self.get_logger().warn(f'{SIGNAL_TOPICS[signal]} at {stamp * 1e-9:.3f} s: '
+            self.get_logger().warn(f'{ALL_SIGNAL_TOPICS[signal]} at {stamp * 1e-9:.3f} s: '
                                    f'{problem.format(value=msg.value)}',
                                    throttle_duration_sec=5.0)
 
@@ -353,6 +388,11 @@ class EstimatorNode(Node):
         msg.window_end = _time_msg(record.window_end_ns)
         msg.fit_kind = (DriverProfile.FIT_GLOBAL if record.fit_kind == 'global'
                         else DriverProfile.FIT_WARM_START)
+        for field in ('vehicle', 'reference_speed', 'speed_min', 'speed_max',
+                      'excluded_samples'):
+            setattr(msg, field, getattr(record, field))
+        msg.determined = list(record.determined)
+        msg.sensors = list(record.sensors)
         self._profile_pub.publish(msg)
 
     def _publish_status(self, _snapshot: Optional[StatusSnapshot] = None) -> None:

@@ -33,28 +33,43 @@ import traceback
 from typing import Callable, Dict, List, Optional, Tuple
 
 from steer_model.io import InputDataError
+from steer_model.lpv import DEFAULT_MIN_SPEED
+from steer_model.observer import SENSORS, ObserverSettings
+from steer_model.vehicles import VehicleFileError, load_vehicle
 
 from .estimation import (FitResult, FitSettings, METHOD_CHOICES, MODEL_CHOICES, OUTPUT_CHOICES,
                          fit, vaf_summary)
 from .excitation import ExcitationError
 from .metrics import relative_error
-from .window import Outcome, SIGNALS, SignalWindow, Window, WindowConfig
+from .window import ALL_SIGNALS, OPTIONAL_SIGNALS, Outcome, SignalWindow, Window, WindowConfig
 
 __all__ = [
-    'SIGNAL_TOPICS', 'MAX_WINDOW_S', 'WORKER_POLL', 'TRUTH_HISTORY', 'FIT_STRATEGIES',
+    'SIGNAL_TOPICS', 'OPTIONAL_SIGNAL_TOPICS', 'ALL_SIGNAL_TOPICS', 'MAX_WINDOW_S',
+    'WORKER_POLL', 'TRUTH_HISTORY', 'FIT_STRATEGIES',
     'RESIDUAL_FLOOR', 'ENGINE_OPTION_FIELDS', 'STATES', 'OK', 'WARN', 'ERROR', 'SAMPLE_PROBLEMS',
     'parse_engine_options', 'identifiable_quantities', 'FitPolicy', 'OnlineConfig',
     'GroundTruth', 'ProfileRecord', 'FitOutcome', 'StatusSnapshot', 'DiagnosticReport',
     'OnlineEstimator',
 ]
 
-#: Signal name (window column) -> relative topic name (of the node; the diagnostics' keys).
+#: Signal name (window column) -> relative topic name (of the node; the diagnostics' keys):
+#: the four every window needs.
 SIGNAL_TOPICS = {
     'curvature': 'road/curvature',
     'lateral_error': 'vehicle/lateral_error',
     'torque': 'steering/torque',
     'wheel_angle': 'steering/wheel_angle',
 }
+#: The optional ones: speed and the vehicle sensors, where the car has them.
+OPTIONAL_SIGNAL_TOPICS = {
+    'speed': 'vehicle/speed',
+    'yaw_rate': 'vehicle/yaw_rate',
+    'heading_error': 'vehicle/heading_error',
+    'lateral_acceleration': 'vehicle/lateral_acceleration',
+}
+ALL_SIGNAL_TOPICS = dict(SIGNAL_TOPICS, **OPTIONAL_SIGNAL_TOPICS)
+#: Default of :attr:`OnlineConfig.sensors`: every sensor the observer can fuse.
+DEFAULT_SENSORS = ','.join(SENSORS)
 #: Longest window accepted [s] (bounds the memory of the ring buffer).
 MAX_WINDOW_S = 600.0
 #: How often the worker looks for a due window when nothing woke it [s].
@@ -75,7 +90,8 @@ OK, WARN, ERROR = 0, 1, 2
 ENGINE_OPTION_FIELDS = tuple(
     f.name for f in dataclasses.fields(FitSettings)
     if f.name not in ('method', 'model', 'output', 'population', 'generations', 'seed', 'dt',
-                      'vehicle', 'bounds', 'check_excitation', 'initial_state', 'observer'))
+                      'vehicle', 'bounds', 'check_excitation', 'initial_state', 'observer',
+                      'min_speed', 'sensors'))
 
 #: What happened to a sample that was not kept (:class:`~steer_estimator.window.Outcome`);
 #: ``{value!r}`` is the sample's value.
@@ -313,6 +329,20 @@ class OnlineConfig:
         See :class:`~steer_estimator.window.WindowConfig` [s].
     topic_timeout_s : float
         A signal silent this long (wall) is reported missing [s].
+    vehicle : str
+        A shipped vehicle's name or a vehicle file (:mod:`steer_model.vehicles`);
+        empty: the thesis's car.
+    speed : float
+        Constant speed [m/s] of windows without a ``vehicle/speed`` signal; 0:
+        the vehicle's default speed.
+    min_speed : float
+        Samples slower than this are left out of the fits [m/s].
+    sensors : str
+        Comma-separated vehicle sensors the observer fuses when a window has
+        them (``yaw_rate``, ``heading_error``, ``lateral_acceleration``), or
+        ``none``.
+    lateral_error_std, yaw_rate_std, heading_error_std, lateral_acceleration_std : float
+        The sensors' noise (one sigma; m, rad/s, rad, m/s^2) for the observer.
     """
 
     method: str = 'closed-loop'
@@ -334,6 +364,14 @@ class OnlineConfig:
     restart_threshold_s: float = 1.0
     max_interpolate_s: float = 0.05
     topic_timeout_s: float = 5.0
+    vehicle: str = ''
+    speed: float = 0.0
+    min_speed: float = DEFAULT_MIN_SPEED
+    sensors: str = DEFAULT_SENSORS
+    lateral_error_std: float = ObserverSettings.lateral_error_std
+    yaw_rate_std: float = ObserverSettings.yaw_rate_std
+    heading_error_std: float = ObserverSettings.heading_error_std
+    lateral_acceleration_std: float = ObserverSettings.lateral_acceleration_std
     _built: tuple = dataclasses.field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -394,11 +432,35 @@ class OnlineConfig:
         options = parse_engine_options(self.engine_options)
         rate = float(self.rate_hz)
         try:
+            vehicle = load_vehicle(str(self.vehicle).strip() or None).parameters
+        except VehicleFileError as exc:
+            raise ValueError(f'vehicle: {exc}') from None
+        speed = float(self.speed)
+        if not (math.isfinite(speed) and speed >= 0.0):
+            raise ValueError(f'speed must be a positive speed in m/s, or 0 for the vehicle\'s '
+                             f'default ({vehicle.V_x:g} m/s), got {speed:g}')
+        if speed > 0.0:
+            vehicle = vehicle.replace(V_x=speed)
+        text = str(self.sensors).strip()
+        sensors = () if text.lower() in ('', 'none') else tuple(
+            n.strip() for n in text.split(',') if n.strip())
+        unknown = [n for n in sensors if n not in SENSORS]
+        if unknown:
+            raise ValueError(f'sensors: unknown sensor(s) {", ".join(unknown)} (known: '
+                             f'{", ".join(SENSORS)}, or none)')
+        try:
+            observer = ObserverSettings(
+                lateral_error_std=float(self.lateral_error_std),
+                yaw_rate_std=float(self.yaw_rate_std),
+                heading_error_std=float(self.heading_error_std),
+                lateral_acceleration_std=float(self.lateral_acceleration_std))
             settings = FitSettings(method=self.method, model=self.model, output=self.output,
                                    population=int(self.population) or None,
                                    generations=int(self.generations) or None,
                                    seed=int(self.seed), dt=1.0 / rate,
-                                   initial_state=self.initial_state, **options)
+                                   initial_state=self.initial_state, vehicle=vehicle,
+                                   min_speed=float(self.min_speed), sensors=sensors,
+                                   observer=observer, **options)
         except TypeError as exc:
             raise ValueError(f'engine_options: {exc}') from None
         if window_s < settings.min_duration:
@@ -430,10 +492,10 @@ class OnlineConfig:
         return FitPolicy(self.min_vaf, self.refit_vaf_drop, self.refit_residual_ratio,
                          self.warm_start)
 
-    def structure(self) -> Tuple[str, str, str, str]:
-        """Return ``(method, model, output, initial_state)`` (a change: the next fit is global)."""
+    def structure(self) -> Tuple[str, str, str, str, str]:
+        """Return ``(method, model, output, initial_state, vehicle)`` (a change: a global fit)."""
         s = self.fit_settings
-        return s.method, s.model, s.output, s.initial_state
+        return s.method, s.model, s.output, s.initial_state, s.vehicle.label
 
 
 @dataclasses.dataclass(frozen=True)
@@ -491,6 +553,16 @@ class ProfileRecord:
     truth_changed_in_window : bool
     global_reason : str
         Why a global fit was global ('' for a warm start).
+    vehicle : str
+        The vehicle's name.
+    reference_speed, speed_min, speed_max : float
+        Speed of the combinations, slowest and fastest speed of the window [m/s].
+    determined : tuple of bool
+        Per parameter: the window determines it (:meth:`FitResult.determined`).
+    sensors : tuple of str
+        What the observer measured.
+    excluded_samples : int
+        Samples slower than the minimum speed, left out.
     """
 
     model: str
@@ -519,6 +591,13 @@ class ProfileRecord:
     errors: Dict[str, float]
     truth_changed_in_window: bool
     global_reason: str
+    vehicle: str = ''
+    reference_speed: float = 0.0
+    speed_min: float = 0.0
+    speed_max: float = 0.0
+    determined: Tuple[bool, ...] = ()
+    sensors: Tuple[str, ...] = ()
+    excluded_samples: int = 0
 
     @classmethod
     def from_result(cls, result: FitResult, window: Window, global_reason: str = '',
@@ -531,6 +610,7 @@ class ProfileRecord:
                   'both': ('torque', 'wheel_angle')}[identified]
         closed_loop = result.vaf_closed_loop or {}
         names = tuple(result.parameter_names)
+        determined = result.determined()
         return cls(
             model=result.model, method=result.method, parameter_names=names,
             values=tuple(float(result.parameters[n]) for n in names),
@@ -552,7 +632,13 @@ class ProfileRecord:
             fit_wall_time=float(result.wall_time), fit_kind=result.kind,
             identified_output=identified, quantities=identifiable_quantities(result),
             errors=dict(errors or {}), truth_changed_in_window=bool(truth_changed),
-            global_reason=global_reason if result.kind == 'global' else '')
+            global_reason=global_reason if result.kind == 'global' else '',
+            vehicle=str(result.vehicle),
+            reference_speed=float(result.reference_speed or 0.0),
+            speed_min=float((result.speed_range or (result.reference_speed or 0.0,) * 2)[0]),
+            speed_max=float((result.speed_range or (result.reference_speed or 0.0,) * 2)[1]),
+            determined=tuple(bool(determined[n]) for n in names),
+            sensors=tuple(result.sensors), excluded_samples=int(result.excluded_samples))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -646,6 +732,17 @@ class _FitRecord:
     window_end_ns: int = 0
     errors: Dict[str, float] = dataclasses.field(default_factory=dict)
     truth_changed_in_window: bool = False
+    sensors: Tuple[str, ...] = ()
+    speed: str = ''
+    excluded_samples: int = 0
+
+
+def _speed_text(result: FitResult) -> str:
+    """Say the speed of a fit in a few words (the diagnostics' ``last_fit_speed``)."""
+    low, high = result.speed_range or ((result.reference_speed,) * 2)
+    if low is None:
+        return 'unknown'
+    return f'{low:.3g} m/s' if low == high else f'{low:.3g} to {high:.3g} m/s'
 
 
 def _nan_if_none(value) -> float:
@@ -710,7 +807,7 @@ class OnlineEstimator:
         self._epoch_seen = 0
         self._truths: List[GroundTruth] = []
         self._diag_wall = clock()
-        self._diag_received = {name: 0 for name in SIGNALS}
+        self._diag_received = {name: 0 for name in ALL_SIGNALS}
         self._diag_counts: Dict[str, int] = {}
         self._restarts_seen = 0
         self._jumps_seen = 0
@@ -744,7 +841,7 @@ class OnlineEstimator:
             self.policy.refit_residual_ratio = float(config.refit_residual_ratio)
             self.policy.warm_start = config.warm_start
             if config.structure() != old.structure():
-                self.policy.reset('method/model/output/initial_state changed to '
+                self.policy.reset('method/model/output/initial_state/vehicle changed to '
                                   + '/'.join(config.structure()))
             self._config = config
         self._wake.set()
@@ -765,11 +862,12 @@ class OnlineEstimator:
         with self._lock:
             outcome = self.window.add(signal, stamp_ns, value, arrival=self._clock())
         if outcome == Outcome.RESTART:
-            self._log.warning(f'{SIGNAL_TOPICS[signal]}: time went backwards to '
+            self._log.warning(f'{ALL_SIGNAL_TOPICS.get(signal, signal)}: time went backwards '
+                              f'to '
                               f'{int(stamp_ns) * 1e-9:.3f} s (source restarted?): buffer '
                               'reset, the next fit is global')
         elif outcome == Outcome.JUMP:
-            self._log.warning(f'{SIGNAL_TOPICS[signal]}: time jumped forward to '
+            self._log.warning(f'{ALL_SIGNAL_TOPICS.get(signal, signal)}: time jumped forward to '
                               f'{int(stamp_ns) * 1e-9:.3f} s, beyond the buffer (clock '
                               'switched? source paused?): buffer reset, the next fit is global')
         if outcome in Outcome.KEPT:
@@ -931,7 +1029,8 @@ class OnlineEstimator:
             self._last = _FitRecord(result.kind, True, 'published', wall,
                                     float(result.vaf['torque']),
                                     _nan_if_none(result.vaf['wheel_angle']), window.start_ns,
-                                    window.end_ns, errors, changed)
+                                    window.end_ns, errors, changed, tuple(result.sensors),
+                                    _speed_text(result), int(result.excluded_samples))
         self._call(self._on_profile, record)
         quantities = ', '.join(
             f'{name}={value:.4g}' + (f' ({errors[name] * 100:+.1f} %)' if name in errors else '')
@@ -956,7 +1055,10 @@ class OnlineEstimator:
                 kind, False, reason, wall,
                 float(result.vaf['torque']) if result is not None else math.nan,
                 _nan_if_none(result.vaf['wheel_angle']) if result is not None else math.nan,
-                window.start_ns, window.end_ns)
+                window.start_ns, window.end_ns,
+                sensors=tuple(result.sensors) if result is not None else (),
+                speed=_speed_text(result) if result is not None else '',
+                excluded_samples=int(result.excluded_samples) if result is not None else 0)
         self._log.warning(f'window {_seconds(window.start_ns)}..{_seconds(window.end_ns)} s '
                           f'rejected: {reason}')
         self._set_state('rejected', reason)
@@ -1027,16 +1129,20 @@ class OnlineEstimator:
         config = self.window.config
         elapsed = max(now - self._diag_wall, 1e-9)
         rates = {}
-        for name in SIGNALS:
+        for name in ALL_SIGNALS:
             rates[name] = (stats.received[name] - self._diag_received[name]) / elapsed
             self._diag_received[name] = stats.received[name]
         self._diag_wall = now
         missing = self.window.missing_signals(now, float(self._config.topic_timeout_s))
         values = {}
-        for name in SIGNALS:
-            values[f'{SIGNAL_TOPICS[name]} rate_hz'] = f'{rates[name]:.1f}'
-            values[f'{SIGNAL_TOPICS[name]} received'] = str(stats.received[name])
-            values[f'{SIGNAL_TOPICS[name]} nonfinite'] = str(stats.nonfinite[name])
+        for name in ALL_SIGNALS:
+            if name in OPTIONAL_SIGNALS and not stats.received[name]:
+                continue            # an optional signal this car does not publish
+            values[f'{ALL_SIGNAL_TOPICS[name]} rate_hz'] = f'{rates[name]:.1f}'
+            values[f'{ALL_SIGNAL_TOPICS[name]} received'] = str(stats.received[name])
+            values[f'{ALL_SIGNAL_TOPICS[name]} nonfinite'] = str(stats.nonfinite[name])
+        values['optional_signals'] = ', '.join(
+            ALL_SIGNAL_TOPICS[n] for n in OPTIONAL_SIGNALS if stats.received[n]) or 'none'
         values.update({
             'missing_topics': ', '.join(f'{SIGNAL_TOPICS[n]} ({why})'
                                         for n, why in missing.items()) or 'none',
@@ -1123,6 +1229,10 @@ class OnlineEstimator:
             'last_window_start_s': f'{last.window_start_ns * 1e-9:.3f}',
             'last_window_end_s': f'{last.window_end_ns * 1e-9:.3f}',
             'last_error': self._last_error or 'none',
+            'vehicle': self.settings.vehicle.label,
+            'last_fit_sensors': ', '.join(last.sensors) or 'none',
+            'last_fit_speed': last.speed or 'none',
+            'last_fit_excluded_samples': str(last.excluded_samples),
         }
         for name, error in last.errors.items():
             values[f'error_vs_truth {name} %'] = f'{error * 100:+.2f}'

@@ -7,6 +7,14 @@ own header stamp, in any order:
 ``curvature`` [1/m], ``lateral_error`` [m], ``torque`` [N m],
 ``wheel_angle`` [rad]
 
+and, where the car measures them, the optional signals
+(:data:`OPTIONAL_SIGNALS`): ``speed`` [m/s], ``yaw_rate`` [rad/s],
+``heading_error`` [rad], ``lateral_acceleration`` [m/s^2].  Rows are made of
+the four; an optional signal rides along in a window when every row of the
+window has it (short runs interpolated as below), and is left out of that
+window otherwise (a sensor that starts late or drops out costs its windows
+that signal, not the window).
+
 :class:`SignalWindow` puts every sample on the model step by its **stamp**
 (never by arrival order): step index ``k = round((stamp - origin) / dt)``
 with ``origin`` the first stamp seen (after a reset): the grid takes the
@@ -71,6 +79,8 @@ from steer_model.io import SignalTable
 
 __all__ = [
     'SIGNALS',
+    'OPTIONAL_SIGNALS',
+    'ALL_SIGNALS',
     'Outcome',
     'WindowConfig',
     'WindowStats',
@@ -78,9 +88,13 @@ __all__ = [
     'SignalWindow',
 ]
 
-#: The four signals, in the column order of the buffer.
+#: The four signals every row needs, in the column order of the buffer.
 SIGNALS = ('curvature', 'lateral_error', 'torque', 'wheel_angle')
-_INDEX = {name: i for i, name in enumerate(SIGNALS)}
+#: Signals a window carries when it has them throughout (module docstring).
+OPTIONAL_SIGNALS = ('speed', 'yaw_rate', 'heading_error', 'lateral_acceleration')
+ALL_SIGNALS = SIGNALS + OPTIONAL_SIGNALS
+_INDEX = {name: i for i, name in enumerate(ALL_SIGNALS)}
+_CORE = len(SIGNALS)
 _NONE = np.iinfo(np.int64).min
 _UNCHECKED = -1 << 62
 
@@ -218,11 +232,11 @@ class WindowStats:
     """Counters of a :class:`SignalWindow` (see the module docstring)."""
 
     received: Dict[str, int] = dataclasses.field(
-        default_factory=lambda: {name: 0 for name in SIGNALS})
+        default_factory=lambda: {name: 0 for name in ALL_SIGNALS})
     accepted: Dict[str, int] = dataclasses.field(
-        default_factory=lambda: {name: 0 for name in SIGNALS})
+        default_factory=lambda: {name: 0 for name in ALL_SIGNALS})
     nonfinite: Dict[str, int] = dataclasses.field(
-        default_factory=lambda: {name: 0 for name in SIGNALS})
+        default_factory=lambda: {name: 0 for name in ALL_SIGNALS})
     duplicates: int = 0
     bursts: int = 0
     out_of_order: int = 0
@@ -252,7 +266,7 @@ class Window:
     ----------
     table : SignalTable
         ``t`` [s] = stamp seconds of each step, and the four signals, uniform
-        at the model step.
+        at the model step, with the optional signals the whole window has.
     start_ns, end_ns : int
         Stamps [ns] of the first and last step (``header.stamp`` clock).
     end_step : int
@@ -294,24 +308,25 @@ class SignalWindow:
         self.config = config
         self.stats = WindowStats()
         self.epoch = 0
-        self._last_arrival: Dict[str, Optional[float]] = {name: None for name in SIGNALS}
+        self._last_arrival: Dict[str, Optional[float]] = {name: None for name in ALL_SIGNALS}
         self._first_arrival: Optional[float] = None
-        self._pre_restart_newest: Dict[str, Optional[int]] = {name: None for name in SIGNALS}
+        self._pre_restart_newest: Dict[str, Optional[int]] = {name: None
+                                                              for name in ALL_SIGNALS}
         self._allocate(config.capacity)
         self._reset_time()
 
     # ------------------------------------------------------------------ state
     def _allocate(self, capacity: int) -> None:
         self._capacity = capacity
-        self._values = np.zeros((capacity, len(SIGNALS)))
-        self._stamps = np.full((capacity, len(SIGNALS)), _NONE, dtype=np.int64)
+        self._values = np.zeros((capacity, len(ALL_SIGNALS)))
+        self._stamps = np.full((capacity, len(ALL_SIGNALS)), _NONE, dtype=np.int64)
         self._steps = np.full(capacity, -1, dtype=np.int64)   # step index held by each slot
 
     def _reset_time(self) -> None:
         self._origin_ns: Optional[int] = None
         self._head = -1                     # newest step index seen
         self._low: Optional[int] = None     # oldest step index accepted
-        self._newest = {name: None for name in SIGNALS}   # newest stamp per signal [ns]
+        self._newest = {name: None for name in ALL_SIGNALS}   # newest stamp per signal [ns]
         self._next_end: Optional[int] = None   # end step of the next due window
         self._grid_from_newest = False          # after reconfigure: newest window first
         self._gap_checked = _UNCHECKED         # steps up to here were checked for gaps
@@ -356,7 +371,7 @@ class SignalWindow:
         Parameters
         ----------
         signal : str
-            One of :data:`SIGNALS`.
+            One of :data:`ALL_SIGNALS`.
         stamp_ns : int
             Header stamp [ns].
         value : float
@@ -413,7 +428,7 @@ class SignalWindow:
             old = self._steps[slot]
             if old >= 0:
                 stats.evicted += 1
-                if old > self._gap_checked and (self._stamps[slot] != _NONE).all():
+                if old > self._gap_checked and (self._stamps[slot, :_CORE] != _NONE).all():
                     self._evicted_complete = max(self._evicted_complete, int(old))
             self._steps[slot] = step
             self._stamps[slot, :] = _NONE
@@ -474,7 +489,7 @@ class SignalWindow:
             self.stats.restarts += 1
         newest = [v for v in self._newest.values() if v is not None]
         # every signal may still have samples of the old run queued
-        self._pre_restart_newest = {name: max(newest) for name in SIGNALS}
+        self._pre_restart_newest = {name: max(newest) for name in ALL_SIGNALS}
         self.reset()
 
     # ------------------------------------------------------------------ queries
@@ -496,12 +511,16 @@ class SignalWindow:
         """Oldest step index the ring buffer can hold now."""
         return max(self._low, self._head - self._capacity + 1)
 
-    def _present(self, first: int, last: int) -> np.ndarray:
-        """Presence ``(last - first + 1, 4)`` of the signals of steps ``first..last``."""
+    def _present(self, first: int, last: int, columns: int = _CORE) -> np.ndarray:
+        """Presence ``(last - first + 1, columns)`` of the signals of steps ``first..last``.
+
+        The four signals of a row by default; ``len(ALL_SIGNALS)`` with the
+        optional ones.
+        """
         steps = np.arange(first, last + 1)
         slots = steps % self._capacity
         held = self._steps[slots] == steps
-        return (self._stamps[slots] != _NONE) & held[:, None]
+        return (self._stamps[slots, :columns] != _NONE) & held[:, None]
 
     def _complete(self) -> Tuple[int, np.ndarray]:
         """First step of the buffer and the completeness of every step since."""
@@ -527,24 +546,32 @@ class SignalWindow:
         return int(first + index[-1]) if index.size else -1
 
     def _segment(self, first: int, last: int):
-        """Rows ``first..last`` as ``(values, interpolated count)``; ``None`` across a gap."""
-        present = self._present(first, last)
+        """Rows ``first..last`` as ``(values, interpolated count, optional kept)``.
+
+        ``None`` across a gap of the four signals; an optional signal with a
+        gap (or missing at an end) is left out (``kept[column]`` False).
+        """
+        present = self._present(first, last, len(ALL_SIGNALS))
         slots = np.arange(first, last + 1) % self._capacity
         values = self._values[slots].copy()
         filled = 0
         limit = self.config.max_interpolate_steps
-        for column in range(len(SIGNALS)):
+        kept = np.ones(len(ALL_SIGNALS), dtype=bool)
+        for column in range(len(ALL_SIGNALS)):
             missing = ~present[:, column]
             if not missing.any():
                 continue
             if missing[0] or missing[-1] or \
                     any(stop - start > limit for start, stop in _runs(missing)):
-                return None
+                if column < _CORE:
+                    return None
+                kept[column] = False
+                continue
             good = np.flatnonzero(~missing)
             bad = np.flatnonzero(missing)
             values[bad, column] = np.interp(bad, good, values[good, column])
             filled += bad.size
-        return values, filled
+        return values, filled, kept
 
     def _count_gaps(self) -> None:
         """Count the runs of missing steps longer than the interpolation limit, once each.
@@ -621,13 +648,15 @@ class SignalWindow:
         if segment is None:
             self.stats.gap_windows += 1
             return None
-        values, filled = segment
+        values, filled, kept = segment
         self.stats.windows += 1
         self.stats.interpolated += filled
         start_ns = self.step_stamp_ns(start)
         t = start_ns * 1e-9 + np.arange(W) * cfg.dt
+        optional = {name: values[:, _CORE + i].copy()
+                    for i, name in enumerate(OPTIONAL_SIGNALS) if kept[_CORE + i]}
         table = SignalTable(t, values[:, 0].copy(), values[:, 1].copy(), values[:, 2].copy(),
-                            values[:, 3].copy())
+                            values[:, 3].copy(), **optional)
         return Window(table, start_ns, self.step_stamp_ns(window_end), window_end, filled,
                       due, self.epoch)
 
@@ -643,7 +672,8 @@ class SignalWindow:
         result = {}
         if self._first_arrival is None:
             return result
-        latest = max((t for t in self._last_arrival.values() if t is not None), default=None)
+        latest = max((self._last_arrival[n] for n in SIGNALS
+                      if self._last_arrival[n] is not None), default=None)
         for name in SIGNALS:
             last = self._last_arrival[name]
             if last is None:

@@ -250,7 +250,8 @@ def test_bad_inputs_give_diagnostics_and_no_exception(context):
         harness.send(messages)
         counters = harness.node.counters()
         assert counters['nonfinite'] == {'curvature': 0, 'lateral_error': 0, 'torque': 1,
-                                         'wheel_angle': 1}
+                                         'wheel_angle': 1, 'speed': 0, 'yaw_rate': 0,
+                                         'heading_error': 0, 'lateral_acceleration': 0}
         assert counters['duplicates'] == 1 and counters['bursts'] == 2
         assert counters['out_of_order'] == 1 and counters['late'] == 1
         assert counters['gaps'] == 1 and counters['restarts'] == 1

@@ -89,7 +89,8 @@ def test_nonfinite_values_are_rejected_counted_and_short_holes_interpolated():
             if not np.isfinite(v):
                 assert outcome == Outcome.NONFINITE
     assert window.stats.nonfinite == {'curvature': 0, 'lateral_error': 0, 'torque': 1,
-                                      'wheel_angle': 1}
+                                      'wheel_angle': 1, 'speed': 0, 'yaw_rate': 0,
+                                      'heading_error': 0, 'lateral_acceleration': 0}
     win = window.next_window()
     assert win is not None and win.interpolated == 2
     assert np.all(np.isfinite(win.table.torque)) and np.all(np.isfinite(win.table.wheel_angle))
@@ -280,7 +281,7 @@ def test_reconfigure_keeps_the_samples_and_validates():
 
 def test_unknown_signal_is_counted():
     window = small()
-    assert window.add('speed', 0, 1.0) == Outcome.UNKNOWN
+    assert window.add('compass', 0, 1.0) == Outcome.UNKNOWN
     assert window.stats.unknown == 1
 
 

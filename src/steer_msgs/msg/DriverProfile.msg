@@ -102,3 +102,30 @@ float64 vaf_closed_loop_lateral_error
 # Factor (>= 1) the standard errors were multiplied by because the fit's
 # innovations were not white (1: white, or no fit).
 float64 std_inflation
+
+# The vehicle the profile was identified with or simulated on: a steer_model vehicle
+# name (thesis-sedan, compact-hatchback, a vehicle file's name; custom for parameters
+# without one). Empty when the source does not say.
+string vehicle
+
+# Speed [m/s] at which the combinations hold (G = K_r V + K_t in G*K_p, G*K_c): the
+# window's mean speed when it changes, else its constant speed. 0 when unknown.
+float64 reference_speed
+
+# Slowest and fastest speed of the window's samples [m/s] (equal at a constant speed).
+float64 speed_min
+float64 speed_max
+
+# One entry per parameter: true where the window determines it (identifiable and known to
+# the estimator's relative standard error limit, 30 % by default). At a constant speed
+# K_p, K_c and K_r are not determined, only their combinations; a speed that changes can
+# separate them. Empty for ground truth.
+bool[] determined
+
+# The measurements the vehicle observer used: lateral_error and any of yaw_rate,
+# heading_error, lateral_acceleration. Empty for ground truth and the thesis method.
+string[] sensors
+
+# Samples of the window slower than the estimator's minimum speed, left out of the fit
+# (count).
+uint32 excluded_samples
