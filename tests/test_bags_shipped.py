@@ -12,7 +12,8 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 from ruamel.yaml import YAML
-from steer_common.bags import BagTopics, iter_messages, read_bag, SIGNAL_NAMES
+from steer_common.bags import (BagTopics, iter_messages, OPTIONAL_SIGNAL_NAMES, read_bag,
+                               SIGNAL_NAMES)
 
 REPO = Path(__file__).resolve().parents[1]
 BAGS = REPO / 'bags'
@@ -78,13 +79,20 @@ def test_shipped_bag_reads_with_read_bag(name):
     assert meta.alignment == 'exact'
     assert len(table) == round(spec.duration / make_bags.DT)
     assert np.allclose(np.diff(table.t), make_bags.DT, rtol=0, atol=1e-9)
-    assert meta.signal_counts == {n: len(table) for n in SIGNAL_NAMES}
+    recorded = SIGNAL_NAMES + (OPTIONAL_SIGNAL_NAMES if spec.sensors else ())
+    assert meta.signal_counts == {n: len(table) for n in recorded}
     assert meta.ground_truth and meta.ground_truth[0].time == 0.0
     assert meta.info.custom_data['steer.bag'] == name
+    # the car is recorded: a fit needs no vehicle file
+    assert meta.vehicle is not None and meta.vehicle.label == spec.vehicle
+    assert meta.ground_truth[0].vehicle == spec.vehicle
     if spec.switch:
         assert [p.time for p in meta.ground_truth] == [0.0, spec.switch[0]]
     topics = BagTopics()
-    assert set(meta.info.topics) == set(topics.signals().values()) | {topics.ground_truth}
+    optional = set(topics.optional().values()) if spec.sensors else set()
+    assert set(meta.info.topics) == (set(topics.signals().values()) | {topics.ground_truth}
+                                     | optional)
+    assert table.sensors == (OPTIONAL_SIGNAL_NAMES if spec.sensors else ())
 
 
 def test_readme_is_current():

@@ -187,7 +187,8 @@ def test_msg_files_parse_with_rosbags():
         'vaf_wheel_angle', 'window_start', 'window_end', 'sample_count',
         'excitation_ok', 'fit_wall_time', 'fit_kind', 'identified_output', 'method',
         'vaf_closed_loop_torque', 'vaf_closed_loop_wheel_angle',
-        'vaf_closed_loop_lateral_error', 'std_inflation']
+        'vaf_closed_loop_lateral_error', 'std_inflation', 'vehicle', 'reference_speed',
+        'speed_min', 'speed_max', 'determined', 'sensors', 'excluded_samples']
     consts = dict(
         (c[0], c[2]) for c in store.fielddefs['steer_msgs/msg/DriverProfile'][0])
     assert consts['SOURCE_GROUND_TRUTH'] == 'ground_truth'

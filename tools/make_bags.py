@@ -31,6 +31,7 @@ except ImportError:  # not installed yet: run from the source tree
 
 from steer_model.salvucci_gray import SalvucciGrayParameters  # noqa: E402
 from steer_model.scenarios import make_scenario  # noqa: E402
+from steer_model.vehicles import load_vehicle  # noqa: E402
 from steer_common.bags import _profile_from_message, BagReader, BagTopics, \
     DEFAULT_START_TIME_NS, bag_info, PROFILE_TYPE, SCALAR_TYPE, write_bag  # noqa: E402
 from steer_sim.record import identification_data, simulate_closed_loop  # noqa: E402
@@ -54,6 +55,9 @@ class BagSpec:
     remnant: float = 0.0
     reference_driver: str = 'smooth'
     switch: Optional[Tuple[float, str]] = None
+    vehicle: str = 'thesis-sedan'
+    sensors: bool = False          # speed and the vehicle sensors, with a real car's noise
+    wind_lever_arm: float = 0.0
 
     def generate(self):
         """(table, ground truth) of this bag."""
@@ -61,8 +65,14 @@ class BagSpec:
             return identification_data(self.driver, self.scenario, self.reference_driver,
                                        self.duration, DT, self.seed)
         time, driver = self.switch or (0.0, '')
+        if not self.sensors:
+            return simulate_closed_loop(self.driver, self.scenario, self.duration, DT,
+                                        self.seed, self.remnant, time, driver)
+        from steer_sim.simulation import REALISTIC_NOISE
         return simulate_closed_loop(self.driver, self.scenario, self.duration, DT, self.seed,
-                                    self.remnant, time, driver)
+                                    self.remnant, time, driver, vehicle=self.vehicle,
+                                    wind_lever_arm=self.wind_lever_arm, noise=REALISTIC_NOISE,
+                                    sensors=True)
 
     def custom_data(self) -> dict:
         """``custom_data`` of the bag's metadata.yaml."""
@@ -78,6 +88,9 @@ class BagSpec:
             data['steer.remnant_std'] = f'{self.remnant:g}'
         if self.switch:
             data['steer.switch'] = f'{self.switch[1]} at {self.switch[0]:g} s'
+        if self.sensors:
+            data['steer.sensor_noise'] = 'realistic'
+            data['steer.wind_lever_arm'] = f'{self.wind_lever_arm:g}'
         data['steer.generator'] = 'tools/make_bags.py'
         return data
 
@@ -98,6 +111,13 @@ def _catalog():
                         'demo drive: closed loop on the mixed road with remnant; driver '
                         'smooth, switching to tight at 60 s', remnant=0.2,
                         switch=(60.0, 'tight')))
+    bags.append(BagSpec('compact_speed_sensors', 'closed', 'relaxed', 'mixed-road-speed', 90.0,
+                        2, 'another car at a speed that changes: the compact hatchback on the '
+                        'mixed road at 10 to 30 m/s, with speed, yaw rate, heading error and '
+                        'lateral acceleration measured (a real car\'s sensor noise on every '
+                        'signal) and gusts 0.3 m ahead of the centre of gravity',
+                        remnant=0.1, vehicle='compact-hatchback', sensors=True,
+                        wind_lever_arm=0.3))
     return {b.name: b for b in bags}
 
 
@@ -108,9 +128,11 @@ def make_bag(spec: BagSpec, out: Path) -> Path:
     """Generate one bag into ``out/<name>`` (replacing it); return its path."""
     table, truth = spec.generate()
     path = out / spec.name
-    write_bag(path, table, truth, start_time_ns=DEFAULT_START_TIME_NS,
-              speed=make_scenario(spec.scenario).speed, custom_data=spec.custom_data(),
-              overwrite=True)
+    vehicle = load_vehicle(spec.vehicle).parameters
+    speed = (make_scenario(spec.scenario).speed if spec.vehicle == 'thesis-sedan'
+             else vehicle.V_x)
+    write_bag(path, table, truth, start_time_ns=DEFAULT_START_TIME_NS, speed=speed,
+              custom_data=spec.custom_data(), overwrite=True, vehicle=vehicle)
     return path
 
 
@@ -158,6 +180,15 @@ def _bag_section(spec: BagSpec, path: Path) -> str:
                   f'ClosedLoopSimulation`), scenario `{spec.scenario}` ({scenario.description})',
                   f'- remnant: {spec.remnant:g} N·m std (2 Hz low-pass white noise), seed '
                   f'{spec.seed}']
+        if spec.sensors:
+            lines += [f'- vehicle `{spec.vehicle}` (recorded in `metadata.yaml`, so `steer-fit` '
+                      'needs no `--vehicle`); speed, yaw rate, heading error and lateral '
+                      'acceleration on their topics; white noise of a real car\'s sensors on '
+                      'every signal (`steer_sim.simulation.REALISTIC_NOISE`: lateral error '
+                      '1 cm, wheel angle 1 mrad, torque 0.02 N·m, yaw rate 2 mrad/s, heading '
+                      '2 mrad, speed 0.05 m/s, lateral acceleration 0.05 m/s², curvature '
+                      '1e-5 1/m); the gusts act '
+                      f'{spec.wind_lever_arm:g} m ahead of the centre of gravity']
         if scenario.default_duration < spec.duration:
             lines.append(f'- the road repeats after {scenario.default_duration:g} s; '
                          'the remnant (and gusts) of each further period use a seed derived '
@@ -196,6 +227,11 @@ def readme_text(out: Path) -> str:
             (topics.lateral_error, SCALAR, 'm', signal_qos),
             (topics.torque, SCALAR, 'N·m (driver torque incl. remnant)', signal_qos),
             (topics.wheel_angle, SCALAR, 'rad (steering-wheel angle)', signal_qos),
+            (topics.speed, SCALAR, 'm/s (where recorded)', signal_qos),
+            (topics.yaw_rate, SCALAR, 'rad/s (where recorded)', signal_qos),
+            (topics.heading_error, SCALAR, 'rad, heading to the lane (where recorded)',
+             signal_qos),
+            (topics.lateral_acceleration, SCALAR, 'm/s² (where recorded)', signal_qos),
             (topics.ground_truth, PROFILE, 'SI per parameter',
              'reliable, transient local, keep last 10')]
     format_table = '\n'.join('| ' + ' | '.join(
@@ -217,11 +253,14 @@ chunks, one `.mcap` file plus `metadata.yaml`) written with rosbags, so it plays
 - One message per sample and signal.  `header.stamp` = start time + t with the start time
   fixed at {DEFAULT_START_TIME_NS // 10**9} s (2016-01-01T00:00:00Z); the bag's receive time of
   every message equals its header stamp, so `ros2 bag play` reproduces the sample timing.
+- The vehicle: `metadata.yaml`'s `custom_data` `steer.vehicle` holds the car as JSON
+  (`steer_model.vehicles`), so `steer-fit BAG` fits with the car that drove.
 - Ground truth: a `DriverProfile` with `source = ground_truth`, `fit_kind = none` at the start
   (and at a driver switch, stamped with the first sample of the new driver), laid out as the
   simulator publishes it: parameter names and values (zero standard errors), the identifiable
-  combinations `G*K_p, G*K_c, K_t` at 25 m/s (for a simplified set, those of the equivalent full
-  driver with the tuned reference K_r = 2.46, K_t = 6.15), VAFs NaN.  The Salvucci & Gray driver
+  combinations `G*K_p, G*K_c, K_t` at the profile's `reference_speed` (25 m/s for the thesis's
+  car; for a simplified set, those of the equivalent full driver with the tuned reference
+  K_r = 2.46, K_t = 6.15), VAFs NaN.  The Salvucci & Gray driver
   is not the cybernetic model: its profile has model `salvucci-gray` and empty parameter lists.
 - The MCAP files carry CRC-32 checksums (chunks, data section, summary); `read_bag` checks them.
 

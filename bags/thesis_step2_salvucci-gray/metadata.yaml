@@ -13,6 +13,7 @@ rosbag2_bagfile_information:
     steer.source: closed loop
     steer.summary: 'thesis step 2: closed loop with the different driver model (Salvucci
       & Gray two-point steering) and remnant'
+    steer.vehicle: '{"B_w":1.0,"C_alpha_f":30000.0,"C_alpha_r":30000.0,"D_far":20.0,"I_z":3136.0,"J_w":0.2,"K_w":4.2,"S_r":15.0,"T_N":0.1,"default_speed":25.0,"l_f":1.4,"l_p":5.0,"l_r":1.4,"m":1600.0,"name":"thesis-sedan"}'
   duration:
     nanoseconds: 59990000000
   files:
@@ -52,7 +53,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: steer_msgs/msg/DriverProfile
       type_description_hash: 
-        RIHS01_384580a65c75e2fddbb018e00e8ef240ede240015e6e37c9fcf0833f4b285a65
+        RIHS01_98fb53dc6bed0a8df54c06be435cdb6fb5434c01c8a189fc843be9fb937fbb29
   - message_count: 6000
     topic_metadata:
       name: /road/curvature

@@ -14,11 +14,19 @@ Topics (defaults; every name is configurable, see :class:`BagTopics`)
     ``steer_msgs/msg/ScalarStamped``, one message per sample, SI units,
     left positive.  Offered QoS: best effort, volatile, keep last 1000 (the
     simulator's ``SIGNAL_QOS``).
+``/vehicle/speed`` [m/s], ``/vehicle/yaw_rate`` [rad/s], ``/vehicle/heading_error``
+[rad], ``/vehicle/lateral_acceleration`` [m/s^2] (optional)
+    The same type and QoS: where the car measured them, read into the
+    table's optional columns (:data:`OPTIONAL_SIGNAL_NAMES`).
 ``/driver_profile/ground_truth``
     ``steer_msgs/msg/DriverProfile`` with ``source = ground_truth``: the
     parameters of the driver from its stamp on (the simulator's message
     layout).  Offered QoS: reliable, transient local, keep last 10 (the
     simulator's ``PROFILE_QOS``).
+
+The vehicle: ``metadata.yaml``'s ``custom_data`` key ``steer.vehicle`` holds
+the car as JSON (:func:`steer_model.vehicles.vehicle_to_json`), so a fit of
+the bag needs no vehicle file (:attr:`BagMetadata.vehicle`).
 
 Time: ``header.stamp`` of a sample is ``start_time_ns + round(t * 1e9)`` and
 the bag's receive (log) time of every message equals its header stamp.
@@ -72,8 +80,9 @@ from rosbags.interfaces import MessageDefinitionFormat, Qos, QosDurability, QosH
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
 from rosbags.typesys import get_types_from_idl, get_types_from_msg, get_typestore, Stores
 from steer_model.io import InputDataError, SignalTable, fsync_directory
-from steer_model.parameters import identifiable_combinations, parameter_names
+from steer_model.parameters import VehicleParameters, identifiable_combinations, parameter_names
 from steer_model.statespace import SIMPLIFIED_NMS_REFERENCE
+from steer_model.vehicles import VehicleFileError, vehicle_from_json, vehicle_to_json
 
 if sys.version_info >= (3, 14):  # pragma: no cover
     from compression import zstd as _zstd
@@ -94,6 +103,9 @@ __all__ = [
     'PROFILE_TYPE',
     'SCALAR_TYPE',
     'SIGNAL_NAMES',
+    'OPTIONAL_SIGNAL_NAMES',
+    'ALL_SIGNAL_NAMES',
+    'VEHICLE_KEY',
     'SIGNAL_QOS',
     'TopicInfo',
     'bag_info',
@@ -110,6 +122,11 @@ __all__ = [
 
 #: The four signals, in the order of :class:`steer_model.io.SignalTable`.
 SIGNAL_NAMES = ('curvature', 'lateral_error', 'torque', 'wheel_angle')
+#: The optional signals (speed and vehicle sensors), read where a bag has them.
+OPTIONAL_SIGNAL_NAMES = ('speed', 'yaw_rate', 'heading_error', 'lateral_acceleration')
+ALL_SIGNAL_NAMES = SIGNAL_NAMES + OPTIONAL_SIGNAL_NAMES
+#: ``custom_data`` key of the bag's vehicle (JSON).
+VEHICLE_KEY = 'steer.vehicle'
 SCALAR_TYPE = 'steer_msgs/msg/ScalarStamped'
 PROFILE_TYPE = 'steer_msgs/msg/DriverProfile'
 STATUS_TYPE = 'steer_msgs/msg/EstimatorStatus'
@@ -158,7 +175,7 @@ def topic_name(name: str) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class BagTopics:
-    """Topic names of the four signals and of the ground-truth profiles.
+    """Topic names of the signals and of the ground-truth profiles.
 
     Names are normalized to the absolute form (leading slash).
     """
@@ -168,6 +185,10 @@ class BagTopics:
     torque: str = '/steering/torque'
     wheel_angle: str = '/steering/wheel_angle'
     ground_truth: str = '/driver_profile/ground_truth'
+    speed: str = '/vehicle/speed'
+    yaw_rate: str = '/vehicle/yaw_rate'
+    heading_error: str = '/vehicle/heading_error'
+    lateral_acceleration: str = '/vehicle/lateral_acceleration'
 
     def __post_init__(self):
         for field in dataclasses.fields(self):
@@ -193,6 +214,10 @@ class BagTopics:
     def signals(self) -> Dict[str, str]:
         """Signal name -> topic of the four signals."""
         return {name: getattr(self, name) for name in SIGNAL_NAMES}
+
+    def optional(self) -> Dict[str, str]:
+        """Signal name -> topic of the optional signals."""
+        return {name: getattr(self, name) for name in OPTIONAL_SIGNAL_NAMES}
 
 
 def parse_topic_overrides(items: Iterable[str]) -> Dict[str, str]:
@@ -277,6 +302,10 @@ class BagProfile:
         As in the message (``ground_truth``; ``full``, ``simplified`` or
         ``salvucci-gray``, whose parameter lists are empty).
     parameter_names, values, combination_names, combination_values : tuple
+    vehicle : str
+        The vehicle's name ('' when the message does not say).
+    reference_speed : float
+        Speed [m/s] of the combinations (0 when the message does not say).
     """
 
     time: Optional[float]
@@ -287,6 +316,8 @@ class BagProfile:
     values: Tuple[float, ...]
     combination_names: Tuple[str, ...] = ()
     combination_values: Tuple[float, ...] = ()
+    vehicle: str = ''
+    reference_speed: float = 0.0
 
     @property
     def parameters(self) -> Dict[str, float]:
@@ -299,7 +330,7 @@ class BagProfile:
         return dict(zip(self.combination_names, self.combination_values))
 
 
-def ground_truth_profile(driver, speed: float = 25.0) -> BagProfile:
+def ground_truth_profile(driver, speed: float = 25.0, vehicle: str = '') -> BagProfile:
     """Make the ground-truth profile of a driver (no time yet), as the simulator publishes it.
 
     Parameters
@@ -313,6 +344,8 @@ def ground_truth_profile(driver, speed: float = 25.0) -> BagProfile:
         V_x [m/s] for the identifiable combinations (``G*K_p, G*K_c, K_t``;
         a simplified driver's are those of the equivalent full driver with
         the tuned reference K_r, K_t).
+    vehicle : str
+        The vehicle's name (a simulator ``GroundTruth`` brings its own).
     """
     if isinstance(driver, BagProfile):
         return driver
@@ -320,7 +353,9 @@ def ground_truth_profile(driver, speed: float = 25.0) -> BagProfile:
         return BagProfile(None, 0, 'ground_truth', driver.model,
                           tuple(driver.parameter_names), tuple(map(float, driver.values)),
                           tuple(driver.combination_names),
-                          tuple(map(float, driver.combination_values)))
+                          tuple(map(float, driver.combination_values)),
+                          getattr(driver, 'vehicle', vehicle) or vehicle,
+                          float(getattr(driver, 'speed', speed)))
     if hasattr(driver, 'model') and hasattr(driver, 'values'):
         model, values = driver.model, dict(driver.values)
     elif isinstance(driver, Mapping):
@@ -329,7 +364,8 @@ def ground_truth_profile(driver, speed: float = 25.0) -> BagProfile:
     else:
         raise BagError(f'cannot make a driver profile from {driver!r}')
     if model == 'salvucci-gray':
-        return BagProfile(None, 0, 'ground_truth', model, (), ())
+        return BagProfile(None, 0, 'ground_truth', model, (), (), vehicle=vehicle,
+                          reference_speed=float(speed))
     if model not in ('full', 'simplified'):
         raise BagError(f'unknown driver model {model!r}')
     names = parameter_names(model)
@@ -342,7 +378,7 @@ def ground_truth_profile(driver, speed: float = 25.0) -> BagProfile:
     combinations = identifiable_combinations(full, speed)
     return BagProfile(None, 0, 'ground_truth', model, tuple(names),
                       tuple(float(values[n]) for n in names), tuple(combinations),
-                      tuple(float(v) for v in combinations.values()))
+                      tuple(float(v) for v in combinations.values()), vehicle, float(speed))
 
 
 def _time_msg(typestore, ns: int):
@@ -368,7 +404,10 @@ def _profile_message(typestore, profile: BagProfile, stamp_ns: int):
         window_end=_time_msg(typestore, stamp_ns), sample_count=0, excitation_ok=False,
         fit_wall_time=0.0, fit_kind='none', identified_output='', method='',
         vaf_closed_loop_torque=math.nan, vaf_closed_loop_wheel_angle=math.nan,
-        vaf_closed_loop_lateral_error=math.nan, std_inflation=1.0)
+        vaf_closed_loop_lateral_error=math.nan, std_inflation=1.0, vehicle=profile.vehicle,
+        reference_speed=float(profile.reference_speed),
+        speed_min=float(profile.reference_speed), speed_max=float(profile.reference_speed),
+        determined=np.zeros(0, dtype=bool), sensors=[], excluded_samples=0)
 
 
 def _stamp_ns(header) -> int:
@@ -379,7 +418,9 @@ def _profile_from_message(msg, time: Optional[float] = None) -> BagProfile:
     return BagProfile(time, _stamp_ns(msg.header), msg.source, msg.model,
                       tuple(msg.parameter_names), tuple(float(v) for v in msg.values),
                       tuple(msg.combination_names),
-                      tuple(float(v) for v in msg.combination_values))
+                      tuple(float(v) for v in msg.combination_values),
+                      str(getattr(msg, 'vehicle', '')),
+                      float(getattr(msg, 'reference_speed', 0.0)))
 
 
 # ---------------------------------------------------------------------------- MCAP checksums
@@ -1270,6 +1311,11 @@ class BagMetadata:
     ground_truth : list of BagProfile
         The profiles on ``topics.ground_truth`` (``time`` on the table's
         time base), empty when the bag has none.
+    vehicle : VehicleParameters or None
+        The vehicle the bag records (``custom_data`` ``steer.vehicle``).
+    dropped_optional : dict
+        Optional signals the bag has but the table leaves out, with why (one
+        that does not cover the time of the four signals).
     """
 
     info: BagInfo
@@ -1280,6 +1326,8 @@ class BagMetadata:
     dropped_samples: int
     signal_counts: Dict[str, int]
     ground_truth: List[BagProfile]
+    vehicle: Optional[VehicleParameters] = None
+    dropped_optional: Dict[str, str] = dataclasses.field(default_factory=dict)
 
 
 def read_bag(path, topics: Union[None, BagTopics, Mapping[str, str]] = None, *,
@@ -1318,6 +1366,9 @@ def read_bag(path, topics: Union[None, BagTopics, Mapping[str, str]] = None, *,
     -------
     (SignalTable, BagMetadata)
         ``t`` [s] starts at 0 (``metadata.time_origin_ns`` is its stamp).
+        The optional signals (:data:`OPTIONAL_SIGNAL_NAMES`) the bag has are
+        columns of the table, aligned like the others (one that does not
+        cover the four signals' time is left out: ``dropped_optional``).
 
     Raises
     ------
@@ -1325,7 +1376,8 @@ def read_bag(path, topics: Union[None, BagTopics, Mapping[str, str]] = None, *,
         Missing path or metadata.yaml, truncated or corrupted file, empty
         bag, a missing topic (named, with the topics the bag has), a topic of
         the wrong type, an undecodable message, a NaN or infinite value,
-        header stamps that do not increase, too few samples.
+        header stamps that do not increase, too few samples, an invalid
+        recorded vehicle.
     """
     names = BagTopics.coerce(topics)
     if interpolation not in ('linear', 'nearest', 'exact'):
@@ -1335,14 +1387,14 @@ def read_bag(path, topics: Union[None, BagTopics, Mapping[str, str]] = None, *,
     if unknown or time_base not in SIGNAL_NAMES:
         raise BagError(f'unknown signal {", ".join(unknown or [time_base])} '
                        f'(signals: {", ".join(SIGNAL_NAMES)})')
-    signal_topics = names.signals()
+    signal_topics = dict(names.signals(), **names.optional())
     with BagReader(path) as bag:
         info = bag.info
         label = bag.label
         if info.message_count == 0:
             raise BagError(f'{label}: the bag is empty (no messages; topics: '
                            f'{info.describe_topics()})')
-        present = [n for n in SIGNAL_NAMES if signal_topics[n] in info.topics]
+        present = [n for n in ALL_SIGNAL_NAMES if signal_topics[n] in info.topics]
         missing = [n for n in required if n not in present]
         if missing:
             raise BagError(f'{label}: no topic {", ".join(signal_topics[n] for n in missing)} '
@@ -1387,8 +1439,20 @@ def read_bag(path, topics: Union[None, BagTopics, Mapping[str, str]] = None, *,
             raise BagError(f'{label}: {topic}: time {what} at message {i + 2} (header stamp '
                            f'{_seconds(s[i + 1])} s after {_seconds(s[i])} s)')
         arrays[name] = (s, v)
+    core = [n for n in present if n in SIGNAL_NAMES]
+    dropped_optional = {}
     base = time_base if time_base in present else required[0]
     base_stamps = arrays[base][0]
+    lo = max(arrays[n][0][0] for n in core)
+    hi = min(arrays[n][0][-1] for n in core)
+    for name in [n for n in present if n not in SIGNAL_NAMES]:
+        s = arrays[name][0]
+        if s[0] > lo or s[-1] < hi:
+            dropped_optional[name] = (f'{signal_topics[name]} covers {_seconds(s[0])} .. '
+                                      f'{_seconds(s[-1])} s, not the signals\' '
+                                      f'{_seconds(lo)} .. {_seconds(hi)} s')
+            present.remove(name)
+            del arrays[name]
     if all(np.array_equal(arrays[n][0], base_stamps) for n in present):
         alignment, stamps_out, dropped = 'exact', base_stamps, 0
         columns = {n: arrays[n][1] for n in present}
@@ -1396,8 +1460,6 @@ def read_bag(path, topics: Union[None, BagTopics, Mapping[str, str]] = None, *,
         if interpolation == 'exact':
             raise BagError(f'{label}: the stamps of the signal topics do not coincide; '
                            'align them with interpolation linear or nearest')
-        lo = max(arrays[n][0][0] for n in present)
-        hi = min(arrays[n][0][-1] for n in present)
         keep = (base_stamps >= lo) & (base_stamps <= hi)
         stamps_out = base_stamps[keep]
         dropped = int(base_stamps.size - stamps_out.size)
@@ -1422,10 +1484,20 @@ def read_bag(path, topics: Union[None, BagTopics, Mapping[str, str]] = None, *,
     origin = int(stamps_out[0])
     t = (stamps_out - origin).astype(np.float64) / 1e9
     table = SignalTable(t, columns['curvature'], columns['lateral_error'],
-                        columns.get('torque'), columns.get('wheel_angle'))
+                        columns.get('torque'), columns.get('wheel_angle'),
+                        *(columns.get(n) for n in OPTIONAL_SIGNAL_NAMES))
     truth = [dataclasses.replace(p, time=(p.stamp_ns - origin) / 1e9) for p in profiles]
+    vehicle = None
+    recorded = info.custom_data.get(VEHICLE_KEY)
+    if recorded:
+        try:
+            vehicle = vehicle_from_json(recorded, f'{label}: custom_data {VEHICLE_KEY}')
+        except VehicleFileError as error:
+            raise BagError(str(error)) from None
+        vehicle = vehicle.parameters
     metadata = BagMetadata(info, names, origin, alignment, signal_topics[base], dropped,
-                           {n: int(arrays[n][0].size) for n in present}, truth)
+                           {n: int(arrays[n][0].size) for n in present}, truth, vehicle,
+                           dropped_optional)
     return table, metadata
 
 
@@ -1445,7 +1517,8 @@ def write_bag(path, table: SignalTable, ground_truth: Optional[Sequence[Tuple[fl
               topics: Union[None, BagTopics, Mapping[str, str]] = None,
               signal_qos: Qos = SIGNAL_QOS, profile_qos: Qos = PROFILE_QOS,
               speed: float = 25.0, custom_data: Optional[Mapping[str, str]] = None,
-              compression: bool = True, overwrite: bool = False) -> BagInfo:
+              compression: bool = True, overwrite: bool = False,
+              vehicle: Optional[VehicleParameters] = None) -> BagInfo:
     """Write a signal table (and ground-truth profiles) as a rosbag2 MCAP bag.
 
     Parameters
@@ -1475,6 +1548,10 @@ def write_bag(path, table: SignalTable, ground_truth: Optional[Sequence[Tuple[fl
     overwrite : bool
         Replace an existing bag at ``path`` (only once the new one is
         complete); otherwise an existing path is an error.
+    vehicle : VehicleParameters, optional
+        Recorded in ``custom_data`` (``steer.vehicle``), so the bag says which
+        car drove; the optional columns of ``table`` (speed, sensors) are
+        written on their topics.
 
     Returns
     -------
@@ -1482,12 +1559,15 @@ def write_bag(path, table: SignalTable, ground_truth: Optional[Sequence[Tuple[fl
         Of the bag written.
     """
     path = Path(path)
+    if vehicle is not None:
+        custom_data = dict(custom_data or {}, **{VEHICLE_KEY: vehicle_to_json(vehicle)})
     names = BagTopics.coerce(topics)
     if path.exists() and not overwrite:
         raise BagError(f'{path}: exists already (pass overwrite to replace it)')
     if path.exists() and not path.is_dir():
         raise BagError(f'{path}: exists and is not a directory')
-    columns = {n: getattr(table, n) for n in SIGNAL_NAMES if getattr(table, n) is not None}
+    columns = {n: getattr(table, n) for n in ALL_SIGNAL_NAMES
+               if getattr(table, n, None) is not None}
     t = np.asarray(table.t, dtype=np.float64)
     if t.ndim != 1 or t.size == 0:
         raise BagError('the table has no samples')
@@ -1517,7 +1597,8 @@ def write_bag(path, table: SignalTable, ground_truth: Optional[Sequence[Tuple[fl
         if not math.isfinite(float(time)):
             raise BagError(f'ground-truth time must be finite, got {time!r}')
         stamp = int(_time_to_ns(np.array([float(time)]), int(start_time_ns))[0])
-        profiles.append((stamp, ground_truth_profile(driver, speed)))
+        profiles.append((stamp, ground_truth_profile(
+            driver, speed, vehicle.label if vehicle is not None else '')))
     profiles.sort(key=lambda item: item[0])
     for key, value in (custom_data or {}).items():
         if not isinstance(key, str) or not isinstance(value, str):
@@ -1613,7 +1694,8 @@ class BagRecorder:
         Bag directory to create (its ``.mcap`` file is named after it).
     topics : BagTopics or mapping, optional
     signals : sequence of str
-        The signals recorded (``curvature`` and ``lateral_error`` at least).
+        The signals recorded (``curvature`` and ``lateral_error`` at least;
+        any of :data:`ALL_SIGNAL_NAMES`).
     ground_truth : bool
         Create the ground-truth profile topic (:meth:`write_profile`).
     signal_qos, profile_qos : rosbags Qos
@@ -1628,6 +1710,8 @@ class BagRecorder:
         message waits in the pending chunk.
     overwrite : bool
         Replace an existing bag at ``path`` (it is removed first).
+    vehicle : VehicleParameters, optional
+        Recorded in ``custom_data`` (``steer.vehicle``).
 
     Examples
     --------
@@ -1644,17 +1728,20 @@ class BagRecorder:
                  signal_qos: Qos = SIGNAL_QOS, profile_qos: Qos = PROFILE_QOS,
                  speed: float = 25.0, custom_data: Optional[Mapping[str, str]] = None,
                  compression: bool = True, chunk_s: float = 1.0, sync_s: float = 1.0,
-                 overwrite: bool = False):
+                 overwrite: bool = False, vehicle: Optional[VehicleParameters] = None):
         from mcap.writer import CompressionType, Writer as McapWriter
         from rosbags.rosbag2.metadata import dump_qos_v9
         self.path = Path(path)
         self.topics = BagTopics.coerce(topics)
         signals = tuple(dict.fromkeys(('curvature', 'lateral_error') + tuple(signals)))
-        unknown = [s for s in signals if s not in SIGNAL_NAMES]
+        unknown = [s for s in signals if s not in ALL_SIGNAL_NAMES]
         if unknown:
             raise BagError(f'unknown signal(s) {", ".join(unknown)} (signals: '
-                           f'{", ".join(SIGNAL_NAMES)})')
-        self.signals = tuple(n for n in SIGNAL_NAMES if n in signals)
+                           f'{", ".join(ALL_SIGNAL_NAMES)})')
+        self.signals = tuple(n for n in ALL_SIGNAL_NAMES if n in signals)
+        if vehicle is not None:
+            custom_data = dict(custom_data or {}, **{VEHICLE_KEY: vehicle_to_json(vehicle)})
+        self.vehicle = vehicle
         for key, value in (custom_data or {}).items():
             if not isinstance(key, str) or not isinstance(value, str):
                 raise BagError(f'custom_data must map str to str, got {key!r}: {value!r}')
@@ -1794,7 +1881,8 @@ class BagRecorder:
             raise BagError('this recording has no ground-truth topic (ground_truth=False)')
         stamp = self._check_stamp(stamp_ns)
         self._flush_before(stamp)
-        profile = ground_truth_profile(driver, self.speed)
+        profile = ground_truth_profile(driver, self.speed,
+                                       self.vehicle.label if self.vehicle is not None else '')
         data = self._typestore.serialize_cdr(_profile_message(self._typestore, profile, stamp),
                                              PROFILE_TYPE)
         self._write(self.topics.ground_truth, stamp, data)

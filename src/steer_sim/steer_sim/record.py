@@ -12,14 +12,21 @@ Three sources::
     steer-record out/drive --driver smooth --scenario mixed-road --duration 120 \
         --seed 1 --remnant 0.2 --switch-at 60 --switch-driver tight
 
+    # another car at a speed that changes, with the sensors a car has (noisy)
+    steer-record out/car --driver relaxed --vehicle compact-hatchback \
+        --scenario mixed-road-speed --sensors --sensor-noise realistic --wind-lever-arm 0.3
+
     # the thesis's step-1 data: the identification structure with a parameter
     # set, driven by the road's curvature and the lateral error of a
     # closed-loop reference driver on the same road
     steer-record out/step1 --ident --driver table-2-2 --scenario curvy-road
 
-The bag has the four signal topics (``steer_msgs/ScalarStamped``) and, for
-simulated data, the ground-truth ``steer_msgs/DriverProfile`` at the start
-(and at a switch).  See :mod:`steer_common.bags` for the format.
+The bag has the four signal topics (``steer_msgs/ScalarStamped``), with
+``--sensors`` (or a CSV with those columns) the speed and sensor topics too,
+and, for simulated data, the ground-truth ``steer_msgs/DriverProfile`` at the
+start (and at a switch).  ``--vehicle`` records the car in the bag's
+metadata, so ``steer-fit BAG`` needs no vehicle.  See :mod:`steer_common.bags`
+for the format.
 
 The bag is written as the samples come (:class:`steer_common.bags.BagRecorder`:
 a chunk per second of data or of wall time, ``metadata.yaml`` from the
@@ -53,8 +60,10 @@ from steer_model.profiles import DIFFERENT_DRIVER_NAME, driver_names, parse_driv
     simulator_profile_names
 from steer_model.scenarios import make_scenario, SCENARIOS, scenario_names
 
-from steer_common.bags import BagError, BagRecorder, BagTopics, DEFAULT_START_TIME_NS, \
-    parse_topic_overrides, SIGNAL_NAMES
+from steer_model.vehicles import VehicleFileError, load_vehicle
+
+from steer_common.bags import ALL_SIGNAL_NAMES, BagError, BagRecorder, BagTopics, \
+    DEFAULT_START_TIME_NS, parse_topic_overrides, SIGNAL_NAMES
 
 __all__ = ['main', 'build_parser', 'simulate_closed_loop', 'identification_data',
            'closed_loop_simulation', 'closed_loop_steps', 'stream_csv_rows']
@@ -65,58 +74,72 @@ PROG = 'steer-record'
 def simulate_closed_loop(driver: str, scenario: str = 'curvy-road',
                          duration: Optional[float] = None, dt: float = 0.01, seed: int = 0,
                          remnant_std: float = 0.0, switch_time: float = 0.0,
-                         switch_driver: str = '', speed: Optional[float] = None
-                         ) -> Tuple[SignalTable, List[tuple]]:
+                         switch_driver: str = '', speed: Optional[float] = None, *,
+                         vehicle: str = '', wind_lever_arm: float = 0.0, noise=None,
+                         sensors: bool = False) -> Tuple[SignalTable, List[tuple]]:
     """Closed-loop drive with :class:`steer_sim.simulation.ClosedLoopSimulation`.
 
-    Returns the four signals and the ground truth as ``(time, GroundTruth)``
-    pairs: the driver at the start and, with a switch, the switch driver
-    from the first sample at or after ``switch_time`` (the vehicle state is
-    kept across the switch).  ``ValueError`` for invalid or unstable input.
+    Returns the signals (with ``sensors`` also speed, yaw rate, heading error
+    and lateral acceleration) and the ground truth as ``(time,
+    GroundTruth)`` pairs: the driver at the start and, with a switch, the
+    switch driver from the first sample at or after ``switch_time`` (the
+    vehicle state is kept across the switch).  ``ValueError`` for invalid
+    or unstable input.
     """
     sim = closed_loop_simulation(driver, scenario, duration, dt, seed, remnant_std,
-                                 switch_time, switch_driver, speed)
+                                 switch_time, switch_driver, speed, vehicle=vehicle,
+                                 wind_lever_arm=wind_lever_arm, noise=noise)
     n = sim.total_samples
-    data = np.empty((n, 5))
+    data = np.empty((n, 9))
     truth = [(0.0, sim.ground_truth())]
-    for k, (row, change) in enumerate(closed_loop_steps(sim)):
+    for k, (row, change) in enumerate(closed_loop_steps(sim, sensors=True)):
         if change is not None:
             truth.append((row[0], change))
         data[k] = row
     if not np.all(np.isfinite(data)):
         raise ValueError('the simulation diverged')
-    table = SignalTable(*(data[:, i].copy() for i in range(5)))
+    columns = [data[:, i].copy() for i in range(9)]
+    table = SignalTable(*(columns if sensors else columns[:5]))
     return table, truth
 
 
 def closed_loop_simulation(driver: str, scenario: str = 'curvy-road',
                            duration: Optional[float] = None, dt: float = 0.01, seed: int = 0,
                            remnant_std: float = 0.0, switch_time: float = 0.0,
-                           switch_driver: str = '', speed: Optional[float] = None):
+                           switch_driver: str = '', speed: Optional[float] = None, *,
+                           vehicle: str = '', wind_lever_arm: float = 0.0, noise=None):
     """Set up (and check) the closed-loop drive of :func:`simulate_closed_loop`.
 
-    Returns the :class:`steer_sim.simulation.ClosedLoopSimulation`; nothing
-    is simulated yet.  ``ValueError`` for invalid or unstable input.
+    ``speed`` ``None``: the scenario's speed profile, or its constant speed
+    on the thesis's car (else the vehicle's default speed).  ``noise``: a
+    :class:`steer_sim.simulation.SensorNoise` (default none).  Returns the
+    :class:`steer_sim.simulation.ClosedLoopSimulation`; nothing is simulated
+    yet.  ``ValueError`` for invalid or unstable input.
     """
-    from .simulation import ClosedLoopSimulation, SimulationConfig
+    from .simulation import ClosedLoopSimulation, SensorNoise, SimulationConfig
     spec = make_scenario(scenario)
     duration = spec.default_duration if duration is None else float(duration)
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f'duration must be positive, got {duration!r}')
-    config = SimulationConfig(driver=driver, scenario=scenario,
-                              speed=spec.speed if speed is None else float(speed),
+    if speed is None:
+        speed = 0.0 if (spec.varying_speed or vehicle) else spec.speed
+    config = SimulationConfig(driver=driver, scenario=scenario, speed=float(speed),
                               remnant_std=float(remnant_std), seed=int(seed), dt=float(dt),
                               duration=duration, switch_time=float(switch_time),
-                              switch_driver=switch_driver)
+                              switch_driver=switch_driver, vehicle=vehicle,
+                              wind_lever_arm=float(wind_lever_arm),
+                              noise=noise if noise is not None else SensorNoise())
     return ClosedLoopSimulation(config)
 
 
-def closed_loop_steps(sim) -> Iterator[Tuple[Tuple[float, ...], Optional[object]]]:
+def closed_loop_steps(sim, sensors: bool = False
+                      ) -> Iterator[Tuple[Tuple[float, ...], Optional[object]]]:
     """Step ``sim`` to its end: ``((t, curvature, lateral_error, torque, wheel_angle), truth)``.
 
-    ``truth`` is the new ground truth when the driver changed at this
-    sample (a switch), else ``None``; the driver at the start is
-    ``sim.ground_truth()`` before the first step.
+    With ``sensors`` the row goes on with speed, yaw rate, heading error and
+    lateral acceleration.  ``truth`` is the new ground truth when the driver
+    changed at this sample (a switch), else ``None``; the driver at the
+    start is ``sim.ground_truth()`` before the first step.
     """
     version = sim.truth_version
     for _ in range(sim.total_samples):
@@ -125,7 +148,10 @@ def closed_loop_steps(sim) -> Iterator[Tuple[Tuple[float, ...], Optional[object]
         if sim.truth_version != version:
             version = sim.truth_version
             change = sim.ground_truth()
-        yield (s.t, s.curvature, s.lateral_error, s.torque, s.wheel_angle), change
+        row = (s.t, s.curvature, s.lateral_error, s.torque, s.wheel_angle)
+        if sensors:
+            row += (s.speed, s.yaw_rate, s.heading_error, s.lateral_acceleration)
+        yield row, change
 
 
 def identification_data(driver: str, scenario: str = 'curvy-road',
@@ -202,6 +228,21 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--reference-driver', default='smooth', metavar='NAME',
                      help='--ident: closed-loop driver whose lateral error drives the '
                      'identification structure (default smooth)')
+    sim.add_argument('--vehicle', default=None, metavar='NAME|FILE',
+                     help='the car: a shipped vehicle or a vehicle file (default '
+                     'thesis-sedan); recorded in the bag (also for --csv)')
+    sim.add_argument('--speed', type=float, default=None, metavar='V',
+                     help='closed loop: constant speed [m/s] (default: the scenario\'s speed '
+                     'profile, or its speed / the vehicle\'s default speed)')
+    sim.add_argument('--sensors', action='store_true',
+                     help='closed loop: also record vehicle/speed, vehicle/yaw_rate, '
+                     'vehicle/heading_error, vehicle/lateral_acceleration')
+    sim.add_argument('--sensor-noise', choices=('none', 'realistic'), default='none',
+                     help='closed loop: white noise on every recorded signal: none '
+                     '(default) or a real car\'s sensors (steer_sim.simulation.REALISTIC_NOISE)')
+    sim.add_argument('--wind-lever-arm', type=float, default=0.0, metavar='M',
+                     help='closed loop: the wind acts this far ahead of the centre of gravity '
+                     '[m] (default 0)')
     out = parser.add_argument_group('bag')
     out.add_argument('--start-time', default=str(DEFAULT_START_TIME_NS // 10**9),
                      metavar='SEC', help='header stamp of t = 0, seconds since the epoch '
@@ -236,6 +277,28 @@ def _check_args(args) -> None:
     if args.ident and (args.remnant or args.switch_at or args.switch_driver):
         raise ValueError('--remnant, --switch-at and --switch-driver are for the closed loop, '
                          'not --ident')
+    closed_only = [flag for flag, value in (('--speed', args.speed),
+                                            ('--sensors', args.sensors or None),
+                                            ('--sensor-noise', None if args.sensor_noise == 'none'
+                                             else args.sensor_noise),
+                                            ('--wind-lever-arm', args.wind_lever_arm or None))
+                   if value is not None]
+    if closed_only and (args.csv or args.ident):
+        raise ValueError(f'{", ".join(closed_only)}: only for the closed-loop simulation')
+    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
+        raise ValueError(f'--speed must be a positive speed in m/s, got {args.speed:g}')
+    if not math.isfinite(args.wind_lever_arm):
+        raise ValueError(f'--wind-lever-arm must be finite, got {args.wind_lever_arm:g}')
+    args.vehicle_parameters = None
+    if args.vehicle is not None:
+        try:
+            vehicle = load_vehicle(args.vehicle)
+        except VehicleFileError as error:
+            raise ValueError(str(error)) from None
+        note = vehicle.defaulted_note()
+        if note:
+            print(f'{PROG}: {note}', file=sys.stderr)
+        args.vehicle_parameters = vehicle.parameters
     if bool(args.switch_at) != bool(args.switch_driver):
         raise ValueError('--switch-at and --switch-driver go together')
     for flag, value, positive in (('--dt', args.dt, True), ('--duration', args.duration, True),
@@ -375,7 +438,7 @@ def stream_csv_rows(stream, required: Tuple[str, ...] = ('t', 'curvature', 'late
         raise InputDataError(f'{label}: the stream ended before a header line')
 
 
-SIGNAL_COLUMNS_ALL = ('t',) + SIGNAL_NAMES
+SIGNAL_COLUMNS_ALL = ('t',) + ALL_SIGNAL_NAMES
 
 
 class _Stop:
@@ -438,14 +501,14 @@ def _table_events(table: SignalTable, truth, signals, start_ns: int):
     return generate()
 
 
-def _simulation_events(sim, start_ns: int):
+def _simulation_events(sim, start_ns: int, sensors: bool = False):
     duration = sim.total_samples * sim.config.dt
     if _stamp(start_ns, duration) >= 2**63:
         raise BagError('header stamps out of range (start time + t must lie in [0, 2^63) ns)')
 
     def generate():
         yield 'profile', 0.0, sim.ground_truth()
-        for row, change in closed_loop_steps(sim):
+        for row, change in closed_loop_steps(sim, sensors):
             if not all(math.isfinite(v) for v in row):
                 raise ValueError(f'the simulation diverged at t = {row[0]:g} s')
             if change is not None:
@@ -477,7 +540,7 @@ def _source(args, scenario: str):
     if args.csv:
         table = read_signal_csv(args.csv, required=('t', 'curvature', 'lateral_error'))
         custom.update({'steer.source': 'csv', 'steer.csv': os.path.basename(args.csv)})
-        signals = ('t',) + tuple(n for n in SIGNAL_NAMES if getattr(table, n) is not None)
+        signals = ('t',) + tuple(n for n in ALL_SIGNAL_NAMES if getattr(table, n) is not None)
         return signals, _table_events(table, [], signals, args.start_time_ns), custom, False
     if args.ident:
         table, truth = identification_data(args.driver, scenario, args.reference_driver,
@@ -488,16 +551,26 @@ def _source(args, scenario: str):
         truth = [] if args.no_ground_truth else truth
         return (('t',) + SIGNAL_NAMES, _table_events(table, truth, ('t',) + SIGNAL_NAMES,
                                                      args.start_time_ns), custom, bool(truth))
+    from .simulation import REALISTIC_NOISE, SensorNoise
+    noise = REALISTIC_NOISE if args.sensor_noise == 'realistic' else SensorNoise()
     sim = closed_loop_simulation(args.driver, scenario, args.duration, args.dt, args.seed,
-                                 args.remnant, args.switch_at, args.switch_driver)
+                                 args.remnant, args.switch_at, args.switch_driver, args.speed,
+                                 vehicle=args.vehicle or '', wind_lever_arm=args.wind_lever_arm,
+                                 noise=noise)
     custom.update({'steer.source': 'closed loop', 'steer.driver': args.driver,
                    'steer.scenario': scenario, 'steer.remnant_std': f'{args.remnant:g}'})
     if args.switch_driver:
         custom['steer.switch'] = f'{args.switch_driver} at {args.switch_at:g} s'
-    events = _simulation_events(sim, args.start_time_ns)
+    if args.wind_lever_arm:
+        custom['steer.wind_lever_arm'] = f'{args.wind_lever_arm:g}'
+    if noise.any:
+        custom['steer.sensor_noise'] = args.sensor_noise
+    args.vehicle_parameters = sim.vehicle if args.vehicle is not None else None
+    events = _simulation_events(sim, args.start_time_ns, args.sensors)
     if args.no_ground_truth:
         events = (e for e in events if e[0] != 'profile')
-    return ('t',) + SIGNAL_NAMES, events, custom, not args.no_ground_truth
+    names = ALL_SIGNAL_NAMES if args.sensors else SIGNAL_NAMES
+    return ('t',) + names, events, custom, not args.no_ground_truth
 
 
 def _remove(path: str) -> None:
@@ -528,7 +601,8 @@ def _run(args, stop: Optional[_Stop] = None):
         os.rename(args.bag, old)
     try:
         recorder = BagRecorder(args.bag, topics, signals=signals[1:], ground_truth=truth,
-                               custom_data=custom, compression=not args.no_compression)
+                               custom_data=custom, compression=not args.no_compression,
+                               vehicle=args.vehicle_parameters)
     except BaseException:
         if old is not None:
             os.rename(old, args.bag)

@@ -9,6 +9,12 @@ Published
     ``steer_msgs/ScalarStamped`` in 1/m, m, N m, rad; one message per
     simulated sample, ``header.stamp`` = simulated time of the sample.
     QoS :data:`steer_common.qos.SIGNAL_QOS` (best effort, volatile, keep last 1000).
+``vehicle/speed``, ``vehicle/yaw_rate``, ``vehicle/heading_error``,
+``vehicle/lateral_acceleration``
+    The same, in m/s, rad/s, rad, m/s^2 (``publish_sensors``): what a car's CAN
+    bus, ESC and lane camera give.  Every published signal carries seeded white
+    noise (the ``*_noise`` parameters; defaults of a real car's sensors, 0:
+    exact).
 ``driver_profile/ground_truth``
     ``steer_msgs/DriverProfile`` of the driver at the wheel (source
     ``ground_truth``, fit_kind ``none``), at start and whenever it changes
@@ -76,9 +82,16 @@ from steer_msgs.msg import DriverProfile, ScalarStamped
 from steer_common.parameter_ranges import float_range, int_range
 from steer_common.qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from steer_common.spin import run_node
-from .simulation import ClosedLoopSimulation, RUNTIME_FIELDS, SimulationConfig
+from .simulation import (ClosedLoopSimulation, DEFAULT_WIND_LEVER_ARM, REALISTIC_NOISE,
+                         RUNTIME_FIELDS, SensorNoise, SimulationConfig)
 
-__all__ = ['SimulatorNode', 'SimulatorConfigError', 'main', 'SIGNAL_TOPICS']
+__all__ = ['SimulatorNode', 'SimulatorConfigError', 'main', 'SIGNAL_TOPICS', 'SENSOR_TOPICS']
+
+#: Noise parameter -> SensorNoise field, unit.
+NOISE_PARAMETERS = {f'{name}_noise': (name, unit) for name, unit in (
+    ('curvature', '1/m'), ('lateral_error', 'm'), ('torque', 'N m'), ('wheel_angle', 'rad'),
+    ('speed', 'm/s'), ('yaw_rate', 'rad/s'), ('heading_error', 'rad'),
+    ('lateral_acceleration', 'm/s^2'))}
 
 #: Sample field -> relative topic name of the four published signals.
 SIGNAL_TOPICS = {
@@ -86,6 +99,13 @@ SIGNAL_TOPICS = {
     'lateral_error': 'vehicle/lateral_error',
     'torque': 'steering/torque',
     'wheel_angle': 'steering/wheel_angle',
+}
+#: The sensors' topics (``publish_sensors``).
+SENSOR_TOPICS = {
+    'speed': 'vehicle/speed',
+    'yaw_rate': 'vehicle/yaw_rate',
+    'heading_error': 'vehicle/heading_error',
+    'lateral_acceleration': 'vehicle/lateral_acceleration',
 }
 ASSIST_TOPIC = 'steering/assist_torque'
 GROUND_TRUTH_TOPIC = 'driver_profile/ground_truth'
@@ -128,10 +148,24 @@ def _descriptors() -> Dict[str, tuple]:
             description='driving scenario (road curvature, wind gusts); changing it at run '
                         'time takes effect from the next sample',
             additional_constraints='one of ' + ', '.join(scenario_names()))),
-        'speed': (25.0, ParameterDescriptor(
-            description='longitudinal speed V_x [m/s]; the drivers must stay closed-loop '
-                        'stable at it',
-            floating_point_range=float_range(1.0, 60.0))),
+        'speed': (0.0, ParameterDescriptor(
+            description='longitudinal speed V_x [m/s], constant; 0: the scenario\'s speed '
+                        'profile (the *-speed scenarios, 10 to 30 m/s) or the vehicle\'s '
+                        'default speed (25 m/s for the thesis\'s car); the drivers must stay '
+                        'closed-loop stable at it',
+            floating_point_range=float_range(0.0, 60.0))),
+        'vehicle': ('', ParameterDescriptor(
+            description='the car: a shipped vehicle (thesis-sedan, compact-hatchback) or the '
+                        'path of a vehicle file (YAML/JSON, steer_model.vehicles); empty: '
+                        'thesis-sedan', read_only=True)),
+        'wind_lever_arm': (DEFAULT_WIND_LEVER_ARM, ParameterDescriptor(
+            description='the wind gusts act this far ahead of the centre of gravity [m] (a '
+                        'side wind\'s centre of pressure: a lateral force and a yaw moment); '
+                        '0: at the centre of gravity', read_only=True,
+            floating_point_range=float_range(-5.0, 5.0))),
+        'publish_sensors': (True, ParameterDescriptor(
+            description='also publish vehicle/speed, vehicle/yaw_rate, vehicle/heading_error '
+                        'and vehicle/lateral_acceleration', read_only=True)),
         'remnant_std': (0.2, ParameterDescriptor(
             description='standard deviation of the driver remnant torque [N m] '
                         '(2 Hz low-passed noise); 0.2 is about 20 % of the torque variance '
@@ -175,6 +209,11 @@ def _descriptors() -> Dict[str, tuple]:
             description='an assist torque is held this long [s of simulated time] after the '
                         'last steering/assist_torque message, then it expires to zero',
             floating_point_range=float_range(0.001, 60.0))),
+        **{name: (float(getattr(REALISTIC_NOISE, field)), ParameterDescriptor(
+            description=f'standard deviation of the seeded white noise on the published '
+                        f'{field} [{unit}]; 0: exact (the default is a real car\'s sensor)',
+            floating_point_range=float_range(0.0, 100.0), read_only=True))
+           for name, (field, unit) in NOISE_PARAMETERS.items()},
         'hands_off': (False, ParameterDescriptor(
             description='the human lets go of the wheel: the driver model no longer acts on '
                         'the steering column (and the torque sensor reads 0); only '
@@ -210,12 +249,15 @@ class SimulatorNode(Node):
                 self.declare_parameter(name, default, descriptor)
             p = {name: self.get_parameter(name).value for name in _descriptors()}
             self._dt = 1.0 / p['rate_hz']
+            noise = SensorNoise(**{field: float(p[name])
+                                   for name, (field, _) in NOISE_PARAMETERS.items()})
             self._sim = ClosedLoopSimulation(SimulationConfig(
                 driver=p['driver'], scenario=p['scenario'], speed=p['speed'],
                 remnant_std=p['remnant_std'], seed=p['seed'], dt=self._dt,
                 duration=p['duration'], switch_time=p['switch_time'],
                 switch_driver=p['switch_driver'], assist_timeout=p['assist_timeout'],
-                hands_off=p['hands_off']))
+                hands_off=p['hands_off'], vehicle=p['vehicle'],
+                wind_lever_arm=p['wind_lever_arm'], noise=noise))
         except (ValueError, ParameterException) as exc:
             self.destroy_node()
             raise SimulatorConfigError(str(exc)) from None
@@ -238,6 +280,9 @@ class SimulatorNode(Node):
 
         self._signal_pubs = {field: self.create_publisher(ScalarStamped, topic, SIGNAL_QOS)
                              for field, topic in SIGNAL_TOPICS.items()}
+        self._sensor_pubs = ({field: self.create_publisher(ScalarStamped, topic, SIGNAL_QOS)
+                              for field, topic in SENSOR_TOPICS.items()}
+                             if p['publish_sensors'] else {})
         self._truth_pub = self.create_publisher(DriverProfile, GROUND_TRUTH_TOPIC, PROFILE_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
@@ -281,9 +326,14 @@ class SimulatorNode(Node):
         switch = (f', switch to {self._sim.config.switch_driver!r} at '
                   f'{self._sim.config.switch_time:g} s' if self._sim.switch_pending else '')
         duration = (f'{p["duration"]:g} s' if p['duration'] > 0 else 'forever')
+        speed = ('its speed profile' if self._sim.varying_speed
+                 else f'{self._sim.vehicle.V_x:g} m/s')
+        noise = ('realistic sensor noise' if noise == REALISTIC_NOISE else
+                 'sensor noise' if noise.any else 'no sensor noise')
         self.get_logger().info(
-            f'driver {p["driver"]!r} on {p["scenario"]!r} at {p["speed"]:g} m/s, '
-            f'{p["rate_hz"]:g} Hz, {mode}, {duration}{switch}')
+            f'driver {p["driver"]!r} on {p["scenario"]!r} at {speed}, vehicle '
+            f'{self._sim.vehicle.label}, wind {p["wind_lever_arm"]:g} m ahead of the centre of '
+            f'gravity, {noise}, {p["rate_hz"]:g} Hz, {mode}, {duration}{switch}')
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -309,7 +359,7 @@ class SimulatorNode(Node):
     def _step_batch(self, count: int, deadline: float) -> int:
         """Simulate and publish up to ``count`` samples; return how many."""
         done = 0
-        pubs = self._signal_pubs
+        pubs = list(self._signal_pubs.items()) + list(self._sensor_pubs.items())
         with self._lock:
             sim = self._sim
             while done < count and not sim.done:
@@ -317,7 +367,7 @@ class SimulatorNode(Node):
                 stamp = _time_msg(self.stamp_ns(sample.t))
                 if self._clock_pub is not None:
                     self._clock_pub.publish(ClockMsg(clock=stamp))
-                for field, pub in pubs.items():
+                for field, pub in pubs:
                     msg = ScalarStamped()
                     msg.header.stamp = stamp
                     msg.value = getattr(sample, field)
@@ -495,6 +545,10 @@ class SimulatorNode(Node):
         msg.vaf_closed_loop_wheel_angle = math.nan
         msg.vaf_closed_loop_lateral_error = math.nan
         msg.std_inflation = 1.0
+        msg.vehicle = truth.vehicle
+        msg.reference_speed = float(truth.speed)
+        msg.speed_min = 10.0 if truth.varying_speed else float(truth.speed)
+        msg.speed_max = 30.0 if truth.varying_speed else float(truth.speed)
         self._truth_pub.publish(msg)
         self._truths_published += 1
         pairs = zip(truth.combination_names, truth.combination_values)
@@ -572,7 +626,9 @@ class SimulatorNode(Node):
             'driver': driver,
             'driver_model': model,
             'scenario': config.scenario,
-            'speed_mps': f'{config.speed:g}',
+            'vehicle': sim.vehicle.label,
+            'speed_mps': ('the scenario\'s profile' if sim.varying_speed
+                          else f'{sim.vehicle.V_x:g}'),
             'switch': switch,
             'assist_active': str(assist_active),
             'assist_torque_nm': f'{assist:g}',

@@ -661,7 +661,7 @@ def test_cli_sources(tmp_path, capsys):
     (['--driver', 'smooth', '--duration', '-1'], '--duration must be positive'),
     (['--ident', '--driver', 'salvucci-gray'], 'closed-loop model'),
     (['--driver', 'smooth', '--switch-at', '5'], 'go together'),
-    (['--driver', 'smooth', '--topic', 'speed=/v'], "unknown signal name"),
+    (['--driver', 'smooth', '--topic', 'compass=/v'], "unknown signal name"),
     (['--driver', 'smooth', '--dt', 'x'], "invalid float value"),
     (['--bogus'], 'unrecognized arguments'),
 ])

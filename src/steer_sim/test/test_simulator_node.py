@@ -17,7 +17,8 @@ from rosgraph_msgs.msg import Clock
 from steer_model.profiles import get_driver
 from steer_msgs.msg import DriverProfile, ScalarStamped
 from steer_common.qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
-from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
+from steer_sim.simulation import (ClosedLoopSimulation, DEFAULT_WIND_LEVER_ARM,
+                                  REALISTIC_NOISE, SimulationConfig)
 from steer_sim.simulator_node import main, SIGNAL_TOPICS, SimulatorConfigError, SimulatorNode
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: I100 (ROS message package)
@@ -95,6 +96,10 @@ def start(ctx, recorder, **parameters):
 
 
 def reference_run(duration, **config):
+    # the core with the node's defaults: a real car's sensor noise, wind ahead of the CG,
+    # the speed from the scenario / vehicle
+    config = dict(dict(noise=REALISTIC_NOISE, wind_lever_arm=DEFAULT_WIND_LEVER_ARM, speed=0.0),
+                  **config)
     sim = ClosedLoopSimulation(SimulationConfig(duration=duration, **config))
     rows = []
     while not sim.done:
@@ -278,7 +283,7 @@ def test_parameter_validation_rejects_bad_values(context):
                                                 Parameter('speed', value=45.0)])
         assert not result.successful
         assert sim.get_parameter('driver').value == 'smooth'
-        assert sim.simulation.driver_text == 'smooth' and sim.simulation.config.speed == 25.0
+        assert sim.simulation.driver_text == 'smooth' and sim.simulation.vehicle.V_x == 25.0
 
         # through the parameter service, as `ros2 param set /simulator driver ...` does
         client = AsyncParameterClient(sim, 'simulator')
