@@ -10,6 +10,13 @@ Subscribed
 ``road/curvature`` [1/m], ``vehicle/lateral_error`` [m], ``steering/wheel_angle`` [rad]
     ``steer_msgs/ScalarStamped``, :data:`steer_common.qos.SIGNAL_QOS`; a sample
     is stepped when all three of its stamp have arrived, in stamp order.
+``vehicle/speed`` [m/s], ``vehicle/yaw_rate`` [rad/s], ``vehicle/heading_error`` [rad],
+``vehicle/lateral_acceleration`` [m/s^2] (optional)
+    The same type and QoS; each sample is stepped with the newest value of
+    each received within ``input_timeout_s`` (sample-and-hold: a sample does
+    not wait for them).  The model runs at the measured speed (else at the
+    ``speed`` parameter, else the vehicle's default); a profile identified at
+    one speed assists only within ``speed_band`` of it.
 ``driver_profile``
     ``steer_msgs/DriverProfile`` (the estimator's), :data:`steer_common.qos.PROFILE_QOS`;
     ignored when the parameter ``profile`` gives a fixed one.
@@ -45,7 +52,7 @@ from steer_common.parameter_ranges import (coerce_to_double, declare_parameter_t
                                            double_parameters, float_range)
 from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
 from steer_common.spin import run_node
-from steer_model.parameters import VehicleParameters
+from steer_model.vehicles import VehicleFileError, load_vehicle
 from steer_msgs.msg import DriverProfile, ScalarStamped
 
 from .core import ControllerSettings, HumanLikeController, MODES
@@ -58,6 +65,10 @@ __all__ = ['ControllerNode', 'ControllerConfigError', 'SIGNAL_TOPICS', 'ASSIST_T
 #: Signal name -> relative topic.
 SIGNAL_TOPICS = {'curvature': 'road/curvature', 'lateral_error': 'vehicle/lateral_error',
                  'wheel_angle': 'steering/wheel_angle'}
+#: The optional signals (held: the newest value is used).
+OPTIONAL_TOPICS = {'speed': 'vehicle/speed', 'yaw_rate': 'vehicle/yaw_rate',
+                   'heading_error': 'vehicle/heading_error',
+                   'lateral_acceleration': 'vehicle/lateral_acceleration'}
 ASSIST_TOPIC = 'steering/assist_torque'
 PROFILE_TOPIC = 'driver_profile'
 #: Incomplete stamps kept at most (samples whose other signals never came).
@@ -98,8 +109,14 @@ _PARAMETERS = {
                     '\'\' = from the topic', {}, True),
     'rate_hz': (100.0, 'sample rate of the inputs [Hz]',
                 {'floating_point_range': float_range(1.0, 10000.0), 'read_only': True}, False),
-    'speed': (25.0, 'vehicle speed V_x [m/s] of the vehicle model (observer, stability)',
-              {'floating_point_range': float_range(1.0, 60.0), 'read_only': True}, False),
+    'vehicle': ('', 'the car: a shipped vehicle (thesis-sedan, compact-hatchback) or the path '
+                    'of a vehicle file; empty: thesis-sedan', {'read_only': True}, False),
+    'speed': (0.0, 'vehicle speed V_x [m/s] when vehicle/speed is not published; 0: the '
+                   'vehicle\'s default speed',
+              {'floating_point_range': float_range(0.0, 60.0), 'read_only': True}, False),
+    'speed_band': (0.15, 'a profile identified at one speed assists only within this relative '
+                         'band around that speed (when the speed is measured)',
+                   {'floating_point_range': float_range(0.0, 1.0)}, True),
     'diagnostics_period_s': (1.0, 'period of /diagnostics [s, wall]',
                              {'floating_point_range': float_range(0.05, 60.0),
                               'read_only': True}, False),
@@ -153,6 +170,10 @@ class ControllerNode(Node):
         self._subs = [self.create_subscription(
             ScalarStamped, topic, lambda msg, signal=signal: self._on_signal(signal, msg),
             SIGNAL_QOS) for signal, topic in SIGNAL_TOPICS.items()]
+        self._held: Dict[str, tuple] = {}      # optional signal -> (stamp ns, value)
+        self._subs += [self.create_subscription(
+            ScalarStamped, topic, lambda msg, signal=signal: self._on_optional(signal, msg),
+            SIGNAL_QOS) for signal, topic in OPTIONAL_TOPICS.items()]
         self._profile_sub = self.create_subscription(DriverProfile, PROFILE_TOPIC,
                                                      self._on_profile, PROFILE_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -183,8 +204,19 @@ class ControllerNode(Node):
             profile_timeout_s=float(values['profile_timeout_s']),
             input_timeout_s=float(values['input_timeout_s']), fade_s=float(values['fade_s']),
             min_damping=float(values['min_damping']),
-            dt=1.0 / float(values['rate_hz']),
-            vehicle=VehicleParameters(V_x=float(values['speed'])))
+            dt=1.0 / float(values['rate_hz']), vehicle=ControllerNode._vehicle(values),
+            speed_band=float(values['speed_band']))
+
+    @staticmethod
+    def _vehicle(values: dict):
+        try:
+            vehicle = load_vehicle(str(values['vehicle']).strip() or None).parameters
+        except VehicleFileError as error:
+            raise ValueError(f'vehicle: {error}') from None
+        speed = float(values['speed'])
+        if speed < 0:
+            raise ValueError(f'speed must not be negative, got {speed:g}')
+        return vehicle.replace(V_x=speed) if speed > 0 else vehicle
 
     @staticmethod
     def _fixed_profile(text: str) -> Optional[Profile]:
@@ -271,8 +303,10 @@ class ControllerNode(Node):
                 self._counts['dropped_pending'] += 1
             outputs = []
             for key, values in ready:
+                held = self._held_values(key)
                 output = self._core.step(key * 1e-9, values['curvature'],
-                                         values['lateral_error'], values['wheel_angle'])
+                                         values['lateral_error'], values['wheel_angle'],
+                                         held.pop('speed', None), **held)
                 self._last_stamp_ns = key
                 self._last_output = output
                 outputs.append((key, output))
@@ -280,6 +314,17 @@ class ControllerNode(Node):
                 self._last_wall = time.monotonic()
         for key, output in outputs:
             self._publish(key, output.assist_torque)
+
+    def _on_optional(self, signal: str, msg: ScalarStamped) -> None:
+        with self._lock:
+            self._received[signal] = self._received.get(signal, 0) + 1
+            self._held[signal] = (_stamp_ns(msg.header.stamp), float(msg.value))
+
+    def _held_values(self, stamp_ns: int) -> Dict[str, float]:
+        """Return the newest value of each optional signal received within input_timeout_s."""
+        timeout = int(self._core.settings.input_timeout_s * 1e9)
+        return {signal: value for signal, (stamp, value) in self._held.items()
+                if abs(stamp_ns - stamp) <= timeout}
 
     def _on_idle(self) -> None:
         """Fade the assist while the inputs are silent (published every input_timeout_s)."""
@@ -320,6 +365,14 @@ class ControllerNode(Node):
                 'blending': str(output.blending) if output else 'False',
                 'last_refusal': core.last_refusal or 'none',
                 'mismatch': core.mismatch or 'none',
+                'vehicle': settings.vehicle.label,
+                'profile_speed': ('any (K_p, K_c, K_r determined)' if profile is not None
+                                  and profile.speed_independent else
+                                  f'{(profile.reference_speed or settings.vehicle.V_x):.3g} '
+                                  f'm/s +- {100 * settings.speed_band:.0f} %'
+                                  if profile is not None else 'none'),
+                'speed_fade': core.speed_reason or 'none',
+                'measured': ', '.join(sorted(self._held)) or 'none',
             }
             values.update({k: str(v) for k, v in core.counters.items()})
             values.update({k: str(v) for k, v in self._counts.items()})

@@ -53,6 +53,21 @@ Safety, in the order applied to every sample:
    at all, or a sample more than ``input_timeout_s`` after the previous one.
 5. *Torque and torque-rate limits*: ``|assist| <= max_torque``,
    ``|d assist / dt| <= max_torque_rate``.
+
+The speed.  Given the measured speed (:meth:`HumanLikeController.step`'s
+``speed``), the observer and the driver model are evaluated at it sample by
+sample (frozen-speed LPV, :mod:`steer_model.lpv`; without it at the vehicle's
+``V_x``).  A profile that determines K_p, K_c and K_r each (identified on a
+drive whose speed changed: :attr:`~steer_controller.profile.Profile.speed_independent`)
+steers like its driver at any speed; one that holds only the combinations of
+one speed (G K_p, G K_c with G = K_r V + K_t at its ``reference_speed``) is not
+the driver at another speed, so the assist fades outside ``speed_band``
+around that speed (and fades in again inside it), and the reason says so.  A
+profile is checked for stability at the speed it steers at (at the band's
+edges and the reference speed, or over ``check_speeds`` when it holds at
+every speed); at a speed where it does not keep the lane stably the assist
+fades.  The vehicle sensors (yaw rate, heading error, lateral acceleration)
+go to the observer when given.
 """
 
 from __future__ import annotations
@@ -62,7 +77,10 @@ import math
 from typing import Dict, List, Optional
 
 import numpy as np
-from steer_model.observer import ObserverSettings, VehicleObserver
+import collections
+
+from steer_model.lpv import speed_basis
+from steer_model.observer import SPEED_QUANTUM, ObserverSettings, VehicleObserver
 from steer_model.parameters import VehicleParameters
 from steer_model.simulate import discretize
 from steer_model.statespace import build_system
@@ -116,7 +134,11 @@ class ControllerSettings:
     dt : float
         Sample time [s].
     vehicle : VehicleParameters
+        The car; its ``V_x`` is the speed when none is measured.
     observer : ObserverSettings or None
+    speed_band : float
+        A profile that holds at one speed only assists within this relative
+        band around it (0.15: 17 to 23 m/s for a profile of 20 m/s) [-].
     """
 
     mode: str = 'shared'
@@ -132,6 +154,7 @@ class ControllerSettings:
     dt: float = 0.01
     vehicle: VehicleParameters = dataclasses.field(default_factory=VehicleParameters)
     observer: Optional[ObserverSettings] = None
+    speed_band: float = 0.15
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -140,7 +163,7 @@ class ControllerSettings:
                   ('max_torque_rate', 0.0, None), ('profile_timeout_s', 0.0, None),
                   ('input_timeout_s', 0.0, None), ('fade_s', 0.0, None),
                   ('stability_margin', 0.0, None), ('min_damping', 0.0, 1.0),
-                  ('dt', 0.0, None))
+                  ('dt', 0.0, None), ('speed_band', 0.0, 1.0))
         for name, lower, upper in checks:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
@@ -208,39 +231,91 @@ class DriverModel:
 
     def __init__(self, profile: Profile, settings: ControllerSettings):
         self.profile = profile
+        self._settings = settings
         system = build_system(profile.parameters, settings.vehicle, profile.model,
                               'driver_only')
         discrete = discretize(system, settings.dt, 'foh')
         self._A, self._B, self._B_next = discrete.A, discrete.B, discrete.B_next
         self._C = discrete.C[0]
+        self._basis = None
+        self._speed_models: 'collections.OrderedDict' = collections.OrderedDict()
         self._x: Optional[np.ndarray] = None
         self._u: Optional[np.ndarray] = None
+        self._speed: Optional[float] = None
 
     def reset(self) -> None:
         """Forget the state: the next sample starts from its steady state."""
         self._x = None
         self._u = None
+        self._speed = None
 
-    def step(self, u: np.ndarray) -> float:
+    def _matrices(self, speed: Optional[float]):
+        """Discrete matrices at an interval speed (the vehicle's when ``None``)."""
+        if speed is None or speed == self._settings.vehicle.V_x:
+            return self._A, self._B, self._B_next
+        key = float(np.round(speed / SPEED_QUANTUM) * SPEED_QUANTUM)
+        cached = self._speed_models.get(key)
+        if cached is None:
+            if self._basis is None:
+                self._basis = speed_basis(lambda v: build_system(
+                    self.profile.parameters, v, self.profile.model, 'driver_only'),
+                    self._settings.vehicle)
+            discrete = discretize(self._basis.system([key]).select(0), self._settings.dt,
+                                  'foh')
+            cached = (discrete.A, discrete.B, discrete.B_next)
+            self._speed_models[key] = cached
+            while len(self._speed_models) > 256:
+                self._speed_models.popitem(last=False)
+        else:
+            self._speed_models.move_to_end(key)
+        return cached
+
+    def step(self, u: np.ndarray, speed: Optional[float] = None) -> float:
         """Take the inputs of a sample (curvature, near angle, wheel angle); return the torque.
 
+        ``speed`` [m/s]: the model over the interval from the last sample is the
+        driver's at the interval's mean speed (frozen-speed LPV, speeds to
+        :data:`steer_model.observer.SPEED_QUANTUM`); ``None``: the vehicle's.
         The first sample after a reset puts the model in its steady state for
         those inputs (no start-up transient).
         """
         u = np.asarray(u, dtype=float)
         if self._x is None:
-            n = self._A.shape[0]
-            self._x = np.linalg.solve(np.eye(n) - self._A, (self._B + self._B_next) @ u)
+            A, B, B_next = self._matrices(speed)
+            n = A.shape[0]
+            self._x = np.linalg.solve(np.eye(n) - A, (B + B_next) @ u)
         else:
-            self._x = self._A @ self._x + self._B @ self._u + self._B_next @ u
+            interval = speed if speed is None or self._speed is None or speed == self._speed \
+                else 0.5 * (speed + self._speed)
+            A, B, B_next = self._matrices(interval)
+            self._x = A @ self._x + B @ self._u + B_next @ u
         self._u = u
+        self._speed = speed
         return float(self._C @ self._x)
 
 
-def _check(profile: Profile, settings: ControllerSettings) -> Optional[str]:
-    """:func:`check_profile` of ``profile`` under ``settings`` (shared loop in shared mode)."""
-    return check_profile(profile, settings.vehicle, settings.stability_margin,
+def _check(profile: Profile, settings: ControllerSettings,
+           speed: Optional[float] = None) -> Optional[str]:
+    """:func:`check_profile` of ``profile`` under ``settings`` (shared loop in shared mode).
+
+    At ``speed`` [m/s] (default the vehicle's ``V_x``).
+    """
+    vehicle = settings.vehicle if speed is None else settings.vehicle.replace(V_x=speed)
+    return check_profile(profile, vehicle, settings.stability_margin,
                          settings.shared_authority, settings.min_damping)
+
+
+#: Speeds [m/s] at which a profile is checked when the car's speed is measured: it must
+#: keep the lane at the speed it steers at (checks cached per this many m/s).
+CHECK_SPEED_STEP = 0.5
+
+
+def _band(profile: Profile, settings: ControllerSettings):
+    """``(low, high)`` speeds [m/s] a profile of one speed assists in (``None``: any)."""
+    if profile.speed_independent or profile.reference_speed is None:
+        return None
+    width = settings.speed_band * profile.reference_speed
+    return profile.reference_speed - width, profile.reference_speed + width
 
 
 class HumanLikeController:
@@ -270,11 +345,14 @@ class HumanLikeController:
         self.counters: Dict[str, int] = {
             'samples': 0, 'nonfinite': 0, 'time_jumps': 0, 'gaps': 0, 'skipped': 0,
             'interpolated': 0,
-            'profiles_accepted': 0, 'profiles_refused': 0, 'limited': 0, 'mismatch_fades': 0}
+            'profiles_accepted': 0, 'profiles_refused': 0, 'limited': 0, 'mismatch_fades': 0,
+            'speed_fades': 0}
         self.last_refusal = ''
         self._estimate: Optional[Profile] = None   # the newest profile offered
         self.mismatch = ''
         self._limit_cache = None
+        self._speed_checks: Dict[tuple, Optional[str]] = {}
+        self.speed_reason = ''
         if profile is not None:
             reason = self.set_profile(profile)
             if reason is not None:
@@ -415,34 +493,60 @@ class HumanLikeController:
             limited = True
         return value, limited
 
-    def _advance(self, curvature: float, lateral_error: float, wheel_angle: float) -> float:
+    def _advance(self, curvature: float, lateral_error: float, wheel_angle: float,
+                 speed: Optional[float] = None, sensors: Optional[dict] = None) -> float:
         """Step the observer and the driver model(s) by one sample; return the torque [N m]."""
         s = self.settings
-        state = self._observer.update(wheel_angle, curvature, lateral_error)
+        state = self._observer.update(wheel_angle, curvature, lateral_error, speed,
+                                      **(sensors or {}))
         u = np.array([curvature, self._observer.near_angle(state), wheel_angle])
         if self._model is None:
             return math.nan
-        torque = self._model.step(u)
+        torque = self._model.step(u, speed)
         if self._previous is not None:
-            old = self._previous.step(u)
+            old = self._previous.step(u, speed)
             self._blend = min(1.0, self._blend + s.dt / s.blend_s)
             torque = self._blend * torque + (1.0 - self._blend) * old
             if self._blend >= 1.0:
                 self._previous = None
         return torque
 
+    def _speed_fade(self, speed: Optional[float]) -> str:
+        """Why the profile must not assist at the measured ``speed`` ('' when it may)."""
+        profile = self.profile
+        if speed is None or profile is None:
+            return ''
+        reference = profile.reference_speed or self.settings.vehicle.V_x
+        band = _band(dataclasses.replace(profile, reference_speed=reference), self.settings)
+        if band is not None and not band[0] <= speed <= band[1]:
+            return (f'the profile holds at {reference:.3g} m/s only (K_p, K_c, K_r not '
+                    f'separated: identified at one speed); the car is at {speed:.3g} m/s, '
+                    f'outside {band[0]:.3g} .. {band[1]:.3g} m/s')
+        bucket = round(speed / CHECK_SPEED_STEP) * CHECK_SPEED_STEP
+        key = (id(profile), bucket, self.settings.mode, self.settings.authority)
+        if key not in self._speed_checks:
+            if len(self._speed_checks) > 512:
+                self._speed_checks.clear()
+            found = _check(profile, self.settings, bucket)
+            self._speed_checks[key] = (f'at {bucket:.3g} m/s: {found}' if found else '')
+        return self._speed_checks[key]
+
     def step(self, t: float, curvature: float, lateral_error: float,
-             wheel_angle: float) -> ControllerOutput:
+             wheel_angle: float, speed: Optional[float] = None, **sensors) -> ControllerOutput:
         """Take one sample [s, 1/m, m, rad] and return the assist torque (see the module).
 
+        ``speed`` [m/s] and the sensors (``yaw_rate``, ``heading_error``,
+        ``lateral_acceleration``; :mod:`steer_model.observer`) where measured.
         Never raises for bad values: they are counted and the assist fades.
         """
         s = self.settings
         self.counters['samples'] += 1
-        values = (t, curvature, lateral_error, wheel_angle)
+        values = (t, curvature, lateral_error, wheel_angle) + tuple(
+            v for v in [speed] + list(sensors.values()) if v is not None)
         reason = ''
         torque = math.nan
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values) or \
+                (speed is not None and not speed > 0):
             self.counters['nonfinite'] += 1
             reason = 'non-finite input'
         else:
@@ -476,14 +580,21 @@ class HumanLikeController:
             self._last_t = float(t)
             self._last_step = step
             self._last_inputs = (float(curvature), float(lateral_error), float(wheel_angle))
-            torque = self._advance(curvature, lateral_error, wheel_angle)
+            torque = self._advance(curvature, lateral_error, wheel_angle, speed,
+                                   {k: v for k, v in sensors.items() if v is not None})
         # the fade target: zero without a usable model, profile or input
+        speed_reason = '' if reason == 'non-finite input' else self._speed_fade(speed)
+        if speed_reason and not self.speed_reason:
+            self.counters['speed_fades'] += 1
+        self.speed_reason = speed_reason
         if reason == 'non-finite input':
             target = 0.0
         elif self._model is None:
             target, reason = 0.0, 'no profile'
         elif self.mismatch:
             target, reason = 0.0, self.mismatch
+        elif speed_reason:
+            target, reason = 0.0, speed_reason
         elif s.profile_timeout_s > 0 and self._model.profile.stamp is not None and \
                 math.isfinite(t) and t - self._model.profile.stamp > s.profile_timeout_s:
             target = 0.0
@@ -513,7 +624,13 @@ class HumanLikeController:
         self._assist = assist
         return ControllerOutput(assist, math.nan, self._gain, False, limited, 'inputs silent')
 
-    def run(self, t, curvature, lateral_error, wheel_angle) -> List[ControllerOutput]:
-        """Step every sample of a recording; return the outputs."""
-        return [self.step(float(a), float(b), float(c), float(d))
-                for a, b, c, d in zip(t, curvature, lateral_error, wheel_angle)]
+    def run(self, t, curvature, lateral_error, wheel_angle, speed=None,
+            **sensors) -> List[ControllerOutput]:
+        """Step every sample of a recording (speed, sensors optional); return the outputs."""
+        n = len(t)
+        speed = [None] * n if speed is None else list(speed)
+        columns = {k: list(v) for k, v in sensors.items() if v is not None}
+        return [self.step(float(t[k]), float(curvature[k]), float(lateral_error[k]),
+                          float(wheel_angle[k]), None if speed[k] is None else float(speed[k]),
+                          **{name: float(values[k]) for name, values in columns.items()})
+                for k in range(n)]

@@ -73,12 +73,22 @@ class Profile:
     stamp : float or None
         Time [s] the profile refers to (a message's ``header.stamp``), for the
         staleness test; ``None`` for a fixed profile (never stale).
+    reference_speed : float or None
+        Speed [m/s] the profile was identified at (its combinations' speed);
+        ``None`` when unknown.
+    speed_independent : bool
+        K_p, K_c and K_r are each determined (a drive whose speed changed), so
+        the profile steers like the driver at any speed; otherwise only their
+        combinations at ``reference_speed`` are known (a constant speed) and
+        the controller keeps to a band around it.
     """
 
     model: str
     parameters: Dict[str, float]
     source: str = ''
     stamp: Optional[float] = None
+    reference_speed: Optional[float] = None
+    speed_independent: bool = False
 
     def vector(self) -> np.ndarray:
         """Parameters in the model's order."""
@@ -88,13 +98,41 @@ class Profile:
         return dataclasses.replace(self, stamp=stamp)
 
 
-def _from_spec(spec, source: str, stamp=None) -> Profile:
+def _from_spec(spec, source: str, stamp=None, reference_speed=None,
+               speed_independent=None) -> Profile:
     if spec.model not in MODELS:
         # the simulator's other driver family (Salvucci & Gray): not a cybernetic profile
         raise ProfileError(f'{source or "profile"}: {spec.model!r} is not a cybernetic driver '
                            f'profile (models {", ".join(MODELS)}); fit one to a drive of this '
                            f'driver with steer-fit and use its JSON')
-    return Profile(spec.model, dict(spec.values), source, stamp)
+    if speed_independent is None:
+        # a named or explicit driver is its own model: the same driver at every speed
+        speed_independent = spec.model == 'full'
+    return Profile(spec.model, dict(spec.values), source, stamp, reference_speed,
+                   bool(speed_independent))
+
+
+def _speed_information(document: Mapping):
+    """``(reference_speed, speed_independent)`` of a fit's or a DriverProfile's document."""
+    speed = document.get('reference_speed')
+    try:
+        speed = float(speed) if speed else None
+    except (TypeError, ValueError):
+        speed = None
+    if speed is not None and not (math.isfinite(speed) and speed > 0):
+        speed = None
+    determined = document.get('determined')
+    names = document.get('parameter_names')
+    if isinstance(determined, Mapping):
+        flags = {str(k): bool(v) for k, v in determined.items()}
+    elif isinstance(determined, (list, tuple)) and isinstance(names, (list, tuple)) and \
+            len(determined) == len(names):
+        flags = {str(n): bool(v) for n, v in zip(names, determined)}
+    else:
+        flags = {}
+    independent = document.get('model') == 'full' and all(
+        flags.get(n, False) for n in ('K_p', 'K_c', 'K_r', 'K_t'))
+    return speed, independent
 
 
 def profile_from_document(document: Mapping, source: str = '') -> Profile:
@@ -118,7 +156,9 @@ def profile_from_document(document: Mapping, source: str = '') -> Profile:
     if isinstance(header, Mapping) and isinstance(header.get('stamp'), Mapping):
         stamp = float(header['stamp'].get('sec', 0)) + 1e-9 * float(
             header['stamp'].get('nanosec', 0))
-    return _from_spec(spec, source, stamp)
+    speed, independent = _speed_information(document) if isinstance(document, Mapping) \
+        else (None, False)
+    return _from_spec(spec, source, stamp, speed, independent)
 
 
 def load_profile(path: str) -> Profile:
@@ -137,8 +177,11 @@ def load_profile(path: str) -> Profile:
 def profile_from_message(msg, source: str = 'driver_profile') -> Profile:
     """Read a ``steer_msgs/DriverProfile`` message (``header.stamp`` is the profile's time)."""
     stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-    return profile_from_document({'model': msg.model, 'parameter_names': list(msg.parameter_names),
-                                  'values': list(msg.values)}, source)._replace_stamp(stamp)
+    document = {'model': msg.model, 'parameter_names': list(msg.parameter_names),
+                'values': list(msg.values),
+                'reference_speed': float(getattr(msg, 'reference_speed', 0.0)),
+                'determined': list(getattr(msg, 'determined', []))}
+    return profile_from_document(document, source)._replace_stamp(stamp)
 
 
 def profile_from_text(text: str) -> Profile:

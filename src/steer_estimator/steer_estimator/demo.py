@@ -529,10 +529,14 @@ def run_control_loop(*, duration: float = 150.0, scenario: str = 'mixed-road',
         result.signals[name] = np.array([records[name].get(k, 0.0) for k in stamps])
     # the human's own drives of the road: without remnant (what the human means to steer)
     # and with the loop's remnant (the human's effort alone)
+    from steer_sim.simulation import DEFAULT_WIND_LEVER_ARM, REALISTIC_NOISE
     for key, std in (('reference', 0.0), ('alone', float(remnant))):
+        # as the simulator node drives (a real car's sensors, the wind ahead of the CG)
         sim = ClosedLoopSimulation(SimulationConfig(driver=driver, scenario=scenario,
                                                     remnant_std=std, seed=int(seed),
-                                                    duration=float(duration)))
+                                                    duration=float(duration), speed=0.0,
+                                                    noise=REALISTIC_NOISE,
+                                                    wind_lever_arm=DEFAULT_WIND_LEVER_ARM))
         rows = []
         while not sim.done:
             sample = sim.step()

@@ -35,6 +35,7 @@ from typing import Callable, Dict, List, Optional, Tuple
 from steer_model.io import InputDataError
 from steer_model.lpv import DEFAULT_MIN_SPEED
 from steer_model.observer import SENSORS, ObserverSettings
+from steer_model.parameters import identifiable_combinations
 from steer_model.vehicles import VehicleFileError, load_vehicle
 
 from .estimation import (FitResult, FitSettings, METHOD_CHOICES, MODEL_CHOICES, OUTPUT_CHOICES,
@@ -1009,6 +1010,11 @@ class OnlineEstimator:
             return {}, changed
         known = dict(truth.parameters)
         known.update(truth.combinations)
+        if truth.model == 'full' and result.reference_speed and \
+                all(n in truth.parameters for n in ('K_p', 'K_c', 'K_r', 'K_t')):
+            # the truth's combinations at the speed of the estimate's (the window's mean
+            # when the speed changes)
+            known.update(identifiable_combinations(truth.parameters, result.reference_speed))
         estimate = {name: value for name, (value, _, _) in identifiable_quantities(result).items()
                     if name in known}
         if result.model == 'simplified' and truth.model != 'simplified':
