@@ -360,6 +360,7 @@ class DriverWindow:
         self.inputs = np.ascontiguousarray(inputs[::step])
         self.torque = np.ascontiguousarray(np.asarray(torque, dtype=float)[::step])
         self.dt = float(dt) * step
+        self._step = step
         self.n_samples = self.torque.size
         self.lpv = False
         self.speed = None
@@ -884,6 +885,47 @@ class DriverWindow:
         """``1 / sqrt(sum T_measured**2)``: the fixed scale of the residuals."""
         return 1.0 / np.sqrt(self._energy)
 
+    def near_angle_perturbations(self, z: np.ndarray, ar, errors: np.ndarray) -> np.ndarray:
+        """What errors in the near-point angle do to the criterion, shape (D, M).
+
+        For each row of ``errors`` (D, N) [rad]: the change of the driver
+        model's torque at ``z`` when the near-point angle is off by it (the
+        near-point regressors of that input times their coefficients),
+        whitened by ``A(q)`` (``ar``) and scaled like the innovations, with
+        the nuisance span projected out (as :meth:`evaluate` does): the
+        residual a fit sees from an observer error.
+        """
+        a = np.asarray(ar, dtype=float).ravel()
+        coefficients = self.coefficients(z)
+        errors = np.atleast_2d(np.asarray(errors, dtype=float))[:, ::self._step]
+        draws = errors.shape[0]
+        inputs = np.zeros((draws, self.n_samples, 3))
+        inputs[:, :, 1] = errors[:, :self.n_samples]
+        with np.errstate(all='ignore'):
+            system = discretize(regressor_system([coefficients.T_I], [coefficients.tau_p],
+                                                 self.vehicle), self.dt, 'foh')
+            if self.lpv:
+                regressors = np.stack([lpv_regressors(system, inputs[d], self._gain,
+                                                      self._nu)[0] for d in range(draws)])
+            else:
+                regressors = lsim(system.select(np.zeros(draws, dtype=int)), inputs)
+        torque = regressors @ coefficients.beta                     # (D, N)
+        _, nuisance = self._member(coefficients.T_I, coefficients.tau_p)
+        order = a.size
+        start = max(order, self.skip)
+        polynomial = np.concatenate([[1.0], a])
+
+        def whiten(x):
+            if not order:
+                return x[start:]
+            return np.stack([np.convolve(polynomial, x[start - order:, j], mode='valid')
+                             for j in range(x.shape[1])], axis=1)
+
+        rows = whiten(torque.T)                                     # (M, D)
+        basis = _orthonormal_basis(whiten(nuisance))
+        rows = rows - basis @ (basis.T @ rows)
+        return rows.T * self.scale
+
 
 @dataclasses.dataclass
 class _Evaluation:
@@ -996,6 +1038,29 @@ class ClosedLoopOutcome:
     profile: Optional[dict] = None
     reference_speed: Optional[float] = None
     nuisance_names: tuple = NUISANCE_NAMES
+    observer_log_covariance: Optional[np.ndarray] = None
+
+
+def _observer_covariance(window: DriverWindow, z, ar, jac_noise: np.ndarray,
+                         jacobian: np.ndarray, errors: np.ndarray,
+                         rtol: float) -> np.ndarray:
+    """Covariance of the model's log-parameters from the observer's error draws.
+
+    Each draw's residual (:meth:`DriverWindow.near_angle_perturbations`,
+    the AR columns projected out as for the Jacobian) moves the fit by the
+    least-squares step ``(J^T J)^+ J^T r`` (the Jacobian's pseudo-inverse
+    truncated at ``rtol``, as the covariance); the draws' second moment is
+    the observer's part of the parameters' covariance (errors-in-variables:
+    the near-point angle is estimated, not measured).
+    """
+    rows = window.near_angle_perturbations(z, ar, errors)          # (D, M)
+    if jac_noise.shape[1]:
+        basis = _orthonormal_basis(jac_noise)
+        rows = rows - (rows @ basis) @ basis.T
+    U, s, Vt = np.linalg.svd(jacobian, full_matrices=False)
+    keep = s > rtol * (s[0] if s.size else 1.0)
+    shifts = ((rows @ U[:, keep]) / s[keep]) @ Vt[keep]             # (D, n)
+    return shifts.T @ shifts / max(len(shifts), 1)
 
 
 def _model_jacobian(window: DriverWindow, z: np.ndarray, parameters: dict,
@@ -1333,11 +1398,20 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     if jac_noise.shape[1]:
         basis = _orthonormal_basis(jac_noise)
         jac_z = jac_z - basis @ (basis.T @ jac_z)
+    model_jacobian = _model_jacobian(window, z, parameters, jac_z)
+    observer_covariance = None
+    if settings.observer_draws > 0:
+        observer = VehicleObserver(vehicle, dt, settings.observer or ObserverSettings())
+        rng = np.random.default_rng([0 if settings.seed is None else int(settings.seed), 18])
+        errors = observer.error_draws(states, settings.observer_draws, rng,
+                                      settings.disturbances, speed)
+        observer_covariance = _observer_covariance(window, z, ar, jac_noise, model_jacobian,
+                                                   errors, settings.unidentifiable_rtol)
     return ClosedLoopOutcome(z, parameters, names, noise, final.innovations * scale,
-                             _model_jacobian(window, z, parameters, jac_z), nuisance,
+                             model_jacobian, nuisance,
                              window.simulate_torque(z, nuisance), states, info, ga,
                              window.skip, screening, basin, profile, window.reference_speed,
-                             window.nuisance_names)
+                             window.nuisance_names, observer_covariance)
 
 
 def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,

@@ -64,7 +64,7 @@ import numpy as np
 from steer_model.blas import single_threaded as single_threaded_blas
 from steer_model.io import OPTIONAL_COLUMNS, InputDataError, SignalTable, resample_uniform
 from steer_model.lpv import DEFAULT_MIN_SPEED, is_constant_speed
-from steer_model.observer import SENSORS, ObserverSettings
+from steer_model.observer import SENSORS, DisturbancePrior, ObserverSettings
 from steer_model.simulate import lsim
 from steer_model.parameters import (COMBINATION_NAMES, FULL_PARAMETER_NAMES,
                                     VehicleParameters, identifiable_combinations,
@@ -76,7 +76,7 @@ from .excitation import (DEFAULT_EXCITATION_ORDER, DEFAULT_EXCITATION_RTOL, Exci
 from .ga import FITNESS_TRANSFORMS, SPACES, run_ga
 from .identifiability import (DEFAULT_LOADING_THRESHOLD, DEFAULT_UNIDENTIFIABLE_RTOL,
                               DEFAULT_WEAK_RTOL, IdentifiabilityReport, Uncertainty,
-                              analyze_jacobian)
+                              add_log_covariance, analyze_jacobian)
 from .closed_loop import NoiseModel, closed_loop_vaf, fit_closed_loop, innovation_whiteness
 from .lm import LMResult, refine_lm
 from .metrics import euclidean_distance, relative_error, vaf
@@ -354,6 +354,18 @@ class FitSettings:
         window has them (:data:`steer_model.observer.SENSORS`: ``yaw_rate``,
         ``heading_error``, ``lateral_acceleration``); their noise is in
         ``observer``.  An empty tuple uses the thesis's signals only.
+    observer_draws : int
+        Closed-loop method: the near-point angle comes from the observer, not
+        a sensor, and its error is part of the parameters' error.  This many
+        draws of that error (:meth:`steer_model.observer.VehicleObserver.error_draws`,
+        a world with the disturbances of ``disturbances``, the window's
+        sensors and noise) are propagated through the fit and their
+        covariance added to the standard errors (engine step 8); 0 leaves
+        the observer out of them.  With the lateral error alone a yaw moment
+        (a side wind ahead of the centre of gravity) is not observable, and
+        this is what says so: what the missing sensor costs.
+    disturbances : DisturbancePrior
+        The lateral force and yaw moment the error draws' world has.
     max_std_inflation : float
         Closed-loop method: the standard errors are multiplied by the
         innovations' ``std_inflation`` (square root of their integrated
@@ -423,6 +435,8 @@ class FitSettings:
     max_std_inflation: float = 2.0
     min_speed: float = DEFAULT_MIN_SPEED
     sensors: Tuple[str, ...] = SENSORS
+    observer_draws: int = 24
+    disturbances: DisturbancePrior = DisturbancePrior()
 
     def __post_init__(self):
         if self.method not in METHOD_CHOICES:
@@ -439,7 +453,7 @@ class FitSettings:
                              "'both', or use method 'thesis' to fit the wheel angle")
         for name in ('population', 'generations', 'elite_count', 'ga_decimation',
                      'excitation_order', 'lm_starts', 'ga_islands', 'lm_screen_nfev',
-                     'noise_order'):
+                     'noise_order', 'observer_draws'):
             value = getattr(self, name)
             if name in ('elite_count', 'population', 'generations',
                         'ga_decimation') and value is None:
@@ -452,6 +466,10 @@ class FitSettings:
             raise ValueError(f'generations must not be negative, got {self.ga_generations}')
         if self.noise_order < 0:
             raise ValueError(f'noise_order must not be negative, got {self.noise_order}')
+        if self.observer_draws < 0:
+            raise ValueError(f'observer_draws must not be negative, got {self.observer_draws}')
+        if not isinstance(self.disturbances, DisturbancePrior):
+            raise ValueError('disturbances must be a steer_model.observer.DisturbancePrior')
         if not (np.isfinite(self.profile_confidence) and 0.0 <= self.profile_confidence < 1.0):
             raise ValueError(f'profile_confidence must be in [0, 1), got '
                              f'{self.profile_confidence!r}')
@@ -582,6 +600,7 @@ class FitSettings:
         result['mutation_probability'] = self.ga_mutation_probability
         result['ga_decimation'] = self.ga_step
         result['observer'] = dataclasses.asdict(self.observer or ObserverSettings())
+        result['disturbances'] = dataclasses.asdict(self.disturbances)
         result['elite_count'] = self.elites
         result['islands'] = self.islands
         lower, upper = self.bounds_arrays()
@@ -697,6 +716,10 @@ class FitResult:
         :data:`steer_model.observer.SENSORS`); empty for the thesis method.
     vehicle : str
         The vehicle's name (:attr:`steer_model.parameters.VehicleParameters.label`).
+    observer_growth : dict or None
+        Closed-loop method: by parameter and combination, the factor by which
+        the observer's error grew the standard error (engine step 8,
+        :attr:`FitSettings.observer_draws`); ``None`` when it was left out.
     """
 
     model: str
@@ -740,6 +763,7 @@ class FitResult:
     excluded_samples: int = 0
     sensors: Tuple[str, ...] = ()
     vehicle: str = 'thesis-sedan'
+    observer_growth: Optional[Dict[str, Optional[float]]] = None
 
     @property
     def vector(self) -> np.ndarray:
@@ -806,6 +830,7 @@ class FitResult:
             'speed_range': None if self.speed_range is None else list(self.speed_range),
             'excluded_samples': self.excluded_samples,
             'sensors': list(self.sensors),
+            'observer_growth': self.observer_growth,
             'identifiability': self.identifiability.to_json_dict(),
             'residual_variance': self.uncertainty.residual_variance,
             'residual_whiteness': self.uncertainty.residual_whiteness,
@@ -1527,11 +1552,15 @@ _DETERMINED = ('T_I', 'T_L')
 
 def _closed_loop_refusal(settings: FitSettings, worst: float, inflation: float,
                          whiteness: dict, torque_vaf: float, report, uncertainty,
-                         parameters: dict, profile: Optional[dict] = None) -> Optional[str]:
+                         parameters: dict, profile: Optional[dict] = None,
+                         observer_growth: Optional[dict] = None,
+                         sensors: Tuple[str, ...] = ()) -> Optional[str]:
     """Why a closed-loop fit should not be used as a profile (``None``: nothing).
 
     ``profile``: :func:`_profile_widening`'s summary (says in the message
-    when the worst standard error was widened to another basin).
+    when the worst standard error was widened to another basin);
+    ``observer_growth``: the observer's part of the standard errors (says so
+    when it is what the window lacks, with what would help).
     """
     if not worst < 0:
         return (f'the fitted driver does not keep the lane stably (closed-loop eigenvalue '
@@ -1561,6 +1590,19 @@ def _closed_loop_refusal(settings: FitSettings, worst: float, inflation: float,
             low, high = profile['ranges']['tau_p']
             basins = (f'; the likelihood allows delays tau_p from {1e3 * low:.0f} to '
                       f'{1e3 * high:.0f} ms')
+        growth = (observer_growth or {}).get(worst_name) or 1.0
+        if growth > 2.0:
+            missing = not ({'yaw_rate', 'heading_error'} & set(sensors))
+            advice = ('with the lateral error alone the observer cannot tell a yaw moment '
+                      '(a side wind ahead of the centre of gravity, ruts) from the driver: a '
+                      'yaw-rate or heading-error sensor would (or, where every disturbance '
+                      'acts at the centre of gravity, disturbances moment_std 0)'
+                      if missing else 'the observer does not resolve the disturbances in '
+                      'this window')
+            return (f'the window does not determine the driver: {worst_name} is known only to '
+                    f'{100 * relative[worst_name]:.0f} % (one sigma; more than '
+                    f'{100 * settings.max_relative_std:.0f} %), {growth:.1f} times what the '
+                    f'torque alone allows: {advice}')
         return (f'the window does not determine the driver: {worst_name} is known only to '
                 f'{100 * relative[worst_name]:.0f} % (one sigma; more than '
                 f'{100 * settings.max_relative_std:.0f} %{basins}): too little excitation '
@@ -1604,6 +1646,11 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
     whiteness = innovation_whiteness(outcome.innovations, fitted=outcome.noise.order)
     inflation = max(1.0, float(whiteness['std_inflation']))
     _inflate(report, uncertainty, inflation, parameters, settings.relative_std_floor)
+    observer_growth = None
+    if outcome.observer_log_covariance is not None:
+        observer_growth = add_log_covariance(report, uncertainty,
+                                             outcome.observer_log_covariance, parameters,
+                                             reference_speed)
     basin = outcome.basin
     profile = _profile_widening(report, uncertainty, outcome.profile, inflation, parameters,
                                 settings.profile_confidence)
@@ -1617,7 +1664,8 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
                                         torque, outcome.states, dt, settings.model,
                                         settings.vehicle, skip, speed)
     refusal = _closed_loop_refusal(settings, worst, inflation, whiteness, vafs['torque'],
-                                   report, uncertainty, parameters, profile)
+                                   report, uncertainty, parameters, profile, observer_growth,
+                                   tuple(outcome.states.measurements))
     lm_info = outcome.lm
     lm = LMResult(theta, lm_info['cost'], lm_info['start_cost'],
                   lm_info['function_evaluations'], lm_info['jacobian_evaluations'],
@@ -1638,7 +1686,8 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
         whiteness=whiteness, std_inflation=inflation, refusal=refusal,
         basin_check=basin, reference_speed=reference_speed,
         speed_range=None if speed is None else (float(speed.min()), float(speed.max())),
-        sensors=tuple(outcome.states.measurements), vehicle=settings.vehicle.label)
+        sensors=tuple(outcome.states.measurements), vehicle=settings.vehicle.label,
+        observer_growth=observer_growth)
 
 
 def _progress_bars(repetitions: int, generations: int):

@@ -63,6 +63,7 @@ __all__ = [
     'Uncertainty',
     'IdentifiabilityReport',
     'analyze_jacobian',
+    'add_log_covariance',
     'combination_gradients',
     'residual_whiteness',
 ]
@@ -374,3 +375,58 @@ def analyze_jacobian(jacobian, residuals, names: Sequence[str], parameters,
                                    float(loading_threshold), directions, unidentifiable,
                                    weak, combinations)
     return report, uncertainty
+
+
+def add_log_covariance(report: IdentifiabilityReport, uncertainty: Uncertainty,
+                       extra: np.ndarray, parameters: Dict[str, float], V_x: float) -> dict:
+    """Add an independent error's covariance of ``log(theta)`` to a fit's, in place.
+
+    The standard errors, the covariance, the correlations and the
+    combinations' standard errors follow (unidentifiable parameters keep
+    ``None``).  Returns, by name, the factor by which each standard error
+    grew.
+
+    Parameters
+    ----------
+    report, uncertainty
+        Of :func:`analyze_jacobian` (and any inflation since).
+    extra : ndarray, shape (n, n)
+        Covariance of the relative parameter errors (``log(theta)``).
+    parameters : dict
+        The estimates (model units).
+    V_x : float
+        Speed of the combinations [m/s].
+    """
+    names = list(uncertainty.names)
+    theta = np.array([parameters[n] for n in names], dtype=float)
+    extra = 0.5 * (np.asarray(extra, dtype=float) + np.asarray(extra, dtype=float).T)
+    old = dict(uncertainty.std)
+    log_cov = uncertainty.log_covariance + extra
+    uncertainty.log_covariance = log_cov
+    D = np.diag(theta)
+    cov = D @ log_cov @ D
+    grown = {}
+    for i, name in enumerate(names):
+        if report.unidentifiable.get(name):
+            cov[i, :] = np.nan
+            cov[:, i] = np.nan
+            continue
+        std = float(np.sqrt(max(cov[i, i], 0.0)))
+        if old[name]:
+            grown[name] = std / old[name]
+        uncertainty.std[name] = std
+    uncertainty.covariance = cov
+    with np.errstate(all='ignore'):
+        scale = np.sqrt(np.diag(cov))
+        uncertainty.correlation = cov / np.outer(scale, scale)
+    if report.combinations:
+        gradients = combination_gradients(dict(zip(names, theta)), V_x)
+        for combination in report.combinations:
+            if combination['std'] is None:
+                continue
+            g = gradients[combination['name']]
+            std = float(abs(combination['value']) * np.sqrt(max(g @ log_cov @ g, 0.0)))
+            grown[combination['name']] = std / combination['std'] if combination['std'] \
+                else None
+            combination['std'] = std
+    return grown

@@ -97,6 +97,7 @@ __all__ = [
     'SENSORS',
     'YAW_MOMENT_MODELS',
     'ObserverSettings',
+    'DisturbancePrior',
     'VehicleStates',
     'VehicleObserver',
     'observer_system',
@@ -241,6 +242,43 @@ class VehicleStates:
     def near_angle(self) -> np.ndarray:
         """Near-point angle ``e / l_p + 2 psi_L`` (Eq. 2-13, 2-15) [rad], shape (N,)."""
         return self.states[:, 3] / self.l_p + 2.0 * self.states[:, 2]
+
+
+@dataclasses.dataclass(frozen=True)
+class DisturbancePrior:
+    """The disturbances a car meets, for :meth:`VehicleObserver.error_draws` (one sigma, SI).
+
+    First-order Gauss-Markov processes (stationary standard deviation,
+    correlation time): a lateral force at the centre of gravity and a yaw
+    moment about it -- together a side wind's force at its centre of pressure
+    (a 1.2 kN gust 0.3 m ahead of the centre of gravity is 360 N m), road bank,
+    ruts.
+
+    Attributes
+    ----------
+    force_std : float
+        [N].
+    force_time : float
+        [s].
+    moment_std : float
+        [N m]; 0: the disturbances act at the centre of gravity (a simulator
+        whose wind has no moment).
+    moment_time : float
+        [s].
+    """
+
+    force_std: float = 600.0
+    force_time: float = 2.0
+    moment_std: float = 180.0
+    moment_time: float = 2.0
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            zero_ok = field.name == 'moment_std'
+            if not (np.isfinite(value) and (value >= 0 if zero_ok else value > 0)):
+                raise ValueError(f'{field.name} must be positive{" or 0" if zero_ok else ""}, '
+                                 f'got {value!r}')
 
 
 def observer_system(vehicle: Optional[VehicleParameters] = None,
@@ -531,6 +569,76 @@ def _model(vehicle: VehicleParameters, dt: float, settings: ObserverSettings,
                   vehicle.l_p, repr(key).encode())
 
 
+def _world_system(vehicle: VehicleParameters, prior: DisturbancePrior) -> StateSpace:
+    """The vehicle with a Gauss-Markov lateral force and yaw moment (six states)."""
+    system = observer_system(vehicle, prior.moment_time)
+    A = system.A.copy()
+    A[4, 4] = -1.0 / prior.force_time
+    return dataclasses.replace(system, A=A)
+
+
+def _world_model(vehicle: VehicleParameters, dt: float, prior: DisturbancePrior,
+                 speeds: Optional[np.ndarray], n: int) -> _Model:
+    """The discrete world of :meth:`VehicleObserver.error_draws` over ``n`` samples."""
+    intensity = np.zeros((6, 6))
+    intensity[4, 4] = 2.0 * prior.force_std ** 2 / prior.force_time
+    intensity[5, 5] = 2.0 * prior.moment_std ** 2 / prior.moment_time
+    P0 = np.diag([1e-12] * 4 + [prior.force_std ** 2, max(prior.moment_std, 1e-9) ** 2])
+    if speeds is None or is_constant_speed(speeds):
+        speed = vehicle.V_x if speeds is None else float(speeds[0])
+        v = vehicle if speed == vehicle.V_x else vehicle.replace(V_x=speed)
+        continuous = _world_system(v, prior)
+        discrete = discretize(continuous, dt, 'foh')
+        Q = _process_noise_batched(continuous.A, intensity, dt)
+        return _Model(discrete.A[None], discrete.B[None], discrete.B_next[None], Q[None],
+                      np.zeros(max(n - 1, 0), dtype=np.int64), P0, np.full(n, speed),
+                      continuous, v.l_p, b'world')
+    basis = speed_basis(lambda v: _world_system(v, prior), vehicle.replace(V_x=25.0))
+    quantized = np.round(interval_speeds(speeds) / SPEED_QUANTUM) * SPEED_QUANTUM
+    distinct, index = np.unique(quantized, return_inverse=True)
+    continuous = basis.system(distinct)
+    discrete = discretize(continuous, dt, 'foh')
+    Q = _process_noise_batched(continuous.A, intensity, dt)
+    return _Model(np.ascontiguousarray(discrete.A), np.ascontiguousarray(discrete.B),
+                  np.ascontiguousarray(discrete.B_next), Q,
+                  np.ascontiguousarray(index, dtype=np.int64), P0,
+                  np.asarray(speeds, dtype=float), basis.system([float(speeds[0])]).select(0),
+                  vehicle.l_p, b'world')
+
+
+def _world_measurements(world: _Model, names: Tuple[str, ...], n: int,
+                        vehicle: VehicleParameters, prior: DisturbancePrior) -> np.ndarray:
+    """Per-sample measurement rows ``H`` (N, p, 6) of the world's states."""
+    speeds = world.speeds
+    H0, _ = _measurement_rows(world.continuous, names, float(speeds[0]))
+    H = np.repeat(H0[None], n, axis=0)
+    if 'lateral_acceleration' in names and not is_constant_speed(speeds):
+        # a_y = V_y' + V r: row 0 of the world's model at each sample's speed
+        basis = speed_basis(lambda v: _world_system(v, prior), vehicle.replace(V_x=25.0))
+        A0, A1, A2 = (a[0] for a in basis.A)
+        v = speeds[:, None]
+        row = names.index('lateral_acceleration')
+        H[:, row] = A0 + v * A1 + A2 / v
+        H[:, row, 1] += speeds
+    return np.ascontiguousarray(H)
+
+
+@numba.njit(cache=True)
+def _simulate_world(Phi, roots, index, noise, start, x):  # pragma: no cover - compiled
+    # x[d, k] = Phi[j] x[d, k-1] + roots[j] noise[d, k], j = index[k - 1]; x[d, 0] = start[d]
+    draws, N, n = x.shape
+    for d in range(draws):
+        for i in range(n):
+            x[d, 0, i] = start[d, i]
+        for k in range(1, N):
+            j = index[k - 1]
+            for i in range(n):
+                acc = 0.0
+                for c in range(n):
+                    acc += Phi[j, i, c] * x[d, k - 1, c] + roots[j, i, c] * noise[d, k, c]
+                x[d, k, i] = acc
+
+
 class VehicleObserver:
     """Kalman filter and RTS smoother of the vehicle's states (see the module).
 
@@ -671,18 +779,23 @@ class VehicleObserver:
                          yaw_rate=yaw_rate, heading_error=heading_error,
                          lateral_acceleration=lateral_acceleration)
 
-    def posterior_draws(self, states: VehicleStates, draws: int, rng: np.random.Generator,
-                        speed=None) -> np.ndarray:
-        """Draws of the smoother's error in the near-point angle, shape (draws, N).
+    def error_draws(self, states: VehicleStates, draws: int, rng: np.random.Generator,
+                    prior: Optional['DisturbancePrior'] = None, speed=None) -> np.ndarray:
+        """Draws of this observer's error in the near-point angle, shape (draws, N).
 
-        The simulation smoother of Durbin & Koopman (2002): a window of
-        states and measurements is simulated from the observer's own model
-        (process noise, initial state, measurement noise; no inputs, the
-        model is linear), smoothed like the data, and the difference between
-        the simulated and the smoothed near-point angle is one draw of the
-        error the smoother makes on the data -- with its correlation over
-        time, which the per-sample :attr:`VehicleStates.near_angle_std`
-        leaves out.
+        What the smoother gets wrong depends on the disturbances the world
+        has, not on the ones its own model assumes: its random-walk force
+        lets an unobservable crab wander without bound, and without a yaw
+        sensor it has no yaw moment at all.  So each draw simulates a world
+        with the disturbances of ``prior`` (a lateral force *and* a yaw
+        moment, bounded Gauss-Markov processes) and the measurement noise of
+        the settings, measured as ``states`` was (the same sensors, speed and
+        window), smoothed by this observer, and returns the difference of the
+        simulated and the smoothed near-point angle.  The model is linear and
+        the inputs are known, so the error does not depend on them: the
+        draws are simulated from rest with no road and no steering.  The
+        estimator turns them into the parameters' standard errors
+        (what a missing yaw sensor costs).
 
         Parameters
         ----------
@@ -690,9 +803,11 @@ class VehicleObserver:
             A :meth:`smooth` result (its measurements are simulated).
         draws : int
         rng : numpy.random.Generator
+        prior : DisturbancePrior, optional
         speed : array_like, optional
             The speed the states were smoothed at.
         """
+        prior = prior or DisturbancePrior()
         names = states.measurements
         n = states.states.shape[0]
         speed = None if speed is None else check_speed(speed, n)
@@ -702,31 +817,31 @@ class VehicleObserver:
         key = (model.key, names, n, True, H.tobytes() if 'lateral_acceleration'
                in names else b'')
         gains, smoother_gains, _, _ = _covariances(model, H, R, n, True, key)
-        size = model.Phi.shape[1]
-        # square roots of the process noise (positive semi-definite) and of P0
-        values, vectors = np.linalg.eigh(model.Q)
-        roots = vectors * np.sqrt(np.maximum(values, 0.0))[..., None, :]
-        P0_root = np.linalg.cholesky(model.P0)
+        world = _world_model(self.vehicle, self.dt, prior, speed, n)
+        world_H = _world_measurements(world, names, n, self.vehicle, prior)
+        size = world.Phi.shape[1]
+        values, vectors = np.linalg.eigh(world.Q)
+        roots = np.ascontiguousarray(vectors * np.sqrt(np.maximum(values, 0.0))[..., None, :])
+        P0_root = np.linalg.cholesky(world.P0)
+        x = np.empty((int(draws), n, size))
+        noise = rng.standard_normal((int(draws), n, size))
+        start = noise[:, 0] @ P0_root.T
+        _simulate_world(world.Phi, roots, world.index, noise, start, x)
         R_root = np.sqrt(np.diag(R))
         zeros_u = np.zeros((n, 2))
-        zero_j = np.zeros_like(J)
         zero_b = np.zeros_like(model.B)
+        zero_j = np.zeros_like(J)
+        smoothed = np.empty((n, model.Phi.shape[1]))
         result = np.empty((int(draws), n))
-        x = np.empty((n, size))
-        smoothed = np.empty((n, size))
+        l_p = self.vehicle.l_p
         for draw in range(int(draws)):
-            noise = rng.standard_normal((n, size))
-            x[0] = P0_root @ noise[0]
-            for k in range(1, n):
-                j = model.index[k - 1]
-                x[k] = model.Phi[j] @ x[k - 1] + roots[j] @ noise[k]
-            z = np.einsum('kpn,kn->kp', H, x) + rng.standard_normal((n, len(names))) * R_root
-            start = self._initial_state(z[0], names)
+            z = np.einsum('kpn,kn->kp', world_H, x[draw]) + \
+                rng.standard_normal((n, len(names))) * R_root
             _kalman_states(model.Phi, zero_b, zero_b, model.index, H, zero_j, gains,
-                           smoother_gains, start, zeros_u, np.ascontiguousarray(z), True,
-                           smoothed)
-            error = x - smoothed
-            result[draw] = error[:, 3] / self.vehicle.l_p + 2.0 * error[:, 2]
+                           smoother_gains, self._initial_state(z[0], names), zeros_u,
+                           np.ascontiguousarray(z), True, smoothed)
+            true_near = x[draw, :, 3] / l_p + 2.0 * x[draw, :, 2]
+            result[draw] = true_near - (smoothed[:, 3] / l_p + 2.0 * smoothed[:, 2])
         return result
 
     # ------------------------------------------------------------------ online
