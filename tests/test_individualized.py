@@ -47,7 +47,10 @@ def test_a_fitted_profile_drives_an_unseen_road_like_its_driver(driver, seed, un
     drive = tmp_path / 'drive.csv'
     write_signal_csv(drive, data)
     fit = tmp_path / 'fit.json'
-    assert steer_fit([str(drive), '--json', str(fit), '--no-progress']) == 0, \
+    # the drive's gusts act at the centre of gravity, and the CSV has the lateral error
+    # only: no yaw moment to allow for
+    assert steer_fit([str(drive), '--json', str(fit), '--no-progress',
+                      '--yaw-moment-std', '0']) == 0, \
         capsys.readouterr().err
     assert json.loads(fit.read_text())['refusal'] is None
     fitted = simulate(unseen_road, str(fit), tmp_path / 'fitted.csv')

@@ -155,6 +155,7 @@ def run_case(case: AccuracyCase) -> dict:
     numba.set_num_threads(1)
     from steer_model.datasets import remnant_drive
     from steer_model.datasets import random_driver
+    from steer_model.observer import DisturbancePrior
     from steer_model.profiles import get_driver
 
     from .estimation import FitSettings, fit
@@ -178,7 +179,9 @@ def run_case(case: AccuracyCase) -> dict:
         fields = dict(method=case.method, model='full', output='both',
                       population=case.population, generations=case.generations,
                       seed=case.seed, basin_check=case.basin_check,
-                      initial_state='estimate' if case.method == 'thesis' else 'zero')
+                      initial_state='estimate' if case.method == 'thesis' else 'zero',
+                      # remnant_drive's gusts act at the centre of gravity: no yaw moment
+                      disturbances=DisturbancePrior(moment_std=0.0))
         fields.update(case.settings)
         settings = FitSettings(**fields)
         result = fit(data, settings, truth=driver.values)

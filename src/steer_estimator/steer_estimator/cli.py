@@ -54,7 +54,7 @@ import numpy as np
 from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, check_magnitudes, \
     read_signal_csv
 from steer_model.lpv import DEFAULT_MIN_SPEED
-from steer_model.observer import SENSORS
+from steer_model.observer import SENSORS, DisturbancePrior
 from steer_model.parameters import parse_parameter_string
 from steer_model.profiles import get_driver
 from steer_model.vehicles import VehicleFileError, load_vehicle
@@ -258,6 +258,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help='vehicle sensors of the input the observer fuses, '
                         f'comma-separated ({", ".join(SENSORS)}); none: the lateral error '
                         'only (default: every one the input has)')
+    parser.add_argument('--yaw-moment-std', type=float, default=DisturbancePrior.moment_std,
+                        metavar='NM',
+                        help='yaw moments the car may meet [N m, one sigma] (side wind ahead '
+                        'of the centre of gravity, ruts); what the observer cannot see of them '
+                        'without a yaw-rate or heading sensor goes into the standard errors; '
+                        '0: every disturbance acts at the centre of gravity (default '
+                        f'{DisturbancePrior.moment_std:g})')
     parser.add_argument('--min-speed', type=float, default=DEFAULT_MIN_SPEED, metavar='V',
                         help='slower samples are left out (the single-track model fails '
                         f'near standstill) [m/s] (default {DEFAULT_MIN_SPEED:g})')
@@ -415,6 +422,8 @@ def _settings_from(args) -> FitSettings:
         raise ValueError(f'--speed must be a positive speed in m/s, got {args.speed}')
     if not (np.isfinite(args.min_speed) and args.min_speed > 0):
         raise ValueError(f'--min-speed must be positive, got {args.min_speed}')
+    if not (np.isfinite(args.yaw_moment_std) and args.yaw_moment_std >= 0):
+        raise ValueError(f'--yaw-moment-std must not be negative, got {args.yaw_moment_std}')
     sensors = SENSORS
     if args.sensors is not None:
         text = args.sensors.strip()
@@ -434,7 +443,8 @@ def _settings_from(args) -> FitSettings:
     options = dict(method=args.method, model=args.model, output=args.output,
                    population=args.population, generations=args.generations,
                    seed=args.seed, initial_state=args.initial_state, sensors=sensors,
-                   min_speed=args.min_speed)
+                   min_speed=args.min_speed,
+                   disturbances=DisturbancePrior(moment_std=args.yaw_moment_std))
     if vehicle is not None:
         options['vehicle'] = vehicle
     return FitSettings(**options)

@@ -886,7 +886,7 @@ class DriverWindow:
         return 1.0 / np.sqrt(self._energy)
 
     def near_angle_perturbations(self, z: np.ndarray, ar, errors: np.ndarray) -> np.ndarray:
-        """What errors in the near-point angle do to the criterion, shape (D, M).
+        """Return what errors in the near-point angle do to the criterion, shape (D, M).
 
         For each row of ``errors`` (D, N) [rad]: the change of the driver
         model's torque at ``z`` when the near-point angle is off by it (the

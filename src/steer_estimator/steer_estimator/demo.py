@@ -218,7 +218,7 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     from steer_msgs.msg import DriverProfile
-    from steer_common.qos import PROFILE_QOS
+    from steer_common.qos import PROFILE_QOS, SIGNAL_DEPTH
     from steer_sim.simulator_node import SimulatorNode
 
     from .estimator_node import EstimatorNode, GROUND_TRUTH_TOPIC, PROFILE_TOPIC
@@ -247,6 +247,11 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
         simulator = SimulatorNode(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in sim_parameters.items()])
         nodes.append(simulator)
+        # One executor runs both: on a loaded machine the estimator's callbacks fall
+        # behind the simulator's timer, and beyond the topics' history depth samples
+        # would be lost. The simulator waits while half a depth is unread.
+        simulator.set_hold(lambda: simulator.published_samples - min(
+            estimator.received_samples().values()) > SIGNAL_DEPTH // 2)
         if log_level is not None:
             for node in nodes:
                 node.get_logger().set_level(log_level)
@@ -440,6 +445,11 @@ def run_control_loop(*, duration: float = 150.0, scenario: str = 'mixed-road',
         simulator = SimulatorNode(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in sim_parameters.items()])
         nodes.append(simulator)
+        # One executor runs both: on a loaded machine the estimator's callbacks fall
+        # behind the simulator's timer, and beyond the topics' history depth samples
+        # would be lost. The simulator waits while half a depth is unread.
+        simulator.set_hold(lambda: simulator.published_samples - min(
+            estimator.received_samples().values()) > SIGNAL_DEPTH // 2)
         if log_level is not None:
             for node in nodes:
                 node.get_logger().set_level(log_level)

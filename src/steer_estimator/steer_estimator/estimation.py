@@ -81,6 +81,7 @@ from .closed_loop import NoiseModel, closed_loop_vaf, fit_closed_loop, innovatio
 from .lm import LMResult, refine_lm
 from .metrics import euclidean_distance, relative_error, vaf
 from .initial_state import InitialStateObjective
+from .input_noise import smooth_inputs
 from .objective import OUTPUT_CHOICES, WindowObjective
 
 __all__ = [
@@ -99,6 +100,7 @@ __all__ = [
     'CrossValidationResult',
     'validate_window',
     'usable_stretch',
+    'steady_speed',
     'prepare_window',
     'MAX_UPSAMPLING',
     'MAX_WINDOW_SAMPLES',
@@ -366,6 +368,17 @@ class FitSettings:
         this is what says so: what the missing sensor costs.
     disturbances : DisturbancePrior
         The lateral force and yaw moment the error draws' world has.
+    smooth_inputs : bool
+        Closed-loop method: the white measurement noise on the curvature,
+        the wheel angle and the speed is measured from their spectra and
+        smoothed away (:mod:`steer_estimator.input_noise`: regression
+        calibration against the errors-in-variables bias); what was found is
+        :attr:`FitResult.input_noise`.  Noise-free inputs are left as they are.
+    speed_tolerance : float
+        A measured speed whose range (slowest to fastest) is within this
+        fraction of its mean counts as constant at the mean (sensor noise on
+        a steady speed carries no information on K_r, and the LTI model at the
+        mean is within this fraction of the frozen-speed one).
     max_std_inflation : float
         Closed-loop method: the standard errors are multiplied by the
         innovations' ``std_inflation`` (square root of their integrated
@@ -437,6 +450,8 @@ class FitSettings:
     sensors: Tuple[str, ...] = SENSORS
     observer_draws: int = 24
     disturbances: DisturbancePrior = DisturbancePrior()
+    smooth_inputs: bool = True
+    speed_tolerance: float = 0.02
 
     def __post_init__(self):
         if self.method not in METHOD_CHOICES:
@@ -466,6 +481,8 @@ class FitSettings:
             raise ValueError(f'generations must not be negative, got {self.ga_generations}')
         if self.noise_order < 0:
             raise ValueError(f'noise_order must not be negative, got {self.noise_order}')
+        if not (np.isfinite(self.speed_tolerance) and 0.0 <= self.speed_tolerance < 1.0):
+            raise ValueError(f'speed_tolerance must be in [0, 1), got {self.speed_tolerance!r}')
         if self.observer_draws < 0:
             raise ValueError(f'observer_draws must not be negative, got {self.observer_draws}')
         if not isinstance(self.disturbances, DisturbancePrior):
@@ -720,6 +737,11 @@ class FitResult:
         Closed-loop method: by parameter and combination, the factor by which
         the observer's error grew the standard error (engine step 8,
         :attr:`FitSettings.observer_draws`); ``None`` when it was left out.
+    input_noise : dict or None
+        Closed-loop method: the white noise measured on the curvature [1/m],
+        the wheel angle [rad] and the speed [m/s] (0: none measurable) and
+        smoothed away (:attr:`FitSettings.smooth_inputs`); ``None`` when not
+        looked for.
     """
 
     model: str
@@ -764,6 +786,7 @@ class FitResult:
     sensors: Tuple[str, ...] = ()
     vehicle: str = 'thesis-sedan'
     observer_growth: Optional[Dict[str, Optional[float]]] = None
+    input_noise: Optional[Dict[str, float]] = None
 
     @property
     def vector(self) -> np.ndarray:
@@ -831,6 +854,7 @@ class FitResult:
             'excluded_samples': self.excluded_samples,
             'sensors': list(self.sensors),
             'observer_growth': self.observer_growth,
+            'input_noise': self.input_noise,
             'identifiability': self.identifiability.to_json_dict(),
             'residual_variance': self.uncertainty.residual_variance,
             'residual_whiteness': self.uncertainty.residual_whiteness,
@@ -1059,6 +1083,26 @@ def usable_stretch(data: SignalTable, settings: Optional[FitSettings] = None
     longest = int(np.argmax(stops - starts))
     start, stop = int(starts[longest]), int(stops[longest])
     return data.slice(start, stop), len(data) - (stop - start)
+
+
+def steady_speed(data: SignalTable, settings: Optional[FitSettings] = None) -> SignalTable:
+    """A window whose speed is steady within ``settings.speed_tolerance``, at its mean.
+
+    Returns
+    -------
+    SignalTable
+        ``data`` with a constant ``speed`` (the mean) when its range is within
+        :attr:`FitSettings.speed_tolerance` of the mean; else ``data``.
+    """
+    settings = settings or FitSettings()
+    speed = getattr(data, 'speed', None)
+    if speed is None or is_constant_speed(speed):
+        return data
+    speed = np.asarray(speed, dtype=float)
+    mean = float(np.mean(speed))
+    if np.ptp(speed) <= settings.speed_tolerance * mean:
+        return data.replace(speed=np.full(speed.shape, mean))
+    return data
 
 
 def prepare_window(data: SignalTable, settings: Optional[FitSettings] = None
@@ -1341,13 +1385,19 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
     dt = validate_window(data, settings)
     truth_values = None if truth is None else truth_for_model(truth, settings.model)
     if settings.method == 'closed-loop':
+        input_noise = None
+        if settings.smooth_inputs:
+            data, input_noise = smooth_inputs(data, dt)
+        data = steady_speed(data, settings)
         # small matrices: OpenBLAS's threads cost more than they bring (steer_model.blas)
         with single_threaded_blas():
             excitation = _check_excitation(data, settings)
             result = _fit_closed_loop(data, settings, dt, initial, truth_values, excitation,
                                       progress, start_time, hint)
         result.excluded_samples = excluded
+        result.input_noise = None if input_noise is None else input_noise.to_json_dict()
         return result
+    data = steady_speed(data, settings)
     if data.speed is not None and not is_constant_speed(data.speed):
         raise InputDataError('the thesis method simulates the vehicle at one speed and this '
                              f'window\'s speed changes ({np.min(data.speed):.3g} to '

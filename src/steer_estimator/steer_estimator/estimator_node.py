@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import sys
 import threading
-from typing import List, Optional
+from typing import Dict, List, Optional
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -211,6 +211,11 @@ _PARAMETERS = {
     'lateral_acceleration_std': (_D.lateral_acceleration_std,
                                  'noise of the lateral accelerometer [m/s^2, 1 sigma]',
                                  {'floating_point_range': float_range(1e-6, 100.0)}, True),
+    'yaw_moment_std': (_D.yaw_moment_std,
+                       'yaw moments the car may meet [N m, one sigma]: what the observer '
+                       'cannot see of them (no yaw-rate or heading sensor) goes into the '
+                       'standard errors; 0: every disturbance acts at the centre of gravity',
+                       {'floating_point_range': float_range(0.0, 1.0e5)}, True),
     'topic_timeout_s': (_D.topic_timeout_s,
                         'a signal topic silent this long (wall time) is reported '
                         'missing by name [s]',
@@ -437,6 +442,10 @@ class EstimatorNode(Node):
         counts['fit_process_pid'] = (fit_process.pid or 0) if fit_process is not None else 0
         counts['fit_process_starts'] = fit_process.starts if fit_process is not None else 0
         return counts
+
+    def received_samples(self) -> Dict[str, int]:
+        """Samples received per core signal since the start (cheap; for pacing a loop)."""
+        return self._core.received_samples()
 
     def idle(self) -> bool:
         """Whether no fit is running and no window is due right now."""

@@ -34,7 +34,7 @@ from typing import Callable, Dict, List, Optional, Tuple
 
 from steer_model.io import InputDataError
 from steer_model.lpv import DEFAULT_MIN_SPEED
-from steer_model.observer import SENSORS, ObserverSettings
+from steer_model.observer import SENSORS, DisturbancePrior, ObserverSettings
 from steer_model.parameters import identifiable_combinations
 from steer_model.vehicles import VehicleFileError, load_vehicle
 
@@ -92,7 +92,7 @@ ENGINE_OPTION_FIELDS = tuple(
     f.name for f in dataclasses.fields(FitSettings)
     if f.name not in ('method', 'model', 'output', 'population', 'generations', 'seed', 'dt',
                       'vehicle', 'bounds', 'check_excitation', 'initial_state', 'observer',
-                      'min_speed', 'sensors'))
+                      'min_speed', 'sensors', 'disturbances'))
 
 #: What happened to a sample that was not kept (:class:`~steer_estimator.window.Outcome`);
 #: ``{value!r}`` is the sample's value.
@@ -344,6 +344,9 @@ class OnlineConfig:
         ``none``.
     lateral_error_std, yaw_rate_std, heading_error_std, lateral_acceleration_std : float
         The sensors' noise (one sigma; m, rad/s, rad, m/s^2) for the observer.
+    yaw_moment_std : float
+        Yaw moments the car may meet [N m] (:class:`steer_model.observer.DisturbancePrior`);
+        0: every disturbance acts at the centre of gravity.
     """
 
     method: str = 'closed-loop'
@@ -373,6 +376,7 @@ class OnlineConfig:
     yaw_rate_std: float = ObserverSettings.yaw_rate_std
     heading_error_std: float = ObserverSettings.heading_error_std
     lateral_acceleration_std: float = ObserverSettings.lateral_acceleration_std
+    yaw_moment_std: float = DisturbancePrior.moment_std
     _built: tuple = dataclasses.field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -461,7 +465,10 @@ class OnlineConfig:
                                    seed=int(self.seed), dt=1.0 / rate,
                                    initial_state=self.initial_state, vehicle=vehicle,
                                    min_speed=float(self.min_speed), sensors=sensors,
-                                   observer=observer, **options)
+                                   observer=observer,
+                                   disturbances=DisturbancePrior(
+                                       moment_std=float(self.yaw_moment_std)),
+                                   **options)
         except TypeError as exc:
             raise ValueError(f'engine_options: {exc}') from None
         if window_s < settings.min_duration:
@@ -1277,6 +1284,15 @@ class OnlineEstimator:
                           callback_errors=counts['callback_errors'], state=self._state,
                           last_message=self._last.message)
             return result
+
+    def received_samples(self) -> Dict[str, int]:
+        """Samples received per core signal since the start, without the lock.
+
+        A cheap, possibly a sample stale, snapshot for pacing an in-process
+        loop (:meth:`steer_sim.simulator_node.SimulatorNode.set_hold`).
+        """
+        received = self.window.stats.received
+        return {name: received[name] for name in SIGNAL_TOPICS}
 
     def idle(self) -> bool:
         """Whether no fit is running and no window is due right now.

@@ -9,7 +9,7 @@ import pytest
 import scipy.signal
 from steer_model import build_system, discretize, get_driver, lsim
 from steer_model.datasets import closed_loop_run, remnant_drive
-from steer_model.observer import VehicleObserver
+from steer_model.observer import DisturbancePrior, VehicleObserver
 from steer_model.parameters import identifiable_combinations
 from steer_model.datasets import random_driver
 
@@ -19,6 +19,9 @@ from steer_estimator.closed_loop import (DriverWindow, NoiseModel, innovation_wh
 from steer_estimator.estimation import _closed_loop_refusal
 
 V_X = 25.0
+# These drives' wind acts at the centre of gravity (remnant_drive's default), and the
+# lateral error is the only vehicle signal: the fits are told so (no yaw moment).
+CG_WIND = DisturbancePrior(moment_std=0.0)
 QUANTITIES = ('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L')
 
 
@@ -162,7 +165,7 @@ def test_jacobian_matches_finite_differences():
 def test_noise_free_closed_loop_drives_within_one_percent(driver):
     spec = random_driver(np.random.default_rng(21)) if driver == 'random' else get_driver(driver)
     run, _ = remnant_drive(spec, 0.0, 1200.0, duration=60.0, seed=3)
-    result = fit(run, FitSettings(), truth=spec.values)
+    result = fit(run, FitSettings(disturbances=CG_WIND), truth=spec.values)
     errors, _ = _errors_and_z(result, spec.values)
     assert max(abs(e) for e in errors.values()) < 0.01, errors
     assert result.vaf['torque'] > 99.9 and result.refusal is None
@@ -179,7 +182,7 @@ def remnant_fits():
         spec = (random_driver(np.random.default_rng([seed, 5])) if name == 'random'
                 else get_driver(name))
         run, truth = remnant_drive(spec, share, 1200.0, duration=60.0, seed=seed)
-        fits.append((spec, truth, fit(run, FitSettings(), truth=spec.values)))
+        fits.append((spec, truth, fit(run, FitSettings(disturbances=CG_WIND), truth=spec.values)))
     return fits
 
 
@@ -208,8 +211,8 @@ def test_remnant_estimates_are_informative_and_unbiased_on_average(remnant_fits)
 def test_the_thesis_method_is_biased_on_the_same_drive():
     spec = get_driver('smooth')
     run, _ = remnant_drive(spec, 0.2, 1200.0, duration=60.0, seed=0)
-    closed = fit(run, FitSettings(), truth=spec.values)
-    thesis = fit(run, FitSettings(method='thesis', population=60, generations=20,
+    closed = fit(run, FitSettings(disturbances=CG_WIND), truth=spec.values)
+    thesis = fit(run, FitSettings(disturbances=CG_WIND, method='thesis', population=60, generations=20,
                                   initial_state='estimate'), truth=spec.values)
     worst = {name: max(abs(e) for e in r.combination_relative_error.values())
              for name, r in (('closed', closed), ('thesis', thesis))}
@@ -220,10 +223,10 @@ def test_the_thesis_method_is_biased_on_the_same_drive():
 def test_warm_start_uses_the_noise_model_and_agrees_with_the_global_fit():
     spec = get_driver('tight')
     run, _ = remnant_drive(spec, 0.15, 1200.0, duration=80.0, seed=4)
-    first = fit(run.slice(0, 6000), FitSettings(), truth=spec.values)
+    first = fit(run.slice(0, 6000), FitSettings(disturbances=CG_WIND), truth=spec.values)
     second = run.slice(2000, 8000)
-    warm = fit(second, FitSettings(), initial=first, truth=spec.values)
-    cold = fit(second, FitSettings(), truth=spec.values)
+    warm = fit(second, FitSettings(disturbances=CG_WIND), initial=first, truth=spec.values)
+    cold = fit(second, FitSettings(disturbances=CG_WIND), truth=spec.values)
     assert warm.kind == 'warm_start' and warm.ga_history is None
     # the same basin: costs within 2 %, the quantities within two standard errors
     assert warm.cost < 1.02 * cold.cost
@@ -235,8 +238,8 @@ def test_warm_start_uses_the_noise_model_and_agrees_with_the_global_fit():
 def test_predict_gives_the_driver_model_and_the_closed_loop_response():
     spec = get_driver('smooth')
     run, _ = remnant_drive(spec, 0.0, 0.0, 'curvy-road', duration=30.0, seed=1)
-    result = fit(run, FitSettings(), truth=spec.values)
-    predicted = predict(result.parameters, run, FitSettings(), result.initial_state)
+    result = fit(run, FitSettings(disturbances=CG_WIND), truth=spec.values)
+    predicted = predict(result.parameters, run, FitSettings(disturbances=CG_WIND), result.initial_state)
     skip = 100
     assert np.all(np.isnan(predicted.torque[:skip]))
     from steer_estimator.metrics import vaf
@@ -252,12 +255,12 @@ def test_predict_gives_the_driver_model_and_the_closed_loop_response():
 
 def test_a_short_window_at_high_remnant_does_not_determine_the_driver():
     run, _ = remnant_drive('relaxed', 0.3, 0.0, 'curvy-road', duration=12.0, seed=6)
-    result = fit(run, FitSettings())
+    result = fit(run, FitSettings(disturbances=CG_WIND))
     assert result.refusal is not None and 'does not determine the driver' in result.refusal
 
 
 def _refusal(worst=-0.5, inflation=1.0, torque_vaf=80.0, relative=0.05, settings=None):
-    settings = settings or FitSettings()
+    settings = settings or FitSettings(disturbances=CG_WIND)
 
     class Report:
         combinations = [{'name': 'G*K_p', 'value': 10.0, 'std': 10.0 * relative}]
@@ -304,7 +307,7 @@ def test_global_search_finds_the_lowest_cost_basin_on_the_step_2_bag():
     import pathlib
     bag = pathlib.Path(__file__).resolve().parents[3] / 'bags' / 'thesis_step2_salvucci-gray'
     data = load_input(str(bag))
-    costs = [fit(data, FitSettings(seed=seed)).cost for seed in range(12)]
+    costs = [fit(data, FitSettings(disturbances=CG_WIND, seed=seed)).cost for seed in range(12)]
     best = min(costs)
     assert sum(c <= 1.01 * best for c in costs) >= 0.95 * len(costs), costs
 
@@ -323,7 +326,7 @@ def test_the_cramer_rao_bound_is_what_the_fits_state_and_shrinks_with_the_window
     # in closed loop the noise model costs the gains a lot, the time constants little
     assert min(bound['joint'][n] / bound['noise_known'][n] for n in gains) > 1.3
     # the fit's stated standard errors are the bound at its estimate
-    result = fit(run, FitSettings(seed=1), truth=spec.values)
+    result = fit(run, FitSettings(disturbances=CG_WIND, seed=1), truth=spec.values)
     stated = {c['name']: c['std'] / c['value'] for c in result.combinations}
     for name in gains:
         assert 0.7 < stated[name] / bound['joint'][name] < 1.5, (name, stated, bound)
@@ -374,8 +377,8 @@ def _fits_with_and_without(cases, remnant_bandwidth, **without):
         spec = get_driver(name)
         run, _ = remnant_drive(spec, 0.2, 0.0, duration=60.0, seed=seed,
                                remnant_bandwidth=remnant_bandwidth)
-        fits.append((spec, fit(run, FitSettings(seed=seed), truth=spec.values),
-                     fit(run, FitSettings(seed=seed, **without), truth=spec.values)))
+        fits.append((spec, fit(run, FitSettings(disturbances=CG_WIND, seed=seed), truth=spec.values),
+                     fit(run, FitSettings(disturbances=CG_WIND, seed=seed, **without), truth=spec.values)))
     return fits
 
 
@@ -412,8 +415,8 @@ def test_the_basin_check_finds_the_driver_under_a_slow_remnant(slow_remnant_fits
 def test_the_basin_check_leaves_a_fit_in_the_right_basin_alone():
     spec = get_driver('smooth')
     run, _ = remnant_drive(spec, 0.2, 1200.0, duration=60.0, seed=0)
-    checked = fit(run, FitSettings(seed=0))
-    unchecked = fit(run, FitSettings(seed=0, basin_check=False))
+    checked = fit(run, FitSettings(disturbances=CG_WIND, seed=0))
+    unchecked = fit(run, FitSettings(disturbances=CG_WIND, seed=0, basin_check=False))
     assert checked.parameters == unchecked.parameters and checked.cost == unchecked.cost
 
 

@@ -19,6 +19,7 @@ from steer_estimator import estimator_node
 from steer_estimator.estimation import FitSettings, fit
 from steer_estimator.estimator_node import (EstimatorConfigError, EstimatorNode, FitPolicy,
                                             main, SIGNAL_TOPICS)
+from steer_model.observer import DisturbancePrior
 from steer_model.io import SignalTable
 from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
 from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
@@ -28,6 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: I100
 
 DT_NS = 10_000_000
 FAST_GA = {'population': 30, 'generations': 5}
+NEARLY_NOISE_FREE = 'observer_draws=0'
 
 
 @pytest.fixture
@@ -59,6 +61,12 @@ class Harness:
     """An estimator, a feeder publishing the four signals, and a listener."""
 
     def __init__(self, ctx, **parameters):
+        # The simulated drives are all but noise-free, their wind at the centre of
+        # gravity: the observer's error draws (a real car's sensor noise, a yaw moment)
+        # would state an error these drives do not have, so the fits leave them out.
+        options = ','.join(o for o in (NEARLY_NOISE_FREE, parameters.pop('engine_options', ''))
+                           if o)
+        parameters = dict({'yaw_moment_std': 0.0, 'engine_options': options}, **parameters)
         self.node = EstimatorNode(context=ctx, parameter_overrides=[
             Parameter(k, value=v) for k, v in parameters.items()])
         self.feeder = Node('feeder', context=ctx)
@@ -158,7 +166,9 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context, method, isolati
     (profile,) = harness.profiles
     # the node's defaults: the window's initial state is estimated
     offline = fit(table_of(rows), FitSettings(method=method, seed=3, dt=0.01,
-                                              initial_state='estimate', **FAST_GA))
+                                              initial_state='estimate', observer_draws=0,
+                                              disturbances=DisturbancePrior(moment_std=0.0),
+                                              **FAST_GA))
     assert profile.fit_kind == DriverProfile.FIT_GLOBAL and offline.kind == 'global'
     assert profile.method == method
     assert list(profile.parameter_names) == list(offline.parameter_names)

@@ -21,9 +21,11 @@ from steer_model.parameters import identifiable_combinations, VehicleParameters
 
 S = 1_000_000_000       # ns per s
 RATE = 100              # rows per s
-# short windows and a small GA keep the fits near a second each; noise-free data
+# short windows and a small GA keep the fits near a second each; noise-free data with
+# the wind at the centre of gravity: no yaw moment, and no observer error draws (they
+# would state a real car's sensor noise, which these drives do not have)
 CONFIG = OnlineConfig(window_s=20.0, hop_s=20.0, population=20, generations=4,
-                      engine_options='lm_starts=1')
+                      yaw_moment_std=0.0, engine_options='lm_starts=1,observer_draws=0')
 QUANTITIES = ('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L')
 ACCURACY = 0.03         # of noise-free 20 s windows (measured: below 0.1 %)
 
@@ -108,8 +110,10 @@ def test_nonfinite_samples_are_dropped_counted_and_filled(clean, drive):
     stream = faults.corrupt(stream, 'curvature', [1200], -math.inf)
     stream = faults.corrupt(stream, 'lateral_error', [3000, 3001, 3002], math.nan)
     run = run_estimator(stream, CONFIG)
+    # every signal has a counter, the optional ones (not in this stream) at zero
     assert run.counters['nonfinite'] == {'curvature': 1, 'lateral_error': 3, 'torque': 1,
-                                         'wheel_angle': 1}
+                                         'wheel_angle': 1, 'speed': 0, 'yaw_rate': 0,
+                                         'heading_error': 0, 'lateral_acceleration': 0}
     assert run.sample_outcomes[Outcome.NONFINITE] == 6
     # each missing value filled once (short holes), no gap
     assert run.counters['interpolated'] == 6 and run.counters['gaps'] == 0
@@ -203,7 +207,9 @@ def test_a_bag_loop_fits_the_same_window_again(clean, drive):
     once = stream_from_table(part(table, 21.0))
     run = run_estimator(faults.restart(once, once), CONFIG)
     assert run.counters['restarts'] == 1 and run.counters['stale'] == 0
-    assert run.counters['received'] == {name: 2 * 21 * RATE for name in run.counters['received']}
+    received = {name: 2 * 21 * RATE for name in ('curvature', 'lateral_error', 'torque',
+                                                 'wheel_angle')}
+    assert {k: v for k, v in run.counters['received'].items() if v} == received
     first, second = run.profiles
     assert_same_profile(first, clean.profiles[0])
     assert_same_profile(second, clean.profiles[0])
@@ -557,7 +563,7 @@ def test_the_node_counts_fits_whose_basin_check_found_a_lower_basin():
     table, truth = remnant_drive('stiff', 0.2, 0.0, duration=61.0, seed=3,
                                  remnant_bandwidth=0.5)
     run = run_estimator(stream_from_table(table), OnlineConfig(window_s=60.0, hop_s=60.0,
-                                                               seed=3))
+                                                               seed=3, yaw_moment_std=0.0))
     assert run.counters['global_fits'] == 1 and run.counters['basin_replaced'] == 1
     assert run.reports[-1][2].values['basin_check_replaced'] == '1'
     # the delay-free basin it left stays inside the profile likelihood's 95 % set: the

@@ -7,7 +7,7 @@ closed-loop drives: the fit must find the driver the data determine.
 
 import numpy as np
 import pytest
-from steer_model.datasets import closed_loop_run, random_driver
+from steer_model.datasets import closed_loop_run, random_driver, remnant_drive
 from steer_model.io import InputDataError
 from steer_model.lpv import discretize_varying, interval_speeds, lsim_varying, speed_basis
 from steer_model.parameters import VehicleParameters, identifiable_combinations
@@ -22,17 +22,23 @@ from steer_estimator.estimation import FitSettings, fit
 from steer_estimator.lpv_regressors import lpv_regressors
 
 COMPACT = load_vehicle('compact-hatchback').parameters
+# These drives are noise-free: the observer's error draws (a world with a real car's
+# sensor noise and a yaw moment, engine step 8) would state the error of a drive these
+# are not, against a bound near zero. Fits that check what the data determine leave
+# the draws out; the last test checks the draws themselves.
+NOISE_FREE = 0
 
 
 def _driver(seed, vehicle=COMPACT, speeds=(10.0, 30.0)):
     return random_driver(np.random.default_rng([seed, 18]), vehicle, speeds=speeds)
 
 
-def _drive(driver, speed, seconds=60.0, seed=3, vehicle=COMPACT, sensors=True):
+def _drive(driver, speed, seconds=60.0, seed=3, vehicle=COMPACT, sensors=True,
+           wind_lever_arm=0.0):
     # the mixed road with its gusts, at this speed (a number or a profile)
     signals = make_scenario('mixed-road').sample(seconds, 0.01, seed)
     return closed_loop_run(driver, signals=signals, vehicle=vehicle, sensors=sensors,
-                           speed=speed)
+                           speed=speed, wind_lever_arm=wind_lever_arm)
 
 
 def test_lpv_regressors_are_the_frozen_speed_driver():
@@ -65,7 +71,8 @@ def test_another_car_at_a_constant_speed(speed):
     # the car's file, the speed as a column: the identifiable quantities within 1 %
     driver = _driver(1)
     run = _drive(driver, speed, sensors=False)
-    result = fit(run, FitSettings(vehicle=COMPACT), truth=driver.values)
+    result = fit(run, FitSettings(vehicle=COMPACT, observer_draws=NOISE_FREE),
+                 truth=driver.values)
     assert result.refusal is None
     assert result.reference_speed == speed
     assert 'K_r' in result.identifiability.unidentifiable_names
@@ -80,9 +87,9 @@ def test_a_speed_the_model_was_not_told_is_wrong_and_the_told_one_is_right():
     driver = _driver(2, VehicleParameters(), speeds=(12.0, 28.0))
     run = _drive(driver, 15.0, vehicle=VehicleParameters(), sensors=False)
     truth = identifiable_combinations(driver.values, 15.0)
-    told = fit(run, FitSettings())
+    told = fit(run, FitSettings(observer_draws=NOISE_FREE))
     assert told.reference_speed == 15.0
-    untold = fit(run.replace(speed=None), FitSettings())
+    untold = fit(run.replace(speed=None), FitSettings(observer_draws=NOISE_FREE))
     gkc = [c['value'] for c in told.combinations if c['name'] == 'G*K_c'][0]
     assert abs(gkc / truth['G*K_c'] - 1) < 0.01
     wrong = identifiable_combinations(untold.parameters, 15.0)['G*K_c']
@@ -99,7 +106,8 @@ def test_a_varying_speed_separates_all_seven(seed, sensors):
     t = np.arange(6000) * 0.01
     speed = 20.0 + 9.5 * np.sin(2 * np.pi * t / 45.0)          # |a| <= 1.33 m/s^2
     run = _drive(driver, speed)
-    result = fit(run, FitSettings(vehicle=COMPACT, sensors=sensors), truth=driver.values)
+    result = fit(run, FitSettings(vehicle=COMPACT, sensors=sensors, observer_draws=NOISE_FREE),
+                 truth=driver.values)
     assert result.refusal is None
     assert result.identifiability.unidentifiable_names == []
     assert set(result.sensors) == {'lateral_error', *sensors}
@@ -114,7 +122,7 @@ def test_slow_samples_are_excluded_and_counted():
     t = np.arange(6000) * 0.01
     speed = np.where(t < 10.0, 2.0 + 1.8 * t, 20.0)        # from 2 m/s to 20 m/s by 10 s
     run = _drive(driver, speed, vehicle=VehicleParameters(), sensors=False)
-    result = fit(run, FitSettings(), truth=driver.values)
+    result = fit(run, FitSettings(observer_draws=NOISE_FREE), truth=driver.values)
     slow = int(np.sum(speed < FitSettings().min_speed))
     assert result.excluded_samples == slow
     assert result.n_samples == 6000 - slow
@@ -137,3 +145,28 @@ def test_the_thesis_method_says_it_needs_a_constant_speed():
     assert run.speed is not None
     with pytest.raises(InputDataError, match='constant speed|speed changes'):
         fit(run, FitSettings(method='thesis'))
+
+
+def _growth(result):
+    # the largest factor by which the observer's error widens a standard error
+    return max(g for g in result.observer_growth.values() if g is not None)
+
+
+def test_wind_ahead_of_the_centre_of_gravity_needs_the_yaw_sensors():
+    # Gusts 0.3 m ahead of the CG turn the car as well as push it. From the lateral
+    # error alone the observer cannot tell the push from the turn: the default prior
+    # (a yaw moment may act) says so -- standard errors well above the torque's bound,
+    # or a refusal that names the yaw-rate sensor. With the yaw rate and the heading
+    # error it is the bound again.
+    driver = _driver(8)
+    run, _ = remnant_drive(driver, 0.15, 1200.0, duration=120.0, seed=8, vehicle=COMPACT,
+                           wind_lever_arm=0.3, speed=20.0, sensors=True)
+    blind = fit(run, FitSettings(vehicle=COMPACT, sensors=()), truth=driver.values)
+    assert blind.sensors == ('lateral_error',)
+    assert _growth(blind) > 1.5
+    assert blind.refusal is None or 'yaw-rate' in blind.refusal
+    seen = fit(run, FitSettings(vehicle=COMPACT, sensors=('yaw_rate', 'heading_error')),
+               truth=driver.values)
+    assert seen.refusal is None and _growth(seen) < 1.1
+    std = {c['name']: c['std'] for c in seen.combinations}
+    assert std['G*K_c'] < min(c['std'] for c in blind.combinations if c['name'] == 'G*K_c')

@@ -570,7 +570,7 @@ def _model(vehicle: VehicleParameters, dt: float, settings: ObserverSettings,
 
 
 def _world_system(vehicle: VehicleParameters, prior: DisturbancePrior) -> StateSpace:
-    """The vehicle with a Gauss-Markov lateral force and yaw moment (six states)."""
+    """Return the vehicle with a Gauss-Markov lateral force and yaw moment (six states)."""
     system = observer_system(vehicle, prior.moment_time)
     A = system.A.copy()
     A[4, 4] = -1.0 / prior.force_time
@@ -579,7 +579,7 @@ def _world_system(vehicle: VehicleParameters, prior: DisturbancePrior) -> StateS
 
 def _world_model(vehicle: VehicleParameters, dt: float, prior: DisturbancePrior,
                  speeds: Optional[np.ndarray], n: int) -> _Model:
-    """The discrete world of :meth:`VehicleObserver.error_draws` over ``n`` samples."""
+    """Return the discrete world of :meth:`VehicleObserver.error_draws` over ``n`` samples."""
     intensity = np.zeros((6, 6))
     intensity[4, 4] = 2.0 * prior.force_std ** 2 / prior.force_time
     intensity[5, 5] = 2.0 * prior.moment_std ** 2 / prior.moment_time

@@ -283,7 +283,12 @@ def test_scenarios_are_seeded_and_smooth(name):
     assert a.remnant_torque.std() == pytest.approx(0.3, rel=1e-6)
     # smooth bend entries: the curvature changes by small steps
     assert np.abs(np.diff(a.curvature)).max() < 5e-5
-    assert np.all(a.speed == scenario.speed)
+    if scenario.varying_speed:      # a driver's speed profile: smooth, seeded, in range
+        np.testing.assert_array_equal(a.speed, b.speed)
+        assert 10.0 <= a.speed.min() and a.speed.max() <= 30.0
+        assert np.abs(np.diff(a.speed)).max() <= 2.0 * 0.01
+    else:
+        assert np.all(a.speed == scenario.speed)
 
 
 def test_curvy_road_is_thesis_like():

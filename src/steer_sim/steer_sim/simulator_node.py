@@ -127,6 +127,11 @@ LOCKSTEP_STALL = 0.1
 MAX_BACKLOG = 0.5
 #: Diagnostics period [s, wall].
 DIAGNOSTICS_PERIOD = 1.0
+#: wait_for_subscribers: wall time [s] between the subscribers' match and the first sample
+#: (the subscriber's side of the discovery completes a little later).
+DISCOVERY_SETTLE = 0.25
+#: set_hold: longest wall time [s] a hold pauses the simulation before it steps on.
+HOLD_TIMEOUT = 5.0
 
 
 class SimulatorConfigError(ValueError):
@@ -277,6 +282,9 @@ class SimulatorNode(Node):
         self._lock = threading.RLock()
         #: Set when ``duration`` has been simulated.
         self.finished = threading.Event()
+        self._hold = None                 # in-process pacing (set_hold)
+        self._held_since = None
+        self._matched_since = None        # wall time the subscribers were first matched
 
         self._signal_pubs = {field: self.create_publisher(ScalarStamped, topic, SIGNAL_QOS)
                              for field, topic in SIGNAL_TOPICS.items()}
@@ -393,7 +401,17 @@ class SimulatorNode(Node):
             self.get_logger().info(
                 f'waiting for {self._wait_for} subscriber(s) on each signal topic '
                 f'({matched} matched)', throttle_duration_sec=5.0)
+            self._matched_since = None
             return False
+        if self._wait_for:
+            # Matched here is not yet matched there: the subscriber's side of the
+            # discovery (and its subscriptions to the sensor topics) may lag by a few
+            # milliseconds, and samples published before are lost. Settle first.
+            now = time.monotonic()
+            if self._matched_since is None:
+                self._matched_since = now
+            if now - self._matched_since < DISCOVERY_SETTLE:
+                return False
         if self._lockstep and self.count_publishers(ASSIST_TOPIC) == 0:
             self.get_logger().info(f'lockstep: waiting for a publisher of {ASSIST_TOPIC}',
                                    throttle_duration_sec=5.0)
@@ -413,9 +431,35 @@ class SimulatorNode(Node):
         self._diag_wall = now
         self._pace_origin = now
 
+    def set_hold(self, hold) -> None:
+        """Pace an in-process loop: ``hold()`` true pauses stepping (as fast as possible).
+
+        A loop that runs the simulator and its consumer in one executor
+        (``steer_bringup``'s demo, tests) passes a callable that says the
+        consumer is behind -- for example more than half a history depth of
+        samples published but not yet received -- so that a slow machine
+        slows the simulation instead of losing samples.  ``None`` removes it.
+        """
+        self._hold = hold
+
+    @property
+    def published_samples(self) -> int:
+        """Samples simulated and published so far."""
+        return self._sim.index
+
     def _on_afap_tick(self) -> None:
         if not self._ready():
             return
+        if self._hold is not None and self._hold():
+            now = time.monotonic()
+            if self._held_since is None:
+                self._held_since = now
+            if now - self._held_since < HOLD_TIMEOUT:
+                return
+            self.get_logger().warn(f'held for more than {HOLD_TIMEOUT:g} s: stepping on',
+                                   throttle_duration_sec=5.0)
+        else:
+            self._held_since = None
         if self._pace_origin is None:
             self._first_tick()
         if self._lockstep:
