@@ -422,7 +422,8 @@ def _finish_error_figure(fig, axes, path: str, legend_columns: int) -> None:
 
 
 def cramer_rao_bound(data, truth, settings=None,
-                     noise_order: Optional[int] = None) -> Dict[str, dict]:
+                     noise_order: Optional[int] = None, *, near_angle=None,
+                     remnant=None) -> Dict[str, dict]:
     """Cramér-Rao bound of the closed-loop method's parameters on a simulated drive.
 
     The information of the prediction-error criterion (Gaussian innovations)
@@ -443,6 +444,13 @@ def cramer_rao_bound(data, truth, settings=None,
         Model, vehicle, observer and burn-in (default: the defaults).
     noise_order : int, optional
         Order of the AR model of the remnant (default: the settings').
+    near_angle : array_like, shape (N,), optional
+        The true near-point angle [rad] (``e / l_p + 2 psi_L`` of the
+        noise-free drive): the bound of a fit that knew the vehicle states.
+        Default: the observer's estimate from ``data``, as in a fit.
+    remnant : array_like, shape (N,), optional
+        What the driver model does not explain [N m], if more than
+        ``truth.remnant`` (e.g. plus the torque sensor's noise).
 
     Returns
     -------
@@ -463,13 +471,18 @@ def cramer_rao_bound(data, truth, settings=None,
     if not np.any(truth.remnant):
         raise ValueError('the drive has no remnant: the bound is zero')
     settings = settings or FitSettings()
-    states = VehicleObserver(settings.vehicle, data.dt, settings.observer or ObserverSettings()
-                             ).smooth(data.wheel_angle, data.curvature, data.lateral_error)
-    window = DriverWindow(data.curvature, states.near_angle, data.wheel_angle, data.torque,
-                          data.dt, settings.model, settings.vehicle, burn_in=settings.burn_in)
+    speed = getattr(data, 'speed', None)
+    if near_angle is None:
+        near_angle = VehicleObserver(settings.vehicle, data.dt,
+                                     settings.observer or ObserverSettings()).smooth(
+            data.wheel_angle, data.curvature, data.lateral_error, speed).near_angle
+    window = DriverWindow(data.curvature, np.asarray(near_angle, dtype=float), data.wheel_angle,
+                          data.torque, data.dt, settings.model, settings.vehicle,
+                          burn_in=settings.burn_in, speed=speed)
     z = window.search_vector(truth.driver.values)     # (reads the model's own names)
     order = settings.noise_order if noise_order is None else noise_order
-    noise = NoiseModel.fit(truth.remnant[window.skip:], order)
+    remnant = truth.remnant if remnant is None else np.asarray(remnant, dtype=float)
+    noise = NoiseModel.fit(remnant[window.skip:], order)
     evaluation = window.evaluate(z, noise.coefficients, jacobian=True,
                                  step=settings.covariance_step)
     if evaluation.jacobian is None:

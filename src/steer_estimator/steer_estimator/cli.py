@@ -315,6 +315,11 @@ def _summary(result: EstimateResult, source: str, truth: Optional[dict]) -> str:
              f'{result.wall_time:.1f} s']
     lines.append(f'  vehicle {best.vehicle}; ' + _speed_line(best)
                  + (f'; observer measured {", ".join(best.sensors)}' if best.sensors else ''))
+    noisy = {n: v for n, v in (best.input_noise or {}).items() if v > 0.0}
+    if noisy:
+        units = {'curvature': '1/m', 'wheel_angle': 'rad', 'speed': 'm/s'}
+        lines.append('  sensor noise measured and smoothed: ' + ', '.join(
+            f'{n} {v:.2g} {units[n]}' for n, v in noisy.items()))
     second = 'VAF w %' if best.method == 'thesis' else 'VAFcl w%'
     header = f'{"rep":>4} {"seed":>5} {"cost":>10} {"VAF T %":>8} {second:>8}  ' + \
         ' '.join(f'{n:>9}' for n in names)

@@ -445,11 +445,6 @@ def run_control_loop(*, duration: float = 150.0, scenario: str = 'mixed-road',
         simulator = SimulatorNode(context=context, parameter_overrides=[
             Parameter(k, value=v) for k, v in sim_parameters.items()])
         nodes.append(simulator)
-        # One executor runs both: on a loaded machine the estimator's callbacks fall
-        # behind the simulator's timer, and beyond the topics' history depth samples
-        # would be lost. The simulator waits while half a depth is unread.
-        simulator.set_hold(lambda: simulator.published_samples - min(
-            estimator.received_samples().values()) > SIGNAL_DEPTH // 2)
         if log_level is not None:
             for node in nodes:
                 node.get_logger().set_level(log_level)

@@ -1086,7 +1086,7 @@ def usable_stretch(data: SignalTable, settings: Optional[FitSettings] = None
 
 
 def steady_speed(data: SignalTable, settings: Optional[FitSettings] = None) -> SignalTable:
-    """A window whose speed is steady within ``settings.speed_tolerance``, at its mean.
+    """Return the window at its mean speed if steady within ``settings.speed_tolerance``.
 
     Returns
     -------

@@ -444,7 +444,7 @@ class EstimatorNode(Node):
         return counts
 
     def received_samples(self) -> Dict[str, int]:
-        """Samples received per core signal since the start (cheap; for pacing a loop)."""
+        """Return the samples received per core signal (cheap; for pacing a loop)."""
         return self._core.received_samples()
 
     def idle(self) -> bool:

@@ -45,15 +45,13 @@ SMOOTHED_INPUTS = ('curvature', 'wheel_angle', 'speed')
 
 #: Segment length of the Welch spectrum [samples].
 _SEGMENT = 256
-#: Length [s] of the parabola fitted at each end of a window for its extension.
-_END_FIT = 0.5
 #: Ratio of the spectrum in 50-70 % of Nyquist to that in 80-100 % below which the
 #: top of the spectrum counts as flat (white noise: 1; a signal falls much faster).
 _FLATNESS = 1.5
 
 
 def white_floor(signal, dt: float) -> float:
-    """Standard deviation of a white measurement noise on ``signal``, 0 if none.
+    """Measure the standard deviation of a white noise on ``signal`` (0 if none).
 
     Parameters
     ----------
@@ -110,11 +108,17 @@ def wiener_smooth(signal, dt: float, noise_std: float) -> np.ndarray:
     trend = np.polyval(np.polyfit(np.arange(n), x, 1), np.arange(n))
     rest = x - trend
     frequency, power = scipy.signal.welch(rest, fs=1.0 / dt, nperseg=min(_SEGMENT, n))
+    floor = 2.0 * noise_std ** 2 * dt
     # Point-symmetric extension at both ends (as scipy's filtfilt): the value and the
     # slope continue, so that the smoother does not round a kink at the window's ends.
-    # The centre of symmetry is a parabola fitted to the first (last) half second, not the
-    # end sample: that is as noisy as any, and a noisy centre shifts the whole extension.
-    m = int(min(max(10, round(_END_FIT / dt)), n // 4 if n >= 40 else n))
+    # The centre of symmetry is a parabola fitted to the first (last) samples, not the
+    # end sample: that is as noisy as any, and a noisy centre shifts the whole
+    # extension. The fit spans about one period of the smoother's cut-off (where its
+    # gain falls to 1/2): as long as the noise allows, as short as the signal needs.
+    passing = power[1:] > 2.0 * floor                 # (bin 0: the mean, detrended)
+    cutoff = frequency[1:][np.argmin(passing)] if not np.all(passing) else frequency[-1]
+    m = int(np.clip(round(1.0 / (cutoff * dt)), 10, max(10, n // 4)))
+    m = min(m, n)
     ends = np.arange(m)
     left = np.polyval(np.polyfit(ends, rest[:m], 2), 0.0)
     right = np.polyval(np.polyfit(ends, rest[-m:], 2), m - 1.0)
@@ -122,7 +126,6 @@ def wiener_smooth(signal, dt: float, noise_std: float) -> np.ndarray:
                                2.0 * right - rest[-2::-1]])
     spectrum = np.fft.rfft(extended)
     grid = np.fft.rfftfreq(extended.size, dt)
-    floor = 2.0 * noise_std ** 2 * dt
     gain = np.clip(1.0 - floor / np.maximum(np.interp(grid, frequency, power), 1e-300), 0.0, 1.0)
     gain[0] = 1.0
     return np.fft.irfft(spectrum * gain, extended.size)[n - 1:2 * n - 1] + trend
@@ -143,10 +146,11 @@ class InputNoise:
     std: Dict[str, float]
 
     def smoothed(self) -> Tuple[str, ...]:
-        """Names of the inputs that were smoothed."""
+        """Return the names of the inputs that were smoothed."""
         return tuple(n for n, s in self.std.items() if s > 0.0)
 
     def to_json_dict(self) -> Dict[str, float]:
+        """Return the floors by input name (JSON-ready)."""
         return dict(self.std)
 
 

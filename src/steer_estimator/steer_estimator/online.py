@@ -743,6 +743,16 @@ class _FitRecord:
     sensors: Tuple[str, ...] = ()
     speed: str = ''
     excluded_samples: int = 0
+    input_noise: str = ''
+
+
+def _input_noise_text(result: Optional[FitResult]) -> str:
+    """Say the sensor noise a fit found and smoothed (``last_fit_input_noise``)."""
+    found = {n: s for n, s in ((result.input_noise or {}) if result is not None else {}).items()
+             if s > 0.0}
+    units = {'curvature': '1/m', 'wheel_angle': 'rad', 'speed': 'm/s'}
+    return ', '.join(f'{n} {s:.2g} {units.get(n, "")}'.rstrip() for n, s in found.items()) \
+        or 'none measured'
 
 
 def _speed_text(result: FitResult) -> str:
@@ -1043,7 +1053,8 @@ class OnlineEstimator:
                                     float(result.vaf['torque']),
                                     _nan_if_none(result.vaf['wheel_angle']), window.start_ns,
                                     window.end_ns, errors, changed, tuple(result.sensors),
-                                    _speed_text(result), int(result.excluded_samples))
+                                    _speed_text(result), int(result.excluded_samples),
+                                    _input_noise_text(result))
         self._call(self._on_profile, record)
         quantities = ', '.join(
             f'{name}={value:.4g}' + (f' ({errors[name] * 100:+.1f} %)' if name in errors else '')
@@ -1071,7 +1082,8 @@ class OnlineEstimator:
                 window.start_ns, window.end_ns,
                 sensors=tuple(result.sensors) if result is not None else (),
                 speed=_speed_text(result) if result is not None else '',
-                excluded_samples=int(result.excluded_samples) if result is not None else 0)
+                excluded_samples=int(result.excluded_samples) if result is not None else 0,
+                input_noise=_input_noise_text(result))
         self._log.warning(f'window {_seconds(window.start_ns)}..{_seconds(window.end_ns)} s '
                           f'rejected: {reason}')
         self._set_state('rejected', reason)
@@ -1246,6 +1258,7 @@ class OnlineEstimator:
             'last_fit_sensors': ', '.join(last.sensors) or 'none',
             'last_fit_speed': last.speed or 'none',
             'last_fit_excluded_samples': str(last.excluded_samples),
+            'last_fit_input_noise': last.input_noise or 'none',
         }
         for name, error in last.errors.items():
             values[f'error_vs_truth {name} %'] = f'{error * 100:+.2f}'
@@ -1286,7 +1299,7 @@ class OnlineEstimator:
             return result
 
     def received_samples(self) -> Dict[str, int]:
-        """Samples received per core signal since the start, without the lock.
+        """Return the samples received per core signal since the start, without the lock.
 
         A cheap, possibly a sample stale, snapshot for pacing an in-process
         loop (:meth:`steer_sim.simulator_node.SimulatorNode.set_hold`).

@@ -212,7 +212,7 @@ def test_the_thesis_method_is_biased_on_the_same_drive():
     spec = get_driver('smooth')
     run, _ = remnant_drive(spec, 0.2, 1200.0, duration=60.0, seed=0)
     closed = fit(run, FitSettings(disturbances=CG_WIND), truth=spec.values)
-    thesis = fit(run, FitSettings(disturbances=CG_WIND, method='thesis', population=60, generations=20,
+    thesis = fit(run, FitSettings(method='thesis', population=60, generations=20,
                                   initial_state='estimate'), truth=spec.values)
     worst = {name: max(abs(e) for e in r.combination_relative_error.values())
              for name, r in (('closed', closed), ('thesis', thesis))}
@@ -239,7 +239,8 @@ def test_predict_gives_the_driver_model_and_the_closed_loop_response():
     spec = get_driver('smooth')
     run, _ = remnant_drive(spec, 0.0, 0.0, 'curvy-road', duration=30.0, seed=1)
     result = fit(run, FitSettings(disturbances=CG_WIND), truth=spec.values)
-    predicted = predict(result.parameters, run, FitSettings(disturbances=CG_WIND), result.initial_state)
+    predicted = predict(result.parameters, run, FitSettings(disturbances=CG_WIND),
+                        result.initial_state)
     skip = 100
     assert np.all(np.isnan(predicted.torque[:skip]))
     from steer_estimator.metrics import vaf
@@ -377,8 +378,9 @@ def _fits_with_and_without(cases, remnant_bandwidth, **without):
         spec = get_driver(name)
         run, _ = remnant_drive(spec, 0.2, 0.0, duration=60.0, seed=seed,
                                remnant_bandwidth=remnant_bandwidth)
-        fits.append((spec, fit(run, FitSettings(disturbances=CG_WIND, seed=seed), truth=spec.values),
-                     fit(run, FitSettings(disturbances=CG_WIND, seed=seed, **without), truth=spec.values)))
+        settings = FitSettings(disturbances=CG_WIND, seed=seed)
+        fits.append((spec, fit(run, settings, truth=spec.values),
+                     fit(run, settings.replace(**without), truth=spec.values)))
     return fits
 
 
