@@ -1256,7 +1256,8 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
                     progress: Optional[Callable[[int, int, float], None]] = None,
                     states: Optional[VehicleStates] = None,
                     hint: Optional[dict] = None, speed=None,
-                    sensors: Optional[dict] = None) -> ClosedLoopOutcome:
+                    sensors: Optional[dict] = None,
+                    previous_observer: Optional[tuple] = None) -> ClosedLoopOutcome:
     """Fit the driver alone by prediction error (see the module docstring).
 
     Parameters
@@ -1287,6 +1288,10 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     sensors : dict, optional
         Vehicle sensors for the observer by name (``yaw_rate``,
         ``heading_error``, ``lateral_acceleration``; arrays of shape (N,)).
+    previous_observer : tuple, optional
+        Warm start: ``(covariance, n_samples, measurements)`` of the previous
+        fit's observer draws; with the same measurements it is reused, scaled
+        by ``n_samples / N`` (the draws' cost is the global fit's).
 
     Returns
     -------
@@ -1400,7 +1405,13 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
         jac_z = jac_z - basis @ (basis.T @ jac_z)
     model_jacobian = _model_jacobian(window, z, parameters, jac_z)
     observer_covariance = None
-    if settings.observer_draws > 0:
+    reuse = (initial is not None and previous_observer is not None
+             and tuple(previous_observer[2]) == tuple(states.measurements)
+             and np.shape(previous_observer[0]) == (model_jacobian.shape[1],) * 2)
+    if settings.observer_draws > 0 and reuse:
+        observer_covariance = np.asarray(previous_observer[0]) * (
+            previous_observer[1] / len(np.asarray(torque)))
+    elif settings.observer_draws > 0:
         observer = VehicleObserver(vehicle, dt, settings.observer or ObserverSettings())
         rng = np.random.default_rng([0 if settings.seed is None else int(settings.seed), 18])
         errors = observer.error_draws(states, settings.observer_draws, rng,
@@ -1464,12 +1475,20 @@ def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,
     with np.errstate(all='ignore'):
         if varying:
             from steer_model.lpv import discretize_varying, lsim_varying
-            y = lsim_varying(discretize_varying(basis, speed, dt, CLOSED_INPUT_HOLD), u, x0)
+            # a report, not the fit: the speed to 0.05 m/s (0.2 % at 25 m/s) needs a few
+            # hundred matrix exponentials instead of one per sample
+            held = np.round(np.asarray(speed, dtype=float) / _RESPONSE_SPEED_QUANTUM) \
+                * _RESPONSE_SPEED_QUANTUM
+            y = lsim_varying(discretize_varying(basis, held, dt, CLOSED_INPUT_HOLD), u, x0)
         else:
             y = lsim(discretize(closed, dt, CLOSED_INPUT_HOLD), u, x0)
     if not np.all(np.isfinite(y)):
         return None, worst
     return y, worst
+
+
+#: Speed resolution [m/s] of :func:`closed_loop_response` at a varying speed.
+_RESPONSE_SPEED_QUANTUM = 0.05
 
 
 def closed_loop_vaf(parameters: dict, curvature, lateral_error, wheel_angle, torque,

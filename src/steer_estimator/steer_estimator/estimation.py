@@ -742,6 +742,11 @@ class FitResult:
         the wheel angle [rad] and the speed [m/s] (0: none measurable) and
         smoothed away (:attr:`FitSettings.smooth_inputs`); ``None`` when not
         looked for.
+    observer_covariance : ndarray or None
+        Closed-loop method: the observer's part of the model log-parameters'
+        covariance (engine step 8; not in the JSON).  A warm start from this
+        result reuses it (scaled by the window lengths) instead of drawing
+        again: the same car, sensors and drive, a window later.
     """
 
     model: str
@@ -787,6 +792,7 @@ class FitResult:
     vehicle: str = 'thesis-sedan'
     observer_growth: Optional[Dict[str, Optional[float]]] = None
     input_noise: Optional[Dict[str, float]] = None
+    observer_covariance: Optional[np.ndarray] = dataclasses.field(default=None, repr=False)
 
     @property
     def vector(self) -> np.ndarray:
@@ -1682,10 +1688,14 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
     speed = None if data.speed is None else np.asarray(data.speed, dtype=float)
     sensors = {n: np.asarray(getattr(data, n), dtype=float) for n in settings.sensors
                if getattr(data, n, None) is not None}
+    previous_observer = None
+    if isinstance(initial, FitResult) and initial.observer_covariance is not None:
+        previous_observer = (initial.observer_covariance, initial.n_samples,
+                             tuple(initial.sensors))
     outcome = fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt, settings,
                               initial_parameters, initial_noise,
                               progress if initial is None else None, hint=hint_parameters,
-                              speed=speed, sensors=sensors)
+                              speed=speed, sensors=sensors, previous_observer=previous_observer)
     reference_speed = float(outcome.reference_speed)
     parameters = {n: float(outcome.parameters[n]) for n in names}
     theta = np.array([parameters[n] for n in names])
@@ -1737,7 +1747,7 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
         basin_check=basin, reference_speed=reference_speed,
         speed_range=None if speed is None else (float(speed.min()), float(speed.max())),
         sensors=tuple(outcome.states.measurements), vehicle=settings.vehicle.label,
-        observer_growth=observer_growth)
+        observer_growth=observer_growth, observer_covariance=outcome.observer_log_covariance)
 
 
 def _progress_bars(repetitions: int, generations: int):

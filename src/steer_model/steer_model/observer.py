@@ -554,19 +554,67 @@ def _model(vehicle: VehicleParameters, dt: float, settings: ObserverSettings,
     # the interval speeds to SPEED_QUANTUM: a state estimator's model need not be
     # exact to 1e-4 of the speed, and a window then needs ~1,000 matrix
     # exponentials rather than one per sample
-    quantized = np.round(interval_speeds(speeds) / SPEED_QUANTUM) * SPEED_QUANTUM
+    quantized = np.round(interval_speeds(speeds) / SPEED_QUANTUM).astype(np.int64)
     distinct, index = np.unique(quantized, return_inverse=True)
-    continuous = basis.system(distinct)
-    discrete = discretize(continuous, dt, 'foh')
-    Q = _process_noise_batched(continuous.A, _intensity(settings, moment), dt)
+    cache_key = ('observer', vehicle.replace(V_x=25.0), float(dt), settings, moment)
+    Phi, B, B_next, Q = _discretized_at(cache_key, basis, _intensity(settings, moment), dt,
+                                        distinct)
     digest = hashlib.sha1(np.ascontiguousarray(speeds).tobytes()).hexdigest()
     key = ('varying', vehicle.replace(V_x=25.0), float(dt), settings, moment, digest)
-    return _Model(np.ascontiguousarray(discrete.A), np.ascontiguousarray(discrete.B),
-                  np.ascontiguousarray(discrete.B_next), Q,
-                  np.ascontiguousarray(index, dtype=np.int64),
+    return _Model(Phi, B, B_next, Q, np.ascontiguousarray(index, dtype=np.int64),
                   _initial_covariance(settings, moment),
                   np.asarray(speeds, dtype=float), basis.system([float(speeds[0])]).select(0),
                   vehicle.l_p, repr(key).encode())
+
+
+#: Discrete models by speed (``SPEED_QUANTUM`` steps), per model kind: an online
+#: estimator's windows overlap, so most of a window's speeds were discretized for
+#: the previous one.  Bounded: ``_SPEED_CACHE_SIZE`` speeds per kind (a full table
+#: starts again), ``_SPEED_CACHE_KINDS`` kinds (the oldest out).
+_SPEED_CACHE: 'collections.OrderedDict' = collections.OrderedDict()
+_SPEED_CACHE_SIZE = 20000
+_SPEED_CACHE_KINDS = 8
+_SPEED_CACHE_LOCK = threading.Lock()
+
+
+def _discretized_at(key, basis, intensity: np.ndarray, dt: float, quanta: np.ndarray):
+    """FOH ``Phi, B, B_next`` and process noise ``Q`` at ``quanta * SPEED_QUANTUM`` m/s.
+
+    Parameters
+    ----------
+    key : hashable
+        What the model is (kind, vehicle, dt, settings): the cache's first key.
+    basis : steer_model.lpv.SpeedBasis
+        The continuous model's speed basis.
+    intensity : ndarray
+        Continuous process-noise intensity.
+    quanta : ndarray of int, shape (K,)
+        Distinct speeds in ``SPEED_QUANTUM`` steps.
+
+    Returns
+    -------
+    tuple of ndarray
+        Shapes ``(K, n, n)``, ``(K, n, 2)``, ``(K, n, 2)``, ``(K, n, n)``.
+    """
+    with _SPEED_CACHE_LOCK:
+        table = _SPEED_CACHE.setdefault(key, {})     # (the key hashed once per call)
+        _SPEED_CACHE.move_to_end(key)
+        found = [table.get(q) for q in quanta.tolist()]
+    missing = np.array([q for q, f in zip(quanta.tolist(), found) if f is None], dtype=np.int64)
+    if missing.size:
+        continuous = basis.system(missing * SPEED_QUANTUM)
+        discrete = discretize(continuous, dt, 'foh')
+        Q = _process_noise_batched(continuous.A, intensity, dt)
+        fresh = {q: (discrete.A[i], discrete.B[i], discrete.B_next[i], Q[i])
+                 for i, q in enumerate(missing.tolist())}
+        with _SPEED_CACHE_LOCK:
+            if len(table) + len(fresh) > _SPEED_CACHE_SIZE:
+                table.clear()
+            table.update(fresh)
+            while len(_SPEED_CACHE) > _SPEED_CACHE_KINDS:
+                _SPEED_CACHE.popitem(last=False)
+        found = [f if f is not None else fresh[q] for q, f in zip(quanta.tolist(), found)]
+    return tuple(np.ascontiguousarray(np.stack([f[j] for f in found])) for j in range(4))
 
 
 def _world_system(vehicle: VehicleParameters, prior: DisturbancePrior) -> StateSpace:
@@ -593,17 +641,19 @@ def _world_model(vehicle: VehicleParameters, dt: float, prior: DisturbancePrior,
         return _Model(discrete.A[None], discrete.B[None], discrete.B_next[None], Q[None],
                       np.zeros(max(n - 1, 0), dtype=np.int64), P0, np.full(n, speed),
                       continuous, v.l_p, b'world')
-    basis = speed_basis(lambda v: _world_system(v, prior), vehicle.replace(V_x=25.0))
-    quantized = np.round(interval_speeds(speeds) / SPEED_QUANTUM) * SPEED_QUANTUM
+    basis = _world_basis(vehicle.replace(V_x=25.0), prior)
+    quantized = np.round(interval_speeds(speeds) / SPEED_QUANTUM).astype(np.int64)
     distinct, index = np.unique(quantized, return_inverse=True)
-    continuous = basis.system(distinct)
-    discrete = discretize(continuous, dt, 'foh')
-    Q = _process_noise_batched(continuous.A, intensity, dt)
-    return _Model(np.ascontiguousarray(discrete.A), np.ascontiguousarray(discrete.B),
-                  np.ascontiguousarray(discrete.B_next), Q,
-                  np.ascontiguousarray(index, dtype=np.int64), P0,
+    Phi, B, B_next, Q = _discretized_at(('world', vehicle.replace(V_x=25.0), float(dt), prior),
+                                        basis, intensity, dt, distinct)
+    return _Model(Phi, B, B_next, Q, np.ascontiguousarray(index, dtype=np.int64), P0,
                   np.asarray(speeds, dtype=float), basis.system([float(speeds[0])]).select(0),
                   vehicle.l_p, b'world')
+
+
+@functools.lru_cache(maxsize=16)
+def _world_basis(vehicle: VehicleParameters, prior: DisturbancePrior):
+    return speed_basis(lambda v: _world_system(v, prior), vehicle)
 
 
 def _world_measurements(world: _Model, names: Tuple[str, ...], n: int,
