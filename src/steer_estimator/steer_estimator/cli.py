@@ -194,6 +194,78 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f'{self.prog}: error: {message} (see --help)\n')
 
 
+def add_vehicle_arguments(parser) -> None:
+    """Add the car, speed and sensor options (shared by ``steer-fit`` and ``steer-fleet``).
+
+    ``--vehicle``, ``--speed``, ``--sensors``, ``--yaw-moment-std``,
+    ``--min-speed``; :func:`vehicle_options` reads them.
+    """
+    parser.add_argument('--vehicle', metavar='NAME|FILE', default=None,
+                        help='the car: a shipped vehicle (thesis-sedan, compact-hatchback) or '
+                        'a vehicle file (YAML/JSON, see steer_model.vehicles); default: the '
+                        'one a bag records, else thesis-sedan')
+    parser.add_argument('--speed', type=float, default=None, metavar='V',
+                        help='constant speed [m/s] of an input without a speed column '
+                        '(default: the vehicle\'s default speed)')
+    parser.add_argument('--sensors', default=None, metavar='LIST|none',
+                        help='vehicle sensors of the input the observer fuses, '
+                        f'comma-separated ({", ".join(SENSORS)}); none: the lateral error '
+                        'only (default: every one the input has)')
+    parser.add_argument('--yaw-moment-std', type=float, default=DisturbancePrior.moment_std,
+                        metavar='NM',
+                        help='yaw moments the car may meet [N m, one sigma] (side wind ahead '
+                        'of the centre of gravity, ruts); what the observer cannot see of them '
+                        'without a yaw-rate or heading sensor goes into the standard errors; '
+                        '0: every disturbance acts at the centre of gravity (default '
+                        f'{DisturbancePrior.moment_std:g})')
+    parser.add_argument('--min-speed', type=float, default=DEFAULT_MIN_SPEED, metavar='V',
+                        help='slower samples are left out (the single-track model fails '
+                        f'near standstill) [m/s] (default {DEFAULT_MIN_SPEED:g})')
+
+
+def vehicle_options(args, prog: str = PROG) -> Dict[str, object]:
+    """FitSettings fields of :func:`add_vehicle_arguments`' options.
+
+    Returns
+    -------
+    dict
+        ``sensors``, ``min_speed``, ``disturbances`` and (with ``--vehicle``)
+        ``vehicle``; the defaulted-fields note of a vehicle file is printed
+        on stderr.
+
+    Raises
+    ------
+    ValueError
+        A bad value, with the reason; :class:`steer_model.vehicles.VehicleFileError`
+        for a bad vehicle file.
+    """
+    if args.speed is not None and not (np.isfinite(args.speed) and args.speed > 0):
+        raise ValueError(f'--speed must be a positive speed in m/s, got {args.speed}')
+    if not (np.isfinite(args.min_speed) and args.min_speed > 0):
+        raise ValueError(f'--min-speed must be positive, got {args.min_speed}')
+    if not (np.isfinite(args.yaw_moment_std) and args.yaw_moment_std >= 0):
+        raise ValueError(f'--yaw-moment-std must not be negative, got {args.yaw_moment_std}')
+    sensors = SENSORS
+    if args.sensors is not None:
+        text = args.sensors.strip()
+        sensors = () if text.lower() == 'none' else tuple(
+            n.strip() for n in text.split(',') if n.strip())
+        unknown = [n for n in sensors if n not in SENSORS]
+        if unknown:
+            raise ValueError(f'--sensors: unknown sensor(s) {", ".join(unknown)} (known: '
+                             f'{", ".join(SENSORS)}, or none)')
+    options: Dict[str, object] = dict(
+        sensors=sensors, min_speed=args.min_speed,
+        disturbances=DisturbancePrior(moment_std=args.yaw_moment_std))
+    if args.vehicle is not None:
+        vehicle_file = load_vehicle(args.vehicle)
+        note = vehicle_file.defaulted_note()
+        if note:
+            print(f'{prog}: {note}', file=sys.stderr)
+        options['vehicle'] = vehicle_file.parameters
+    return options
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Build the argument parser of ``steer-fit``."""
     parser = _Parser(
@@ -247,27 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--jobs', type=int, default=None, metavar='J',
                         help='parallel processes in batch mode (default: CPUs, at most the '
                         'number of inputs)')
-    parser.add_argument('--vehicle', metavar='NAME|FILE', default=None,
-                        help='the car: a shipped vehicle (thesis-sedan, compact-hatchback) or '
-                        'a vehicle file (YAML/JSON, see steer_model.vehicles); default: the '
-                        'one a bag records, else thesis-sedan')
-    parser.add_argument('--speed', type=float, default=None, metavar='V',
-                        help='constant speed [m/s] of an input without a speed column '
-                        '(default: the vehicle\'s default speed)')
-    parser.add_argument('--sensors', default=None, metavar='LIST|none',
-                        help='vehicle sensors of the input the observer fuses, '
-                        f'comma-separated ({", ".join(SENSORS)}); none: the lateral error '
-                        'only (default: every one the input has)')
-    parser.add_argument('--yaw-moment-std', type=float, default=DisturbancePrior.moment_std,
-                        metavar='NM',
-                        help='yaw moments the car may meet [N m, one sigma] (side wind ahead '
-                        'of the centre of gravity, ruts); what the observer cannot see of them '
-                        'without a yaw-rate or heading sensor goes into the standard errors; '
-                        '0: every disturbance acts at the centre of gravity (default '
-                        f'{DisturbancePrior.moment_std:g})')
-    parser.add_argument('--min-speed', type=float, default=DEFAULT_MIN_SPEED, metavar='V',
-                        help='slower samples are left out (the single-track model fails '
-                        f'near standstill) [m/s] (default {DEFAULT_MIN_SPEED:g})')
+    add_vehicle_arguments(parser)
     parser.add_argument('--no-progress', action='store_true',
                         help='no progress bars on stderr')
     return parser
@@ -423,35 +475,9 @@ def _settings_from(args) -> FitSettings:
         raise ValueError(f'--population must be at least 2, got {args.population}')
     if args.generations is not None and args.generations < 0:
         raise ValueError(f'--generations must not be negative, got {args.generations}')
-    if args.speed is not None and not (np.isfinite(args.speed) and args.speed > 0):
-        raise ValueError(f'--speed must be a positive speed in m/s, got {args.speed}')
-    if not (np.isfinite(args.min_speed) and args.min_speed > 0):
-        raise ValueError(f'--min-speed must be positive, got {args.min_speed}')
-    if not (np.isfinite(args.yaw_moment_std) and args.yaw_moment_std >= 0):
-        raise ValueError(f'--yaw-moment-std must not be negative, got {args.yaw_moment_std}')
-    sensors = SENSORS
-    if args.sensors is not None:
-        text = args.sensors.strip()
-        sensors = () if text.lower() == 'none' else tuple(
-            n.strip() for n in text.split(',') if n.strip())
-        unknown = [n for n in sensors if n not in SENSORS]
-        if unknown:
-            raise ValueError(f'--sensors: unknown sensor(s) {", ".join(unknown)} (known: '
-                             f'{", ".join(SENSORS)}, or none)')
-    vehicle = None
-    if args.vehicle is not None:
-        vehicle_file = load_vehicle(args.vehicle)
-        note = vehicle_file.defaulted_note()
-        if note:
-            print(f'{PROG}: {note}', file=sys.stderr)
-        vehicle = vehicle_file.parameters
     options = dict(method=args.method, model=args.model, output=args.output,
                    population=args.population, generations=args.generations,
-                   seed=args.seed, initial_state=args.initial_state, sensors=sensors,
-                   min_speed=args.min_speed,
-                   disturbances=DisturbancePrior(moment_std=args.yaw_moment_std))
-    if vehicle is not None:
-        options['vehicle'] = vehicle
+                   seed=args.seed, initial_state=args.initial_state, **vehicle_options(args))
     return FitSettings(**options)
 
 

@@ -113,7 +113,8 @@ _IGNORED_KEYS = frozenset((
     'input', 'parameter_names', 'parameters', 'std', 'combinations', 'covariance',
     'correlation', 'identifiability', 'excitation', 'truth', 'euclidean_distance',
     'relative_error', 'combination_relative_error', 'ga', 'lm', 'lm_screening',
-    'basin_check', 'initial_state', 'repetitions', 'settings', 'unidentifiable', 'weak'))
+    'basin_check', 'initial_state', 'repetitions', 'settings', 'unidentifiable', 'weak',
+    'determined', 'speed_range', 'sensors', 'observer_growth', 'input_noise'))
 
 
 def _schema() -> pa.Schema:
@@ -131,7 +132,11 @@ def _schema() -> pa.Schema:
     for name in COMBINATION_NAMES:
         if name not in FULL_PARAMETER_NAMES:
             fields += [(name, f64), (f'{name}_std', f64)]
-    fields += [('unidentifiable', string), ('weak', string)]
+    fields += [('unidentifiable', string), ('weak', string), ('determined', string)]
+    fields += [('vehicle', string), ('reference_speed', f64), ('speed_min', f64),
+               ('speed_max', f64), ('excluded_samples', i64), ('sensors', string),
+               ('observer_growth_max', f64), ('input_noise_curvature', f64),
+               ('input_noise_wheel_angle', f64), ('input_noise_speed', f64)]
     for output in ('torque', 'wheel_angle'):
         fields.append((f'vaf_{output}', f64))
     for signal in ('torque', 'wheel_angle', 'lateral_error'):
@@ -435,6 +440,12 @@ class FitTask:
         Window length and hop [s]; ``None``: the whole input is one fit.
     topics : dict or None
         ``--topic`` overrides for bags.
+    speed : float or None
+        Constant speed [m/s] of an input without a speed signal
+        (``--speed``); ``None``: the vehicle's default.
+    vehicle_given : bool
+        ``settings.vehicle`` was asked for (``--vehicle``); otherwise a bag
+        that records its vehicle is fitted with that one, as ``steer-fit`` does.
     """
 
     path: str
@@ -448,6 +459,8 @@ class FitTask:
     window_s: Optional[float] = None
     hop_s: Optional[float] = None
     topics: Optional[Dict[str, str]] = None
+    speed: Optional[float] = None
+    vehicle_given: bool = False
 
     @property
     def key(self) -> str:
@@ -524,7 +537,11 @@ def flatten_document(document: Mapping) -> dict:
       ``vaf_closed_loop_lateral_error``, ``whiteness_p_value``,
       ``residual_whiteness_torque_std_inflation``, ``noise_model_order``,
       ...; lists such as the noise model's coefficients are left out);
-    * ``unidentifiable``, ``weak`` -> comma-separated names;
+    * ``unidentifiable``, ``weak``, ``sensors`` -> comma-separated names;
+      ``determined`` -> the names determined, comma-separated;
+      ``speed_range`` -> ``speed_min``, ``speed_max``; ``observer_growth`` ->
+      its largest factor ``observer_growth_max``; ``input_noise`` ->
+      ``input_noise_<signal>``;
       ``excitation.ok`` -> ``excitation_ok``; ``settings.initial_state`` ->
       ``initial_state_mode``; the number of ``repetitions``.
 
@@ -555,9 +572,19 @@ def flatten_document(document: Mapping) -> dict:
             row[name] = _scalar(combination.get('value'))
         if row.get(f'{name}_std') is None:
             row[f'{name}_std'] = _scalar(combination.get('std'))
-    for key in ('unidentifiable', 'weak'):
+    for key in ('unidentifiable', 'weak', 'sensors'):
         if key in document:
             row[key] = ','.join(document.get(key) or ())
+    if 'determined' in document:
+        row['determined'] = ','.join(n for n, ok in (document.get('determined') or {}).items()
+                                     if ok)
+    if document.get('speed_range'):
+        row['speed_min'], row['speed_max'] = (_scalar(v) for v in document['speed_range'])
+    growth = [v for v in (document.get('observer_growth') or {}).values() if v is not None]
+    if growth:
+        row['observer_growth_max'] = float(max(growth))
+    for name, value in (document.get('input_noise') or {}).items():
+        row[f'input_noise_{name}'] = _scalar(value)
     excitation = document.get('excitation')
     if isinstance(excitation, Mapping) and 'ok' in excitation:
         row['excitation_ok'] = bool(excitation['ok'])
@@ -612,10 +639,10 @@ def _one_numba_thread() -> None:
 
 
 def _fitted_row(task: FitTask, table, note, started: float, index: int = 0,
-                input_note: Optional[str] = None) -> dict:
+                input_note: Optional[str] = None, settings=None) -> dict:
     from .cli import _document
     from .estimation import estimate
-    result = estimate(table, task.settings, task.repetitions, progress=False)
+    result = estimate(table, settings or task.settings, task.repetitions, progress=False)
     row = flatten_document(_document(task.path, result, note, input_note))
     row.update(_provenance(task, index, float(table.t[0]), float(table.t[-1])))
     row.update({'task_wall_time': time.perf_counter() - started,
@@ -633,20 +660,27 @@ def load_prepared(task: FitTask):
 
     Returns
     -------
-    (SignalTable or None, str or None, str or None, str or None)
+    (SignalTable or None, str or None, str or None, str or None, FitSettings)
         The prepared table, the resampling note, the error message (table
-        ``None``) of an input that cannot be read, and the input note (a bag
-        recovered from an unfinished recording; the ``input_note`` column).
+        ``None``) of an input that cannot be read, the input note (a bag
+        recovered from an unfinished recording; the ``input_note`` column),
+        and the settings to fit it with (a bag's recorded vehicle unless
+        ``task.vehicle_given``).
     """
-    from .cli import load_input
+    from .cli import _apply_speed, load_input
     from .estimation import prepare_window
     notes: List[str] = []
+    recorded: List = []
+    settings = task.settings
     try:
-        table = load_input(task.path, task.topics, notes)
-        table, note = prepare_window(table, task.settings)
-        return table, note, None, '; '.join(notes) or None
+        table = load_input(task.path, task.topics, notes, recorded)
+        if recorded and recorded[0] is not None and not task.vehicle_given:
+            settings = settings.replace(vehicle=recorded[0])
+        table = _apply_speed(table, settings, task.speed, task.path)
+        table, note = prepare_window(table, settings)
+        return table, note, None, '; '.join(notes) or None, settings
     except (InputDataError, ValueError, OSError) as error:
-        return None, None, _input_error(task, error), None
+        return None, None, _input_error(task, error), None, settings
 
 
 def fit_input(task: FitTask) -> List[dict]:
@@ -657,11 +691,12 @@ def fit_input(task: FitTask) -> List[dict]:
     """
     started = time.perf_counter()
     _one_numba_thread()
-    table, note, error, input_note = load_prepared(task)
+    table, note, error, input_note, settings = load_prepared(task)
     if error is not None:
         return [error_row(task, error)]
     try:
-        return [_fitted_row(task, table, note, started, input_note=input_note)]
+        return [_fitted_row(task, table, note, started, input_note=input_note,
+                            settings=settings)]
     except (InputDataError, ValueError) as failure:
         return [error_row(task, _input_error(task, failure), 0, float(table.t[0]),
                           float(table.t[-1]), input_note)]
@@ -676,7 +711,7 @@ def plan_windows(loaded, task: FitTask):
         ``(start, stop, t_start, t_end)`` per window (samples; seconds of
         the first and last sample), or why there are none.
     """
-    table, _, error, _ = loaded
+    table, _, error, _, _ = loaded
     if error is not None:
         return error
     t = np.asarray(table.t, dtype=float)
@@ -692,10 +727,10 @@ def fit_window(loaded, task: FitTask, index: int, start: int, stop: int) -> List
     """Worker: fit window ``index`` (samples ``start:stop``) of a loaded input; one row."""
     started = time.perf_counter()
     _one_numba_thread()
-    table, note, _, input_note = loaded
+    table, note, _, input_note, settings = loaded
     window = table.slice(start, stop)
     try:
-        return [_fitted_row(task, window, note, started, index, input_note)]
+        return [_fitted_row(task, window, note, started, index, input_note, settings)]
     except (InputDataError, ValueError) as failure:
         return [error_row(task, _input_error(task, failure), index, float(window.t[0]),
                           float(window.t[-1]), input_note)]

@@ -33,16 +33,19 @@ on stderr), 130 when interrupted (the inputs finished so far are written).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
 from typing import Optional
 
 from steer_model.io import InputDataError
+from steer_model.vehicles import VehicleFileError
 
 from .estimation import (INITIAL_STATE_CHOICES, METHOD_CHOICES, METHOD_DEFAULTS, MODEL_CHOICES,
                          OUTPUT_CHOICES, FitSettings)
 from . import fleet
+from .cli import add_vehicle_arguments, vehicle_options
 
 __all__ = ['build_parser', 'main']
 
@@ -129,6 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument('--initial-state', choices=INITIAL_STATE_CHOICES, default=None,
                      help="default: 'estimate' with --window-s (windows start while "
                      f"driving), else {FitSettings.initial_state!r}")
+    add_vehicle_arguments(fit)
     run = parser.add_argument_group('run')
     run.add_argument('--refit', choices=('none', 'errors', 'all'), default='none',
                      help='also refit inputs whose rows are current: those with an error, or '
@@ -167,6 +171,10 @@ def _settings_from(args) -> FitSettings:
     initial_state = args.initial_state or ('estimate' if args.window_s is not None else None)
     if initial_state is not None:
         changes['initial_state'] = initial_state
+    try:
+        changes.update(vehicle_options(args, PROG))
+    except (ValueError, VehicleFileError) as error:
+        raise UsageError(str(error)) from None
     settings = FitSettings(**changes)
     if args.window_s is not None and args.window_s < settings.min_duration:
         raise UsageError(f'--window-s {args.window_s:g} is shorter than the engine\'s '
@@ -182,7 +190,11 @@ def _config(args, settings: FitSettings, topics) -> dict:
             'initial_state': settings.initial_state, 'dt': settings.dt,
             'repetitions': args.repetitions, 'window_s': args.window_s,
             'hop_s': args.hop_s if args.window_s is None or args.hop_s is not None
-            else args.window_s, 'topics': topics or None}
+            else args.window_s, 'topics': topics or None,
+            'vehicle': settings.vehicle.numeric_dict() if args.vehicle is not None else None,
+            'speed': args.speed, 'sensors': list(settings.sensors),
+            'min_speed': settings.min_speed,
+            'disturbances': dataclasses.asdict(settings.disturbances)}
 
 
 def _topics_from(args):
@@ -212,7 +224,7 @@ def _build_tasks(inputs, args, settings, topics, config_hash):
         tasks.append(fleet.FitTask(
             item.path, item.input_format, digest, config_hash, driver,
             fleet.recorded_at(item.path), settings, args.repetitions, args.window_s,
-            args.hop_s, topics))
+            args.hop_s, topics, args.speed, args.vehicle is not None))
     if notes:
         path, note = notes[0]
         more = f' (and {len(notes) - 1} more input(s) alike)' if len(notes) > 1 else ''

@@ -312,6 +312,10 @@ def test_summary_pools_each_driver_and_writes_a_drivers_table(tmp_path, capsys):
     (['{dir}', '--summary', '{out}'], '--summary takes no INPUT'),
     (['{dir}', '--out', '{out}', '--drivers-out', '{dir}/d.parquet'],
      '--drivers-out goes with --summary'),
+    (['{dir}', '--out', '{out}', '--vehicle', 'no-such-car'], 'not a shipped vehicle'),
+    (['{dir}', '--out', '{out}', '--yaw-moment-std', '-1'], 'must not be negative'),
+    (['{dir}', '--out', '{out}', '--sensors', 'radar'], 'unknown sensor'),
+    (['{dir}', '--out', '{out}', '--speed', '0'], '--speed must be a positive speed'),
 ])
 def test_bad_usage_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     (tmp_path / 'empty').mkdir()
@@ -396,6 +400,28 @@ def test_row_holds_the_numbers_of_steer_fit_json(tmp_path, method):
     if method == 'closed-loop':
         assert row['whiteness_p_value'] == document['whiteness']['p_value']
         assert row['noise_model_order'] == document['noise_model']['order']
+        # issue 18: the car, the speed, the sensors, what was determined, the input noise
+        assert row['vehicle'] == document['vehicle'] == 'thesis-sedan'
+        assert row['reference_speed'] == document['reference_speed']
+        assert row['sensors'] == ','.join(document['sensors']) == 'lateral_error'
+        assert row['determined'] == ','.join(
+            n for n, ok in document['determined'].items() if ok)
+        assert row['excluded_samples'] == document['excluded_samples'] == 0
+        assert row['input_noise_wheel_angle'] == document['input_noise']['wheel_angle']
+
+
+def test_a_bag_of_another_car_at_a_varying_speed_is_fitted_as_recorded(tmp_path):
+    # no --vehicle: the bag records its car; the row says the car, the speeds, the sensors
+    bag = os.path.join(os.path.dirname(__file__), '..', '..', '..', 'bags',
+                       'compact_speed_sensors')
+    out = tmp_path / 'p.parquet'
+    assert main([bag, '--out', str(out), '--workers', '1'] + FAST) == 0
+    (row,) = pq.read_table(out).to_pylist()
+    assert row['error'] is None and row['vehicle'] == 'compact-hatchback'
+    assert row['speed_min'] < 15.0 < 25.0 < row['speed_max']
+    assert 'yaw_rate' in row['sensors'].split(',')
+    assert row['input_noise_wheel_angle'] == pytest.approx(1e-3, rel=0.2)
+    assert row['K_r'] > 0 and row['K_r_std'] is not None
 
 
 def test_windows_are_rows_with_the_initial_state_estimated(tmp_path):
@@ -558,7 +584,9 @@ def test_pooled_profiles_of_remnant_laden_drives_against_a_dask_scheduler(tmp_pa
     out, table = tmp_path / 'fleet.parquet', tmp_path / 'drivers.parquet'
     with _dask_cluster(tmp_path) as address, Client(address, timeout=30) as client:
         client.wait_for_workers(2, timeout=60)
-        assert main([str(data), '--out', str(out), '--scheduler', address, '--no-progress']) == 0
+        # the drives' gusts act at the centre of gravity: no yaw moment to allow for
+        assert main([str(data), '--out', str(out), '--scheduler', address, '--no-progress',
+                     '--yaw-moment-std', '0']) == 0
     rows = _rows(out)
     assert len(rows) == 10 and all(r['error'] is None for r in rows.values())
     assert main(['--summary', str(out), '--drivers-out', str(table)]) == 0

@@ -170,3 +170,19 @@ def test_wind_ahead_of_the_centre_of_gravity_needs_the_yaw_sensors():
     assert seen.refusal is None and _growth(seen) < 1.1
     std = {c['name']: c['std'] for c in seen.combinations}
     assert std['G*K_c'] < min(c['std'] for c in blind.combinations if c['name'] == 'G*K_c')
+
+
+def test_a_warm_start_carries_the_observer_covariance():
+    # the draws are the global fit's cost: a warm start a window later reuses them, scaled
+    # by the window lengths; with other sensors it draws its own
+    driver = _driver(8)
+    run, _ = remnant_drive(driver, 0.15, 1200.0, duration=50.0, seed=8, vehicle=COMPACT,
+                           wind_lever_arm=0.3, speed=20.0, sensors=True)
+    settings = FitSettings(vehicle=COMPACT, sensors=('yaw_rate',))
+    first = fit(run.slice(0, 3000), settings)
+    later = fit(run.slice(1000, 5000), settings, initial=first)
+    assert later.kind == 'warm_start'
+    assert np.allclose(later.observer_covariance, first.observer_covariance * 3000 / 4000)
+    other = fit(run.slice(1000, 5000), settings.replace(sensors=('yaw_rate', 'heading_error')),
+                initial=first)
+    assert not np.allclose(other.observer_covariance, later.observer_covariance)
