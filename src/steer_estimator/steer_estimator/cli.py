@@ -54,7 +54,7 @@ import numpy as np
 from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, check_magnitudes, \
     read_signal_csv
 from steer_model.lpv import DEFAULT_MIN_SPEED
-from steer_model.observer import SENSORS, DisturbancePrior
+from steer_model.observer import SENSORS, DisturbancePrior, ObserverSettings
 from steer_model.parameters import parse_parameter_string
 from steer_model.profiles import get_driver
 from steer_model.vehicles import VehicleFileError, load_vehicle
@@ -198,7 +198,7 @@ def add_vehicle_arguments(parser) -> None:
     """Add the car, speed and sensor options (shared by ``steer-fit`` and ``steer-fleet``).
 
     ``--vehicle``, ``--speed``, ``--sensors``, ``--yaw-moment-std``,
-    ``--min-speed``; :func:`vehicle_options` reads them.
+    ``--min-speed``, ``--sensor-noise``; :func:`vehicle_options` reads them.
     """
     parser.add_argument('--vehicle', metavar='NAME|FILE', default=None,
                         help='the car: a shipped vehicle (thesis-sedan, compact-hatchback) or '
@@ -221,6 +221,65 @@ def add_vehicle_arguments(parser) -> None:
     parser.add_argument('--min-speed', type=float, default=DEFAULT_MIN_SPEED, metavar='V',
                         help='slower samples are left out (the single-track model fails '
                         f'near standstill) [m/s] (default {DEFAULT_MIN_SPEED:g})')
+    parser.add_argument('--sensor-noise', default=None, metavar='FILE|NAME=STD,...',
+                        help='white noise of the observer\'s measurements, one sigma (SI: '
+                        'lateral_error [m], yaw_rate [rad/s], heading_error [rad], '
+                        'lateral_acceleration [m/s^2]): a YAML/JSON file of name: std, or '
+                        'name=std pairs (default: '
+                        + ', '.join(f'{n} {getattr(ObserverSettings, n + "_std"):g}'
+                                    for n in SENSOR_NOISE_NAMES) + ')')
+
+
+#: Measurements whose noise ``--sensor-noise`` sets (``ObserverSettings.<name>_std``).
+SENSOR_NOISE_NAMES = ('lateral_error',) + tuple(SENSORS)
+
+
+def parse_sensor_noise(text: str) -> Dict[str, float]:
+    """Read ``--sensor-noise``: a YAML/JSON file of ``name: std``, or ``name=std,...``.
+
+    Returns
+    -------
+    dict
+        Standard deviations [SI] by measurement (:data:`SENSOR_NOISE_NAMES`).
+
+    Raises
+    ------
+    ValueError
+        Unknown names, non-numbers, values that are not positive, an unreadable
+        file.
+    """
+    text = text.strip()
+    if os.path.isfile(text):
+        import yaml
+        try:
+            with open(text) as stream:
+                values = yaml.safe_load(stream)
+        except (OSError, yaml.YAMLError) as error:
+            raise ValueError(f'--sensor-noise {text}: {error}') from None
+        if not isinstance(values, dict):
+            raise ValueError(f'--sensor-noise {text}: expected a mapping of name: std')
+        source = text
+    else:
+        values, source = {}, '--sensor-noise'
+        for item in filter(None, (part.strip() for part in text.split(','))):
+            if '=' not in item:
+                raise ValueError(f'--sensor-noise: {item!r} is not name=std (or a file)')
+            name, value = (part.strip() for part in item.split('=', 1))
+            values[name] = value
+    result = {}
+    for name, value in values.items():
+        if name not in SENSOR_NOISE_NAMES:
+            raise ValueError(f'{source}: unknown measurement {name!r} (known: '
+                             f'{", ".join(SENSOR_NOISE_NAMES)})')
+        try:
+            std = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f'{source}: {name} must be a number, got {value!r}') from None
+        if not (np.isfinite(std) and std > 0):
+            raise ValueError(f'{source}: {name} must be a positive standard deviation, '
+                             f'got {value!r}')
+        result[name] = std
+    return result
 
 
 def vehicle_options(args, prog: str = PROG) -> Dict[str, object]:
@@ -229,8 +288,8 @@ def vehicle_options(args, prog: str = PROG) -> Dict[str, object]:
     Returns
     -------
     dict
-        ``sensors``, ``min_speed``, ``disturbances`` and (with ``--vehicle``)
-        ``vehicle``; the defaulted-fields note of a vehicle file is printed
+        ``sensors``, ``min_speed``, ``disturbances``, (with ``--vehicle``)
+        ``vehicle`` and (with ``--sensor-noise``) ``observer``; the defaulted-fields note of a vehicle file is printed
         on stderr.
 
     Raises
@@ -257,6 +316,9 @@ def vehicle_options(args, prog: str = PROG) -> Dict[str, object]:
     options: Dict[str, object] = dict(
         sensors=sensors, min_speed=args.min_speed,
         disturbances=DisturbancePrior(moment_std=args.yaw_moment_std))
+    if getattr(args, 'sensor_noise', None):
+        options['observer'] = ObserverSettings(**{
+            f'{n}_std': v for n, v in parse_sensor_noise(args.sensor_noise).items()})
     if args.vehicle is not None:
         vehicle_file = load_vehicle(args.vehicle)
         note = vehicle_file.defaulted_note()

@@ -194,7 +194,9 @@ def _config(args, settings: FitSettings, topics) -> dict:
             'vehicle': settings.vehicle.numeric_dict() if args.vehicle is not None else None,
             'speed': args.speed, 'sensors': list(settings.sensors),
             'min_speed': settings.min_speed,
-            'disturbances': dataclasses.asdict(settings.disturbances)}
+            'disturbances': dataclasses.asdict(settings.disturbances),
+            'observer': None if settings.observer is None
+            else dataclasses.asdict(settings.observer)}
 
 
 def _topics_from(args):

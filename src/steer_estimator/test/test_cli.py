@@ -206,6 +206,11 @@ def test_closed_loop_method_refuses_to_fit_the_wheel_angle(drive_csv, capsys):
     ['--truth', 'salvucci-gray'],
     ['--repetitions', '0'],
     ['--population', 'many'],
+    ['--sensor-noise', 'yaw_rate=0'],
+    ['--sensor-noise', 'radar=1'],
+    ['--sensor-noise', 'lateral_error'],
+    ['--yaw-moment-std', '-5'],
+    ['--vehicle', 'no-such-car'],
 ])
 def test_bad_arguments_exit_2_with_one_line(arguments, good_csv, tmp_path, capsys):
     out = tmp_path / 'out.json'
@@ -237,3 +242,17 @@ def test_truth_sets_and_loader_dispatch(good_csv):
     assert parse_truth('table-2-2', 'simplified') == {
         'K_p': 0.11, 'K_c': 7.78, 'T_I': 2.96, 'T_L': 1.53, 'tau_p': 0.001}
     assert len(load_input(good_csv)) == 2000
+
+
+def test_sensor_noise_from_a_file_or_pairs_reaches_the_observer(drive_csv, tmp_path, capsys):
+    noise_file = tmp_path / 'sensors.yaml'
+    noise_file.write_text('lateral_error: 0.004\nyaw_rate: 0.001\n')
+    for given, expected in ((str(noise_file), {'lateral_error_std': 0.004,
+                                               'yaw_rate_std': 0.001}),
+                            ('heading_error=0.003', {'heading_error_std': 0.003})):
+        out = tmp_path / 'fit.json'
+        assert main([drive_csv, *FAST, '--sensor-noise', given, '--yaw-moment-std', '0',
+                     '--json', str(out)]) == 0, capsys.readouterr().err
+        observer = json.loads(out.read_text())['settings']['observer']
+        for name, value in expected.items():
+            assert observer[name] == value
