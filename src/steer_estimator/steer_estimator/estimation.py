@@ -1306,14 +1306,15 @@ def _stable_starts(objective: WindowObjective, ga, count: int, distance: float) 
     return chosen
 
 
-def _objective(settings: FitSettings, inputs, targets, dt: float, decimation: int):
+def _objective(settings: FitSettings, inputs, targets, dt: float, decimation: int,
+               speed=None):
     """Make the window's objective: from rest, or with a fitted initial state."""
     if settings.initial_state == 'estimate':
         return InitialStateObjective(inputs, targets, dt, settings.model, settings.output,
-                                     settings.vehicle, decimation,
+                                     settings.vehicle, decimation, speed,
                                      burn_in=settings.initial_state_burn_in)
     return WindowObjective(inputs, targets, dt, settings.model, settings.output,
-                           settings.vehicle, decimation)
+                           settings.vehicle, decimation, speed)
 
 
 def _excitation_inputs(data: SignalTable, settings: FitSettings):
@@ -1404,17 +1405,18 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
         result.input_noise = None if input_noise is None else input_noise.to_json_dict()
         return result
     data = steady_speed(data, settings)
+    speed = None
     if data.speed is not None and not is_constant_speed(data.speed):
-        raise InputDataError('the thesis method simulates the vehicle at one speed and this '
-                             f'window\'s speed changes ({np.min(data.speed):.3g} to '
-                             f'{np.max(data.speed):.3g} m/s); use method closed-loop, which '
-                             'evaluates the model at the measured speed')
-    if data.speed is not None and float(data.speed[0]) != settings.vehicle.V_x:
+        # the identification structure at each interval's speed (a speed grid for the
+        # population); the combinations at the window's mean speed
+        speed = np.asarray(data.speed, dtype=float)
+        settings = settings.replace(vehicle=settings.vehicle.replace(V_x=float(np.mean(speed))))
+    elif data.speed is not None and float(data.speed[0]) != settings.vehicle.V_x:
         settings = settings.replace(vehicle=settings.vehicle.replace(V_x=float(data.speed[0])))
     excitation = _check_excitation(data, settings)
     u = np.column_stack([data.curvature, data.lateral_error]).astype(float)
     y = np.column_stack([data.torque, data.wheel_angle]).astype(float)
-    objective = _objective(settings, u, y, dt, 1)
+    objective = _objective(settings, u, y, dt, 1, speed)
     names = settings.parameter_names
     ga_history, ga_cost, ga_evaluations, seed = None, None, 0, None
     ga_objective = objective
@@ -1424,7 +1426,7 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
         rng = np.random.default_rng(seed)
         lower, upper = settings.bounds_arrays()
         ga_objective = objective if settings.ga_step == 1 else _objective(
-            settings, u, y, dt, settings.ga_step)
+            settings, u, y, dt, settings.ga_step, speed)
         ga = run_ga(ga_objective.costs, lower, upper, rng, settings.ga_population,
                     settings.ga_generations, settings.crossover_probability,
                     settings.ga_mutation_probability, settings.elites,
@@ -1471,6 +1473,8 @@ def fit(data: SignalTable, settings: Optional[FitSettings] = None, initial=None,
                      combo_errors, time.perf_counter() - start_time, seed, ga_history,
                      ga_evaluations, ga_cost, lm, objective.n_samples, dt, screening,
                      initial_state, method='thesis', reference_speed=settings.vehicle.V_x,
+                     speed_range=None if speed is None else (float(speed.min()),
+                                                             float(speed.max())),
                      vehicle=settings.vehicle.label)
 
 

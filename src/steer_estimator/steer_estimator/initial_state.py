@@ -31,9 +31,7 @@ from __future__ import annotations
 from typing import Optional, Tuple
 
 import numpy as np
-from steer_model.simulate import lsim, sum_squared_error
-
-from .objective import WindowObjective
+from .objective import WindowObjective, lsim, sum_squared_error
 
 __all__ = ['InitialStateObjective', 'project_out']
 
@@ -104,9 +102,11 @@ class InitialStateObjective(WindowObjective):
     def steady_states(self, parameters) -> np.ndarray:
         """Steady state ``-A^-1 B u(0)`` of the first input sample, shape (P, 8)."""
         from steer_model.statespace import build_system
+        vehicle = self.vehicle if self.speed is None else self.vehicle.replace(
+            V_x=float(self.speed[0]))
         with np.errstate(all='ignore'):
             system = build_system(np.atleast_2d(np.asarray(parameters, dtype=float)),
-                                  self.vehicle, self.model, 'ident', validate=False)
+                                  vehicle, self.model, 'ident', validate=False)
             rhs = -(system.B @ self.inputs[0])[..., None]
             states = np.zeros(system.A.shape[:-1])
             finite = np.all(np.isfinite(system.A), axis=(-2, -1)) & \

@@ -32,7 +32,11 @@ from typing import Optional, Tuple
 
 import numpy as np
 from steer_model.parameters import VehicleParameters, parameter_names
-from steer_model.simulate import discretize, lsim, sum_squared_error
+from steer_model.lpv import (GridSystem, grid_discretize, grid_lsim, grid_sum_squared_error,
+                             is_constant_speed)
+from steer_model.simulate import discretize
+from steer_model.simulate import lsim as _lsim
+from steer_model.simulate import sum_squared_error as _sum_squared_error
 from steer_model.statespace import build_system
 
 __all__ = [
@@ -54,6 +58,20 @@ PENALTY_COST_PER_OUTPUT = 1.0e3
 SANE_PARAMETER_RANGE = (1e-9, 1e6)
 
 
+def lsim(system, inputs, x0=None) -> np.ndarray:
+    """:func:`steer_model.simulate.lsim`, or :func:`steer_model.lpv.grid_lsim` on a grid."""
+    if isinstance(system, GridSystem):
+        return grid_lsim(system, inputs, x0)
+    return _lsim(system, inputs, x0)
+
+
+def sum_squared_error(system, inputs, targets, weights=None, x0=None) -> np.ndarray:
+    """:func:`steer_model.simulate.sum_squared_error`, or its speed-grid counterpart."""
+    if isinstance(system, GridSystem):
+        return grid_sum_squared_error(system, inputs, targets, weights, x0)
+    return _sum_squared_error(system, inputs, targets, weights, x0)
+
+
 class WindowObjective:
     """Normalized sum-of-squared-errors objective of one window, batched.
 
@@ -73,6 +91,11 @@ class WindowObjective:
     decimation : int
         Use every ``decimation``-th sample (exact zero-order hold at the
         coarser step ``decimation * dt``); 1 uses every sample.
+    speed : array_like, shape (N,), optional
+        Measured speed [m/s]: when it changes, the identification structure
+        is evaluated at each interval's speed (frozen-speed LPV, the
+        population discretized on a speed grid, :class:`steer_model.lpv.GridSystem`),
+        and ``vehicle.V_x`` is the reference speed of the combinations.
 
     Attributes
     ----------
@@ -87,7 +110,8 @@ class WindowObjective:
     """
 
     def __init__(self, inputs, targets, dt: float, model: str = 'full', output: str = 'both',
-                 vehicle: Optional[VehicleParameters] = None, decimation: int = 1):
+                 vehicle: Optional[VehicleParameters] = None, decimation: int = 1,
+                 speed=None):
         if output not in OUTPUT_CHOICES:
             raise ValueError(f'unknown output {output!r}: expected one of '
                              f'{", ".join(OUTPUT_CHOICES)}')
@@ -117,6 +141,11 @@ class WindowObjective:
                                  'identified')
         self.penalty = PENALTY_COST_PER_OUTPUT * len(self.output_index)
         self._residual_scale = 1.0 / np.sqrt(self.energy[self.output_index])
+        self.speed = None
+        if speed is not None and not is_constant_speed(speed):
+            self.speed = np.ascontiguousarray(np.asarray(speed, dtype=float)[::decimation])
+            if self.speed.shape != (self.n_samples,):
+                raise ValueError(f'speed must have {len(inputs)} samples, got {len(speed)}')
 
     @property
     def n_parameters(self) -> int:
@@ -135,21 +164,39 @@ class WindowObjective:
         return np.all(np.isfinite(parameters) & inside, axis=-1)
 
     def discrete_system(self, parameters):
-        """Discretized identification structure of a batch ``(P, n)`` of parameter sets."""
+        """Discretized identification structure of a batch ``(P, n)`` of parameter sets.
+
+        A :class:`steer_model.lpv.GridSystem` at a varying :attr:`speed`.
+        """
+        params = np.asarray(parameters, dtype=float)
         with np.errstate(all='ignore'):   # diverging members overflow; they are penalized
-            system = build_system(np.asarray(parameters, dtype=float), self.vehicle,
-                                  self.model, 'ident', validate=False)
+            if self.speed is not None:
+                return grid_discretize(
+                    lambda vehicle: build_system(np.atleast_2d(params), vehicle, self.model,
+                                                 'ident', validate=False),
+                    self.vehicle, self.speed, self.sample_time)
+            system = build_system(params, self.vehicle, self.model, 'ident', validate=False)
             return discretize(system, self.sample_time)
+
+    def _speeds_to_check(self):
+        """Vehicles at the speeds whose stability counts (the grid's ends and middle)."""
+        if self.speed is None:
+            return [self.vehicle]
+        low, high = float(np.min(self.speed)), float(np.max(self.speed))
+        return [self.vehicle.replace(V_x=v) for v in (low, 0.5 * (low + high), high)]
 
     def max_real_eigenvalue(self, parameters) -> np.ndarray:
         """Largest real part of the continuous-time eigenvalues [1/s], shape (P,)."""
+        params = np.atleast_2d(np.asarray(parameters, dtype=float))
+        worst = np.full(params.shape[0], -np.inf)
         with np.errstate(all='ignore'):
-            system = build_system(np.asarray(parameters, dtype=float), self.vehicle,
-                                  self.model, 'ident', validate=False)
-            finite = np.all(np.isfinite(system.A), axis=(-2, -1))
-            worst = np.full(system.A.shape[0], np.inf)
-            if np.any(finite):
-                worst[finite] = np.linalg.eigvals(system.A[finite]).real.max(axis=-1)
+            for vehicle in self._speeds_to_check():
+                system = build_system(params, vehicle, self.model, 'ident', validate=False)
+                finite = np.all(np.isfinite(system.A), axis=(-2, -1))
+                here = np.full(system.A.shape[0], np.inf)
+                if np.any(finite):
+                    here[finite] = np.linalg.eigvals(system.A[finite]).real.max(axis=-1)
+                worst = np.maximum(worst, here)
         return worst
 
     def costs(self, parameters) -> np.ndarray:

@@ -140,11 +140,24 @@ def test_bad_speeds_are_refused(bad, message):
         fit(run.replace(speed=speed), FitSettings())
 
 
-def test_the_thesis_method_says_it_needs_a_constant_speed():
-    run = closed_loop_run('smooth', 'curvy-road-speed', 20.0)
-    assert run.speed is not None
-    with pytest.raises(InputDataError, match='constant speed|speed changes'):
-        fit(run, FitSettings(method='thesis'))
+def test_the_thesis_method_at_a_varying_speed_separates_all_seven():
+    # the identification structure at each interval's speed (the GA's population on a
+    # speed grid): its own noise-free response at 17-23 m/s gives back all seven
+    from steer_model.lpv import discretize_varying, lsim_varying, speed_basis
+    driver = get_driver('smooth')
+    run = closed_loop_run('smooth', 'curvy-road-speed', 50.0)
+    assert np.ptp(run.speed) > 4.0
+    basis = speed_basis(lambda v: build_system(driver.values, v, 'full', 'ident'),
+                        VehicleParameters())
+    outputs = lsim_varying(discretize_varying(basis, run.speed, run.dt),
+                           np.column_stack([run.curvature, run.lateral_error]))
+    data = run.replace(torque=outputs[:, 0], wheel_angle=outputs[:, 1])
+    result = fit(data, FitSettings(method='thesis', population=60, generations=20,
+                                   initial_state='zero'), truth=driver.values)
+    assert result.identifiability.unidentifiable_names == []
+    assert result.speed_range == (float(run.speed.min()), float(run.speed.max()))
+    assert result.reference_speed == pytest.approx(float(np.mean(run.speed)))
+    assert max(abs(e) for e in result.relative_error.values()) < 1e-3, result.relative_error
 
 
 def _growth(result):

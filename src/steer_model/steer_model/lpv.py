@@ -45,6 +45,12 @@ __all__ = [
     'speed_basis',
     'VaryingSystem',
     'discretize_varying',
+    'GRID_SPACING',
+    'GridSystem',
+    'speed_grid',
+    'grid_discretize',
+    'grid_lsim',
+    'grid_sum_squared_error',
     'lsim_varying',
 ]
 
@@ -317,3 +323,191 @@ def lsim_varying(system: VaryingSystem, inputs, x0=None, return_states: bool = F
     _lsim_varying_kernel(system.A, system.B, system.B_next, system.index, system.C, system.D,
                          u, x, y, states)
     return (y, states) if return_states else y
+
+
+# --------------------------------------------------------------- a batch on a speed grid
+
+#: Default spacing [m/s] of :func:`grid_discretize`'s speed grid.
+GRID_SPACING = 0.25
+
+
+@dataclasses.dataclass(frozen=True)
+class GridSystem:
+    """A batch of discrete systems on a speed grid, interpolated sample by sample.
+
+    For a *population* of parameter sets (the thesis method's genetic
+    algorithm) one matrix exponential per member and sample would be too
+    many; the members are discretized at a few grid speeds instead, and each
+    interval's matrices are the quadratic (three-point Lagrange)
+    interpolation at its midpoint speed.  The discrete matrices are smooth in
+    the speed (affine in ``V`` and ``1/V`` before the exponential): measured
+    on the thesis's identification structure at 10 to 30 m/s, 100 Hz, the
+    simulated outputs are within 1e-5 of the frozen-speed ones on a 0.5 m/s
+    grid (linear interpolation: 2e-3).
+
+    Attributes
+    ----------
+    A, B : ndarray, shapes (P, G, n, n), (P, G, n, m)
+        Zero-order-hold matrices of each member at each grid speed.
+    C, D : ndarray, shapes (p, n), (p, m)
+        Output matrices (speed-independent, shared).
+    first : ndarray of int, shape (N - 1,)
+        First of the three grid speeds of each interval.
+    weights : ndarray, shape (N - 1, 3)
+        Their Lagrange weights at the interval's speed.
+    grid : ndarray, shape (G,)
+        The grid speeds [m/s].
+    dt : float
+        Sample time [s].
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    first: np.ndarray
+    weights: np.ndarray
+    grid: np.ndarray
+    dt: float
+
+    @property
+    def n_members(self) -> int:
+        """Return the number of parameter sets in the batch."""
+        return self.A.shape[0]
+
+
+def speed_grid(speed, spacing: float = GRID_SPACING) -> np.ndarray:
+    """Grid speeds over a speed signal's range, at most ``spacing`` apart, at least 3 [m/s]."""
+    speed = check_speed(speed)
+    low, high = float(np.min(speed)), float(np.max(speed))
+    count = max(3, int(np.ceil((high - low) / spacing - 1e-9)) + 1)
+    if high - low < 1e-9:
+        low, high = low - spacing, low + spacing
+    return np.linspace(low, high, count)
+
+
+def grid_discretize(build: Callable[[VehicleParameters], StateSpace],
+                    vehicle: VehicleParameters, speed, dt: float,
+                    spacing: float = GRID_SPACING) -> GridSystem:
+    """Discretize a batch at the grid speeds of a speed signal (zero-order hold).
+
+    Parameters
+    ----------
+    build : callable
+        ``build(vehicle)`` returns the continuous batch (``A`` of shape
+        (P, n, n)) at ``vehicle.V_x``.
+    vehicle : VehicleParameters
+        The car (its ``V_x`` is replaced by each grid speed).
+    speed : array_like, shape (N,)
+        Speed at each sample [m/s], positive.
+    dt : float
+        Sample time [s].
+    spacing : float
+        Largest distance between grid speeds [m/s].
+    """
+    speed = check_speed(speed)
+    grid = speed_grid(speed, spacing)
+    systems = [discretize(build(vehicle.replace(V_x=float(v))), dt) for v in grid]
+    A = np.stack([np.asarray(s.A, dtype=float).reshape((-1,) + s.A.shape[-2:])
+                  for s in systems], axis=1)
+    B = np.stack([np.asarray(s.B, dtype=float).reshape((-1,) + s.B.shape[-2:])
+                  for s in systems], axis=1)
+    middle = interval_speeds(speed) if speed.size > 1 else speed[:0]
+    step = grid[1] - grid[0]
+    nearest = np.clip(np.rint((middle - grid[0]) / step).astype(np.int64), 1, grid.size - 2)
+    first = nearest - 1
+    s = (middle - grid[nearest]) / step               # in [-1/2, 1/2] inside the grid
+    weights = np.column_stack([0.5 * s * (s - 1.0), 1.0 - s * s, 0.5 * s * (s + 1.0)])
+    template = systems[0]
+    return GridSystem(np.ascontiguousarray(A), np.ascontiguousarray(B),
+                      np.ascontiguousarray(template.C, dtype=float),
+                      np.ascontiguousarray(template.D, dtype=float),
+                      np.ascontiguousarray(first), np.ascontiguousarray(weights), grid,
+                      float(dt))
+
+
+@numba.njit(parallel=True, cache=True)
+def _grid_kernel(A, B, C, D, first, lagrange, u, x0, y, targets, weights,
+                 sse):  # pragma: no cover - compiled
+    # x[k+1] = A_k x[k] + B_k u[k], y[k] = C x[k] + D u[k], with A_k, B_k the Lagrange
+    # interpolation of grid speeds first[k] .. first[k] + 2; members in parallel.
+    # u (Pu, N, m) with Pu 1 (shared) or P; y (P, N, p) when stored; sse (P, p) when scored.
+    P, _, n, _ = A.shape
+    m = B.shape[3]
+    p = C.shape[0]
+    N = u.shape[1]
+    store = y.shape[1] == N
+    score = targets.shape[0] == N
+    stride = 0 if u.shape[0] == 1 else 1
+    for b in numba.prange(P):
+        x = x0[b].copy()
+        xn = np.empty(n)
+        ub = b * stride
+        for o in range(p):
+            sse[b, o] = 0.0
+        for k in range(N):
+            for o in range(p):
+                acc = 0.0
+                for j in range(n):
+                    acc += C[o, j] * x[j]
+                for i in range(m):
+                    acc += D[o, i] * u[ub, k, i]
+                if store:
+                    y[b, k, o] = acc
+                if score:
+                    d = acc - targets[k, o]
+                    sse[b, o] += weights[k] * d * d
+            if k == N - 1:
+                break
+            g = first[k]
+            w0 = lagrange[k, 0]
+            w1 = lagrange[k, 1]
+            w2 = lagrange[k, 2]
+            for r in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += (w0 * A[b, g, r, j] + w1 * A[b, g + 1, r, j]
+                            + w2 * A[b, g + 2, r, j]) * x[j]
+                for i in range(m):
+                    acc += (w0 * B[b, g, r, i] + w1 * B[b, g + 1, r, i]
+                            + w2 * B[b, g + 2, r, i]) * u[ub, k, i]
+                xn[r] = acc
+            for r in range(n):
+                x[r] = xn[r]
+
+
+def _grid_run(system: GridSystem, inputs, x0, store: bool, targets=None, weights=None):
+    P, _, n, _ = system.A.shape
+    p = system.C.shape[0]
+    u = np.asarray(inputs, dtype=float)
+    u3 = np.ascontiguousarray(u[None] if u.ndim == 2 else u.reshape((-1,) + u.shape[-2:]))
+    if u3.shape[0] not in (1, P) or u3.shape[2] != system.B.shape[3]:
+        raise ValueError(f'inputs of shape {u.shape} do not match the batch of {P} members '
+                         f'with {system.B.shape[3]} inputs')
+    N = u3.shape[1]
+    if system.first.size != max(N - 1, 0):
+        raise ValueError(f'the inputs have {N} samples and the speed {system.first.size + 1}')
+    x0a = np.zeros((P, n)) if x0 is None else np.ascontiguousarray(
+        np.broadcast_to(np.asarray(x0, dtype=float), (P, n)))
+    if targets is None:
+        targets_a, weights_a = np.empty((0, p)), np.empty(0)
+    else:
+        targets_a = np.ascontiguousarray(targets, dtype=float)
+        weights_a = np.ones(N) if weights is None else np.ascontiguousarray(weights, float)
+    y = np.empty((P, N if store else 0, p))
+    sse = np.empty((P, p))
+    with np.errstate(all='ignore'):
+        _grid_kernel(system.A, system.B, system.C, system.D, system.first, system.weights,
+                     u3, x0a, y, targets_a, weights_a, sse)
+    return y, sse
+
+
+def grid_lsim(system: GridSystem, inputs, x0=None) -> np.ndarray:
+    """Simulate a :class:`GridSystem` batch, shape (P, N, p) (as :func:`simulate.lsim`)."""
+    return _grid_run(system, inputs, x0, store=True)[0]
+
+
+def grid_sum_squared_error(system: GridSystem, inputs, targets, weights=None,
+                           x0=None) -> np.ndarray:
+    """Return the weighted sum of squared output errors of a batch, shape (P, p)."""
+    return _grid_run(system, inputs, x0, store=False, targets=targets, weights=weights)[1]

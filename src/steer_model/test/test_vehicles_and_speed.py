@@ -226,3 +226,32 @@ def test_random_drivers_keep_the_lane_over_a_speed_range():
         assert max_real_eigenvalue(driver.values, COMPACT.replace(V_x=speed), 'full',
                                    'closed') < -0.25
     assert json.dumps(driver.values)
+
+
+def test_a_population_on_a_speed_grid_is_the_frozen_speed_model():
+    # grid_lsim (quadratic interpolation between grid speeds, 0.25 m/s apart) against
+    # the exact frozen-speed discretization of every interval: within 3e-5 of the
+    # outputs' spread, member by member
+    from steer_model.lpv import (discretize_varying, grid_discretize, grid_lsim,
+                                 grid_sum_squared_error, lsim_varying, speed_basis)
+    from steer_model.profiles import get_driver
+    from steer_model.statespace import build_system
+    names = ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p', 'K_r', 'K_t')
+    rng = np.random.default_rng(4)
+    t = np.arange(4000) * 0.01
+    speed = 20.0 + 8.0 * np.sin(2 * np.pi * t / 40.0)
+    inputs = np.column_stack([0.002 * np.sin(0.3 * t), 0.1 * np.sin(0.7 * t)
+                              + 0.05 * np.sin(2.3 * t)])
+    members = [get_driver(n).values for n in ('smooth', 'tight')]
+    theta = np.array([[m[n] for n in names] for m in members])
+    grid = grid_discretize(lambda v: build_system(theta, v, 'full', 'ident', validate=False),
+                           VehicleParameters(), speed, 0.01)
+    simulated = grid_lsim(grid, inputs)
+    for member, values in zip(simulated, members):
+        basis = speed_basis(lambda v: build_system(values, v, 'full', 'ident'),
+                            VehicleParameters())
+        exact = lsim_varying(discretize_varying(basis, speed, 0.01), inputs)
+        assert np.all(np.abs(member - exact).max(axis=0) < 3e-5 * exact.std(axis=0))
+    targets = simulated[0] + rng.standard_normal(simulated[0].shape) * 1e-3
+    sse = grid_sum_squared_error(grid, inputs, targets)
+    assert np.allclose(sse, ((simulated - targets) ** 2).sum(axis=1))
