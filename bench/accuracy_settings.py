@@ -9,7 +9,7 @@ and without gusts, remnant low-passed at each ``--bandwidths``) fitted once
 per ``--settings`` entry, and per (settings, bandwidth, share) the published
 fits' mean |relative error| and 2-sigma coverage of the gains G*K_p, G*K_c,
 K_t and the time constants T_I, T_L, and the refusals, per remnant share
-and gusts (:func:`steer_estimator.accuracy.summarize`).
+and gusts (:func:`steer_experiments.accuracy.summarize`).
 
 Examples
 --------
@@ -31,7 +31,7 @@ import argparse
 import json
 import sys
 
-from steer_estimator.accuracy import QUANTITIES, accuracy_cases, run_accuracy, summarize
+from steer_experiments.accuracy import QUANTITIES, accuracy_cases, run_accuracy, summarize
 
 
 def _floats(text):

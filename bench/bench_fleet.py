@@ -8,7 +8,7 @@ closed loop is stable with a margin), ``--drives`` closed-loop drives each on
 the ``mixed-road`` scenario (seeded bends and gusts, a different seed per
 drive) with driver remnant ``--remnant`` -- as CSV files
 ``fleet/driver_NNN/drive_K.csv``, then fits it with ``steer-fleet``
-(:func:`steer_estimator.fleet_cli.main`, the real command) against a
+(:func:`steer_fleet.fleet_cli.main`, the real command) against a
 ``LocalCluster`` of 1 and of 2 workers (one thread each), and prints:
 
 * throughput (fits/s) per worker count and the parallel efficiency
@@ -54,8 +54,8 @@ from steer_model.parameters import FULL_PARAMETER_NAMES, VehicleParameters, \
 from steer_model.profiles import DriverSpec, SIMULATOR_PROFILES
 from steer_model.stability import max_real_eigenvalue
 
-from steer_estimator import fleet
-from steer_estimator.fleet_cli import main as steer_fleet
+from steer_fleet import fleet
+from steer_fleet.fleet_cli import main as steer_fleet
 
 QUANTITIES = fleet.IDENTIFIABLE_QUANTITIES
 STABILITY_MARGIN = 0.1      # slowest closed-loop pole's real part below -0.1 1/s
@@ -123,9 +123,9 @@ def run_once(root, out, workers, fit_options):
 def driver_accuracy(table_path, truth):
     """Relative errors of each driver's summary (``steer-fleet --summary``) against the truth.
 
-    Two statistics from one :func:`steer_estimator.fleet.summarize`:
+    Two statistics from one :func:`steer_fleet.fleet.summarize`:
     ``'median'`` (the median of the driver's accepted fits) and ``'pooled'``
-    (the pooled profile, :func:`steer_estimator.fleet.pooled_estimate`; its
+    (the pooled profile, :func:`steer_fleet.fleet.pooled_estimate`; its
     rows add ``coverage_2sigma``, the share of drivers whose truth lies
     within 1.96 of its standard errors).
 

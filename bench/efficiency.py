@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
 r"""Is the closed-loop method at the information limit?  Errors against each drive's bound.
 
-The accuracy Monte Carlo (:mod:`steer_estimator.accuracy`) says how far the
+The accuracy Monte Carlo (:mod:`steer_experiments.accuracy`) says how far the
 fits are from the truth; this says how far they *could* be.  For every drive
 (:func:`steer_model.datasets.remnant_drive`: 60 s of ``mixed-road``, remnant
 at ``--shares`` of the torque variance, gusts) it fits the driver with the
 default settings and computes the drive's own Cramér-Rao bound
-(:func:`steer_estimator.accuracy.cramer_rao_bound`, ``'joint'``: the noise
+(:func:`steer_experiments.accuracy.cramer_rao_bound`, ``'joint'``: the noise
 model estimated as well, as a real estimator must).  Per share and
 identifiable quantity it prints, over the fitted drives and over the
 published ones (not refused):
@@ -38,7 +38,7 @@ import argparse
 import json
 import sys
 
-from steer_estimator.accuracy import EFFICIENT_MEDIAN, QUANTITIES, accuracy_cases, \
+from steer_experiments.accuracy import EFFICIENT_MEDIAN, QUANTITIES, accuracy_cases, \
     run_accuracy, summarize
 
 NAMED = ('smooth', 'tight', 'relaxed', 'stiff')
@@ -63,7 +63,7 @@ def _drivers(text):
 
 
 def format_summary(summary) -> str:
-    """Text table of :func:`steer_estimator.accuracy.summarize` entries with bounds."""
+    """Text table of :func:`steer_experiments.accuracy.summarize` entries with bounds."""
     lines = []
     for entry in summary:
         lines.append(f'share {entry["remnant_share"]:.2f}, gusts {entry["gust_amplitude"]:.0f} '

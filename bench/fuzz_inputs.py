@@ -14,7 +14,7 @@ temporary directory (nothing is committed), and goes through three readers:
   milliseconds), for bag cases.  Passes when it exits 2 with exactly one
   ``[ERROR]`` line (``cannot play: ...``), or plays and exits 0 without one.
 * **steer-fleet's reader** -- the worker function
-  :func:`steer_estimator.fleet.fit_input` on a :class:`~steer_estimator.fleet.FitTask`
+  :func:`steer_fleet.fleet.fit_input` on a :class:`~steer_fleet.fleet.FitTask`
   built as ``steer-fleet`` builds it (content hash, driver id from the bag's
   metadata, recording time).  Passes when it returns one row whose ``error``
   is ``None`` (fitted) or one line naming the input.
@@ -914,7 +914,7 @@ def run_replay(path: Path, timeout: float) -> Outcome:
 
 def fleet_task(path: Path):
     """A FitTask for one input, built as steer-fleet builds it (hash, driver id, time)."""
-    from steer_estimator import fleet
+    from steer_fleet import fleet
     from steer_estimator.estimation import FitSettings
     item = fleet.discover_inputs([path])[0]
     try:
@@ -929,7 +929,7 @@ def fleet_task(path: Path):
 
 def run_fleet_reader(path: Path, timeout: float, fit: bool) -> Outcome:
     """steer-fleet's reader on one input: task planning and the worker function."""
-    from steer_estimator import fleet
+    from steer_fleet import fleet
     started = time.perf_counter()
     rows, trace = None, None
     with captured() as text:

@@ -1,4 +1,4 @@
-"""The Monte Carlo of FitSettings (``bench/accuracy_settings.py``, ``steer_estimator.accuracy``).
+"""The Monte Carlo of FitSettings (``bench/accuracy_settings.py``, ``steer_experiments.accuracy``).
 
 The engine's defaults (``noise_order``, ``profile_confidence``) were chosen by
 this Monte Carlo; here: a setting reaches the fit, rows of different settings
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from steer_estimator.accuracy import accuracy_cases, run_case, summarize
+from steer_experiments.accuracy import accuracy_cases, run_case, summarize
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -250,7 +250,7 @@ def test_over_topics_shared_mode_takes_about_authority_of_the_humans_torque(cont
 
 def test_the_control_demo_learns_shares_and_then_steers(context):
     # steer-demo --control, short: 20 s windows, remnant 10 % of the torque variance
-    from steer_estimator.demo import control_summary, run_control_loop
+    from steer_bringup.demo import control_summary, run_control_loop
     result = run_control_loop(duration=70.0, remnant=0.1, seed=2, shared_s=15.0,
                               estimator_parameters={'window_s': 20.0, 'hop_s': 5.0},
                               context=context, timeout=300.0)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from steer_model.datasets import remnant_drive
 
-from steer_estimator.accuracy import EFFICIENT_MEDIAN, QUANTITIES, AccuracyCase, \
+from steer_experiments.accuracy import EFFICIENT_MEDIAN, QUANTITIES, AccuracyCase, \
     cramer_rao_bound, run_case, summarize
 
 REPO = Path(__file__).resolve().parents[1]
@@ -46,7 +46,7 @@ def test_a_case_with_bound_carries_the_bound_of_its_own_drive():
 
 
 def test_a_bound_that_cannot_be_computed_leaves_the_fit(monkeypatch):
-    from steer_estimator import accuracy
+    from steer_experiments import accuracy
 
     def no_bound(*args, **kwargs):
         raise ValueError('the driver model is not finite at the true parameters')

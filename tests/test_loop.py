@@ -23,7 +23,7 @@ import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
-from steer_estimator.demo import run_loop, truth_at
+from steer_bringup.demo import run_loop, truth_at
 
 SWITCH_TIME = 60.0
 DURATION = 150.0

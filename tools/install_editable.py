@@ -13,6 +13,10 @@ the source tree. A package is reinstalled only when its packaging files
 (setup.py, setup.cfg, pyproject.toml, package.xml) or its set of Python
 package directories change, or its distribution
 has gone missing from the venv; the hashes live in ``<venv>/.steer-editable/``.
+After that, a package whose console scripts are missing from ``<venv>/bin``
+is installed again: a script that moved from one package to another (e.g.
+``steer-demo`` from steer_estimator to steer_bringup) is deleted when the
+package that had it is reinstalled, which may come after the new owner.
 
 Usage::
 
@@ -82,6 +86,11 @@ def packaging_hash(path):
 
 def is_installed(path):
     """Tell whether this venv has an editable install of the project at path."""
+    return installed_distribution(path) is not None
+
+
+def installed_distribution(path):
+    """Return the venv's editable distribution of the project at path, or None."""
     wanted = path.resolve().as_uri()
     for dist in importlib.metadata.distributions():
         text = dist.read_text('direct_url.json')
@@ -93,8 +102,34 @@ def is_installed(path):
             continue
         if (info.get('url', '').rstrip('/') == wanted
                 and info.get('dir_info', {}).get('editable')):
-            return True
-    return False
+            return dist
+    return None
+
+
+def missing_scripts(path):
+    """Return the console scripts of the project at path that are not in <venv>/bin."""
+    dist = installed_distribution(path)
+    if dist is None:
+        return ['(not installed)']
+    bin_dir = Path(sys.prefix) / 'bin'
+    return sorted(ep.name for ep in dist.entry_points
+                  if ep.group == 'console_scripts' and not (bin_dir / ep.name).exists())
+
+
+def install(name, path, stamp, digest):
+    """pip install -e path; return pip's exit code (the stamp is written on success)."""
+    print(f'install_editable: pip install -e {path}')
+    stamp.unlink(missing_ok=True)
+    cmd = [sys.executable, '-m', 'pip', 'install', '--quiet',
+           '--disable-pip-version-check', '--no-deps',
+           '--no-build-isolation', '-e', str(path)]
+    result = subprocess.run(cmd)
+    if result.returncode != 0:
+        print(f'install_editable: FAILED for {name} ({path})',
+              file=sys.stderr)
+        return result.returncode
+    stamp.write_text(digest + '\n')
+    return 0
 
 
 def main(argv=None):
@@ -122,17 +157,17 @@ def main(argv=None):
                 and stamp.read_text().strip() == digest and is_installed(path)):
             print(f'install_editable: {name} up to date')
             continue
-        print(f'install_editable: pip install -e {path}')
-        stamp.unlink(missing_ok=True)
-        cmd = [sys.executable, '-m', 'pip', 'install', '--quiet',
-               '--disable-pip-version-check', '--no-deps',
-               '--no-build-isolation', '-e', str(path)]
-        result = subprocess.run(cmd)
-        if result.returncode != 0:
-            print(f'install_editable: FAILED for {name} ({path})',
-                  file=sys.stderr)
-            return result.returncode
-        stamp.write_text(digest + '\n')
+        rc = install(name, path, stamp, digest)
+        if rc != 0:
+            return rc
+    for name, path in sorted(packages.items()):
+        missing = missing_scripts(path)
+        if missing:
+            print(f'install_editable: {name}: missing from {Path(sys.prefix) / "bin"}: '
+                  f'{", ".join(missing)}')
+            rc = install(name, path, stamp_dir / f'{name}.sha256', packaging_hash(path))
+            if rc != 0:
+                return rc
     return 0
 
 

@@ -9,24 +9,19 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/launch', ['launch/demo.launch.py',
-                                               'launch/control.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=False,
     maintainer='steer developers',
     maintainer_email='steer@example.com',
-    description='Parameter estimation of the cybernetic steering model (GA + LM), '
-                'uncertainty, identifiability and the steer-fit command.',
+    description='Parameter estimation of the cybernetic steering model, uncertainty, '
+                'identifiability, the steer-fit command and the estimator node.',
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'steer-fit = steer_estimator.cli:main',
-            'steer-fleet = steer_estimator.fleet_cli:main',
             'estimator = steer_estimator.estimator_node:main',
-            'steer-demo = steer_estimator.demo:main',
-            'steer-experiments = steer_estimator.experiments:main',
         ],
     },
 )

@@ -13,7 +13,7 @@ diagnostics (:class:`DiagnosticReport`, levels as ``diagnostic_msgs``).
 Fits run either in a worker thread (:meth:`OnlineEstimator.start`, what the
 node does: the intake never waits for a fit) or synchronously, one due
 window per call of :meth:`OnlineEstimator.run_due_fit` (tests, benchmarks,
-fault injection: :mod:`steer_estimator.faults`).  Each fit gives a
+fault injection: :mod:`steer_bringup.faults`).  Each fit gives a
 :class:`FitOutcome`: a published :class:`ProfileRecord` (plain values, what
 the ``DriverProfile`` message carries) or a rejection with its reason.
 

@@ -5,7 +5,6 @@ recorded curvature and lateral error, noise-free, from rest -- what the thesis's
 method is for.  The closed-loop method is tested in ``test_closed_loop.py``.
 """
 
-import dataclasses
 import json
 
 import numpy as np
@@ -344,7 +343,6 @@ def test_initial_state_estimation_removes_the_start_transient_bias():
 
 
 _REPRODUCE = """
-import dataclasses
 import json
 from steer_estimator import FitSettings, fit
 from steer_model.datasets import closed_loop_run
@@ -378,27 +376,3 @@ def test_a_window_over_max_window_samples_is_refused_before_the_fit():
                        r'fit takes at most 360000 .*\(steer-fleet --window-s\)'):
         validate_window(table)
     assert validate_window(table.slice(0, n)) == pytest.approx(0.01)   # exactly the limit
-
-
-def test_fleet_windows_of_an_input_longer_than_max_window_samples_are_fitted(tmp_path):
-    # the limit applies to one fit, not to the input: steer-fleet --window-s cuts it
-    from steer_estimator import fleet
-    from steer_estimator.estimation import MAX_WINDOW_SAMPLES, validate_window
-    from steer_model.io import write_signal_csv
-    n = MAX_WINDOW_SAMPLES + 6000
-    t = np.arange(n) * 0.01
-    wave = np.sin(t)
-    path = tmp_path / 'long.csv'
-    write_signal_csv(path, SignalTable(t, 1e-3 * wave, 0.1 * wave, wave, 0.01 * wave))
-    task = fleet.FitTask(str(path), 'csv', None, 'x', 'd', None, FitSettings(), 1,
-                         window_s=600.0)
-    loaded = fleet.load_prepared(task)
-    assert loaded[2] is None and len(loaded[0]) == n
-    windows = fleet.plan_windows(loaded, task)
-    assert len(windows) == 6
-    for start, stop, _, _ in windows:
-        validate_window(loaded[0].slice(start, stop))
-    whole = dataclasses.replace(task, window_s=None)
-    assert fleet.fit_input(whole)[0]['error'].endswith(
-        'one fit takes at most 360000 (memory grows with the window): fit it in windows '
-        '(steer-fleet --window-s)')

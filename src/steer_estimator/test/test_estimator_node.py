@@ -581,7 +581,7 @@ def test_a_topic_that_stops_and_returns_is_named_and_the_node_fits_again(context
 
 def test_the_sources_and_the_nodes_clocks_switching_between_wall_and_sim_time(context):
     from rosgraph_msgs.msg import Clock
-    from steer_estimator.faults import WALL_EPOCH_NS
+    WALL_EPOCH_NS = 1_717_200_000 * 10 ** 9     # 2024-06-01T00:00:00Z (as steer_bringup.faults)
     rows = simulated_rows(21.0, scenario='curvy-road')
     harness = Harness(context, window_s=6.0, hop_s=6.0, diagnostics_period_s=0.2, **FAST_GA)
     clock_pub = harness.feeder.create_publisher(Clock, '/clock', 10)

@@ -17,8 +17,8 @@ import time
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from steer_estimator import fleet
-from steer_estimator.fleet_cli import main
+from steer_fleet import fleet
+from steer_fleet.fleet_cli import main
 from steer_model.datasets import closed_loop_run
 from steer_model.io import write_signal_csv
 
@@ -67,7 +67,7 @@ def test_an_exception_during_the_write_leaves_the_previous_table(tmp_path, monke
 
 WRITER = textwrap.dedent('''
     import sys
-    from steer_estimator import fleet
+    from steer_fleet import fleet
     out, rows = sys.argv[1], int(sys.argv[2])
     tables = [fleet.rows_to_table([{'input': f'/drive_{k:06d}.csv', 'seed': g,
                                     'error': 'x' * 200 + str(k)} for k in range(rows)])
@@ -139,7 +139,7 @@ HELD_WRITE = textwrap.dedent('''
         time.sleep(600)
 
     pq.write_table = held
-    from steer_estimator.fleet_cli import main
+    from steer_fleet.fleet_cli import main
     sys.exit(main(sys.argv[2:]))
 ''')
 

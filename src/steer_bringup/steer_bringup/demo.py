@@ -221,7 +221,7 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
     from steer_common.qos import PROFILE_QOS
     from steer_sim.simulator_node import SimulatorNode
 
-    from .estimator_node import EstimatorNode, GROUND_TRUTH_TOPIC, PROFILE_TOPIC
+    from steer_estimator.estimator_node import EstimatorNode, GROUND_TRUTH_TOPIC, PROFILE_TOPIC
 
     own_context = context is None
     if own_context:
@@ -409,7 +409,7 @@ def run_control_loop(*, duration: float = 150.0, scenario: str = 'mixed-road',
     from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
     from steer_sim.simulator_node import SIGNAL_TOPICS, SimulatorNode
 
-    from .estimator_node import EstimatorNode, PROFILE_TOPIC
+    from steer_estimator.estimator_node import EstimatorNode, PROFILE_TOPIC
 
     if not 0.0 <= authority <= 1.0:
         raise ValueError(f'authority must be in [0, 1], got {authority!r}')
@@ -546,7 +546,7 @@ def run_control_loop(*, duration: float = 150.0, scenario: str = 'mixed-road',
 def control_summary(result: ControlResult, authority: float) -> List[str]:
     """Summarize each phase of a ``--control`` run against the human's noise-free drive."""
     import numpy as np
-    from .metrics import vaf
+    from steer_estimator.metrics import vaf
 
     lines = []
     sig, ref = result.signals, result.reference

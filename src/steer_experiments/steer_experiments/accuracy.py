@@ -157,7 +157,7 @@ def run_case(case: AccuracyCase) -> dict:
     from steer_model.datasets import random_driver
     from steer_model.profiles import get_driver
 
-    from .estimation import FitSettings, fit
+    from steer_estimator.estimation import FitSettings, fit
 
     row = dataclasses.asdict(case)
     try:
@@ -454,8 +454,8 @@ def cramer_rao_bound(data, truth, settings=None,
     """
     from steer_model.observer import ObserverSettings, VehicleObserver
 
-    from .closed_loop import DriverWindow, NoiseModel
-    from .estimation import FitSettings
+    from steer_estimator.closed_loop import DriverWindow, NoiseModel
+    from steer_estimator.estimation import FitSettings
 
     if not np.any(truth.remnant):
         raise ValueError('the drive has no remnant: the bound is zero')

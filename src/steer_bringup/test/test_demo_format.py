@@ -1,6 +1,6 @@
 """steer-demo table lines: each quantity with its standard error and its error to the truth."""
 
-from steer_estimator.demo import format_row, format_truth
+from steer_bringup.demo import format_row, format_truth
 
 
 def test_a_row_shows_value_sigma_relative_error_and_z():

@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from steer_estimator.experiments import ExperimentConfig, main, run_experiments
+from steer_experiments.experiments import ExperimentConfig, main, run_experiments
 
 
 @pytest.fixture(scope='module')

@@ -1,7 +1,7 @@
 """Launch the closed-loop simulator and the online estimator (two processes).
 
-    ros2 launch steer_estimator demo.launch.py
-    ros2 launch steer_estimator demo.launch.py realtime_factor:=0.0 duration:=150.0
+    ros2 launch steer_bringup demo.launch.py
+    ros2 launch steer_bringup demo.launch.py realtime_factor:=0.0 duration:=150.0
 
 The same loop as ``steer-demo`` (which runs both nodes in one process, here
 where ``ros2 launch`` is not available).  As fast as possible

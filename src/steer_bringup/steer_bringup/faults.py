@@ -42,9 +42,10 @@ from typing import Callable, Dict, Iterable, List, NamedTuple, Optional, Sequenc
 import numpy as np
 from steer_model.io import SignalTable
 
-from .estimation import fit
-from .online import DiagnosticReport, FitOutcome, OnlineConfig, OnlineEstimator, ProfileRecord
-from .window import SIGNALS
+from steer_estimator.estimation import fit
+from steer_estimator.online import (DiagnosticReport, FitOutcome, OnlineConfig, OnlineEstimator,
+                                    ProfileRecord)
+from steer_estimator.window import SIGNALS
 
 __all__ = [
     'WALL_EPOCH_NS', 'Sample', 'stream_from_table', 'corrupt', 'drop', 'delay', 'duplicate',

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from steer_estimator.sensitivity import plot_sobol, sobol_sensitivity
+from steer_experiments.sensitivity import plot_sobol, sobol_sensitivity
 from steer_model import get_driver
 from steer_model.datasets import thesis_step1_data
 

@@ -1,7 +1,7 @@
 """Launch the simulator, the online estimator and the controller (three processes).
 
-    ros2 launch steer_estimator control.launch.py
-    ros2 launch steer_estimator control.launch.py mode:=automated hands_off:=true \
+    ros2 launch steer_bringup control.launch.py
+    ros2 launch steer_bringup control.launch.py mode:=automated hands_off:=true \
         profile:=fit.json
 
 The loop of ``steer-demo --control``: the human drives; the estimator

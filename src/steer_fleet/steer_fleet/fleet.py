@@ -1,6 +1,6 @@
 """Fleet-scale fitting: many drives, one Parquet table of driver profiles (ROS-free).
 
-The pieces of ``steer-fleet`` (:mod:`steer_estimator.fleet_cli`) that do not
+The pieces of ``steer-fleet`` (:mod:`steer_fleet.fleet_cli`) that do not
 depend on the command line:
 
 * **Inputs** -- :func:`discover_inputs` finds the CSV files, rosbag2
@@ -56,7 +56,7 @@ import pyarrow as pa
 from steer_model.io import InputDataError, fsync_directory
 from steer_model.parameters import COMBINATION_NAMES, FULL_PARAMETER_NAMES
 
-from .estimation import FitSettings
+from steer_estimator.estimation import FitSettings
 
 __all__ = [
     'SCHEMA_VERSION',
@@ -187,7 +187,7 @@ class FleetInput:
 
 def input_suffixes() -> Tuple[str, ...]:
     """File suffixes that are inputs: those of :data:`steer_estimator.cli.INPUT_LOADERS`."""
-    from .cli import INPUT_LOADERS
+    from steer_estimator.cli import INPUT_LOADERS
     return tuple(sorted(k for k in INPUT_LOADERS if k.startswith('.')))
 
 
@@ -613,8 +613,8 @@ def _one_numba_thread() -> None:
 
 def _fitted_row(task: FitTask, table, note, started: float, index: int = 0,
                 input_note: Optional[str] = None) -> dict:
-    from .cli import _document
-    from .estimation import estimate
+    from steer_estimator.cli import _document
+    from steer_estimator.estimation import estimate
     result = estimate(table, task.settings, task.repetitions, progress=False)
     row = flatten_document(_document(task.path, result, note, input_note))
     row.update(_provenance(task, index, float(table.t[0]), float(table.t[-1])))
@@ -638,8 +638,8 @@ def load_prepared(task: FitTask):
         ``None``) of an input that cannot be read, and the input note (a bag
         recovered from an unfinished recording; the ``input_note`` column).
     """
-    from .cli import load_input
-    from .estimation import prepare_window
+    from steer_estimator.cli import load_input
+    from steer_estimator.estimation import prepare_window
     notes: List[str] = []
     try:
         table = load_input(task.path, task.topics, notes)

@@ -1,4 +1,4 @@
-# Fault injection into the ROS-free cores of the online loop (steer_estimator.faults):
+# Fault injection into the ROS-free cores of the online loop (steer_bringup.faults):
 # the estimator (OnlineEstimator, synchronous fits on a simulated wall clock) and the
 # controller (HumanLikeController).  For each fault: nothing escapes, the diagnostic names
 # the problem, the right samples are dropped and counted, and the cores are back to normal
@@ -10,9 +10,9 @@ import time
 import numpy as np
 import pytest
 from steer_controller import ControllerSettings, HumanLikeController, profile_from_text
-from steer_estimator import faults
-from steer_estimator.faults import (controller_rows, FailingFit, quantity_errors, run_controller,
-                                    run_estimator, stream_from_table, WALL_EPOCH_NS)
+from steer_bringup import faults
+from steer_bringup.faults import (controller_rows, FailingFit, quantity_errors, run_controller,
+                                  run_estimator, stream_from_table, WALL_EPOCH_NS)
 from steer_estimator.online import ERROR, OK, OnlineConfig, OnlineEstimator, WARN
 from steer_estimator.window import Outcome
 from steer_model.datasets import remnant_drive

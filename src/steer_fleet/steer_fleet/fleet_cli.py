@@ -14,9 +14,9 @@
     steer-fleet --summary PROFILES.parquet [--plot fleet.png] [--drivers-out DRIVERS.parquet]
 
 INPUTs are CSV files, rosbag2 directories, ``.mcap`` files, or directories
-searched recursively for them (:func:`steer_estimator.fleet.discover_inputs`).
+searched recursively for them (:func:`steer_fleet.fleet.discover_inputs`).
 Each input -- or each ``--window-s`` window of it -- becomes one row of the
-table (schema: :data:`steer_estimator.fleet.TABLE_SCHEMA`, documented in the
+table (schema: :data:`steer_fleet.fleet.TABLE_SCHEMA`, documented in the
 package README), built from the JSON document that ``steer-fit --json``
 writes.  The fits run on Dask: ``--scheduler`` connects to a running
 cluster (``dask scheduler`` / ``dask worker``), otherwise a ``LocalCluster``
@@ -40,8 +40,8 @@ from typing import Optional
 
 from steer_model.io import InputDataError
 
-from .estimation import (INITIAL_STATE_CHOICES, METHOD_CHOICES, METHOD_DEFAULTS, MODEL_CHOICES,
-                         OUTPUT_CHOICES, FitSettings)
+from steer_estimator.estimation import (INITIAL_STATE_CHOICES, METHOD_CHOICES, METHOD_DEFAULTS,
+                                        MODEL_CHOICES, OUTPUT_CHOICES, FitSettings)
 from . import fleet
 
 __all__ = ['build_parser', 'main']
@@ -67,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         'on a Dask cluster and collect the driver profiles in one Parquet table (one row per '
         'input or window); re-runs fit only new or changed inputs.',
         epilog='Exit codes: 0 all fitted, 1 some input failed (its row has the error), '
-        '2 bad usage.  Schema and semantics: src/steer_estimator/README.md.')
+        '2 bad usage.  Schema and semantics: src/steer_fleet/README.md.')
     parser.add_argument('input', metavar='INPUT', nargs='*',
                         help='CSV file, rosbag2 directory, .mcap file, or a directory searched '
                         'recursively for them')

@@ -1,6 +1,7 @@
 """steer-fleet: rows per drive from the steer-fit document, resume, errors, a killed worker."""
 
 import contextlib
+import dataclasses
 import datetime
 import hashlib
 import json
@@ -16,11 +17,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from steer_model.datasets import closed_loop_run
-from steer_model.io import write_signal_csv
+from steer_model.io import SignalTable, write_signal_csv
 
-from steer_estimator import fleet
 from steer_estimator.cli import main as steer_fit_main
-from steer_estimator.fleet_cli import main
+
+from steer_fleet import fleet
+from steer_fleet.fleet_cli import main
 
 BIN = os.path.dirname(sys.executable)
 GA = ['--population', '40', '--generations', '8']
@@ -575,3 +577,25 @@ def test_pooled_profiles_of_remnant_laden_drives_against_a_dask_scheduler(tmp_pa
             error = row[q] / truth[q] - 1.0
             z = (row[q] - truth[q]) / row[f'{q}_std']
             assert abs(error) <= 0.15 and abs(z) <= 3.5, (driver, q, error, z)
+
+
+def test_fleet_windows_of_an_input_longer_than_max_window_samples_are_fitted(tmp_path):
+    # the limit applies to one fit, not to the input: steer-fleet --window-s cuts it
+    from steer_estimator.estimation import FitSettings, MAX_WINDOW_SAMPLES, validate_window
+    n = MAX_WINDOW_SAMPLES + 6000
+    t = np.arange(n) * 0.01
+    wave = np.sin(t)
+    path = tmp_path / 'long.csv'
+    write_signal_csv(path, SignalTable(t, 1e-3 * wave, 0.1 * wave, wave, 0.01 * wave))
+    task = fleet.FitTask(str(path), 'csv', None, 'x', 'd', None, FitSettings(), 1,
+                         window_s=600.0)
+    loaded = fleet.load_prepared(task)
+    assert loaded[2] is None and len(loaded[0]) == n
+    windows = fleet.plan_windows(loaded, task)
+    assert len(windows) == 6
+    for start, stop, _, _ in windows:
+        validate_window(loaded[0].slice(start, stop))
+    whole = dataclasses.replace(task, window_s=None)
+    assert fleet.fit_input(whole)[0]['error'].endswith(
+        'one fit takes at most 360000 (memory grows with the window): fit it in windows '
+        '(steer-fleet --window-s)')

@@ -1,0 +1,26 @@
+from setuptools import find_packages, setup
+
+package_name = 'steer_experiments'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=False,
+    maintainer='steer developers',
+    maintainer_email='steer@example.com',
+    description='steer-experiments: the thesis reproduction, the accuracy Monte Carlo, '
+                'the Cramer-Rao bound and Sobol sensitivity (report/).',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'steer-experiments = steer_experiments.experiments:main',
+        ],
+    },
+)
