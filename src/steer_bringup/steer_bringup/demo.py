@@ -44,6 +44,8 @@ import threading
 import time
 from typing import Dict, List, Optional
 
+from steer_common.spin import quiet_stop, stop_requested
+
 __all__ = ['main', 'run_loop', 'run_control_loop', 'LoopResult', 'ControlResult']
 
 #: Identifiable quantities of the full model, in display order.
@@ -227,6 +229,8 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
     if own_context:
         rclpy.init()
         context = rclpy.get_default_context()
+        if stop_requested():    # SIGINT/SIGTERM before rclpy's handlers were installed
+            context.try_shutdown()
     result = LoopResult()
     lock = threading.Lock()
     nodes = []
@@ -419,6 +423,8 @@ def run_control_loop(*, duration: float = 150.0, scenario: str = 'mixed-road',
     if own_context:
         rclpy.init()
         context = rclpy.get_default_context()
+        if stop_requested():    # SIGINT/SIGTERM before rclpy's handlers were installed
+            context.try_shutdown()
     result = ControlResult()
     records = {name: {} for name in list(SIGNAL_TOPICS) + ['assist_torque']}
     last_estimate = {}
@@ -725,6 +731,12 @@ def _summary(result: LoopResult, switch_time: float) -> List[str]:
     return lines
 
 
+def _stopped() -> int:
+    """Say that a stop signal ended the run (the nodes are destroyed); return exit code 0."""
+    print('steer-demo: stopped (SIGINT or SIGTERM)', file=sys.stderr, flush=True)
+    return 0
+
+
 def _main_control(args) -> int:
     """``steer-demo --control``."""
     from rclpy.logging import LoggingSeverity
@@ -760,11 +772,18 @@ def _main_control(args) -> int:
                                   on_phase=on_phase,
                                   log_level=None if args.verbose else LoggingSeverity.WARN)
     except KeyboardInterrupt:
-        print('interrupted', file=sys.stderr)
-        return 130
+        return _stopped()
     except ValueError as exc:
+        if stop_requested():
+            return _stopped()
         print(f'steer-demo: {exc}', file=sys.stderr)
         return 2
+    except Exception:
+        if stop_requested():    # the loop, ended by the stop, raised (a shut-down context)
+            return _stopped()
+        raise
+    if stop_requested():
+        return _stopped()
     print(f'done in {result.wall_time:.1f} s wall: {len(result.profiles)} profiles, '
           f'controller {result.controller_counters.get("samples", 0)} samples, '
           f'{result.controller_counters.get("limited", 0)} limited, '
@@ -779,8 +798,9 @@ def _main_control(args) -> int:
     return 0 if result.automated_from is not None else 1
 
 
+@quiet_stop
 def main(argv: Optional[list] = None) -> int:
-    """Run the demo loop; return the exit code."""
+    """Run the demo loop; return the exit code (0 also when stopped by SIGINT or SIGTERM)."""
     args = _parser().parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if args.control:
@@ -815,11 +835,18 @@ def main(argv: Optional[list] = None) -> int:
                           on_profile=on_profile, on_truth=on_truth,
                           log_level=None if args.verbose else LoggingSeverity.WARN)
     except KeyboardInterrupt:
-        print('interrupted', file=sys.stderr)
-        return 130
+        return _stopped()
     except ValueError as exc:
+        if stop_requested():
+            return _stopped()
         print(f'steer-demo: {exc}', file=sys.stderr)
         return 2
+    except Exception:
+        if stop_requested():    # the loop, ended by the stop, raised (a shut-down context)
+            return _stopped()
+        raise
+    if stop_requested():
+        return _stopped()
     counters = result.counters
     fit_times = sorted(p['fit_wall_time'] for p in result.profiles)
     print(f'done: {len(result.profiles)} profiles published ({counters.get("global_fits", 0)} '

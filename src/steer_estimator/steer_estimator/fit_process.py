@@ -27,7 +27,9 @@ with the parent's ``sys.path``, talking over a socket pair framed by
 DDS threads.  Not :mod:`multiprocessing`'s ``spawn`` either: it re-runs the
 parent's main script in the child, so a user script that makes the node
 without an ``if __name__ == '__main__':`` guard would fail (checked).  The
-child ignores SIGINT (Ctrl-C stops the parent, which stops the child) and
+child runs in a session of its own, so the SIGINT and SIGTERM sent to the
+node's process group (Ctrl-C, ``ros2 launch``) do not reach it, also while it
+imports the engine: the parent stops it (:meth:`FitProcess.close`), and it
 exits when the parent's end of the socket closes.  A child that dies is
 reported as :class:`FitProcessError` for that fit and started anew for the
 next.
@@ -182,7 +184,8 @@ class FitProcess:
         try:
             process = subprocess.Popen(
                 [sys.executable, '-m', 'steer_estimator.fit_process', str(theirs.fileno())],
-                pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL)
+                pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
+                start_new_session=True)
         except OSError as exc:
             ours.close()
             raise FitProcessError(f'the fit process could not be started: {exc}') from None

@@ -68,6 +68,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from steer_common.bags import BagError, BagReader, PROFILE_TYPE, SCALAR_TYPE, topic_name
 from steer_common.parameter_ranges import float_range, int_range
 from steer_common.qos import CLOCK_QOS, DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
+from steer_common.spin import quiet_stop, stop_requested
 
 __all__ = ['GLOBAL_TOPICS', 'ReplayError', 'ReplayNode', 'UnknownMessageType',
            'import_message_type', 'main', 'publish_name', 'publisher_qos', 'qos_from_dict']
@@ -783,11 +784,13 @@ class ReplayNode(Node):
         self._diag_pub.publish(msg)
 
 
+@quiet_stop
 def main(args: Optional[List[str]] = None) -> int:
     """Play a bag until its end (or Ctrl-C with ``loop``); return the exit code.
 
-    0 at the end of the bag or on Ctrl-C, 2 for bad input (no or unreadable
-    bag, bad parameters, nothing playable, a bag found broken while playing).
+    0 at the end of the bag or on SIGINT or SIGTERM (once or repeated), 2 for
+    bad input (no or unreadable bag, bad parameters, nothing playable, a bag
+    found broken while playing).
     """
     args = list(sys.argv if args is None else args)
     logger = rclpy.logging.get_logger('replay')
@@ -802,6 +805,8 @@ def main(args: Optional[List[str]] = None) -> int:
     rclpy.init(args=args)
     node = None
     try:
+        if stop_requested():        # before rclpy's signal handlers were installed
+            return 0
         if len(positional) > 1:
             logger.error(f'cannot play: one bag expected, got {len(positional)} arguments '
                          f'({" ".join(positional)}); usage: replay BAG [--ros-args ...]')
@@ -811,6 +816,10 @@ def main(args: Optional[List[str]] = None) -> int:
         except ReplayError as exc:
             logger.error(f'cannot play: {exc}')
             return 2
+        except Exception:
+            if stop_requested() or not rclpy.ok():
+                return 0            # stopped while the bag was being loaded
+            raise
         # Exclude everything alive now (the imported libraries, the preloaded bag) from
         # garbage collection: a full collection of it takes ~50 ms here, which would
         # pause the playback thread and show as lag.
@@ -822,6 +831,10 @@ def main(args: Optional[List[str]] = None) -> int:
         return 2 if node.error else 0
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
+    except Exception:
+        if stop_requested() or not rclpy.ok():
+            return 0                # the loop ended by the stop raised (a shut-down context)
+        raise
     finally:
         if node is not None:
             node.destroy_node()
