@@ -1,0 +1,44 @@
+# Every parameter of the estimator and the controller with its default value: a
+# reference to copy from (tests/test_launch_files.py checks that it lists each declared
+# parameter with its default). Units are SI; "run time: no" parameters are read at start.
+# Meanings: README.md (Parameters), src/steer_estimator/README.md,
+# src/steer_controller/README.md; `ros2 param describe /estimator <name>`.
+estimator:
+  ros__parameters:
+    method: closed-loop           # closed-loop or thesis
+    model: full                   # full or simplified
+    output: both                  # torque, wheel_angle or both
+    initial_state: estimate       # thesis method: estimate or zero
+    window_s: 30.0                # identification window [s]
+    hop_s: 5.0                    # between the ends of consecutive windows [s]
+    rate_hz: 100.0                # model rate [Hz] (run time: no)
+    population: 0                 # GA of a global fit; 0 = the method's default
+    generations: 0
+    seed: 0
+    min_vaf: 50.0                 # publish only above this VAF [%]
+    fit_strategy: auto            # auto, global or warm_start
+    refit_vaf_drop: 5.0
+    refit_residual_ratio: 10.0
+    engine_options: ''            # further engine settings key=value,...
+    tolerance_s: 0.5
+    restart_threshold_s: 1.0
+    max_interpolate_s: 0.05
+    topic_timeout_s: 5.0
+    fit_isolation: process        # process or thread (run time: no)
+    use_ground_truth: true        # subscribe driver_profile/ground_truth (run time: no)
+    diagnostics_period_s: 1.0     # (run time: no)
+controller:
+  ros__parameters:
+    mode: shared                  # shared or automated
+    authority: 0.5                # shared mode: share of the controller's torque
+    min_damping: 0.04
+    blend_s: 2.0
+    max_torque: 5.0               # [N m]
+    max_torque_rate: 50.0         # [N m/s]
+    profile_timeout_s: 60.0       # 0 = a profile never goes stale
+    input_timeout_s: 0.2
+    fade_s: 0.5
+    profile: ''                   # '' = the estimator's driver_profile topic
+    rate_hz: 100.0                # (run time: no)
+    speed: 25.0                   # V_x of the vehicle model [m/s] (run time: no)
+    diagnostics_period_s: 1.0     # (run time: no)
