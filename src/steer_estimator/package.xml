@@ -25,8 +25,6 @@
   <test_depend>domain_coordinator</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>rosgraph_msgs</test_depend>
-  <!-- the node tests make their samples with the simulator's ClosedLoopSimulation -->
-  <test_depend>steer_sim</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -19,10 +19,10 @@ from steer_estimator import estimator_node
 from steer_estimator.estimation import FitSettings, fit
 from steer_estimator.estimator_node import (EstimatorConfigError, EstimatorNode, FitPolicy,
                                             main, SIGNAL_TOPICS)
+from steer_model.datasets import closed_loop_run
 from steer_model.io import SignalTable
 from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
 from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
-from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: I100
 
@@ -44,9 +44,13 @@ def context():
 
 
 def simulated_rows(duration, driver='tight', seed=4, remnant=0.002, scenario='mixed-road'):
-    sim = ClosedLoopSimulation(SimulationConfig(driver=driver, scenario=scenario, seed=seed,
-                                                remnant_std=remnant, duration=duration))
-    return [sim.step() for _ in range(sim.total_samples)]
+    # the simulator's samples without depending on it: steer_sim's ClosedLoopSimulation
+    # reproduces closed_loop_run sample for sample (steer_sim/test/test_simulation.py)
+    table = closed_loop_run(driver, scenario, duration, 0.01, seed, remnant)
+    columns = zip(table.t, table.curvature, table.lateral_error, table.torque, table.wheel_angle)
+    return [SimpleNamespace(index=n, t=float(t), curvature=float(c), lateral_error=float(e),
+                            torque=float(torque), wheel_angle=float(w))
+            for n, (t, c, e, torque, w) in enumerate(columns)]
 
 
 def table_of(rows):
