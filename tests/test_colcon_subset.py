@@ -49,8 +49,10 @@ import atexit, json, os, runpy, sys
 
 
 def _record():
-    modules = {name: getattr(module, '__file__', None) for name, module in list(sys.modules.items())}
-    with open(os.path.join(os.environ['STEER_MODULES_DIR'], 'node-%d.json' % os.getpid()), 'w') as f:
+    modules = {name: getattr(module, '__file__', None)
+               for name, module in list(sys.modules.items())}
+    path = os.path.join(os.environ['STEER_MODULES_DIR'], 'node-%d.json' % os.getpid())
+    with open(path, 'w') as f:
         json.dump({'modules': modules, 'path': sys.path, 'no_site': sys.flags.no_site}, f)
 
 
@@ -75,7 +77,7 @@ if 'steer_estimator.fit_process' in ' '.join(sys.orig_argv):
 
 
 def _colcon_build(base):
-    """Build the subset into ``base``; return the selected packages and the wall time."""
+    """Build the subset into ``base``; return the packages installed and the wall time."""
     env = {key: value for key, value in os.environ.items()
            if not key.startswith(('AMENT_', 'COLCON_', 'CMAKE_', 'PYTHONPATH', '_ROS_WHEELS'))}
     env.update(AMENT_PREFIX_PATH=str(VENV), CMAKE_PREFIX_PATH=str(VENV), VIRTUAL_ENV=str(VENV),
@@ -193,8 +195,8 @@ def test_the_estimator_runs_from_that_prefix_only_and_publishes_a_profile(subset
             for n in range(len(table)):
                 for signal_name in signals:
                     msg = ScalarStamped()
-                    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(n * 10_000_000,
-                                                                             10 ** 9)
+                    stamp = divmod(n * 10_000_000, 10 ** 9)
+                    msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
                     msg.value = float(columns[signal_name][n])
                     pubs[signal_name].publish(msg)
                 if n % 25 == 24:

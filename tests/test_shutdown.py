@@ -136,7 +136,7 @@ def test_a_stop_signal_to_the_group_ends_it_with_exit_code_0_and_no_traceback(ru
     text = run.text()
     assert run.ready_at is not None, f'{run.program} did not come up:\n{text[-3000:]}'
     assert run.returncode is not None, \
-        f'{run.program} still runs {EXIT_TIMEOUT:g} s after {run.sig} x{run.times}:\n{text[-3000:]}'
+        f'{run.program} runs on {EXIT_TIMEOUT:g} s after {run.sig} x{run.times}:\n{text[-3000:]}'
     assert run.returncode == 0, (run.returncode, text[-3000:])
     assert 'Traceback' not in text and 'Exception ignored' not in text, text[-3000:]
     if run.has_fit_process:
