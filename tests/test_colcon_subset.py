@@ -32,7 +32,6 @@ import sysconfig
 import time
 
 import domain_coordinator
-import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -76,26 +75,6 @@ if 'steer_estimator.fit_process' in ' '.join(sys.orig_argv):
 '''
 
 
-def _colcon_build(base):
-    """Build the subset into ``base``; return the packages installed and the wall time."""
-    env = {key: value for key, value in os.environ.items()
-           if not key.startswith(('AMENT_', 'COLCON_', 'CMAKE_', 'PYTHONPATH', '_ROS_WHEELS'))}
-    env.update(AMENT_PREFIX_PATH=str(VENV), CMAKE_PREFIX_PATH=str(VENV), VIRTUAL_ENV=str(VENV),
-               PATH=f'{VENV / "bin"}:{env.get("PATH", "/usr/bin:/bin")}')
-    start = time.monotonic()
-    result = subprocess.run(
-        [str(VENV / 'bin' / 'colcon'), '--log-base', str(base / 'log'), 'build',
-         '--base-paths', str(ROOT / 'src'), '--build-base', str(base / 'build'),
-         '--install-base', str(base / 'install'), '--metas', str(ROOT / 'colcon.meta'),
-         '--packages-up-to', 'steer_estimator',
-         '--event-handlers', 'desktop_notification-', 'console_stderr-',
-         '--cmake-args', f'-DPython3_EXECUTABLE={VENV / "bin" / "python3"}'],
-        cwd=base, env=env, capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-4000:]
-    built = {p.name for p in (base / 'install').iterdir() if p.is_dir()}
-    return built, time.monotonic() - start
-
-
 def _copy_numba_cache(install):
     """Give the fresh steer_model the numba cache of the source tree's (if it has one).
 
@@ -119,24 +98,19 @@ def _setup_environment(install):
     return dict(item.split('=', 1) for item in text.split('\0') if '=' in item)
 
 
-@pytest.fixture(scope='module')
-def subset(tmp_path_factory):
-    base = tmp_path_factory.mktemp('colcon_subset')
-    built, seconds = _colcon_build(base)
+def test_colcon_up_to_the_estimator_builds_only_its_four_packages(colcon_subset):
+    # the build itself: tests/conftest.py (started when collection ends)
+    _, built, seconds = colcon_subset
     print(f'colcon build --packages-up-to steer_estimator: {seconds:.1f} s')
-    return base, built
-
-
-def test_colcon_up_to_the_estimator_builds_only_its_four_packages(subset):
-    _, built = subset
     assert built == SUBSET
 
 
-def test_the_estimator_runs_from_that_prefix_only_and_publishes_a_profile(subset, tmp_path):
+def test_the_estimator_runs_from_that_prefix_only_and_publishes_a_profile(colcon_subset,
+                                                                          tmp_path):
     from steer_common.qos import PROFILE_QOS, SIGNAL_QOS
     from steer_model.datasets import closed_loop_run
     from steer_msgs.msg import DriverProfile, ScalarStamped
-    base, _ = subset
+    base, _, _ = colcon_subset
     install = base / 'install'
     _copy_numba_cache(install)
     env = _setup_environment(install)
