@@ -69,7 +69,7 @@ def run_case(case):
     from steer_model.datasets import random_driver, remnant_drive
     from steer_model.parameters import identifiable_combinations
     from steer_model.vehicles import load_vehicle
-    from steer_estimator.accuracy import cramer_rao_bound
+    from steer_experiments.accuracy import cramer_rao_bound
     from steer_estimator.estimation import FitSettings, fit
 
     vehicle = load_vehicle(case['vehicle']).parameters

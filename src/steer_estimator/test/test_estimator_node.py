@@ -19,11 +19,11 @@ from steer_estimator import estimator_node
 from steer_estimator.estimation import FitSettings, fit
 from steer_estimator.estimator_node import (EstimatorConfigError, EstimatorNode, FitPolicy,
                                             main, SIGNAL_TOPICS)
+from steer_model.datasets import closed_loop_run
 from steer_model.observer import DisturbancePrior
 from steer_model.io import SignalTable
 from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
 from steer_common.qos import DIAGNOSTICS_QOS, PROFILE_QOS, SIGNAL_QOS
-from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: I100
 
@@ -46,9 +46,13 @@ def context():
 
 
 def simulated_rows(duration, driver='tight', seed=4, remnant=0.002, scenario='mixed-road'):
-    sim = ClosedLoopSimulation(SimulationConfig(driver=driver, scenario=scenario, seed=seed,
-                                                remnant_std=remnant, duration=duration))
-    return [sim.step() for _ in range(sim.total_samples)]
+    # the simulator's samples without depending on it: steer_sim's ClosedLoopSimulation
+    # reproduces closed_loop_run sample for sample (steer_sim/test/test_simulation.py)
+    table = closed_loop_run(driver, scenario, duration, 0.01, seed, remnant)
+    columns = zip(table.t, table.curvature, table.lateral_error, table.torque, table.wheel_angle)
+    return [SimpleNamespace(index=n, t=float(t), curvature=float(c), lateral_error=float(e),
+                            torque=float(torque), wheel_angle=float(w))
+            for n, (t, c, e, torque, w) in enumerate(columns)]
 
 
 def table_of(rows):
@@ -592,7 +596,7 @@ def test_a_topic_that_stops_and_returns_is_named_and_the_node_fits_again(context
 
 def test_the_sources_and_the_nodes_clocks_switching_between_wall_and_sim_time(context):
     from rosgraph_msgs.msg import Clock
-    from steer_estimator.faults import WALL_EPOCH_NS
+    WALL_EPOCH_NS = 1_717_200_000 * 10 ** 9     # 2024-06-01T00:00:00Z (as steer_bringup.faults)
     rows = simulated_rows(21.0, scenario='curvy-road')
     harness = Harness(context, window_s=6.0, hop_s=6.0, diagnostics_period_s=0.2, **FAST_GA)
     clock_pub = harness.feeder.create_publisher(Clock, '/clock', 10)
