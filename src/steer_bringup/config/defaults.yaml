@@ -23,6 +23,14 @@ estimator:
     tolerance_s: 0.5
     restart_threshold_s: 1.0
     max_interpolate_s: 0.05
+    vehicle: ''                   # thesis-sedan, compact-hatchback or a vehicle file; '' = thesis-sedan (run time: no)
+    speed: 0.0                    # [m/s] of windows without vehicle/speed; 0 = the vehicle's default
+    min_speed: 5.0                # slower samples are left out of the fits [m/s]
+    sensors: yaw_rate,heading_error,lateral_acceleration   # fused when published, or none
+    lateral_error_std: 0.01       # sensor noise, 1 sigma [m]
+    yaw_rate_std: 0.002           # [rad/s]
+    heading_error_std: 0.002      # [rad]
+    lateral_acceleration_std: 0.05  # [m/s^2]
     topic_timeout_s: 5.0
     fit_isolation: process        # process or thread (run time: no)
     use_ground_truth: true        # subscribe driver_profile/ground_truth (run time: no)
@@ -40,5 +48,7 @@ controller:
     fade_s: 0.5
     profile: ''                   # '' = the estimator's driver_profile topic
     rate_hz: 100.0                # (run time: no)
-    speed: 25.0                   # V_x of the vehicle model [m/s] (run time: no)
+    vehicle: ''                   # as the estimator's (run time: no)
+    speed: 0.0                    # [m/s] when vehicle/speed is not published; 0 = the vehicle's (run time: no)
+    speed_band: 0.15              # a profile that holds at one speed assists within this share of it
     diagnostics_period_s: 1.0     # (run time: no)

@@ -7,6 +7,11 @@ estimator:
     # (README, Known limitations); the first profile comes a minute after the start.
     window_s: 60.0
     hop_s: 10.0
+    # your car: a vehicle file (YAML, see steer_model.vehicles) or a shipped one; the
+    # vehicle model must be right (README, Known limitations)
+    vehicle: thesis-sedan
+    # the sensors the observer fuses when the car publishes them (or none)
+    sensors: yaw_rate,heading_error,lateral_acceleration
     # no ground truth on a real car
     use_ground_truth: false
 controller:
@@ -14,5 +19,4 @@ controller:
     mode: shared                  # haptic shared control: assist = authority x its torque
     authority: 0.5
     max_torque: 5.0               # [N m]: the car's limit for an assist, if lower
-    # the speed of the vehicle model (observer, stability checks) [m/s]: your car's
-    speed: 25.0
+    vehicle: thesis-sedan         # the same car as the estimator's

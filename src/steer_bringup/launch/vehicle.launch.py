@@ -10,12 +10,14 @@
 No simulator: the four signals (``steer_msgs/ScalarStamped``, SI units, the
 sample time in ``header.stamp``) come from the car or the driving simulator,
 on the topics named by the ``*_topic`` arguments (the nodes' own names are
-the defaults).  Parameters come from ``params_file``, a ``ros__parameters``
-YAML with an ``estimator:`` and a ``controller:`` section (default: the
-package's ``config/vehicle.yaml``; ``config/defaults.yaml`` lists every
-parameter with its default).  ``use_sim_time:=true`` for a driving simulator
-that publishes ``/clock``.  The controller (``controller:=true``) takes the
-estimator's profiles and publishes its assist torque on ``assist_topic``.
+the defaults), and, where the car has them, its speed and the sensors the
+observer fuses (yaw rate, heading error, lateral acceleration).  Parameters
+come from ``params_file``, a ``ros__parameters`` YAML with an ``estimator:``
+and a ``controller:`` section (default: the package's ``config/vehicle.yaml``;
+``config/defaults.yaml`` lists every parameter with its default).
+``use_sim_time:=true`` for a driving simulator that publishes ``/clock``.  The
+controller (``controller:=true``) takes the estimator's profiles and
+publishes its assist torque on ``assist_topic``.
 """
 
 from launch import LaunchDescription
@@ -31,15 +33,22 @@ TOPICS = {
     'lateral_error_topic': ('vehicle/lateral_error', 'lateral error [m], left positive (input)'),
     'torque_topic': ('steering/torque', "the driver's steering-wheel torque [N m] (input)"),
     'wheel_angle_topic': ('steering/wheel_angle', 'steering-wheel angle [rad] (input)'),
+    'speed_topic': ('vehicle/speed', 'vehicle speed [m/s] (optional input)'),
+    'yaw_rate_topic': ('vehicle/yaw_rate', 'yaw rate [rad/s] (optional input)'),
+    'heading_error_topic': ('vehicle/heading_error', 'heading error [rad] (optional input)'),
+    'lateral_acceleration_topic': ('vehicle/lateral_acceleration',
+                                   'lateral acceleration [m/s^2] (optional input)'),
     'profile_topic': ('driver_profile', "the estimator's steer_msgs/DriverProfile (output; "
                                         "the controller's input)"),
     'status_topic': ('estimator/status', "the estimator's steer_msgs/EstimatorStatus (output)"),
     'assist_topic': ('steering/assist_torque', "the controller's assist torque [N m] (output)"),
 }
+OPTIONAL_TOPICS = ('speed_topic', 'yaw_rate_topic', 'heading_error_topic',
+                   'lateral_acceleration_topic')
 ESTIMATOR_TOPICS = ('curvature_topic', 'lateral_error_topic', 'torque_topic',
-                    'wheel_angle_topic', 'profile_topic', 'status_topic')
+                    'wheel_angle_topic', 'profile_topic', 'status_topic') + OPTIONAL_TOPICS
 CONTROLLER_TOPICS = ('curvature_topic', 'lateral_error_topic', 'wheel_angle_topic',
-                     'profile_topic', 'assist_topic')
+                     'profile_topic', 'assist_topic') + OPTIONAL_TOPICS
 
 
 def _remappings(names):
