@@ -939,7 +939,7 @@ def run_fleet_reader(path: Path, timeout: float, fit: bool) -> Outcome:
                 if fit:
                     rows = fleet.fit_input(task)
                 else:
-                    table, _, error, _ = fleet.load_prepared(task)
+                    table, _, error, _, _ = fleet.load_prepared(task)
                     rows = [fleet.error_row(task, error)] if error is not None else None
         except Hang as hang:
             trace = hang

@@ -298,10 +298,12 @@ def test_vehicle_launch_with_a_params_file_and_remapped_topics_publishes_a_profi
     from steer_msgs.msg import DriverProfile, ScalarStamped
     from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
     params = tmp_path / 'my_car.yaml'
-    # a short window and a small GA: a fit of about a second
+    # a short window and a small GA: a fit of about a second; the drive is noise-free, so the
+    # observer's error draws (a real car's sensor noise) are left out, as in the node's tests
     params.write_text(yaml.safe_dump({'estimator': {'ros__parameters': {
         'window_s': 10.0, 'hop_s': 10.0, 'population': 30, 'generations': 5, 'seed': 3,
-        'fit_isolation': 'thread', 'use_ground_truth': False}}}))
+        'fit_isolation': 'thread', 'use_ground_truth': False,
+        'engine_options': 'observer_draws=0'}}}))
     launched = Launched(VEHICLE, monkeypatch, params_file=str(params), **MY_CAR)
     (node,) = [n for n in launched.nodes if launched.condition(n)]
     estimator = _check_node(launched, node, context, tmp_path)
@@ -310,7 +312,8 @@ def test_vehicle_launch_with_a_params_file_and_remapped_topics_publishes_a_profi
     try:
         assert estimator.get_parameter('window_s').value == 10.0
         assert estimator.get_parameter('fit_isolation').value == 'thread'
-        signals = ('curvature', 'lateral_error', 'torque', 'wheel_angle')
+        # the four signals, the speed and a yaw-rate sensor, all on the car's own topics
+        signals = ('curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed', 'yaw_rate')
         pubs = {s: feeder.create_publisher(ScalarStamped, MY_CAR[f'{s}_topic'], SIGNAL_QOS)
                 for s in signals}
         profiles, default_profiles = [], []
@@ -341,10 +344,11 @@ def test_vehicle_launch_with_a_params_file_and_remapped_topics_publishes_a_profi
                         row.index * 10_000_000, 10 ** 9)
                     msg.value = float(getattr(row, signal))
                     pubs[signal].publish(msg)
-            sent = 4 * (start + len(chunk))
+            sent = len(signals) * (start + len(chunk))
             assert spin_until(lambda: sum(estimator.counters()['received'].values()) >= sent,
                               10.0), 'samples lost on the remapped topics'
         assert spin_until(lambda: profiles, 60.0), estimator.counters()
+        assert all(estimator.counters()['accepted'][s] == len(rows) for s in signals)
         (profile,) = profiles
         assert profile.source == DriverProfile.SOURCE_ESTIMATE
         assert (profile.window_end.sec, profile.window_end.nanosec) >= (9, 0)

@@ -283,14 +283,14 @@ def parse_sensor_noise(text: str) -> Dict[str, float]:
 
 
 def vehicle_options(args, prog: str = PROG) -> Dict[str, object]:
-    """FitSettings fields of :func:`add_vehicle_arguments`' options.
+    """Return the FitSettings fields of :func:`add_vehicle_arguments`' options.
 
     Returns
     -------
     dict
         ``sensors``, ``min_speed``, ``disturbances``, (with ``--vehicle``)
-        ``vehicle`` and (with ``--sensor-noise``) ``observer``; the defaulted-fields note of a vehicle file is printed
-        on stderr.
+        ``vehicle`` and (with ``--sensor-noise``) ``observer``; the
+        defaulted-fields note of a vehicle file is printed on stderr.
 
     Raises
     ------
