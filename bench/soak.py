@@ -483,6 +483,20 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
             values['backlog_assist'] = ctl['published'] - sim['assist_messages']
             return values
 
+        def topic_rows(sim, est, ctl):
+            # (topic, subscriber, published, received) of every topic the soak counts
+            n = sim['samples']
+            rows = [(SIGNAL_TOPICS[s], 'estimator', n, est['received'][s]) for s in SIGNALS]
+            rows += [(SIGNAL_TOPICS[s], 'controller', n, ctl[f'received_{s}'])
+                     for s in CONTROLLER_SIGNALS]
+            rows += [('steering/assist_torque', 'simulator', ctl['published'],
+                      sim['assist_messages']),
+                     (PROFILE_TOPIC, 'controller', est['published'], ctl['profiles_received']),
+                     (PROFILE_TOPIC, 'soak_monitor', est['published'], counts['profiles']),
+                     (GROUND_TRUTH_TOPIC, 'soak_monitor', sim['truths_published'],
+                      counts['truths'])]
+            return rows
+
         def take_sample(sim, est, ctl):
             status = proc_status()
             times = os.times()
@@ -605,9 +619,10 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
         while time.monotonic() < settle:
             executor.spin_once(timeout_sec=0.05)
             sim, est, ctl = snapshot_counts()
-            if not any(backlogs(sim, est, ctl).values()) and \
-                    ctl['published'] >= ctl['samples'] and estimator.idle() and \
-                    counts['profiles'] >= est['published']:
+            # every topic's count of every subscriber, the profiles and truths included
+            # (one profile still in flight to the controller was once counted lost)
+            if not any(p - r for _, _, p, r in topic_rows(sim, est, ctl)) and \
+                    ctl['published'] >= ctl['samples'] and estimator.idle():
                 break
         for _ in range(10):
             executor.spin_once(timeout_sec=0.01)
@@ -620,16 +635,7 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
         take_sample(sim, est, ctl)
         result.wall_time = time.monotonic() - start
         result.simulator, result.estimator, result.controller = sim, est, ctl
-        n = sim['samples']
-        rows = [(SIGNAL_TOPICS[s], 'estimator', n, est['received'][s]) for s in SIGNALS]
-        rows += [(SIGNAL_TOPICS[s], 'controller', n, ctl[f'received_{s}'])
-                 for s in CONTROLLER_SIGNALS]
-        rows += [('steering/assist_torque', 'simulator', ctl['published'],
-                  sim['assist_messages']),
-                 (PROFILE_TOPIC, 'controller', est['published'], ctl['profiles_received']),
-                 (PROFILE_TOPIC, 'soak_monitor', est['published'], counts['profiles']),
-                 (GROUND_TRUTH_TOPIC, 'soak_monitor', sim['truths_published'],
-                  counts['truths'])]
+        rows = topic_rows(sim, est, ctl)
         result.topics = [{'topic': topic, 'subscriber': who, 'published': int(p),
                           'received': int(r), 'lost': int(p - r)} for topic, who, p, r in rows]
         result.conditions['load_end'] = list(os.getloadavg())

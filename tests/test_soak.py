@@ -81,7 +81,7 @@ def test_no_sample_is_lost_on_any_topic(run):
     assert not run.timed_out
     samples = int(DURATION * 100)
     assert run.simulator['samples'] == samples and run.simulator['finished']
-    assert run.lost == 0, run.topics
+    assert run.lost == 0, [row for row in run.topics if row['lost']]
     # nobody else on the domain: one publisher per signal (cross-talk would show here)
     assert set(run.conditions['publishers'].values()) == {1}, run.conditions['publishers']
     rows = {(r['topic'], r['subscriber']): r for r in run.topics}
