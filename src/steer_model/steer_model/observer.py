@@ -927,8 +927,11 @@ class VehicleObserver:
         controller's observer); ``speed`` [m/s] and the sensors (keyword
         arguments of :data:`SENSORS`) as there.  The model (with or without
         the yaw moment) is chosen by the sensors of the first sample after
-        :meth:`reset`; a later sample without a sensor is corrected by the
-        others.  Non-finite values raise ``ValueError`` and change nothing.
+        :meth:`reset`; a yaw sensor that first comes later (topics start in
+        any order) adds the yaw moment to the state with its prior
+        (``yaw_moment_std``); a later sample without a sensor is corrected
+        by the others.  Non-finite values raise ``ValueError`` and change
+        nothing.
         """
         u = np.array([wheel_angle, curvature], dtype=float)
         names = ['lateral_error'] + [k for k in SENSORS if sensors.get(k) is not None]
@@ -945,6 +948,16 @@ class VehicleObserver:
             x[_LATERAL_ERROR] = z[0]
             P = _initial_covariance(self.settings, self._moment)
         else:
+            if not self._moment and self.settings.models_yaw_moment(names):
+                # a yaw-rate or heading sensor after the first sample: without the moment
+                # state a yaw moment (wind ahead of the centre of gravity) biases the
+                # heading for as long as the run lasts
+                n = self._x.size
+                self._x = np.append(self._x, 0.0)
+                grown = np.zeros((n + 1, n + 1))
+                grown[:n, :n] = self._P
+                grown[n, n] = self.settings.yaw_moment_std ** 2
+                self._P, self._moment = grown, True
             # the interval's speed, quantized as the windows' (:func:`_model`)
             interval = speed if self._speed_last == speed else float(
                 np.round(0.5 * (speed + self._speed_last) / SPEED_QUANTUM) * SPEED_QUANTUM)

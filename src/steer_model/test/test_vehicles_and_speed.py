@@ -207,6 +207,28 @@ def test_the_observer_at_a_changing_speed_and_sample_by_sample():
     assert np.all(np.abs(online - filtered.states) <= 1e-6 * scale)
 
 
+def test_a_yaw_rate_that_comes_after_the_first_sample_adds_the_yaw_moment_online():
+    # a controller's topics start in any order: the first samples may have no yaw rate yet
+    run = _cop_drive()
+    near = run.lateral_error / COMPACT.l_p + 2.0 * run.heading_error
+    observer = VehicleObserver(COMPACT, 0.01)
+    late = 5
+    errors = []
+    for n in range(run.t.size):
+        sensors = {'yaw_rate': float(run.yaw_rate[n])} if n >= late else {}
+        state = observer.update(float(run.wheel_angle[n]), float(run.curvature[n]),
+                                float(run.lateral_error[n]), **sensors)
+        errors.append(observer.near_angle(state) - near[n])
+    assert state.size == ObserverSettings().n_states(('lateral_error', 'yaw_rate'))
+    settled = np.array(errors[500:])
+    assert np.std(settled) < 0.01 * np.std(near)
+    # without the sensor the gusts' yaw moment biases the near-point angle
+    observer.reset()
+    alone = [observer.near_angle(observer.update(float(a), float(c), float(e))) - z
+             for a, c, e, z in zip(run.wheel_angle, run.curvature, run.lateral_error, near)]
+    assert np.std(alone[500:]) > 5 * np.std(settled)
+
+
 def test_observer_settings_are_checked():
     with pytest.raises(ValueError, match='yaw_moment_model'):
         ObserverSettings(yaw_moment_model='sometimes')
