@@ -28,6 +28,9 @@ not scored.
 Example (about 5 minutes on 2 cores)::
 
     .venv/bin/python bench/accuracy_sensors.py --drives 8 --json out/accuracy_sensors.json
+    # the table and the figure of a finished run
+    .venv/bin/python bench/accuracy_sensors.py --from-json out/accuracy_sensors.json \
+        --plot bench/figures/accuracy_sensors.png
 """
 
 import argparse
@@ -170,6 +173,54 @@ def summarize(rows):
     return summary, '\n'.join(lines)
 
 
+def plot_summary(rows, summary, path) -> None:
+    """Draw |error|/bound per sensor set (box plots) and the published share and coverage."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    speeds = sorted({entry['speed'] for entry in summary})
+    labels = list(SENSOR_SETS)
+    fig, axes = plt.subplots(2, len(speeds), figsize=(5.5 * len(speeds), 7.0), squeeze=False,
+                             sharey='row')
+    for column, speed in enumerate(speeds):
+        top, bottom = axes[0, column], axes[1, column]
+        scored = {label: [abs(q['error_over_bound']) for r in rows
+                          if 'error' not in r and r['speed'] == speed and
+                          r['sensors'] == label and r['refusal'] is None
+                          for q in r['quantities'].values() if q and q.get('determined', True)]
+                  for label in labels}
+        top.boxplot([scored[label] or [math.nan] for label in labels], whis=(5, 95),
+                    showfliers=True)
+        top.set_xticks(range(1, len(labels) + 1), labels)
+        top.axhline(1.0, color='0.5', lw=0.8, ls='--')
+        top.axhline(2.0, color='0.5', lw=0.8, ls=':')
+        top.set_title(f'{speed} speed: |error| / Cramer-Rao bound (states known)')
+        top.set_ylabel('|log error| / bound')
+        width = 0.8 / len(labels)
+        shares = sorted({entry['share'] for entry in summary if entry['speed'] == speed})
+        for k, label in enumerate(labels):
+            entries = {e['share']: e for e in summary
+                       if e['speed'] == speed and e['sensors'] == label}
+            x = np.arange(len(shares)) + (k - (len(labels) - 1) / 2) * width
+            published = [entries[s]['published'] / max(entries[s]['drives'], 1)
+                         if s in entries else math.nan for s in shares]
+            coverage = [entries[s]['coverage'] if s in entries and
+                        entries[s]['coverage'] is not None else math.nan for s in shares]
+            bars = bottom.bar(x, published, width, label=f'{label}: published', alpha=0.45)
+            bottom.plot(x, coverage, 'o', color=bars.patches[0].get_facecolor()[:3],
+                        label=f'{label}: 2-sigma coverage')
+        bottom.axhline(0.95, color='0.5', lw=0.8, ls='--')
+        bottom.set_xticks(range(len(shares)), [f'remnant {s:.0%}' for s in shares])
+        bottom.set_ylim(0, 1.05)
+        bottom.set_ylabel('share of windows / of quantities')
+        bottom.legend(fontsize=7, ncol=2, loc='center')
+    fig.suptitle('Accuracy by sensor set: random drivers, compact car, gusts 0.3 m ahead of the '
+                 'CG, realistic sensor noise, 60 s windows', fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main(argv=None) -> int:
     """Run the Monte Carlo; 0 when every case ran, 1 if any failed, 2 on bad usage."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -184,7 +235,23 @@ def main(argv=None) -> int:
                         help='noise-free sensors (what the sensor noise costs, by difference)')
     parser.add_argument('--workers', type=int, default=2, help='processes (default 2)')
     parser.add_argument('--json', metavar='FILE', help='write the rows and the summary')
+    parser.add_argument('--from-json', metavar='FILE',
+                        help='summarize (and --plot) the rows of a finished run; no fits')
+    parser.add_argument('--plot', metavar='PNG', help='draw the summary figure')
     args = parser.parse_args(argv)
+    if args.from_json:
+        try:
+            with open(args.from_json) as stream:
+                rows = json.load(stream)['rows']
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            print(f'accuracy_sensors: {args.from_json}: not a run of this script ({error})',
+                  file=sys.stderr)
+            return 2
+        summary, table = summarize(rows)
+        print(table)
+        if args.plot:
+            plot_summary(rows, summary, args.plot)
+        return 0
     try:
         shares = [float(v) for v in args.shares.split(',')]
         speeds = [v.strip() for v in args.speeds.split(',')]
@@ -212,6 +279,8 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, 'w') as stream:
             json.dump({'rows': rows, 'summary': summary}, stream, indent=1)
+    if args.plot:
+        plot_summary(rows, summary, args.plot)
     return 1 if failed else 0
 
 
