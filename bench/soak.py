@@ -624,6 +624,10 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
             if not any(p - r for _, _, p, r in topic_rows(sim, est, ctl)) and \
                     ctl['published'] >= ctl['samples'] and estimator.idle():
                 break
+        # the controller's idle timer publishes an assist every input_timeout_s once the
+        # drive has ended: stop it, then let what is in flight arrive, so that published
+        # and received count the same messages (one idle assist in flight was counted lost)
+        executor.remove_node(controller)
         for _ in range(10):
             executor.spin_once(timeout_sec=0.01)
         result.conditions['drain_wall_s'] = time.monotonic() - start - result.sim_wall_time

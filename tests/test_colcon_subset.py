@@ -133,7 +133,10 @@ def test_the_estimator_runs_from_that_prefix_only_and_publishes_a_profile(colcon
         node = subprocess.Popen(
             [sys.executable, '-S', str(tmp_path / 'run_recorded.py'), str(script),
              '--ros-args', '-p', 'window_s:=10.0', '-p', 'hop_s:=10.0', '-p', 'seed:=3',
-             '-p', 'population:=30', '-p', 'generations:=5', '-p', 'use_ground_truth:=false'],
+             '-p', 'population:=30', '-p', 'generations:=5', '-p', 'use_ground_truth:=false',
+             # the drive is noise-free, its wind at the centre of gravity (closed_loop_run):
+             # no yaw moment and no sensor noise for the observer's error to allow for
+             '-p', 'yaw_moment_std:=0.0', '-p', 'engine_options:=observer_draws=0'],
             cwd=tmp_path, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
             start_new_session=True)
         ctx = Context()
