@@ -1,0 +1,619 @@
+"""Pool one driver's window fits into a profile that converges, and detect a driver change.
+
+No ROS here: :class:`Accumulator` takes the engine's window fits
+(:class:`~steer_estimator.estimation.FitResult`) one hop after another --
+the online estimator's (:mod:`steer_estimator.online`) or ``steer-track``'s
+-- and keeps the pooled profile of the current driver.
+
+Coordinates.  The engine states a fit's covariance for ``log(theta)`` (its
+Levenberg-Marquardt works in log-parameters; :mod:`steer_estimator.identifiability`).
+The accumulator works in the logs of the *identifiable quantities*
+(:func:`quantity_names`: full model ``G*K_p``, ``G*K_c``, ``K_t``, ``T_I``,
+``T_L``, ``tau_p``; simplified model its five parameters): their covariance
+is the parameters' projected by the combinations' gradients
+(:func:`~steer_estimator.identifiability.combination_gradients`), which are
+orthogonal to the full model's unresolved direction.  The engine widens some
+standard errors after the covariance is formed (a relative floor, the
+profile likelihood of its basin check, engine step 7); the window's
+covariance keeps the projected *correlations* and takes the *stated*
+standard errors (:func:`window_information`), so a window counts with
+exactly the uncertainty it reports.
+
+Pooling (information form).  Window ``k`` gives ``phi_k`` (the logs) and
+``C_k``; its information is ``I_k = C_k^-1`` (zero in the quantities it
+has no standard error for).  The pool keeps ``I = sum w_k I_k``, ``h = sum
+w_k I_k phi_k`` and ``q = sum w_k phi_k' I_k phi_k``: the estimate is
+``phi = I^-1 h`` -- the information-weighted mean, the maximum-likelihood
+combination of independent windows of an unchanged driver -- and its
+covariance ``I^-1``.  Memory and cost per hop are those of a 6 x 6 matrix,
+whatever the length of the drive.
+
+* Only windows that do not overlap the last pooled one are pooled (a window
+  must start after the last pooled window ended), so no sample is counted
+  twice: with ``hop_s < window_s`` one window in ``window_s / hop_s`` is
+  pooled, the others are only tested.
+* Forgetting (:attr:`AccumulatorConfig.forgetting_s`, default off):
+  information of age ``a`` [s] (from its window's end to the newest
+  window's end) weighs ``w = exp(-a / forgetting_s)``, for a profile that
+  drifts slowly.  ``I^-1`` is then conservative for a driver that does not
+  drift (the true variance is ``I^-1 (sum w^2 I_k) I^-1 <= I^-1``).
+* Scatter (:attr:`AccumulatorConfig.scale_by_scatter`, default on): the
+  windows' scatter about the pool, ``Q = q - h' I^-1 h``, is chi-square with
+  ``sum rank(I_k) - rank(I)`` degrees of freedom if the windows' covariances
+  are right; where ``R^2 = Q / dof`` exceeds 1 (the windows scatter more than
+  they say) the pooled covariance is multiplied by ``R^2`` (Birge's ratio,
+  as ``steer-fleet``'s pooled drives).
+* Refused windows (:attr:`AccumulatorConfig.pool_refused`, default on): a
+  window refused *only* because it does not determine some quantity (the
+  engine's ``'the window does not determine the driver'``: e.g. T_I known to
+  40 %) still determines the others, and its large standard errors give
+  the poorly determined ones little weight: it is pooled.  Windows refused
+  for anything else -- too low a VAF (a window across a driver switch, a
+  fit that explains nothing), not closed-loop stable, innovations far from
+  white -- are not.
+
+Change detection.  Each new window with an estimate (also a refused one,
+as long as its fit is stable and has a covariance) is compared with the
+pool before it is pooled: over the quantities the window determines
+(:meth:`~steer_estimator.estimation.FitResult.determined`) and the pool
+has, ``d = phi_w - phi``, ``S = R^2 (C_w + I^-1)`` (``R^2 >= 1`` the pool's
+scatter ratio), ``chi2 = d' S^-1 d`` with ``dof = len(d)``.  Under an
+unchanged driver with honest standard errors ``chi2`` is chi-square with
+``dof`` degrees of freedom, so ``chi2 > chi2.ppf(1 - alpha, dof)`` has
+probability ``alpha`` (:attr:`AccumulatorConfig.alpha`) per test; a window
+that overlaps pooled data is correlated with the pool, which only makes
+the test conservative (``C_w + I^-1`` overstates ``var(d)``).  A change is
+announced after :attr:`AccumulatorConfig.consecutive` consecutive
+exceedances (which can only lower the false-alarm rate below ``alpha`` per
+hop).  An exceeding window is never pooled.  A change restarts the pool:
+the new driver's stint is taken to begin at the end of the last window that
+passed the test (the switch came after it, or near its end), and only
+windows that start after that are pooled for the new driver; until the
+first one, there is no accumulated profile.
+
+Units: times in seconds of the samples' clock; quantities SI (gains
+N m/rad, times s); the covariances are of natural logs (relative errors).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Dict, Optional, Tuple
+
+import numpy as np
+from steer_model.parameters import COMBINATION_NAMES, FULL_PARAMETER_NAMES
+
+from .identifiability import combination_gradients
+
+__all__ = [
+    'NOT_DETERMINED_PREFIX',
+    'quantity_names',
+    'WindowInformation',
+    'window_information',
+    'AccumulatorConfig',
+    'AccumulatedProfile',
+    'HopUpdate',
+    'Accumulator',
+]
+
+#: How the engine's refusal of a window that does not determine the driver begins
+#: (:func:`steer_estimator.estimation._closed_loop_refusal`); such windows may be pooled.
+NOT_DETERMINED_PREFIX = 'the window does not determine the driver'
+
+_FULL_QUANTITIES = COMBINATION_NAMES + ('T_I', 'T_L', 'tau_p')
+_SIMPLIFIED_QUANTITIES = ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')
+
+
+def quantity_names(model: str) -> Tuple[str, ...]:
+    """Return the identifiable quantities the accumulator pools for a model.
+
+    Parameters
+    ----------
+    model : {'full', 'simplified'}
+
+    Returns
+    -------
+    tuple of str
+        Full model: ``('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L', 'tau_p')``
+        (gains N m/rad at the window's reference speed, times s);
+        simplified: ``('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')``.
+    """
+    if model == 'full':
+        return _FULL_QUANTITIES
+    if model == 'simplified':
+        return _SIMPLIFIED_QUANTITIES
+    raise ValueError(f'unknown model {model!r}: expected full or simplified')
+
+
+@dataclasses.dataclass(frozen=True)
+class WindowInformation:
+    """One window's estimate in the accumulator's coordinates.
+
+    Attributes
+    ----------
+    names : tuple of str
+        :func:`quantity_names` of the model.
+    log_values : ndarray, shape (n,)
+        Natural logs of the quantities (SI units inside the log).
+    covariance : ndarray, shape (n, n)
+        Covariance of ``log_values``; rows and columns of quantities without
+        a standard error are 0 and :attr:`informed` is false there.
+    informed : ndarray of bool, shape (n,)
+        Quantities with a finite, positive standard error.
+    determined : ndarray of bool, shape (n,)
+        Quantities the window determines (relative standard error at most
+        the engine's ``max_relative_std``).
+    start_s, end_s : float
+        Stamps of the window's first and last sample [s].
+    """
+
+    names: Tuple[str, ...]
+    log_values: np.ndarray
+    covariance: np.ndarray
+    informed: np.ndarray
+    determined: np.ndarray
+    start_s: float
+    end_s: float
+
+    @property
+    def duration(self) -> float:
+        """Window length [s] (last minus first stamp)."""
+        return self.end_s - self.start_s
+
+    def information(self) -> np.ndarray:
+        """Return the information matrix ``C^-1`` (zero outside :attr:`informed`)."""
+        n = len(self.names)
+        info = np.zeros((n, n))
+        idx = np.flatnonzero(self.informed)
+        if idx.size:
+            info[np.ix_(idx, idx)] = np.linalg.inv(self.covariance[np.ix_(idx, idx)])
+        return info
+
+
+def _stated(result) -> Dict[str, Tuple[float, Optional[float]]]:
+    """Return the fit's quantities as name -> (value, stated standard error or None)."""
+    out = {}
+    for combination in result.combinations:
+        out[combination['name']] = (float(combination['value']), combination['std'])
+    for name in result.parameter_names:
+        if name not in out:
+            out[name] = (float(result.parameters[name]), result.std.get(name))
+    return out
+
+
+def window_information(result, start_s: float, end_s: float,
+                       max_relative_std: float = 0.3) -> Optional[WindowInformation]:
+    """Express a window fit in the accumulator's coordinates (module docstring).
+
+    Parameters
+    ----------
+    result : FitResult
+        A fit of the window (full or simplified model).
+    start_s, end_s : float
+        Stamps of the window's first and last sample [s].
+    max_relative_std : float
+        Relative one-sigma error up to which a quantity counts as
+        determined (the engine's ``FitSettings.max_relative_std``).
+
+    Returns
+    -------
+    WindowInformation or None
+        ``None`` when the fit gives no usable standard error at all.
+    """
+    names = quantity_names(result.model)
+    stated = _stated(result)
+    n = len(names)
+    parameter_names = tuple(result.parameter_names)
+    log_cov = np.asarray(result.uncertainty.log_covariance, dtype=float)
+    # rows: d log(quantity) / d log(theta)
+    rows = np.zeros((n, len(parameter_names)))
+    if result.model == 'full':
+        if parameter_names != FULL_PARAMETER_NAMES:
+            raise ValueError(f'unexpected parameter order {parameter_names}')
+        speed = result.reference_speed
+        if speed is None:
+            raise ValueError('a full-model fit without a reference speed')
+        gradients = combination_gradients(dict(result.parameters), float(speed))
+    else:
+        gradients = {}
+    for i, name in enumerate(names):
+        if name in gradients:
+            rows[i] = gradients[name]
+        else:
+            rows[i, parameter_names.index(name)] = 1.0
+    values = np.array([stated[name][0] for name in names], dtype=float)
+    relative = np.full(n, np.nan)
+    for i, name in enumerate(names):
+        std = stated[name][1]
+        if std is not None and values[i] > 0 and math.isfinite(std) and std > 0:
+            relative[i] = float(std) / values[i]
+    with np.errstate(invalid='ignore'):
+        projected = rows @ np.where(np.isfinite(log_cov), log_cov, 0.0) @ rows.T
+    scale = np.sqrt(np.clip(np.diag(projected), 0.0, None))
+    informed = np.isfinite(relative) & (scale > 0) & (values > 0)
+    if not informed.any():
+        return None
+    idx = np.flatnonzero(informed)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        correlation = projected[np.ix_(idx, idx)] / np.outer(scale[idx], scale[idx])
+    correlation = 0.5 * (correlation + correlation.T)
+    np.fill_diagonal(correlation, 1.0)
+    covariance = np.zeros((n, n))
+    block = correlation * np.outer(relative[idx], relative[idx])
+    # a correlation matrix that lost definiteness (the widened errors keep the local
+    # correlations) is pulled towards its diagonal until it is positive definite
+    shrink = 1.0
+    while np.linalg.eigvalsh(block).min() <= 1e-12 * np.max(np.diag(block)) and shrink > 0:
+        shrink = max(shrink - 0.1, 0.0)
+        c = correlation * shrink
+        np.fill_diagonal(c, 1.0)
+        block = c * np.outer(relative[idx], relative[idx])
+    covariance[np.ix_(idx, idx)] = block
+    determined = informed & (relative <= max_relative_std)
+    logs = np.where(values > 0, np.log(np.where(values > 0, values, 1.0)), np.nan)
+    return WindowInformation(names, logs, covariance, informed, determined,
+                             float(start_s), float(end_s))
+
+
+@dataclasses.dataclass(frozen=True)
+class AccumulatorConfig:
+    """Settings of an :class:`Accumulator`.
+
+    Attributes
+    ----------
+    forgetting_s : float
+        Time constant [s] of the exponential forgetting of old information;
+        0 or ``inf``: none (the default: everything since the driver took
+        the wheel counts).
+    alpha : float
+        False-alarm probability of one change test (0 < alpha < 1).
+    consecutive : int
+        Consecutive exceedances that announce a change (at least 1).
+    pool_refused : bool
+        Pool windows refused only for not determining the driver.
+    scale_by_scatter : bool
+        Multiply the pooled covariance by the windows' scatter ratio where
+        it exceeds 1 (and the change test's covariance by the same).
+    max_relative_std : float
+        Relative one-sigma error up to which a window determines a quantity
+        (the change test uses only those).
+    min_windows_for_test : int
+        Pooled windows needed before windows are tested against the pool.
+    """
+
+    forgetting_s: float = 0.0
+    alpha: float = 1e-3
+    consecutive: int = 2
+    pool_refused: bool = True
+    scale_by_scatter: bool = True
+    max_relative_std: float = 0.3
+    min_windows_for_test: int = 1
+
+    def __post_init__(self):
+        forgetting = float(self.forgetting_s)
+        if math.isnan(forgetting) or forgetting < 0:
+            raise ValueError(f'forgetting_s must be 0 (off) or positive, got {forgetting!r}')
+        if not 0.0 < float(self.alpha) < 1.0:
+            raise ValueError(f'alpha must be in (0, 1), got {self.alpha!r}')
+        if int(self.consecutive) < 1:
+            raise ValueError(f'consecutive must be at least 1, got {self.consecutive!r}')
+        if not float(self.max_relative_std) > 0:
+            raise ValueError(f'max_relative_std must be positive, got '
+                             f'{self.max_relative_std!r}')
+        if int(self.min_windows_for_test) < 1:
+            raise ValueError('min_windows_for_test must be at least 1')
+
+    @property
+    def forgetting(self) -> bool:
+        """Whether old information is forgotten."""
+        return 0.0 < float(self.forgetting_s) < math.inf
+
+
+@dataclasses.dataclass(frozen=True)
+class AccumulatedProfile:
+    """The pooled profile of the current driver.
+
+    Attributes
+    ----------
+    names : tuple of str
+        :func:`quantity_names`.
+    values : dict
+        Pooled estimate by name (SI); ``nan`` where no pooled window informs it.
+    std : dict
+        One-sigma standard errors (delta method from the log covariance) by
+        name; ``nan`` where uninformed.
+    log_covariance : ndarray, shape (n, n)
+        Covariance of the logs (``nan`` rows for uninformed quantities),
+        scatter-scaled.
+    data_s : float
+        Seconds of data pooled since the stint began (the pooled windows'
+        lengths, unweighted).
+    effective_s : float
+        The same weighted by the forgetting (equals ``data_s`` without it).
+    windows : int
+        Windows pooled since the stint began.
+    stint_start_s : float
+        Where the current driver's stint began [s]: the first stamp seen,
+        or the estimated change time.
+    end_s : float
+        End of the newest pooled window [s].
+    scatter_ratio : float
+        ``R^2 = Q / dof`` of the pooled windows (``nan`` with one window).
+    scale : float
+        Factor applied to the covariance (``max(1, R^2)`` with
+        :attr:`AccumulatorConfig.scale_by_scatter`, else 1).
+    """
+
+    names: Tuple[str, ...]
+    values: Dict[str, float]
+    std: Dict[str, float]
+    log_covariance: np.ndarray
+    data_s: float
+    effective_s: float
+    windows: int
+    stint_start_s: float
+    end_s: float
+    scatter_ratio: float
+    scale: float
+
+
+@dataclasses.dataclass(frozen=True)
+class HopUpdate:
+    """What one window did to the accumulator (:meth:`Accumulator.add`).
+
+    Attributes
+    ----------
+    window : WindowInformation or None
+        The window in the accumulator's coordinates (``None``: no usable
+        standard error, or no fit).
+    tested : bool
+        The window was compared with the pool.
+    statistic : float
+        ``chi2`` of the test (``nan`` when not tested).
+    dof : int
+        Its degrees of freedom (0 when not tested).
+    threshold : float
+        ``chi2.ppf(1 - alpha, dof)`` (``nan`` when not tested).
+    p_value : float
+        ``chi2.sf(statistic, dof)`` (``nan`` when not tested).
+    exceeded : bool
+        ``statistic > threshold``.
+    change : bool
+        A change was announced with this window (the pool restarted).
+    pooled : bool
+        The window's information went into the pool.
+    note : str
+        Why it was not pooled ('' when it was).
+    profile : AccumulatedProfile or None
+        The pool after this window (``None``: nothing pooled for the current
+        driver yet).
+    """
+
+    window: Optional[WindowInformation]
+    tested: bool
+    statistic: float
+    dof: int
+    threshold: float
+    p_value: float
+    exceeded: bool
+    change: bool
+    pooled: bool
+    note: str
+    profile: Optional[AccumulatedProfile]
+
+
+class Accumulator:
+    """Information-form pool of one driver's windows with change detection.
+
+    See the module docstring for the statistics.  Not thread-safe (the
+    online estimator calls it under its lock).
+
+    Parameters
+    ----------
+    config : AccumulatorConfig, optional
+    """
+
+    def __init__(self, config: Optional[AccumulatorConfig] = None):
+        self.config = config if config is not None else AccumulatorConfig()
+        self._names: Optional[Tuple[str, ...]] = None
+        self.changes = 0
+        self.windows_seen = 0
+        self.windows_pooled = 0
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, stint_start_s: float = math.nan, not_before_s: float = -math.inf) -> None:
+        """Empty the pool (a new driver, a source restart, a model change).
+
+        Parameters
+        ----------
+        stint_start_s : float
+            Where the new stint begins [s] (``nan``: at the next window's start).
+        not_before_s : float
+            Pool only windows that start after this [s].
+        """
+        n = 0 if self._names is None else len(self._names)
+        self._info = np.zeros((n, n))
+        self._h = np.zeros(n)
+        self._q = 0.0
+        self._ranks = 0.0
+        self._data_s = 0.0
+        self._effective_s = 0.0
+        self._windows = 0
+        self._time_s = -math.inf           # time the sums refer to (forgetting)
+        self._last_end_s = float(not_before_s)
+        self._last_pass_end_s = -math.inf
+        self._exceedances = 0
+        self._stint_start_s = float(stint_start_s)
+        self._profile: Optional[AccumulatedProfile] = None
+
+    @property
+    def profile(self) -> Optional[AccumulatedProfile]:
+        """Return the accumulated profile now (``None`` before the first pooled window)."""
+        return self._profile
+
+    def _decay(self, now_s: float) -> None:
+        if self.config.forgetting and math.isfinite(self._time_s) and now_s > self._time_s:
+            w = math.exp(-(now_s - self._time_s) / float(self.config.forgetting_s))
+            self._info *= w
+            self._h *= w
+            self._q *= w
+            self._ranks *= w
+            self._effective_s *= w
+        self._time_s = max(self._time_s, now_s)
+
+    def _pooled(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return (estimate, covariance, informed) of the pool (unscaled)."""
+        n = len(self._names)
+        informed = np.diag(self._info) > 0
+        estimate = np.full(n, np.nan)
+        covariance = np.full((n, n), np.nan)
+        idx = np.flatnonzero(informed)
+        if idx.size:
+            block = self._info[np.ix_(idx, idx)]
+            cov = np.linalg.pinv(0.5 * (block + block.T), hermitian=True)
+            estimate[idx] = cov @ self._h[idx]
+            covariance[np.ix_(idx, idx)] = cov
+        return estimate, covariance, informed
+
+    def _scatter(self, estimate: np.ndarray, informed: np.ndarray) -> Tuple[float, float]:
+        """Return ``(R^2, scale)`` of the pooled windows' scatter."""
+        idx = np.flatnonzero(informed)
+        dof = self._ranks - idx.size
+        if dof < 0.5 or not idx.size:
+            return math.nan, 1.0
+        q = self._q - float(self._h[idx] @ estimate[idx])
+        ratio = max(q, 0.0) / dof
+        scale = max(1.0, ratio) if self.config.scale_by_scatter else 1.0
+        return ratio, scale
+
+    def _make_profile(self) -> AccumulatedProfile:
+        estimate, covariance, informed = self._pooled()
+        ratio, scale = self._scatter(estimate, informed)
+        covariance = covariance * scale
+        values, std = {}, {}
+        for i, name in enumerate(self._names):
+            if informed[i]:
+                value = float(math.exp(estimate[i]))
+                values[name] = value
+                std[name] = value * math.sqrt(max(covariance[i, i], 0.0))
+            else:
+                values[name] = std[name] = math.nan
+        return AccumulatedProfile(self._names, values, std, covariance, self._data_s,
+                                  self._effective_s, self._windows, self._stint_start_s,
+                                  self._last_end_s, ratio, scale)
+
+    # ------------------------------------------------------------------ test
+    def _test(self, window: WindowInformation) -> Tuple[float, int, float, float]:
+        import scipy.stats
+
+        estimate, covariance, informed = self._pooled()
+        _, scale = self._scatter(estimate, informed)
+        use = window.determined & informed
+        idx = np.flatnonzero(use)
+        if not idx.size:
+            return math.nan, 0, math.nan, math.nan
+        d = window.log_values[idx] - estimate[idx]
+        S = scale * (window.covariance[np.ix_(idx, idx)] + covariance[np.ix_(idx, idx)])
+        statistic = float(d @ np.linalg.solve(S, d))
+        dof = int(idx.size)
+        threshold = float(scipy.stats.chi2.ppf(1.0 - self.config.alpha, dof))
+        return statistic, dof, threshold, float(scipy.stats.chi2.sf(statistic, dof))
+
+    # ------------------------------------------------------------------ update
+    def poolable(self, result, reason: Optional[str]) -> Tuple[bool, str]:
+        """Return whether a window's fit may be pooled, and why not.
+
+        Parameters
+        ----------
+        result : FitResult or None
+        reason : str or None
+            Why the window was rejected (``None``: accepted).
+        """
+        if result is None:
+            return False, reason or 'no fit'
+        if reason is None:
+            return True, ''
+        refusal = getattr(result, 'refusal', None)
+        if (self.config.pool_refused and refusal and reason == refusal
+                and refusal.startswith(NOT_DETERMINED_PREFIX) and result.stable):
+            return True, ''
+        return False, f'rejected: {reason}'
+
+    def add(self, result, start_s: float, end_s: float,
+            reason: Optional[str] = None) -> HopUpdate:
+        """Take one window's fit: test it against the pool, pool it if it may be.
+
+        Parameters
+        ----------
+        result : FitResult or None
+            The window's (last) fit; ``None`` when the fit failed.
+        start_s, end_s : float
+            Stamps of the window's first and last sample [s].
+        reason : str or None
+            Why the online estimator rejected the window (``None``: accepted).
+
+        Returns
+        -------
+        HopUpdate
+        """
+        self.windows_seen += 1
+        window = None
+        if result is not None:
+            window = window_information(result, start_s, end_s, self.config.max_relative_std)
+        if window is not None and window.names != self._names:
+            self._names = window.names          # a model change: nothing pooled carries over
+            self.reset(self._stint_start_s, self._last_end_s)
+        if math.isnan(self._stint_start_s):
+            self._stint_start_s = float(start_s)
+        ok, note = self.poolable(result, reason)
+        if window is None and ok:
+            ok, note = False, 'no usable standard error'
+        tested = exceeded = change = False
+        statistic, dof, threshold, p_value = math.nan, 0, math.nan, math.nan
+        stable = result is not None and bool(getattr(result, 'stable', False))
+        if window is not None and stable and self._windows >= self.config.min_windows_for_test:
+            self._decay(end_s)
+            statistic, dof, threshold, p_value = self._test(window)
+            tested = dof > 0
+            exceeded = tested and statistic > threshold
+            if tested and not exceeded:
+                self._exceedances = 0
+                self._last_pass_end_s = float(end_s)
+            elif exceeded:
+                self._exceedances += 1
+                if self._exceedances >= self.config.consecutive:
+                    change = True
+        if change:
+            self.changes += 1
+            # the switch came after the last window that passed (or after the pool's data)
+            begin = max(self._last_pass_end_s, self._last_end_s)
+            self.reset(begin, begin)
+            note = f'change: the pool restarts with windows after {begin:.2f} s'
+            ok = False
+        elif exceeded:
+            ok, note = False, 'inconsistent with the pool (not pooled)'
+        pooled = False
+        if ok and start_s - self._last_end_s <= 1e-6:
+            note = 'overlaps the last pooled window'
+        elif ok:
+            self._decay(end_s)
+            info = window.information()
+            self._info += info
+            self._h += info @ np.where(window.informed, window.log_values, 0.0)
+            phi = np.where(window.informed, window.log_values, 0.0)
+            self._q += float(phi @ info @ phi)
+            self._ranks += float(np.count_nonzero(window.informed))
+            self._data_s += window.duration
+            self._effective_s += window.duration
+            self._windows += 1
+            self._last_end_s = float(end_s)
+            self.windows_pooled += 1
+            self._profile = self._make_profile()
+            pooled = True
+            note = ''
+        elif self._profile is not None and self.config.forgetting:
+            self._profile = self._make_profile()
+        return HopUpdate(window, tested, statistic, dof, threshold, p_value, exceeded, change,
+                         pooled, note, self._profile)

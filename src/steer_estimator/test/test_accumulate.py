@@ -1,0 +1,256 @@
+"""Tests of the accumulation of one driver's windows and of the change test (accumulate.py)."""
+
+import math
+import types
+
+import numpy as np
+import pytest
+import scipy.stats
+from steer_estimator.accumulate import (Accumulator, AccumulatorConfig, NOT_DETERMINED_PREFIX,
+                                        quantity_names, window_information)
+from steer_estimator.estimation import FitSettings, fit
+from steer_model.datasets import remnant_drive
+from steer_model.parameters import SIMPLIFIED_PARAMETER_NAMES
+
+TRUTH = {'K_p': 2.0, 'K_c': 15.0, 'T_I': 0.6, 'T_L': 2.2, 'tau_p': 0.07}
+#: relative one-sigma errors of one window and their correlation (a T_I/T_L pair, a gain pair)
+RELATIVE = np.array([0.12, 0.15, 0.08, 0.09, 0.25])
+CORRELATION = np.array([[1.0, 0.6, 0.0, 0.0, 0.0],
+                        [0.6, 1.0, 0.2, 0.0, 0.0],
+                        [0.0, 0.2, 1.0, 0.7, 0.3],
+                        [0.0, 0.0, 0.7, 1.0, 0.2],
+                        [0.0, 0.0, 0.3, 0.2, 1.0]])
+LOG_COV = CORRELATION * np.outer(RELATIVE, RELATIVE)
+
+
+def fake_fit(truth=TRUTH, rng=None, refusal=None, stable=True, scale=1.0, log_cov=LOG_COV):
+    """Make a FitResult-like simplified-model fit drawn around ``truth`` in log space."""
+    names = SIMPLIFIED_PARAMETER_NAMES
+    cov = log_cov * scale ** 2
+    centre = np.log([truth[n] for n in names])
+    logs = centre if rng is None else rng.multivariate_normal(centre, cov)
+    values = dict(zip(names, np.exp(logs).tolist()))
+    std = {n: values[n] * math.sqrt(cov[i, i]) for i, n in enumerate(names)}
+    return types.SimpleNamespace(
+        model='simplified', parameter_names=names, parameters=values, std=std,
+        combinations=[], uncertainty=types.SimpleNamespace(log_covariance=cov.copy()),
+        reference_speed=25.0, refusal=refusal, stable=stable)
+
+
+def feed(accumulator, fits, window_s=30.0, hop_s=30.0, t0=0.0, dt=0.01):
+    """Add fits as windows ending every ``hop_s``; return the updates."""
+    updates = []
+    for k, result in enumerate(fits):
+        end = t0 + window_s - dt + k * hop_s
+        updates.append(accumulator.add(result, end - window_s + dt, end))
+    return updates
+
+
+def test_quantity_names():
+    assert quantity_names('full') == ('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L', 'tau_p')
+    assert quantity_names('simplified') == SIMPLIFIED_PARAMETER_NAMES
+    with pytest.raises(ValueError):
+        quantity_names('other')
+
+
+def test_config_is_validated():
+    for bad in ({'alpha': 0.0}, {'alpha': 1.0}, {'consecutive': 0}, {'forgetting_s': -1.0},
+                {'forgetting_s': math.nan}, {'max_relative_std': 0.0}):
+        with pytest.raises(ValueError):
+            AccumulatorConfig(**bad)
+    assert not AccumulatorConfig().forgetting
+    assert AccumulatorConfig(forgetting_s=60.0).forgetting
+
+
+def test_pooled_estimate_is_the_information_weighted_mean_with_its_covariance():
+    rng = np.random.default_rng(1)
+    fits = [fake_fit(rng=rng, scale=s) for s in (1.0, 2.0, 0.7)]
+    accumulator = Accumulator(AccumulatorConfig(scale_by_scatter=False))
+    profile = feed(accumulator, fits)[-1].profile
+    infos = [np.linalg.inv(LOG_COV * s ** 2) for s in (1.0, 2.0, 0.7)]
+    logs = [np.log([f.parameters[n] for n in SIMPLIFIED_PARAMETER_NAMES]) for f in fits]
+    total = sum(infos)
+    expected = np.linalg.solve(total, sum(i @ x for i, x in zip(infos, logs)))
+    got = np.log([profile.values[n] for n in SIMPLIFIED_PARAMETER_NAMES])
+    np.testing.assert_allclose(got, expected, rtol=1e-10)
+    np.testing.assert_allclose(profile.log_covariance, np.linalg.inv(total), rtol=1e-8,
+                               atol=1e-15)
+    assert profile.windows == 3 and profile.data_s == pytest.approx(3 * 29.99)
+    assert profile.stint_start_s == pytest.approx(0.0)
+
+
+def _coverage(scale_by_scatter, runs=1000, windows=8, seed=2):
+    rng = np.random.default_rng(seed)
+    names = SIMPLIFIED_PARAMETER_NAMES
+    inside = np.zeros(len(names))
+    errors, stated = [], []
+    for _ in range(runs):
+        accumulator = Accumulator(AccumulatorConfig(scale_by_scatter=scale_by_scatter))
+        profile = feed(accumulator, [fake_fit(rng=rng) for _ in range(windows)])[-1].profile
+        z = np.array([(profile.values[n] - TRUTH[n]) / profile.std[n] for n in names])
+        inside += np.abs(z) <= 2.0
+        errors.append([math.log(profile.values[n] / TRUTH[n]) for n in names])
+        stated.append([profile.std[n] / profile.values[n] for n in names])
+    return inside / runs, np.array(errors), np.array(stated)
+
+
+def test_pooled_sigma_is_honest_by_monte_carlo():
+    """1000 drivers x 8 independent windows: the truth inside 2 sigma ~95 % of the time."""
+    coverage, errors, stated = _coverage(False)
+    assert np.all(coverage > 0.93) and np.all(coverage < 0.97), coverage   # 3 binomial sd
+    # the error shrinks as the information says: 1/sqrt(8) of one window's
+    rms = np.sqrt(np.mean(errors ** 2, axis=0))
+    np.testing.assert_allclose(rms, RELATIVE / math.sqrt(8), rtol=0.08)
+    np.testing.assert_allclose(np.median(stated, axis=0), RELATIVE / math.sqrt(8), rtol=0.05)
+    # the scatter scaling only widens (never below the information's)
+    widened, _, stated_scaled = _coverage(True)
+    assert np.all(widened >= coverage) and np.mean(widened) > np.mean(coverage)
+    assert np.all(stated_scaled >= stated - 1e-15)
+
+
+def test_scatter_scaling_catches_optimistic_windows():
+    """Windows that scatter twice what they state: the pool's sigma follows the scatter."""
+    rng = np.random.default_rng(3)
+    names = SIMPLIFIED_PARAMETER_NAMES
+    inside_plain = inside_scaled = 0
+    for _ in range(200):
+        fits = []
+        for _ in range(10):
+            f = fake_fit(rng=rng, scale=2.0)      # drawn with 2x the error...
+            f.uncertainty.log_covariance = LOG_COV.copy()     # ...stating 1x
+            f.std = {n: f.parameters[n] * RELATIVE[i] for i, n in enumerate(names)}
+            fits.append(f)
+        # (a tiny alpha: the change test would see these windows' scatter too)
+        plain = feed(Accumulator(AccumulatorConfig(scale_by_scatter=False, alpha=1e-12)),
+                     fits)[-1].profile
+        scaled = feed(Accumulator(AccumulatorConfig(alpha=1e-12)), fits)[-1].profile
+        inside_plain += abs(math.log(plain.values['T_I'] / TRUTH['T_I'])) <= \
+            2 * plain.std['T_I'] / plain.values['T_I']
+        inside_scaled += abs(math.log(scaled.values['T_I'] / TRUTH['T_I'])) <= \
+            2 * scaled.std['T_I'] / scaled.values['T_I']
+        assert scaled.scatter_ratio > 1.5
+    assert inside_plain / 200 < 0.8
+    assert inside_scaled / 200 > 0.88
+
+
+def test_overlapping_windows_are_not_pooled_twice():
+    rng = np.random.default_rng(4)
+    accumulator = Accumulator()
+    updates = feed(accumulator, [fake_fit(rng=rng) for _ in range(25)], window_s=30.0, hop_s=5.0)
+    pooled = [k for k, u in enumerate(updates) if u.pooled]
+    assert pooled == [0, 6, 12, 18, 24]           # every sixth: the windows tile the drive
+    assert all('overlaps' in u.note for k, u in enumerate(updates) if k not in pooled
+               and not u.exceeded)
+    profile = updates[-1].profile
+    assert profile.windows == 5 and profile.data_s == pytest.approx(5 * 29.99)
+    # the windows in between are still tested against the pool
+    assert all(u.tested for u in updates[1:])
+
+
+def test_refused_windows():
+    rng = np.random.default_rng(5)
+    accumulator = Accumulator()
+    feed(accumulator, [fake_fit(rng=rng)])
+    undetermined = fake_fit(rng=rng, refusal=f'{NOT_DETERMINED_PREFIX}: T_I is known only to 40 %')
+    update = accumulator.add(undetermined, 30.0, 59.99, reason=undetermined.refusal)
+    assert update.pooled and update.profile.windows == 2
+    low_vaf = fake_fit(rng=rng)
+    update = accumulator.add(low_vaf, 60.0, 89.99, reason='VAF 42.00 % below min_vaf 50 %')
+    assert not update.pooled and update.tested and 'VAF' in update.note
+    unstable = fake_fit(rng=rng, refusal='the fitted driver does not keep the lane stably',
+                        stable=False)
+    update = accumulator.add(unstable, 90.0, 119.99, reason=unstable.refusal)
+    assert not update.pooled and not update.tested
+    assert accumulator.add(None, 120.0, 149.99, reason='fit failed').profile.windows == 2
+    no_refused = Accumulator(AccumulatorConfig(pool_refused=False))
+    feed(no_refused, [fake_fit(rng=rng)])
+    assert not no_refused.add(undetermined, 30.0, 59.99, reason=undetermined.refusal).pooled
+
+
+def test_false_alarm_rate_of_one_test_is_alpha():
+    """Independent windows of one driver, one exceedance announces: the rate is alpha."""
+    rng = np.random.default_rng(6)
+    alpha, exceeded, tested = 0.05, 0, 0
+    for _ in range(60):
+        accumulator = Accumulator(AccumulatorConfig(alpha=alpha, consecutive=1,
+                                                    scale_by_scatter=False))
+        for u in feed(accumulator, [fake_fit(rng=rng) for _ in range(30)]):
+            tested += u.tested
+            exceeded += u.exceeded
+    rate = exceeded / tested
+    low, high = scipy.stats.binom.interval(0.999, tested, alpha)
+    assert low / tested <= rate <= high / tested, rate
+
+
+def test_one_driver_gives_no_change_and_a_switch_is_detected():
+    rng = np.random.default_rng(7)
+    other = dict(TRUTH, K_p=3.0, K_c=22.0, T_I=0.4, T_L=1.2)     # a different driver
+    for _ in range(20):
+        accumulator = Accumulator()
+        updates = feed(accumulator, [fake_fit(rng=rng) for _ in range(60)], hop_s=5.0)
+        assert not any(u.change for u in updates)
+        assert accumulator.changes == 0
+    detected = []
+    for _ in range(20):
+        accumulator = Accumulator()
+        fits = [fake_fit(rng=rng) for _ in range(40)] + [fake_fit(other, rng=rng)
+                                                         for _ in range(40)]
+        updates = feed(accumulator, fits, hop_s=30.0)
+        changes = [k for k, u in enumerate(updates) if u.change]
+        assert len(changes) == 1
+        detected.append(changes[0] - 40)
+        final = updates[-1].profile
+        # the pool restarted: after the change it holds the new driver only
+        assert final.windows == 80 - changes[0] - 1
+        assert final.stint_start_s == pytest.approx(40 * 30.0 - 0.01)
+        for name in ('K_p', 'T_I'):
+            assert abs(final.values[name] / other[name] - 1) < 4 * final.std[name] / \
+                final.values[name]
+    assert max(detected) == 1          # two consecutive exceedances: the second new window
+
+
+def test_forgetting_bounds_the_information_and_follows_a_drift():
+    rng = np.random.default_rng(8)
+    tau = 120.0
+    accumulator = Accumulator(AccumulatorConfig(forgetting_s=tau, alpha=1e-6))
+    fits = []
+    for k in range(60):                                 # 30 minutes, T_I drifts by +50 %
+        truth = dict(TRUTH, T_I=TRUTH['T_I'] * (1 + 0.5 * k / 59))
+        fits.append(fake_fit(truth, rng=rng))
+    updates = feed(accumulator, fits)
+    profile = updates[-1].profile
+    # effective data: a geometric series of 30 s windows decaying by exp(-30/tau) per window
+    limit = 29.99 / (1 - math.exp(-30.0 / tau))
+    assert profile.effective_s == pytest.approx(limit, rel=0.05)
+    assert profile.data_s == pytest.approx(60 * 29.99)
+    assert not any(u.change for u in updates)
+    # it follows the drift (within its stated error plus the lag of a tau-long memory)
+    final_truth = TRUTH['T_I'] * 1.5
+    assert abs(profile.values['T_I'] / final_truth - 1) < 0.12
+    never = feed(Accumulator(AccumulatorConfig(alpha=1e-6)), fits)[-1].profile
+    assert abs(never.values['T_I'] / final_truth - 1) > 0.15      # without: the drive's mean
+
+
+@pytest.fixture(scope='module')
+def real_fit():
+    drive, _ = remnant_drive('smooth', 0.15, duration=30.0, seed=3)
+    return fit(drive, FitSettings(population=30, generations=4))
+
+
+def test_window_information_of_a_full_model_fit(real_fit):
+    info = window_information(real_fit, 0.0, real_fit.duration)
+    assert info.names == quantity_names('full')
+    stated = {c['name']: (c['value'], c['std']) for c in real_fit.combinations}
+    stated.update({n: (real_fit.parameters[n], real_fit.std[n]) for n in ('T_I', 'T_L', 'tau_p')})
+    for i, name in enumerate(info.names):
+        value, std = stated[name]
+        assert info.log_values[i] == pytest.approx(math.log(value))
+        assert math.sqrt(info.covariance[i, i]) == pytest.approx(std / value, rel=1e-9)
+    assert np.linalg.eigvalsh(info.covariance).min() > 0
+    # the gains' errors are correlated (a common G): the projection keeps that
+    corr = info.covariance[0, 1] / math.sqrt(info.covariance[0, 0] * info.covariance[1, 1])
+    assert abs(corr) > 0.1
+    accumulator = Accumulator()
+    update = accumulator.add(real_fit, 0.0, real_fit.duration, reason=real_fit.refusal)
+    assert update.pooled == (real_fit.refusal is None
+                             or real_fit.refusal.startswith(NOT_DETERMINED_PREFIX))
