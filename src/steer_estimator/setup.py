@@ -21,6 +21,7 @@ setup(
     entry_points={
         'console_scripts': [
             'steer-fit = steer_estimator.cli:main',
+            'steer-track = steer_estimator.track:main',
             'estimator = steer_estimator.estimator_node:main',
         ],
     },

@@ -38,6 +38,7 @@ from steer_model.observer import SENSORS, DisturbancePrior, ObserverSettings
 from steer_model.parameters import identifiable_combinations
 from steer_model.vehicles import VehicleFileError, load_vehicle
 
+from .accumulate import Accumulator, AccumulatorConfig, HopUpdate
 from .estimation import (FitResult, FitSettings, METHOD_CHOICES, MODEL_CHOICES, OUTPUT_CHOICES,
                          fit, vaf_summary)
 from .excitation import ExcitationError
@@ -321,6 +322,16 @@ class OnlineConfig:
         GA seed.
     min_vaf, refit_vaf_drop, refit_residual_ratio : float
         See :class:`FitPolicy`.
+    accumulate : bool
+        Pool the windows of the current driver (:mod:`steer_estimator.accumulate`):
+        the published profile is the accumulated one (also after a refused
+        window), each window's own fit is still in :attr:`FitOutcome.profile`.
+    forgetting_s : float
+        Forgetting time constant of the pool [s]; 0: none.
+    change_alpha : float
+        False-alarm probability of one change test.
+    change_consecutive : int
+        Consecutive exceedances that announce a driver change.
     fit_strategy : {'auto', 'warm_start', 'global'}
         Fits after the first: warm-started, global with the last estimate as
         one more start, or auto (global for the closed-loop method).
@@ -363,6 +374,10 @@ class OnlineConfig:
     fit_strategy: str = 'auto'
     refit_vaf_drop: float = 5.0
     refit_residual_ratio: float = 10.0
+    accumulate: bool = False
+    forgetting_s: float = 0.0
+    change_alpha: float = 1e-3
+    change_consecutive: int = 2
     engine_options: str = ''
     tolerance_s: float = 0.5
     restart_threshold_s: float = 1.0
@@ -406,6 +421,11 @@ class OnlineConfig:
     def warm_start(self) -> bool:
         """Whether fits after the first are warm starts (``fit_strategy`` resolved)."""
         return self._built[2]
+
+    @property
+    def accumulator_config(self) -> AccumulatorConfig:
+        """The pool's settings (used when :attr:`accumulate` is on)."""
+        return self._built[3]
 
     def _build(self):
         window_s = float(self.window_s)
@@ -493,7 +513,14 @@ class OnlineConfig:
         strategy = self.fit_strategy
         if strategy == 'auto':
             strategy = 'global' if settings.method == 'closed-loop' else 'warm_start'
-        return window, settings, strategy == 'warm_start'
+        try:
+            accumulator = AccumulatorConfig(forgetting_s=float(self.forgetting_s),
+                                            alpha=float(self.change_alpha),
+                                            consecutive=int(self.change_consecutive),
+                                            max_relative_std=float(settings.max_relative_std))
+        except ValueError as exc:
+            raise ValueError(f'accumulation: {exc}') from None
+        return window, settings, strategy == 'warm_start', accumulator
 
     def policy(self) -> FitPolicy:
         """Return a new :class:`FitPolicy` with these settings."""
@@ -571,6 +598,24 @@ class ProfileRecord:
         What the observer measured.
     excluded_samples : int
         Samples slower than the minimum speed, left out.
+    kind : {'window', 'accumulated'}
+        One window's own fit, or the pool of the current driver's windows
+        (:mod:`steer_estimator.accumulate`; then ``window_start_ns`` is the
+        first pooled window's start and ``window_end_ns`` the newest one's end).
+    since_s : float
+        Seconds of the current driver's data behind the profile (a window's
+        length for ``window``).
+    stint_start_ns : int
+        Where the current driver's stint began [ns] (``accumulated``; else 0).
+    change : bool
+        A driver change was announced at this hop (the pool restarted).
+    statistic, statistic_threshold : float
+        The change test's chi-square of this hop's window against the pool
+        and its threshold (NaN when not tested).
+    statistic_dof : int
+        Its degrees of freedom (0 when not tested).
+    windows_pooled : int
+        Windows in the pool (``accumulated``; else 1).
     """
 
     model: str
@@ -606,6 +651,14 @@ class ProfileRecord:
     determined: Tuple[bool, ...] = ()
     sensors: Tuple[str, ...] = ()
     excluded_samples: int = 0
+    kind: str = 'window'
+    since_s: float = math.nan
+    stint_start_ns: int = 0
+    change: bool = False
+    statistic: float = math.nan
+    statistic_threshold: float = math.nan
+    statistic_dof: int = 0
+    windows_pooled: int = 1
 
     @classmethod
     def from_result(cls, result: FitResult, window: Window, global_reason: str = '',
@@ -646,7 +699,51 @@ class ProfileRecord:
             speed_min=float((result.speed_range or (result.reference_speed or 0.0,) * 2)[0]),
             speed_max=float((result.speed_range or (result.reference_speed or 0.0,) * 2)[1]),
             determined=tuple(bool(determined[n]) for n in names),
-            sensors=tuple(result.sensors), excluded_samples=int(result.excluded_samples))
+            sensors=tuple(result.sensors), excluded_samples=int(result.excluded_samples),
+            since_s=float(window.sample_count * result.dt))
+
+    def accumulated(self, hop: HopUpdate, errors: Optional[Dict[str, float]] = None,
+                    rate_hz: float = 100.0) -> 'ProfileRecord':
+        """Return this record with the pooled profile of ``hop`` in place of the window's.
+
+        Full model: the combinations, K_t, T_I, T_L and tau_p are the pool's;
+        K_r is this window's (it is not identifiable, only a reference) and
+        K_p, K_c follow from the pooled combinations with ``G = K_r V + K_t``
+        so that the parameters reproduce them.  Simplified model: every
+        parameter is the pool's.
+        """
+        pool = hop.profile
+        values = dict(zip(self.parameter_names, self.values))
+        stds = dict(zip(self.parameter_names, self.standard_errors))
+        for name in pool.names:
+            if name in values:
+                values[name] = pool.values[name]
+                stds[name] = pool.std[name]
+        combination_values = list(self.combination_values)
+        combination_stds = list(self.combination_standard_errors)
+        for i, name in enumerate(self.combination_names):
+            combination_values[i] = pool.values.get(name, math.nan)
+            combination_stds[i] = pool.std.get(name, math.nan)
+        if self.model == 'full' and 'K_r' in values and self.reference_speed:
+            gain = values['K_r'] * self.reference_speed + values['K_t']
+            values['K_p'] = pool.values['G*K_p'] / gain
+            values['K_c'] = pool.values['G*K_c'] / gain
+        quantities = {name: (pool.values[name], None if math.isnan(pool.std[name])
+                             else pool.std[name], False)
+                      for name in pool.names if not math.isnan(pool.values[name])}
+        stint = int(round(pool.stint_start_s * 1e9))
+        return dataclasses.replace(
+            self, values=tuple(values[n] for n in self.parameter_names),
+            standard_errors=tuple(stds[n] for n in self.parameter_names),
+            combination_values=tuple(combination_values),
+            combination_standard_errors=tuple(combination_stds),
+            quantities=quantities, errors=dict(errors or {}),
+            window_start_ns=stint, window_end_ns=int(round(pool.end_s * 1e9)),
+            sample_count=int(round(pool.data_s * rate_hz)) + pool.windows,
+            kind='accumulated', since_s=float(pool.data_s), stint_start_ns=stint,
+            change=bool(hop.change), statistic=float(hop.statistic),
+            statistic_threshold=float(hop.threshold), statistic_dof=int(hop.dof),
+            windows_pooled=int(pool.windows), truth_changed_in_window=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -667,9 +764,17 @@ class FitOutcome:
         The status message: what was published, or why the window was
         rejected (``'fit failed: ...'`` when the fit raised).
     profile : ProfileRecord or None
-        The published profile.
+        The window's own profile when it was accepted (what is published
+        without accumulation).
     error : str
         ``'Type: message'`` of an exception raised by the fit ('' otherwise).
+    accumulated : ProfileRecord or None
+        With :attr:`OnlineConfig.accumulate`: the pooled profile published at
+        this hop (``None`` while nothing is pooled for the current driver).
+    hop : HopUpdate or None
+        With accumulation: what the window did to the pool (the change test).
+    result : FitResult or None
+        The window's (last) fit, accepted or not.
     """
 
     accepted: bool
@@ -680,6 +785,9 @@ class FitOutcome:
     message: str
     profile: Optional[ProfileRecord] = None
     error: str = ''
+    accumulated: Optional[ProfileRecord] = None
+    hop: Optional[HopUpdate] = dataclasses.field(default=None, repr=False)
+    result: Optional[FitResult] = dataclasses.field(default=None, repr=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -810,7 +918,10 @@ class OnlineEstimator:
         self._log = logger if logger is not None else logging.getLogger(__name__)
         self._on_state = on_state
         self._on_profile = on_profile
-        self._lock = threading.RLock()        # window, policy, settings, counters
+        self._lock = threading.RLock()        # window, policy, settings, counters, pool
+        self.accumulator: Optional[Accumulator] = (
+            Accumulator(self._config.accumulator_config) if self._config.accumulate else None)
+        self._last_accumulated: Optional[ProfileRecord] = None
         self.window = SignalWindow(self._config.window_config)
         self.settings = self._config.fit_settings
         self.policy = self._config.policy()
@@ -861,6 +972,12 @@ class OnlineEstimator:
             if config.structure() != old.structure():
                 self.policy.reset('method/model/output/initial_state/vehicle changed to '
                                   + '/'.join(config.structure()))
+            if not config.accumulate:
+                self.accumulator = None
+            elif (self.accumulator is None or config.structure() != old.structure()
+                  or config.accumulator_config != old.accumulator_config):
+                self.accumulator = Accumulator(config.accumulator_config)
+                self._last_accumulated = None
             self._config = config
         self._wake.set()
 
@@ -951,6 +1068,9 @@ class OnlineEstimator:
             if window.epoch != self._epoch_seen:
                 self._epoch_seen = window.epoch
                 self.policy.reset('the source restarted (its time went back or jumped)')
+                if self.accumulator is not None:
+                    self.accumulator.reset()
+                    self._last_accumulated = None
         try:
             return self._fit_window(window, settings)
         finally:
@@ -1021,7 +1141,8 @@ class OnlineEstimator:
                     changed = candidate.since_ns > window.start_ns
         return truth, changed
 
-    def _errors(self, result: FitResult, window: Window) -> Tuple[Dict[str, float], bool]:
+    def _errors(self, result: FitResult, window: Window,
+                quantities: Optional[dict] = None) -> Tuple[Dict[str, float], bool]:
         truth, changed = self._truth_for(window)
         if truth is None or not truth.parameters:
             return {}, changed
@@ -1032,7 +1153,9 @@ class OnlineEstimator:
             # the truth's combinations at the speed of the estimate's (the window's mean
             # when the speed changes)
             known.update(identifiable_combinations(truth.parameters, result.reference_speed))
-        estimate = {name: value for name, (value, _, _) in identifiable_quantities(result).items()
+        if quantities is None:
+            quantities = identifiable_quantities(result)
+        estimate = {name: value for name, (value, _, _) in quantities.items()
                     if name in known}
         if result.model == 'simplified' and truth.model != 'simplified':
             estimate = {k: v for k, v in estimate.items() if k in ('T_I', 'T_L', 'tau_p')}
@@ -1043,8 +1166,11 @@ class OnlineEstimator:
                  global_reason: str) -> FitOutcome:
         errors, changed = self._errors(result, window)
         record = ProfileRecord.from_result(result, window, global_reason, errors, changed)
+        hop, pooled = self._accumulate(window, result, None, record)
         message = (f'{result.kind} fit of {window.start_ns * 1e-9:.2f}..'
                    f'{window.end_ns * 1e-9:.2f} s published')
+        if pooled is not None:
+            message = f'{message}; {self._pool_text(hop, pooled)}'
         with self._lock:
             self._counts['fits_done'] += 1
             self._counts['published'] += 1
@@ -1055,7 +1181,7 @@ class OnlineEstimator:
                                     window.end_ns, errors, changed, tuple(result.sensors),
                                     _speed_text(result), int(result.excluded_samples),
                                     _input_noise_text(result))
-        self._call(self._on_profile, record)
+        self._call(self._on_profile, pooled if pooled is not None else record)
         quantities = ', '.join(
             f'{name}={value:.4g}' + (f' ({errors[name] * 100:+.1f} %)' if name in errors else '')
             for name, (value, _, _) in record.quantities.items())
@@ -1067,7 +1193,55 @@ class OnlineEstimator:
                        f'{quantities}')
         self._set_state('published', message)
         return FitOutcome(True, result.kind, window.start_ns, window.end_ns, wall, message,
-                          record)
+                          record, accumulated=pooled, hop=hop, result=result)
+
+    def _accumulate(self, window: Window, result: Optional[FitResult], reason: Optional[str],
+                    record: Optional[ProfileRecord] = None
+                    ) -> Tuple[Optional[HopUpdate], Optional[ProfileRecord]]:
+        """Give the window to the pool; return the hop and the accumulated record to publish.
+
+        ``record``: the window's own record (made from ``result`` when
+        ``None``; without a result, the last accumulated record is the base).
+        """
+        if self.accumulator is None:
+            return None, None
+        with self._lock:
+            hop = self.accumulator.add(result, window.start_ns * 1e-9, window.end_ns * 1e-9,
+                                       reason)
+        if hop.change:
+            self._log.warning(
+                f'driver change at {_seconds(window.end_ns)} s: window '
+                f'{_seconds(window.start_ns)}..{_seconds(window.end_ns)} s is inconsistent with '
+                f'the accumulated profile (chi2 {hop.statistic:.1f} > {hop.threshold:.1f}, '
+                f'{hop.dof} dof, alpha {self._config.change_alpha:g}, '
+                f'{self._config.change_consecutive} in a row): {hop.note}')
+        if hop.profile is None:
+            with self._lock:
+                self._last_accumulated = None
+            return hop, None
+        base = record
+        if base is None and result is not None:
+            base = ProfileRecord.from_result(result, window)
+        if base is None:
+            base = self._last_accumulated
+        if base is None:
+            return hop, None
+        pooled = base.accumulated(hop, rate_hz=self._config.rate_hz)
+        if result is not None:
+            errors, _ = self._errors(result, window, pooled.quantities)
+            pooled = dataclasses.replace(pooled, errors=errors)
+        with self._lock:
+            self._last_accumulated = pooled
+        return hop, pooled
+
+    @staticmethod
+    def _pool_text(hop: HopUpdate, pooled: ProfileRecord) -> str:
+        test = (f'chi2 {hop.statistic:.1f}/{hop.threshold:.1f}' if hop.tested
+                else 'not tested')
+        what = 'driver change, pool restarted' if hop.change else (
+            'pooled' if hop.pooled else hop.note or 'not pooled')
+        return (f'accumulated profile of {pooled.since_s:.0f} s ({pooled.windows_pooled} '
+                f'windows; {test}; this window {what})')
 
     def _reject(self, window: Window, result: Optional[FitResult], reason: str,
                 wall: float) -> FitOutcome:
@@ -1086,8 +1260,17 @@ class OnlineEstimator:
                 input_noise=_input_noise_text(result))
         self._log.warning(f'window {_seconds(window.start_ns)}..{_seconds(window.end_ns)} s '
                           f'rejected: {reason}')
-        self._set_state('rejected', reason)
-        return FitOutcome(False, kind, window.start_ns, window.end_ns, wall, reason)
+        hop, pooled = self._accumulate(window, result, reason)
+        if pooled is not None:
+            # a refused window does not unpublish the accumulated profile
+            with self._lock:
+                self._counts['published'] += 1
+            self._call(self._on_profile, pooled)
+            self._set_state('rejected', f'{reason}; {self._pool_text(hop, pooled)} published')
+        else:
+            self._set_state('rejected', reason)
+        return FitOutcome(False, kind, window.start_ns, window.end_ns, wall, reason,
+                          accumulated=pooled, hop=hop, result=result)
 
     def _failed(self, window: Window, kind: str, exc: BaseException,
                 wall: float) -> FitOutcome:

@@ -1,0 +1,122 @@
+"""steer-track: the online core over a recorded drive, one row per hop and kind; bad input: 2."""
+
+import math
+
+import numpy as np
+import pytest
+from steer_model.datasets import remnant_drive
+from steer_model.io import write_signal_csv
+
+from steer_estimator.online import OnlineConfig, OnlineEstimator
+from steer_estimator.track import COLUMNS, main, track
+
+FAST = ['--window-s', '20', '--hop-s', '10', '--population', '20', '--generations', '3',
+        '--no-progress']
+FAST_CONFIG = dict(window_s=20.0, hop_s=10.0, population=20, generations=3)
+
+
+@pytest.fixture(scope='module')
+def drive():
+    run, _ = remnant_drive('smooth', 0.15, duration=52.0, seed=5, sensors=True)
+    return run
+
+
+@pytest.fixture(scope='module')
+def drive_csv(tmp_path_factory, drive):
+    path = tmp_path_factory.mktemp('track') / 'drive.csv'
+    write_signal_csv(path, drive)
+    return str(path)
+
+
+def test_csv_track_has_a_row_per_hop_and_kind(drive_csv, tmp_path, capsys):
+    import pandas as pd
+    out, png = tmp_path / 'track.csv', tmp_path / 'track.png'
+    rc = main([drive_csv, '--out', str(out), '--plot', str(png), *FAST])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert 'wrote' in err and png.stat().st_size > 10000
+    table = pd.read_csv(out, keep_default_na=True)
+    assert tuple(table.columns) == COLUMNS
+    for name in ('G*K_p', 'G*K_p_std', 'T_I', 'T_I_std', 'K_t_std', 'tau_p'):
+        assert name in table.columns
+    # windows of 20 s every 10 s over 52 s: ends at 19.99, 29.99, 39.99, 49.99
+    assert len(table) == 8
+    assert list(table['kind']) == ['window', 'accumulated'] * 4
+    np.testing.assert_allclose(table['t_end'][::2], [19.99, 29.99, 39.99, 49.99], atol=1e-6)
+    np.testing.assert_array_equal(table['t_end'][::2].values, table['t_end'][1::2].values)
+    windows, pooled = table[table.kind == 'window'], table[table.kind == 'accumulated']
+    np.testing.assert_allclose(windows['since_s'], 20.0)
+    # the pool holds the non-overlapping windows: 20 s, 20 s, 40 s, 40 s of data
+    published = pooled[pooled.published]
+    assert list(published['windows']) == sorted(published['windows'])
+    assert published['since_s'].max() == pytest.approx(40.0 - 0.02, abs=0.02)
+    assert not table['change'].any()
+    # the first pooled profile is the first window's own fit
+    first = table.iloc[0]
+    if table.iloc[1]['published'] and table.iloc[1]['windows'] == 1:
+        for name in ('G*K_p', 'T_I', 'T_L'):
+            assert table.iloc[1][name] == pytest.approx(first[name], rel=1e-9)
+    assert np.all(np.isfinite(published['G*K_p_std']) & (published['G*K_p_std'] > 0))
+    assert table['input'].iloc[0].endswith('drive.csv')
+
+
+def test_parquet_output(drive_csv, tmp_path):
+    pq = pytest.importorskip('pyarrow.parquet')
+    out = tmp_path / 'track.parquet'
+    assert main([drive_csv, '--out', str(out), '--window-s', '25', '--hop-s', '25',
+                 '--population', '20', '--generations', '3', '--no-progress']) == 0
+    table = pq.read_table(out)
+    assert table.column_names == list(COLUMNS)
+    assert table.num_rows == 4          # windows ending at 24.99, 49.99: two kinds each
+    assert table.schema.field('published').type == 'bool'
+    assert set(table.column('kind').to_pylist()) == {'window', 'accumulated'}
+
+
+@pytest.mark.parametrize('case', ['missing', 'columns', 'suffix', 'short', 'option'])
+def test_bad_input_exits_2_with_one_line(case, drive_csv, tmp_path, capsys):
+    out = str(tmp_path / 'track.csv')
+    path = drive_csv
+    extra = []
+    if case == 'missing':
+        path = str(tmp_path / 'nothing.csv')
+    elif case == 'columns':
+        path = str(tmp_path / 'bad.csv')
+        with open(path, 'w') as handle:
+            handle.write('t,curvature\n0,0\n0.01,0\n')
+    elif case == 'suffix':
+        out = str(tmp_path / 'track.txt')
+    elif case == 'short':
+        extra = ['--window-s', '120']
+    elif case == 'option':
+        extra = ['--hop-s', '-1']
+    rc = main([path, '--out', out, '--no-progress', *extra])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert err.startswith('steer-track: error:') and '\n' not in err, err
+    assert 'Traceback' not in err
+    assert not (tmp_path / 'track.csv').exists()
+
+
+def test_track_publishes_what_the_estimator_publishes(drive):
+    """The same samples fed to an OnlineEstimator (as the node does): the same profiles."""
+    config = OnlineConfig(accumulate=True, **FAST_CONFIG)
+    rows = track(drive, config)
+    published = []
+    estimator = OnlineEstimator(config, on_profile=published.append, clock=lambda: 0.0)
+    names = [n for n in ('curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed',
+                         'yaw_rate', 'heading_error', 'lateral_acceleration')]
+    for k, t in enumerate(drive.t):
+        for name in names:
+            estimator.add_sample(name, int(round(t * 1e9)), getattr(drive, name)[k])
+        estimator.run_due_fit()
+    accumulated = [r for r in rows if r['kind'] == 'accumulated' and r['published']]
+    assert accumulated and len(published) == len(accumulated)
+    for record, row in zip(published, accumulated):
+        assert record.kind == 'accumulated'
+        assert record.window_end_ns * 1e-9 <= row['t_end'] + 1e-9
+        values = dict(zip(record.combination_names, record.combination_values))
+        for name in ('G*K_p', 'G*K_c', 'K_t'):
+            assert values[name] == pytest.approx(row[name], rel=1e-12)
+        assert record.since_s == pytest.approx(row['since_s'])
+        assert not math.isnan(record.statistic) or record.windows_pooled == 1 or \
+            math.isnan(row['statistic'])
