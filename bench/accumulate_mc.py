@@ -41,11 +41,24 @@ def _truth(spec, speed):
 
 
 def _drive(spec, seed, duration, rng):
+    """Drive ``spec``; ``None`` when its reaction to the remnant caps the share drawn."""
     from steer_model.datasets import remnant_drive
     share = float(rng.uniform(0.10, 0.20))
-    drive, info = remnant_drive(spec, share, 1200.0, 'mixed-road', duration, seed=seed,
-                                sensors=True)
+    try:
+        drive, info = remnant_drive(spec, share, 1200.0, 'mixed-road', duration, seed=seed,
+                                    sensors=True)
+    except ValueError:
+        return None, share
     return drive, info.remnant_share
+
+
+def _driver_and_drive(rng, seed, duration):
+    from steer_model.datasets import random_driver
+    while True:
+        spec = random_driver(rng)
+        drive, share = _drive(spec, seed, duration, rng)
+        if drive is not None:
+            return spec, drive, share
 
 
 def _rows(rows, truths, switch_t=None):
@@ -68,15 +81,13 @@ def _rows(rows, truths, switch_t=None):
 
 
 def run(args):
-    from steer_model.datasets import random_driver
     from steer_estimator.online import OnlineConfig
     from steer_estimator.track import track
     config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s)
     rng = np.random.default_rng(args.seed)
     with open(args.out, 'a') as handle:
         for k in range(args.drives):
-            spec = random_driver(rng)
-            drive, share = _drive(spec, 1000 + k, args.duration, rng)
+            spec, drive, share = _driver_and_drive(rng, 1000 + k, args.duration)
             speed = float(np.mean(drive.speed))
             start = time.perf_counter()
             rows = track(drive, config)
@@ -89,10 +100,9 @@ def run(args):
             print(f'one-driver {k}: remnant {share:.2f}, {len(rows) // 2} hops in {wall:.0f} s, '
                   f'{changes} changes', file=sys.stderr, flush=True)
         for k in range(args.switch_drives):
-            first, second = random_driver(rng), random_driver(rng)
             half = args.duration / 2
-            a, share_a = _drive(first, 2000 + k, half, rng)
-            b, share_b = _drive(second, 3000 + k, half, rng)
+            first, a, share_a = _driver_and_drive(rng, 2000 + k, half)
+            second, b, share_b = _driver_and_drive(rng, 3000 + k, half)
             from steer_model.io import SignalTable
             dt = float(a.t[1] - a.t[0])
             columns = {}

@@ -9,8 +9,12 @@ Coordinates.  The engine states a fit's covariance for ``log(theta)`` (its
 Levenberg-Marquardt works in log-parameters; :mod:`steer_estimator.identifiability`).
 The accumulator works in the logs of the *identifiable quantities*
 (:func:`quantity_names`: full model ``G*K_p``, ``G*K_c``, ``K_t``, ``T_I``,
-``T_L``, ``tau_p``; simplified model its five parameters): their covariance
-is the parameters' projected by the combinations' gradients
+``T_L``, ``tau_p``; simplified model its five parameters), except the delay
+``tau_p``, which is pooled as a value in seconds
+(:attr:`AccumulatorConfig.linear`: the data bound it absolutely, to some
+tens of ms, and its estimates reach the engine's floor; as a log its
+information would grow with the estimate and favour long delays).  Their
+covariance is the parameters' projected by the combinations' gradients
 (:func:`~steer_estimator.identifiability.combination_gradients`), which are
 orthogonal to the full model's unresolved direction.  The engine widens some
 standard errors after the covariance is formed (a relative floor, the
@@ -19,7 +23,7 @@ covariance keeps the projected *correlations* and takes the *stated*
 standard errors (:func:`window_information`), so a window counts with
 exactly the uncertainty it reports.
 
-Pooling (information form).  Window ``k`` gives ``phi_k`` (the logs) and
+Pooling (information form).  Window ``k`` gives ``phi_k`` (the coordinates) and
 ``C_k``; its information is ``I_k = C_k^-1`` (zero in the quantities it
 has no standard error for).  The pool keeps ``I = sum w_k I_k``, ``h = sum
 w_k I_k phi_k`` and ``q = sum w_k phi_k' I_k phi_k``: the estimate is
@@ -134,11 +138,14 @@ class WindowInformation:
     ----------
     names : tuple of str
         :func:`quantity_names` of the model.
-    log_values : ndarray, shape (n,)
-        Natural logs of the quantities (SI units inside the log).
+    coordinates : ndarray, shape (n,)
+        The quantities in the pool's coordinates: natural logs (SI units
+        inside the log), or the values themselves where :attr:`linear`.
     covariance : ndarray, shape (n, n)
-        Covariance of ``log_values``; rows and columns of quantities without
+        Covariance of ``coordinates``; rows and columns of quantities without
         a standard error are 0 and :attr:`informed` is false there.
+    linear : ndarray of bool, shape (n,)
+        Quantities pooled as they are (``tau_p``), not as logs.
     informed : ndarray of bool, shape (n,)
         Quantities with a finite, positive standard error.
     determined : ndarray of bool, shape (n,)
@@ -149,8 +156,9 @@ class WindowInformation:
     """
 
     names: Tuple[str, ...]
-    log_values: np.ndarray
+    coordinates: np.ndarray
     covariance: np.ndarray
+    linear: np.ndarray
     informed: np.ndarray
     determined: np.ndarray
     start_s: float
@@ -182,8 +190,8 @@ def _stated(result) -> Dict[str, Tuple[float, Optional[float]]]:
     return out
 
 
-def window_information(result, start_s: float, end_s: float,
-                       max_relative_std: float = 0.3) -> Optional[WindowInformation]:
+def window_information(result, start_s: float, end_s: float, max_relative_std: float = 0.3,
+                       linear: Tuple[str, ...] = ('tau_p',)) -> Optional[WindowInformation]:
     """Express a window fit in the accumulator's coordinates (module docstring).
 
     Parameters
@@ -195,6 +203,8 @@ def window_information(result, start_s: float, end_s: float,
     max_relative_std : float
         Relative one-sigma error up to which a quantity counts as
         determined (the engine's ``FitSettings.max_relative_std``).
+    linear : tuple of str
+        Quantities pooled as values, not logs (:attr:`AccumulatorConfig.linear`).
 
     Returns
     -------
@@ -239,8 +249,11 @@ def window_information(result, start_s: float, end_s: float,
         correlation = projected[np.ix_(idx, idx)] / np.outer(scale[idx], scale[idx])
     correlation = 0.5 * (correlation + correlation.T)
     np.fill_diagonal(correlation, 1.0)
+    is_linear = np.array([name in linear for name in names])
+    # the coordinates' standard errors: relative for a log, absolute for a value
+    scale_c = np.where(is_linear, relative * values, relative)
     covariance = np.zeros((n, n))
-    block = correlation * np.outer(relative[idx], relative[idx])
+    block = correlation * np.outer(scale_c[idx], scale_c[idx])
     # a correlation matrix that lost definiteness (the widened errors keep the local
     # correlations) is pulled towards its diagonal until it is positive definite
     shrink = 1.0
@@ -248,11 +261,12 @@ def window_information(result, start_s: float, end_s: float,
         shrink = max(shrink - 0.1, 0.0)
         c = correlation * shrink
         np.fill_diagonal(c, 1.0)
-        block = c * np.outer(relative[idx], relative[idx])
+        block = c * np.outer(scale_c[idx], scale_c[idx])
     covariance[np.ix_(idx, idx)] = block
     determined = informed & (relative <= max_relative_std)
     logs = np.where(values > 0, np.log(np.where(values > 0, values, 1.0)), np.nan)
-    return WindowInformation(names, logs, covariance, informed, determined,
+    coordinates = np.where(is_linear, values, logs)
+    return WindowInformation(names, coordinates, covariance, is_linear, informed, determined,
                              float(start_s), float(end_s))
 
 
@@ -280,6 +294,22 @@ class AccumulatorConfig:
         (the change test uses only those).
     min_windows_for_test : int
         Pooled windows needed before windows are tested against the pool.
+    count_unexplained : bool
+        A window the online estimator rejected for anything but not
+        determining the driver (a VAF below ``min_vaf``, a fitted driver that
+        does not keep the lane, innovations far from white) counts as an
+        exceedance, whatever its chi-square: the pooled driver does not
+        explain it (the windows across a switch are such windows).  Its
+        false alarms are those refusals' rate under one driver (measured,
+        see the package README).
+    linear : tuple of str
+        Quantities pooled as values rather than logs: the delay ``tau_p``,
+        whose estimates reach the engine's floor (1e-6 s and below) where the
+        data allow any short delay -- its log then scatters by several units
+        and, through its correlation with T_I and T_L, an average of logs
+        drags those too (measured: T_I +16 % off after 5 minutes where the
+        windows averaged +4 %).  Its stated standard error is in seconds
+        (the profile likelihood's range), which the value's scale fits.
     """
 
     forgetting_s: float = 0.0
@@ -289,6 +319,8 @@ class AccumulatorConfig:
     scale_by_scatter: bool = True
     max_relative_std: float = 0.3
     min_windows_for_test: int = 1
+    count_unexplained: bool = True
+    linear: Tuple[str, ...] = ('tau_p',)
 
     def __post_init__(self):
         forgetting = float(self.forgetting_s)
@@ -494,7 +526,10 @@ class Accumulator:
         covariance = covariance * scale
         values, std = {}, {}
         for i, name in enumerate(self._names):
-            if informed[i]:
+            if informed[i] and name in self.config.linear:
+                values[name] = float(estimate[i])
+                std[name] = math.sqrt(max(covariance[i, i], 0.0))
+            elif informed[i]:
                 value = float(math.exp(estimate[i]))
                 values[name] = value
                 std[name] = value * math.sqrt(max(covariance[i, i], 0.0))
@@ -514,7 +549,7 @@ class Accumulator:
         idx = np.flatnonzero(use)
         if not idx.size:
             return math.nan, 0, math.nan, math.nan
-        d = window.log_values[idx] - estimate[idx]
+        d = window.coordinates[idx] - estimate[idx]
         S = scale * (window.covariance[np.ix_(idx, idx)] + covariance[np.ix_(idx, idx)])
         statistic = float(d @ np.linalg.solve(S, d))
         dof = int(idx.size)
@@ -561,7 +596,8 @@ class Accumulator:
         self.windows_seen += 1
         window = None
         if result is not None:
-            window = window_information(result, start_s, end_s, self.config.max_relative_std)
+            window = window_information(result, start_s, end_s, self.config.max_relative_std,
+                                        tuple(self.config.linear))
         if window is not None and window.names != self._names:
             self._names = window.names          # a model change: nothing pooled carries over
             self.reset(self._stint_start_s, self._last_end_s)
@@ -573,11 +609,17 @@ class Accumulator:
         tested = exceeded = change = False
         statistic, dof, threshold, p_value = math.nan, 0, math.nan, math.nan
         stable = result is not None and bool(getattr(result, 'stable', False))
-        if window is not None and stable and self._windows >= self.config.min_windows_for_test:
+        refusal = getattr(result, 'refusal', None) if result is not None else None
+        unexplained = (self.config.count_unexplained and result is not None
+                       and reason is not None
+                       and not (reason == refusal and refusal.startswith(NOT_DETERMINED_PREFIX)))
+        if self._windows >= self.config.min_windows_for_test and (
+                unexplained or (window is not None and stable)):
             self._decay(end_s)
-            statistic, dof, threshold, p_value = self._test(window)
-            tested = dof > 0
-            exceeded = tested and statistic > threshold
+            if window is not None and stable:
+                statistic, dof, threshold, p_value = self._test(window)
+            tested = dof > 0 or unexplained
+            exceeded = unexplained or (tested and statistic > threshold)
             if tested and not exceeded:
                 self._exceedances = 0
                 self._last_pass_end_s = float(end_s)
@@ -592,17 +634,20 @@ class Accumulator:
             self.reset(begin, begin)
             note = f'change: the pool restarts with windows after {begin:.2f} s'
             ok = False
+        elif exceeded and unexplained:
+            ok, note = False, f'not explained by the pooled driver ({reason})'
         elif exceeded:
             ok, note = False, 'inconsistent with the pool (not pooled)'
         pooled = False
         if ok and start_s - self._last_end_s <= 1e-6:
-            note = 'overlaps the last pooled window'
+            note = ('overlaps the last pooled window' if self._windows else
+                    'starts before the current stint')
         elif ok:
             self._decay(end_s)
             info = window.information()
             self._info += info
-            self._h += info @ np.where(window.informed, window.log_values, 0.0)
-            phi = np.where(window.informed, window.log_values, 0.0)
+            phi = np.where(window.informed, window.coordinates, 0.0)
+            self._h += info @ phi
             self._q += float(phi @ info @ phi)
             self._ranks += float(np.count_nonzero(window.informed))
             self._data_s += window.duration

@@ -65,7 +65,7 @@ def test_config_is_validated():
 def test_pooled_estimate_is_the_information_weighted_mean_with_its_covariance():
     rng = np.random.default_rng(1)
     fits = [fake_fit(rng=rng, scale=s) for s in (1.0, 2.0, 0.7)]
-    accumulator = Accumulator(AccumulatorConfig(scale_by_scatter=False))
+    accumulator = Accumulator(AccumulatorConfig(linear=(), scale_by_scatter=False))
     profile = feed(accumulator, fits)[-1].profile
     infos = [np.linalg.inv(LOG_COV * s ** 2) for s in (1.0, 2.0, 0.7)]
     logs = [np.log([f.parameters[n] for n in SIMPLIFIED_PARAMETER_NAMES]) for f in fits]
@@ -85,7 +85,8 @@ def _coverage(scale_by_scatter, runs=1000, windows=8, seed=2):
     inside = np.zeros(len(names))
     errors, stated = [], []
     for _ in range(runs):
-        accumulator = Accumulator(AccumulatorConfig(scale_by_scatter=scale_by_scatter))
+        accumulator = Accumulator(AccumulatorConfig(linear=(),
+                                                    scale_by_scatter=scale_by_scatter))
         profile = feed(accumulator, [fake_fit(rng=rng) for _ in range(windows)])[-1].profile
         z = np.array([(profile.values[n] - TRUTH[n]) / profile.std[n] for n in names])
         inside += np.abs(z) <= 2.0
@@ -121,9 +122,9 @@ def test_scatter_scaling_catches_optimistic_windows():
             f.std = {n: f.parameters[n] * RELATIVE[i] for i, n in enumerate(names)}
             fits.append(f)
         # (a tiny alpha: the change test would see these windows' scatter too)
-        plain = feed(Accumulator(AccumulatorConfig(scale_by_scatter=False, alpha=1e-12)),
-                     fits)[-1].profile
-        scaled = feed(Accumulator(AccumulatorConfig(alpha=1e-12)), fits)[-1].profile
+        plain = feed(Accumulator(AccumulatorConfig(linear=(), scale_by_scatter=False,
+                                                   alpha=1e-12)), fits)[-1].profile
+        scaled = feed(Accumulator(AccumulatorConfig(linear=(), alpha=1e-12)), fits)[-1].profile
         inside_plain += abs(math.log(plain.values['T_I'] / TRUTH['T_I'])) <= \
             2 * plain.std['T_I'] / plain.values['T_I']
         inside_scaled += abs(math.log(scaled.values['T_I'] / TRUTH['T_I'])) <= \
@@ -135,7 +136,7 @@ def test_scatter_scaling_catches_optimistic_windows():
 
 def test_overlapping_windows_are_not_pooled_twice():
     rng = np.random.default_rng(4)
-    accumulator = Accumulator()
+    accumulator = Accumulator(AccumulatorConfig(linear=()))
     updates = feed(accumulator, [fake_fit(rng=rng) for _ in range(25)], window_s=30.0, hop_s=5.0)
     pooled = [k for k, u in enumerate(updates) if u.pooled]
     assert pooled == [0, 6, 12, 18, 24]           # every sixth: the windows tile the drive
@@ -149,22 +150,42 @@ def test_overlapping_windows_are_not_pooled_twice():
 
 def test_refused_windows():
     rng = np.random.default_rng(5)
-    accumulator = Accumulator()
+    accumulator = Accumulator(AccumulatorConfig(linear=(), count_unexplained=False))
     feed(accumulator, [fake_fit(rng=rng)])
     undetermined = fake_fit(rng=rng, refusal=f'{NOT_DETERMINED_PREFIX}: T_I is known only to 40 %')
     update = accumulator.add(undetermined, 30.0, 59.99, reason=undetermined.refusal)
     assert update.pooled and update.profile.windows == 2
     low_vaf = fake_fit(rng=rng)
     update = accumulator.add(low_vaf, 60.0, 89.99, reason='VAF 42.00 % below min_vaf 50 %')
-    assert not update.pooled and update.tested and 'VAF' in update.note
+    assert not update.pooled and update.tested and not update.exceeded and 'VAF' in update.note
     unstable = fake_fit(rng=rng, refusal='the fitted driver does not keep the lane stably',
                         stable=False)
     update = accumulator.add(unstable, 90.0, 119.99, reason=unstable.refusal)
     assert not update.pooled and not update.tested
     assert accumulator.add(None, 120.0, 149.99, reason='fit failed').profile.windows == 2
-    no_refused = Accumulator(AccumulatorConfig(pool_refused=False))
+    no_refused = Accumulator(AccumulatorConfig(linear=(), pool_refused=False))
     feed(no_refused, [fake_fit(rng=rng)])
     assert not no_refused.add(undetermined, 30.0, 59.99, reason=undetermined.refusal).pooled
+
+
+def test_windows_the_pooled_driver_does_not_explain_count_as_exceedances():
+    """Two VAF refusals in a row after a consistent pool: a change, dated after the pool."""
+    rng = np.random.default_rng(10)
+    accumulator = Accumulator()
+    feed(accumulator, [fake_fit(rng=rng) for _ in range(4)])          # 0 .. 119.99 s
+    first = accumulator.add(fake_fit(rng=rng), 120.0, 149.99, reason='VAF 3.00 % below 50 %')
+    assert first.exceeded and not first.change and not first.pooled
+    assert 'not explained' in first.note
+    undetermined = fake_fit(rng=rng, refusal=f'{NOT_DETERMINED_PREFIX}: T_L 35 %')
+    second = accumulator.add(undetermined, 150.0, 179.99, reason=undetermined.refusal)
+    assert not second.exceeded            # tested by its chi-square only: consistent
+    third = accumulator.add(fake_fit(rng=rng), 180.0, 209.99, reason='VAF 3.00 % below 50 %')
+    fourth = accumulator.add(fake_fit(rng=rng, stable=False), 210.0, 239.99,
+                             reason='the fitted driver does not keep the lane stably')
+    assert third.exceeded and fourth.change and fourth.profile is None
+    # the new stint begins after the last window that passed (ending 179.99 s)
+    new = accumulator.add(fake_fit(rng=rng), 240.0, 269.99)
+    assert new.pooled and new.profile.stint_start_s == pytest.approx(179.99)
 
 
 def test_false_alarm_rate_of_one_test_is_alpha():
@@ -172,7 +193,7 @@ def test_false_alarm_rate_of_one_test_is_alpha():
     rng = np.random.default_rng(6)
     alpha, exceeded, tested = 0.05, 0, 0
     for _ in range(60):
-        accumulator = Accumulator(AccumulatorConfig(alpha=alpha, consecutive=1,
+        accumulator = Accumulator(AccumulatorConfig(linear=(), alpha=alpha, consecutive=1,
                                                     scale_by_scatter=False))
         for u in feed(accumulator, [fake_fit(rng=rng) for _ in range(30)]):
             tested += u.tested
@@ -186,13 +207,13 @@ def test_one_driver_gives_no_change_and_a_switch_is_detected():
     rng = np.random.default_rng(7)
     other = dict(TRUTH, K_p=3.0, K_c=22.0, T_I=0.4, T_L=1.2)     # a different driver
     for _ in range(20):
-        accumulator = Accumulator()
+        accumulator = Accumulator(AccumulatorConfig(linear=()))
         updates = feed(accumulator, [fake_fit(rng=rng) for _ in range(60)], hop_s=5.0)
         assert not any(u.change for u in updates)
         assert accumulator.changes == 0
     detected = []
     for _ in range(20):
-        accumulator = Accumulator()
+        accumulator = Accumulator(AccumulatorConfig(linear=()))
         fits = [fake_fit(rng=rng) for _ in range(40)] + [fake_fit(other, rng=rng)
                                                          for _ in range(40)]
         updates = feed(accumulator, fits, hop_s=30.0)
@@ -212,7 +233,7 @@ def test_one_driver_gives_no_change_and_a_switch_is_detected():
 def test_forgetting_bounds_the_information_and_follows_a_drift():
     rng = np.random.default_rng(8)
     tau = 120.0
-    accumulator = Accumulator(AccumulatorConfig(forgetting_s=tau, alpha=1e-6))
+    accumulator = Accumulator(AccumulatorConfig(linear=(), forgetting_s=tau, alpha=1e-6))
     fits = []
     for k in range(60):                                 # 30 minutes, T_I drifts by +50 %
         truth = dict(TRUTH, T_I=TRUTH['T_I'] * (1 + 0.5 * k / 59))
@@ -227,8 +248,40 @@ def test_forgetting_bounds_the_information_and_follows_a_drift():
     # it follows the drift (within its stated error plus the lag of a tau-long memory)
     final_truth = TRUTH['T_I'] * 1.5
     assert abs(profile.values['T_I'] / final_truth - 1) < 0.12
-    never = feed(Accumulator(AccumulatorConfig(alpha=1e-6)), fits)[-1].profile
+    never = feed(Accumulator(AccumulatorConfig(linear=(), alpha=1e-6)), fits)[-1].profile
     assert abs(never.values['T_I'] / final_truth - 1) > 0.15      # without: the drive's mean
+
+
+def test_the_delay_is_pooled_as_a_value():
+    """tau_p known to +-30 ms whatever its value (the profile likelihood's range).
+
+    As a log its information would grow with the estimate (1 / relative
+    error squared): the pool would favour long delays.  As a value it is
+    unbiased.
+    """
+    rng = np.random.default_rng(9)
+    absolute = 0.03                    # [s]
+    means = {(): [], ('tau_p',): []}
+    for _ in range(200):
+        fits = []
+        for _ in range(8):
+            f = fake_fit(rng=rng)
+            tau = max(1e-6, TRUTH['tau_p'] + absolute * rng.standard_normal())
+            f.parameters = dict(f.parameters, tau_p=tau)
+            f.std = dict(f.std, tau_p=absolute)
+            cov = LOG_COV.copy()
+            cov[4, :] = cov[:, 4] = 0.0
+            cov[4, 4] = (absolute / tau) ** 2
+            f.uncertainty.log_covariance = cov
+            fits.append(f)
+        for linear in means:
+            accumulator = Accumulator(AccumulatorConfig(linear=linear, alpha=1e-12))
+            means[linear].append(feed(accumulator, fits)[-1].profile.values['tau_p'])
+    as_value = np.mean(means[('tau_p',)])
+    as_log = np.mean(means[()])
+    stated = absolute / math.sqrt(8) / math.sqrt(200)
+    assert abs(as_value - TRUTH['tau_p']) < 4 * stated
+    assert as_log - TRUTH['tau_p'] > 0.01         # +10 ms and more: long delays favoured
 
 
 @pytest.fixture(scope='module')
@@ -244,7 +297,11 @@ def test_window_information_of_a_full_model_fit(real_fit):
     stated.update({n: (real_fit.parameters[n], real_fit.std[n]) for n in ('T_I', 'T_L', 'tau_p')})
     for i, name in enumerate(info.names):
         value, std = stated[name]
-        assert info.log_values[i] == pytest.approx(math.log(value))
+        if name == 'tau_p':             # pooled as a value [s]
+            assert info.linear[i] and info.coordinates[i] == pytest.approx(value)
+            assert math.sqrt(info.covariance[i, i]) == pytest.approx(std, rel=1e-9)
+            continue
+        assert info.coordinates[i] == pytest.approx(math.log(value))
         assert math.sqrt(info.covariance[i, i]) == pytest.approx(std / value, rel=1e-9)
     assert np.linalg.eigvalsh(info.covariance).min() > 0
     # the gains' errors are correlated (a common G): the projection keeps that

@@ -97,6 +97,32 @@ def test_bad_input_exits_2_with_one_line(case, drive_csv, tmp_path, capsys):
     assert not (tmp_path / 'track.csv').exists()
 
 
+def _concatenate(a, b):
+    from steer_model.io import SignalTable
+    dt = a.t[1] - a.t[0]
+    both = {n: np.concatenate([getattr(a, n), getattr(b, n)])
+            for n in ('curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed',
+                      'yaw_rate', 'heading_error', 'lateral_acceleration')}
+    return SignalTable(np.concatenate([a.t, b.t + a.t[-1] + dt]), **both), a.t[-1] + dt
+
+
+def test_a_driver_switch_is_detected_and_the_pool_restarts():
+    """Drive smooth for 60 s, then tight: one change within 20 s; the new pool is tight's."""
+    a, _ = remnant_drive('smooth', 0.15, duration=60.0, seed=6, sensors=True)
+    b, _ = remnant_drive('tight', 0.15, duration=60.0, seed=7, sensors=True)
+    drive, switch = _concatenate(a, b)
+    rows = track(drive, OnlineConfig(window_s=20.0, hop_s=5.0, population=20, generations=3))
+    pooled = [r for r in rows if r['kind'] == 'accumulated']
+    changes = [r['t_end'] for r in pooled if r['change']]
+    assert len(changes) == 1 and 0 < changes[0] - switch <= 20.0, (changes, switch)
+    before = [r for r in pooled if r['t_end'] < switch and r['published']]
+    after = [r for r in pooled if r['t_end'] > changes[0] and r['published']]
+    assert after and all(r['stint_start'] >= switch - 10.0 for r in after)
+    assert after[-1]['since_s'] < drive.t[-1] - switch + 1e-6
+    # the accumulated G*K_p: smooth's (56.9) before, tight's (30.7) after
+    assert before[-1]['G*K_p'] > 45.0 and after[-1]['G*K_p'] < 40.0
+
+
 def test_track_publishes_what_the_estimator_publishes(drive):
     """The same samples fed to an OnlineEstimator (as the node does): the same profiles."""
     config = OnlineConfig(accumulate=True, **FAST_CONFIG)
