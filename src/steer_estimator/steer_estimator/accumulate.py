@@ -191,7 +191,8 @@ def _stated(result) -> Dict[str, Tuple[float, Optional[float]]]:
 
 
 def window_information(result, start_s: float, end_s: float, max_relative_std: float = 0.3,
-                       linear: Tuple[str, ...] = ('tau_p',)) -> Optional[WindowInformation]:
+                       linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p')
+                       ) -> Optional[WindowInformation]:
     """Express a window fit in the accumulator's coordinates (module docstring).
 
     Parameters
@@ -245,23 +246,27 @@ def window_information(result, start_s: float, end_s: float, max_relative_std: f
     if not informed.any():
         return None
     idx = np.flatnonzero(informed)
-    with np.errstate(invalid='ignore', divide='ignore'):
-        correlation = projected[np.ix_(idx, idx)] / np.outer(scale[idx], scale[idx])
-    correlation = 0.5 * (correlation + correlation.T)
-    np.fill_diagonal(correlation, 1.0)
+    # Stated errors beyond the projected ones (the engine's floor, the profile
+    # likelihood's widening, which it adds after forming the covariance) are taken as
+    # independent error: added to the diagonal, so a widened quantity keeps its
+    # covariances and loses correlation.  A stated error below the projected one
+    # scales its row and column.
+    sub = projected[np.ix_(idx, idx)]
+    sub = 0.5 * (sub + sub.T)
+    factor = np.minimum(1.0, relative[idx] / scale[idx])
+    sub = sub * np.outer(factor, factor)
+    sub[np.diag_indices_from(sub)] = relative[idx] ** 2
     is_linear = np.array([name in linear for name in names])
-    # the coordinates' standard errors: relative for a log, absolute for a value
-    scale_c = np.where(is_linear, relative * values, relative)
+    # the coordinates: a log's error is relative, a value's absolute
+    unit = np.where(is_linear, values, 1.0)[idx]
+    block = sub * np.outer(unit, unit)
     covariance = np.zeros((n, n))
-    block = correlation * np.outer(scale_c[idx], scale_c[idx])
-    # a correlation matrix that lost definiteness (the widened errors keep the local
-    # correlations) is pulled towards its diagonal until it is positive definite
+    # a matrix that lost definiteness is pulled towards its diagonal until it is positive
+    full, diagonal = block, np.diag(np.diag(block))
     shrink = 1.0
     while np.linalg.eigvalsh(block).min() <= 1e-12 * np.max(np.diag(block)) and shrink > 0:
         shrink = max(shrink - 0.1, 0.0)
-        c = correlation * shrink
-        np.fill_diagonal(c, 1.0)
-        block = c * np.outer(scale_c[idx], scale_c[idx])
+        block = shrink * full + (1.0 - shrink) * diagonal
     covariance[np.ix_(idx, idx)] = block
     determined = informed & (relative <= max_relative_std)
     logs = np.where(values > 0, np.log(np.where(values > 0, values, 1.0)), np.nan)
@@ -320,7 +325,7 @@ class AccumulatorConfig:
     max_relative_std: float = 0.3
     min_windows_for_test: int = 1
     count_unexplained: bool = True
-    linear: Tuple[str, ...] = ('tau_p',)
+    linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p')
 
     def __post_init__(self):
         forgetting = float(self.forgetting_s)

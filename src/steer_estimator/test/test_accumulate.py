@@ -297,7 +297,7 @@ def test_window_information_of_a_full_model_fit(real_fit):
     stated.update({n: (real_fit.parameters[n], real_fit.std[n]) for n in ('T_I', 'T_L', 'tau_p')})
     for i, name in enumerate(info.names):
         value, std = stated[name]
-        if name == 'tau_p':             # pooled as a value [s]
+        if name in ('T_I', 'T_L', 'tau_p'):             # pooled as values [s]
             assert info.linear[i] and info.coordinates[i] == pytest.approx(value)
             assert math.sqrt(info.covariance[i, i]) == pytest.approx(std, rel=1e-9)
             continue
