@@ -19,6 +19,10 @@ estimator:
     fit_strategy: auto            # auto, global or warm_start
     refit_vaf_drop: 5.0
     refit_residual_ratio: 10.0
+    accumulate: false             # publish the accumulated profile of the current driver
+    forgetting_s: 0.0             # its forgetting time constant [s]; 0 = none
+    change_alpha: 0.001           # false-alarm probability of one driver-change test
+    change_consecutive: 2         # inconsistent windows in a row that announce a change
     engine_options: ''            # further engine settings key=value,...
     tolerance_s: 0.5
     restart_threshold_s: 1.0

@@ -191,7 +191,7 @@ def _stated(result) -> Dict[str, Tuple[float, Optional[float]]]:
 
 
 def window_information(result, start_s: float, end_s: float, max_relative_std: float = 0.3,
-                       linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p')
+                       linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p'),
                        ) -> Optional[WindowInformation]:
     """Express a window fit in the accumulator's coordinates (module docstring).
 
@@ -315,6 +315,15 @@ class AccumulatorConfig:
         drags those too (measured: T_I +16 % off after 5 minutes where the
         windows averaged +4 %).  Its stated standard error is in seconds
         (the profile likelihood's range), which the value's scale fits.
+        T_I and T_L likewise: a window whose T_I reaches ~0 determines
+        ``T_L - T_I``, a straight line in values and a curve in logs.
+    systematic : float
+        Relative one-sigma error added (in quadrature) to every pooled
+        quantity's: what is common to all windows of a driver -- the
+        engine's bias for that driver -- does not average out (measured on
+        simulated drives: T_I, T_L 10 % off for one driver in all of its 30 s
+        windows; package README).  It does not enter the change test (a
+        common error cancels in a window's difference from the pool).
     """
 
     forgetting_s: float = 0.0
@@ -326,6 +335,7 @@ class AccumulatorConfig:
     min_windows_for_test: int = 1
     count_unexplained: bool = True
     linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p')
+    systematic: float = 0.05
 
     def __post_init__(self):
         forgetting = float(self.forgetting_s)
@@ -340,6 +350,8 @@ class AccumulatorConfig:
                              f'{self.max_relative_std!r}')
         if int(self.min_windows_for_test) < 1:
             raise ValueError('min_windows_for_test must be at least 1')
+        if not float(self.systematic) >= 0:
+            raise ValueError(f'systematic must not be negative, got {self.systematic!r}')
 
     @property
     def forgetting(self) -> bool:
@@ -380,6 +392,9 @@ class AccumulatedProfile:
     scale : float
         Factor applied to the covariance (``max(1, R^2)`` with
         :attr:`AccumulatorConfig.scale_by_scatter`, else 1).
+    determined : dict
+        By name: at least one pooled window determined it (else its standard
+        error is at least the best window's).
     """
 
     names: Tuple[str, ...]
@@ -393,6 +408,7 @@ class AccumulatedProfile:
     end_s: float
     scatter_ratio: float
     scale: float
+    determined: Dict[str, bool] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -478,6 +494,8 @@ class Accumulator:
         self._data_s = 0.0
         self._effective_s = 0.0
         self._windows = 0
+        self._determined = np.zeros(n, dtype=int)       # pooled windows determining each
+        self._best_variance = np.full(n, np.inf)        # smallest window variance of each
         self._time_s = -math.inf           # time the sums refer to (forgetting)
         self._last_end_s = float(not_before_s)
         self._last_pass_end_s = -math.inf
@@ -529,6 +547,21 @@ class Accumulator:
         estimate, covariance, informed = self._pooled()
         ratio, scale = self._scatter(estimate, informed)
         covariance = covariance * scale
+        # a quantity no pooled window determined is not narrowed below the best window's
+        # error: such windows' errors are far from Gaussian (estimates at the floor, a
+        # bias the window's own error hides); their rows and columns are scaled up
+        widen = np.ones(len(self._names))
+        for i in np.flatnonzero(informed & (self._determined == 0)):
+            if np.isfinite(self._best_variance[i]) and covariance[i, i] > 0:
+                widen[i] = math.sqrt(max(1.0, self._best_variance[i] / covariance[i, i]))
+        covariance = covariance * np.outer(widen, widen)
+        # the systematic floor: errors common to every window of a driver do not average out
+        floor = float(self.config.systematic)
+        if floor > 0:
+            for i, name in enumerate(self._names):
+                if informed[i]:
+                    unit = abs(estimate[i]) if name in self.config.linear else 1.0
+                    covariance[i, i] += (floor * unit) ** 2
         values, std = {}, {}
         for i, name in enumerate(self._names):
             if informed[i] and name in self.config.linear:
@@ -540,9 +573,10 @@ class Accumulator:
                 std[name] = value * math.sqrt(max(covariance[i, i], 0.0))
             else:
                 values[name] = std[name] = math.nan
+        determined = {name: bool(self._determined[i]) for i, name in enumerate(self._names)}
         return AccumulatedProfile(self._names, values, std, covariance, self._data_s,
                                   self._effective_s, self._windows, self._stint_start_s,
-                                  self._last_end_s, ratio, scale)
+                                  self._last_end_s, ratio, scale, determined)
 
     # ------------------------------------------------------------------ test
     def _test(self, window: WindowInformation) -> Tuple[float, int, float, float]:
@@ -658,6 +692,9 @@ class Accumulator:
             self._data_s += window.duration
             self._effective_s += window.duration
             self._windows += 1
+            self._determined += window.determined
+            variance = np.where(window.informed, np.diag(window.covariance), np.inf)
+            self._best_variance = np.minimum(self._best_variance, variance)
             self._last_end_s = float(end_s)
             self.windows_pooled += 1
             self._profile = self._make_profile()

@@ -169,6 +169,24 @@ _PARAMETERS = {
                              'times the last accepted fit\'s (scale-free: detects a '
                              'driver change on clean data); 0 = off',
                              {'floating_point_range': float_range(0.0, 1.0e6)}, True),
+    'accumulate': (_D.accumulate,
+                   'publish on driver_profile the accumulated profile of the current driver '
+                   '(the non-overlapping windows since the driver took the wheel pooled by '
+                   'their information, steer_estimator.accumulate; also after a refused '
+                   'window) instead of each window\'s own fit; a driver change restarts it',
+                   {}, True),
+    'forgetting_s': (_D.forgetting_s,
+                     'forgetting time constant of the accumulated profile [s]: information '
+                     'of age a weighs exp(-a / forgetting_s); 0 = none',
+                     {'floating_point_range': float_range(0.0, 1.0e6)}, True),
+    'change_alpha': (_D.change_alpha,
+                     'false-alarm probability of one driver-change test (chi-square of a '
+                     'window against the accumulated profile)',
+                     {'floating_point_range': float_range(1.0e-12, 0.5)}, True),
+    'change_consecutive': (_D.change_consecutive,
+                           'consecutive windows inconsistent with the accumulated profile '
+                           'that announce a driver change',
+                           {'integer_range': int_range(1, 100)}, True),
     'engine_options': (_D.engine_options,
                        'further FitSettings of the engine as key=value pairs separated '
                        'by commas (e.g. ga_decimation=2,lm_starts=3); validated by the '
