@@ -23,6 +23,11 @@ CORRELATION = np.array([[1.0, 0.6, 0.0, 0.0, 0.0],
 LOG_COV = CORRELATION * np.outer(RELATIVE, RELATIVE)
 
 
+def plain_config(**changes):
+    """Return the pool's settings in logs, without the systematic floor (exact algebra)."""
+    return AccumulatorConfig(**dict(dict(linear=(), systematic=0.0), **changes))
+
+
 def fake_fit(truth=TRUTH, rng=None, refusal=None, stable=True, scale=1.0, log_cov=LOG_COV):
     """Make a FitResult-like simplified-model fit drawn around ``truth`` in log space."""
     names = SIMPLIFIED_PARAMETER_NAMES
@@ -65,7 +70,7 @@ def test_config_is_validated():
 def test_pooled_estimate_is_the_information_weighted_mean_with_its_covariance():
     rng = np.random.default_rng(1)
     fits = [fake_fit(rng=rng, scale=s) for s in (1.0, 2.0, 0.7)]
-    accumulator = Accumulator(AccumulatorConfig(linear=(), systematic=0.0, scale_by_scatter=False))
+    accumulator = Accumulator(plain_config(scale_by_scatter=False))
     profile = feed(accumulator, fits)[-1].profile
     infos = [np.linalg.inv(LOG_COV * s ** 2) for s in (1.0, 2.0, 0.7)]
     logs = [np.log([f.parameters[n] for n in SIMPLIFIED_PARAMETER_NAMES]) for f in fits]
@@ -122,9 +127,9 @@ def test_scatter_scaling_catches_optimistic_windows():
             f.std = {n: f.parameters[n] * RELATIVE[i] for i, n in enumerate(names)}
             fits.append(f)
         # (a tiny alpha: the change test would see these windows' scatter too)
-        plain = feed(Accumulator(AccumulatorConfig(linear=(), systematic=0.0, scale_by_scatter=False,
-                                                   alpha=1e-12)), fits)[-1].profile
-        scaled = feed(Accumulator(AccumulatorConfig(linear=(), systematic=0.0, alpha=1e-12)), fits)[-1].profile
+        plain = feed(Accumulator(plain_config(scale_by_scatter=False, alpha=1e-12)),
+                     fits)[-1].profile
+        scaled = feed(Accumulator(plain_config(alpha=1e-12)), fits)[-1].profile
         inside_plain += abs(math.log(plain.values['T_I'] / TRUTH['T_I'])) <= \
             2 * plain.std['T_I'] / plain.values['T_I']
         inside_scaled += abs(math.log(scaled.values['T_I'] / TRUTH['T_I'])) <= \
@@ -136,7 +141,7 @@ def test_scatter_scaling_catches_optimistic_windows():
 
 def test_overlapping_windows_are_not_pooled_twice():
     rng = np.random.default_rng(4)
-    accumulator = Accumulator(AccumulatorConfig(linear=(), systematic=0.0))
+    accumulator = Accumulator(plain_config())
     updates = feed(accumulator, [fake_fit(rng=rng) for _ in range(25)], window_s=30.0, hop_s=5.0)
     pooled = [k for k, u in enumerate(updates) if u.pooled]
     assert pooled == [0, 6, 12, 18, 24]           # every sixth: the windows tile the drive
@@ -150,7 +155,7 @@ def test_overlapping_windows_are_not_pooled_twice():
 
 def test_refused_windows():
     rng = np.random.default_rng(5)
-    accumulator = Accumulator(AccumulatorConfig(linear=(), systematic=0.0, count_unexplained=False))
+    accumulator = Accumulator(plain_config(count_unexplained=False))
     feed(accumulator, [fake_fit(rng=rng)])
     undetermined = fake_fit(rng=rng, refusal=f'{NOT_DETERMINED_PREFIX}: T_I is known only to 40 %')
     update = accumulator.add(undetermined, 30.0, 59.99, reason=undetermined.refusal)
@@ -163,7 +168,7 @@ def test_refused_windows():
     update = accumulator.add(unstable, 90.0, 119.99, reason=unstable.refusal)
     assert not update.pooled and not update.tested
     assert accumulator.add(None, 120.0, 149.99, reason='fit failed').profile.windows == 2
-    no_refused = Accumulator(AccumulatorConfig(linear=(), systematic=0.0, pool_refused=False))
+    no_refused = Accumulator(plain_config(pool_refused=False))
     feed(no_refused, [fake_fit(rng=rng)])
     assert not no_refused.add(undetermined, 30.0, 59.99, reason=undetermined.refusal).pooled
 
@@ -193,8 +198,8 @@ def test_false_alarm_rate_of_one_test_is_alpha():
     rng = np.random.default_rng(6)
     alpha, exceeded, tested = 0.05, 0, 0
     for _ in range(60):
-        accumulator = Accumulator(AccumulatorConfig(linear=(), systematic=0.0, alpha=alpha, consecutive=1,
-                                                    scale_by_scatter=False))
+        accumulator = Accumulator(plain_config(alpha=alpha, consecutive=1,
+                                               scale_by_scatter=False))
         for u in feed(accumulator, [fake_fit(rng=rng) for _ in range(30)]):
             tested += u.tested
             exceeded += u.exceeded
@@ -207,13 +212,13 @@ def test_one_driver_gives_no_change_and_a_switch_is_detected():
     rng = np.random.default_rng(7)
     other = dict(TRUTH, K_p=3.0, K_c=22.0, T_I=0.4, T_L=1.2)     # a different driver
     for _ in range(20):
-        accumulator = Accumulator(AccumulatorConfig(linear=(), systematic=0.0))
+        accumulator = Accumulator(plain_config())
         updates = feed(accumulator, [fake_fit(rng=rng) for _ in range(60)], hop_s=5.0)
         assert not any(u.change for u in updates)
         assert accumulator.changes == 0
     detected = []
     for _ in range(20):
-        accumulator = Accumulator(AccumulatorConfig(linear=(), systematic=0.0))
+        accumulator = Accumulator(plain_config())
         fits = [fake_fit(rng=rng) for _ in range(40)] + [fake_fit(other, rng=rng)
                                                          for _ in range(40)]
         updates = feed(accumulator, fits, hop_s=30.0)
@@ -233,7 +238,7 @@ def test_one_driver_gives_no_change_and_a_switch_is_detected():
 def test_forgetting_bounds_the_information_and_follows_a_drift():
     rng = np.random.default_rng(8)
     tau = 120.0
-    accumulator = Accumulator(AccumulatorConfig(linear=(), systematic=0.0, forgetting_s=tau, alpha=1e-6))
+    accumulator = Accumulator(plain_config(forgetting_s=tau, alpha=1e-6))
     fits = []
     for k in range(60):                                 # 30 minutes, T_I drifts by +50 %
         truth = dict(TRUTH, T_I=TRUTH['T_I'] * (1 + 0.5 * k / 59))
@@ -248,14 +253,14 @@ def test_forgetting_bounds_the_information_and_follows_a_drift():
     # it follows the drift (within its stated error plus the lag of a tau-long memory)
     final_truth = TRUTH['T_I'] * 1.5
     assert abs(profile.values['T_I'] / final_truth - 1) < 0.12
-    never = feed(Accumulator(AccumulatorConfig(linear=(), systematic=0.0, alpha=1e-6)), fits)[-1].profile
+    never = feed(Accumulator(plain_config(alpha=1e-6)), fits)[-1].profile
     assert abs(never.values['T_I'] / final_truth - 1) > 0.15      # without: the drive's mean
 
 
 def test_systematic_floor_and_quantities_no_window_determined():
     rng = np.random.default_rng(12)
     fits = [fake_fit(rng=rng) for _ in range(20)]
-    plain = feed(Accumulator(AccumulatorConfig(linear=(), systematic=0.0)), fits)[-1].profile
+    plain = feed(Accumulator(plain_config()), fits)[-1].profile
     floored = feed(Accumulator(AccumulatorConfig(linear=(), systematic=0.05)), fits)[-1].profile
     for name in SIMPLIFIED_PARAMETER_NAMES:
         assert floored.values[name] == plain.values[name]
@@ -267,7 +272,7 @@ def test_systematic_floor_and_quantities_no_window_determined():
     loose[4, :] *= 0.4 / RELATIVE[4]
     loose[:, 4] *= 0.4 / RELATIVE[4]
     fits = [fake_fit(rng=rng, log_cov=loose) for _ in range(20)]
-    profile = feed(Accumulator(AccumulatorConfig(linear=(), systematic=0.0, alpha=1e-12)),
+    profile = feed(Accumulator(plain_config(alpha=1e-12)),
                    fits)[-1].profile
     assert not profile.determined['tau_p'] and profile.determined['T_I']
     assert profile.std['tau_p'] / profile.values['tau_p'] == pytest.approx(0.4, rel=0.01)
