@@ -648,3 +648,34 @@ def test_the_sources_and_the_nodes_clocks_switching_between_wall_and_sim_time(co
         assert harness.status[-1].header.stamp.sec > wall_s
     finally:
         harness.close()
+
+
+def test_with_accumulate_the_node_publishes_what_steer_track_computes(context):
+    """accumulate=true: driver_profile carries the pooled profile, the same as steer-track's."""
+    from steer_estimator.online import OnlineConfig
+    from steer_estimator.track import track
+    rows = simulated_rows(30.0, driver='smooth', remnant=0.05)
+    parameters = dict(window_s=10.0, hop_s=10.0, seed=3, accumulate=True,
+                      fit_isolation='thread', **FAST_GA)
+    harness = Harness(context, **parameters)
+    try:
+        for k in range(3):           # one window at a time: the node fits every hop
+            harness.send(rows_messages(rows[1000 * k:1000 * (k + 1)]))
+            assert harness.spin_until(lambda: len(harness.profiles) == k + 1, 60.0), k
+    finally:
+        harness.close()
+    config = OnlineConfig(window_s=10.0, hop_s=10.0, seed=3, yaw_moment_std=0.0,
+                          engine_options=NEARLY_NOISE_FREE, **FAST_GA)
+    tracked = [r for r in track(table_of(rows), config) if r['kind'] == 'accumulated']
+    assert [r['windows'] for r in tracked] == [1, 2, 3]
+    for profile, row in zip(harness.profiles, tracked):
+        assert profile.window_end.sec + profile.window_end.nanosec * 1e-9 == \
+            pytest.approx(row['t_end'], abs=1e-6)
+        assert list(profile.combination_values) == pytest.approx(
+            [row[n] for n in profile.combination_names], rel=1e-6)
+        assert list(profile.combination_standard_errors) == pytest.approx(
+            [row[f'{n}_std'] for n in profile.combination_names], rel=1e-5)
+        assert profile.window_start.sec == 0       # the stint began at the first window
+    # the pool narrows: three windows know G*K_p better than the first alone
+    first, last = harness.profiles[0], harness.profiles[-1]
+    assert last.combination_standard_errors[0] < first.combination_standard_errors[0]
