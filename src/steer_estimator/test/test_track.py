@@ -28,36 +28,55 @@ def drive_csv(tmp_path_factory, drive):
     return str(path)
 
 
+def _read_csv(path):
+    import csv
+    with open(path, newline='') as handle:
+        reader = csv.DictReader(handle)
+        columns = tuple(reader.fieldnames)
+        rows = list(reader)
+
+    def value(text):
+        if text in ('True', 'False'):
+            return text == 'True'
+        try:
+            return float(text) if text != '' else math.nan
+        except ValueError:
+            return text
+    return columns, [{k: (v if k in ('input', 'kind', 'reason') else value(v))
+                      for k, v in row.items()} for row in rows]
+
+
 def test_csv_track_has_a_row_per_hop_and_kind(drive_csv, tmp_path, capsys):
-    import pandas as pd
     out, png = tmp_path / 'track.csv', tmp_path / 'track.png'
     rc = main([drive_csv, '--out', str(out), '--plot', str(png), *FAST])
     err = capsys.readouterr().err
     assert rc == 0, err
     assert 'wrote' in err and png.stat().st_size > 10000
-    table = pd.read_csv(out, keep_default_na=True)
-    assert tuple(table.columns) == COLUMNS
+    columns, rows = _read_csv(out)
+    assert columns == COLUMNS
     for name in ('G*K_p', 'G*K_p_std', 'T_I', 'T_I_std', 'K_t_std', 'tau_p'):
-        assert name in table.columns
+        assert name in columns
     # windows of 20 s every 10 s over 52 s: ends at 19.99, 29.99, 39.99, 49.99
-    assert len(table) == 8
-    assert list(table['kind']) == ['window', 'accumulated'] * 4
-    np.testing.assert_allclose(table['t_end'][::2], [19.99, 29.99, 39.99, 49.99], atol=1e-6)
-    np.testing.assert_array_equal(table['t_end'][::2].values, table['t_end'][1::2].values)
-    windows, pooled = table[table.kind == 'window'], table[table.kind == 'accumulated']
-    np.testing.assert_allclose(windows['since_s'], 20.0)
+    assert len(rows) == 8
+    assert [r['kind'] for r in rows] == ['window', 'accumulated'] * 4
+    ends = [r['t_end'] for r in rows]
+    np.testing.assert_allclose(ends[::2], [19.99, 29.99, 39.99, 49.99], atol=1e-6)
+    assert ends[::2] == ends[1::2]
+    windows = [r for r in rows if r['kind'] == 'window']
+    pooled = [r for r in rows if r['kind'] == 'accumulated']
+    np.testing.assert_allclose([r['since_s'] for r in windows], 20.0)
     # the pool holds the non-overlapping windows: 20 s, 20 s, 40 s, 40 s of data
-    published = pooled[pooled.published]
-    assert list(published['windows']) == sorted(published['windows'])
-    assert published['since_s'].max() == pytest.approx(40.0 - 0.02, abs=0.02)
-    assert not table['change'].any()
+    published = [r for r in pooled if r['published']]
+    counts = [r['windows'] for r in published]
+    assert counts == sorted(counts)
+    assert max(r['since_s'] for r in published) == pytest.approx(40.0 - 0.02, abs=0.02)
+    assert not any(r['change'] for r in rows)
     # the first pooled profile is the first window's own fit
-    first = table.iloc[0]
-    if table.iloc[1]['published'] and table.iloc[1]['windows'] == 1:
+    if rows[1]['published'] and rows[1]['windows'] == 1:
         for name in ('G*K_p', 'T_I', 'T_L'):
-            assert table.iloc[1][name] == pytest.approx(first[name], rel=1e-9)
-    assert np.all(np.isfinite(published['G*K_p_std']) & (published['G*K_p_std'] > 0))
-    assert table['input'].iloc[0].endswith('drive.csv')
+            assert rows[1][name] == pytest.approx(rows[0][name], rel=1e-9)
+    assert all(np.isfinite(r['G*K_p_std']) and r['G*K_p_std'] > 0 for r in published)
+    assert rows[0]['input'].endswith('drive.csv')
 
 
 def test_parquet_output(drive_csv, tmp_path):
