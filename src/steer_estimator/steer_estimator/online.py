@@ -1209,12 +1209,15 @@ class OnlineEstimator:
             hop = self.accumulator.add(result, window.start_ns * 1e-9, window.end_ns * 1e-9,
                                        reason)
         if hop.change:
+            why = (f'chi2 {hop.statistic:.1f} > {hop.threshold:.1f}, {hop.dof} dof, alpha '
+                   f'{self._config.change_alpha:g}' if hop.dof and hop.statistic > hop.threshold
+                   else
+                   f'the pooled driver does not explain it: {reason}')
             self._log.warning(
                 f'driver change at {_seconds(window.end_ns)} s: window '
                 f'{_seconds(window.start_ns)}..{_seconds(window.end_ns)} s is inconsistent with '
-                f'the accumulated profile (chi2 {hop.statistic:.1f} > {hop.threshold:.1f}, '
-                f'{hop.dof} dof, alpha {self._config.change_alpha:g}, '
-                f'{self._config.change_consecutive} in a row): {hop.note}')
+                f'the accumulated profile ({why}; {self._config.change_consecutive} in a row): '
+                f'{hop.note}')
         if hop.profile is None:
             with self._lock:
                 self._last_accumulated = None
@@ -1236,7 +1239,9 @@ class OnlineEstimator:
 
     @staticmethod
     def _pool_text(hop: HopUpdate, pooled: ProfileRecord) -> str:
-        test = (f'chi2 {hop.statistic:.1f}/{hop.threshold:.1f}' if hop.tested
+        test = ('not explained by the pooled driver'
+                if hop.exceeded and not hop.statistic > hop.threshold
+                else f'chi2 {hop.statistic:.1f}/{hop.threshold:.1f}' if hop.dof
                 else 'not tested')
         what = 'driver change, pool restarted' if hop.change else (
             'pooled' if hop.pooled else hop.note or 'not pooled')
