@@ -81,6 +81,7 @@ def _rows(rows, truths, switch_t=None):
 
 
 def run(args):
+    """Simulate and track the drives of ``args``, appending JSON lines to ``args.out``."""
     from steer_estimator.online import OnlineConfig
     from steer_estimator.track import track
     config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s)
@@ -140,6 +141,7 @@ def _inside(r, n):
 
 
 def summarize(path, plot=None):
+    """Print the tables of bench/README.md from a JSON-lines file; ``plot``: the figure."""
     records = [json.loads(line) for line in open(path) if line.strip()]
     one = [r for r in records if r['type'] == 'one']
     switch = [r for r in records if r['type'] == 'switch']
@@ -170,8 +172,7 @@ def summarize(path, plot=None):
             err6 = np.nanmean([_error(x, n) for x in sel for n in QUANTITIES])
             cov5 = np.nanmean([_inside(x, n) for x in sel for n in IDENTIFIABLE])
             covt = np.nanmean([_inside(x, 'tau_p') for x in sel])
-            werr = np.nanmean([_error(x, n) for x in wsel for n in IDENTIFIABLE
-                            if x[n] is not None])
+            werr = np.nanmean([_error(x, n) for x in wsel for n in IDENTIFIABLE])
             wcov = np.nanmean([_inside(x, n) for x in wsel for n in IDENTIFIABLE])
             label = f'{low:.0f}-{high:.0f}' if high < 1e8 else f'≥ {low:.0f}'
             lines.append(f'| {label} | {len(sel)} | {100 * err5:.1f} % | {100 * err6:.1f} % | '
@@ -239,6 +240,7 @@ def summarize(path, plot=None):
 
 
 def main():
+    """Run the Monte Carlo, or summarize a file of an earlier run."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--drives', type=int, default=8)
     parser.add_argument('--switch-drives', type=int, default=6)
