@@ -1452,6 +1452,16 @@ class OnlineEstimator:
             values[f'error_vs_truth {name} %'] = f'{error * 100:+.2f}'
         if last.errors:
             values['truth_changed_in_window'] = str(last.truth_changed_in_window)
+        pooled = self._last_accumulated
+        if self.accumulator is not None:
+            values['driver_changes'] = str(self.accumulator.changes)
+            values['accumulated_windows'] = str(pooled.windows_pooled if pooled else 0)
+            values['accumulated_since_s'] = f'{pooled.since_s:.1f}' if pooled else '0.0'
+            values['stint_start_s'] = (f'{pooled.stint_start_ns * 1e-9:.3f}' if pooled
+                                       else 'none')
+            values['change_statistic'] = (
+                f'{pooled.statistic:.2f} / {pooled.statistic_threshold:.2f} '
+                f'({pooled.statistic_dof} dof)' if pooled and pooled.statistic_dof else 'none')
         if self._last_error:
             level, message = ERROR, f'fit failed: {self._last_error}'
         elif last.kind and not last.accepted:

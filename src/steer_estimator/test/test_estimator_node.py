@@ -662,6 +662,11 @@ def test_with_accumulate_the_node_publishes_what_steer_track_computes(context):
         for k in range(3):           # one window at a time: the node fits every hop
             harness.send(rows_messages(rows[1000 * k:1000 * (k + 1)]))
             assert harness.spin_until(lambda: len(harness.profiles) == k + 1, 60.0), k
+        # the pool in the diagnostics
+        _, _, values = harness.fresh_diagnostic(
+            'fit', lambda level, message, values: values.get('accumulated_windows') == '3', 5.0)
+        assert values['driver_changes'] == '0' and values['stint_start_s'] == '0.000'
+        assert float(values['accumulated_since_s']) == pytest.approx(30.0, abs=0.05)
     finally:
         harness.close()
     config = OnlineConfig(window_s=10.0, hop_s=10.0, seed=3, yaw_moment_std=0.0,
