@@ -956,7 +956,7 @@ class VehicleObserver:
                 self._x = np.append(self._x, 0.0)
                 grown = np.zeros((n + 1, n + 1))
                 grown[:n, :n] = self._P
-                grown[n, n] = self.settings.yaw_moment_std ** 2
+                grown[n, n] = _initial_covariance(self.settings, True)[n, n]
                 self._P, self._moment = grown, True
             # the interval's speed, quantized as the windows' (:func:`_model`)
             interval = speed if self._speed_last == speed else float(
