@@ -42,7 +42,7 @@ import os
 import sys
 import threading
 import time
-from typing import Dict, List, Optional
+from typing import Callable, Dict, List, Optional
 
 from steer_common.spin import quiet_stop, stop_requested
 
@@ -746,6 +746,31 @@ def _stopped() -> int:
     return 0
 
 
+def _run_until_stopped(run: Callable[[], object]):
+    """Run a loop; return ``(result, None)``, or ``(None, exit code)`` after a stop or bad input.
+
+    A stop signal (SIGINT, SIGTERM) ends the loop with exit code 0, whatever the
+    loop raised while it was shut down; a ``ValueError`` (bad usage) is one line
+    and exit code 2; anything else propagates.
+    """
+    try:
+        result = run()
+    except KeyboardInterrupt:
+        return None, _stopped()
+    except ValueError as exc:
+        if stop_requested():
+            return None, _stopped()
+        print(f'steer-demo: {exc}', file=sys.stderr)
+        return None, 2
+    except Exception:
+        if stop_requested():    # the loop, ended by the stop, raised (a shut-down context)
+            return None, _stopped()
+        raise
+    if stop_requested():
+        return None, _stopped()
+    return result, None
+
+
 def _main_control(args) -> int:
     """``steer-demo --control``."""
     from rclpy.logging import LoggingSeverity
@@ -773,26 +798,13 @@ def _main_control(args) -> int:
                   'method': args.method, 'population': args.population,
                   'generations': args.generations, 'seed': args.fit_seed,
                   'min_vaf': args.min_vaf, 'fit_isolation': args.fit_isolation}
-    try:
-        result = run_control_loop(duration=args.duration, scenario=args.scenario,
-                                  driver=args.driver, remnant=args.remnant, seed=args.seed,
-                                  authority=args.authority, shared_s=args.shared,
-                                  estimator_parameters=parameters, on_profile=on_profile,
-                                  on_phase=on_phase,
-                                  log_level=None if args.verbose else LoggingSeverity.WARN)
-    except KeyboardInterrupt:
-        return _stopped()
-    except ValueError as exc:
-        if stop_requested():
-            return _stopped()
-        print(f'steer-demo: {exc}', file=sys.stderr)
-        return 2
-    except Exception:
-        if stop_requested():    # the loop, ended by the stop, raised (a shut-down context)
-            return _stopped()
-        raise
-    if stop_requested():
-        return _stopped()
+    result, code = _run_until_stopped(lambda: run_control_loop(
+        duration=args.duration, scenario=args.scenario, driver=args.driver,
+        remnant=args.remnant, seed=args.seed, authority=args.authority, shared_s=args.shared,
+        estimator_parameters=parameters, on_profile=on_profile, on_phase=on_phase,
+        log_level=None if args.verbose else LoggingSeverity.WARN))
+    if code is not None:
+        return code
     print(f'done in {result.wall_time:.1f} s wall: {len(result.profiles)} profiles, '
           f'controller {result.controller_counters.get("samples", 0)} samples, '
           f'{result.controller_counters.get("limited", 0)} limited, '
@@ -836,26 +848,14 @@ def main(argv: Optional[list] = None) -> int:
                   'method': args.method, 'population': args.population,
                   'generations': args.generations, 'seed': args.fit_seed,
                   'min_vaf': args.min_vaf, 'fit_isolation': args.fit_isolation}
-    try:
-        result = run_loop(duration=args.duration, scenario=args.scenario, driver=args.driver,
-                          switch_driver=args.switch_driver, switch_time=switch_time,
-                          remnant=args.remnant, seed=args.seed, realtime=args.realtime,
-                          batch_size=args.batch_size, estimator_parameters=parameters,
-                          on_profile=on_profile, on_truth=on_truth,
-                          log_level=None if args.verbose else LoggingSeverity.WARN)
-    except KeyboardInterrupt:
-        return _stopped()
-    except ValueError as exc:
-        if stop_requested():
-            return _stopped()
-        print(f'steer-demo: {exc}', file=sys.stderr)
-        return 2
-    except Exception:
-        if stop_requested():    # the loop, ended by the stop, raised (a shut-down context)
-            return _stopped()
-        raise
-    if stop_requested():
-        return _stopped()
+    result, code = _run_until_stopped(lambda: run_loop(
+        duration=args.duration, scenario=args.scenario, driver=args.driver,
+        switch_driver=args.switch_driver, switch_time=switch_time, remnant=args.remnant,
+        seed=args.seed, realtime=args.realtime, batch_size=args.batch_size,
+        estimator_parameters=parameters, on_profile=on_profile, on_truth=on_truth,
+        log_level=None if args.verbose else LoggingSeverity.WARN))
+    if code is not None:
+        return code
     counters = result.counters
     fit_times = sorted(p['fit_wall_time'] for p in result.profiles)
     print(f'done: {len(result.profiles)} profiles published ({counters.get("global_fits", 0)} '
