@@ -1182,12 +1182,12 @@ def fleet_batch(count: int, seed: int, huge_mb: float = 5.0, timeout: float = 60
 
 @contextlib.contextmanager
 def ros_domain():
-    """Keep ``ROS_DOMAIN_ID`` when it is set, else take a free one (domain_coordinator)."""
+    """Keep ``ROS_DOMAIN_ID`` when it is set, else take a free one in turn (steer_common.domains)."""
     if os.environ.get('ROS_DOMAIN_ID'):
         yield os.environ['ROS_DOMAIN_ID']
         return
-    import domain_coordinator
-    with domain_coordinator.domain_id() as domain_id:
+    from steer_common import domains
+    with domains.domain_id() as domain_id:
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
         yield domain_id
 

@@ -136,7 +136,7 @@ def _parser() -> argparse.ArgumentParser:
                              'on 2 cores): snapshots at the end of the warm-up and at the end, '
                              'the top differences in tracemalloc.txt')
     parser.add_argument('--domain-id', type=int, default=None,
-                        help='ROS domain id (default: a free one from domain_coordinator, so '
+                        help='ROS domain id (default: a free one in turn (steer_common.domains), so '
                              'that other loops on this machine cannot cross-talk)')
     parser.add_argument('--timeout', type=float, default=None,
                         help='wall-time limit [s] (default: 3 h, --quick 15 min)')
@@ -1081,8 +1081,8 @@ def main(argv: Optional[list] = None) -> int:
         if args.domain_id is not None:
             result = run(args.domain_id)
         else:
-            import domain_coordinator
-            with domain_coordinator.domain_id() as domain_id:
+            from steer_common import domains
+            with domains.domain_id() as domain_id:
                 result = run(domain_id)
     except KeyboardInterrupt:
         print('interrupted', file=sys.stderr)

@@ -31,7 +31,7 @@ import sys
 import sysconfig
 import time
 
-import domain_coordinator
+from steer_common import domains
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -127,7 +127,7 @@ def test_the_estimator_runs_from_that_prefix_only_and_publishes_a_profile(colcon
     (tmp_path / 'run_recorded.py').write_text(WRAPPER)
     (tmp_path / 'sitecustomize.py').write_text(SITECUSTOMIZE)
     script = install / 'steer_estimator' / 'lib' / 'steer_estimator' / 'estimator'
-    with domain_coordinator.domain_id() as domain:
+    with domains.domain_id() as domain:
         env['ROS_DOMAIN_ID'] = str(domain)
         log = open(tmp_path / 'estimator.log', 'w+')
         node = subprocess.Popen(

@@ -155,11 +155,11 @@ def context():
     """Yield a private, initialised rclpy context on a free domain id."""
     import os
 
-    import domain_coordinator
+    from steer_common import domains
     import rclpy
     from rclpy.context import Context
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:

@@ -12,7 +12,7 @@ import pathlib
 import shutil
 import time
 
-import domain_coordinator
+from steer_common import domains
 import numpy as np
 import pytest
 import rclpy
@@ -174,7 +174,7 @@ def test_renamed_topics_are_read_with_topic_overrides(tmp_path, capsys):
 def _replay_into_estimator(bag, parameters):
     """Play ``bag`` into an estimator node; return its first profile and its counters."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:

@@ -22,7 +22,7 @@ import sys
 import time
 import types
 
-import domain_coordinator
+from steer_common import domains
 import numpy as np
 import pytest
 import rclpy
@@ -171,7 +171,7 @@ def _file_parameters(path, node_name):
 @pytest.fixture
 def context():
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:

@@ -18,7 +18,7 @@ identifiable); the standard errors say so.
 
 import os
 
-import domain_coordinator
+from steer_common import domains
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -35,7 +35,7 @@ QUANTITIES = {'G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L'}
 def loop():
     """Run the drive once for every test of the module."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:

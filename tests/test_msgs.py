@@ -10,7 +10,7 @@ import os
 import time
 from pathlib import Path
 
-import domain_coordinator
+from steer_common import domains
 import pytest
 import rclpy
 from builtin_interfaces.msg import Time
@@ -31,7 +31,7 @@ def context():
     """Yield a private, initialised rclpy context on a free domain id."""
     # discovery only on this host (the Makefile sets this too)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:

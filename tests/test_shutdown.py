@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 
-import domain_coordinator
+from steer_common import domains
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -89,7 +89,7 @@ class _Run:
 @pytest.fixture(scope='module')
 def runs(tmp_path_factory):
     log_dir = tmp_path_factory.mktemp('shutdown')
-    with domain_coordinator.domain_id() as domain:
+    with domains.domain_id() as domain:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(log_dir / 'ros'),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg')
         env.pop('_ROS_WHEELS_BOOTSTRAP_COMPLETE', None)

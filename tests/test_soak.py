@@ -20,7 +20,7 @@ import importlib.util
 import math
 import os
 
-import domain_coordinator
+from steer_common import domains
 import pytest
 import rclpy
 from rclpy.context import Context
@@ -62,7 +62,7 @@ def run():
     """Run one short soak for every test of the module."""
     warm_up_the_engine()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:

@@ -10,6 +10,8 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <!-- steer_common.domains: a free ROS domain id in turn, for tests and bench runs -->
+  <exec_depend>domain_coordinator</exec_depend>
   <!-- the bag types are registered from its .msg files (share directory), no import -->
   <exec_depend>steer_msgs</exec_depend>
   <exec_depend>steer_model</exec_depend>
@@ -19,7 +21,6 @@
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
-  <test_depend>domain_coordinator</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

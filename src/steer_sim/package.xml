@@ -19,7 +19,6 @@
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
-  <test_depend>domain_coordinator</test_depend>
   <test_depend>python3-pytest</test_depend>
   <!-- pip only (no rosdep key): rosbags, mcap, mcap-ros2-support (the bags read back independently) -->
 

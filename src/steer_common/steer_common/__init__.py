@@ -6,6 +6,7 @@ publishers and subscriptions always match); ``steer_common.parameter_ranges``
 -- ParameterDescriptor ranges and a node's parameters declared from a table;
 ``steer_common.spin`` -- the nodes' ``main`` (:func:`~steer_common.spin.run_node`);
 ``steer_common.bags`` -- rosbag2 (MCAP) bags of
-the steering signals, written and read without ROS.  No package depends on
+the steering signals, written and read without ROS; ``steer_common.domains``
+-- a free ROS domain id in turn, for tests and bench runs.  No package depends on
 the simulator package (``steer_sim``) for these.
 """

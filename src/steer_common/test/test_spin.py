@@ -5,7 +5,7 @@ import signal
 import threading
 import time
 
-from domain_coordinator import domain_id as unique_domain_id
+from steer_common.domains import domain_id as unique_domain_id
 from rclpy.node import Node
 import pytest
 from steer_common.spin import CONFIG_ERROR_EXIT, run_node, stop_requested, stop_signals

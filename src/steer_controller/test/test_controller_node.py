@@ -3,7 +3,7 @@ import math
 import os
 import time
 
-import domain_coordinator
+from steer_common import domains
 import numpy as np
 import pytest
 import rclpy
@@ -26,7 +26,7 @@ from steer_controller.controller_node import ASSIST_TOPIC, ControllerConfigError
 def context():
     """Yield a private, initialised rclpy context on a free domain id."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:

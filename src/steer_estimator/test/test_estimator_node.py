@@ -6,7 +6,7 @@ import threading
 import time
 from types import SimpleNamespace
 
-import domain_coordinator
+from steer_common import domains
 import numpy as np
 import pytest
 import rclpy
@@ -36,7 +36,7 @@ NEARLY_NOISE_FREE = 'observer_draws=0'
 def context():
     """Yield a private, initialised rclpy context on a free domain id."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:
@@ -495,7 +495,7 @@ def test_command_line_integers_are_taken_for_doubles(context):
 
 
 def test_main_exits_cleanly_and_non_zero_on_a_bad_configuration(monkeypatch):
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
         assert main(['estimator', '--ros-args', '-p', 'model:=nope']) == 1
         codes = []

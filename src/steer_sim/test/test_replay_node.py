@@ -5,7 +5,7 @@ import shutil
 import time
 from pathlib import Path
 
-import domain_coordinator
+from steer_common import domains
 import numpy as np
 import pytest
 import rclpy
@@ -49,7 +49,7 @@ TYPES = {
 def context():
     """Yield a private, initialised rclpy context on a free domain id."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:
@@ -391,7 +391,7 @@ def test_a_recorded_depth_rmw_cannot_take_falls_back(tmp_path, capfd, monkeypatc
     write_bag(path, random_table(np.arange(20) * 0.01))
     meta = path / 'metadata.yaml'
     meta.write_text(meta.read_text().replace('depth: 1000', 'depth: 99999999999', 1))
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
         code = main(['replay', str(path), '--ros-args', '--log-level', 'warn'])
     captured = capfd.readouterr()
@@ -492,7 +492,7 @@ def test_bad_input_exits_2_with_one_clear_message(short_bag, tmp_path, capfd, mo
         bag = [str(short_bag), str(short_bag)]
     else:
         bag = [str(short_bag)]
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
         code = main(['replay'] + bag + ['--ros-args', '--log-level', 'warn'] + extra)
     captured = capfd.readouterr()
@@ -526,7 +526,7 @@ def test_an_unfinished_recording_plays_what_it_holds(context, tmp_path, capfd, m
     assert replay.error is None
     assert all(received.count(topic) == 100 for topic in topic_types(path))
     capfd.readouterr()
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
         code = main(['replay', str(path), '--ros-args', '-p', 'rate:=100.0',
                      '--log-level', 'warn'])
@@ -543,7 +543,7 @@ def test_constructor_raises_replay_error(context, tmp_path):
 
 
 def test_main_plays_to_the_end_and_returns_0(short_bag, monkeypatch, capsys):
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
         start = time.monotonic()
         assert main(['replay', str(short_bag), '--ros-args', '-p', 'rate:=10.0',

@@ -3,7 +3,7 @@ import math
 import os
 import time
 
-import domain_coordinator
+from steer_common import domains
 import numpy as np
 import pytest
 import rclpy
@@ -28,7 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: I100 (ROS message packa
 def context():
     """Yield a private, initialised rclpy context on a free domain id."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         ctx = Context()
         rclpy.init(context=ctx, domain_id=domain_id)
         try:
@@ -319,7 +319,7 @@ def test_invalid_start_parameters_raise_with_the_reason(context, parameters, rea
 
 
 def test_main_runs_to_the_end_and_exits_non_zero_on_a_bad_driver(monkeypatch):
-    with domain_coordinator.domain_id() as domain_id:
+    with domains.domain_id() as domain_id:
         monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
         args = ['simulator', '--ros-args', '-p', 'realtime_factor:=0.0', '-p', 'duration:=0.5',
                 '--log-level', 'warn']
@@ -353,10 +353,14 @@ def test_lockstep_steps_on_each_answer_and_on_after_a_timeout(context):
         # silent: one sample per LOCKSTEP_TIMEOUT, each counted
         answered['on'] = False
         spin_until(executor, lambda: False, 0.5)
-        silent_from = recorder.count()
+        silent_from, timeouts_from = recorder.count(), sim._lockstep_timeouts
         spin_until(executor, lambda: False, 2.5 * simulator_node.LOCKSTEP_TIMEOUT)
+        # the sample of a timeout at the end of that wait may still be on its way: let it come
+        assert spin_until(executor, lambda: recorder.count() - silent_from
+                          >= sim._lockstep_timeouts - timeouts_from, 0.5)
         stepped = recorder.count() - silent_from
-        assert 1 <= stepped <= 3 and sim._lockstep_timeouts == stepped
+        assert timeouts_from == 0
+        assert 1 <= stepped <= 4 and sim._lockstep_timeouts == stepped
         recorder.diagnostics.clear()
         assert spin_until(executor, lambda: recorder.diagnostics, 3.0)
         values = {kv.key: kv.value for kv in recorder.diagnostics[-1].status[0].values}
