@@ -59,5 +59,5 @@ def test_200_damaged_inputs_exit_2_with_one_line_or_read_cleanly(tmp_path, monke
     assert readers['steer-fit']['exit_codes']['2'] == readers['steer-fit']['outcomes'][
         'rejected']
     assert 0 < readers['replay']['exit_codes']['2'] < bag_cases
-    # about 50 s on the 2-core development machine; a reader that turns slow shows here
-    assert wall < 120, f'the CI fuzz took {wall:.0f} s (about 50 s expected)'
+    # about 35 s on the 2-core development machine; a reader that turns slow shows here
+    assert wall < 120, f'the CI fuzz took {wall:.0f} s (about 35 s expected)'

@@ -17,6 +17,7 @@
   <exec_depend>steer_model</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-ruamel.yaml</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <!-- pip only (no rosdep key): rosbags, mcap, backports.zstd, lz4; see README.md -->
 
   <test_depend>ament_flake8</test_depend>

@@ -964,10 +964,22 @@ def _resolve(path) -> Tuple[Path, str, List[Path], Optional[dict]]:
     return path, label, [path], None
 
 
+def _load_metadata_document(text: str):
+    """Parse ``metadata.yaml`` (safe loader; libyaml's C parser when PyYAML has it).
+
+    Not ruamel.yaml here: its pure-Python scanner is quadratic in the length
+    of a flow sequence, so a damaged or hostile ``metadata.yaml`` (bench/fuzz:
+    spliced files, alias bombs) took up to a second to refuse, and a normal
+    one takes 45 ms against 4 ms for libyaml.  Aliases stay shared objects
+    (nothing is expanded), as with ruamel.
+    """
+    import yaml
+    return yaml.load(text, Loader=getattr(yaml, 'CSafeLoader', yaml.SafeLoader))
+
+
 def _storage_files(directory: Path, meta: Path, label: str) -> Tuple[List[Path], dict]:
-    from ruamel.yaml import YAML
     try:
-        document = YAML(typ='safe').load(meta.read_text(encoding='utf-8'))
+        document = _load_metadata_document(meta.read_text(encoding='utf-8'))
         info = document['rosbag2_bagfile_information']
         names = list(info['relative_file_paths'])
         storage = info.get('storage_identifier', '')
