@@ -117,6 +117,10 @@ def test_a_recovered_bag_that_cannot_be_fitted_is_one_error_line_with_the_note(t
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith('steer-fit: error: ')
     assert '(note: unfinished recording' in err[0] and 'read the 200 messages' in err[0]
+    # steer-fleet's worker keeps the note on the error row (its input_note column)
+    from steer_fleet import fleet
+    row, = fleet.fit_input(fleet.FitTask(str(bag), 'bag', None, 'cfg', 'd', None, FitSettings()))
+    assert row['error'] and row['input_note'].startswith('unfinished recording'), row
 
 
 def _bag_without_metadata(tmp_path):

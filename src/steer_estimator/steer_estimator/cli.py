@@ -48,7 +48,7 @@ import argparse
 import json
 import os
 import sys
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 from steer_model.io import SIGNAL_COLUMNS, InputDataError, SignalTable, check_magnitudes, \
@@ -67,6 +67,7 @@ __all__ = [
     'INPUT_LOADERS',
     'register_input_loader',
     'load_input',
+    'prepare_input',
     'parse_truth',
     'build_parser',
     'main',
@@ -563,26 +564,73 @@ def _topics_from(args) -> Optional[Dict[str, str]]:
     return parse_topic_overrides(args.topic)
 
 
-def _fit_input(path: str, settings: FitSettings, repetitions: int, truth, topics,
-               progress: bool, on_note: Optional[Callable[[str], None]] = None,
-               speed: Optional[float] = None, vehicle_given: bool = True):
-    """Load, prepare and fit one input; return (table, note, input note, EstimateResult).
+def prepare_input(path: str, settings: FitSettings, topics: Optional[Dict[str, str]] = None,
+                  speed: Optional[float] = None, vehicle_given: bool = True,
+                  notes: Optional[List[str]] = None) -> Tuple[SignalTable, Optional[str],
+                                                              FitSettings]:
+    """Read an input and make it a window the estimator takes (steer-fit, steer-track, fleet).
 
-    ``on_note`` is called with the input note (a recovered bag) before the fit
-    (so that a caller can name it when the fit fails).  ``speed``: the
-    ``--speed`` of an input without a speed signal.  Without
-    ``vehicle_given``, a bag's recorded vehicle is used.
+    :func:`load_input`, then the vehicle a bag recorded (unless one was
+    given), the ``--speed`` of an input without a speed signal, and
+    :func:`~steer_estimator.estimation.prepare_window` (resampling to the
+    settings' ``dt``).
+
+    Parameters
+    ----------
+    path : str
+        A CSV file, a rosbag2 directory or an ``.mcap`` file.
+    settings : FitSettings
+        The fit's settings; its vehicle is replaced by a bag's recorded one
+        unless ``vehicle_given``.
+    topics : dict, optional
+        Topic overrides of a bag (``--topic``).
+    speed : float, optional
+        Constant speed [m/s] of an input without a speed signal (``--speed``);
+        refused for an input that has one.
+    vehicle_given : bool
+        The user named the vehicle (``--vehicle``): a recorded one is not used.
+    notes : list of str, optional
+        Receives the input's notes (a bag recovered from an unfinished
+        recording) as soon as it is read, so that a caller can name them when
+        preparing fails afterwards.
+
+    Returns
+    -------
+    table : SignalTable
+        The prepared window.
+    resample_note : str or None
+        What resampling did, or None.
+    settings : FitSettings
+        The settings to fit it with (with the recorded vehicle, if used).
+
+    Raises
+    ------
+    InputDataError, ValueError, OSError
+        An input that cannot be read or prepared (the message names it).
     """
-    notes: List[str] = []
+    if notes is None:
+        notes = []
     recorded: List = []
     table = load_input(path, topics, notes, recorded)
-    input_note = '; '.join(notes) or None
-    if input_note and on_note is not None:
-        on_note(input_note)
     if recorded and recorded[0] is not None and not vehicle_given:
         settings = settings.replace(vehicle=recorded[0])
     table = _apply_speed(table, settings, speed, path)
-    table, note = prepare_window(table, settings)
+    table, resample_note = prepare_window(table, settings)
+    return table, resample_note, settings
+
+
+def _fit_input(path: str, settings: FitSettings, repetitions: int, truth, topics,
+               progress: bool, notes: Optional[List[str]] = None,
+               speed: Optional[float] = None, vehicle_given: bool = True):
+    """Load, prepare and fit one input; return (table, note, input note, EstimateResult).
+
+    ``notes`` (a list) receives the input's notes (a recovered bag) as soon as
+    it is read, so that a caller can name them when preparing or the fit
+    fails.  ``speed``, ``vehicle_given``: see :func:`prepare_input`.
+    """
+    notes = [] if notes is None else notes
+    table, note, settings = prepare_input(path, settings, topics, speed, vehicle_given, notes)
+    input_note = '; '.join(notes) or None
     result = estimate(table, settings, repetitions, truth=truth, progress=progress)
     return table, note, input_note, result
 
@@ -604,7 +652,7 @@ def _batch_worker(task):
         import numba
         numba.set_num_threads(threads)
         _, note, input_note, result = _fit_input(path, settings, repetitions, truth, topics,
-                                                 False, notes.append, speed, vehicle_given)
+                                                 False, notes, speed, vehicle_given)
         return _document(path, result, note, input_note)
     except (InputDataError, ValueError, OSError) as error:
         message = ' '.join(str(error).split())
@@ -662,7 +710,7 @@ def main(argv=None) -> int:
         (source,) = args.input
         table, note, input_note, result = _fit_input(
             source, settings, args.repetitions, truth, topics, not args.no_progress,
-            input_notes.append, args.speed, args.vehicle is not None)
+            input_notes, args.speed, args.vehicle is not None)
         settings = result.settings
         if input_note:
             print(f'{PROG}: {source}: note: {input_note}', file=sys.stderr)
@@ -688,7 +736,7 @@ def main(argv=None) -> int:
     except (InputDataError, VehicleFileError, ValueError, OSError) as error:
         message = ' '.join(str(error).split())
         if input_notes:         # one line: why it failed, and what the input was
-            message += f' (note: {input_notes[0]})'
+            message += f' (note: {"; ".join(input_notes)})'
         print(f'{PROG}: error: {message}', file=sys.stderr)
         return 2
     return 0

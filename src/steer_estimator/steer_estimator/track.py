@@ -296,18 +296,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load(path: str, args, topics, config: OnlineConfig, options: dict):
-    from .cli import _apply_speed, load_input
-    from .estimation import prepare_window
+    from .cli import prepare_input
     notes: List[str] = []
-    recorded: List = []
-    table = load_input(path, topics, notes, recorded)
-    for note in notes:
-        print(f'{PROG}: {path}: note: {note}', file=sys.stderr)
     settings = config.fit_settings.replace(**options)
-    if recorded and recorded[0] is not None and 'vehicle' not in options:
-        settings = settings.replace(vehicle=recorded[0])
-    table = _apply_speed(table, settings, args.speed, path)
-    table, note = prepare_window(table, settings)
+    try:
+        table, note, settings = prepare_input(path, settings, topics, args.speed,
+                                              'vehicle' in options, notes)
+    finally:
+        for input_note in notes:
+            print(f'{PROG}: {path}: note: {input_note}', file=sys.stderr)
     if note:
         print(f'{PROG}: {path}: {note}', file=sys.stderr)
     if table.t[-1] - table.t[0] < config.window_s:

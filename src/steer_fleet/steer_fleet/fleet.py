@@ -663,24 +663,20 @@ def load_prepared(task: FitTask):
     (SignalTable or None, str or None, str or None, str or None, FitSettings)
         The prepared table, the resampling note, the error message (table
         ``None``) of an input that cannot be read, the input note (a bag
-        recovered from an unfinished recording; the ``input_note`` column),
+        recovered from an unfinished recording; the ``input_note`` column;
+        also with an error: a recovered bag that cannot be prepared),
         and the settings to fit it with (a bag's recorded vehicle unless
         ``task.vehicle_given``).
     """
-    from steer_estimator.cli import _apply_speed, load_input
-    from steer_estimator.estimation import prepare_window
+    from steer_estimator.cli import prepare_input
     notes: List[str] = []
-    recorded: List = []
     settings = task.settings
     try:
-        table = load_input(task.path, task.topics, notes, recorded)
-        if recorded and recorded[0] is not None and not task.vehicle_given:
-            settings = settings.replace(vehicle=recorded[0])
-        table = _apply_speed(table, settings, task.speed, task.path)
-        table, note = prepare_window(table, settings)
+        table, note, settings = prepare_input(task.path, settings, task.topics, task.speed,
+                                              task.vehicle_given, notes)
         return table, note, None, '; '.join(notes) or None, settings
     except (InputDataError, ValueError, OSError) as error:
-        return None, None, _input_error(task, error), None, settings
+        return None, None, _input_error(task, error), '; '.join(notes) or None, settings
 
 
 def fit_input(task: FitTask) -> List[dict]:
@@ -693,7 +689,7 @@ def fit_input(task: FitTask) -> List[dict]:
     _one_numba_thread()
     table, note, error, input_note, settings = load_prepared(task)
     if error is not None:
-        return [error_row(task, error)]
+        return [error_row(task, error, input_note=input_note)]
     try:
         return [_fitted_row(task, table, note, started, input_note=input_note,
                             settings=settings)]
