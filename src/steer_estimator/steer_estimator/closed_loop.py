@@ -81,7 +81,7 @@ from steer_model.simulate import discretize, lsim
 from steer_model.statespace import (SIMPLIFIED_NMS_REFERENCE, StateSpace, build_system,
                                     to_full_parameters)
 
-from .ga import run_ga
+from .ga import MemoizedCosts, run_ga
 from .identifiability import residual_whiteness
 from .lpv_regressors import LPV_REGRESSOR_NAMES, lpv_regressors
 
@@ -1334,13 +1334,15 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
         # member's residual, whose AR model then whitens the search that
         # matters: output error in closed loop with coloured remnant has its
         # own, biased optimum (measured: T_I -> 0 for one random driver).
-        first = run_ga(ga_window.profile_costs, lower, upper, rng, *ga_options,
+        # a member repeated within a stage (a child copied from its parent) is not
+        # simulated again: its cost is the same (ga.MemoizedCosts)
+        first = run_ga(MemoizedCosts(ga_window.profile_costs), lower, upper, rng, *ga_options,
                        _stage(progress, 0, 2), settings.islands)
         ga_order = max(1, order // settings.ga_step) if order else 0
         ga_noise = NoiseModel.fit(ga_window.profile_residual(*first.best), ga_order,
                                   floor_variance)
-        ga = run_ga(lambda members: ga_window.profile_costs(members, ga_noise), lower, upper,
-                    rng, *ga_options, _stage(progress, 1, 2), settings.islands)
+        ga = run_ga(MemoizedCosts(lambda members: ga_window.profile_costs(members, ga_noise)),
+                    lower, upper, rng, *ga_options, _stage(progress, 1, 2), settings.islands)
         candidates = np.concatenate([ga.island_best, first.best[None, :], ga.distinct_starts(
             4 * settings.lm_starts, settings.lm_start_distance)])
         starts = []

@@ -70,6 +70,7 @@ __all__ = [
     'uniform_mutation',
     'roulette_select',
     'run_ga',
+    'MemoizedCosts',
 ]
 
 FITNESS_TRANSFORMS = ('rank', 'inverse')
@@ -346,6 +347,53 @@ def run_ga(cost_function: Callable[[np.ndarray], np.ndarray], lower, upper,
     return GAResult(population[0].copy(), float(costs[0]), np.array(history), population,
                     costs, evaluations, np.concatenate(archive), np.concatenate(archive_costs),
                     island_best[by_cost], island_best_costs[by_cost])
+
+
+class MemoizedCosts:
+    """A batched cost function that evaluates every distinct member only once.
+
+    Children that are copies of their parents (no crossover, no mutation)
+    are common: with the closed-loop method's defaults (crossover 0.7,
+    mutation 0.1 per gene) only about 40 % of the members a GA run
+    evaluates are distinct.  A repeated member gets the cost it got before;
+    the cost function sees only the new distinct members of each batch.
+    The GA's course is unchanged as long as the cost of a member does not
+    depend on the other members of its batch (the closed-loop method's
+    profile costs are computed member by member: the same bits).
+
+    Parameters
+    ----------
+    cost_function : callable
+        ``cost_function(members (P, n)) -> costs (P,)``, deterministic and
+        member by member.
+
+    Attributes
+    ----------
+    evaluated : int
+        Members passed to ``cost_function`` so far.
+    """
+
+    def __init__(self, cost_function: Callable[[np.ndarray], np.ndarray]):
+        self._cost_function = cost_function
+        self._known = {}
+        self.evaluated = 0
+
+    def __call__(self, members) -> np.ndarray:
+        """Return the costs of ``members`` (P, n), computing only the unseen ones."""
+        members = np.ascontiguousarray(members, dtype=float)
+        keys = [row.tobytes() for row in members]
+        new = {}
+        for index, key in enumerate(keys):
+            if key not in self._known and key not in new:
+                new[key] = index
+        if new:
+            costs = np.asarray(self._cost_function(members[list(new.values())]), dtype=float)
+            if costs.shape != (len(new),):
+                raise ValueError(f'cost_function returned shape {costs.shape}, expected '
+                                 f'({len(new)},)')
+            self._known.update(zip(new, costs.tolist()))
+            self.evaluated += len(new)
+        return np.array([self._known[key] for key in keys])
 
 
 def _checked_costs(cost_function, members):

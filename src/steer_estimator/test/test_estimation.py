@@ -15,8 +15,8 @@ from steer_model.io import InputDataError, SignalTable
 
 from steer_estimator import (ExcitationError, FitSettings, WindowObjective, cross_validate,
                              estimate, excitation_report, fit, prepare_window, validate_window)
-from steer_estimator.ga import (initial_population, run_ga, scattered_crossover,
-                                uniform_mutation)
+from steer_estimator.ga import (MemoizedCosts, initial_population, run_ga,
+                                scattered_crossover, uniform_mutation)
 from steer_estimator.metrics import euclidean_distance, relative_error, vaf
 
 V_X = 25.0
@@ -308,6 +308,27 @@ def test_islands_evolve_separately_in_one_batched_call(short_objective):
     assert result.island_best_costs[0] == result.best_cost
     assert FitSettings(method='thesis', population=30).islands == 3
     assert FitSettings(method='thesis').islands == 4
+
+
+def test_memoized_costs_change_nothing_but_the_members_simulated(short_objective):
+    lower, upper = FitSettings(method='thesis').bounds_arrays()
+    seen = []
+
+    def member_by_member(members):
+        seen.append(members.shape[0])
+        return np.array([short_objective.costs(m[None, :])[0] for m in members])
+    options = dict(population_size=20, generations=6, elite_count=2, islands=2,
+                   crossover_probability=0.5, mutation_probability=0.1, space='mixed')
+    plain = run_ga(member_by_member, lower, upper, np.random.default_rng(4), **options)
+    plain_calls, seen[:] = sum(seen), []
+    memoized = MemoizedCosts(member_by_member)
+    result = run_ga(memoized, lower, upper, np.random.default_rng(4), **options)
+    np.testing.assert_array_equal(result.archive, plain.archive)
+    np.testing.assert_array_equal(result.archive_costs, plain.archive_costs)
+    np.testing.assert_array_equal(result.history, plain.history)
+    assert result.evaluations == plain.evaluations == plain_calls
+    distinct = np.unique(plain.archive, axis=0).shape[0]
+    assert memoized.evaluated == sum(seen) == distinct < plain_calls
 
 
 def test_residual_whiteness_measures_correlation():
