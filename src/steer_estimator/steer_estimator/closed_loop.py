@@ -84,6 +84,7 @@ from steer_model.statespace import (SIMPLIFIED_NMS_REFERENCE, StateSpace, build_
 from .ga import MemoizedCosts, run_ga
 from .identifiability import residual_whiteness
 from .lpv_regressors import LPV_REGRESSOR_NAMES, lpv_regressors
+from .whitening import fir_from_rest, fir_valid
 
 __all__ = [
     'REGRESSOR_NAMES',
@@ -189,7 +190,7 @@ class NoiseModel:
         x = np.asarray(x, dtype=float)
         if not self.coefficients:
             return x
-        return scipy.signal.lfilter(self.polynomial, [1.0], x, axis=0)[self.order:]
+        return fir_valid(self.polynomial, x, self.order)
 
     def to_json_dict(self) -> dict:
         """Plain-``dict`` form for JSON."""
@@ -543,7 +544,7 @@ class DriverWindow:
                 y = lpv_regressors(system, self.inputs, self._gain, self._nu)
                 if noise is not None and noise.coefficients:
                     self._whitened_inputs(noise)
-                    y = _fir(noise.polynomial, y)
+                    y = fir_from_rest(noise.polynomial, y)
             mode = np.exp(-t[None, :] / T_I[:, None]) * self._sample_gain[None, :]
             nuisance = np.empty((T_I.size, self.n_samples, 5))
             nuisance[:, :, 0] = mode
@@ -828,21 +829,10 @@ class DriverWindow:
         start = max(order, self.skip)
 
         def whiten(x):
-            # A(q) x from sample `start` on: what scipy.signal.lfilter(polynomial,
-            # [1], x, axis=0)[start:] returns -- it convolves each column with
-            # np.convolve -- without its per-call overhead and without the first
-            # samples, which are dropped (start >= order: full overlaps only, the
-            # same dot products).  Column-major like lfilter's result, so that the
-            # products with it take the same BLAS paths (the same last bits).
+            # A(q) x from sample `start` on (start >= order: full overlaps only)
             if not order:
                 return x[start:]
-            segment = x[start - order:]
-            if x.ndim == 1:
-                return np.convolve(polynomial, segment, mode='valid')
-            out = np.empty((x.shape[0] - start, x.shape[1]), order='F')
-            for column in range(x.shape[1]):
-                out[:, column] = np.convolve(polynomial, segment[:, column], mode='valid')
-            return out
+            return fir_valid(polynomial, x, start)
 
         with np.errstate(all='ignore'):
             base = self.torque - regressors @ coefficients.beta
@@ -918,8 +908,7 @@ class DriverWindow:
         def whiten(x):
             if not order:
                 return x[start:]
-            return np.stack([np.convolve(polynomial, x[start - order:, j], mode='valid')
-                             for j in range(x.shape[1])], axis=1)
+            return fir_valid(polynomial, x, start)
 
         rows = whiten(torque.T)                                     # (M, D)
         basis = _orthonormal_basis(whiten(nuisance))
@@ -937,19 +926,6 @@ class _Evaluation:
     jacobian: Optional[np.ndarray]
     nuisance_whitened: Optional[np.ndarray]
     valid: bool
-
-
-def _fir(polynomial: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``A(q) x`` along axis 1 of ``x`` (P, N, r) from a zero past.
-
-    What ``scipy.signal.lfilter(polynomial, [1], x, axis=1)`` returns, as a
-    few whole-array multiply-adds: lfilter runs a 3-D array one column at a
-    time through ``numpy.apply_along_axis`` (measured: a third of an LPV fit).
-    """
-    out = polynomial[0] * x
-    for lag in range(1, polynomial.size):
-        out[:, lag:] += polynomial[lag] * x[:, :-lag]
-    return out
 
 
 def _orthonormal_basis(columns: np.ndarray, rtol: float = 1e-10) -> np.ndarray:
