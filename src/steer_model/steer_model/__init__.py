@@ -7,6 +7,8 @@ driver with lead-lag compensation, processing delay and neuromuscular
 system.  No ROS import.  See ``docs/model.md`` for the equations.
 """
 
+# first: OpenMP's wait policy must be set before a numba kernel starts its threads
+from . import openmp  # noqa: F401,I100
 from .io import (SIGNAL_COLUMNS, InputDataError, SignalTable, read_signal_csv,
                  resample_uniform, write_signal_csv)
 from .parameters import (COMBINATION_NAMES, FULL_PARAMETER_NAMES, SIMPLIFIED_PARAMETER_NAMES,

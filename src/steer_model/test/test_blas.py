@@ -39,3 +39,29 @@ def test_single_threaded_blocks_in_threads_share_the_setting():
     release.set()
     thread.join(10)
     assert blas.openblas_threads() == before
+
+
+def _wait_policy_in_a_fresh_process(environment):
+    import os
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != 'OMP_WAIT_POLICY'}
+    env.update(environment)
+    code = ('import os, numpy, numba, steer_model\n'
+            '@numba.njit(parallel=True)\n'
+            'def total(x):\n'
+            '    s = 0.0\n'
+            '    for i in numba.prange(x.size):\n'
+            '        s += x[i]\n'
+            '    return s\n'
+            'assert total(numpy.ones(1000)) == 1000.0\n'
+            'print(os.environ.get("OMP_WAIT_POLICY"), steer_model.openmp.wait_policy())\n')
+    done = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                          text=True, check=True)
+    return done.stdout.split()
+
+
+def test_openmp_threads_sleep_unless_the_environment_says_otherwise():
+    # set on import, before a parallel kernel loads OpenMP (steer_model.openmp)
+    assert _wait_policy_in_a_fresh_process({}) == ['PASSIVE', 'PASSIVE']
+    assert _wait_policy_in_a_fresh_process({'OMP_WAIT_POLICY': 'ACTIVE'}) == ['ACTIVE'] * 2
