@@ -38,7 +38,8 @@ from typing import Dict, Optional, Tuple
 import numpy as np
 import scipy.signal
 
-__all__ = ['white_floor', 'wiener_smooth', 'InputNoise', 'smooth_inputs', 'SMOOTHED_INPUTS']
+__all__ = ['welch_density', 'white_floor', 'wiener_smooth', 'InputNoise', 'smooth_inputs',
+           'SMOOTHED_INPUTS']
 
 #: Signals of a window that are smoothed when their spectrum has a white floor.
 SMOOTHED_INPUTS = ('curvature', 'wheel_angle', 'speed')
@@ -48,6 +49,43 @@ _SEGMENT = 256
 #: Ratio of the spectrum in 50-70 % of Nyquist to that in 80-100 % below which the
 #: top of the spectrum counts as flat (white noise: 1; a signal falls much faster).
 _FLATNESS = 1.5
+
+
+def welch_density(signal, dt: float, segment: int = _SEGMENT):
+    """Welch's one-sided power spectral density, all segments in one FFT call.
+
+    What ``scipy.signal.welch(signal, fs=1 / dt, nperseg=segment)`` returns
+    (Hann window, half-overlapping segments, each segment's mean removed,
+    density scaling, the mean over the segments), to rounding.  Why
+    hand-written: scipy's ``welch`` (through ``ShortTimeFFT``) transforms the
+    segments one at a time; a fit smooths three inputs and measures their
+    floors, six spectra per window (measured: a third of a warm refit).
+
+    Parameters
+    ----------
+    signal : array_like, shape (N,)
+        Uniformly sampled signal, ``N >= segment`` (any unit).
+    dt : float
+        Sample time [s].
+    segment : int
+        Segment length [samples] (even).
+
+    Returns
+    -------
+    frequency : ndarray, shape (segment // 2 + 1,)
+        [Hz].
+    power : ndarray, shape (segment // 2 + 1,)
+        [the signal's unit squared per Hz].
+    """
+    x = np.asarray(signal, dtype=float)
+    window = scipy.signal.get_window('hann', segment)
+    step = segment - segment // 2
+    segments = np.lib.stride_tricks.sliding_window_view(x, segment)[::step]
+    segments = segments - segments.mean(axis=1, keepdims=True)
+    spectra = np.fft.rfft(segments * window, axis=1)
+    power = (spectra.real ** 2 + spectra.imag ** 2) * (dt / float(window @ window))
+    power[:, 1:-1 if segment % 2 == 0 else None] *= 2.0
+    return np.fft.rfftfreq(segment, dt), power.mean(axis=0)
 
 
 def white_floor(signal, dt: float) -> float:
@@ -71,7 +109,7 @@ def white_floor(signal, dt: float) -> float:
     x = np.asarray(signal, dtype=float)
     if x.size < 2 * _SEGMENT or not np.all(np.isfinite(x)):
         return 0.0
-    frequency, power = scipy.signal.welch(x - np.mean(x), fs=1.0 / dt, nperseg=_SEGMENT)
+    frequency, power = welch_density(x - np.mean(x), dt)
     nyquist = 0.5 / dt
     middle = np.median(power[(frequency > 0.5 * nyquist) & (frequency <= 0.7 * nyquist)])
     top = np.median(power[frequency > 0.8 * nyquist])
@@ -107,7 +145,7 @@ def wiener_smooth(signal, dt: float, noise_std: float) -> np.ndarray:
     n = x.size
     trend = np.polyval(np.polyfit(np.arange(n), x, 1), np.arange(n))
     rest = x - trend
-    frequency, power = scipy.signal.welch(rest, fs=1.0 / dt, nperseg=min(_SEGMENT, n))
+    frequency, power = welch_density(rest, dt, min(_SEGMENT, n))
     floor = 2.0 * noise_std ** 2 * dt
     # Point-symmetric extension at both ends (as scipy's filtfilt): the value and the
     # slope continue, so that the smoother does not round a kink at the window's ends.

@@ -72,3 +72,14 @@ def test_wheel_angle_noise_no_longer_biases_the_gains():
         sigma = value['clean']['std']
         assert abs(value['raw']['value'] - value['clean']['value']) > 2.0 * sigma, name
         assert abs(value['smoothed']['value'] - value['clean']['value']) < 1.0 * sigma, name
+
+
+@pytest.mark.parametrize('samples, segment', [(6000, 256), (5999, 256), (256, 256), (777, 33)])
+def test_welch_density_is_scipys_welch(samples, segment):
+    import scipy.signal
+    from steer_estimator.input_noise import welch_density
+    x = np.cumsum(np.random.default_rng(samples).standard_normal(samples))
+    frequency, power = scipy.signal.welch(x, fs=100.0, nperseg=segment)
+    fast_frequency, fast_power = welch_density(x, 0.01, segment)
+    np.testing.assert_array_equal(fast_frequency, frequency)
+    np.testing.assert_allclose(fast_power, power, rtol=0, atol=1e-14 * power.max())
