@@ -147,12 +147,16 @@ def main(argv=None):
     constant_time = statistics.median(constant_times)
     samples = statistics.median(n for _, n in fits)
 
-    warm_times = []
+    warm_times, warm_cpu_times = [], []
     for repeat in range(args.repeats):
+        cpu_start = time.process_time()
         warm = fit(shifted, settings, initial=fits[repeat % len(fits)][0])
+        warm_cpu_times.append(time.process_time() - cpu_start)
         warm_times.append(warm.wall_time)
     warm_time = statistics.median(warm_times)
-    print(f'  warm refits: {", ".join(f"{t:.3f}" for t in warm_times)} s', flush=True)
+    warm_cpu = statistics.median(warm_cpu_times)
+    print(f'  warm refits: {", ".join(f"{t:.3f}" for t in warm_times)} s wall, '
+          f'{", ".join(f"{t:.3f}" for t in warm_cpu_times)} s CPU', flush=True)
 
     states = VehicleObserver(vehicle).smooth(window.wheel_angle, window.curvature,
                                              window.lateral_error, window.speed,
@@ -177,7 +181,8 @@ def main(argv=None):
         ('JIT warm-up (compile or cache load), separate', f'{warmup:.2f} s', ''),
         ('LPV fit, 60 s, default settings, yaw rate (median)', f'{fit_time:.3f} s',
          f'<= {TARGET_FIT_S:g} s: {"ok" if fit_time <= TARGET_FIT_S else "MISSED"}'),
-        ('  CPU time of the process (median)', f'{fit_cpu:.2f} s', ''),
+        ('  CPU time of the process (median)', f'{fit_cpu:.3f} s',
+         f'<= {TARGET_FIT_S:g} s: {"ok" if fit_cpu <= TARGET_FIT_S else "MISSED"}'),
         ('  simulated samples (regressor filters, all members)', f'{samples / 1e6:.1f} M', ''),
         ('the same window at a constant speed (median)', f'{constant_time:.3f} s', ''),
         ('ratio LPV / constant speed', f'{fit_time / constant_time:.2f}x', ''),
@@ -186,6 +191,11 @@ def main(argv=None):
         ('ratio naive / LPV fit', f'{naive_fit / fit_time:.0f}x', ''),
         ('warm-started refit, window shifted 10 s (median)', f'{warm_time:.3f} s',
          f'<= {TARGET_WARM_S:g} s: {"ok" if warm_time <= TARGET_WARM_S else "MISSED"}'),
+        ('  CPU time of the process (median)', f'{warm_cpu:.3f} s',
+         f'<= {TARGET_WARM_S:g} s: {"ok" if warm_cpu <= TARGET_WARM_S else "MISSED"}'),
+        ('OpenMP wait policy (steer_model.openmp)', os.environ.get('OMP_WAIT_POLICY', '-'),
+         'idle OpenMP threads sleep' if os.environ.get('OMP_WAIT_POLICY') == 'PASSIVE'
+         else ''),
         ('load average (1 min) at start / end',
          f'{load_start:.1f} / {os.getloadavg()[0]:.1f}', 'other jobs slow the wall times'),
     ]
@@ -199,6 +209,8 @@ def main(argv=None):
                        'constant_speed_fit_s': constant_time, 'simulated_samples': samples,
                        'naive_per_sample_s': naive_per_sample, 'naive_fit_s': naive_fit,
                        'warm_start_s': warm_time, 'warm_start_s_all': warm_times,
+                       'warm_start_cpu_s': warm_cpu, 'warm_start_cpu_s_all': warm_cpu_times,
+                       'fit_s_all': [r.wall_time for r, _ in fits], 'fit_cpu_s_all': cpu_times,
                        'load_average_start_end': [load_start, os.getloadavg()[0]]},
                       handle, indent=2)
     return 0
