@@ -68,6 +68,14 @@ def make_profile():
     msg.vaf_closed_loop_wheel_angle = 90.25
     msg.vaf_closed_loop_lateral_error = NAN
     msg.std_inflation = 1.125
+    msg.kind = DriverProfile.KIND_ACCUMULATED
+    msg.accumulated_s = 149.99
+    msg.accumulated_windows = 5
+    msg.stint_start = Time(sec=2, nanosec=750_000_000)
+    msg.change_statistic = 3.25
+    msg.change_threshold = 22.4577
+    msg.change_dof = 6
+    msg.driver_change = True
     return msg
 
 
@@ -87,7 +95,9 @@ def assert_profile_equal(got, want):
     for name in ('source', 'model', 'fit_kind', 'identified_output',
                  'sample_count', 'excitation_ok', 'vaf_torque',
                  'vaf_wheel_angle', 'fit_wall_time', 'method', 'vaf_closed_loop_torque',
-                 'vaf_closed_loop_wheel_angle', 'std_inflation'):
+                 'vaf_closed_loop_wheel_angle', 'std_inflation', 'kind', 'accumulated_s',
+                 'accumulated_windows', 'change_statistic', 'change_threshold', 'change_dof',
+                 'driver_change'):
         assert getattr(got, name) == getattr(want, name), name
     assert math.isnan(got.vaf_closed_loop_lateral_error) == math.isnan(
         want.vaf_closed_loop_lateral_error)
@@ -100,7 +110,7 @@ def assert_profile_equal(got, want):
         assert len(got_values) == len(want_values), name
         for g, w in zip(got_values, want_values):
             assert (math.isnan(g) and math.isnan(w)) or g == w, name
-    for name in ('window_start', 'window_end'):
+    for name in ('window_start', 'window_end', 'stint_start'):
         assert getattr(got, name).sec == getattr(want, name).sec
         assert getattr(got, name).nanosec == getattr(want, name).nanosec
 
@@ -114,6 +124,8 @@ def test_constants():
     assert DriverProfile.FIT_NONE == 'none'
     assert (DriverProfile.MODEL_FULL, DriverProfile.MODEL_SIMPLIFIED) == (
         'full', 'simplified')
+    assert (DriverProfile.KIND_WINDOW, DriverProfile.KIND_ACCUMULATED) == (
+        'window', 'accumulated')
     assert (DriverProfile.OUTPUT_TORQUE, DriverProfile.OUTPUT_WHEEL_ANGLE,
             DriverProfile.OUTPUT_BOTH) == ('torque', 'wheel_angle', 'both')
     assert [EstimatorStatus.STATE_WAITING, EstimatorStatus.STATE_BUFFERING,
@@ -188,11 +200,14 @@ def test_msg_files_parse_with_rosbags():
         'excitation_ok', 'fit_wall_time', 'fit_kind', 'identified_output', 'method',
         'vaf_closed_loop_torque', 'vaf_closed_loop_wheel_angle',
         'vaf_closed_loop_lateral_error', 'std_inflation', 'vehicle', 'reference_speed',
-        'speed_min', 'speed_max', 'determined', 'sensors', 'excluded_samples']
+        'speed_min', 'speed_max', 'determined', 'sensors', 'excluded_samples', 'kind',
+        'accumulated_s', 'accumulated_windows', 'stint_start', 'change_statistic',
+        'change_threshold', 'change_dof', 'driver_change']
     consts = dict(
         (c[0], c[2]) for c in store.fielddefs['steer_msgs/msg/DriverProfile'][0])
     assert consts['SOURCE_GROUND_TRUTH'] == 'ground_truth'
     assert consts['FIT_NONE'] == 'none'
+    assert consts['KIND_ACCUMULATED'] == 'accumulated'
 
 
 def test_rclpy_cdr_readable_by_rosbags():
@@ -205,3 +220,39 @@ def test_rclpy_cdr_readable_by_rosbags():
     scalar = store.deserialize_cdr(
         serialize_message(make_scalar()), 'steer_msgs/msg/ScalarStamped')
     assert scalar.value == -1.5 and scalar.header.stamp.nanosec == 250
+
+
+def test_accumulation_fields_roundtrip_through_rclpy_and_rosbags():
+    """kind, accumulated_s, stint_start, the change test and driver_change survive both ways.
+
+    A window profile (not tested: NaN statistic and threshold, 0 dof) and an
+    accumulated one (tested, a change flagged) serialised by rclpy decode the
+    same with rclpy and with rosbags (the bags' reader).
+    """
+    from rclpy.serialization import deserialize_message
+    store = rosbags_store()
+    window = make_profile()
+    window.kind = DriverProfile.KIND_WINDOW
+    window.accumulated_s = 30.0
+    window.accumulated_windows = 1
+    window.stint_start = window.window_start
+    window.change_statistic = NAN
+    window.change_threshold = NAN
+    window.change_dof = 0
+    window.driver_change = False
+    for sent in (window, make_profile()):
+        data = serialize_message(sent)
+        for got in (deserialize_message(data, DriverProfile),
+                    store.deserialize_cdr(data, 'steer_msgs/msg/DriverProfile')):
+            assert got.kind == sent.kind and got.driver_change == sent.driver_change
+            assert got.accumulated_s == sent.accumulated_s
+            assert got.accumulated_windows == sent.accumulated_windows
+            assert (got.stint_start.sec, got.stint_start.nanosec) == (
+                sent.stint_start.sec, sent.stint_start.nanosec)
+            assert got.change_dof == sent.change_dof
+            for name in ('change_statistic', 'change_threshold'):
+                g, w = getattr(got, name), getattr(sent, name)
+                assert (math.isnan(g) and math.isnan(w)) or g == w, name
+    # a profile that sets none of them: the defaults a publisher that predates them sends
+    plain = deserialize_message(serialize_message(DriverProfile()), DriverProfile)
+    assert (plain.kind, plain.accumulated_s, plain.driver_change) == ('', 0.0, False)

@@ -407,7 +407,10 @@ def _profile_message(typestore, profile: BagProfile, stamp_ns: int):
         vaf_closed_loop_lateral_error=math.nan, std_inflation=1.0, vehicle=profile.vehicle,
         reference_speed=float(profile.reference_speed),
         speed_min=float(profile.reference_speed), speed_max=float(profile.reference_speed),
-        determined=np.zeros(0, dtype=bool), sensors=[], excluded_samples=0)
+        determined=np.zeros(0, dtype=bool), sensors=[], excluded_samples=0,
+        kind='', accumulated_s=0.0, accumulated_windows=0,
+        stint_start=_time_msg(typestore, stamp_ns), change_statistic=math.nan,
+        change_threshold=math.nan, change_dof=0, driver_change=False)
 
 
 def _stamp_ns(header) -> int:

@@ -1,6 +1,8 @@
 # Steering-model parameters of one driver, identified over one time window
-# (source = SOURCE_ESTIMATE) or the true parameters of a simulated driver
-# (source = SOURCE_GROUND_TRUTH, fit_kind = FIT_NONE).
+# (source = SOURCE_ESTIMATE, kind = KIND_WINDOW), pooled over the windows of the
+# current driver's stint (source = SOURCE_ESTIMATE, kind = KIND_ACCUMULATED), or the
+# true parameters of a simulated driver (source = SOURCE_GROUND_TRUTH, fit_kind =
+# FIT_NONE, kind empty).
 #
 # The arrays parameter_names / values / standard_errors / unidentifiable have
 # one entry per model parameter, in the same order; combination_names /
@@ -28,7 +30,10 @@ string OUTPUT_TORQUE="torque"
 string OUTPUT_WHEEL_ANGLE="wheel_angle"
 string OUTPUT_BOTH="both"
 
-# stamp: end of the identification window (equals window_end); frame_id unused.
+# stamp: end of the identification window of the hop that published the profile
+# (kind window: equals window_end; kind accumulated: the newest window the pool was
+# tested against, at or after window_end, the end of the newest pooled data; ground
+# truth: the time from which the driver drives); frame_id unused.
 std_msgs/Header header
 
 # One of the SOURCE_* constants.
@@ -64,11 +69,13 @@ float64 vaf_torque
 # ... and for the wheel angle output. NaN when that output was not fitted.
 float64 vaf_wheel_angle
 
-# Start and end of the identification window (same clock as header.stamp).
+# Start and end of the identification window (same clock as header.stamp). Kind
+# accumulated: window_start is the stint's start (equals stint_start) and window_end the
+# end of the newest pooled window.
 builtin_interfaces/Time window_start
 builtin_interfaces/Time window_end
 
-# Number of samples in the window (count).
+# Number of samples in the window (count); kind accumulated: in the pooled windows.
 uint32 sample_count
 
 # True when the input excitation in the window was judged sufficient.
@@ -129,3 +136,48 @@ string[] sensors
 # Samples of the window slower than the estimator's minimum speed, left out of the fit
 # (count).
 uint32 excluded_samples
+
+# What the profile is (one of the KIND_* constants; empty for ground truth).
+# window: one window's own fit; accumulated: the current driver's windows since the
+# stint began pooled by their information (non-overlapping windows only; the estimator's
+# parameter accumulate; steer_estimator.accumulate). The values, standard errors and
+# combinations are then the pool's (full model: K_r is the newest window's reference,
+# K_p and K_c follow from the pooled G*K_p, G*K_c); the VAF, std_inflation, determined,
+# sensors and speed fields are the newest window's.
+string KIND_WINDOW="window"
+string KIND_ACCUMULATED="accumulated"
+string kind
+
+# Seconds of the current driver's data behind the profile [s]: the pooled windows'
+# lengths (kind accumulated) or the window's length (kind window); 0 for ground truth.
+float64 accumulated_s
+
+# Windows behind the profile (count): pooled (kind accumulated), 1 (kind window), 0
+# for ground truth.
+uint32 accumulated_windows
+
+# Start of the current driver's stint (same clock as header.stamp): kind accumulated:
+# the start of the estimator's first window (since it started, or the source
+# restarted), or after a detected driver change the estimated change time (the end of
+# the last window consistent with the previous driver); kind window: its window_start
+# (a window knows no stint); ground truth: the time from which the driver drives.
+builtin_interfaces/Time stint_start
+
+# The driver-change test of the window of this hop against the pool of the current
+# driver before it (kind window: this window; kind accumulated: the newest window):
+# change_statistic is chi-square distributed with change_dof degrees of freedom
+# (dimensionless) for an unchanged driver; a window exceeds when change_statistic >
+# change_threshold (its 1 - change_alpha quantile; change_alpha is the estimator's
+# parameter). NaN and 0 when not tested (no accumulation, the pool's first window, a
+# window determining nothing the pool has, ground truth).
+float64 change_statistic
+float64 change_threshold
+uint32 change_dof
+
+# True when a driver change was detected: kind window: at this window (change_consecutive
+# windows in a row were inconsistent with the pool: their test exceeded, or the pooled
+# driver did not explain them); kind accumulated: since the previous accumulated
+# profile, so this is the first profile of the new driver's stint (the pool restarted
+# from the new driver's data; stint_start moved). False without accumulation and for
+# ground truth.
+bool driver_change

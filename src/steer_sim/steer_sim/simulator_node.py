@@ -593,6 +593,15 @@ class SimulatorNode(Node):
         msg.reference_speed = float(truth.speed)
         msg.speed_min = 10.0 if truth.varying_speed else float(truth.speed)
         msg.speed_max = 30.0 if truth.varying_speed else float(truth.speed)
+        # not an estimate: no kind, no data, no change test; the stint from since on
+        msg.kind = ''
+        msg.accumulated_s = 0.0
+        msg.accumulated_windows = 0
+        msg.stint_start = msg.header.stamp
+        msg.change_statistic = math.nan
+        msg.change_threshold = math.nan
+        msg.change_dof = 0
+        msg.driver_change = False
         self._truth_pub.publish(msg)
         self._truths_published += 1
         pairs = zip(truth.combination_names, truth.combination_values)
