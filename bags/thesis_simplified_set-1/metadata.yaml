@@ -53,7 +53,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: steer_msgs/msg/DriverProfile
       type_description_hash: 
-        RIHS01_98fb53dc6bed0a8df54c06be435cdb6fb5434c01c8a189fc843be9fb937fbb29
+        RIHS01_370bf65e88a59593285720c5cf3f6d69afa364ab196c8a60981b61e60d54b519
   - message_count: 5000
     topic_metadata:
       name: /road/curvature
