@@ -601,14 +601,18 @@ class ProfileRecord:
     kind : {'window', 'accumulated'}
         One window's own fit, or the pool of the current driver's windows
         (:mod:`steer_estimator.accumulate`; then ``window_start_ns`` is the
-        first pooled window's start and ``window_end_ns`` the newest one's end).
+        stint's start and ``window_end_ns`` the newest pooled window's end).
     since_s : float
         Seconds of the current driver's data behind the profile (a window's
         length for ``window``).
     stint_start_ns : int
-        Where the current driver's stint began [ns] (``accumulated``; else 0).
+        Where the current driver's stint began [ns] (``accumulated``; a
+        window's own start for ``window``).
     change : bool
-        A driver change was announced at this hop (the pool restarted).
+        A driver change was announced: ``window``: at this window;
+        ``accumulated``: since the previous accumulated record (the first
+        record of the new driver's stint; at the hop of the change itself the
+        pool is empty and there is no accumulated record).
     statistic, statistic_threshold : float
         The change test's chi-square of this hop's window against the pool
         and its threshold (NaN when not tested).
@@ -616,6 +620,10 @@ class ProfileRecord:
         Its degrees of freedom (0 when not tested).
     windows_pooled : int
         Windows in the pool (``accumulated``; else 1).
+    stamp_ns : int
+        The profile's time [ns] (``DriverProfile.header.stamp``): the end of
+        the window of the hop that made the record (``window``: equals
+        ``window_end_ns``; ``accumulated``: at or after it); 0: ``window_end_ns``.
     """
 
     model: str
@@ -659,6 +667,12 @@ class ProfileRecord:
     statistic_threshold: float = math.nan
     statistic_dof: int = 0
     windows_pooled: int = 1
+    stamp_ns: int = 0
+
+    @property
+    def stamp(self) -> int:
+        """The profile's time [ns]: :attr:`stamp_ns`, else :attr:`window_end_ns`."""
+        return int(self.stamp_ns) if self.stamp_ns else int(self.window_end_ns)
 
     @classmethod
     def from_result(cls, result: FitResult, window: Window, global_reason: str = '',
@@ -700,7 +714,16 @@ class ProfileRecord:
             speed_max=float((result.speed_range or (result.reference_speed or 0.0,) * 2)[1]),
             determined=tuple(bool(determined[n]) for n in names),
             sensors=tuple(result.sensors), excluded_samples=int(result.excluded_samples),
-            since_s=float(window.sample_count * result.dt))
+            since_s=float(window.sample_count * result.dt),
+            stint_start_ns=int(window.start_ns), stamp_ns=int(window.end_ns))
+
+    def tested(self, hop: Optional[HopUpdate]) -> 'ProfileRecord':
+        """Return this window record with the change test of ``hop`` (unchanged for ``None``)."""
+        if hop is None:
+            return self
+        return dataclasses.replace(
+            self, change=bool(hop.change), statistic=float(hop.statistic),
+            statistic_threshold=float(hop.threshold), statistic_dof=int(hop.dof))
 
     def accumulated(self, hop: HopUpdate, errors: Optional[Dict[str, float]] = None,
                     rate_hz: float = 100.0) -> 'ProfileRecord':
@@ -899,7 +922,13 @@ class OnlineEstimator:
         Called with a :class:`StatusSnapshot` on every state change.
     on_profile : callable, optional
         Called with every published :class:`ProfileRecord` (before the state
-        change to ``published``).
+        change to ``published``): each accepted window's own record without
+        :attr:`OnlineConfig.accumulate`; with it, the accumulated record of
+        every hop that has one (also after a refused window), never a window's.
+    on_window_profile : callable, optional
+        Called with the own record (kind ``window``, with this hop's change
+        test) of every accepted window, whatever :attr:`OnlineConfig.accumulate`
+        says (the node's ``driver_profile/window``); refused windows have none.
 
     Notes
     -----
@@ -911,17 +940,21 @@ class OnlineEstimator:
                  fit_function: Optional[Callable] = None,
                  clock: Callable[[], float] = time.monotonic, logger=None,
                  on_state: Optional[Callable[[StatusSnapshot], None]] = None,
-                 on_profile: Optional[Callable[[ProfileRecord], None]] = None):
+                 on_profile: Optional[Callable[[ProfileRecord], None]] = None,
+                 on_window_profile: Optional[Callable[[ProfileRecord], None]] = None):
         self._config = config if config is not None else OnlineConfig()
         self._fit = fit_function if fit_function is not None else fit
         self._clock = clock
         self._log = logger if logger is not None else logging.getLogger(__name__)
         self._on_state = on_state
         self._on_profile = on_profile
+        self._on_window_profile = on_window_profile
         self._lock = threading.RLock()        # window, policy, settings, counters, pool
         self.accumulator: Optional[Accumulator] = (
             Accumulator(self._config.accumulator_config) if self._config.accumulate else None)
         self._last_accumulated: Optional[ProfileRecord] = None
+        # a driver change announced, not yet carried by an accumulated record
+        self._change_pending = False
         self.window = SignalWindow(self._config.window_config)
         self.settings = self._config.fit_settings
         self.policy = self._config.policy()
@@ -974,10 +1007,12 @@ class OnlineEstimator:
                                   + '/'.join(config.structure()))
             if not config.accumulate:
                 self.accumulator = None
+                self._change_pending = False
             elif (self.accumulator is None or config.structure() != old.structure()
                   or config.accumulator_config != old.accumulator_config):
                 self.accumulator = Accumulator(config.accumulator_config)
                 self._last_accumulated = None
+                self._change_pending = False
             self._config = config
         self._wake.set()
 
@@ -1167,10 +1202,11 @@ class OnlineEstimator:
         errors, changed = self._errors(result, window)
         record = ProfileRecord.from_result(result, window, global_reason, errors, changed)
         hop, pooled = self._accumulate(window, result, None, record)
+        record = record.tested(hop)
         message = (f'{result.kind} fit of {window.start_ns * 1e-9:.2f}..'
                    f'{window.end_ns * 1e-9:.2f} s published')
-        if pooled is not None:
-            message = f'{message}; {self._pool_text(hop, pooled)}'
+        if hop is not None:
+            message = f'{message}; {self._pool_text(hop, pooled, window)}'
         with self._lock:
             self._counts['fits_done'] += 1
             self._counts['published'] += 1
@@ -1181,7 +1217,11 @@ class OnlineEstimator:
                                     window.end_ns, errors, changed, tuple(result.sensors),
                                     _speed_text(result), int(result.excluded_samples),
                                     _input_noise_text(result))
-        self._call(self._on_profile, pooled if pooled is not None else record)
+        if hop is None:                 # no accumulation: the window's own profile
+            self._call(self._on_profile, record)
+        elif pooled is not None:
+            self._call(self._on_profile, pooled)
+        self._call(self._on_window_profile, record)
         quantities = ', '.join(
             f'{name}={value:.4g}' + (f' ({errors[name] * 100:+.1f} %)' if name in errors else '')
             for name, (value, _, _) in record.quantities.items())
@@ -1209,15 +1249,9 @@ class OnlineEstimator:
             hop = self.accumulator.add(result, window.start_ns * 1e-9, window.end_ns * 1e-9,
                                        reason)
         if hop.change:
-            why = (f'chi2 {hop.statistic:.1f} > {hop.threshold:.1f}, {hop.dof} dof, alpha '
-                   f'{self._config.change_alpha:g}' if hop.dof and hop.statistic > hop.threshold
-                   else
-                   f'the pooled driver does not explain it: {reason}')
-            self._log.warning(
-                f'driver change at {_seconds(window.end_ns)} s: window '
-                f'{_seconds(window.start_ns)}..{_seconds(window.end_ns)} s is inconsistent with '
-                f'the accumulated profile ({why}; {self._config.change_consecutive} in a row): '
-                f'{hop.note}')
+            with self._lock:
+                self._change_pending = True
+            self._log.warning(self._change_text(hop, window, reason))
         if hop.profile is None:
             with self._lock:
                 self._last_accumulated = None
@@ -1234,19 +1268,41 @@ class OnlineEstimator:
             errors, _ = self._errors(result, window, pooled.quantities)
             pooled = dataclasses.replace(pooled, errors=errors)
         with self._lock:
+            # the first record after a change says so (at the change the pool is empty)
+            pooled = dataclasses.replace(pooled, stamp_ns=int(window.end_ns),
+                                         change=pooled.change or self._change_pending)
+            self._change_pending = False
             self._last_accumulated = pooled
         return hop, pooled
 
+    def _change_text(self, hop: HopUpdate, window: Window, reason: Optional[str]) -> str:
+        """Say that a driver change was detected at ``window`` and why."""
+        why = (f'chi2 {hop.statistic:.1f} > {hop.threshold:.1f}, {hop.dof} dof, alpha '
+               f'{self._config.change_alpha:g}' if hop.dof and hop.statistic > hop.threshold
+               else f'the pooled driver does not explain it: {reason}')
+        return (f'driver change detected at {_seconds(window.end_ns)} s: window '
+                f'{_seconds(window.start_ns)}..{_seconds(window.end_ns)} s is inconsistent '
+                f'with the accumulated profile ({why}; {self._config.change_consecutive} in a '
+                f'row): {hop.note}')
+
     @staticmethod
-    def _pool_text(hop: HopUpdate, pooled: ProfileRecord) -> str:
+    def _pool_text(hop: HopUpdate, pooled: Optional[ProfileRecord],
+                   window: Optional[Window] = None) -> str:
+        """Say what the window did to the pool (``pooled``: the record published, if any)."""
+        if hop.change:
+            when = f' at {_seconds(window.end_ns)} s' if window is not None else ''
+            return (f'driver change detected{when}: {hop.note}; no accumulated profile of '
+                    f'the new driver yet')
+        if pooled is None:
+            return f'no accumulated profile yet ({hop.note or "nothing pooled"})'
         test = ('not explained by the pooled driver'
                 if hop.exceeded and not hop.statistic > hop.threshold
                 else f'chi2 {hop.statistic:.1f}/{hop.threshold:.1f}' if hop.dof
                 else 'not tested')
-        what = 'driver change, pool restarted' if hop.change else (
-            'pooled' if hop.pooled else hop.note or 'not pooled')
+        what = 'pooled' if hop.pooled else hop.note or 'not pooled'
+        first = '; the first of a new driver' if pooled.change else ''
         return (f'accumulated profile of {pooled.since_s:.0f} s ({pooled.windows_pooled} '
-                f'windows; {test}; this window {what})')
+                f'windows; {test}; this window {what}{first})')
 
     def _reject(self, window: Window, result: Optional[FitResult], reason: str,
                 wall: float) -> FitOutcome:
@@ -1271,7 +1327,11 @@ class OnlineEstimator:
             with self._lock:
                 self._counts['published'] += 1
             self._call(self._on_profile, pooled)
-            self._set_state('rejected', f'{reason}; {self._pool_text(hop, pooled)} published')
+            self._set_state('rejected', f'window rejected: {reason}; '
+                                        f'{self._pool_text(hop, pooled, window)} published')
+        elif hop is not None:
+            self._set_state('rejected', f'window rejected: {reason}; '
+                                        f'{self._pool_text(hop, pooled, window)}')
         else:
             self._set_state('rejected', reason)
         return FitOutcome(False, kind, window.start_ns, window.end_ns, wall, reason,

@@ -109,8 +109,8 @@ def outcome_rows(outcome: FitOutcome, source: str = '') -> List[dict]:
 
 def track(table: SignalTable, config: Optional[OnlineConfig] = None, settings=None,
           progress: Optional[Callable[[int], None]] = None, source: str = '',
-          fit_function=None, on_outcome: Optional[Callable[[FitOutcome], None]] = None
-          ) -> List[dict]:
+          fit_function=None, on_outcome: Optional[Callable[[FitOutcome], None]] = None,
+          listeners: Optional[Dict[str, Callable]] = None) -> List[dict]:
     """Replay a drive through the online estimator with accumulation; return the rows.
 
     Parameters
@@ -131,6 +131,9 @@ def track(table: SignalTable, config: Optional[OnlineConfig] = None, settings=No
         The engine (:class:`OnlineEstimator`'s ``fit_function``).
     on_outcome : callable, optional
         Called with every hop's :class:`FitOutcome`.
+    listeners : dict, optional
+        The :class:`OnlineEstimator`'s listeners by keyword (``on_state``,
+        ``on_profile``, ``on_window_profile``): what the node would publish.
 
     Returns
     -------
@@ -138,7 +141,8 @@ def track(table: SignalTable, config: Optional[OnlineConfig] = None, settings=No
         Two rows per fitted hop (module docstring), in time order.
     """
     config = (config or OnlineConfig()).replace(accumulate=True)
-    estimator = OnlineEstimator(config, fit_function=fit_function, clock=lambda: 0.0)
+    estimator = OnlineEstimator(config, fit_function=fit_function, clock=lambda: 0.0,
+                                **(listeners or {}))
     if settings is not None:
         estimator.settings = settings
     t = np.asarray(table.t, dtype=float)

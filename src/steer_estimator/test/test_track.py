@@ -126,11 +126,21 @@ def _concatenate(a, b):
 
 
 def test_a_driver_switch_is_detected_and_the_pool_restarts():
-    """Drive smooth for 60 s, then tight: one change within 20 s; the new pool is tight's."""
+    """Drive smooth for 60 s, then tight: one change within 20 s; the new pool is tight's.
+
+    What the node would publish says so: the status at the change, the window
+    profile of the change hop (when accepted) and the first accumulated profile
+    of the new driver's stint (``change``); the accumulated profiles are the
+    only ones on ``on_profile``, a window's own fit only on ``on_window_profile``.
+    """
     a, _ = remnant_drive('smooth', 0.15, duration=60.0, seed=6, sensors=True)
     b, _ = remnant_drive('tight', 0.15, duration=60.0, seed=7, sensors=True)
     drive, switch = _concatenate(a, b)
-    rows = track(drive, OnlineConfig(window_s=20.0, hop_s=5.0, population=20, generations=3))
+    profiles, window_profiles, states = [], [], []
+    rows = track(drive, OnlineConfig(window_s=20.0, hop_s=5.0, population=20, generations=3),
+                 listeners=dict(on_profile=profiles.append,
+                                on_window_profile=window_profiles.append,
+                                on_state=states.append))
     pooled = [r for r in rows if r['kind'] == 'accumulated']
     changes = [r['t_end'] for r in pooled if r['change']]
     assert len(changes) == 1 and 0 < changes[0] - switch <= 20.0, (changes, switch)
@@ -140,6 +150,23 @@ def test_a_driver_switch_is_detected_and_the_pool_restarts():
     assert after[-1]['since_s'] < drive.t[-1] - switch + 1e-6
     # the accumulated G*K_p: smooth's (56.9) before, tight's (30.7) after
     assert before[-1]['G*K_p'] > 45.0 and after[-1]['G*K_p'] < 40.0
+    # the announcement: in the status at the change hop ...
+    announced = [s.message for s in states if 'driver change detected at' in s.message]
+    assert len(announced) == 1 and f'{changes[0]:.2f} s' in announced[0], announced
+    # ... on the first accumulated profile of the new stint, not before, not after ...
+    assert [p.kind for p in profiles] == ['accumulated'] * len(profiles)
+    assert len(profiles) == len([r for r in pooled if r['published']])
+    flagged = [p for p in profiles if p.change]
+    first_after = next(p for p in profiles if p.stamp * 1e-9 > changes[0])
+    assert flagged == [first_after]
+    assert first_after.stint_start_ns * 1e-9 == pytest.approx(after[0]['stint_start'])
+    assert first_after.stint_start_ns > profiles[0].stint_start_ns
+    # ... and on the change hop's own window profile (when it was accepted)
+    assert [p.kind for p in window_profiles] == ['window'] * len(window_profiles)
+    accepted = [r['t_end'] for r in rows if r['kind'] == 'window' and r['published']]
+    assert [p.stamp * 1e-9 for p in window_profiles] == pytest.approx(accepted)
+    assert [p.stamp * 1e-9 for p in window_profiles if p.change] == pytest.approx(
+        [t for t in accepted if t in changes])
 
 
 def test_track_publishes_what_the_estimator_publishes(drive):
