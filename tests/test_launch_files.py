@@ -46,6 +46,7 @@ MY_CAR = {'curvature_topic': '/my_car/road_curvature',
           'heading_error_topic': '/my_car/heading_error',
           'lateral_acceleration_topic': '/my_car/lateral_acceleration',
           'profile_topic': '/my_car/driver_profile',
+          'profile_window_topic': '/my_car/driver_profile_window',
           'status_topic': '/my_car/estimator_status',
           'assist_topic': '/my_car/assist_torque'}
 #: topics every rclpy node has, whatever the launch file says
@@ -285,7 +286,8 @@ def test_vehicle_launch_remaps_every_signal_and_starts_the_controller_on_request
         finally:
             instance.destroy_node()
     estimator_topics = set(MY_CAR.values()) - {MY_CAR['assist_topic']}
-    controller_topics = set(MY_CAR.values()) - {MY_CAR['torque_topic'], MY_CAR['status_topic']}
+    controller_topics = set(MY_CAR.values()) - {
+        MY_CAR['torque_topic'], MY_CAR['status_topic'], MY_CAR['profile_window_topic']}
     assert {a.split(':=')[1] for a in launched.ros_arguments(started[0], tmp_path)
             if ':=/my_car/' in a} == estimator_topics
     assert {a.split(':=')[1] for a in launched.ros_arguments(started[1], tmp_path)

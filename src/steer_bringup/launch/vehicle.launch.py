@@ -40,13 +40,18 @@ TOPICS = {
                                    'lateral acceleration [m/s^2] (optional input)'),
     'profile_topic': ('driver_profile', "the estimator's steer_msgs/DriverProfile (output; "
                                         "the controller's input)"),
+    'profile_window_topic': ('driver_profile/window',
+                             "the estimator's own fit of each accepted window, "
+                             "steer_msgs/DriverProfile (output; with accumulate, profile_topic "
+                             "carries the accumulated profile)"),
     'status_topic': ('estimator/status', "the estimator's steer_msgs/EstimatorStatus (output)"),
     'assist_topic': ('steering/assist_torque', "the controller's assist torque [N m] (output)"),
 }
 OPTIONAL_TOPICS = ('speed_topic', 'yaw_rate_topic', 'heading_error_topic',
                    'lateral_acceleration_topic')
 ESTIMATOR_TOPICS = ('curvature_topic', 'lateral_error_topic', 'torque_topic',
-                    'wheel_angle_topic', 'profile_topic', 'status_topic') + OPTIONAL_TOPICS
+                    'wheel_angle_topic', 'profile_topic', 'profile_window_topic',
+                    'status_topic') + OPTIONAL_TOPICS
 CONTROLLER_TOPICS = ('curvature_topic', 'lateral_error_topic', 'wheel_angle_topic',
                      'profile_topic', 'assist_topic') + OPTIONAL_TOPICS
 

@@ -28,14 +28,27 @@ Subscribed
 Published
 ---------
 ``driver_profile``
-    ``steer_msgs/DriverProfile`` (source ``estimate``) for every window whose
-    fit passes the excitation check, ``min_vaf`` and -- closed-loop method --
-    the engine's refusals (not closed-loop stable, innovations far from
-    white, the driver not determined by the window); QoS
+    ``steer_msgs/DriverProfile`` (source ``estimate``).  ``accumulate`` off
+    (the default): kind ``window``, for every window whose fit passes the
+    excitation check, ``min_vaf`` and -- closed-loop method -- the engine's
+    refusals (not closed-loop stable, innovations far from white, the driver
+    not determined by the window).  ``accumulate`` on: kind ``accumulated``,
+    the pooled profile of the current driver at every hop that has one --
+    also after a refused window, which does not unpublish it -- and nothing
+    from a driver change until the new driver's first pooled window (whose
+    profile has ``driver_change`` true).  QoS
     :data:`steer_common.qos.PROFILE_QOS` (reliable, transient local, depth 10).
+``driver_profile/window``
+    ``steer_msgs/DriverProfile`` of kind ``window``: every accepted window's
+    own fit (what ``driver_profile`` carries without ``accumulate``; with it,
+    also this window's change test and ``driver_change``), whatever
+    ``accumulate`` says.  Refused windows are not published (their reason is
+    in ``estimator/status``).  QoS :data:`steer_common.qos.PROFILE_QOS`.
 ``estimator/status``
     ``steer_msgs/EstimatorStatus`` on every state change and with the
-    diagnostics; QoS :data:`steer_common.qos.PROFILE_QOS`.
+    diagnostics; QoS :data:`steer_common.qos.PROFILE_QOS`.  Its ``message``
+    says why a window was refused and, with ``accumulate``, what the window
+    did to the pool and when a driver change was detected.
 ``/diagnostics``
     ``diagnostic_msgs/DiagnosticArray`` about once a second (wall time), two
     statuses: ``estimator: input`` and ``estimator: fit``.  QoS
@@ -82,10 +95,11 @@ from .online import (DiagnosticReport, FitPolicy, GroundTruth, identifiable_quan
                      StatusSnapshot)
 
 __all__ = ['EstimatorNode', 'EstimatorConfigError', 'FitPolicy', 'SIGNAL_TOPICS',
-           'PROFILE_TOPIC', 'STATUS_TOPIC', 'GROUND_TRUTH_TOPIC', 'identifiable_quantities',
-           'parse_engine_options', 'main']
+           'PROFILE_TOPIC', 'WINDOW_PROFILE_TOPIC', 'STATUS_TOPIC', 'GROUND_TRUTH_TOPIC',
+           'identifiable_quantities', 'parse_engine_options', 'profile_message', 'main']
 
 PROFILE_TOPIC = 'driver_profile'
+WINDOW_PROFILE_TOPIC = 'driver_profile/window'
 STATUS_TOPIC = 'estimator/status'
 GROUND_TRUTH_TOPIC = 'driver_profile/ground_truth'
 
@@ -173,7 +187,8 @@ _PARAMETERS = {
                    'publish on driver_profile the accumulated profile of the current driver '
                    '(the non-overlapping windows since the driver took the wheel pooled by '
                    'their information, steer_estimator.accumulate; also after a refused '
-                   'window) instead of each window\'s own fit; a driver change restarts it',
+                   'window) instead of each window\'s own fit (on driver_profile/window '
+                   'either way); a driver change restarts it',
                    {}, True),
     'forgetting_s': (_D.forgetting_s,
                      'forgetting time constant of the accumulated profile [s]: information '
@@ -269,6 +284,49 @@ def _stamp_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def profile_message(record: ProfileRecord) -> DriverProfile:
+    """Return the ``steer_msgs/DriverProfile`` of a :class:`ProfileRecord` (no math).
+
+    ``header.stamp`` is :attr:`ProfileRecord.stamp` (the end of the hop's
+    window); the accumulation's fields (``kind``, ``accumulated_s``,
+    ``accumulated_windows``, ``stint_start``, ``change_statistic``,
+    ``change_threshold``, ``change_dof``, ``driver_change``) are the record's
+    ``kind``, ``since_s``, ``windows_pooled``, ``stint_start_ns``,
+    ``statistic``, ``statistic_threshold``, ``statistic_dof`` and ``change``.
+    """
+    msg = DriverProfile()
+    msg.header.stamp = _time_msg(record.stamp)
+    msg.source = DriverProfile.SOURCE_ESTIMATE
+    for field in ('model', 'method', 'vaf_torque', 'vaf_wheel_angle',
+                  'vaf_closed_loop_torque', 'vaf_closed_loop_wheel_angle',
+                  'vaf_closed_loop_lateral_error', 'std_inflation', 'sample_count',
+                  'excitation_ok', 'fit_wall_time', 'identified_output'):
+        setattr(msg, field, getattr(record, field))
+    for field in ('parameter_names', 'values', 'standard_errors', 'unidentifiable',
+                  'combination_names', 'combination_values',
+                  'combination_standard_errors'):
+        setattr(msg, field, list(getattr(record, field)))
+    msg.window_start = _time_msg(record.window_start_ns)
+    msg.window_end = _time_msg(record.window_end_ns)
+    msg.fit_kind = (DriverProfile.FIT_GLOBAL if record.fit_kind == 'global'
+                    else DriverProfile.FIT_WARM_START)
+    for field in ('vehicle', 'reference_speed', 'speed_min', 'speed_max',
+                  'excluded_samples'):
+        setattr(msg, field, getattr(record, field))
+    msg.determined = list(record.determined)
+    msg.sensors = list(record.sensors)
+    msg.kind = (DriverProfile.KIND_ACCUMULATED if record.kind == 'accumulated'
+                else DriverProfile.KIND_WINDOW)
+    msg.accumulated_s = float(record.since_s)
+    msg.accumulated_windows = int(record.windows_pooled)
+    msg.stint_start = _time_msg(record.stint_start_ns)
+    msg.change_statistic = float(record.statistic)
+    msg.change_threshold = float(record.statistic_threshold)
+    msg.change_dof = int(record.statistic_dof)
+    msg.driver_change = bool(record.change)
+    return msg
+
+
 class EstimatorNode(Node):
     """The ``estimator`` node (see the module docstring).
 
@@ -305,12 +363,15 @@ class EstimatorNode(Node):
                 self.get_logger().error(f'{exc}: the fits will try again')
         self._status_lock = threading.Lock()
         self._profile_pub = self.create_publisher(DriverProfile, PROFILE_TOPIC, PROFILE_QOS)
+        self._window_profile_pub = self.create_publisher(DriverProfile, WINDOW_PROFILE_TOPIC,
+                                                         PROFILE_QOS)
         self._status_pub = self.create_publisher(EstimatorStatus, STATUS_TOPIC, PROFILE_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         self._core = OnlineEstimator(config, fit_function=self._fit_process or _engine_fit,
                                      logger=self.get_logger(),
                                      on_state=self._publish_status,
-                                     on_profile=self._publish_profile)
+                                     on_profile=self._publish_profile,
+                                     on_window_profile=self._publish_window_profile)
         self._subs = [
             self.create_subscription(ScalarStamped, topic,
                                      lambda msg, signal=signal: self._on_signal(signal, msg),
@@ -395,28 +456,10 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ messages out
     def _publish_profile(self, record: ProfileRecord) -> None:
-        msg = DriverProfile()
-        msg.header.stamp = _time_msg(record.window_end_ns)
-        msg.source = DriverProfile.SOURCE_ESTIMATE
-        for field in ('model', 'method', 'vaf_torque', 'vaf_wheel_angle',
-                      'vaf_closed_loop_torque', 'vaf_closed_loop_wheel_angle',
-                      'vaf_closed_loop_lateral_error', 'std_inflation', 'sample_count',
-                      'excitation_ok', 'fit_wall_time', 'identified_output'):
-            setattr(msg, field, getattr(record, field))
-        for field in ('parameter_names', 'values', 'standard_errors', 'unidentifiable',
-                      'combination_names', 'combination_values',
-                      'combination_standard_errors'):
-            setattr(msg, field, list(getattr(record, field)))
-        msg.window_start = _time_msg(record.window_start_ns)
-        msg.window_end = _time_msg(record.window_end_ns)
-        msg.fit_kind = (DriverProfile.FIT_GLOBAL if record.fit_kind == 'global'
-                        else DriverProfile.FIT_WARM_START)
-        for field in ('vehicle', 'reference_speed', 'speed_min', 'speed_max',
-                      'excluded_samples'):
-            setattr(msg, field, getattr(record, field))
-        msg.determined = list(record.determined)
-        msg.sensors = list(record.sensors)
-        self._profile_pub.publish(msg)
+        self._profile_pub.publish(profile_message(record))
+
+    def _publish_window_profile(self, record: ProfileRecord) -> None:
+        self._window_profile_pub.publish(profile_message(record))
 
     def _publish_status(self, _snapshot: Optional[StatusSnapshot] = None) -> None:
         # a fresh snapshot under the lock: the last status published is the newest state

@@ -78,11 +78,14 @@ class Harness:
                      for signal, topic in SIGNAL_TOPICS.items()}
         self.diagnostics = []
         self.profiles = []
+        self.window_profiles = []
         self.status = []
         self.feeder.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
                                         DIAGNOSTICS_QOS)
         self.feeder.create_subscription(DriverProfile, 'driver_profile', self.profiles.append,
                                         PROFILE_QOS)
+        self.feeder.create_subscription(DriverProfile, 'driver_profile/window',
+                                        self.window_profiles.append, PROFILE_QOS)
         self.feeder.create_subscription(EstimatorStatus, 'estimator/status', self.status.append,
                                         PROFILE_QOS)
         self.executor = SingleThreadedExecutor(context=ctx)
@@ -650,11 +653,32 @@ def test_the_sources_and_the_nodes_clocks_switching_between_wall_and_sim_time(co
         harness.close()
 
 
+def _seconds(stamp):
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def _same(got, want):
+    """Equal, NaN equal to NaN."""
+    return (math.isnan(got) and math.isnan(want)) or got == pytest.approx(want, rel=1e-9)
+
+
 def test_with_accumulate_the_node_publishes_what_steer_track_computes(context):
-    """accumulate=true: driver_profile carries the pooled profile, the same as steer-track's."""
+    """accumulate=true: driver_profile carries the pooled profile, the same as steer-track's.
+
+    Its accumulation fields (accumulated_s, accumulated_windows, stint_start,
+    the change test, driver_change) are steer-track's columns for the same
+    samples; driver_profile/window carries each accepted window's own fit.
+    """
     from steer_estimator.online import OnlineConfig
     from steer_estimator.track import track
     rows = simulated_rows(30.0, driver='smooth', remnant=0.05)
+    config = OnlineConfig(window_s=10.0, hop_s=10.0, seed=3, yaw_moment_std=0.0,
+                          engine_options=NEARLY_NOISE_FREE, **FAST_GA)
+    table = track(table_of(rows), config)
+    tracked = [r for r in table if r['kind'] == 'accumulated']
+    windows = [r for r in table if r['kind'] == 'window' and r['published']]
+    assert [r['windows'] for r in tracked] == [1, 2, 3]
+    assert any(r['dof'] > 0 for r in tracked[1:])     # later windows were tested
     parameters = dict(window_s=10.0, hop_s=10.0, seed=3, accumulate=True,
                       fit_isolation='thread', **FAST_GA)
     harness = Harness(context, **parameters)
@@ -662,25 +686,47 @@ def test_with_accumulate_the_node_publishes_what_steer_track_computes(context):
         for k in range(3):           # one window at a time: the node fits every hop
             harness.send(rows_messages(rows[1000 * k:1000 * (k + 1)]))
             assert harness.spin_until(lambda: len(harness.profiles) == k + 1, 60.0), k
+        assert harness.spin_until(lambda: len(harness.window_profiles) == len(windows), 5.0)
         # the pool in the diagnostics
         _, _, values = harness.fresh_diagnostic(
             'fit', lambda level, message, values: values.get('accumulated_windows') == '3', 5.0)
         assert values['driver_changes'] == '0' and values['stint_start_s'] == '0.000'
         assert float(values['accumulated_since_s']) == pytest.approx(30.0, abs=0.05)
+        status = [m.message for m in harness.status]
     finally:
         harness.close()
-    config = OnlineConfig(window_s=10.0, hop_s=10.0, seed=3, yaw_moment_std=0.0,
-                          engine_options=NEARLY_NOISE_FREE, **FAST_GA)
-    tracked = [r for r in track(table_of(rows), config) if r['kind'] == 'accumulated']
-    assert [r['windows'] for r in tracked] == [1, 2, 3]
+    assert any('accumulated profile of 20 s (2 windows; chi2 ' in m for m in status), status
     for profile, row in zip(harness.profiles, tracked):
-        assert profile.window_end.sec + profile.window_end.nanosec * 1e-9 == \
-            pytest.approx(row['t_end'], abs=1e-6)
+        assert profile.kind == DriverProfile.KIND_ACCUMULATED
+        assert _seconds(profile.window_end) == pytest.approx(row['t_end'], abs=1e-6)
+        assert _seconds(profile.header.stamp) == pytest.approx(row['t_end'], abs=1e-6)
         assert list(profile.combination_values) == pytest.approx(
             [row[n] for n in profile.combination_names], rel=1e-6)
         assert list(profile.combination_standard_errors) == pytest.approx(
             [row[f'{n}_std'] for n in profile.combination_names], rel=1e-5)
         assert profile.window_start.sec == 0       # the stint began at the first window
+        # the accumulation's fields are steer-track's columns
+        assert profile.accumulated_s == pytest.approx(row['since_s'], rel=1e-12)
+        assert profile.accumulated_windows == row['windows']
+        assert _seconds(profile.stint_start) == pytest.approx(row['stint_start'], abs=1e-9)
+        assert _same(profile.change_statistic, row['statistic'])
+        assert _same(profile.change_threshold, row['threshold'])
+        assert profile.change_dof == row['dof']
+        assert profile.driver_change is False and row['change'] is False
+    # driver_profile/window: each accepted window's own fit, with its test against the pool
+    assert windows and len(harness.window_profiles) == len(windows)
+    for profile, row in zip(harness.window_profiles, windows):
+        assert profile.kind == DriverProfile.KIND_WINDOW
+        assert _seconds(profile.header.stamp) == pytest.approx(row['t_end'], abs=1e-6)
+        assert _seconds(profile.window_end) == pytest.approx(row['t_end'], abs=1e-6)
+        assert list(profile.combination_values) == pytest.approx(
+            [row[n] for n in profile.combination_names], rel=1e-6)
+        assert profile.accumulated_s == pytest.approx(row['since_s'], rel=1e-12)
+        assert profile.accumulated_windows == 1
+        assert (profile.stint_start.sec, profile.stint_start.nanosec) == (
+            profile.window_start.sec, profile.window_start.nanosec)
+        assert _same(profile.change_statistic, row['statistic'])
+        assert profile.change_dof == row['dof'] and not profile.driver_change
     # the pool narrows: three windows know G*K_p better than the first alone
     first, last = harness.profiles[0], harness.profiles[-1]
     assert last.combination_standard_errors[0] < first.combination_standard_errors[0]
