@@ -1209,7 +1209,8 @@ class OnlineEstimator:
             message = f'{message}; {self._pool_text(hop, pooled, window)}'
         with self._lock:
             self._counts['fits_done'] += 1
-            self._counts['published'] += 1
+            if hop is None or pooled is not None:     # a profile on on_profile
+                self._counts['published'] += 1
             self._last_error = ''
             self._last = _FitRecord(result.kind, True, 'published', wall,
                                     float(result.vaf['torque']),
