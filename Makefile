@@ -5,7 +5,8 @@
 #   make build   colcon build of src/ + editable installs + venv hooks
 #                (nothing to source afterwards: use .venv/bin/python and
 #                .venv/bin/<console_script> directly)
-#   make test    pytest over src/*/test and tests/ (see pytest.ini)
+#   make test    pytest over src/*/test and tests/ (see pytest.ini): the tests in
+#                parallel, then the ones marked serial alone
 #   make demo    run $(DEMO_CMD)
 #   make bags    regenerate bags/ and bags/README.md (seeded; make bags-check: are they current?)
 #   make clean   remove build/ install/ log/ out/ (keeps .venv)
@@ -13,7 +14,7 @@
 #   make lock    regenerate requirements/constraints.txt from a fresh venv
 #
 # Knobs: PYTHON (interpreter that creates the venv, default python3),
-# COLCON_BUILD_ARGS, PYTEST_ARGS, DEMO_CMD.
+# COLCON_BUILD_ARGS, PYTEST_ARGS, PYTEST_WORKERS (pytest-xdist processes, 2), DEMO_CMD.
 
 SHELL := /bin/bash
 .DEFAULT_GOAL := build
@@ -45,6 +46,7 @@ TOOLS := tools/fix_venv_cmake.py tools/link_workspace.py tools/install_editable.
 
 COLCON_BUILD_ARGS ?=
 PYTEST_ARGS ?=
+PYTEST_WORKERS ?= 2
 DEMO_CMD ?= $(VENV)/bin/steer-demo --plot out/demo_profile.png
 
 # colcon and CMake see only the venv as the underlay (the ROS wheels install a
@@ -99,10 +101,18 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SRC_LIST) $(SRC_FILES) colcon.meta $(TOOLS)
 	$(PY) tools/install_editable.py --src src
 	touch $@
 
+# Two passes: the tests not marked `serial` on PYTEST_WORKERS processes (pytest-xdist, a
+# file per worker at a time, so module fixtures are made once), then the `serial` ones
+# (timing-sensitive: real-time loops, wall-time kills) alone. A pass that selects no test
+# (exit code 5) is fine as long as the other ran some.
 test: $(BUILD_STAMP)
-	@rc=0; $(PY) -m pytest $(PYTEST_ARGS) || rc=$$?; \
-	if [ $$rc -eq 5 ]; then echo "make test: ERROR: pytest collected no tests" >&2; fi; \
-	exit $$rc
+	@rc1=0; rc2=0; \
+	$(PY) -m pytest -m 'not serial' -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS) || rc1=$$?; \
+	$(PY) -m pytest -m serial $(PYTEST_ARGS) || rc2=$$?; \
+	if [ $$rc1 -eq 5 ] && [ $$rc2 -eq 5 ]; then \
+	  echo "make test: ERROR: pytest collected no tests" >&2; exit 5; fi; \
+	[ $$rc1 -eq 5 ] && rc1=0; [ $$rc2 -eq 5 ] && rc2=0; \
+	if [ $$rc1 -ne 0 ]; then exit $$rc1; fi; exit $$rc2
 
 demo: $(BUILD_STAMP)
 	@mkdir -p out

@@ -31,11 +31,16 @@ import sys
 import sysconfig
 import time
 
-from steer_common import domains
+import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from steer_common import domains
+
+#: Timing-sensitive (a node in a subprocess fed best-effort samples in real time): ``make
+#: test`` runs the tests marked ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 VENV = pathlib.Path(sys.prefix)

@@ -12,6 +12,10 @@ from steer_controller import ControllerSettings, HumanLikeController, check_assi
 from steer_estimator.metrics import vaf
 from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
 
+#: Timing-sensitive (a closed loop in lockstep with the controller): ``make test`` runs the tests
+#: marked ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
+
 DRIVER = 'smooth'
 
 

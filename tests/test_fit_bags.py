@@ -206,6 +206,7 @@ def _replay_into_estimator(bag, parameters):
     return profiles[0], counters
 
 
+@pytest.mark.serial        # replays in real time: a starved process loses best-effort samples
 def test_replay_into_the_estimator_gives_the_steer_fit_estimate():
     settings = {'population': 40, 'generations': 10, 'seed': 4}
     profile, counters = _replay_into_estimator(STEP1, dict(
@@ -227,6 +228,7 @@ def test_replay_into_the_estimator_gives_the_steer_fit_estimate():
     assert profile.vaf_torque == pytest.approx(offline.vaf['torque'], abs=1e-6)
 
 
+@pytest.mark.serial        # replays in real time: a starved process loses best-effort samples
 def test_replay_of_a_closed_loop_drive_gives_the_closed_loop_estimate():
     # the default method on the step-2 bag (a different driver model in closed loop,
     # with remnant): the node publishes what steer-fit computes from the same bag.  The

@@ -32,6 +32,10 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
+#: Timing-sensitive (nodes in subprocesses fed in real time): ``make test`` runs the tests marked
+#: ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 LAUNCH_FILES = sorted(ROOT.glob('src/*/launch/*.launch.py'))
 CONFIG = ROOT / 'src' / 'steer_bringup' / 'config'

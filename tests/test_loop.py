@@ -25,6 +25,10 @@ from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
 from steer_bringup.demo import run_loop, truth_at
 
+#: Timing-sensitive (a closed loop of two nodes; late samples are counted): ``make test`` runs the
+#: tests marked ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
+
 SWITCH_TIME = 60.0
 DURATION = 150.0
 ESTIMATOR = {'window_s': 60.0, 'hop_s': 10.0, 'seed': 0}

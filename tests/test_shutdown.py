@@ -23,6 +23,10 @@ import time
 from steer_common import domains
 import pytest
 
+#: Timing-sensitive (stop signals at wall-time moments): ``make test`` runs the tests marked
+#: ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 BIN = pathlib.Path(sys.executable).parent
 

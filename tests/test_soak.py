@@ -26,6 +26,10 @@ import rclpy
 from rclpy.context import Context
 from rclpy.logging import LoggingSeverity
 
+#: Timing-sensitive (a closed loop of three nodes; its latency and loss figures): ``make test``
+#: runs the tests marked ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DURATION = 90.0
 SWITCH_EVERY = 30.0

@@ -9,6 +9,14 @@ quantity with its error against the ground truth), finishes by itself when
 the drive is over and the last window is fitted, and writes a PNG of the
 estimates over time with the truth as step lines and the switch marked.
 
+``--accumulate`` (the default): the estimator pools the information of the
+current driver's windows (its ``accumulate`` parameter,
+:mod:`steer_estimator.accumulate`): ``driver_profile`` carries the
+accumulated profile, ``driver_profile/window`` each window's own fit.  The
+table has both (``pool`` and ``global``/``warm`` rows), the summary says how
+close each is to the truth before and after the switch, and the plot shows
+the accumulated profile (line, 2-sigma band) over the window fits (markers).
+
 Only topics connect the nodes: the estimator sees exactly what it would see
 from a separate simulator process.
 
@@ -86,6 +94,10 @@ def _parser() -> argparse.ArgumentParser:
                         help='GA generations (0: the method\'s default)')
     parser.add_argument('--fit-seed', type=int, default=0, help='GA seed (0)')
     parser.add_argument('--min-vaf', type=float, default=50.0, help='min_vaf [%%] (50)')
+    parser.add_argument('--accumulate', action=argparse.BooleanOptionalAction, default=True,
+                        help='the estimator pools the current driver\'s windows (its accumulate '
+                             'parameter) and detects the switch; --no-accumulate: each '
+                             'window\'s own fit only (default: --accumulate)')
     parser.add_argument('--fit-isolation', default='process', choices=('process', 'thread'),
                         help='the estimator\'s fit_isolation: process (its default: fits in a '
                              'child process, not sharing this process\'s GIL with the '
@@ -113,7 +125,8 @@ class LoopResult:
     """What a loop run produced (the monitor's records)."""
 
     def __init__(self):
-        self.profiles: List[dict] = []     # one per published estimate
+        self.profiles: List[dict] = []     # one per profile on driver_profile
+        self.windows: List[dict] = []      # accumulate: window fits (driver_profile/window)
         self.truths: List[dict] = []       # ground-truth changes
         self.counters: dict = {}
         self.wall_time = 0.0
@@ -142,10 +155,14 @@ def _profile_record(msg) -> dict:
         if unidentifiable[name] or (msg.model == 'full' and name in ('K_p', 'K_c', 'K_r', 'K_t')):
             continue
         quantities[name] = (values[name], stds[name])
+    # an accumulated profile: window_start is the driver's stint start, window_end the newest
+    # pooled window's end
     return {'t': _stamp(msg.window_end), 'start': _stamp(msg.window_start), 'kind': msg.fit_kind,
             'vaf_torque': msg.vaf_torque, 'vaf_wheel_angle': msg.vaf_wheel_angle,
             'quantities': quantities, 'fit_wall_time': msg.fit_wall_time,
-            'model': msg.model, 'output': msg.identified_output}
+            'model': msg.model, 'output': msg.identified_output,
+            'profile_kind': msg.kind or 'window', 'accumulated_s': msg.accumulated_s,
+            'windows_pooled': msg.accumulated_windows, 'driver_change': msg.driver_change}
 
 
 def _truth_record(msg) -> dict:
@@ -183,9 +200,19 @@ def format_row(profile: dict, truths: List[dict], origin: float = 0.0) -> str:
             cell += ' (switch in window)'
         cells.append(cell)
     kind = {'global': 'global', 'warm_start': 'warm'}.get(profile['kind'], profile['kind'])
+    if profile.get('profile_kind') == 'accumulated':
+        kind = 'pool'
+        tail = (f'  [{profile["windows_pooled"]} windows, {profile["accumulated_s"]:.0f} s of '
+                f'this driver' + ('; driver change detected' if profile['driver_change'] else '')
+                + ']')
+    else:
+        tail = f'  [{profile["fit_wall_time"]:.2f} s]'
     vaf_text = '/'.join(f'{v:.2f}' for v in vaf)
-    return (f'{profile["t"] - origin:7.1f} s  {kind:6s}  VAF {vaf_text:>11s} %  '
-            + '  '.join(cells) + f'  [{profile["fit_wall_time"]:.2f} s]')
+    # a pool has no VAF of its own (its message carries the newest window's)
+    vaf_cell = (' ' * 19 if profile.get('profile_kind') == 'accumulated'
+                else f'VAF {vaf_text:>11s} %')
+    return (f'{profile["t"] - origin:7.1f} s  {kind:6s}  {vaf_cell}  '
+            + '  '.join(cells) + tail)
 
 
 def format_truth(truth: dict, origin: float = 0.0) -> str:
@@ -199,7 +226,7 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
              switch_driver: str = 'tight', switch_time: float = 60.0, remnant: float = 0.2,
              seed: int = 1, realtime: bool = False, batch_size: int = 3,
              estimator_parameters: Optional[Dict[str, object]] = None,
-             context=None, on_profile=None, on_truth=None, log_level=None,
+             context=None, on_profile=None, on_truth=None, on_window=None, log_level=None,
              timeout: float = 600.0) -> LoopResult:
     """Run simulator + estimator in one executor until the drive is over and fitted.
 
@@ -210,8 +237,10 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
     context : rclpy.context.Context, optional
         An initialised context (tests use a private one); ``None``: the
         default context, initialised and shut down here.
-    on_profile, on_truth : callable, optional
-        Called with each record (see :class:`LoopResult`) as it arrives.
+    on_profile, on_truth, on_window : callable, optional
+        Called with each record (see :class:`LoopResult`) as it arrives
+        (``on_window``: a window's own fit on ``driver_profile/window``, with
+        the estimator's ``accumulate`` on).
     timeout : float
         Wall-time limit [s]; the loop stops (and says so) when it is reached.
     """
@@ -223,7 +252,8 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
     from steer_common.qos import PROFILE_QOS, SIGNAL_DEPTH
     from steer_sim.simulator_node import SimulatorNode
 
-    from steer_estimator.estimator_node import EstimatorNode, GROUND_TRUTH_TOPIC, PROFILE_TOPIC
+    from steer_estimator.estimator_node import EstimatorNode, GROUND_TRUTH_TOPIC, PROFILE_TOPIC, \
+        WINDOW_PROFILE_TOPIC
 
     own_context = context is None
     if own_context:
@@ -285,8 +315,18 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
             if on_truth is not None:
                 on_truth(record, result)
 
+        def window_cb(msg):
+            record = _profile_record(msg)
+            with lock:
+                result.windows.append(record)
+            if on_window is not None:
+                on_window(record, result)
+
         monitor.create_subscription(DriverProfile, PROFILE_TOPIC, profile_cb, PROFILE_QOS)
         monitor.create_subscription(DriverProfile, GROUND_TRUTH_TOPIC, truth_cb, PROFILE_QOS)
+        if overrides.get('accumulate'):
+            monitor.create_subscription(DriverProfile, WINDOW_PROFILE_TOPIC, window_cb,
+                                        PROFILE_QOS)
         executor = SingleThreadedExecutor(context=context)
         for node in nodes:
             executor.add_node(node)
@@ -647,8 +687,11 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    names = [n for n in QUANTITIES if any(n in p['quantities'] for p in result.profiles)]
-    names += sorted({n for p in result.profiles for n in p['quantities']} - set(names))
+    pooled = [p for p in result.profiles if p.get('profile_kind') == 'accumulated']
+    fits = result.windows if pooled else result.profiles
+    everything = list(fits) + pooled
+    names = [n for n in QUANTITIES if any(n in p['quantities'] for p in everything)]
+    names += sorted({n for p in everything for n in p['quantities']} - set(names))
     panels = len(names) + 1
     columns = 2
     rows = -(-panels // columns)
@@ -656,11 +699,11 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
                              squeeze=False)
     flat = axes.ravel()
     origin = result.origin
-    end = max([p['t'] - origin for p in result.profiles] + [switch_time + 1.0, 1.0])
+    end = max([p['t'] - origin for p in everything] + [switch_time + 1.0, 1.0])
     for ax, name in zip(flat, names):
         for kind, marker, label in (('global', 's', 'global fit'),
                                     ('warm_start', 'o', 'warm start')):
-            points = [p for p in result.profiles if p['kind'] == kind and name in p['quantities']]
+            points = [p for p in fits if p['kind'] == kind and name in p['quantities']]
             if not points:
                 continue
             t = [p['t'] - origin for p in points]
@@ -669,6 +712,7 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
             e = [x if math.isfinite(x) else 0.0 for x in e]
             ax.errorbar(t, v, yerr=e, fmt=marker, ms=4, capsize=2, label=label,
                         color='tab:red' if kind == 'global' else 'tab:blue')
+        _plot_pool(ax, [p for p in pooled if name in p['quantities']], name, origin)
         steps_t, steps_v = [], []
         for i, truth in enumerate(result.truths):
             if name not in truth['quantities']:
@@ -686,7 +730,7 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
     ax = flat[len(names)]
     for key, label, color in (('vaf_torque', 'VAF torque', 'tab:green'),
                               ('vaf_wheel_angle', 'VAF wheel angle', 'tab:purple')):
-        points = [(p['t'] - origin, p[key]) for p in result.profiles if math.isfinite(p[key])]
+        points = [(p['t'] - origin, p[key]) for p in fits if math.isfinite(p[key])]
         if points:
             ax.plot(*zip(*points), '.-', label=label, color=color)
     if switch_time > 0:
@@ -700,7 +744,9 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
         ax.xaxis.set_tick_params(labelbottom=True)
         ax.set_xlabel('end of window, simulated time [s]')
     flat[0].legend(fontsize=7, loc='best')
-    fig.suptitle(title or 'online estimate (markers, 1-sigma bars) vs ground truth (line)')
+    fig.suptitle(title or ('window fits (markers, 1-sigma bars)'
+                           + (', accumulated profile (line, 2-sigma band)' if pooled else '')
+                           + ' vs ground truth (black)'))
     fig.tight_layout()
     directory = os.path.dirname(path)
     if directory:
@@ -709,17 +755,38 @@ def plot_profiles(result: LoopResult, path: str, switch_time: float = 0.0,
     plt.close(fig)
 
 
-def _summary(result: LoopResult, switch_time: float) -> List[str]:
+def _plot_pool(ax, pooled: List[dict], name: str, origin: float) -> None:
+    """Draw the accumulated profile of ``name``: a line per stint, its 2-sigma band."""
+    stints: List[List[dict]] = []
+    for profile in pooled:
+        if not stints or profile['start'] != stints[-1][-1]['start']:
+            stints.append([])
+        stints[-1].append(profile)
+    for number, stint in enumerate(stints):
+        t = [p['t'] - origin for p in stint]
+        v = [p['quantities'][name][0] for p in stint]
+        e = [2.0 * p['quantities'][name][1] if math.isfinite(p['quantities'][name][1])
+             else 0.0 for p in stint]
+        ax.fill_between(t, [a - b for a, b in zip(v, e)], [a + b for a, b in zip(v, e)],
+                        color='tab:orange', alpha=0.25, step='post', lw=0)
+        ax.step(t, v, where='post', color='tab:orange', lw=1.8,
+                label='accumulated' if number == 0 else None)
+
+
+def _summary(result: LoopResult, switch_time: float, profiles: Optional[List[dict]] = None,
+             what: str = '') -> List[str]:
     """Summarize the accuracy of the last profile before and after the switch."""
     lines = []
     origin = result.origin
+    profiles = result.profiles if profiles is None else profiles
     if switch_time > 0:
         phases = [('before the switch', lambda p: p['t'] - origin <= switch_time),
                   ('after the switch', lambda p: p['start'] - origin >= switch_time)]
     else:
         phases = [('last profile', lambda p: True)]
     for label, keep in phases:
-        candidates = [p for p in result.profiles if keep(p)]
+        candidates = [p for p in profiles if keep(p)]
+        label = f'{what} {label}' if what else label
         if not candidates:
             lines.append(f'  {label}: no profile published')
             continue
@@ -733,7 +800,10 @@ def _summary(result: LoopResult, switch_time: float) -> List[str]:
              if n in truth['quantities'] and math.isfinite(s) and s > 0}
         worst = max(errors, key=lambda n: abs(errors[n])) if errors else None
         cells = ', '.join(f'{n} {e:+.1f}%' for n, e in errors.items())
-        lines.append(f'  {label} (window ending {last["t"] - origin:.0f} s): {cells}'
+        span = (f'{last["windows_pooled"]} windows, {last["accumulated_s"]:.0f} s of data, to '
+                f'{last["t"] - origin:.0f} s' if last.get('profile_kind') == 'accumulated'
+                else f'window ending {last["t"] - origin:.0f} s')
+        lines.append(f'  {label} ({span}): {cells}'
                      + (f'; worst {worst} {errors[worst]:+.1f}%' if worst else '')
                      + (f'; largest |error| / sigma {max(abs(v) for v in z.values()):.1f}'
                         if z else ''))
@@ -835,30 +905,46 @@ def main(argv: Optional[list] = None) -> int:
           f'{args.scenario}, remnant {args.remnant:g} N m, {args.duration:g} s '
           f'{"in real time" if args.realtime else "as fast as possible"}; estimator: window '
           f'{args.window:g} s, hop {args.hop:g} s, method {args.method}, GA '
-          f'{args.population or "default"} x {args.generations or "default"}', flush=True)
+          f'{args.population or "default"} x {args.generations or "default"}'
+          + (', accumulating each driver\'s windows (pool rows)' if args.accumulate else ''),
+          flush=True)
 
     def on_truth(record, result):
         if record in result.truths:        # not a restamped repeat of the same driver
             print(format_truth(record, result.origin), flush=True)
 
+    printed_pool = []
+
     def on_profile(record, result):
+        if record.get('profile_kind') == 'accumulated':
+            # the pool is republished at every hop: a row when it changed
+            key = (record['start'], record['t'], record['windows_pooled'])
+            if printed_pool and printed_pool[-1] == key:
+                return
+            printed_pool.append(key)
         print(format_row(record, result.truths, result.origin), flush=True)
 
     parameters = {'window_s': args.window, 'hop_s': args.hop, 'output': args.output,
                   'method': args.method, 'population': args.population,
                   'generations': args.generations, 'seed': args.fit_seed,
-                  'min_vaf': args.min_vaf, 'fit_isolation': args.fit_isolation}
+                  'min_vaf': args.min_vaf, 'fit_isolation': args.fit_isolation,
+                  'accumulate': bool(args.accumulate)}
     result, code = _run_until_stopped(lambda: run_loop(
         duration=args.duration, scenario=args.scenario, driver=args.driver,
         switch_driver=args.switch_driver, switch_time=switch_time, remnant=args.remnant,
         seed=args.seed, realtime=args.realtime, batch_size=args.batch_size,
         estimator_parameters=parameters, on_profile=on_profile, on_truth=on_truth,
-        log_level=None if args.verbose else LoggingSeverity.WARN))
+        on_window=on_profile, log_level=None if args.verbose else LoggingSeverity.WARN))
     if code is not None:
         return code
     counters = result.counters
-    fit_times = sorted(p['fit_wall_time'] for p in result.profiles)
-    print(f'done: {len(result.profiles)} profiles published ({counters.get("global_fits", 0)} '
+    fits = result.windows if args.accumulate else result.profiles
+    fit_times = sorted(p['fit_wall_time'] for p in fits)
+    pooled = (f'{len(result.profiles)} accumulated profiles, '
+              f'{counters.get("driver_changes", 0)} driver change(s) detected; '
+              if args.accumulate else '')
+    print(f'done: {pooled}{len(fits)} window profiles published '
+          f'({counters.get("global_fits", 0)} '
           f'global, {counters.get("warm_start_fits", 0)} warm-start fits; '
           f'{counters.get("global_refits", 0)} global refit(s) triggered by a VAF drop, '
           f'{counters.get("fits_rejected", 0)} rejected, {counters.get("skipped_windows", 0)} '
@@ -866,14 +952,19 @@ def main(argv: Optional[list] = None) -> int:
     if fit_times:
         print(f'  fit wall time: median {fit_times[len(fit_times) // 2]:.2f} s, '
               f'max {fit_times[-1]:.2f} s')
-    for line in _summary(result, switch_time):
+    if args.accumulate:
+        lines = (_summary(result, switch_time, result.profiles, 'accumulated:')
+                 + _summary(result, switch_time, result.windows, 'one window:'))
+    else:
+        lines = _summary(result, switch_time)
+    for line in lines:
         print(line)
     if args.plot:
         plot_profiles(result, args.plot, switch_time,
                       f'{args.driver} -> {args.switch_driver} at {switch_time:g} s, '
                       f'{args.scenario}, remnant {args.remnant:g} N m')
         print(f'wrote {args.plot}')
-    return 0 if result.profiles else 1
+    return 0 if fits else 1
 
 
 if __name__ == '__main__':

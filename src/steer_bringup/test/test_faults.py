@@ -19,6 +19,10 @@ from steer_model.datasets import remnant_drive
 from steer_model.io import SignalTable
 from steer_model.parameters import identifiable_combinations, VehicleParameters
 
+#: Timing-sensitive (faults injected into a running loop at wall-time moments): ``make test`` runs
+#: the tests marked ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
+
 S = 1_000_000_000       # ns per s
 RATE = 100              # rows per s
 # short windows and a small GA keep the fits near a second each; noise-free data with

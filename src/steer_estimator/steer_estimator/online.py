@@ -1538,7 +1538,8 @@ class OnlineEstimator:
         """Return a snapshot of the window statistics and the fit counters.
 
         Also the buffer: ``buffered_samples`` (complete rows held) of
-        ``buffer_capacity`` steps, and ``fitting`` (a fit is running).
+        ``buffer_capacity`` steps, and ``fitting`` (a fit is running); with
+        ``accumulate``, ``driver_changes`` (changes announced).
         """
         with self._lock:
             result = self.window.stats.as_dict()
@@ -1555,6 +1556,8 @@ class OnlineEstimator:
                           profile_widened=counts['profile_widened'],
                           callback_errors=counts['callback_errors'], state=self._state,
                           last_message=self._last.message)
+            if self.accumulator is not None:
+                result['driver_changes'] = int(self.accumulator.changes)
             return result
 
     def received_samples(self) -> Dict[str, int]:

@@ -20,6 +20,10 @@ import pytest
 from steer_common import bags
 from steer_common.bags import read_bag
 
+#: Timing-sensitive (kills at wall-time moments; rows fed SETTLED_S before a kill must be in the
+#: bag): ``make test`` runs the tests marked ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
+
 HEADER = 't,curvature,lateral_error,torque,wheel_angle\n'
 #: Rows fed this long before a kill must be in the bag: the recorder writes a chunk at least
 #: once a second of wall time (IDLE_FLUSH_S and BagRecorder's sync_s), plus slack for a

@@ -29,6 +29,10 @@ from steer_sim.replay_node import main, publish_name, publisher_qos, qos_from_di
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: I100 (ROS message package)
 
+#: Timing-sensitive (replays in real time: a starved process loses best-effort samples): ``make
+#: test`` runs the tests marked ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
+
 REPO = Path(__file__).resolve().parents[3]
 STEP1_BAG = REPO / 'bags' / 'thesis_step1_table-2-2'
 DEMO_BAG = REPO / 'bags' / 'demo_drive_switch'

@@ -23,6 +23,10 @@ from steer_sim.simulator_node import main, SIGNAL_TOPICS, SimulatorConfigError, 
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: I100 (ROS message package)
 
+#: Timing-sensitive (lockstep rates and timeouts are wall-time measurements): ``make test`` runs
+#: the tests marked ``serial`` alone, after the others (pytest.ini).
+pytestmark = pytest.mark.serial
+
 
 @pytest.fixture
 def context():
