@@ -114,7 +114,7 @@ def test_the_estimator_runs_from_that_prefix_only_and_publishes_a_profile(colcon
                                                                           tmp_path):
     from steer_common.qos import PROFILE_QOS, SIGNAL_QOS
     from steer_model.datasets import closed_loop_run
-    from steer_msgs.msg import DriverProfile, ScalarStamped
+    from steer_msgs.msg import DriverProfile, EstimatorStatus, ScalarStamped
     base, _, _ = colcon_subset
     install = base / 'install'
     _copy_numba_cache(install)
@@ -157,6 +157,9 @@ def test_the_estimator_runs_from_that_prefix_only_and_publishes_a_profile(colcon
             profiles = []
             feeder.create_subscription(DriverProfile, 'driver_profile', profiles.append,
                                        PROFILE_QOS)
+            statuses = []           # what the node says it does: in the message of a failure
+            feeder.create_subscription(EstimatorStatus, 'estimator/status', statuses.append,
+                                       PROFILE_QOS)
             executor.add_node(feeder)
 
             def spin_until(condition, timeout):
@@ -167,11 +170,18 @@ def test_the_estimator_runs_from_that_prefix_only_and_publishes_a_profile(colcon
 
             def output():
                 log.flush()
-                return (tmp_path / 'estimator.log').read_text()[-4000:]
+                said = [f'{m.state}: {m.message} ({m.buffered_samples} samples buffered, '
+                        f'{m.fits_done} fits, {m.fits_rejected} rejected)' for m in statuses[-3:]]
+                return ((tmp_path / 'estimator.log').read_text()[-4000:]
+                        + '\nestimator/status: ' + (' | '.join(said) or 'nothing'))
 
             assert spin_until(lambda: all(p.get_subscription_count() for p in pubs.values()),
                               60.0), output()
-            table = closed_loop_run('tight', 'mixed-road', 10.5, 0.01, 4, 0.002)
+            # a publisher matches its subscriber before the subscriber has matched it: what
+            # is sent at once may still be dropped (best effort); and the first window is the
+            # 10 s from the first sample the node got: 3 s of slack
+            spin_until(lambda: False, 0.5)
+            table = closed_loop_run('tight', 'mixed-road', 13.0, 0.01, 4, 0.002)
             columns = dict(zip(signals, (table.curvature, table.lateral_error, table.torque,
                                          table.wheel_angle)))
             for n in range(len(table)):
@@ -181,8 +191,8 @@ def test_the_estimator_runs_from_that_prefix_only_and_publishes_a_profile(colcon
                     msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
                     msg.value = float(columns[signal_name][n])
                     pubs[signal_name].publish(msg)
-                if n % 25 == 24:
-                    spin_until(lambda: False, 0.02)      # let the transport keep up
+                if n % 10 == 9:
+                    spin_until(lambda: False, 0.02)      # let the transport keep up (5x real time)
             assert spin_until(lambda: profiles, 90.0), output()
             assert profiles[0].source == DriverProfile.SOURCE_ESTIMATE
             node.send_signal(signal.SIGINT)
