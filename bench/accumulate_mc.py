@@ -84,16 +84,19 @@ def run(args):
     """Simulate and track the drives of ``args``, appending JSON lines to ``args.out``."""
     from steer_estimator.online import OnlineConfig
     from steer_estimator.track import track
-    config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s)
+    config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s, block_s=args.block_s)
+    only = None if not args.only else {int(i) for i in args.only.split(',')}
     rng = np.random.default_rng(args.seed)
     with open(args.out, 'a') as handle:
         for k in range(args.drives):
             spec, drive, share = _driver_and_drive(rng, 1000 + k, args.duration)
+            if only is not None and k not in only:
+                continue
             speed = float(np.mean(drive.speed))
             start = time.perf_counter()
             rows = track(drive, config)
             wall = time.perf_counter() - start
-            record = {'type': 'one', 'index': k, 'driver': spec.values, 'share': share,
+            record = {'type': 'one', 'index': k, 'block_s': args.block_s, 'driver': spec.values, 'share': share,
                       'wall_s': wall, 'rows': _rows(rows, [_truth(spec, speed)])}
             handle.write(json.dumps(record) + '\n')
             handle.flush()
@@ -248,6 +251,12 @@ def main():
     parser.add_argument('--window-s', type=float, default=30.0)
     parser.add_argument('--hop-s', type=float, default=5.0)
     parser.add_argument('--seed', type=int, default=19)
+    parser.add_argument('--block-s', type=float, default=0.0,
+                        help='OnlineConfig.block_s: refit blocks of up to this many seconds '
+                             '(0: off)')
+    parser.add_argument('--only', default='', metavar='I,J,...',
+                        help='simulate all one-driver drives but track only these (the same '
+                             'drives as a full run)')
     parser.add_argument('--out', default='/tmp/accumulate_mc.jsonl')
     parser.add_argument('--summary', default=None, metavar='FILE.jsonl')
     parser.add_argument('--plot', default=None)

@@ -105,6 +105,12 @@ __all__ = [
 #: (:func:`steer_estimator.estimation._closed_loop_refusal`); such windows may be pooled.
 NOT_DETERMINED_PREFIX = 'the window does not determine the driver'
 
+#: A pooled window continues the current block when it starts at most this fraction of its
+#: length after the block's end (the next non-overlapping window on the hop grid starts one
+#: sample after it); a block is closed when another window would take it this fraction
+#: beyond ``block_s``.
+_BLOCK_GAP = 0.01
+
 _FULL_QUANTITIES = COMBINATION_NAMES + ('T_I', 'T_L', 'tau_p')
 _SIMPLIFIED_QUANTITIES = ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')
 
@@ -324,6 +330,13 @@ class AccumulatorConfig:
         simulated drives: T_I, T_L 10 % off for one driver in all of its 30 s
         windows; package README).  It does not enter the change test (a
         common error cancels in a window's difference from the pool).
+    block_s : float
+        Blocks (module docstring, "Blocks"): the pooled windows of a stint
+        that follow each other without a gap form blocks of up to this many
+        seconds of data, and a block of two windows or more counts with the
+        fit of all its data as one window (:meth:`Accumulator.add_block`,
+        made by the caller) instead of its windows' estimates; 0: off
+        (every window counts with its own fit).
     """
 
     forgetting_s: float = 0.0
@@ -336,6 +349,7 @@ class AccumulatorConfig:
     count_unexplained: bool = True
     linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p')
     systematic: float = 0.05
+    block_s: float = 0.0
 
     def __post_init__(self):
         forgetting = float(self.forgetting_s)
@@ -352,6 +366,14 @@ class AccumulatorConfig:
             raise ValueError('min_windows_for_test must be at least 1')
         if not float(self.systematic) >= 0:
             raise ValueError(f'systematic must not be negative, got {self.systematic!r}')
+        block = float(self.block_s)
+        if math.isnan(block) or block < 0:
+            raise ValueError(f'block_s must be 0 (off) or positive, got {block!r}')
+
+    @property
+    def blocks(self) -> bool:
+        """Whether pooled windows are refitted as blocks."""
+        return 0.0 < float(self.block_s) < math.inf
 
     @property
     def forgetting(self) -> bool:
@@ -393,8 +415,11 @@ class AccumulatedProfile:
         Factor applied to the covariance (``max(1, R^2)`` with
         :attr:`AccumulatorConfig.scale_by_scatter`, else 1).
     determined : dict
-        By name: at least one pooled window determined it (else its standard
-        error is at least the best window's).
+        By name: at least one pooled window (or block fit) determined it
+        (else its standard error is at least the best window's).
+    block_fits : int
+        Block fits (:meth:`Accumulator.add_block`) in the pool now: closed
+        blocks that had one, and the current block's.
     """
 
     names: Tuple[str, ...]
@@ -409,6 +434,7 @@ class AccumulatedProfile:
     scatter_ratio: float
     scale: float
     determined: Dict[str, bool] = dataclasses.field(default_factory=dict)
+    block_fits: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -456,6 +482,53 @@ class HopUpdate:
     profile: Optional[AccumulatedProfile]
 
 
+class _Sums:
+    """Information sums of some pooled windows (or block fits), in the pool's coordinates."""
+
+    def __init__(self, n: int):
+        self.info = np.zeros((n, n))
+        self.h = np.zeros(n)
+        self.q = 0.0
+        self.ranks = 0.0
+        self.determined = np.zeros(n, dtype=int)       # pooled items determining each
+        self.best_variance = np.full(n, np.inf)        # smallest item variance of each
+
+    def add(self, window: 'WindowInformation', weight: float = 1.0) -> None:
+        """Add one window's (or block fit's) information with a weight."""
+        info = window.information() * weight
+        phi = np.where(window.informed, window.coordinates, 0.0)
+        self.info += info
+        self.h += info @ phi
+        self.q += float(phi @ info @ phi)
+        self.ranks += weight * float(np.count_nonzero(window.informed))
+        self.determined += window.determined
+        with np.errstate(divide='ignore'):
+            variance = np.where(window.informed, np.diag(window.covariance) / weight, np.inf)
+        self.best_variance = np.minimum(self.best_variance, variance)
+
+    def merge(self, other: '_Sums') -> None:
+        """Add another set of sums to these."""
+        self.info += other.info
+        self.h += other.h
+        self.q += other.q
+        self.ranks += other.ranks
+        self.determined += other.determined
+        self.best_variance = np.minimum(self.best_variance, other.best_variance)
+
+    def scale(self, w: float) -> None:
+        """Weigh all the information by ``w`` (forgetting)."""
+        self.info *= w
+        self.h *= w
+        self.q *= w
+        self.ranks *= w
+
+    def copy(self) -> '_Sums':
+        """Return an independent copy."""
+        out = _Sums(len(self.h))
+        out.merge(self)
+        return out
+
+
 class Accumulator:
     """Information-form pool of one driver's windows with change detection.
 
@@ -487,15 +560,20 @@ class Accumulator:
             Pool only windows that start after this [s].
         """
         n = 0 if self._names is None else len(self._names)
-        self._info = np.zeros((n, n))
-        self._h = np.zeros(n)
-        self._q = 0.0
-        self._ranks = 0.0
+        self._done = _Sums(n)              # everything pooled but the current block
+        self._block = _Sums(n)             # the windows of the current block
+        self._tail = _Sums(n)              # the block's windows after its last refit
+        self._block_fit: Optional[WindowInformation] = None    # the current block's refit
+        self._block_fit_weight = 1.0
+        self._block_start_s = math.nan
+        self._block_end_s = math.nan
+        self._block_data_s = 0.0
+        self._block_windows = 0
+        self._block_fits = 0               # block fits in the pool
+        self._done_end_s = math.nan        # end of the last closed block
         self._data_s = 0.0
         self._effective_s = 0.0
         self._windows = 0
-        self._determined = np.zeros(n, dtype=int)       # pooled windows determining each
-        self._best_variance = np.full(n, np.inf)        # smallest window variance of each
         self._time_s = -math.inf           # time the sums refer to (forgetting)
         self._last_end_s = float(not_before_s)
         self._last_pass_end_s = -math.inf
@@ -508,52 +586,161 @@ class Accumulator:
         """Return the accumulated profile now (``None`` before the first pooled window)."""
         return self._profile
 
+    @property
+    def block_start_s(self) -> float:
+        """First stamp [s] of the current block's data (``nan``: no block)."""
+        return self._block_start_s
+
+    def block_due(self) -> Optional[Tuple[float, float]]:
+        """Return the span of the current block if it wants a fit of all its data.
+
+        Returns
+        -------
+        tuple of float or None
+            ``(start_s, end_s)`` [s] (the stamps of the block's first and last
+            sample) when blocks are on, the current block holds two windows
+            or more and its last fit (if any) does not reach its end; else
+            ``None``.
+        """
+        if not self.config.blocks or self._block_windows < 2:
+            return None
+        if self._block_fit is not None and self._block_fit.end_s >= self._block_end_s - 1e-9:
+            return None
+        return self._block_start_s, self._block_end_s
+
+    def add_block(self, result, start_s: float, end_s: float,
+                  reason: Optional[str] = None) -> bool:
+        """Let the fit of the current block's data stand for its windows.
+
+        Parameters
+        ----------
+        result : FitResult or None
+            A fit of all the samples from ``start_s`` to ``end_s`` (one window).
+        start_s, end_s : float
+            Its first and last stamp [s]: :meth:`block_due`'s span.
+        reason : str or None
+            Why the caller's policy rejects the fit (``None``: accepted); a fit
+            refused only for not determining the driver is used, as a window.
+
+        Returns
+        -------
+        bool
+            The fit now stands for the block (the profile is updated); false
+            when it is not the current block's, may not be pooled
+            (:meth:`poolable`) or has no usable standard error (the block then
+            keeps its windows' estimates, or its previous fit).
+        """
+        span = self.block_due()
+        if span is None or result is None:
+            return False
+        tolerance = 1e-3 * max(1.0, span[1] - span[0])
+        if abs(start_s - span[0]) > tolerance or abs(end_s - span[1]) > tolerance:
+            return False
+        ok, _ = self.poolable(result, reason)
+        if not ok:
+            return False
+        window = window_information(result, start_s, end_s, self.config.max_relative_std,
+                                    tuple(self.config.linear))
+        if window is None or window.names != self._names:
+            return False
+        self._decay(end_s)
+        if self._block_fit is None:
+            self._block_fits += 1
+        self._block_fit = window
+        self._block_fit_weight = 1.0
+        self._tail = _Sums(len(self._names))
+        self._profile = self._make_profile()
+        return True
+
     def _decay(self, now_s: float) -> None:
         if self.config.forgetting and math.isfinite(self._time_s) and now_s > self._time_s:
             w = math.exp(-(now_s - self._time_s) / float(self.config.forgetting_s))
-            self._info *= w
-            self._h *= w
-            self._q *= w
-            self._ranks *= w
+            self._done.scale(w)
+            self._block.scale(w)
+            self._tail.scale(w)
+            self._block_fit_weight *= w
             self._effective_s *= w
         self._time_s = max(self._time_s, now_s)
 
-    def _pooled(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _total(self) -> _Sums:
+        """Return the sums of the pool: what is done, and the current block's refit or windows."""
+        total = self._done.copy()
+        if self._block_fit is not None:
+            total.add(self._block_fit, self._block_fit_weight)
+            total.merge(self._tail)
+        elif not self._held():
+            total.merge(self._block)
+        return total
+
+    def _held(self) -> bool:
+        """Whether the current block's one window is held back until the block's first refit.
+
+        After a closed block, a single 30 s window's estimate would count beside
+        a block fit with a standard error that depends on where it landed
+        (weakly determined quantities: an estimate near 0 states a small
+        error in seconds), so the window enters with the fit of its block.
+        """
+        return (self.config.blocks and self._block_fit is None and self._block_windows == 1
+                and bool(np.any(np.diag(self._done.info) > 0)))
+
+    def _close_block(self) -> None:
+        """Move the current block (its refit, else its windows) to what is done."""
+        if self._block_fit is not None:
+            self._done.add(self._block_fit, self._block_fit_weight)
+            self._done.merge(self._tail)
+        else:
+            self._done.merge(self._block)
+        n = len(self._done.h)
+        self._done_end_s = self._block_end_s
+        self._block = _Sums(n)
+        self._tail = _Sums(n)
+        self._block_fit = None
+        self._block_fit_weight = 1.0
+        self._block_start_s = self._block_end_s = math.nan
+        self._block_data_s = 0.0
+        self._block_windows = 0
+
+    def _pooled(self, total: Optional[_Sums] = None
+                ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (estimate, covariance, informed) of the pool (unscaled)."""
+        total = self._total() if total is None else total
         n = len(self._names)
-        informed = np.diag(self._info) > 0
+        informed = np.diag(total.info) > 0
         estimate = np.full(n, np.nan)
         covariance = np.full((n, n), np.nan)
         idx = np.flatnonzero(informed)
         if idx.size:
-            block = self._info[np.ix_(idx, idx)]
+            block = total.info[np.ix_(idx, idx)]
             cov = np.linalg.pinv(0.5 * (block + block.T), hermitian=True)
-            estimate[idx] = cov @ self._h[idx]
+            estimate[idx] = cov @ total.h[idx]
             covariance[np.ix_(idx, idx)] = cov
         return estimate, covariance, informed
 
-    def _scatter(self, estimate: np.ndarray, informed: np.ndarray) -> Tuple[float, float]:
+    def _scatter(self, estimate: np.ndarray, informed: np.ndarray,
+                 total: Optional[_Sums] = None) -> Tuple[float, float]:
         """Return ``(R^2, scale)`` of the pooled windows' scatter."""
+        total = self._total() if total is None else total
         idx = np.flatnonzero(informed)
-        dof = self._ranks - idx.size
+        dof = total.ranks - idx.size
         if dof < 0.5 or not idx.size:
             return math.nan, 1.0
-        q = self._q - float(self._h[idx] @ estimate[idx])
+        q = total.q - float(total.h[idx] @ estimate[idx])
         ratio = max(q, 0.0) / dof
         scale = max(1.0, ratio) if self.config.scale_by_scatter else 1.0
         return ratio, scale
 
     def _make_profile(self) -> AccumulatedProfile:
-        estimate, covariance, informed = self._pooled()
-        ratio, scale = self._scatter(estimate, informed)
+        total = self._total()
+        estimate, covariance, informed = self._pooled(total)
+        ratio, scale = self._scatter(estimate, informed, total)
         covariance = covariance * scale
         # a quantity no pooled window determined is not narrowed below the best window's
         # error: such windows' errors are far from Gaussian (estimates at the floor, a
         # bias the window's own error hides); their rows and columns are scaled up
         widen = np.ones(len(self._names))
-        for i in np.flatnonzero(informed & (self._determined == 0)):
-            if np.isfinite(self._best_variance[i]) and covariance[i, i] > 0:
-                widen[i] = math.sqrt(max(1.0, self._best_variance[i] / covariance[i, i]))
+        for i in np.flatnonzero(informed & (total.determined == 0)):
+            if np.isfinite(total.best_variance[i]) and covariance[i, i] > 0:
+                widen[i] = math.sqrt(max(1.0, total.best_variance[i] / covariance[i, i]))
         covariance = covariance * np.outer(widen, widen)
         # the systematic floor: errors common to every window of a driver do not average out
         floor = float(self.config.systematic)
@@ -573,10 +760,14 @@ class Accumulator:
                 std[name] = value * math.sqrt(max(covariance[i, i], 0.0))
             else:
                 values[name] = std[name] = math.nan
-        determined = {name: bool(self._determined[i]) for i, name in enumerate(self._names)}
-        return AccumulatedProfile(self._names, values, std, covariance, self._data_s,
-                                  self._effective_s, self._windows, self._stint_start_s,
-                                  self._last_end_s, ratio, scale, determined)
+        determined = {name: bool(total.determined[i]) for i, name in enumerate(self._names)}
+        held = self._held()
+        data_s = self._data_s - (self._block_data_s if held else 0.0)
+        effective_s = self._effective_s - (self._block_data_s if held else 0.0)
+        end_s = self._done_end_s if held else self._last_end_s
+        return AccumulatedProfile(self._names, values, std, covariance, data_s,
+                                  effective_s, self._windows - int(held), self._stint_start_s,
+                                  end_s, ratio, scale, determined, self._block_fits)
 
     # ------------------------------------------------------------------ test
     def _test(self, window: WindowInformation) -> Tuple[float, int, float, float]:
@@ -683,18 +874,25 @@ class Accumulator:
                     'starts before the current stint')
         elif ok:
             self._decay(end_s)
-            info = window.information()
-            self._info += info
-            phi = np.where(window.informed, window.coordinates, 0.0)
-            self._h += info @ phi
-            self._q += float(phi @ info @ phi)
-            self._ranks += float(np.count_nonzero(window.informed))
+            if self.config.blocks:
+                contiguous = (self._block_windows > 0 and start_s - self._block_end_s
+                              <= _BLOCK_GAP * window.duration + 1e-6)
+                if self._block_windows and (
+                        not contiguous or self._block_data_s + window.duration
+                        > float(self.config.block_s) * (1.0 + _BLOCK_GAP)):
+                    self._close_block()
+                if not self._block_windows:
+                    self._block_start_s = float(start_s)
+                self._block.add(window)
+                self._tail.add(window)
+                self._block_end_s = float(end_s)
+                self._block_data_s += window.duration
+                self._block_windows += 1
+            else:
+                self._done.add(window)
             self._data_s += window.duration
             self._effective_s += window.duration
             self._windows += 1
-            self._determined += window.determined
-            variance = np.where(window.informed, np.diag(window.covariance), np.inf)
-            self._best_variance = np.minimum(self._best_variance, variance)
             self._last_end_s = float(end_s)
             self.windows_pooled += 1
             self._profile = self._make_profile()

@@ -32,7 +32,8 @@ import time
 import traceback
 from typing import Callable, Dict, List, Optional, Tuple
 
-from steer_model.io import InputDataError
+import numpy as np
+from steer_model.io import InputDataError, SignalTable
 from steer_model.lpv import DEFAULT_MIN_SPEED
 from steer_model.observer import SENSORS, DisturbancePrior, ObserverSettings
 from steer_model.parameters import identifiable_combinations
@@ -110,6 +111,17 @@ SAMPLE_PROBLEMS = {
 _PROBLEM_COUNTERS = (('nonfinite', 'non-finite'), ('duplicates', 'duplicate'),
                      ('bursts', 'burst'), ('out_of_order', 'out-of-order'), ('late', 'late'),
                      ('gaps', 'gap'))
+
+
+def _concatenate(tables) -> SignalTable:
+    """Join consecutive windows' tables (the optional signals all of them have)."""
+    names = [n for n in OPTIONAL_SIGNALS if all(getattr(t, n, None) is not None for t in tables)]
+
+    def join(name):
+        return np.concatenate([np.asarray(getattr(t, name), dtype=float) for t in tables])
+
+    return SignalTable(join('t'), join('curvature'), join('lateral_error'), join('torque'),
+                       join('wheel_angle'), **{n: join(n) for n in names})
 
 
 class _Cancelled(Exception):
@@ -332,6 +344,13 @@ class OnlineConfig:
         False-alarm probability of one change test.
     change_consecutive : int
         Consecutive exceedances that announce a driver change.
+    block_s : float
+        With :attr:`accumulate`: the pooled windows that follow each other
+        form blocks of up to this many seconds, each refitted as one window
+        whenever a window joins it (one more fit of at most ``block_s`` of
+        samples per pooled window); the pool counts a block with that fit
+        (:attr:`~steer_estimator.accumulate.AccumulatorConfig.block_s`).
+        0: off.
     fit_strategy : {'auto', 'warm_start', 'global'}
         Fits after the first: warm-started, global with the last estimate as
         one more start, or auto (global for the closed-loop method).
@@ -378,6 +397,7 @@ class OnlineConfig:
     forgetting_s: float = 0.0
     change_alpha: float = 1e-3
     change_consecutive: int = 2
+    block_s: float = 0.0
     engine_options: str = ''
     tolerance_s: float = 0.5
     restart_threshold_s: float = 1.0
@@ -439,6 +459,10 @@ class OnlineConfig:
         if window_s > MAX_WINDOW_S:
             raise ValueError(f'window_s {window_s:g} s exceeds the maximum {MAX_WINDOW_S:g} s '
                              '(bounded memory)')
+        block_s = float(self.block_s)
+        if not (math.isfinite(block_s) and 0.0 <= block_s <= MAX_WINDOW_S):
+            raise ValueError(f'block_s must be 0 (off) or at most {MAX_WINDOW_S:g} s (bounded '
+                             f'memory), got {block_s:g}')
         if self.fit_strategy not in FIT_STRATEGIES:
             raise ValueError(f'unknown fit_strategy {self.fit_strategy!r}: expected one of '
                              f'{", ".join(FIT_STRATEGIES)}')
@@ -517,6 +541,7 @@ class OnlineConfig:
             accumulator = AccumulatorConfig(forgetting_s=float(self.forgetting_s),
                                             alpha=float(self.change_alpha),
                                             consecutive=int(self.change_consecutive),
+                                            block_s=float(self.block_s),
                                             max_relative_std=float(settings.max_relative_std))
         except ValueError as exc:
             raise ValueError(f'accumulation: {exc}') from None
@@ -953,6 +978,8 @@ class OnlineEstimator:
         self.accumulator: Optional[Accumulator] = (
             Accumulator(self._config.accumulator_config) if self._config.accumulate else None)
         self._last_accumulated: Optional[ProfileRecord] = None
+        self._block_tables: List = []            # the current block's windows (tables)
+        self._block_result: Optional[FitResult] = None    # the current block's last fit
         # a driver change announced, not yet carried by an accumulated record
         self._change_pending = False
         self.window = SignalWindow(self._config.window_config)
@@ -961,7 +988,8 @@ class OnlineEstimator:
         self._counts = {name: 0 for name in ('fits_done', 'fits_rejected', 'fit_errors',
                                              'published', 'global_fits', 'warm_start_fits',
                                              'global_refits', 'callback_errors',
-                                             'basin_replaced', 'profile_widened')}
+                                             'basin_replaced', 'profile_widened',
+                                             'block_fits')}
         self._last_error = ''
         self._last = _FitRecord()
         self._state = 'waiting'
@@ -1249,6 +1277,7 @@ class OnlineEstimator:
         with self._lock:
             hop = self.accumulator.add(result, window.start_ns * 1e-9, window.end_ns * 1e-9,
                                        reason)
+        hop = self._refit_block(window, hop)
         if hop.change:
             with self._lock:
                 self._change_pending = True
@@ -1275,6 +1304,56 @@ class OnlineEstimator:
             self._change_pending = False
             self._last_accumulated = pooled
         return hop, pooled
+
+    def _refit_block(self, window: Window, hop: HopUpdate) -> HopUpdate:
+        """Keep the current block's samples; fit them as one window when the pool asks.
+
+        With :attr:`OnlineConfig.block_s` the pooled windows of a block are
+        kept (their tables, at most ``block_s`` of samples) and, once the
+        block holds two or more, fitted together (global, the block's last
+        fit as one more start); the pool lets that fit stand for the block's
+        windows (:meth:`~steer_estimator.accumulate.Accumulator.add_block`).
+        Returns the hop with the pool's profile after it.
+        """
+        accumulator = self.accumulator
+        if not accumulator.config.blocks:
+            return hop
+        with self._lock:
+            if hop.pooled:
+                span_start = accumulator.block_start_s
+                if self._block_tables and abs(window.start_ns * 1e-9 - span_start) > 1e-6:
+                    self._block_tables.append(window.table)
+                else:                       # the window began a new block
+                    self._block_tables = [window.table]
+                    self._block_result = None
+            elif accumulator.profile is None:
+                self._block_tables, self._block_result = [], None
+            span = accumulator.block_due()
+            tables = list(self._block_tables)
+            settings = self.settings
+            hint = self._block_result
+        if span is None or len(tables) < 2:
+            return hop
+        table = _concatenate(tables)
+        try:
+            result = self._fit(table, settings, progress=self._progress, hint=hint)
+        except _Cancelled:
+            raise
+        except Exception as exc:  # noqa: B902 -- a failed block fit keeps the windows' pool
+            self._log.warning(f'block fit {span[0]:.2f}..{span[1]:.2f} s failed '
+                              f'({type(exc).__name__}: {exc}); the block keeps its windows')
+            return hop
+        with self._lock:
+            self._counts['block_fits'] += 1
+            reason = self.policy.judge(result)
+            used = accumulator.add_block(result, float(table.t[0]), float(table.t[-1]), reason)
+            if used:
+                self._block_result = result
+            profile = accumulator.profile
+        if not used:
+            self._log.info(f'block fit {span[0]:.2f}..{span[1]:.2f} s not used '
+                           f'({reason or "not the current block"})')
+        return dataclasses.replace(hop, profile=profile)
 
     def _change_text(self, hop: HopUpdate, window: Window, reason: Optional[str]) -> str:
         """Say that a driver change was detected at ``window`` and why."""

@@ -338,3 +338,70 @@ def test_window_information_of_a_full_model_fit(real_fit):
     update = accumulator.add(real_fit, 0.0, real_fit.duration, reason=real_fit.refusal)
     assert update.pooled == (real_fit.refusal is None
                              or real_fit.refusal.startswith(NOT_DETERMINED_PREFIX))
+
+
+def test_a_block_counts_with_its_own_fit_instead_of_its_windows():
+    """Blocks: contiguous windows are replaced by the fit of their data; blocks close at block_s."""
+    rng = np.random.default_rng(7)
+    names = SIMPLIFIED_PARAMETER_NAMES
+    accumulator = Accumulator(plain_config(scale_by_scatter=False, block_s=90.0))
+    windows = [fake_fit(rng=rng) for _ in range(5)]
+    assert accumulator.block_due() is None
+    feed(accumulator, windows[:1])
+    assert accumulator.block_due() is None          # one window: its own fit is the block's
+    feed(accumulator, windows[1:2], t0=30.0)
+    span = accumulator.block_due()
+    assert span == pytest.approx((0.0, 59.99))
+    # a fit of the block's 60 s, half the one window's variance, elsewhere than its windows
+    block = dict(TRUTH, T_I=0.63)
+    assert not accumulator.add_block(fake_fit(block, scale=0.7), 30.0, 59.99)   # not the block
+    assert not accumulator.add_block(fake_fit(block, refusal='VAF too low'), *span,
+                                     reason='VAF too low')
+    assert accumulator.add_block(fake_fit(block, scale=0.7), *span)
+    assert accumulator.block_due() is None
+    profile = accumulator.profile
+    assert profile.values['T_I'] == pytest.approx(0.63) and profile.block_fits == 1
+    np.testing.assert_allclose(profile.log_covariance, LOG_COV * 0.49, rtol=1e-8, atol=1e-15)
+    assert profile.windows == 2 and profile.data_s == pytest.approx(2 * 29.99)
+    # the third window joins the block (90 s): the last block fit and the window, until the
+    # block is refitted
+    feed(accumulator, windows[2:3], t0=60.0)
+    assert accumulator.block_due() == pytest.approx((0.0, 89.99))
+    logs3 = np.log([windows[2].parameters[n] for n in names])
+    logs_block = np.log([block[n] for n in names])
+    expected = np.linalg.solve(np.linalg.inv(LOG_COV * 0.49) + np.linalg.inv(LOG_COV),
+                               np.linalg.inv(LOG_COV * 0.49) @ logs_block
+                               + np.linalg.inv(LOG_COV) @ logs3)
+    got = np.log([accumulator.profile.values[n] for n in names])
+    np.testing.assert_allclose(got, expected, rtol=1e-10)
+    assert accumulator.add_block(fake_fit(block, scale=0.6), 0.0, 89.99)
+    # the fourth would make it 120 s: the block closes with its fit, a new one begins, and its
+    # first window waits for the new block's first refit
+    feed(accumulator, windows[3:4], t0=90.0)
+    assert accumulator.block_due() is None
+    held = accumulator.profile
+    assert held.values['T_I'] == pytest.approx(0.63) and held.windows == 3
+    assert held.end_s == pytest.approx(89.99) and held.data_s == pytest.approx(3 * 29.99)
+    feed(accumulator, windows[4:5], t0=120.0)
+    assert accumulator.block_due() == pytest.approx((90.0, 149.99))
+    # the new block's fit not usable (rejected): its windows count
+    info = np.linalg.inv(LOG_COV * 0.36) + 2 * np.linalg.inv(LOG_COV)
+    logs4 = sum(np.log([w.parameters[n] for n in names]) for w in windows[3:5])
+    expected = np.linalg.solve(info, np.linalg.inv(LOG_COV * 0.36) @ logs_block
+                               + np.linalg.inv(LOG_COV) @ logs4)
+    got = np.log([accumulator.profile.values[n] for n in names])
+    np.testing.assert_allclose(got, expected, rtol=1e-10)
+    assert accumulator.profile.windows == 5 and accumulator.profile.block_fits == 1
+
+
+def test_a_gap_starts_a_new_block_and_a_change_empties_it():
+    rng = np.random.default_rng(8)
+    accumulator = Accumulator(plain_config(block_s=300.0))
+    feed(accumulator, [fake_fit(rng=rng) for _ in range(2)])
+    assert accumulator.block_due() == pytest.approx((0.0, 59.99))
+    feed(accumulator, [fake_fit(rng=rng)], t0=65.0)     # 5 s of the drive missing
+    assert accumulator.block_due() is None and accumulator.block_start_s == pytest.approx(65.0)
+    accumulator.reset()
+    assert accumulator.block_due() is None and math.isnan(accumulator.block_start_s)
+    with pytest.raises(ValueError):
+        AccumulatorConfig(block_s=-1.0)
