@@ -56,6 +56,30 @@ whatever the length of the drive.
   fit that explains nothing), not closed-loop stable, innovations far from
   white -- are not.
 
+Blocks (:attr:`AccumulatorConfig.block_s`).  A 30 s window's estimate and
+its covariance are the Gaussian approximation of its likelihood at the
+estimate, and where a quantity is weakly determined the curvature depends on
+where the estimate landed: a window whose T_I reaches ~0 states a small
+error in seconds, a window at high gains a small relative one.  Weights
+``I_k`` correlated with ``phi_k`` bias the information-weighted mean
+(measured on simulated drives: 99 % of a driver's T_I weight on its three
+lowest of ten windows, the pool at T_I -51 % where the windows' plain mean
+was -4 % and the fit of all 300 s +14 %; package README).  With blocks the
+pooled windows of a stint that follow each other without a gap are grouped
+into blocks of up to ``block_s`` seconds of data, and the caller fits each
+block's data as one window whenever a window joins it
+(:meth:`Accumulator.block_due`, :meth:`Accumulator.add_block`; the online
+core does, :class:`~steer_estimator.online.OnlineEstimator`): the block
+then counts with that fit -- the likelihood of all its samples -- instead
+of its windows' estimates (windows pooled after the block's last fit count
+beside it until the next).  Closed blocks do not overlap, so the information
+form above pools them as it pools windows, with the cost of one fit of at
+most ``block_s`` per pooled window and memory of ``block_s`` of samples.
+Once a closed block is in the pool, a new block is held back (not in the
+profile) until it holds half of ``block_s`` of data: a short block's
+estimate beside a long block's fit is again weighted by where it landed.
+A block whose fit may not be pooled keeps its windows' estimates.
+
 Change detection.  Each new window with an estimate (also a refused one,
 as long as its fit is stable and has a covariance) is compared with the
 pool before it is pooled: over the quantities the window determines
@@ -665,22 +689,28 @@ class Accumulator:
     def _total(self) -> _Sums:
         """Return the sums of the pool: what is done, and the current block's refit or windows."""
         total = self._done.copy()
-        if self._block_fit is not None:
+        if self._held():
+            pass
+        elif self._block_fit is not None:
             total.add(self._block_fit, self._block_fit_weight)
             total.merge(self._tail)
-        elif not self._held():
+        else:
             total.merge(self._block)
         return total
 
     def _held(self) -> bool:
-        """Whether the current block's one window is held back until the block's first refit.
+        """Whether the current block is held back (out of the profile) for now.
 
-        After a closed block, a single 30 s window's estimate would count beside
-        a block fit with a standard error that depends on where it landed
-        (weakly determined quantities: an estimate near 0 states a small
-        error in seconds), so the window enters with the fit of its block.
+        After a closed block, a short block's estimate would count beside a
+        long block's fit with a standard error that depends on where it
+        landed (weakly determined quantities: an estimate near 0 states a
+        small error in seconds); measured on simulated drives, a 60 s block
+        beside a 240 s one raised the error of three of eight drivers from
+        2-6 % to 12-18 %.  A new block enters once it holds half of
+        ``block_s`` of data.
         """
-        return (self.config.blocks and self._block_fit is None and self._block_windows == 1
+        return (self.config.blocks and self._block_windows > 0
+                and self._block_data_s < 0.5 * float(self.config.block_s)
                 and bool(np.any(np.diag(self._done.info) > 0)))
 
     def _close_block(self) -> None:
@@ -766,7 +796,8 @@ class Accumulator:
         effective_s = self._effective_s - (self._block_data_s if held else 0.0)
         end_s = self._done_end_s if held else self._last_end_s
         return AccumulatedProfile(self._names, values, std, covariance, data_s,
-                                  effective_s, self._windows - int(held), self._stint_start_s,
+                                  effective_s, self._windows - (self._block_windows if held else 0),
+                                  self._stint_start_s,
                                   end_s, ratio, scale, determined, self._block_fits)
 
     # ------------------------------------------------------------------ test

@@ -341,7 +341,7 @@ def test_window_information_of_a_full_model_fit(real_fit):
 
 
 def test_a_block_counts_with_its_own_fit_instead_of_its_windows():
-    """Blocks: contiguous windows are replaced by the fit of their data; blocks close at block_s."""
+    """Blocks: contiguous windows count with the fit of their data; a block closes at block_s."""
     rng = np.random.default_rng(7)
     names = SIMPLIFIED_PARAMETER_NAMES
     accumulator = Accumulator(plain_config(scale_by_scatter=False, block_s=90.0))
@@ -375,8 +375,8 @@ def test_a_block_counts_with_its_own_fit_instead_of_its_windows():
     got = np.log([accumulator.profile.values[n] for n in names])
     np.testing.assert_allclose(got, expected, rtol=1e-10)
     assert accumulator.add_block(fake_fit(block, scale=0.6), 0.0, 89.99)
-    # the fourth would make it 120 s: the block closes with its fit, a new one begins, and its
-    # first window waits for the new block's first refit
+    # the fourth would make it 120 s: the block closes with its fit, a new one begins, and is
+    # held back until it holds half of block_s
     feed(accumulator, windows[3:4], t0=90.0)
     assert accumulator.block_due() is None
     held = accumulator.profile
@@ -384,7 +384,7 @@ def test_a_block_counts_with_its_own_fit_instead_of_its_windows():
     assert held.end_s == pytest.approx(89.99) and held.data_s == pytest.approx(3 * 29.99)
     feed(accumulator, windows[4:5], t0=120.0)
     assert accumulator.block_due() == pytest.approx((90.0, 149.99))
-    # the new block's fit not usable (rejected): its windows count
+    # 60 s >= 45 s: the new block counts, with its windows while it has no fit
     info = np.linalg.inv(LOG_COV * 0.36) + 2 * np.linalg.inv(LOG_COV)
     logs4 = sum(np.log([w.parameters[n] for n in names]) for w in windows[3:5])
     expected = np.linalg.solve(info, np.linalg.inv(LOG_COV * 0.36) @ logs_block

@@ -192,3 +192,30 @@ def test_track_publishes_what_the_estimator_publishes(drive):
         assert record.since_s == pytest.approx(row['since_s'])
         assert not math.isnan(record.statistic) or record.windows_pooled == 1 or \
             math.isnan(row['statistic'])
+
+
+def test_blocks_count_with_the_fit_of_all_their_data():
+    """block_s: the pooled windows are refitted together; the profile is that fit's."""
+    run, _ = remnant_drive('smooth', 0.15, duration=61.0, seed=5, sensors=True)
+    calls = []
+
+    def recording_fit(table, settings, **kwargs):
+        from steer_estimator.estimation import fit
+        result = fit(table, settings, **kwargs)
+        calls.append((float(table.t[0]), float(table.t[-1]), result))
+        return result
+
+    rows = track(run, OnlineConfig(block_s=60.0, **FAST_CONFIG), fit_function=recording_fit)
+    spans = [(round(a, 2), round(b, 2)) for a, b, _ in calls]
+    # every hop's window, and after the second and third pooled windows their block
+    assert (0.0, 39.99) in spans and (0.0, 59.99) in spans, spans
+    assert spans.count((0.0, 59.99)) == 1
+    block = next(r for a, b, r in calls if (round(a, 2), round(b, 2)) == (0.0, 59.99))
+    last = [r for r in rows if r['kind'] == 'accumulated' and r['published']][-1]
+    assert last['t_end'] == pytest.approx(59.99) and last['windows'] == 3
+    assert last['since_s'] == pytest.approx(3 * 19.99)
+    fitted = {c['name']: c['value'] for c in block.combinations}
+    for name in ('G*K_p', 'G*K_c', 'K_t'):
+        assert last[name] == pytest.approx(fitted[name], rel=1e-9)
+    with pytest.raises(ValueError):
+        OnlineConfig(block_s=601.0)
