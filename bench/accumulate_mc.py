@@ -155,7 +155,8 @@ def summarize(path, plot=None):
         win = [[x for x in r['rows'] if x['kind'] == 'window' and x[IDENTIFIABLE[0]]
                 is not None] for r in one]
         minutes = sum(r['rows'][-1]['t_end'] for r in one) / 60
-        false = sum(x['change'] for r in acc for x in r)
+        # at a change the pool is empty: the hop's row is not published, count all rows
+        false = sum(x['change'] for r in one for x in r['rows'] if x['kind'] == 'accumulated')
         lines.append(f'one-driver drives: {len(one)} ({minutes:.0f} min of driving), remnant '
                      f'{min(r["share"] for r in one):.2f}-{max(r["share"] for r in one):.2f} '
                      f'of the torque variance; changes announced: {false}')
