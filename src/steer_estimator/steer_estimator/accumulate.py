@@ -795,10 +795,10 @@ class Accumulator:
         data_s = self._data_s - (self._block_data_s if held else 0.0)
         effective_s = self._effective_s - (self._block_data_s if held else 0.0)
         end_s = self._done_end_s if held else self._last_end_s
-        return AccumulatedProfile(self._names, values, std, covariance, data_s,
-                                  effective_s, self._windows - (self._block_windows if held else 0),
-                                  self._stint_start_s,
-                                  end_s, ratio, scale, determined, self._block_fits)
+        windows = self._windows - (self._block_windows if held else 0)
+        return AccumulatedProfile(self._names, values, std, covariance, data_s, effective_s,
+                                  windows, self._stint_start_s, end_s, ratio, scale, determined,
+                                  self._block_fits)
 
     # ------------------------------------------------------------------ test
     def _test(self, window: WindowInformation) -> Tuple[float, int, float, float]:
