@@ -14,7 +14,8 @@
 #   make lock    regenerate requirements/constraints.txt from a fresh venv
 #
 # Knobs: PYTHON (interpreter that creates the venv, default python3),
-# COLCON_BUILD_ARGS, PYTEST_ARGS, PYTEST_WORKERS (pytest-xdist processes, 2), DEMO_CMD.
+# COLCON_BUILD_ARGS, PYTEST_ARGS, PYTEST_WORKERS (pytest-xdist processes, 2), PYTEST_JUNIT,
+# DEMO_CMD.
 
 SHELL := /bin/bash
 .DEFAULT_GOAL := build
@@ -47,6 +48,10 @@ TOOLS := tools/fix_venv_cmake.py tools/link_workspace.py tools/install_editable.
 COLCON_BUILD_ARGS ?=
 PYTEST_ARGS ?=
 PYTEST_WORKERS ?= 2
+# PYTEST_JUNIT=DIR/NAME.xml: each pass writes its JUnit XML, DIR/NAME-parallel.xml and
+# DIR/NAME-serial.xml (one --junitxml in PYTEST_ARGS would be overwritten by the second pass)
+PYTEST_JUNIT ?=
+junit_of = $(if $(PYTEST_JUNIT),--junitxml=$(basename $(PYTEST_JUNIT))-$(1).xml)
 DEMO_CMD ?= $(VENV)/bin/steer-demo --plot out/demo_profile.png
 
 # colcon and CMake see only the venv as the underlay (the ROS wheels install a
@@ -107,8 +112,9 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SRC_LIST) $(SRC_FILES) colcon.meta $(TOOLS)
 # (exit code 5) is fine as long as the other ran some.
 test: $(BUILD_STAMP)
 	@rc1=0; rc2=0; \
-	$(PY) -m pytest -m 'not serial' -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS) || rc1=$$?; \
-	$(PY) -m pytest -m serial $(PYTEST_ARGS) || rc2=$$?; \
+	$(PY) -m pytest -m 'not serial' -n $(PYTEST_WORKERS) --dist loadfile \
+	  $(call junit_of,parallel) $(PYTEST_ARGS) || rc1=$$?; \
+	$(PY) -m pytest -m serial $(call junit_of,serial) $(PYTEST_ARGS) || rc2=$$?; \
 	if [ $$rc1 -eq 5 ] && [ $$rc2 -eq 5 ]; then \
 	  echo "make test: ERROR: pytest collected no tests" >&2; exit 5; fi; \
 	[ $$rc1 -eq 5 ] && rc1=0; [ $$rc2 -eq 5 ] && rc2=0; \
