@@ -198,6 +198,11 @@ _PARAMETERS = {
                      'false-alarm probability of one driver-change test (chi-square of a '
                      'window against the accumulated profile)',
                      {'floating_point_range': float_range(1.0e-12, 0.5)}, True),
+    'block_s': (_D.block_s,
+                'with accumulate: contiguous pooled windows are refitted as one window of up '
+                'to this many seconds and the pool counts that fit (less bias than pooling '
+                'short windows; one more fit per pooled window) [s]; 0 = off',
+                {'floating_point_range': float_range(0.0, 600.0)}, True),
     'change_consecutive': (_D.change_consecutive,
                            'consecutive windows inconsistent with the accumulated profile '
                            'that announce a driver change',

@@ -277,6 +277,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--hop-s', type=float, default=5.0, help='time between windows [s]')
     parser.add_argument('--forgetting-s', type=float, default=0.0,
                         help='forgetting time constant of the pool [s]; 0: none')
+    parser.add_argument('--block-s', type=float, default=0.0,
+                        help='contiguous pooled windows refitted as one window of up to this '
+                             'many seconds, the pool counting that fit [s]; 0: off (the '
+                             'node\'s block_s)')
     parser.add_argument('--change-alpha', type=float, default=1e-3,
                         help='false-alarm probability of one change test')
     parser.add_argument('--change-consecutive', type=int, default=2,
@@ -339,6 +343,7 @@ def main(argv=None) -> int:
                               population=args.population, generations=args.generations,
                               seed=args.seed, rate_hz=args.rate_hz, min_vaf=args.min_vaf,
                               accumulate=True, forgetting_s=args.forgetting_s,
+                              block_s=args.block_s,
                               change_alpha=args.change_alpha,
                               change_consecutive=args.change_consecutive)
         truth = None

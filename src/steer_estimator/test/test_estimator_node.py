@@ -419,6 +419,7 @@ def test_min_vaf_rejects_and_nothing_is_published(context):
     (Parameter('initial_state', value='guess'), 'unknown initial_state'),
     (Parameter('engine_options', value='initial_state=zero'), 'unknown or reserved'),
     (Parameter('refit_residual_ratio', value=-1.0), 'out of range'),
+    (Parameter('block_s', value=700.0), 'out of range'),
 ])
 def test_parameter_validation_rejects_bad_values(context, param, reason):
     node = EstimatorNode(context=context)
@@ -470,6 +471,9 @@ def test_parameters_change_at_run_time_atomically(context):
         assert node._policy.plan() == ('global', None, None)
         (result,) = node.set_parameters([Parameter('engine_options', value='ga_decimation=1')])
         assert result.successful and node._settings.ga_decimation == 1
+        # the pool's blocks reach the core
+        (result,) = node.set_parameters([Parameter('block_s', value=120.0)])
+        assert result.successful and node._core.config.block_s == 120.0
     finally:
         executor.shutdown()
         node.destroy_node()

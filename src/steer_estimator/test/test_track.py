@@ -91,7 +91,7 @@ def test_parquet_output(drive_csv, tmp_path):
     assert set(table.column('kind').to_pylist()) == {'window', 'accumulated'}
 
 
-@pytest.mark.parametrize('case', ['missing', 'columns', 'suffix', 'short', 'option'])
+@pytest.mark.parametrize('case', ['missing', 'columns', 'suffix', 'short', 'option', 'block'])
 def test_bad_input_exits_2_with_one_line(case, drive_csv, tmp_path, capsys):
     out = str(tmp_path / 'track.csv')
     path = drive_csv
@@ -108,6 +108,8 @@ def test_bad_input_exits_2_with_one_line(case, drive_csv, tmp_path, capsys):
         extra = ['--window-s', '120']
     elif case == 'option':
         extra = ['--hop-s', '-1']
+    elif case == 'block':
+        extra = ['--block-s', '700']
     rc = main([path, '--out', out, '--no-progress', *extra])
     err = capsys.readouterr().err.strip()
     assert rc == 2
