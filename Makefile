@@ -106,11 +106,14 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SRC_LIST) $(SRC_FILES) colcon.meta $(TOOLS)
 	$(PY) tools/install_editable.py --src src
 	touch $@
 
-# Two passes: the tests not marked `serial` on PYTEST_WORKERS processes (pytest-xdist, a
+# First the numba kernels of the common fits are compiled once (tools/warm_numba_cache.py:
+# on a cold cache the workers and their fit processes would compile them side by side).
+# Then two passes: the tests not marked `serial` on PYTEST_WORKERS processes (pytest-xdist, a
 # file per worker at a time, so module fixtures are made once), then the `serial` ones
 # (timing-sensitive: real-time loops, wall-time kills) alone. A pass that selects no test
 # (exit code 5) is fine as long as the other ran some.
 test: $(BUILD_STAMP)
+	@$(PY) tools/warm_numba_cache.py || true
 	@rc1=0; rc2=0; \
 	$(PY) -m pytest -m 'not serial' -n $(PYTEST_WORKERS) --dist loadfile \
 	  $(call junit_of,parallel) $(PYTEST_ARGS) || rc1=$$?; \

@@ -165,7 +165,8 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context, method, isolati
     assert (harness.node._fit_process is not None) == (isolation == 'process')
     try:
         harness.send(rows_messages(rows, rng=np.random.default_rng(1)))
-        assert harness.spin_until(lambda: harness.profiles, 30.0)
+        # 30 s for the fit; a process on a machine whose numba cache is cold compiles first
+        assert harness.spin_until(lambda: harness.profiles, 120.0)
         assert harness.spin_until(lambda: harness.status[-1].state
                                   == EstimatorStatus.STATE_PUBLISHED, 5.0)
     finally:

@@ -455,6 +455,14 @@ def _wait_for(predicate, timeout, what):
     raise AssertionError(f'timed out waiting for {what}')
 
 
+def _scheduler_address(scheduler_file):
+    """The address in a ``dask scheduler --scheduler-file``, or None while it is not written."""
+    try:
+        return json.loads(scheduler_file.read_text())['address']
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 @contextlib.contextmanager
 def _dask_cluster(tmp_path, allowed_failures=None):
     """``dask scheduler`` and ``dask worker --nworkers 2`` from the venv; yields the address."""
@@ -468,8 +476,9 @@ def _dask_cluster(tmp_path, allowed_failures=None):
          '--dashboard-address', '127.0.0.1:0', '--scheduler-file', str(scheduler_file)],
         stdout=logs, stderr=subprocess.STDOUT, env=env)]
     try:
-        _wait_for(scheduler_file.exists, 30, 'the scheduler file')
-        address = json.loads(scheduler_file.read_text())['address']
+        # the file exists before the scheduler has finished writing it: wait for its JSON
+        _wait_for(lambda: _scheduler_address(scheduler_file), 30, 'the scheduler file')
+        address = _scheduler_address(scheduler_file)
         processes.append(subprocess.Popen(
             [os.path.join(BIN, 'dask'), 'worker', address, '--nthreads', '1', '--nworkers', '2',
              '--host', '127.0.0.1', '--no-dashboard'],
