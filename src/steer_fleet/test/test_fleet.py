@@ -456,7 +456,7 @@ def _wait_for(predicate, timeout, what):
 
 
 def _scheduler_address(scheduler_file):
-    """The address in a ``dask scheduler --scheduler-file``, or None while it is not written."""
+    """Return the address in a ``dask scheduler --scheduler-file`` (None until it is written)."""
     try:
         return json.loads(scheduler_file.read_text())['address']
     except (OSError, ValueError, KeyError):
