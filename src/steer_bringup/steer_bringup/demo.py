@@ -292,12 +292,14 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
         monitor = Node('demo_monitor', context=context)
         nodes.append(monitor)
 
-        def profile_cb(msg):
-            record = _profile_record(msg)
-            with lock:
-                result.profiles.append(record)
-            if on_profile is not None:
-                on_profile(record, result)
+        def keep_profiles(records, callback):
+            def profile_cb(msg):
+                record = _profile_record(msg)
+                with lock:
+                    records.append(record)
+                if callback is not None:
+                    callback(record, result)
+            return profile_cb
 
         def truth_cb(msg):
             record = _truth_record(msg)
@@ -315,18 +317,12 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
             if on_truth is not None:
                 on_truth(record, result)
 
-        def window_cb(msg):
-            record = _profile_record(msg)
-            with lock:
-                result.windows.append(record)
-            if on_window is not None:
-                on_window(record, result)
-
-        monitor.create_subscription(DriverProfile, PROFILE_TOPIC, profile_cb, PROFILE_QOS)
+        monitor.create_subscription(DriverProfile, PROFILE_TOPIC,
+                                    keep_profiles(result.profiles, on_profile), PROFILE_QOS)
         monitor.create_subscription(DriverProfile, GROUND_TRUTH_TOPIC, truth_cb, PROFILE_QOS)
         if overrides.get('accumulate'):
-            monitor.create_subscription(DriverProfile, WINDOW_PROFILE_TOPIC, window_cb,
-                                        PROFILE_QOS)
+            monitor.create_subscription(DriverProfile, WINDOW_PROFILE_TOPIC,
+                                        keep_profiles(result.windows, on_window), PROFILE_QOS)
         executor = SingleThreadedExecutor(context=context)
         for node in nodes:
             executor.add_node(node)
