@@ -1357,13 +1357,20 @@ class OnlineEstimator:
 
     def _change_text(self, hop: HopUpdate, window: Window, reason: Optional[str]) -> str:
         """Say that a driver change was detected at ``window`` and why."""
+        exceeded = bool(hop.dof) and hop.statistic > hop.threshold
         why = (f'chi2 {hop.statistic:.1f} > {hop.threshold:.1f}, {hop.dof} dof, alpha '
-               f'{self._config.change_alpha:g}' if hop.dof and hop.statistic > hop.threshold
+               f'{self._config.change_alpha:g}' if exceeded
                else f'the pooled driver does not explain it: {reason}')
+        if exceeded and hop.calibration > 1.0:
+            why += f', calibrated by the stint\'s scatter (raw chi2 / {hop.calibration:.2f})'
+        strong = self._config.accumulator_config.strong
+        if exceeded and hop.p_value < strong:
+            rule = f'p = {hop.p_value:.1g} < {strong:g}: at once'
+        else:
+            rule = f'{self._config.change_consecutive} in a row'
         return (f'driver change detected at {_seconds(window.end_ns)} s: window '
                 f'{_seconds(window.start_ns)}..{_seconds(window.end_ns)} s is inconsistent '
-                f'with the accumulated profile ({why}; {self._config.change_consecutive} in a '
-                f'row): {hop.note}')
+                f'with the accumulated profile ({why}; {rule}): {hop.note}')
 
     @staticmethod
     def _pool_text(hop: HopUpdate, pooled: Optional[ProfileRecord],
