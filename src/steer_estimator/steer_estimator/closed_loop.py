@@ -1063,7 +1063,8 @@ def _model_jacobian(window: DriverWindow, z: np.ndarray, parameters: dict,
 
 
 def _lm(window: DriverWindow, z0: np.ndarray, ar0, joint: bool, max_nfev, gtol, ftol, xtol,
-        step, floor_variance: float = 0.0) -> Tuple[np.ndarray, np.ndarray, dict]:
+        step, floor_variance: float = 0.0, compress: bool = True
+        ) -> Tuple[np.ndarray, np.ndarray, dict]:
     """Levenberg-Marquardt (MINPACK) on the scaled innovations.
 
     ``joint``: the unknowns are the log-parameters and the AR coefficients
@@ -1073,7 +1074,7 @@ def _lm(window: DriverWindow, z0: np.ndarray, ar0, joint: bool, max_nfev, gtol, 
     the innovations' energy); otherwise the log-parameters with the AR
     polynomial ``ar0`` fixed.  The unknowns are rounded to a ``2**-36`` grid
     before each evaluation (see :mod:`steer_estimator.lm`: reproducible
-    across processes).
+    across processes).  ``compress``: see :func:`minpack_lm`.
     """
     n = len(z0)
     ar0 = np.asarray(ar0, dtype=float)
@@ -1122,18 +1123,119 @@ def _lm(window: DriverWindow, z0: np.ndarray, ar0, joint: bool, max_nfev, gtol, 
     r0 = fun(x0)
     start_cost = float(r0 @ r0)
     with np.errstate(all='ignore'):
-        solution = scipy.optimize.least_squares(fun, x0, jac=jac, method='lm', gtol=gtol,
-                                                ftol=ftol, xtol=xtol, max_nfev=max_nfev)
-    x = on_grid(solution.x)
+        solution, nfev, status, message = minpack_lm(fun, jac, x0, gtol, ftol, xtol,
+                                                     max_nfev, compress)
+    x = on_grid(solution)
     r = fun(x)
     cost = float(r @ r)
     if not np.isfinite(cost) or cost > start_cost:
         x, cost = x0, start_cost
     z, ar = split(x)
     return z, ar, {'cost': cost, 'start_cost': start_cost,
-                   'function_evaluations': int(solution.nfev),
-                   'jacobian_evaluations': counts['jac'], 'status': int(solution.status),
-                   'message': str(solution.message), 'valid': bool(np.isfinite(cost))}
+                   'function_evaluations': nfev,
+                   'jacobian_evaluations': counts['jac'], 'status': status,
+                   'message': message, 'valid': bool(np.isfinite(cost))}
+
+
+#: MINPACK's ``info`` -> :func:`scipy.optimize.least_squares`' ``status`` and message (what
+#: :func:`_lm` reported when it called ``least_squares(method='lm')``, which maps them so);
+#: 6-8 (a tolerance too small for the machine) are reported as the tolerance reached.
+_MINPACK_STATUS = {0: -1, 1: 2, 2: 3, 3: 4, 4: 1, 5: 0, 6: 2, 7: 3, 8: 1}
+_STATUS_MESSAGES = {
+    -1: 'Improper input parameters status returned from `leastsq`',
+    0: 'The maximum number of function evaluations is exceeded.',
+    1: '`gtol` termination condition is satisfied.',
+    2: '`ftol` termination condition is satisfied.',
+    3: '`xtol` termination condition is satisfied.',
+    4: 'Both `ftol` and `xtol` termination conditions are satisfied.',
+}
+
+
+def compress_least_squares(jacobian: np.ndarray, residual: np.ndarray) -> np.ndarray:
+    """Return a ``(k + 1, k)`` Jacobian that MINPACK sees as ``jacobian`` (m, k) at ``residual``.
+
+    MINPACK's ``lmder`` uses the Jacobian ``J`` and the residual ``f`` at a
+    point only through the pivoted QR of ``J`` (its ``R``, the column
+    norms) and through ``Q^T f`` and ``|f|``; at a trial point only through
+    ``|f|``.  So it takes the same steps on ``f' = |f| e_(k+1)`` (what
+    :func:`minpack_lm` returns as the residual) with ``J' = Q' R`` (this),
+    ``J = Q R`` and ``Q'`` (k + 1, k) with orthonormal columns and last row
+    ``w = Q^T f / |f|``: then ``J'^T J' = J^T J`` and ``Q'^T f' = Q^T f``.
+    ``Q' = [I - w w^T / (1 + q); w^T]`` with ``q = |f - Q Q^T f| / |f|``
+    (the share of ``f`` outside the columns' span, computed as such, so that
+    ``Q'`` is orthonormal to rounding also when ``|w|`` is near 1).
+    """
+    k = jacobian.shape[1]
+    (factor, tau), _ = scipy.linalg.qr(jacobian, mode='raw', check_finite=False)
+    R = np.triu(factor[:k])
+    rotated, _, info = scipy.linalg.lapack.dormqr('L', 'T', factor, tau,
+                                                  np.asarray(residual, dtype=float)[:, None],
+                                                  max(1, 64 * k))
+    if info != 0:
+        raise np.linalg.LinAlgError(f'dormqr returned info {info}')
+    inside, outside = rotated[:k, 0], rotated[k:, 0]
+    norm = float(np.sqrt(inside @ inside + outside @ outside))
+    if not norm > 0.0:
+        return np.vstack([R, np.zeros((1, k))])
+    w = inside / norm
+    q = float(np.sqrt(outside @ outside)) / norm
+    wR = w @ R
+    return np.vstack([R - np.outer(w / (1.0 + q), wR), wR[None, :]])
+
+
+def minpack_lm(fun, jac, x0: np.ndarray, gtol: float, ftol: float, xtol: float,
+               max_nfev: Optional[int], compress: bool = True) -> Tuple[np.ndarray, int, int, str]:
+    """Run MINPACK's Levenberg-Marquardt (``lmder``) as ``least_squares(method='lm')`` does.
+
+    The same routine with the same tolerances, ``factor`` 100 and scaling
+    by the Jacobian's column norms, through :func:`scipy.optimize.leastsq`,
+    which unlike ``least_squares`` does not evaluate the Jacobian once more
+    at the solution for a result nobody here reads (when MINPACK stops on
+    ``ftol``, its last point was not differentiated: one Jacobian of the
+    five of the bench's global fit).  ``compress``: MINPACK sees ``k + 1``
+    rows instead of the ``m`` residuals (:func:`compress_least_squares`; the
+    same steps to rounding, ``test_fast_paths.py``): its unblocked QR of the
+    tall Jacobian took about 4 ms per Jacobian (m = 5,916, k = 23; MINPACK
+    was 17 of a warm refit's 100 ms), LAPACK's QR and one reflection of the
+    residual take 1.5 ms.
+
+    Returns
+    -------
+    x : ndarray
+    nfev : int
+        Residual evaluations by MINPACK.
+    status : int
+        ``least_squares``' status (:data:`_MINPACK_STATUS`).
+    message : str
+    """
+    n = x0.size
+    maxfev = 100 * n if max_nfev is None else int(max_nfev)
+    if compress and np.size(fun(x0)) <= n + 1:        # (nothing to compress)
+        compress = False
+    if not compress:
+        x, _, info, _, ier = scipy.optimize.leastsq(fun, x0, Dfun=jac, full_output=True,
+                                                    ftol=ftol, xtol=xtol, gtol=gtol,
+                                                    maxfev=maxfev)
+    else:
+        last = {}
+
+        def reduced_fun(x):
+            f = fun(x)
+            out = np.zeros(n + 1)
+            out[n] = np.sqrt(f @ f)
+            return out
+
+        def reduced_jac(x):
+            key = np.asarray(x, dtype=float).tobytes()
+            if last.get('key') != key:      # (leastsq checks the shape at x0 first)
+                last['key'], last['value'] = key, compress_least_squares(jac(x), fun(x))
+            return last['value']
+
+        x, _, info, _, ier = scipy.optimize.leastsq(reduced_fun, x0, Dfun=reduced_jac,
+                                                    full_output=True, ftol=ftol, xtol=xtol,
+                                                    gtol=gtol, maxfev=maxfev)
+    status = _MINPACK_STATUS.get(int(ier), -1)
+    return np.asarray(x, dtype=float), int(info['nfev']), status, _STATUS_MESSAGES[status]
 
 
 def _stage(progress, index: int, stages: int):
@@ -1454,10 +1556,16 @@ def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,
         if varying:
             from steer_model.lpv import discretize_varying, lsim_varying
             # a report, not the fit: the speed to 0.05 m/s (0.2 % at 25 m/s) needs a few
-            # hundred matrix exponentials instead of one per sample
+            # hundred matrix exponentials instead of one per sample. The road is the only
+            # input that is not zero, and an input's discrete columns depend on its own
+            # continuous column only: the exponentials of the system with that input
+            # alone (11 x 11 instead of 16 x 16: a third of the time; the same response
+            # to rounding, test_fast_paths.py)
             held = np.round(np.asarray(speed, dtype=float) / _RESPONSE_SPEED_QUANTUM) \
                 * _RESPONSE_SPEED_QUANTUM
-            y = lsim_varying(discretize_varying(basis, held, dt, CLOSED_INPUT_HOLD), u, x0)
+            road = _first_input(basis)
+            y = lsim_varying(discretize_varying(road, held, dt, CLOSED_INPUT_HOLD[:1]),
+                             u[:, :1], x0)
         else:
             y = lsim(discretize(closed, dt, CLOSED_INPUT_HOLD), u, x0)
     if not np.all(np.isfinite(y)):
@@ -1467,6 +1575,15 @@ def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,
 
 #: Speed resolution [m/s] of :func:`closed_loop_response` at a varying speed.
 _RESPONSE_SPEED_QUANTUM = 0.05
+
+
+def _first_input(basis):
+    """Return the speed basis ``basis`` (``steer_model.lpv.SpeedBasis``) of its first input."""
+    template = basis.template
+    return dataclasses.replace(
+        basis, B=tuple(np.ascontiguousarray(b[..., :1]) for b in basis.B),
+        template=dataclasses.replace(template, B=template.B[..., :1], D=template.D[:, :1],
+                                     input_names=template.input_names[:1]))
 
 
 def closed_loop_vaf(parameters: dict, curvature, lateral_error, wheel_angle, torque,

@@ -109,6 +109,18 @@ def hankel_matrix(signal, order: int) -> np.ndarray:
 
 
 def _relative_singular_values(matrix: np.ndarray) -> np.ndarray:
+    """Singular values of a wide ``matrix`` (rows <= columns) over the largest.
+
+    Those of the triangular factor of its transpose's QR (``H^T = Q R``:
+    ``H`` and ``R^T`` have the same singular values; a QR first is how SVD
+    algorithms treat a long matrix anyway), three times faster than
+    ``numpy.linalg.svd`` of the strided Hankel view (measured: 2.2 against
+    7.3 ms for a window's three matrices of 6,000 columns; the same values
+    to 1e-16 of the largest, ``test_fast_paths.py``).
+    """
+    matrix = np.asarray(matrix, dtype=float)
+    if matrix.shape[0] < matrix.shape[1] and matrix.shape[0] > 0:
+        matrix = np.linalg.qr(matrix.T, mode='r')
     sv = np.linalg.svd(matrix, compute_uv=False)
     if sv.size == 0 or sv[0] == 0 or not np.isfinite(sv[0]):
         return np.zeros(sv.size)

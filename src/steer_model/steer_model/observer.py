@@ -570,7 +570,11 @@ def _model(vehicle: VehicleParameters, dt: float, settings: ObserverSettings,
 #: Discrete models by speed (``SPEED_QUANTUM`` steps), per model kind: an online
 #: estimator's windows overlap, so most of a window's speeds were discretized for
 #: the previous one.  Bounded: ``_SPEED_CACHE_SIZE`` speeds per kind (a full table
-#: starts again), ``_SPEED_CACHE_KINDS`` kinds (the oldest out).
+#: starts again), ``_SPEED_CACHE_KINDS`` kinds (the oldest out).  A kind's table is
+#: its speeds (sorted quanta) and the four matrices stacked in that order, so that a
+#: window's look-up is a search and a gather (a dict of per-speed matrices stacked
+#: anew took 4 ms of a 6,000-sample window's ~1,000 speeds, most of a warm
+#: observer run).
 _SPEED_CACHE: 'collections.OrderedDict' = collections.OrderedDict()
 _SPEED_CACHE_SIZE = 20000
 _SPEED_CACHE_KINDS = 8
@@ -596,25 +600,44 @@ def _discretized_at(key, basis, intensity: np.ndarray, dt: float, quanta: np.nda
     tuple of ndarray
         Shapes ``(K, n, n)``, ``(K, n, 2)``, ``(K, n, 2)``, ``(K, n, n)``.
     """
+    quanta = np.asarray(quanta, dtype=np.int64)
     with _SPEED_CACHE_LOCK:
-        table = _SPEED_CACHE.setdefault(key, {})     # (the key hashed once per call)
+        table = _SPEED_CACHE.get(key)
+        if table is None:
+            table = _SPEED_CACHE[key] = (np.zeros(0, dtype=np.int64), None)
         _SPEED_CACHE.move_to_end(key)
-        found = [table.get(q) for q in quanta.tolist()]
-    missing = np.array([q for q, f in zip(quanta.tolist(), found) if f is None], dtype=np.int64)
-    if missing.size:
-        continuous = basis.system(missing * SPEED_QUANTUM)
-        discrete = discretize(continuous, dt, 'foh')
-        Q = _process_noise_batched(continuous.A, intensity, dt)
-        fresh = {q: (discrete.A[i], discrete.B[i], discrete.B_next[i], Q[i])
-                 for i, q in enumerate(missing.tolist())}
-        with _SPEED_CACHE_LOCK:
-            if len(table) + len(fresh) > _SPEED_CACHE_SIZE:
-                table.clear()
-            table.update(fresh)
-            while len(_SPEED_CACHE) > _SPEED_CACHE_KINDS:
-                _SPEED_CACHE.popitem(last=False)
-        found = [f if f is not None else fresh[q] for q, f in zip(quanta.tolist(), found)]
-    return tuple(np.ascontiguousarray(np.stack([f[j] for f in found])) for j in range(4))
+    known, stored = table
+    position = np.minimum(np.searchsorted(known, quanta), max(known.size - 1, 0))
+    hit = (known[position] == quanta) if known.size else np.zeros(quanta.size, dtype=bool)
+    if stored is not None and hit.all():
+        return tuple(np.ascontiguousarray(m[position]) for m in stored)
+    missing = quanta[~hit]
+    continuous = basis.system(missing * SPEED_QUANTUM)
+    discrete = discretize(continuous, dt, 'foh')
+    fresh = (discrete.A, discrete.B, discrete.B_next,
+             _process_noise_batched(continuous.A, intensity, dt))
+    result = []
+    for j, matrices in enumerate(fresh):
+        out = np.empty((quanta.size,) + matrices.shape[1:])
+        out[~hit] = matrices
+        if stored is not None:
+            out[hit] = stored[j][position[hit]]
+        result.append(out)
+    with _SPEED_CACHE_LOCK:
+        known, stored = _SPEED_CACHE.get(key, table)     # (another thread may have added)
+        new = ~np.isin(missing, known)
+        if known.size + int(new.sum()) > _SPEED_CACHE_SIZE or stored is None:
+            merged = (quanta.copy(), tuple(m.copy() for m in result))
+        else:
+            keys = np.concatenate([known, missing[new]])
+            order = np.argsort(keys, kind='stable')
+            merged = (keys[order], tuple(np.concatenate([old, m[new]])[order]
+                                         for old, m in zip(stored, fresh)))
+        _SPEED_CACHE[key] = merged
+        _SPEED_CACHE.move_to_end(key)
+        while len(_SPEED_CACHE) > _SPEED_CACHE_KINDS:
+            _SPEED_CACHE.popitem(last=False)
+    return tuple(np.ascontiguousarray(m) for m in result)
 
 
 def _world_system(vehicle: VehicleParameters, prior: DisturbancePrior) -> StateSpace:
