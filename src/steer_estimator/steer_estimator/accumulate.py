@@ -82,10 +82,9 @@ A block whose fit may not be pooled keeps its windows' estimates.
 
 Change detection.  Each new window with an estimate (also a refused one,
 as long as its fit is stable and has a covariance) is compared with the
-pool before it is pooled: over the quantities the window determines to
-:attr:`AccumulatorConfig.test_relative_std` (20 %; the Gaussian
-approximation of a window's likelihood is poor for a quantity it barely
-determines) and the pool has, ``d = phi_w - phi``, ``S = R^2 (C_w + I^-1)`` (``R^2 >= 1`` the pool's
+pool before it is pooled: over the quantities the window determines
+(:meth:`~steer_estimator.estimation.FitResult.determined`) and the pool
+has, ``d = phi_w - phi``, ``S = R^2 (C_w + I^-1)`` (``R^2 >= 1`` the pool's
 scatter ratio), ``chi2 = d' S^-1 d`` with ``dof = len(d)``.  Under an
 unchanged driver with honest standard errors ``chi2`` is chi-square with
 ``dof`` degrees of freedom, so ``chi2 > chi2.ppf(1 - alpha, dof)`` has
@@ -351,13 +350,6 @@ class AccumulatorConfig:
     max_relative_std : float
         Relative one-sigma error up to which a window determines a quantity
         (the change test uses only those).
-    test_relative_std : float
-        Relative one-sigma error up to which a window's quantity enters the
-        change test (at most ``max_relative_std``): a window's covariance is
-        the curvature of its likelihood at its estimate, a poor description
-        of a quantity it barely determines (measured: a window stating T_L
-        to 0.06 s, 30 %, 0.9 s from the truth, and two such windows in a row
-        announced a change that was not one).
     min_windows_for_test : int
         Pooled windows needed before windows are tested against the pool.
     count_unexplained : bool
@@ -409,7 +401,6 @@ class AccumulatorConfig:
     pool_refused: bool = True
     scale_by_scatter: bool = True
     max_relative_std: float = 0.3
-    test_relative_std: float = 0.2
     min_windows_for_test: int = 1
     count_unexplained: bool = True
     linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p')
@@ -430,9 +421,6 @@ class AccumulatorConfig:
         if not float(self.max_relative_std) > 0:
             raise ValueError(f'max_relative_std must be positive, got '
                              f'{self.max_relative_std!r}')
-        if not float(self.test_relative_std) > 0:
-            raise ValueError(f'test_relative_std must be positive, got '
-                             f'{self.test_relative_std!r}')
         if int(self.min_windows_for_test) < 1:
             raise ValueError('min_windows_for_test must be at least 1')
         if not float(self.systematic) >= 0:
@@ -903,11 +891,7 @@ class Accumulator:
 
         estimate, covariance, informed = self._pooled()
         _, scale = self._scatter(estimate, informed)
-        limit = min(float(self.config.test_relative_std), float(self.config.max_relative_std))
-        with np.errstate(invalid='ignore', divide='ignore'):
-            relative = np.sqrt(np.diag(window.covariance)) / np.where(
-                window.linear, np.abs(window.coordinates), 1.0)
-        use = window.determined & informed & (relative <= limit)
+        use = window.determined & informed
         idx = np.flatnonzero(use)
         if not idx.size:
             return math.nan, 0, math.nan, math.nan, math.nan, 1.0
