@@ -82,7 +82,12 @@ A block whose fit may not be pooled keeps its windows' estimates.
 
 Change detection.  Each new window with an estimate (also a refused one,
 as long as its fit is stable and has a covariance) is compared with the
-pool before it is pooled: over the quantities the window determines
+pool of the stint's windows before it is pooled (with blocks too: the
+information-weighted mean of the pooled windows' own fits, not the block
+fits the profile counts -- a 30 s window and a 240 s fit of one driver
+differ by the short window's bias, which cancels only between windows of
+one length; measured: two false changes in 80 minutes of one driver when
+windows were tested against the block pool), over the quantities the window determines
 (:meth:`~steer_estimator.estimation.FitResult.determined`) and the pool
 has, ``d = phi_w - phi``, ``S = R^2 (C_w + I^-1)`` (``R^2 >= 1`` the pool's
 scatter ratio), ``chi2 = d' S^-1 d`` with ``dof = len(d)``.  Under an
@@ -638,6 +643,7 @@ class Accumulator:
         n = 0 if self._names is None else len(self._names)
         self._done = _Sums(n)              # everything pooled but the current block
         self._block = _Sums(n)             # the windows of the current block
+        self._windows_sums = _Sums(n)      # every pooled window's own fit (the change test)
         self._tail = _Sums(n)              # the block's windows after its last refit
         self._block_fit: Optional[WindowInformation] = None    # the current block's refit
         self._block_fit_weight = 1.0
@@ -735,6 +741,7 @@ class Accumulator:
             self._done.scale(w)
             self._block.scale(w)
             self._tail.scale(w)
+            self._windows_sums.scale(w)
             self._block_fit_weight *= w
             self._effective_s *= w
         self._time_s = max(self._time_s, now_s)
@@ -889,8 +896,9 @@ class Accumulator:
         """Return (statistic, dof, threshold, p-value, raw statistic, calibration)."""
         import scipy.stats
 
-        estimate, covariance, informed = self._pooled()
-        _, scale = self._scatter(estimate, informed)
+        # against the windows' own pool (module docstring): with blocks off it is the pool
+        estimate, covariance, informed = self._pooled(self._windows_sums)
+        _, scale = self._scatter(estimate, informed, self._windows_sums)
         use = window.determined & informed
         idx = np.flatnonzero(use)
         if not idx.size:
@@ -1014,6 +1022,7 @@ class Accumulator:
                 self._block_windows += 1
             else:
                 self._done.add(window)
+            self._windows_sums.add(window)
             self._data_s += window.duration
             self._effective_s += window.duration
             self._windows += 1

@@ -479,3 +479,22 @@ def test_calibration_never_sharpens_the_test():
             assert set(factors) == {1.0}
         else:
             assert np.median(factors) < 1.3
+
+
+def test_with_blocks_windows_are_tested_against_the_windows_pool():
+    """A block fit moves the profile, not the change test: the same statistic as without blocks."""
+    rng = np.random.default_rng(14)
+    windows = [fake_fit(rng=rng) for _ in range(4)]
+    blocks = Accumulator(plain_config(block_s=300.0))
+    plain = Accumulator(plain_config())
+    feed(blocks, windows[:3])
+    feed(plain, windows[:3])
+    # a block fit far from its windows and narrow (2x the gains, a tenth of their sigma)
+    far = dict(TRUTH, K_p=2 * TRUTH['K_p'], K_c=2 * TRUTH['K_c'])
+    assert blocks.add_block(fake_fit(far, scale=0.1), *blocks.block_due())
+    assert blocks.profile.values['K_p'] == pytest.approx(2 * TRUTH['K_p'], rel=0.05)
+    with_blocks = feed(blocks, windows[3:], t0=90.0)[0]
+    without = feed(plain, windows[3:], t0=90.0)[0]
+    assert with_blocks.tested and not with_blocks.exceeded
+    assert with_blocks.statistic == pytest.approx(without.statistic, rel=1e-12)
+    assert with_blocks.dof == without.dof
