@@ -99,9 +99,11 @@ the test conservative (``C_w + I^-1`` overstates ``var(d)``).  A change is
 announced after :attr:`AccumulatorConfig.consecutive` consecutive
 exceedances (which can only lower the false-alarm rate below ``alpha`` per
 hop), or at once by one window whose p-value is below
-:attr:`AccumulatorConfig.strong_alpha` (``alpha**2`` by default: a window
-that differs that much is the new driver, and waiting for a second costs a
-hop).  An exceeding window is never pooled.
+:attr:`AccumulatorConfig.strong_alpha` (1e-8: a window that differs that
+much is the new driver, and waiting for a second costs a hop; the windows'
+tails are heavier than chi-square -- measured on 3,147 tests of one
+driver, p < 1e-3 in 0.57 % of them, p < 1e-6 in 3, p < 1e-8 in 1 -- so
+the per-hop rates are those measured, not the nominal ones).  An exceeding window is never pooled.
 
 Calibration (:attr:`AccumulatorConfig.calibrate`).  The test is only as
 honest as the windows' stated errors, and a pool of block fits is honest
@@ -382,10 +384,9 @@ class AccumulatorConfig:
         simulated drives: T_I, T_L 10 % off for one driver in all of its 30 s
         windows; package README).  It does not enter the change test (a
         common error cancels in a window's difference from the pool).
-    strong_alpha : float or None
+    strong_alpha : float
         A single window whose test's p-value is below this announces a change
-        at once (``None``: ``alpha ** 2``; 0: never -- always
-        :attr:`consecutive` exceedances).
+        at once (0: never -- always :attr:`consecutive` exceedances).
     calibrate : bool
         Scale the change test by the stint's own scatter (module docstring,
         "Calibration").
@@ -410,7 +411,7 @@ class AccumulatorConfig:
     count_unexplained: bool = True
     linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p')
     systematic: float = 0.05
-    strong_alpha: Optional[float] = None
+    strong_alpha: float = 1e-8
     calibrate: bool = True
     calibration_tests: int = 6
     block_s: float = 0.0
@@ -430,9 +431,8 @@ class AccumulatorConfig:
             raise ValueError('min_windows_for_test must be at least 1')
         if not float(self.systematic) >= 0:
             raise ValueError(f'systematic must not be negative, got {self.systematic!r}')
-        if self.strong_alpha is not None and not 0.0 <= float(self.strong_alpha) < 1.0:
-            raise ValueError(f'strong_alpha must be in [0, 1) or None, got '
-                             f'{self.strong_alpha!r}')
+        if not 0.0 <= float(self.strong_alpha) < 1.0:
+            raise ValueError(f'strong_alpha must be in [0, 1), got {self.strong_alpha!r}')
         if int(self.calibration_tests) < 1:
             raise ValueError('calibration_tests must be at least 1')
         block = float(self.block_s)
@@ -442,8 +442,6 @@ class AccumulatorConfig:
     @property
     def strong(self) -> float:
         """Return the p-value below which one window announces a change (0: never)."""
-        if self.strong_alpha is None:
-            return float(self.alpha) ** 2
         return float(self.strong_alpha)
 
     @property

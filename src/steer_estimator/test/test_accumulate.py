@@ -408,16 +408,16 @@ def test_a_gap_starts_a_new_block_and_a_change_empties_it():
 
 
 def test_a_window_far_from_the_pool_announces_a_change_at_once():
-    """p below strong_alpha (alpha**2 by default): one window announces; 0: two are needed."""
+    """p below strong_alpha (1e-8 by default): one window announces; 0: two are needed."""
     rng = np.random.default_rng(11)
     other = dict(TRUTH, K_p=4.0, K_c=30.0, T_I=0.3, T_L=1.0)
-    assert AccumulatorConfig().strong == pytest.approx(1e-6)
+    assert AccumulatorConfig().strong == pytest.approx(1e-8)
     assert AccumulatorConfig(strong_alpha=0.0).strong == 0.0
-    for strong_alpha, first_change in ((None, 0), (0.0, 1)):
+    for strong_alpha, first_change in ((1e-8, 0), (0.0, 1)):
         accumulator = Accumulator(plain_config(strong_alpha=strong_alpha))
         feed(accumulator, [fake_fit(rng=rng) for _ in range(6)])
         updates = feed(accumulator, [fake_fit(other, rng=rng) for _ in range(2)], t0=180.0)
-        assert updates[0].p_value < 1e-6
+        assert updates[0].p_value < 1e-8
         assert [u.change for u in updates].index(True) == first_change
     with pytest.raises(ValueError):
         AccumulatorConfig(strong_alpha=1.0)
