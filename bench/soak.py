@@ -21,12 +21,18 @@ Every ``--sample-every`` simulated seconds and at the end it samples:
   the four signals at the estimator and the three the controller takes, the
   assist torque at the simulator, the profiles at the controller and the
   monitor, the ground truths at the monitor;
-* the fits: latency (``fit_wall_time`` of each published profile) p50/p99
-  over the last ``--latency-window`` simulated seconds, fits done, rejected,
-  failed, skipped hops, and the controller's counters.
+* the fits: latency (``fit_wall_time`` of each window's own fit, on
+  ``driver_profile/window``) p50/p99 over the last ``--latency-window``
+  simulated seconds, fits done, rejected, failed, skipped hops, and the
+  controller's counters;
+* the accumulation (``--accumulate``, the estimator's default, as here): the
+  accumulated profiles on ``driver_profile`` (which the controller takes),
+  the driver changes detected against the switches, the block fits
+  (``--block-s``) and the wall time of pooling each hop.
 
 Output (``--out``, default ``out/soak/``): ``samples.csv`` (the time series),
-``profiles.csv`` (one row per published profile), ``summary.json``
+``profiles.csv`` (one row per profile on ``driver_profile``), ``windows.csv``
+(one per window fit on ``driver_profile/window``), ``summary.json``
 (conditions, totals, per-topic table, memory slope), and the figures
 ``soak_memory.png`` (RSS over simulated time, the fitted slope after the
 warm-up in MB per simulated hour), ``soak_latency.png`` and
@@ -48,6 +54,7 @@ Usage::
     .venv/bin/python bench/soak.py                  # 2 h simulated, batch 4 (about 35 min)
     .venv/bin/python bench/soak.py --quick          # 6 min simulated, switches every 2 min
     .venv/bin/python bench/soak.py --lockstep --hours 0.5 --out out/soak-lockstep
+    .venv/bin/python bench/soak.py --hours 0.5 --block-s 240 --out out/soak-blocks
 """
 
 from __future__ import annotations
@@ -127,6 +134,15 @@ def _parser() -> argparse.ArgumentParser:
                         help='estimator window_s (60, as steer-demo --control)')
     parser.add_argument('--hop', type=float, default=10.0,
                         help='estimator hop_s (10, as steer-demo --control)')
+    parser.add_argument('--accumulate', action=argparse.BooleanOptionalAction, default=True,
+                        help='the estimator\'s accumulate: driver_profile (the controller\'s '
+                             'input) carries the current driver\'s accumulated profile '
+                             '(default, the estimator\'s default); --no-accumulate: each '
+                             'window\'s own fit')
+    parser.add_argument('--block-s', type=float, default=0.0,
+                        help='the estimator\'s block_s: with --accumulate, contiguous pooled '
+                             'windows refitted as one window of up to this many seconds (0: '
+                             'off, its default)')
     parser.add_argument('--fit-isolation', choices=('process', 'thread'), default='process',
                         help='the estimator\'s fit_isolation: process (its default: fits in a '
                              'child process) or thread (fits share this process\'s GIL with '
@@ -254,9 +270,19 @@ class SoakResult:
     series : Series
         One row per sample (see :func:`run_soak` for the columns).
     profiles : Series
-        One row per published profile the monitor received: ``t`` (window
-        end, simulated s), ``fit_wall_time`` [s], ``global`` (1/0),
-        ``vaf_torque`` [%], ``wall`` (arrival, s since the start).
+        One row per profile the monitor received on ``driver_profile``: ``t``
+        (window end, simulated s), ``fit_wall_time`` [s] (an accumulated
+        profile: of the window fit it was published with, or the last
+        accepted one after a refused window), ``global`` (1/0),
+        ``vaf_torque`` [%], ``wall`` (arrival, s since the start),
+        ``accumulated`` (1: kind ``accumulated``), ``since_s`` (seconds of
+        the driver's data), ``windows_pooled``, ``change`` (1: the first
+        profile after a detected driver change).
+    windows : Series
+        One row per window fit on ``driver_profile/window``: ``t``,
+        ``fit_wall_time``, ``global``, ``vaf_torque``, ``wall``, ``change``
+        (1: a driver change was detected at this window), ``statistic`` and
+        ``threshold`` (its change test; NaN when not tested).
     topics : list of dict
         Per topic and subscriber: ``topic``, ``subscriber``, ``published``,
         ``received``, ``lost`` (at the end, after the queues drained).
@@ -264,6 +290,10 @@ class SoakResult:
         The nodes' final counters.
     switches : list of (float, str)
         Simulated time and driver of every switch done.
+    changes : list of float
+        Simulated time at which the monitor saw the estimator's
+        ``driver_changes`` grow (checked every :data:`CHECK_PERIOD` of wall
+        time: the change's window end plus its fit, at most a check later).
     conditions : dict
         Parameters, machine, load average at the start and the end.
     wall_time, sim_wall_time : float
@@ -276,11 +306,13 @@ class SoakResult:
     def __init__(self):
         self.series = Series()
         self.profiles = Series()
+        self.windows = Series()
         self.topics: List[dict] = []
         self.estimator: dict = {}
         self.controller: dict = {}
         self.simulator: dict = {}
         self.switches: List[tuple] = []
+        self.changes: List[float] = []
         self.conditions: dict = {}
         self.wall_time = 0.0
         self.sim_wall_time = 0.0
@@ -365,8 +397,12 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
         ``skipped_windows``, ``late``, ``evicted``, ``gaps``, the controller's
         ``ctl_samples``, ``ctl_late``, ``ctl_dropped_pending``,
         ``ctl_profiles_accepted``, ``ctl_profiles_refused``, ``ctl_limited``,
-        ``lockstep_timeouts``, ``profiles_received``, ``fit_p50``, ``fit_p99``,
-        ``fit_max`` [s] (over ``latency_window_s``).
+        ``lockstep_timeouts``, ``profiles_received``, ``windows_received``
+        (window fits on ``driver_profile/window``), ``fit_p50``, ``fit_p99``,
+        ``fit_max`` [s] (over ``latency_window_s``, of the window fits), and
+        with ``accumulate`` ``driver_changes``, ``block_fits``,
+        ``pool_wall_s`` (the estimator's total wall time of pooling, block
+        fits included).
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -375,7 +411,8 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
     from steer_common.qos import PROFILE_QOS, SIGNAL_DEPTH
     from steer_controller.controller_node import ControllerNode
     from steer_estimator.estimator_node import (EstimatorNode, GROUND_TRUTH_TOPIC,
-                                                PROFILE_TOPIC, SIGNAL_TOPICS)
+                                                PROFILE_TOPIC, SIGNAL_TOPICS,
+                                                WINDOW_PROFILE_TOPIC)
     from steer_msgs.msg import DriverProfile
     from steer_sim.simulator_node import SimulatorNode
 
@@ -436,22 +473,38 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
         # no parameter services: fewer entities in every wait of the executor
         monitor = Node('soak_monitor', context=context, start_parameter_services=False)
         nodes.append(monitor)
-        counts = {'profiles': 0, 'truths': 0}
+        counts = {'profiles': 0, 'truths': 0, 'windows': 0}
         profiles = result.profiles
+        windows = result.windows
         start = time.monotonic()
+
+        def fit_row(msg):
+            return {'t': msg.window_end.sec + msg.window_end.nanosec * 1e-9,
+                    'fit_wall_time': msg.fit_wall_time,
+                    'global': 1.0 if msg.fit_kind == DriverProfile.FIT_GLOBAL else 0.0,
+                    'vaf_torque': msg.vaf_torque, 'wall': time.monotonic() - start,
+                    'change': 1.0 if msg.driver_change else 0.0}
 
         def profile_cb(msg):
             counts['profiles'] += 1
-            profiles.append({
-                't': msg.window_end.sec + msg.window_end.nanosec * 1e-9,
-                'fit_wall_time': msg.fit_wall_time,
-                'global': 1.0 if msg.fit_kind == DriverProfile.FIT_GLOBAL else 0.0,
-                'vaf_torque': msg.vaf_torque, 'wall': time.monotonic() - start})
+            row = fit_row(msg)
+            row.update(accumulated=1.0 if msg.kind == DriverProfile.KIND_ACCUMULATED else 0.0,
+                       since_s=msg.accumulated_s, windows_pooled=msg.accumulated_windows)
+            profiles.append(row)
+
+        def window_cb(msg):
+            counts['windows'] += 1
+            row = fit_row(msg)
+            tested = msg.change_dof > 0
+            row.update(statistic=msg.change_statistic if tested else math.nan,
+                       threshold=msg.change_threshold if tested else math.nan)
+            windows.append(row)
 
         def truth_cb(msg):
             counts['truths'] += 1
 
         monitor.create_subscription(DriverProfile, PROFILE_TOPIC, profile_cb, PROFILE_QOS)
+        monitor.create_subscription(DriverProfile, WINDOW_PROFILE_TOPIC, window_cb, PROFILE_QOS)
         monitor.create_subscription(DriverProfile, GROUND_TRUTH_TOPIC, truth_cb, PROFILE_QOS)
 
         state = {'next_sample': 0.0, 'switch_index': 1, 'backlog_max': 0.0,
@@ -493,6 +546,9 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
                       sim['assist_messages']),
                      (PROFILE_TOPIC, 'controller', est['published'], ctl['profiles_received']),
                      (PROFILE_TOPIC, 'soak_monitor', est['published'], counts['profiles']),
+                     # every accepted window's own fit (fits done, less the rejected ones)
+                     (WINDOW_PROFILE_TOPIC, 'soak_monitor',
+                      est['fits_done'] - est['fits_rejected'], counts['windows']),
                      (GROUND_TRUTH_TOPIC, 'soak_monitor', sim['truths_published'],
                       counts['truths'])]
             return rows
@@ -502,8 +558,8 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
             times = os.times()
             now = time.monotonic() - start
             t = sim['sim_time_s']
-            recent = [w for tp, w in zip(profiles.columns.get('t', ()),
-                                         profiles.columns.get('fit_wall_time', ()))
+            recent = [w for tp, w in zip(windows.columns.get('t', ()),
+                                         windows.columns.get('fit_wall_time', ()))
                       if tp > t - latency_window_s]
             row = {'t_sim': t, 't_sim_h': t / 3600.0, 'wall': now,
                    'rss_mb': status['rss_mb'], 'hwm_mb': status['hwm_mb'],
@@ -542,6 +598,10 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
             row['pace_changes'] = state['pace_changes']
             row['ctl_idle_steps'] = ctl['idle_steps']
             row['profiles_received'] = counts['profiles']
+            row['windows_received'] = counts['windows']
+            row['driver_changes'] = est.get('driver_changes', 0)
+            row['block_fits'] = est.get('block_fits', 0)
+            row['pool_wall_s'] = est.get('pool_wall_s', math.nan)
             row['fit_p50'] = percentile(recent, 50)
             row['fit_p99'] = percentile(recent, 99)
             row['fit_max'] = max(recent) if recent else math.nan
@@ -554,6 +614,8 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
 
         def check():
             sim, est, ctl = snapshot_counts()
+            for _ in range(est.get('driver_changes', 0) - len(result.changes)):
+                result.changes.append(sim['sim_time_s'])
             waiting = max(backlogs(sim, est, ctl).values())
             state['backlog_max'] = max(state['backlog_max'], waiting)
             state['pending_max'] = max(state['pending_max'], ctl['pending'])
@@ -683,7 +745,10 @@ def summarize(result: SoakResult, warmup_s: float) -> dict:
     floor_slope = fit_slope([v[0] for v in floors.values()], [v[1] for v in floors.values()])
     blocks = series['py_blocks']
     block_slope = fit_slope([t_h[i] for i in after], [blocks[i] for i in after])
-    latencies = result.profiles['fit_wall_time'] if result.profiles.rows else []
+    # the window fits' latency (an older run without windows.csv: its profiles', which were
+    # the window fits before accumulate was the estimator's default)
+    fits_series = result.windows if result.windows.rows else result.profiles
+    latencies = fits_series['fit_wall_time'] if fits_series.rows else []
 
     def at(i, name):
         return series[name][i]
@@ -730,6 +795,7 @@ def summarize(result: SoakResult, warmup_s: float) -> dict:
             'samples', 'assist_messages', 'assist_expirations', 'lockstep_timeouts',
             'truths_published')},
         'switches': len(result.switches),
+        'accumulation': accumulation_summary(result),
         'topics': result.topics,
         'lost_total': result.lost,
         'load_average': {'start': result.conditions.get('load_start'),
@@ -740,6 +806,51 @@ def summarize(result: SoakResult, warmup_s: float) -> dict:
         'cpu_s': at(-1, 'cpu_s') - at(0, 'cpu_s'),
     }
     return summary
+
+
+#: A change detected up to this long after a switch [simulated s] is that switch's.
+DETECTION_HORIZON_S = 120.0
+
+
+def accumulation_summary(result: SoakResult) -> dict:
+    """Return what the accumulation did: profiles, detected changes against the switches, cost.
+
+    Returns
+    -------
+    dict
+        ``accumulate`` (the estimator's parameter), ``block_s``,
+        ``accumulated_profiles`` (kind ``accumulated`` on ``driver_profile``),
+        ``window_profiles`` (on ``driver_profile/window``), ``driver_changes``
+        (the estimator's count), ``changes_at`` (:attr:`SoakResult.changes`:
+        when each was announced, simulated s), ``detected`` (per switch: its
+        time, driver and the delay [s] of the first change within
+        :data:`DETECTION_HORIZON_S` after it, or None), ``false_changes``
+        (the changes not within that horizon after a switch),
+        ``block_fits``, ``pool_wall_s`` (total) with ``pool_wall_per_hop_ms``
+        (over the fitted windows) and ``pool_wall_max_s``.
+    """
+    est = result.estimator
+    parameters = result.conditions.get('estimator_parameters', {})
+    accumulate = bool(parameters.get('accumulate', True))
+    profiles, windows = result.profiles, result.windows
+    kinds = profiles.columns.get('accumulated', ())
+    changes = list(result.changes)
+    detected, claimed = [], set()
+    for time_s, driver in result.switches:
+        after = [t for t in changes if time_s <= t < time_s + DETECTION_HORIZON_S]
+        detected.append({'switch_s': time_s, 'driver': driver,
+                         'delay_s': after[0] - time_s if after else None})
+        claimed.update(after)
+    hops = est.get('windows') or 0
+    pool = est.get('pool_wall_s')
+    return {'accumulate': accumulate, 'block_s': float(parameters.get('block_s', 0.0)),
+            'accumulated_profiles': int(sum(1 for k in kinds if k == 1.0)),
+            'window_profiles': windows.rows, 'driver_changes': est.get('driver_changes'),
+            'changes_at': changes, 'detected': detected,
+            'false_changes': [t for t in changes if t not in claimed],
+            'block_fits': est.get('block_fits'), 'pool_wall_s': pool,
+            'pool_wall_per_hop_ms': 1e3 * pool / hops if pool is not None and hops else None,
+            'pool_wall_max_s': est.get('pool_wall_max_s')}
 
 
 def _fit_process_rss(series: Series) -> dict:
@@ -811,7 +922,8 @@ def report_lines(result: SoakResult, summary: dict) -> List[str]:
         f'published, {fits["fits_rejected"]} rejected, {fits["fit_errors"]} failed; '
         f'{fits["global_fits"]} global, {fits["warm_start_fits"]} warm starts',
         f'  fit latency: p50 {lat["p50"]:.3f} s, p99 {lat["p99"]:.3f} s, max '
-        f'{lat["max"]:.3f} s ({lat["count"]} profiles)',
+        f'{lat["max"]:.3f} s ({lat["count"]} window fits)',
+    ] + _accumulation_lines(summary.get('accumulation')) + [
         f'  controller: {summary["controller"]["samples"]} samples, '
         f'{summary["controller"]["profiles_accepted"]} profiles accepted, '
         f'{summary["controller"]["profiles_refused"]} refused, '
@@ -826,6 +938,29 @@ def report_lines(result: SoakResult, summary: dict) -> List[str]:
     return lines
 
 
+def _accumulation_lines(acc: Optional[dict]) -> List[str]:
+    """Return the report's lines about the accumulation (none when it was off)."""
+    if not acc or not acc['accumulate']:
+        return ['  accumulate off: driver_profile carried the window fits']
+    found = [d for d in acc['detected'] if d['delay_s'] is not None]
+    delays = ', '.join(f'{d["delay_s"]:.0f} s' if d['delay_s'] is not None else 'missed'
+                       for d in acc['detected'])
+    per_hop = acc['pool_wall_per_hop_ms']
+    cost = (f'pooling {per_hop:.1f} ms per fitted window on average, the longest hop '
+            f'{acc["pool_wall_max_s"] * 1e3:.1f} ms' if per_hop is not None else
+            'pooling cost not reported')
+    return [
+        f'  accumulate on (block_s {acc["block_s"]:g} s): {acc["accumulated_profiles"]} '
+        f'accumulated profiles on driver_profile, {acc["window_profiles"]} window fits on '
+        f'driver_profile/window; {cost}; {acc["block_fits"]} block fits',
+        f'  driver changes: {acc["driver_changes"]} detected; {len(found)} of '
+        f'{len(acc["detected"])} switches within {DETECTION_HORIZON_S:g} s (announced '
+        f'{delays or "none"}); {len(acc["false_changes"])} elsewhere'
+        + (f' (at {", ".join(f"{t:.0f}" for t in acc["false_changes"])} s)'
+           if acc['false_changes'] else ''),
+    ]
+
+
 def write_outputs(result: SoakResult, summary: dict, out: str, plots: bool = True) -> List[str]:
     """Write the CSVs, ``summary.json``, the figures (and ``tracemalloc.txt``); return paths."""
     os.makedirs(out, exist_ok=True)
@@ -836,10 +971,14 @@ def write_outputs(result: SoakResult, summary: dict, out: str, plots: bool = Tru
     path = os.path.join(out, 'profiles.csv')
     result.profiles.write_csv(path)
     paths.append(path)
+    path = os.path.join(out, 'windows.csv')
+    result.windows.write_csv(path)
+    paths.append(path)
     path = os.path.join(out, 'summary.json')
     with open(path, 'w') as handle:
         json.dump({'conditions': result.conditions, 'summary': summary,
-                   'switches': result.switches, 'estimator': result.estimator,
+                   'switches': result.switches, 'changes': result.changes,
+                   'estimator': result.estimator,
                    'controller': result.controller, 'simulator': result.simulator},
                   handle, indent=1, default=str)
     paths.append(path)
@@ -915,10 +1054,11 @@ def plot(result: SoakResult, summary: dict, out: str) -> List[str]:
 
     # fit latency
     fig, ax = plt.subplots(figsize=(8, 3.8))
-    if result.profiles.rows:
-        pt = [t / 3600.0 for t in result.profiles['t']]
-        ax.plot(pt, result.profiles['fit_wall_time'], '.', ms=2, color='tab:gray', alpha=0.5,
-                label='each published profile')
+    fits_series = result.windows if result.windows.rows else result.profiles
+    if fits_series.rows:
+        pt = [t / 3600.0 for t in fits_series['t']]
+        ax.plot(pt, fits_series['fit_wall_time'], '.', ms=2, color='tab:gray', alpha=0.5,
+                label='each window fit')
     ax.plot(t_h, series['fit_p50'], '-', color='tab:blue',
             label=f'p50 over {c["latency_window_s"] / 60:g} min')
     ax.plot(t_h, series['fit_p99'], '-', color='tab:red',
@@ -988,10 +1128,13 @@ def load_result(out: str) -> SoakResult:
     result = SoakResult()
     result.series = read_csv(os.path.join(out, 'samples.csv'))
     result.profiles = read_csv(os.path.join(out, 'profiles.csv'))
+    if os.path.exists(os.path.join(out, 'windows.csv')):    # runs before 2026-12-21 had none
+        result.windows = read_csv(os.path.join(out, 'windows.csv'))
     with open(os.path.join(out, 'summary.json')) as handle:
         saved = json.load(handle)
     result.conditions = saved['conditions']
     result.switches = [tuple(item) for item in saved['switches']]
+    result.changes = list(saved.get('changes', ()))
     result.estimator = saved['estimator']
     result.controller = saved['controller']
     result.simulator = saved['simulator']
@@ -1049,7 +1192,10 @@ def main(argv: Optional[list] = None) -> int:
     mode = 'lockstep' if args.lockstep else f'batch_size {args.batch_size} ({args.pace})'
     print(f'soak.py: {hours:g} h simulated, a switch every {switch_every:g} s through '
           f'{", ".join(DRIVERS)}, {mode}, remnant {args.remnant:g} N m, estimator window '
-          f'{args.window:g} s hop {args.hop:g} s, fits in a {args.fit_isolation}, controller '
+          f'{args.window:g} s hop {args.hop:g} s, '
+          + (f'accumulating (block_s {args.block_s:g} s)' if args.accumulate else
+             'window fits only (--no-accumulate)')
+          + f', fits in a {args.fit_isolation}, controller '
           f'shared (authority {args.authority:g}); samples every {sample_every:g} s to '
           f'{args.out}/; load average {os.getloadavg()[0]:.2f}', flush=True)
 
@@ -1071,6 +1217,8 @@ def main(argv: Optional[list] = None) -> int:
                             lockstep=args.lockstep, authority=args.authority,
                             remnant=args.remnant, scenario=args.scenario, seed=args.seed,
                             estimator_parameters={'window_s': args.window, 'hop_s': args.hop,
+                                                  'accumulate': bool(args.accumulate),
+                                                  'block_s': float(args.block_s),
                                                   'fit_isolation': args.fit_isolation},
                             trace_malloc=args.tracemalloc, context=ctx, on_sample=on_sample,
                             log_level=LoggingSeverity.WARN, timeout=timeout)

@@ -19,7 +19,7 @@ estimator:
     fit_strategy: auto            # auto, global or warm_start
     refit_vaf_drop: 5.0
     refit_residual_ratio: 10.0
-    accumulate: false             # publish the accumulated profile of the current driver
+    accumulate: true              # driver_profile: the current driver's accumulated profile (false: each window's fit)
     forgetting_s: 0.0             # its forgetting time constant [s]; 0 = none
     change_alpha: 0.001           # false-alarm probability of one driver-change test
     change_consecutive: 2         # inconsistent windows in a row that announce a change

@@ -5,7 +5,9 @@
         profile:=fit.json
 
 The loop of ``steer-demo --control``: the human drives; the estimator
-publishes ``driver_profile``; the controller takes each profile and adds its
+publishes ``driver_profile`` (the current driver's accumulated profile, its
+``accumulate`` default; each window's own fit on ``driver_profile/window``);
+the controller takes each profile and adds its
 assist torque (``steering/assist_torque``) to the column, in shared mode by
 default (``authority`` x its torque).  Hands off and automated at run time::
 

@@ -6,7 +6,9 @@
 The same loop as ``steer-demo`` (which runs both nodes in one process, here
 where ``ros2 launch`` is not available).  As fast as possible
 (``realtime_factor:=0.0``) the simulator publishes ``/clock`` and both nodes
-use it.
+use it.  The estimator keeps its ``accumulate`` default: ``driver_profile``
+carries the current driver's accumulated profile, ``driver_profile/window``
+each window's own fit.
 """
 
 from launch import LaunchDescription

@@ -38,12 +38,13 @@ TOPICS = {
     'heading_error_topic': ('vehicle/heading_error', 'heading error [rad] (optional input)'),
     'lateral_acceleration_topic': ('vehicle/lateral_acceleration',
                                    'lateral acceleration [m/s^2] (optional input)'),
-    'profile_topic': ('driver_profile', "the estimator's steer_msgs/DriverProfile (output; "
-                                        "the controller's input)"),
+    'profile_topic': ('driver_profile', "the estimator's steer_msgs/DriverProfile: the "
+                                        "current driver's accumulated profile (accumulate, "
+                                        "the default; else each window's fit) (output; the "
+                                        "controller's input)"),
     'profile_window_topic': ('driver_profile/window',
                              "the estimator's own fit of each accepted window, "
-                             "steer_msgs/DriverProfile (output; with accumulate, profile_topic "
-                             "carries the accumulated profile)"),
+                             "steer_msgs/DriverProfile (output)"),
     'status_topic': ('estimator/status', "the estimator's steer_msgs/EstimatorStatus (output)"),
     'assist_topic': ('steering/assist_torque', "the controller's assist torque [N m] (output)"),
 }

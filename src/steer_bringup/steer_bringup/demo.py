@@ -125,7 +125,8 @@ class LoopResult:
     """What a loop run produced (the monitor's records)."""
 
     def __init__(self):
-        self.profiles: List[dict] = []     # one per profile on driver_profile
+        self.profiles: List[dict] = []     # one per profile on driver_profile (accumulate,
+        #                                    the estimator's default: the accumulated ones)
         self.windows: List[dict] = []      # accumulate: window fits (driver_profile/window)
         self.truths: List[dict] = []       # ground-truth changes
         self.counters: dict = {}
@@ -320,7 +321,7 @@ def run_loop(*, duration: float = 150.0, scenario: str = 'mixed-road', driver: s
         monitor.create_subscription(DriverProfile, PROFILE_TOPIC,
                                     keep_profiles(result.profiles, on_profile), PROFILE_QOS)
         monitor.create_subscription(DriverProfile, GROUND_TRUTH_TOPIC, truth_cb, PROFILE_QOS)
-        if overrides.get('accumulate'):
+        if estimator.get_parameter('accumulate').value:     # its default
             monitor.create_subscription(DriverProfile, WINDOW_PROFILE_TOPIC,
                                         keep_profiles(result.windows, on_window), PROFILE_QOS)
         executor = SingleThreadedExecutor(context=context)
@@ -863,7 +864,8 @@ def _main_control(args) -> int:
     parameters = {'window_s': window, 'hop_s': hop, 'output': args.output,
                   'method': args.method, 'population': args.population,
                   'generations': args.generations, 'seed': args.fit_seed,
-                  'min_vaf': args.min_vaf, 'fit_isolation': args.fit_isolation}
+                  'min_vaf': args.min_vaf, 'fit_isolation': args.fit_isolation,
+                  'accumulate': bool(args.accumulate)}
     result, code = _run_until_stopped(lambda: run_control_loop(
         duration=args.duration, scenario=args.scenario, driver=args.driver,
         remnant=args.remnant, seed=args.seed, authority=args.authority, shared_s=args.shared,

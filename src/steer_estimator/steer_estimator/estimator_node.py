@@ -28,22 +28,24 @@ Subscribed
 Published
 ---------
 ``driver_profile``
-    ``steer_msgs/DriverProfile`` (source ``estimate``).  ``accumulate`` off
-    (the default): kind ``window``, for every window whose fit passes the
-    excitation check, ``min_vaf`` and -- closed-loop method -- the engine's
-    refusals (not closed-loop stable, innovations far from white, the driver
-    not determined by the window).  ``accumulate`` on: kind ``accumulated``,
-    the pooled profile of the current driver at every hop that has one --
-    also after a refused window, which does not unpublish it -- and nothing
-    from a driver change until the new driver's first pooled window (whose
-    profile has ``driver_change`` true).  QoS
-    :data:`steer_common.qos.PROFILE_QOS` (reliable, transient local, depth 10).
+    ``steer_msgs/DriverProfile`` (source ``estimate``).  ``accumulate`` on
+    (the default): kind ``accumulated``, the pooled profile of the current
+    driver at every hop that has one -- also after a refused window, which
+    does not unpublish it -- and nothing from a driver change until the new
+    driver's first pooled window (whose profile has ``driver_change`` true);
+    nothing either before the first accepted window.  ``accumulate`` off:
+    kind ``window``, for every window whose fit passes the excitation check,
+    ``min_vaf`` and -- closed-loop method -- the engine's refusals (not
+    closed-loop stable, innovations far from white, the driver not
+    determined by the window).  QoS :data:`steer_common.qos.PROFILE_QOS`
+    (reliable, transient local, depth 10).
 ``driver_profile/window``
     ``steer_msgs/DriverProfile`` of kind ``window``: every accepted window's
-    own fit (what ``driver_profile`` carries without ``accumulate``; with it,
-    also this window's change test and ``driver_change``), whatever
-    ``accumulate`` says.  Refused windows are not published (their reason is
-    in ``estimator/status``).  QoS :data:`steer_common.qos.PROFILE_QOS`.
+    own fit (with ``accumulate``, also this window's change test and
+    ``driver_change``; without it, the same profiles as ``driver_profile``),
+    whatever ``accumulate`` says.  Refused windows are not published (their
+    reason is in ``estimator/status``).  QoS
+    :data:`steer_common.qos.PROFILE_QOS`.
 ``estimator/status``
     ``steer_msgs/EstimatorStatus`` on every state change and with the
     diagnostics; QoS :data:`steer_common.qos.PROFILE_QOS`.  Its ``message``
@@ -187,8 +189,8 @@ _PARAMETERS = {
                    'publish on driver_profile the accumulated profile of the current driver '
                    '(the non-overlapping windows since the driver took the wheel pooled by '
                    'their information, steer_estimator.accumulate; also after a refused '
-                   'window) instead of each window\'s own fit (on driver_profile/window '
-                   'either way); a driver change restarts it',
+                   'window; the default) instead of each window\'s own fit (false; on '
+                   'driver_profile/window either way); a driver change restarts it',
                    {}, True),
     'forgetting_s': (_D.forgetting_s,
                      'forgetting time constant of the accumulated profile [s]: information '

@@ -337,7 +337,11 @@ class OnlineConfig:
     accumulate : bool
         Pool the windows of the current driver (:mod:`steer_estimator.accumulate`):
         the published profile is the accumulated one (also after a refused
-        window), each window's own fit is still in :attr:`FitOutcome.profile`.
+        window), each window's own fit is still in :attr:`FitOutcome.profile`
+        (the ``estimator`` node's ``driver_profile/window``).  On by default
+        (the node, ``defaults.yaml``, ``steer-demo``, ``steer-track`` and
+        ``bench/soak.py`` all pool); ``False``: the published profile is each
+        window's own fit.
     forgetting_s : float
         Forgetting time constant of the pool [s]; 0: none.
     change_alpha : float
@@ -393,7 +397,7 @@ class OnlineConfig:
     fit_strategy: str = 'auto'
     refit_vaf_drop: float = 5.0
     refit_residual_ratio: float = 10.0
-    accumulate: bool = False
+    accumulate: bool = True
     forgetting_s: float = 0.0
     change_alpha: float = 1e-3
     change_consecutive: int = 2
@@ -990,6 +994,8 @@ class OnlineEstimator:
                                              'global_refits', 'callback_errors',
                                              'basin_replaced', 'profile_widened',
                                              'block_fits')}
+        # wall time [s] of giving the windows to the pool (block fits included): total, max
+        self._pool_wall = [0.0, 0.0]
         self._last_error = ''
         self._last = _FitRecord()
         self._state = 'waiting'
@@ -1274,6 +1280,19 @@ class OnlineEstimator:
         """
         if self.accumulator is None:
             return None, None
+        started = time.perf_counter()
+        try:
+            return self._pool(window, result, reason, record)
+        finally:
+            wall = time.perf_counter() - started
+            with self._lock:
+                self._pool_wall[0] += wall
+                self._pool_wall[1] = max(self._pool_wall[1], wall)
+
+    def _pool(self, window: Window, result: Optional[FitResult], reason: Optional[str],
+              record: Optional[ProfileRecord]
+              ) -> Tuple[HopUpdate, Optional[ProfileRecord]]:
+        """Do :meth:`_accumulate`'s work (the accumulator is on)."""
         with self._lock:
             hop = self.accumulator.add(result, window.start_ns * 1e-9, window.end_ns * 1e-9,
                                        reason)
@@ -1618,7 +1637,10 @@ class OnlineEstimator:
 
         Also the buffer: ``buffered_samples`` (complete rows held) of
         ``buffer_capacity`` steps, and ``fitting`` (a fit is running); with
-        ``accumulate``, ``driver_changes`` (changes announced).
+        ``accumulate``, ``driver_changes`` (changes announced), ``block_fits``
+        and the wall time of giving the windows to the pool, block fits
+        included: ``pool_wall_s`` (total) and ``pool_wall_max_s`` (the
+        longest hop) [s].
         """
         with self._lock:
             result = self.window.stats.as_dict()
@@ -1636,7 +1658,10 @@ class OnlineEstimator:
                           callback_errors=counts['callback_errors'], state=self._state,
                           last_message=self._last.message)
             if self.accumulator is not None:
-                result['driver_changes'] = int(self.accumulator.changes)
+                result.update(driver_changes=int(self.accumulator.changes),
+                              block_fits=counts['block_fits'],
+                              pool_wall_s=float(self._pool_wall[0]),
+                              pool_wall_max_s=float(self._pool_wall[1]))
             return result
 
     def received_samples(self) -> Dict[str, int]:
