@@ -824,8 +824,9 @@ def accumulation_summary(result: SoakResult) -> dict:
         (the estimator's count), ``changes_at`` (:attr:`SoakResult.changes`:
         when each was announced, simulated s), ``detected`` (per switch: its
         time, driver and the delay [s] of the first change within
-        :data:`DETECTION_HORIZON_S` after it, or None), ``false_changes``
-        (the changes not within that horizon after a switch),
+        :data:`DETECTION_HORIZON_S` after it and before the next switch, or
+        None), ``false_changes`` (the changes not within that horizon after
+        the latest switch before them),
         ``block_fits``, ``pool_wall_s`` (total) with ``pool_wall_per_hop_ms``
         (over the fitted windows) and ``pool_wall_max_s``.
     """
@@ -835,12 +836,17 @@ def accumulation_summary(result: SoakResult) -> dict:
     profiles, windows = result.profiles, result.windows
     kinds = profiles.columns.get('accumulated', ())
     changes = list(result.changes)
-    detected, claimed = [], set()
-    for time_s, driver in result.switches:
-        after = [t for t in changes if time_s <= t < time_s + DETECTION_HORIZON_S]
-        detected.append({'switch_s': time_s, 'driver': driver,
-                         'delay_s': after[0] - time_s if after else None})
-        claimed.update(after)
+    switch_times = [time_s for time_s, _ in result.switches]
+    # each change is the latest switch's before it, if within the horizon; else a false one
+    owner = {}
+    for t in changes:
+        before = [s for s in switch_times if s <= t]
+        if before and t - before[-1] < DETECTION_HORIZON_S:
+            owner.setdefault(before[-1], []).append(t)
+    claimed = {t for found in owner.values() for t in found}
+    detected = [{'switch_s': time_s, 'driver': driver,
+                 'delay_s': owner[time_s][0] - time_s if time_s in owner else None}
+                for time_s, driver in result.switches]
     hops = est.get('windows') or 0
     pool = est.get('pool_wall_s')
     return {'accumulate': accumulate, 'block_s': float(parameters.get('block_s', 0.0)),

@@ -258,10 +258,13 @@ def test_over_topics_shared_mode_takes_about_authority_of_the_humans_torque(cont
 
 
 def test_the_control_demo_learns_shares_and_then_steers(context):
-    # steer-demo --control, short: 20 s windows, remnant 10 % of the torque variance
+    # steer-demo --control, short: 20 s windows, remnant 10 % of the torque variance; the
+    # controller takes the accumulated profiles (accumulate, the estimator's default and
+    # steer-demo's), one every hop once a window is pooled
     from steer_bringup.demo import control_summary, run_control_loop
     result = run_control_loop(duration=70.0, remnant=0.1, seed=2, shared_s=15.0,
-                              estimator_parameters={'window_s': 20.0, 'hop_s': 5.0},
+                              estimator_parameters={'window_s': 20.0, 'hop_s': 5.0,
+                                                    'accumulate': True},
                               context=context, timeout=300.0)
     assert not result.timed_out
     assert result.shared_from is not None and result.automated_from is not None
@@ -281,5 +284,6 @@ def test_the_control_demo_learns_shares_and_then_steers(context):
                              np.mean(result.alone['torque'][shared] ** 2))
     assert 0.05 < help_share < 0.5
     assert result.controller_counters['profiles_refused'] == 0
+    assert result.profiles and all(p['profile_kind'] == 'accumulated' for p in result.profiles)
     lines = control_summary(result, 0.5)
     assert len(lines) == 3 and 'the help took' in lines[1]

@@ -209,9 +209,10 @@ def _replay_into_estimator(bag, parameters):
 @pytest.mark.serial        # replays in real time: a starved process loses best-effort samples
 def test_replay_into_the_estimator_gives_the_steer_fit_estimate():
     settings = {'population': 40, 'generations': 10, 'seed': 4}
+    # the window's own fit on driver_profile (accumulate, the default, would pool it)
     profile, counters = _replay_into_estimator(STEP1, dict(
         window_s=50.0, hop_s=50.0, method='thesis', model='full', output='both',
-        min_vaf=50.0, **settings))
+        min_vaf=50.0, accumulate=False, **settings))
     assert sum(counters['received'].values()) == 4 * 5000
     assert profile.sample_count == 5000 and profile.method == 'thesis'
     offline = estimate(load_input(STEP1), FitSettings(
@@ -235,7 +236,7 @@ def test_replay_of_a_closed_loop_drive_gives_the_closed_loop_estimate():
     # cybernetic model does not explain that driver (coloured innovations: the node
     # refuses such a window by default), so the refusal thresholds are lifted here.
     profile, counters = _replay_into_estimator(STEP2, dict(
-        window_s=60.0, hop_s=60.0, seed=2,
+        window_s=60.0, hop_s=60.0, seed=2, accumulate=False,
         engine_options='max_relative_std=1e9,max_std_inflation=100'))
     assert sum(counters['received'].values()) == 4 * 6000
     assert profile.method == 'closed-loop' and profile.identified_output == 'torque'

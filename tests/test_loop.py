@@ -5,11 +5,13 @@ driver on ``mixed-road`` with the simulator's realistic default remnant
 (0.2 N m, about 20 % of the torque variance) and wind gusts; the ``tight``
 driver takes the wheel at 60 s; 150 s simulated as fast as possible.  The
 estimator runs with its defaults (the closed-loop method, global fits that
-also start from the last estimate) on 60 s windows every 10 s.
+also start from the last estimate, ``accumulate`` on: ``driver_profile``
+carries the accumulated profile, ``driver_profile/window`` each window's
+fit) on 60 s windows every 10 s.
 
 What is checked is what the method promises on such data (measured, see
 ``src/steer_estimator/README.md``, "Accuracy against remnant"): every
-published profile of a window that one driver drove holds that driver
+published fit of a window that one driver drove holds that driver
 within three of its standard errors, the first one also within 15 %.  With
 remnant at 20 % a 60 s window determines the gains to about 5 to 15 % (one
 sigma, more for the tight driver, whose 10 ms delay is barely
@@ -31,7 +33,9 @@ pytestmark = pytest.mark.serial
 
 SWITCH_TIME = 60.0
 DURATION = 150.0
-ESTIMATOR = {'window_s': 60.0, 'hop_s': 10.0, 'seed': 0}
+#: accumulate is the estimator's default, stated: the window tests read driver_profile/window
+ESTIMATOR = {'window_s': 60.0, 'hop_s': 10.0, 'seed': 0, 'accumulate': True}
+HOP = ESTIMATOR['hop_s']
 QUANTITIES = {'G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L'}
 
 
@@ -69,10 +73,11 @@ def test_loop_runs_to_the_end_without_losing_samples(loop):
         assert counters[key] == 0, key
     assert [t['since'] for t in loop.truths] == [0.0, SWITCH_TIME]
     assert loop.profiles, 'no profile published'
+    assert loop.windows, 'no window fit published'
 
 
 def test_first_profile_holds_the_truth_within_its_uncertainty(loop):
-    first = loop.profiles[0]
+    first = loop.windows[0]
     assert first['kind'] == 'global'
     assert first['start'] == 0.0 and first['t'] == pytest.approx(59.99)
     errors = errors_against_truth(first, loop.truths)
@@ -84,7 +89,7 @@ def test_first_profile_holds_the_truth_within_its_uncertainty(loop):
 
 
 def test_every_single_driver_window_holds_its_driver(loop):
-    single = [p for p in loop.profiles
+    single = [p for p in loop.windows
               if p['t'] <= SWITCH_TIME or p['start'] >= SWITCH_TIME]
     after = [p for p in single if p['start'] >= SWITCH_TIME]
     assert after, 'no profile of a window after the switch'
@@ -92,3 +97,28 @@ def test_every_single_driver_window_holds_its_driver(loop):
     for profile in single:
         for name, (relative, z) in errors_against_truth(profile, loop.truths).items():
             assert abs(z) < 3.0, (profile['t'], name, relative, z)
+
+
+def test_driver_profile_carries_the_accumulated_profile_beside_the_window_fits(loop):
+    pooled, windows = loop.profiles, loop.windows
+    assert all(p['profile_kind'] == 'accumulated' for p in pooled), pooled
+    assert all(w['profile_kind'] == 'window' and w['windows_pooled'] == 1 for w in windows)
+    # the first pool is the first window's fit, published with it
+    first, window = pooled[0], windows[0]
+    assert first['t'] == window['t'] and first['windows_pooled'] == 1
+    assert first['accumulated_s'] == pytest.approx(60.0, abs=0.02)
+    for name, (value, std) in first['quantities'].items():
+        assert value == pytest.approx(window['quantities'][name][0], rel=1e-9), name
+    # then at hops of the grid (also after a refused window; none while a new driver's pool
+    # is empty), each of at least one window and of no more data than the stint has had;
+    # its window_end ('t') is the newest pooled window's end: the same after a refused one
+    ends = [p['t'] for p in pooled]
+    assert all(b >= a for a, b in zip(ends, ends[1:]))
+    for p in pooled:
+        assert (p['t'] - first['t']) / HOP == pytest.approx(round((p['t'] - first['t']) / HOP),
+                                                            abs=1e-6)
+        assert 60.0 - 0.02 <= p['accumulated_s'] <= p['t'] - p['start'] + 0.02, p
+    # until a change is detected the stint is the first driver's, from the start
+    stint = [p for p in pooled if not any(q['driver_change'] for q in pooled
+                                          if q['t'] <= p['t'])]
+    assert stint and all(p['start'] == 0.0 for p in stint)

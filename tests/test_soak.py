@@ -74,7 +74,8 @@ def run():
                 hours=DURATION / 3600.0, switch_every_s=SWITCH_EVERY,
                 sample_every_s=SAMPLE_EVERY, latency_window_s=30.0, warmup_s=10.0,
                 drivers=DRIVERS, batch_size=4,
-                estimator_parameters={'window_s': WINDOW, 'hop_s': HOP},
+                # accumulate: the estimator's default and soak.py's (--accumulate)
+                estimator_parameters={'window_s': WINDOW, 'hop_s': HOP, 'accumulate': True},
                 context=ctx, log_level=LoggingSeverity.ERROR, timeout=300.0)
         finally:
             ctx.try_shutdown()
@@ -150,14 +151,24 @@ def test_profiles_and_fits_add_up(run):
     assert est['gap_windows'] == 0
     assert est['windows'] + est['skipped_windows'] == grid, est
     assert est['fits_done'] == est['windows']
-    assert est['fits_done'] == est['published'] + est['fits_rejected']
+    # driver_profile/window: every accepted window's own fit; driver_profile (the
+    # controller's): the accumulated profiles, also after a refused window, none while a
+    # new driver's pool is empty -- so as many as the estimator says, not one per window
+    accepted = est['fits_done'] - est['fits_rejected']
     rows = {(r['topic'], r['subscriber']): r for r in run.topics}
+    assert rows[('driver_profile/window', 'soak_monitor')]['received'] == accepted
+    assert run.windows.rows == accepted >= 1
+    assert all(w > 0 for w in run.windows['fit_wall_time'])
     for who in ('controller', 'soak_monitor'):
         assert rows[('driver_profile', who)]['received'] == est['published']
     assert run.profiles.rows == est['published']
+    assert set(run.profiles['accumulated']) == {1.0}
+    assert all(s > 0 for s in run.profiles['since_s'])
     assert run.controller['profiles_accepted'] + run.controller['profiles_refused'] == \
         est['published']
-    assert all(w > 0 for w in run.profiles['fit_wall_time'])
+    # the pooling's own cost is counted, and a change is in the count and the series
+    assert 0.0 < est['pool_wall_s'] and est['pool_wall_max_s'] <= est['pool_wall_s']
+    assert len(run.changes) == est['driver_changes'] == run.series['driver_changes'][-1]
     # profiles keep coming: before the first switch and after each one (a window ending
     # after the switch holds the new driver)
     ends = run.profiles['t']
@@ -182,12 +193,20 @@ def test_the_series_samples_the_whole_drive(run):
     assert series['samples'][-1] == DURATION * 100
     assert series['fits_done'][-1] == run.estimator['fits_done']
     assert series['profiles_received'][-1] == run.profiles.rows
+    assert series['windows_received'][-1] == run.windows.rows
     assert len(series.columns['rss_mb']) == series.rows
 
 
 def test_outputs_are_written_and_read_back(run, tmp_path):
     summary = soak.summarize(run, warmup_s=10.0)
     assert summary['lost_total'] == 0 and summary['switches'] == 2
+    acc = summary['accumulation']
+    assert acc['accumulate'] and acc['accumulated_profiles'] == run.estimator['published']
+    assert acc['window_profiles'] == run.windows.rows
+    assert [d['switch_s'] for d in acc['detected']] == [s for s, _ in run.switches]
+    assert len(acc['false_changes']) + sum(d['delay_s'] is not None for d in acc['detected']) \
+        <= len(run.changes)
+    assert summary['fit_latency_s']['count'] == run.windows.rows
     assert math.isfinite(summary['rss_slope_mb_per_sim_hour'])
     assert summary['threads']['max'] >= summary['threads']['min'] >= 1
     lines = soak.report_lines(run, summary)
@@ -196,8 +215,13 @@ def test_outputs_are_written_and_read_back(run, tmp_path):
     assert any('fit process RSS after its first fit' in line for line in lines)
     paths = soak.write_outputs(run, summary, str(tmp_path))
     names = {os.path.basename(p) for p in paths}
-    assert {'samples.csv', 'profiles.csv', 'summary.json', 'soak_memory.png',
+    assert {'samples.csv', 'profiles.csv', 'windows.csv', 'summary.json', 'soak_memory.png',
             'soak_latency.png', 'soak_drops.png'} <= names
+    assert any(line.startswith('  accumulate on (block_s 0 s): ') for line in lines)
+    # --replot reads the same run back: the same accumulation figures
+    again = soak.load_result(str(tmp_path))
+    assert again.windows.rows == run.windows.rows and again.changes == run.changes
+    assert soak.summarize(again, warmup_s=10.0)['accumulation'] == acc
     back = soak.load_result(str(tmp_path))
     assert back.series.rows == run.series.rows
     assert back.series['t_sim'] == run.series['t_sim']

@@ -242,6 +242,51 @@ def test_a_profile_from_the_topic_steers_and_a_bad_one_is_refused(context):
         harness.close()
 
 
+def accumulated_message(driver, stamp_s, since_s, windows, change=False):
+    """Return an estimate as the estimator publishes it by default: the accumulated profile."""
+    msg = estimate_message(driver, stamp_s)
+    msg.kind = DriverProfile.KIND_ACCUMULATED
+    msg.accumulated_s = float(since_s)
+    msg.accumulated_windows = int(windows)
+    msg.driver_change = bool(change)
+    return msg
+
+
+def test_shared_control_starts_with_a_late_first_accumulated_profile_and_blends_the_next(
+        context):
+    # The estimator's default (accumulate): nothing on driver_profile until a window is
+    # pooled -- after refused windows, or a detected change, that can be long after the
+    # drive began.  Until then the human steers alone; the first accumulated profile
+    # steers at once (no previous profile to blend from); a new driver's first pool
+    # (driver_change) is blended in over blend_s like any profile.
+    rows = human_drive(duration=5.0)
+    harness = Harness(context, mode='shared', blend_s=1.0)
+    try:
+        harness.feed(rows[:200])
+        assert harness.wait_assist(200)
+        assert all(v == 0.0 for _, v in harness.assist)      # the pool is empty: no assist
+        harness.profile_pub.publish(accumulated_message('smooth', 1.99, 60.0, 2))
+        assert spin_until(harness.executor, lambda: harness.node._core.profile is not None, 5.0)
+        harness.feed(rows[200:300])
+        assert harness.wait_assist(300)
+        assert not harness.node._last_output.blending       # the first: at once
+        assert np.max(np.abs([v for t, v in harness.assist[200:300]])) > 0.01
+        harness.profile_pub.publish(accumulated_message('relaxed', 2.99, 30.0, 1, change=True))
+        assert spin_until(harness.executor,
+                          lambda: harness.node.counters()['profiles_accepted'] == 2, 5.0)
+        harness.feed(rows[300:350])
+        assert harness.wait_assist(350)
+        assert harness.node._last_output.blending           # half a second into 1 s
+        harness.feed(rows[350:])
+        assert harness.wait_assist(len(rows))
+        assert not harness.node._last_output.blending
+        counters = harness.node.counters()
+        assert counters['profiles_received'] == 2 and counters['profiles_refused'] == 0
+        assert np.max(np.abs([v for t, v in harness.assist if t > 4.0])) > 0.01
+    finally:
+        harness.close()
+
+
 def test_a_refused_estimate_unsuited_to_the_kept_profile_fades_the_assist(context):
     rows = human_drive(duration=6.0, driver='stiff')   # the road bends from 2 s on
     harness = Harness(context, mode='shared', authority=0.6, fade_s=0.2,

@@ -160,8 +160,9 @@ def rows_messages(rows, offset_ns=0, rng=None):
                                                ('thesis', 'thread')])
 def test_node_fit_equals_offline_fit_of_the_same_window(context, method, isolation):
     rows = simulated_rows(10.0)
+    # the window's own fit on driver_profile (accumulate, the default, would pool it)
     harness = Harness(context, window_s=10.0, hop_s=10.0, seed=3, method=method,
-                      fit_isolation=isolation, **FAST_GA)
+                      fit_isolation=isolation, accumulate=False, **FAST_GA)
     assert (harness.node._fit_process is not None) == (isolation == 'process')
     try:
         harness.send(rows_messages(rows, rng=np.random.default_rng(1)))
@@ -178,6 +179,7 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context, method, isolati
                                               disturbances=DisturbancePrior(moment_std=0.0),
                                               **FAST_GA))
     assert profile.fit_kind == DriverProfile.FIT_GLOBAL and offline.kind == 'global'
+    assert profile.kind == DriverProfile.KIND_WINDOW and profile.accumulated_windows == 1
     assert profile.method == method
     assert list(profile.parameter_names) == list(offline.parameter_names)
     # The GA is bit-for-bit deterministic for a seed, MINPACK only up to rounding (it
@@ -216,10 +218,12 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context, method, isolati
 
 def test_a_window_that_does_not_determine_the_driver_is_refused(context):
     # 10 s of a relaxed driver with remnant at a third of the torque: the closed-loop
-    # fit's standard errors are too large to be a profile; status and diagnostics say so
+    # fit's standard errors are too large to be a profile; status and diagnostics say so.
+    # Without accumulate: nothing on driver_profile (with it, the default, the window's
+    # determined quantities are pooled and published: test_the_default_node_publishes_...)
     from steer_model.datasets import remnant_drive
     run, _ = remnant_drive('relaxed', 0.3, 0.0, 'curvy-road', duration=12.0, seed=6)
-    harness = Harness(context, window_s=11.0, hop_s=11.0, **FAST_GA)
+    harness = Harness(context, window_s=11.0, hop_s=11.0, accumulate=False, **FAST_GA)
     try:
         messages = []
         for k in range(len(run)):
@@ -735,3 +739,48 @@ def test_with_accumulate_the_node_publishes_what_steer_track_computes(context):
     # the pool narrows: three windows know G*K_p better than the first alone
     first, last = harness.profiles[0], harness.profiles[-1]
     assert last.combination_standard_errors[0] < first.combination_standard_errors[0]
+
+
+def test_the_default_node_publishes_the_accumulated_profile_and_each_window_fit(context):
+    """No ``accumulate`` given: driver_profile carries the pool, driver_profile/window the fits.
+
+    Three windows of one driver, each accepted and consistent with the pool
+    (steer-track on the same samples: chi2 15.9 and 1.9 against thresholds
+    near 20): three accumulated profiles (one, two, three windows pooled,
+    the stint from the first window's start) on driver_profile, three window
+    fits (kind window, one window each) on driver_profile/window; the first
+    pool is the first window's fit.  The parameter's default is the core's
+    (OnlineConfig), so steer-track, the soak and the node agree.
+    """
+    from steer_estimator.online import OnlineConfig
+    rows = simulated_rows(30.0, driver='smooth', remnant=0.02)
+    harness = Harness(context, window_s=10.0, hop_s=10.0, seed=3, fit_isolation='thread',
+                      **FAST_GA)
+    try:
+        assert harness.node.get_parameter('accumulate').value is True
+        assert OnlineConfig().accumulate is True
+        for k in range(3):           # one window at a time: the node fits every hop
+            harness.send(rows_messages(rows[1000 * k:1000 * (k + 1)]))
+            assert harness.spin_until(lambda: len(harness.profiles) == k + 1, 60.0), k
+        assert harness.spin_until(lambda: len(harness.window_profiles) == 3, 5.0)
+        _, _, values = harness.fresh_diagnostic(
+            'fit', lambda level, message, values: values.get('accumulated_windows') == '3', 5.0)
+        assert values['driver_changes'] == '0'
+    finally:
+        harness.close()
+    assert [p.kind for p in harness.profiles] == [DriverProfile.KIND_ACCUMULATED] * 3
+    assert [p.kind for p in harness.window_profiles] == [DriverProfile.KIND_WINDOW] * 3
+    assert [p.accumulated_windows for p in harness.profiles] == [1, 2, 3]
+    assert [p.accumulated_windows for p in harness.window_profiles] == [1, 1, 1]
+    assert [p.accumulated_s for p in harness.profiles] == pytest.approx([10.0, 20.0, 30.0],
+                                                                        abs=0.05)
+    assert [p.window_start.sec for p in harness.profiles] == [0, 0, 0]          # the stint
+    assert [p.window_start.sec for p in harness.window_profiles] == [0, 10, 20]  # each window
+    for profile, window in zip(harness.profiles, harness.window_profiles):
+        assert profile.window_end == window.window_end
+    # one window pooled is that window's fit; three know G*K_p better than the first
+    first, window = harness.profiles[0], harness.window_profiles[0]
+    assert list(first.combination_values) == pytest.approx(list(window.combination_values),
+                                                           rel=1e-9)
+    assert harness.profiles[-1].combination_standard_errors[0] < \
+        first.combination_standard_errors[0]
