@@ -277,7 +277,9 @@ class SoakResult:
         ``vaf_torque`` [%], ``wall`` (arrival, s since the start),
         ``accumulated`` (1: kind ``accumulated``), ``since_s`` (seconds of
         the driver's data), ``windows_pooled``, ``change`` (1: the first
-        profile after a detected driver change).
+        profile after a detected driver change), ``stamp`` (``header.stamp``:
+        the end of the hop's window; an accumulated profile's ``t`` is the
+        newest pooled window's end, older after refused windows).
     windows : Series
         One row per window fit on ``driver_profile/window``: ``t``,
         ``fit_wall_time``, ``global``, ``vaf_torque``, ``wall``, ``change``
@@ -489,7 +491,8 @@ def run_soak(*, hours: float = 2.0, switch_every_s: float = 600.0,
             counts['profiles'] += 1
             row = fit_row(msg)
             row.update(accumulated=1.0 if msg.kind == DriverProfile.KIND_ACCUMULATED else 0.0,
-                       since_s=msg.accumulated_s, windows_pooled=msg.accumulated_windows)
+                       since_s=msg.accumulated_s, windows_pooled=msg.accumulated_windows,
+                       stamp=msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
             profiles.append(row)
 
         def window_cb(msg):
@@ -825,8 +828,8 @@ def accumulation_summary(result: SoakResult) -> dict:
         when each was announced, simulated s), ``detected`` (per switch: its
         time, driver and the delay [s] of the first change within
         :data:`DETECTION_HORIZON_S` after it and before the next switch, or
-        None), ``false_changes`` (the changes not within that horizon after
-        the latest switch before them),
+        None), ``false_changes`` (every other change: not within that horizon
+        after the latest switch before it, or not the first after it),
         ``block_fits``, ``pool_wall_s`` (total) with ``pool_wall_per_hop_ms``
         (over the fitted windows) and ``pool_wall_max_s``.
     """
@@ -837,13 +840,14 @@ def accumulation_summary(result: SoakResult) -> dict:
     kinds = profiles.columns.get('accumulated', ())
     changes = list(result.changes)
     switch_times = [time_s for time_s, _ in result.switches]
-    # each change is the latest switch's before it, if within the horizon; else a false one
+    # a switch's detection: the first change after it, if within the horizon and before the
+    # next switch; every other change is a false one (also a second within the horizon)
     owner = {}
     for t in changes:
         before = [s for s in switch_times if s <= t]
         if before and t - before[-1] < DETECTION_HORIZON_S:
             owner.setdefault(before[-1], []).append(t)
-    claimed = {t for found in owner.values() for t in found}
+    claimed = {found[0] for found in owner.values()}
     detected = [{'switch_s': time_s, 'driver': driver,
                  'delay_s': owner[time_s][0] - time_s if time_s in owner else None}
                 for time_s, driver in result.switches]
@@ -961,7 +965,7 @@ def _accumulation_lines(acc: Optional[dict]) -> List[str]:
         f'driver_profile/window; {cost}; {acc["block_fits"]} block fits',
         f'  driver changes: {acc["driver_changes"]} detected; {len(found)} of '
         f'{len(acc["detected"])} switches within {DETECTION_HORIZON_S:g} s (announced '
-        f'{delays or "none"}); {len(acc["false_changes"])} elsewhere'
+        f'{delays or "none"}); {len(acc["false_changes"])} false'
         + (f' (at {", ".join(f"{t:.0f}" for t in acc["false_changes"])} s)'
            if acc['false_changes'] else ''),
     ]

@@ -169,13 +169,19 @@ def test_profiles_and_fits_add_up(run):
     # the pooling's own cost is counted, and a change is in the count and the series
     assert 0.0 < est['pool_wall_s'] and est['pool_wall_max_s'] <= est['pool_wall_s']
     assert len(run.changes) == est['driver_changes'] == run.series['driver_changes'][-1]
-    # profiles keep coming: before the first switch and after each one (a window ending
+    # window fits keep coming: before the first switch and after each one (a window ending
     # after the switch holds the new driver)
-    ends = run.profiles['t']
+    ends = run.windows['t']
     # (the first window ends at 19.99 s, its last sample: a whole window before the switch)
     assert any(WINDOW - HOP / 2 <= t < SWITCH_EVERY for t in ends), ends
     for switch, _ in run.switches:
         assert any(t > switch for t in ends), (switch, ends)
+    # and accumulated profiles at hops after each switch (stamped with the hop's window end;
+    # their window_end is the newest pooled window's, which may still be before the switch)
+    stamps = run.profiles['stamp']
+    assert all(s >= t for s, t in zip(stamps, run.profiles['t']))
+    for switch, _ in run.switches:
+        assert any(s > switch for s in stamps), (switch, stamps)
     # the controller took them: at least one accepted
     assert run.controller['profiles_accepted'] >= 1
 
@@ -205,7 +211,7 @@ def test_outputs_are_written_and_read_back(run, tmp_path):
     assert acc['window_profiles'] == run.windows.rows
     assert [d['switch_s'] for d in acc['detected']] == [s for s, _ in run.switches]
     assert len(acc['false_changes']) + sum(d['delay_s'] is not None for d in acc['detected']) \
-        <= len(run.changes)
+        == len(run.changes)
     assert summary['fit_latency_s']['count'] == run.windows.rows
     assert math.isfinite(summary['rss_slope_mb_per_sim_hour'])
     assert summary['threads']['max'] >= summary['threads']['min'] >= 1

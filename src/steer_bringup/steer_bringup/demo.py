@@ -22,8 +22,9 @@ from a separate simulator process.
 
 ``--control``: the simulator, the estimator and the ``controller`` of
 ``steer_controller`` in one loop (:func:`run_control_loop`).  The human
-drives alone until the first profile is published; the controller takes
-that profile (and each later one) at once, in shared mode (assist =
+drives alone until the first profile is published (with ``--accumulate``,
+the default, the accumulated profile of the first pooled window); the
+controller takes that profile (and each later one) at once, in shared mode (assist =
 ``authority`` x its torque, the human keeps steering); ``--shared`` seconds
 later the human lets go of the wheel (the simulator's ``hands_off``) and the
 controller steers alone (``mode`` automated, the last profile pinned, since a
