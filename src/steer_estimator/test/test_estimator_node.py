@@ -216,14 +216,18 @@ def test_node_fit_equals_offline_fit_of_the_same_window(context, method, isolati
     assert profile.fit_wall_time > 0
 
 
-def test_a_window_that_does_not_determine_the_driver_is_refused(context):
+@pytest.mark.parametrize('accumulate', [False, None])
+def test_a_window_that_does_not_determine_the_driver_is_refused(context, accumulate):
     # 10 s of a relaxed driver with remnant at a third of the torque: the closed-loop
     # fit's standard errors are too large to be a profile; status and diagnostics say so.
-    # Without accumulate: nothing on driver_profile (with it, the default, the window's
-    # determined quantities are pooled and published: test_the_default_node_publishes_...)
+    # accumulate false: nothing on driver_profile.  The default (accumulate): a window
+    # refused only because it does not determine a quantity still goes into the pool with
+    # what it does determine (steer_estimator.accumulate), and the pool is published --
+    # on driver_profile, not on driver_profile/window
     from steer_model.datasets import remnant_drive
     run, _ = remnant_drive('relaxed', 0.3, 0.0, 'curvy-road', duration=12.0, seed=6)
-    harness = Harness(context, window_s=11.0, hop_s=11.0, accumulate=False, **FAST_GA)
+    given = {} if accumulate is None else {'accumulate': accumulate}
+    harness = Harness(context, window_s=11.0, hop_s=11.0, **given, **FAST_GA)
     try:
         messages = []
         for k in range(len(run)):
@@ -237,7 +241,15 @@ def test_a_window_that_does_not_determine_the_driver_is_refused(context):
         assert harness.spin_until(lambda: harness.status and harness.status[-1].state
                                   == EstimatorStatus.STATE_REJECTED, 2.0)
         assert 'does not determine the driver' in harness.status[-1].message
-        assert harness.profiles == []
+        if accumulate is False:
+            assert harness.profiles == []
+        else:
+            assert harness.spin_until(lambda: harness.profiles, 5.0)
+            (profile,) = harness.profiles
+            assert profile.kind == DriverProfile.KIND_ACCUMULATED
+            assert profile.accumulated_windows == 1
+            assert 'published' in harness.status[-1].message   # "...; accumulated ... published"
+        assert harness.window_profiles == []
     finally:
         harness.close()
 
