@@ -33,7 +33,9 @@ Published
     driver at every hop that has one -- also after a refused window, which
     does not unpublish it -- and nothing from a driver change until the new
     driver's first pooled window (whose profile has ``driver_change`` true);
-    nothing either before the first accepted window.  ``accumulate`` off:
+    nothing either before the first pooled window (a window refused only
+    because it does not determine a quantity is pooled with what it does
+    determine).  ``accumulate`` off:
     kind ``window``, for every window whose fit passes the excitation check,
     ``min_vaf`` and -- closed-loop method -- the engine's refusals (not
     closed-loop stable, innovations far from white, the driver not
