@@ -252,9 +252,9 @@ def main():
     parser.add_argument('--window-s', type=float, default=30.0)
     parser.add_argument('--hop-s', type=float, default=5.0)
     parser.add_argument('--seed', type=int, default=19)
-    parser.add_argument('--block-s', type=float, default=0.0,
+    parser.add_argument('--block-s', type=float, default=240.0,
                         help='OnlineConfig.block_s: refit blocks of up to this many seconds '
-                             '(0: off)')
+                             '(0: off; default 240, its default)')
     parser.add_argument('--only', default='', metavar='I,J,...',
                         help='simulate all one-driver drives but track only these (the same '
                              'drives as a full run)')

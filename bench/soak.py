@@ -139,10 +139,10 @@ def _parser() -> argparse.ArgumentParser:
                              'input) carries the current driver\'s accumulated profile '
                              '(default, the estimator\'s default); --no-accumulate: each '
                              'window\'s own fit')
-    parser.add_argument('--block-s', type=float, default=0.0,
+    parser.add_argument('--block-s', type=float, default=240.0,
                         help='the estimator\'s block_s: with --accumulate, contiguous pooled '
                              'windows refitted as one window of up to this many seconds (0: '
-                             'off, its default)')
+                             'off; default 240, the estimator\'s default)')
     parser.add_argument('--fit-isolation', choices=('process', 'thread'), default='process',
                         help='the estimator\'s fit_isolation: process (its default: fits in a '
                              'child process) or thread (fits share this process\'s GIL with '
@@ -853,7 +853,9 @@ def accumulation_summary(result: SoakResult) -> dict:
                 for time_s, driver in result.switches]
     hops = est.get('windows') or 0
     pool = est.get('pool_wall_s')
-    return {'accumulate': accumulate, 'block_s': float(parameters.get('block_s', 0.0)),
+    from steer_estimator.online import OnlineConfig
+    return {'accumulate': accumulate,
+            'block_s': float(parameters.get('block_s', OnlineConfig.block_s)),
             'accumulated_profiles': int(sum(1 for k in kinds if k == 1.0)),
             'window_profiles': windows.rows, 'driver_changes': est.get('driver_changes'),
             'changes_at': changes, 'detected': detected,

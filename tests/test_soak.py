@@ -223,7 +223,9 @@ def test_outputs_are_written_and_read_back(run, tmp_path):
     names = {os.path.basename(p) for p in paths}
     assert {'samples.csv', 'profiles.csv', 'windows.csv', 'summary.json', 'soak_memory.png',
             'soak_latency.png', 'soak_drops.png'} <= names
-    assert any(line.startswith('  accumulate on (block_s 0 s): ') for line in lines)
+    from steer_estimator.online import OnlineConfig
+    assert any(line.startswith(f'  accumulate on (block_s {OnlineConfig.block_s:g} s): ')
+               for line in lines)
     # --replot reads the same run back: the same accumulation figures
     again = soak.load_result(str(tmp_path))
     assert again.windows.rows == run.windows.rows and again.changes == run.changes

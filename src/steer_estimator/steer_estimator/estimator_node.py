@@ -205,7 +205,7 @@ _PARAMETERS = {
     'block_s': (_D.block_s,
                 'with accumulate: contiguous pooled windows are refitted as one window of up '
                 'to this many seconds and the pool counts that fit (less bias than pooling '
-                'short windows; one more fit per pooled window) [s]; 0 = off',
+                'short windows; one more fit per pooled window) [s]; 0 = off; default 240',
                 {'floating_point_range': float_range(0.0, 600.0)}, True),
     'change_consecutive': (_D.change_consecutive,
                            'consecutive windows inconsistent with the accumulated profile '

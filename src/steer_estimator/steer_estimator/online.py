@@ -354,7 +354,9 @@ class OnlineConfig:
         whenever a window joins it (one more fit of at most ``block_s`` of
         samples per pooled window); the pool counts a block with that fit
         (:attr:`~steer_estimator.accumulate.AccumulatorConfig.block_s`).
-        0: off.
+        Default 240 s (measured on simulated drives of random drivers: mean
+        error after 3-4 minutes 8.6 % against 13 %, 2-sigma coverage 98 %
+        against 89 %; bench/README.md); 0: off.
     fit_strategy : {'auto', 'warm_start', 'global'}
         Fits after the first: warm-started, global with the last estimate as
         one more start, or auto (global for the closed-loop method).
@@ -401,7 +403,7 @@ class OnlineConfig:
     forgetting_s: float = 0.0
     change_alpha: float = 1e-3
     change_consecutive: int = 2
-    block_s: float = 0.0
+    block_s: float = 240.0
     engine_options: str = ''
     tolerance_s: float = 0.5
     restart_threshold_s: float = 1.0

@@ -277,10 +277,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--hop-s', type=float, default=5.0, help='time between windows [s]')
     parser.add_argument('--forgetting-s', type=float, default=0.0,
                         help='forgetting time constant of the pool [s]; 0: none')
-    parser.add_argument('--block-s', type=float, default=0.0,
+    parser.add_argument('--block-s', type=float, default=OnlineConfig.block_s,
                         help='contiguous pooled windows refitted as one window of up to this '
                              'many seconds, the pool counting that fit [s]; 0: off (the '
-                             'node\'s block_s)')
+                             f'node\'s block_s, default {OnlineConfig.block_s:g})')
     parser.add_argument('--change-alpha', type=float, default=1e-3,
                         help='false-alarm probability of one change test')
     parser.add_argument('--change-consecutive', type=int, default=2,

@@ -408,7 +408,7 @@ def test_a_gap_starts_a_new_block_and_a_change_empties_it():
 
 
 def test_a_window_far_from_the_pool_announces_a_change_at_once():
-    """p below strong_alpha (1e-8 by default): one window announces; 0: two are needed."""
+    """A p-value below strong_alpha (1e-8 by default) announces at once; 0: two are needed."""
     rng = np.random.default_rng(11)
     other = dict(TRUTH, K_p=4.0, K_c=30.0, T_I=0.3, T_L=1.0)
     assert AccumulatorConfig().strong == pytest.approx(1e-8)
