@@ -109,14 +109,17 @@ Calibration (:attr:`AccumulatorConfig.calibrate`).  The test is only as
 honest as the windows' stated errors, and a pool of block fits is honest
 and narrow beside windows whose own errors are optimistic (measured: a
 false change at chi2 22.3 > 16.3 once the pool held a 240 s block fit).
-The accumulator keeps the statistics of the stint's tests (the last
+Off by default: since windows are tested against the windows' own pool,
+its scatter ratio ``R^2`` already scales the test by how much the windows
+scatter beyond what they state; and in a young stint a change's first
+exceedances soon make half of the history (measured: with it on, the
+demo's switch after 60 s of one driver was never announced).  With it on,
+the accumulator keeps the statistics of the stint's tests (the last
 :data:`_CALIBRATION_HISTORY`) and, once it has
 :attr:`AccumulatorConfig.calibration_tests` of them, divides each new
 statistic by ``c >= 1``, the factor that puts the median of
 ``chi2.cdf(statistic_k / c, dof_k)`` at 1/2 -- the driver's own windows
-scatter about the pool this much more than they say.  The median is
-robust to the few exceedances a change brings before it is announced;
-``c = 1`` when the windows scatter as they say (or less: overlapping
+scatter about the pool this much more than they say; ``c = 1`` when the windows scatter as they say (or less: overlapping
 windows make the raw test conservative), so the calibration never makes
 the test more sensitive than stated.  A change or a reset empties the
 history.  A change restarts the pool:
@@ -412,7 +415,7 @@ class AccumulatorConfig:
     linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p')
     systematic: float = 0.05
     strong_alpha: float = 1e-8
-    calibrate: bool = True
+    calibrate: bool = False
     calibration_tests: int = 6
     block_s: float = 0.0
 

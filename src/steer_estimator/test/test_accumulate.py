@@ -463,8 +463,9 @@ def test_calibration_never_sharpens_the_test():
     """Honest or conservative windows: the factor stays 1 or near it (never below)."""
     rng = np.random.default_rng(13)
     names = SIMPLIFIED_PARAMETER_NAMES
+    assert not AccumulatorConfig().calibrate           # off by default (module docstring)
     for scale in (0.5, 1.0):
-        accumulator = Accumulator(plain_config())
+        accumulator = Accumulator(plain_config(calibrate=True))
         fits = []
         for _ in range(30):
             f = fake_fit(rng=rng, scale=scale)                 # drawn with scale x the error
