@@ -119,10 +119,12 @@ the accumulator keeps the statistics of the stint's tests (the last
 :attr:`AccumulatorConfig.calibration_tests` of them, divides each new
 statistic by ``c >= 1``, the factor that puts the median of
 ``chi2.cdf(statistic_k / c, dof_k)`` at 1/2 -- the driver's own windows
-scatter about the pool this much more than they say; ``c = 1`` when the windows scatter as they say (or less: overlapping
-windows make the raw test conservative), so the calibration never makes
-the test more sensitive than stated.  A change or a reset empties the
-history.  A change restarts the pool:
+scatter about the pool this much more than they say; ``c = 1`` when the
+windows scatter as they say (or less: overlapping windows make the raw
+test conservative), so the calibration never makes the test more
+sensitive than stated.  A change or a reset empties the history.
+
+A change restarts the pool:
 the new driver's stint is taken to begin at the end of the last window that
 passed the test (the switch came after it, or near its end), and only
 windows that start after that are pooled for the new driver; until the
@@ -388,8 +390,9 @@ class AccumulatorConfig:
         windows; package README).  It does not enter the change test (a
         common error cancels in a window's difference from the pool).
     strong_alpha : float
-        A single window whose test's p-value is below this announces a change
-        at once (0: never -- always :attr:`consecutive` exceedances).
+        A single window whose test's p-value is below this (and below
+        ``alpha ** 2``, :attr:`strong`) announces a change at once (0: never --
+        always :attr:`consecutive` exceedances).
     calibrate : bool
         Scale the change test by the stint's own scatter (module docstring,
         "Calibration").
@@ -444,8 +447,12 @@ class AccumulatorConfig:
 
     @property
     def strong(self) -> float:
-        """Return the p-value below which one window announces a change (0: never)."""
-        return float(self.strong_alpha)
+        """Return the p-value below which one window announces a change (0: never).
+
+        ``min(strong_alpha, alpha ** 2)``: one window announces only far beyond
+        the per-test threshold, also when ``alpha`` is set below ``strong_alpha``.
+        """
+        return min(float(self.strong_alpha), float(self.alpha) ** 2)
 
     @property
     def blocks(self) -> bool:

@@ -413,6 +413,7 @@ def test_a_window_far_from_the_pool_announces_a_change_at_once():
     other = dict(TRUTH, K_p=4.0, K_c=30.0, T_I=0.3, T_L=1.0)
     assert AccumulatorConfig().strong == pytest.approx(1e-8)
     assert AccumulatorConfig(strong_alpha=0.0).strong == 0.0
+    assert AccumulatorConfig(alpha=1e-6).strong == pytest.approx(1e-12)
     for strong_alpha, first_change in ((1e-8, 0), (0.0, 1)):
         accumulator = Accumulator(plain_config(strong_alpha=strong_alpha))
         feed(accumulator, [fake_fit(rng=rng) for _ in range(6)])
