@@ -105,24 +105,11 @@ tails are heavier than chi-square -- measured on 3,147 tests of one
 driver, p < 1e-3 in 0.57 % of them, p < 1e-6 in 3, p < 1e-8 in 1 -- so
 the per-hop rates are those measured, not the nominal ones).  An exceeding window is never pooled.
 
-Calibration (:attr:`AccumulatorConfig.calibrate`).  The test is only as
-honest as the windows' stated errors, and a pool of block fits is honest
-and narrow beside windows whose own errors are optimistic (measured: a
-false change at chi2 22.3 > 16.3 once the pool held a 240 s block fit).
-Off by default: since windows are tested against the windows' own pool,
-its scatter ratio ``R^2`` already scales the test by how much the windows
-scatter beyond what they state; and in a young stint a change's first
-exceedances soon make half of the history (measured: with it on, the
-demo's switch after 60 s of one driver was never announced).  With it on,
-the accumulator keeps the statistics of the stint's tests (the last
-:data:`_CALIBRATION_HISTORY`) and, once it has
-:attr:`AccumulatorConfig.calibration_tests` of them, divides each new
-statistic by ``c >= 1``, the factor that puts the median of
-``chi2.cdf(statistic_k / c, dof_k)`` at 1/2 -- the driver's own windows
-scatter about the pool this much more than they say; ``c = 1`` when the
-windows scatter as they say (or less: overlapping windows make the raw
-test conservative), so the calibration never makes the test more
-sensitive than stated.  A change or a reset empties the history.
+The windows' own pool's scatter ratio ``R^2`` scales the test by how much
+the windows scatter beyond what they state.  (A calibration by the median
+of the stint's test statistics was tried and removed: in a young stint a
+change's first exceedances soon made half of its history, and the demo's
+switch was never announced; bench/README.md.)
 
 A change restarts the pool:
 the new driver's stint is taken to begin at the end of the last window that
@@ -136,7 +123,6 @@ N m/rad, times s); the covariances are of natural logs (relative errors).
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 from typing import Dict, Optional, Tuple
@@ -166,9 +152,6 @@ NOT_DETERMINED_PREFIX = 'the window does not determine the driver'
 #: sample after it); a block is closed when another window would take it this fraction
 #: beyond ``block_s``.
 _BLOCK_GAP = 0.01
-
-#: Change tests of the stint kept for the calibration (an hour at 5 s hops keeps 10 min).
-_CALIBRATION_HISTORY = 120
 
 _FULL_QUANTITIES = COMBINATION_NAMES + ('T_I', 'T_L', 'tau_p')
 _SIMPLIFIED_QUANTITIES = ('K_p', 'K_c', 'T_I', 'T_L', 'tau_p')
@@ -393,11 +376,6 @@ class AccumulatorConfig:
         A single window whose test's p-value is below this (and below
         ``alpha ** 2``, :attr:`strong`) announces a change at once (0: never --
         always :attr:`consecutive` exceedances).
-    calibrate : bool
-        Scale the change test by the stint's own scatter (module docstring,
-        "Calibration").
-    calibration_tests : int
-        Tests of the stint needed before the calibration applies.
     block_s : float
         Blocks (module docstring, "Blocks"): the pooled windows of a stint
         that follow each other without a gap form blocks of up to this many
@@ -418,8 +396,6 @@ class AccumulatorConfig:
     linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p')
     systematic: float = 0.05
     strong_alpha: float = 1e-8
-    calibrate: bool = False
-    calibration_tests: int = 6
     block_s: float = 0.0
 
     def __post_init__(self):
@@ -439,8 +415,6 @@ class AccumulatorConfig:
             raise ValueError(f'systematic must not be negative, got {self.systematic!r}')
         if not 0.0 <= float(self.strong_alpha) < 1.0:
             raise ValueError(f'strong_alpha must be in [0, 1), got {self.strong_alpha!r}')
-        if int(self.calibration_tests) < 1:
-            raise ValueError('calibration_tests must be at least 1')
         block = float(self.block_s)
         if math.isnan(block) or block < 0:
             raise ValueError(f'block_s must be 0 (off) or positive, got {block!r}')
@@ -533,17 +507,13 @@ class HopUpdate:
     tested : bool
         The window was compared with the pool.
     statistic : float
-        ``chi2`` of the test, divided by :attr:`calibration` (``nan`` when not
-        tested).
+        ``chi2`` of the test (``nan`` when not tested).
     dof : int
         Its degrees of freedom (0 when not tested).
     threshold : float
         ``chi2.ppf(1 - alpha, dof)`` (``nan`` when not tested).
     p_value : float
         ``chi2.sf(statistic, dof)`` (``nan`` when not tested).
-    calibration : float
-        The factor ``c >= 1`` the raw statistic was divided by (module
-        docstring, "Calibration"; 1 when not calibrated).
     exceeded : bool
         ``statistic > threshold``.
     change : bool
@@ -568,7 +538,6 @@ class HopUpdate:
     pooled: bool
     note: str
     profile: Optional[AccumulatedProfile]
-    calibration: float = 1.0
 
 
 class _Sums:
@@ -668,7 +637,6 @@ class Accumulator:
         self._last_end_s = float(not_before_s)
         self._last_pass_end_s = -math.inf
         self._exceedances = 0
-        self._tests = collections.deque(maxlen=_CALIBRATION_HISTORY)   # (raw chi2, dof)
         self._stint_start_s = float(stint_start_s)
         self._profile: Optional[AccumulatedProfile] = None
 
@@ -869,39 +837,8 @@ class Accumulator:
                                   self._block_fits)
 
     # ------------------------------------------------------------------ test
-    def calibration(self) -> float:
-        """Return the change test's calibration factor now (module docstring, "Calibration").
-
-        Returns
-        -------
-        float
-            ``c >= 1`` with ``median_k chi2.cdf(statistic_k / c, dof_k) = 1/2``
-            over the stint's last tests; 1 with fewer than
-            :attr:`AccumulatorConfig.calibration_tests` of them, when the
-            median is at most 1/2 already, or with ``calibrate`` off.
-        """
-        import scipy.optimize
-        import scipy.stats
-
-        if not self.config.calibrate or len(self._tests) < int(self.config.calibration_tests):
-            return 1.0
-        raw = np.array([t[0] for t in self._tests])
-        dof = np.array([t[1] for t in self._tests])
-
-        def excess(c):
-            return float(np.median(scipy.stats.chi2.cdf(raw / c, dof))) - 0.5
-
-        if excess(1.0) <= 0.0:
-            return 1.0
-        high = 2.0
-        while excess(high) > 0.0 and high < 1e6:
-            high *= 2.0
-        if excess(high) > 0.0:
-            return high
-        return float(scipy.optimize.brentq(excess, 1.0, high, xtol=1e-4))
-
-    def _test(self, window: WindowInformation) -> Tuple[float, int, float, float, float, float]:
-        """Return (statistic, dof, threshold, p-value, raw statistic, calibration)."""
+    def _test(self, window: WindowInformation) -> Tuple[float, int, float, float]:
+        """Return (statistic, dof, threshold, p-value) of the window against the windows' pool."""
         import scipy.stats
 
         # against the windows' own pool (module docstring): with blocks off it is the pool
@@ -910,16 +847,13 @@ class Accumulator:
         use = window.determined & informed
         idx = np.flatnonzero(use)
         if not idx.size:
-            return math.nan, 0, math.nan, math.nan, math.nan, 1.0
+            return math.nan, 0, math.nan, math.nan
         d = window.coordinates[idx] - estimate[idx]
         S = scale * (window.covariance[np.ix_(idx, idx)] + covariance[np.ix_(idx, idx)])
-        raw = float(d @ np.linalg.solve(S, d))
+        statistic = float(d @ np.linalg.solve(S, d))
         dof = int(idx.size)
-        calibration = self.calibration()
-        statistic = raw / calibration
         threshold = float(scipy.stats.chi2.ppf(1.0 - self.config.alpha, dof))
-        return (statistic, dof, threshold, float(scipy.stats.chi2.sf(statistic, dof)), raw,
-                calibration)
+        return statistic, dof, threshold, float(scipy.stats.chi2.sf(statistic, dof))
 
     # ------------------------------------------------------------------ update
     def poolable(self, result, reason: Optional[str]) -> Tuple[bool, str]:
@@ -973,7 +907,6 @@ class Accumulator:
             ok, note = False, 'no usable standard error'
         tested = exceeded = change = False
         statistic, dof, threshold, p_value = math.nan, 0, math.nan, math.nan
-        calibration = 1.0
         stable = result is not None and bool(getattr(result, 'stable', False))
         refusal = getattr(result, 'refusal', None) if result is not None else None
         unexplained = (self.config.count_unexplained and result is not None
@@ -982,9 +915,8 @@ class Accumulator:
         if self._windows >= self.config.min_windows_for_test and (
                 unexplained or (window is not None and stable)):
             self._decay(end_s)
-            raw = math.nan
             if window is not None and stable:
-                statistic, dof, threshold, p_value, raw, calibration = self._test(window)
+                statistic, dof, threshold, p_value = self._test(window)
             tested = dof > 0 or unexplained
             exceeded = unexplained or (tested and statistic > threshold)
             if tested and not exceeded:
@@ -995,8 +927,6 @@ class Accumulator:
                 strong = dof > 0 and p_value < self.config.strong
                 if self._exceedances >= self.config.consecutive or strong:
                     change = True
-            if dof > 0:
-                self._tests.append((raw, dof))
         if change:
             self.changes += 1
             # the switch came after the last window that passed (or after the pool's data)
@@ -1042,4 +972,4 @@ class Accumulator:
         elif self._profile is not None and self.config.forgetting:
             self._profile = self._make_profile()
         return HopUpdate(window, tested, statistic, dof, threshold, p_value, exceeded, change,
-                         pooled, note, self._profile, calibration)
+                         pooled, note, self._profile)

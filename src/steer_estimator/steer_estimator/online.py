@@ -1382,8 +1382,6 @@ class OnlineEstimator:
         why = (f'chi2 {hop.statistic:.1f} > {hop.threshold:.1f}, {hop.dof} dof, alpha '
                f'{self._config.change_alpha:g}' if exceeded
                else f'the pooled driver does not explain it: {reason}')
-        if exceeded and hop.calibration > 1.0:
-            why += f', calibrated by the stint\'s scatter (raw chi2 / {hop.calibration:.2f})'
         strong = self._config.accumulator_config.strong
         if exceeded and hop.p_value < strong:
             rule = f'p = {hop.p_value:.1g} < {strong:g}: at once'

@@ -422,65 +422,6 @@ def test_a_window_far_from_the_pool_announces_a_change_at_once():
         assert [u.change for u in updates].index(True) == first_change
     with pytest.raises(ValueError):
         AccumulatorConfig(strong_alpha=1.0)
-    with pytest.raises(ValueError):
-        AccumulatorConfig(calibration_tests=0)
-
-
-def test_calibration_restores_the_false_alarm_rate_of_optimistic_windows():
-    """Windows that state half their error: the test's rate is alpha again once calibrated."""
-    rng = np.random.default_rng(12)
-    names = SIMPLIFIED_PARAMETER_NAMES
-    alpha = 0.05
-    rates = {}
-    for calibrate in (False, True):
-        exceeded = tested = 0
-        factors = []
-        for _ in range(40):
-            accumulator = Accumulator(plain_config(alpha=alpha, consecutive=10 ** 6,
-                                                   strong_alpha=0.0, scale_by_scatter=False,
-                                                   calibrate=calibrate))
-            fits = []
-            for _ in range(30):
-                f = fake_fit(rng=rng, scale=2.0)                   # drawn with 2x the error...
-                f.uncertainty.log_covariance = LOG_COV.copy()     # ...stating 1x
-                f.std = {n: f.parameters[n] * RELATIVE[i] for i, n in enumerate(names)}
-                fits.append(f)
-            for k, u in enumerate(feed(accumulator, fits)):
-                if k > 6 and u.tested:          # calibrated from its 6th test on
-                    tested += 1
-                    exceeded += u.exceeded
-                    factors.append(u.calibration)
-        rates[calibrate] = exceeded / tested
-        if calibrate:
-            # the truth is 4: the windows' variance and the pool's are both 4x what they state
-            assert 2.5 < np.median(factors) < 6.0
-        else:
-            assert set(factors) == {1.0}
-    assert rates[False] > 0.5
-    assert rates[True] < 2.5 * alpha, rates
-
-
-def test_calibration_never_sharpens_the_test():
-    """Honest or conservative windows: the factor stays 1 or near it (never below)."""
-    rng = np.random.default_rng(13)
-    names = SIMPLIFIED_PARAMETER_NAMES
-    assert not AccumulatorConfig().calibrate           # off by default (module docstring)
-    for scale in (0.5, 1.0):
-        accumulator = Accumulator(plain_config(calibrate=True))
-        fits = []
-        for _ in range(30):
-            f = fake_fit(rng=rng, scale=scale)                 # drawn with scale x the error
-            f.uncertainty.log_covariance = LOG_COV.copy()     # stating 1x
-            f.std = {n: f.parameters[n] * RELATIVE[i] for i, n in enumerate(names)}
-            fits.append(f)
-        updates = feed(accumulator, fits, window_s=30.0, hop_s=30.0)
-        factors = [u.calibration for u in updates if u.tested]
-        assert len(factors) == 29 and min(factors) >= 1.0
-        if scale < 1.0:
-            # windows scattering half of what they state: the median cdf is far below 1/2
-            assert set(factors) == {1.0}
-        else:
-            assert np.median(factors) < 1.3
 
 
 def test_with_blocks_windows_are_tested_against_the_windows_pool():
