@@ -15,7 +15,9 @@ exactly as ``steer-track`` does (30 s windows every 5 s, the node's default GA).
 
 Writes one JSON line per drive to ``--out`` as it goes (a rerun appends);
 ``--summary FILE.jsonl`` prints the tables of bench/README.md from such a file,
-``--plot`` draws the error against time.
+``--plot`` draws the error against time; ``--windows`` records every window the
+accumulator is given, for ``bench/change_rules.py`` (other change rules replayed
+exactly on the same windows, and the information each switch gives a detector).
 
     .venv/bin/python bench/accumulate_mc.py --drives 8 --switch-drives 6 --out /tmp/acc.jsonl
     .venv/bin/python bench/accumulate_mc.py --summary /tmp/acc.jsonl --plot bench/figures/acc.png
@@ -80,11 +82,64 @@ def _rows(rows, truths, switch_t=None):
     return out
 
 
+class WindowRecorder:
+    """Record what the online core's accumulator is given, window by window (``--windows``).
+
+    Wraps :meth:`steer_estimator.accumulate.Accumulator.add` (the bench only: the
+    online core offers no hook for it) and keeps each window's
+    :class:`~steer_estimator.accumulate.WindowInformation` (coordinates,
+    covariance, which quantities it informs and determines), stamps, the online
+    core's reason and the fit's stability and refusal -- everything the change
+    test reads, so ``bench/change_rules.py`` can replay other rules exactly.
+    """
+
+    def __init__(self):
+        from steer_estimator import accumulate
+        self.log = []
+        original = accumulate.Accumulator.add
+        recorder = self
+
+        def add(accumulator, result, start_s, end_s, reason=None, tail=None):
+            entry = recorder.entry(accumulator, result, start_s, end_s)
+            entry['reason'] = reason
+            if tail is not None:
+                entry['tail'] = recorder.entry(accumulator, *tail)
+            recorder.log.append(entry)
+            return original(accumulator, result, start_s, end_s, reason, tail)
+
+        accumulate.Accumulator.add = add
+
+    @staticmethod
+    def entry(accumulator, result, start_s, end_s):
+        """Return what the accumulator reads of one fit, as JSON."""
+        from steer_estimator import accumulate
+        entry = {'start': float(start_s), 'end': float(end_s), 'none': result is None,
+                 'stable': bool(getattr(result, 'stable', False)),
+                 'refusal': getattr(result, 'refusal', None)}
+        if result is not None:
+            info = accumulate.window_information(result, start_s, end_s,
+                                                 accumulator.config.max_relative_std,
+                                                 tuple(accumulator.config.linear))
+            if info is not None:
+                entry.update(names=list(info.names), x=info.coordinates.tolist(),
+                             C=np.nan_to_num(info.covariance).tolist(),
+                             linear=info.linear.tolist(), informed=info.informed.tolist(),
+                             determined=info.determined.tolist())
+        return entry
+
+    def take(self):
+        """Return the windows recorded since the last call and forget them."""
+        log, self.log = self.log, []
+        return log
+
+
 def run(args):
     """Simulate and track the drives of ``args``, appending JSON lines to ``args.out``."""
     from steer_estimator.online import OnlineConfig
     from steer_estimator.track import track
-    config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s, block_s=args.block_s)
+    recorder = WindowRecorder() if args.windows else None
+    config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s, block_s=args.block_s,
+                          tail_s=args.tail_s)
     only = None if not args.only else {int(i) for i in args.only.split(',')}
     rng = np.random.default_rng(args.seed)
     with open(args.out, 'a') as handle:
@@ -98,6 +153,8 @@ def run(args):
             wall = time.perf_counter() - start
             record = {'type': 'one', 'index': k, 'block_s': args.block_s, 'driver': spec.values, 'share': share,
                       'wall_s': wall, 'rows': _rows(rows, [_truth(spec, speed)])}
+            if recorder is not None:
+                record['windows'] = recorder.take()
             handle.write(json.dumps(record) + '\n')
             handle.flush()
             changes = sum(r['change'] for r in rows if r['kind'] == 'accumulated')
@@ -125,6 +182,8 @@ def run(args):
                       'shares': [share_a, share_b], 'switch_t': switch_t, 'wall_s': wall,
                       'rows': _rows(rows, [_truth(first, speed), _truth(second, speed)],
                                     switch_t)}
+            if recorder is not None:
+                record['windows'] = recorder.take()
             handle.write(json.dumps(record) + '\n')
             handle.flush()
             changes = [r['t_end'] - switch_t for r in rows
@@ -255,13 +314,22 @@ def main():
     parser.add_argument('--block-s', type=float, default=240.0,
                         help='OnlineConfig.block_s: refit blocks of up to this many seconds '
                              '(0: off; default 240, its default)')
+    parser.add_argument('--tail-s', type=float, default=None,
+                        help='OnlineConfig.tail_s: fit the newest this many seconds of each '
+                             'window alone for the change test (0: off; default its default)')
     parser.add_argument('--only', default='', metavar='I,J,...',
                         help='simulate all one-driver drives but track only these (the same '
                              'drives as a full run)')
+    parser.add_argument('--windows', action='store_true',
+                        help='also record every window the accumulator is given (its estimate '
+                             'and covariance; ~0.3 MB per drive) for bench/change_rules.py')
     parser.add_argument('--out', default='/tmp/accumulate_mc.jsonl')
     parser.add_argument('--summary', default=None, metavar='FILE.jsonl')
     parser.add_argument('--plot', default=None)
     args = parser.parse_args()
+    if args.tail_s is None:
+        from steer_estimator.online import OnlineConfig
+        args.tail_s = OnlineConfig.tail_s
     if args.summary:
         summarize(args.summary, args.plot)
         return

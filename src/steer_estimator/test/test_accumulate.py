@@ -441,3 +441,47 @@ def test_with_blocks_windows_are_tested_against_the_windows_pool():
     assert with_blocks.tested and not with_blocks.exceeded
     assert with_blocks.statistic == pytest.approx(without.statistic, rel=1e-12)
     assert with_blocks.dof == without.dof
+
+
+def test_a_tail_far_from_the_pool_counts_for_the_hop_and_is_never_pooled():
+    """The tail (the window's newest seconds alone) is tested like the window, beside it."""
+    rng = np.random.default_rng(15)
+    other = dict(TRUTH, K_p=3.0, K_c=22.0, T_I=0.4, T_L=1.2)     # a different driver
+    history = [fake_fit(rng=rng) for _ in range(6)]
+    # the windows stay consistent with the pool (a mixture that still looks like the old
+    # driver); their tails are the new driver's
+    windows = [fake_fit(rng=rng) for _ in range(2)]
+    tails = [fake_fit(other, rng=rng, scale=1.2) for _ in range(2)]
+    with_tail = Accumulator(plain_config(strong_alpha=0.0))
+    alone = Accumulator(plain_config(strong_alpha=0.0))
+    feed(with_tail, history)
+    feed(alone, history)
+    updates, plain = [], []
+    for k, (window, tail) in enumerate(zip(windows, tails)):
+        end = 180.0 + 29.99 + 30.0 * k
+        updates.append(with_tail.add(window, end - 29.99, end, None, (tail, end - 19.99, end)))
+        plain.append(alone.add(window, end - 29.99, end))
+    # the window's own test is the same with or without a tail (until the pools differ:
+    # the first window was not pooled with its tail)
+    assert updates[0].statistic == pytest.approx(plain[0].statistic, rel=1e-12)
+    assert updates[0].dof == plain[0].dof
+    for u, p in zip(updates, plain):
+        assert not p.exceeded and p.pooled
+        assert u.tail_dof == 5 and u.tail_statistic > u.tail_threshold
+        assert u.tail_threshold == pytest.approx(scipy.stats.chi2.ppf(1 - 1e-3, 5))
+        assert u.tail_p_value == pytest.approx(scipy.stats.chi2.sf(u.tail_statistic, 5))
+        assert u.exceeded and not u.pooled
+    assert [u.change for u in updates] == [False, True]      # two in a row
+    assert not any(p.change for p in plain)
+    # a tail of the same driver, an unstable tail fit or none leave the hop to its window
+    same = Accumulator(plain_config())
+    feed(same, history)
+    for tail in (fake_fit(rng=rng), fake_fit(other, stable=False), None):
+        u = same.add(fake_fit(rng=rng), 300.0, 329.99, None, (tail, 310.0, 329.99))
+        assert not u.exceeded and u.pooled
+        if tail is None or not tail.stable:
+            assert u.tail_dof == 0 and math.isnan(u.tail_statistic)
+        else:
+            assert u.tail_dof == 5 and u.tail_statistic < u.tail_threshold
+        same.reset(math.nan)
+        feed(same, history)
