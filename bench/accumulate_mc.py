@@ -99,13 +99,11 @@ class WindowRecorder:
         original = accumulate.Accumulator.add
         recorder = self
 
-        def add(accumulator, result, start_s, end_s, reason=None, tail=None):
+        def add(accumulator, result, start_s, end_s, reason=None):
             entry = recorder.entry(accumulator, result, start_s, end_s)
             entry['reason'] = reason
-            if tail is not None:
-                entry['tail'] = recorder.entry(accumulator, *tail)
             recorder.log.append(entry)
-            return original(accumulator, result, start_s, end_s, reason, tail)
+            return original(accumulator, result, start_s, end_s, reason)
 
         accumulate.Accumulator.add = add
 
@@ -138,8 +136,7 @@ def run(args):
     from steer_estimator.online import OnlineConfig
     from steer_estimator.track import track
     recorder = WindowRecorder() if args.windows else None
-    config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s, block_s=args.block_s,
-                          tail_s=args.tail_s)
+    config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s, block_s=args.block_s)
     only = None if not args.only else {int(i) for i in args.only.split(',')}
     rng = np.random.default_rng(args.seed)
     with open(args.out, 'a') as handle:
@@ -314,9 +311,6 @@ def main():
     parser.add_argument('--block-s', type=float, default=240.0,
                         help='OnlineConfig.block_s: refit blocks of up to this many seconds '
                              '(0: off; default 240, its default)')
-    parser.add_argument('--tail-s', type=float, default=None,
-                        help='OnlineConfig.tail_s: fit the newest this many seconds of each '
-                             'window alone for the change test (0: off; default its default)')
     parser.add_argument('--only', default='', metavar='I,J,...',
                         help='simulate all one-driver drives but track only these (the same '
                              'drives as a full run)')
@@ -327,9 +321,6 @@ def main():
     parser.add_argument('--summary', default=None, metavar='FILE.jsonl')
     parser.add_argument('--plot', default=None)
     args = parser.parse_args()
-    if args.tail_s is None:
-        from steer_estimator.online import OnlineConfig
-        args.tail_s = OnlineConfig.tail_s
     if args.summary:
         summarize(args.summary, args.plot)
         return

@@ -60,25 +60,13 @@ def _recorded_windows():
         accumulate.window_information = original
 
 
-def _tail(entry):
-    tail = entry.get('tail')
-    if tail is None:
-        return None
-    return None if tail['none'] else _Recorded(tail), tail['start'], tail['end']
-
-
-def replay(windows, config, tails=True):
-    """Return ``[(end_s, HopUpdate)]`` of a fresh accumulator fed the recorded windows.
-
-    ``tails``: give the accumulator the recorded tail fits too (``--tail-s``
-    runs); ``False``: the windows alone.
-    """
+def replay(windows, config):
+    """Return ``[(end_s, HopUpdate)]`` of a fresh accumulator fed the recorded windows."""
     from steer_estimator.accumulate import Accumulator
     accumulator = Accumulator(config)
     with _recorded_windows():
         return [(e['end'], accumulator.add(None if e['none'] else _Recorded(e), e['start'],
-                                           e['end'], e['reason'],
-                                           _tail(e) if tails else None)) for e in windows]
+                                           e['end'], e['reason'])) for e in windows]
 
 
 def load(paths):
@@ -102,13 +90,13 @@ def load(paths):
     return drives
 
 
-def check(drives, config=None):
-    """Return (differing, total) statistics of the recorded run's rule against the MC's rows."""
+def check(drives):
+    """Return (differing, total) statistics of the committed rule against the recorded MC."""
     from steer_estimator.accumulate import AccumulatorConfig
     differ = total = 0
     for drive in drives:
         recorded = [x['statistic'] for x in drive['rows'] if x['kind'] == 'window']
-        hops = replay(drive['windows'], config or AccumulatorConfig())
+        hops = replay(drive['windows'], AccumulatorConfig())
         for statistic, (_, hop) in zip(recorded, hops):
             total += 1
             a = math.nan if statistic is None else float(statistic)
@@ -118,11 +106,11 @@ def check(drives, config=None):
     return differ, total
 
 
-def evaluate(drives, config, tails=True):
+def evaluate(drives, config):
     """Return (false changes, minutes of one driver tested, delays [s] or None per switch)."""
     false, minutes, delays = 0, 0.0, []
     for drive in drives:
-        changes = [t for t, hop in replay(drive['windows'], config, tails) if hop.change]
+        changes = [t for t, hop in replay(drive['windows'], config) if hop.change]
         if drive['type'] == 'one':
             false += len(changes)
             minutes += drive['windows'][-1]['end'] / 60
@@ -176,20 +164,15 @@ def main():
           f'recorded')
     print('| rule | false changes | switch delays [s] (None: missed) | within 20 s |')
     print('|---|---|---|---|')
-    has_tails = any('tail' in e for d in drives for e in d['windows'])
-    for tails in ((False, True) if has_tails else (False,)):
-        for alpha in [float(a) for a in args.alphas.split(',')]:
-            for consecutive, tail_alpha in ((1, 0.0), (2, 0.0)) + (
-                    ((2, alpha / 10), (2, alpha / 100)) if tails else ()):
-                config = AccumulatorConfig(alpha=alpha, consecutive=consecutive,
-                                           tail_alpha=tail_alpha)
-                false, minutes, delays = evaluate(drives, config, tails)
-                within = sum(1 for d in delays if d is not None and d <= 20)
-                mark = ' (committed)' if config == AccumulatorConfig() and not tails else ''
-                tail = f' (tail {tail_alpha:g})' if tail_alpha else ''
-                print(f'| {"window + tail" if tails else "window"}, alpha {alpha:g}{tail}, '
-                      f'{consecutive} in a row{mark} | {false} in {minutes:.0f} min | '
-                      f'{", ".join(str(d) for d in delays)} | {within} of {len(delays)} |')
+    for alpha in [float(a) for a in args.alphas.split(',')]:
+        for consecutive in (1, 2):
+            config = AccumulatorConfig(alpha=alpha, consecutive=consecutive)
+            false, minutes, delays = evaluate(drives, config)
+            within = sum(1 for d in delays if d is not None and d <= 20)
+            mark = ' (committed)' if config == AccumulatorConfig() else ''
+            print(f'| alpha {alpha:g}, {consecutive} in a row{mark} | {false} in '
+                  f'{minutes:.0f} min | {", ".join(str(d) for d in delays)} | '
+                  f'{within} of {len(delays)} |')
     alpha = AccumulatorConfig().alpha
     print(f'\nper switch (alpha {alpha:g} per test):')
     print('| drive | delay [s] | lambda (30 s, new driver) | determined | ideal 20 s test '
@@ -199,7 +182,7 @@ def main():
     for drive in drives:
         if drive['type'] != 'switch':
             continue
-        changes = [t - drive['switch_t'] for t, hop in replay(drive['windows'], committed, False)
+        changes = [t - drive['switch_t'] for t, hop in replay(drive['windows'], committed)
                    if hop.change and t >= drive['switch_t']]
         lam, dof, p20, p30 = information(drive, alpha)
         print(f'| {drive["source"].split("/")[-1]} #{drive["index"]} | '

@@ -383,9 +383,6 @@ class AccumulatorConfig:
         fit of all its data as one window (:meth:`Accumulator.add_block`,
         made by the caller) instead of its windows' estimates; 0: off
         (every window counts with its own fit).
-    tail_alpha : float
-        False-alarm probability of the test of a window's tail
-        (:meth:`Accumulator.add`'s ``tail``); 0: :attr:`alpha`.
     """
 
     forgetting_s: float = 0.0
@@ -400,7 +397,6 @@ class AccumulatorConfig:
     systematic: float = 0.05
     strong_alpha: float = 1e-8
     block_s: float = 0.0
-    tail_alpha: float = 0.0
 
     def __post_init__(self):
         forgetting = float(self.forgetting_s)
@@ -419,8 +415,6 @@ class AccumulatorConfig:
             raise ValueError(f'systematic must not be negative, got {self.systematic!r}')
         if not 0.0 <= float(self.strong_alpha) < 1.0:
             raise ValueError(f'strong_alpha must be in [0, 1), got {self.strong_alpha!r}')
-        if not 0.0 <= float(self.tail_alpha) < 1.0:
-            raise ValueError(f'tail_alpha must be in [0, 1), got {self.tail_alpha!r}')
         block = float(self.block_s)
         if math.isnan(block) or block < 0:
             raise ValueError(f'block_s must be 0 (off) or positive, got {block!r}')
@@ -531,9 +525,6 @@ class HopUpdate:
     profile : AccumulatedProfile or None
         The pool after this window (``None``: nothing pooled for the current
         driver yet).
-    tail_statistic, tail_dof, tail_threshold, tail_p_value : float, int, float, float
-        The same test of the fit of the window's newest seconds (the *tail*,
-        :meth:`Accumulator.add`'s ``tail``; ``nan`` / 0 when there was none).
     """
 
     window: Optional[WindowInformation]
@@ -547,10 +538,6 @@ class HopUpdate:
     pooled: bool
     note: str
     profile: Optional[AccumulatedProfile]
-    tail_statistic: float = math.nan
-    tail_dof: int = 0
-    tail_threshold: float = math.nan
-    tail_p_value: float = math.nan
 
 
 class _Sums:
@@ -850,8 +837,7 @@ class Accumulator:
                                   self._block_fits)
 
     # ------------------------------------------------------------------ test
-    def _test(self, window: WindowInformation, alpha: Optional[float] = None
-              ) -> Tuple[float, int, float, float]:
+    def _test(self, window: WindowInformation) -> Tuple[float, int, float, float]:
         """Return (statistic, dof, threshold, p-value) of the window against the windows' pool."""
         import scipy.stats
 
@@ -866,8 +852,7 @@ class Accumulator:
         S = scale * (window.covariance[np.ix_(idx, idx)] + covariance[np.ix_(idx, idx)])
         statistic = float(d @ np.linalg.solve(S, d))
         dof = int(idx.size)
-        alpha = self.config.alpha if alpha is None else alpha
-        threshold = float(scipy.stats.chi2.ppf(1.0 - alpha, dof))
+        threshold = float(scipy.stats.chi2.ppf(1.0 - self.config.alpha, dof))
         return statistic, dof, threshold, float(scipy.stats.chi2.sf(statistic, dof))
 
     # ------------------------------------------------------------------ update
@@ -891,7 +876,7 @@ class Accumulator:
         return False, f'rejected: {reason}'
 
     def add(self, result, start_s: float, end_s: float,
-            reason: Optional[str] = None, tail=None) -> HopUpdate:
+            reason: Optional[str] = None) -> HopUpdate:
         """Take one window's fit: test it against the pool, pool it if it may be.
 
         Parameters
@@ -902,11 +887,6 @@ class Accumulator:
             Stamps of the window's first and last sample [s].
         reason : str or None
             Why the online estimator rejected the window (``None``: accepted).
-        tail : tuple (FitResult or None, float, float), optional
-            ``(fit, start_s, end_s)`` of the window's newest seconds alone (module
-            docstring, "The tail"): tested against the pool like the window
-            (when its fit is stable), never pooled; an exceedance of either counts
-            for the hop.
 
         Returns
         -------
@@ -927,7 +907,6 @@ class Accumulator:
             ok, note = False, 'no usable standard error'
         tested = exceeded = change = False
         statistic, dof, threshold, p_value = math.nan, 0, math.nan, math.nan
-        tail_test = (math.nan, 0, math.nan, math.nan)
         stable = result is not None and bool(getattr(result, 'stable', False))
         refusal = getattr(result, 'refusal', None) if result is not None else None
         unexplained = (self.config.count_unexplained and result is not None
@@ -938,19 +917,14 @@ class Accumulator:
             self._decay(end_s)
             if window is not None and stable:
                 statistic, dof, threshold, p_value = self._test(window)
-            tail_info = self._tail_information(tail)
-            if tail_info is not None:
-                tail_test = self._test(tail_info, self.config.tail_alpha or None)
-            tail_exceeded = tail_test[1] > 0 and tail_test[0] > tail_test[2]
-            tested = dof > 0 or unexplained or tail_test[1] > 0
-            exceeded = unexplained or (dof > 0 and statistic > threshold) or tail_exceeded
+            tested = dof > 0 or unexplained
+            exceeded = unexplained or (tested and statistic > threshold)
             if tested and not exceeded:
                 self._exceedances = 0
                 self._last_pass_end_s = float(end_s)
             elif exceeded:
                 self._exceedances += 1
-                strong = ((dof > 0 and p_value < self.config.strong)
-                          or (tail_test[1] > 0 and tail_test[3] < self.config.strong))
+                strong = dof > 0 and p_value < self.config.strong
                 if self._exceedances >= self.config.consecutive or strong:
                     change = True
         if change:
@@ -998,17 +972,4 @@ class Accumulator:
         elif self._profile is not None and self.config.forgetting:
             self._profile = self._make_profile()
         return HopUpdate(window, tested, statistic, dof, threshold, p_value, exceeded, change,
-                         pooled, note, self._profile, *tail_test)
-
-    def _tail_information(self, tail) -> Optional[WindowInformation]:
-        """Return the tail's fit in the pool's coordinates (``None``: no usable tail)."""
-        if tail is None:
-            return None
-        result, start_s, end_s = tail
-        if result is None or not bool(getattr(result, 'stable', False)):
-            return None
-        info = window_information(result, start_s, end_s, self.config.max_relative_std,
-                                  tuple(self.config.linear))
-        if info is None or info.names != self._names:
-            return None
-        return info
+                         pooled, note, self._profile)

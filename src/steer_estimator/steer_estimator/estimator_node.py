@@ -207,11 +207,6 @@ _PARAMETERS = {
                 'to this many seconds and the pool counts that fit (less bias than pooling '
                 'short windows; one more fit per pooled window) [s]; 0 = off; default 240',
                 {'floating_point_range': float_range(0.0, 600.0)}, True),
-    'tail_s': (_D.tail_s,
-               'with accumulate: the newest tail_s seconds of each window are fitted alone '
-               '(one more fit per hop) and tested against the accumulated profile beside '
-               'the window, for a faster driver-change test [s]; 0 = off',
-               {'floating_point_range': float_range(0.0, 600.0)}, True),
     'change_consecutive': (_D.change_consecutive,
                            'consecutive windows inconsistent with the accumulated profile '
                            'that announce a driver change',

@@ -357,13 +357,6 @@ class OnlineConfig:
         Default 240 s (measured on simulated drives of random drivers: mean
         error after 3-4 minutes 8.6 % against 13 %, 2-sigma coverage 98 %
         against 89 %; bench/README.md); 0: off.
-    tail_s : float
-        With :attr:`accumulate`: the newest ``tail_s`` seconds of each window
-        are fitted alone (one more fit per hop) and tested against the pool
-        beside the window (:meth:`~steer_estimator.accumulate.Accumulator.add`'s
-        ``tail``): after a driver switch a 30 s window is a mixture of two
-        drivers for 30 s, its tail only for ``tail_s``; 0: off.  At least the
-        engine's ``min_duration``, less than ``window_s``.
     fit_strategy : {'auto', 'warm_start', 'global'}
         Fits after the first: warm-started, global with the last estimate as
         one more start, or auto (global for the closed-loop method).
@@ -411,7 +404,6 @@ class OnlineConfig:
     change_alpha: float = 1e-3
     change_consecutive: int = 2
     block_s: float = 240.0
-    tail_s: float = 0.0
     engine_options: str = ''
     tolerance_s: float = 0.5
     restart_threshold_s: float = 1.0
@@ -532,12 +524,6 @@ class OnlineConfig:
         if window_s < settings.min_duration:
             raise ValueError(f'window_s {window_s:g} s is shorter than the engine\'s '
                              f'min_duration {settings.min_duration:g} s')
-        tail_s = float(self.tail_s)
-        if not (tail_s == 0.0 or (math.isfinite(tail_s) and settings.min_duration <= tail_s
-                                  < window_s)):
-            raise ValueError(f'tail_s must be 0 (off) or from the engine\'s min_duration '
-                             f'{settings.min_duration:g} s to below window_s {window_s:g} s, '
-                             f'got {tail_s:g}')
         window = WindowConfig(rate_hz=rate, window_s=window_s, hop_s=hop_s,
                               tolerance_s=float(self.tolerance_s),
                               restart_threshold_s=float(self.restart_threshold_s),
@@ -1009,7 +995,7 @@ class OnlineEstimator:
                                              'published', 'global_fits', 'warm_start_fits',
                                              'global_refits', 'callback_errors',
                                              'basin_replaced', 'profile_widened',
-                                             'block_fits', 'tail_fits')}
+                                             'block_fits')}
         # wall time [s] of giving the windows to the pool (block fits included): total, max
         self._pool_wall = [0.0, 0.0]
         self._last_error = ''
@@ -1309,10 +1295,9 @@ class OnlineEstimator:
               record: Optional[ProfileRecord]
               ) -> Tuple[HopUpdate, Optional[ProfileRecord]]:
         """Do :meth:`_accumulate`'s work (the accumulator is on)."""
-        tail = self._fit_tail(window, result)
         with self._lock:
             hop = self.accumulator.add(result, window.start_ns * 1e-9, window.end_ns * 1e-9,
-                                       reason, tail)
+                                       reason)
         hop = self._refit_block(window, hop)
         if hop.change:
             with self._lock:
@@ -1340,39 +1325,6 @@ class OnlineEstimator:
             self._change_pending = False
             self._last_accumulated = pooled
         return hop, pooled
-
-    def _fit_tail(self, window: Window, result: Optional[FitResult]):
-        """Fit the window's newest ``tail_s`` seconds alone for the change test.
-
-        Only while there is a pool to test against; a global fit with the
-        window's fit as one more start.  Returns ``(fit or None, start_s,
-        end_s)`` for :meth:`~steer_estimator.accumulate.Accumulator.add`, or
-        ``None`` (off, nothing pooled yet, or the window too short).
-        """
-        tail_s = float(self._config.tail_s)
-        with self._lock:
-            due = tail_s > 0 and self.accumulator.profile is not None
-            settings = self.settings
-        if not due:
-            return None
-        table = window.table
-        t = np.asarray(table.t, dtype=float)
-        first = int(np.searchsorted(t, t[-1] - tail_s + 0.5 / self._config.rate_hz))
-        if t.size - first < 2 or first <= 0:
-            return None
-        tail = table.slice(first, t.size)
-        start_s, end_s = window.end_ns * 1e-9 - (t[-1] - t[first]), window.end_ns * 1e-9
-        try:
-            fitted = self._fit(tail, settings, progress=self._progress, hint=result)
-        except _Cancelled:
-            raise
-        except Exception as exc:  # noqa: B902 -- a failed tail fit leaves the window's test
-            self._log.info(f'tail fit {start_s:.2f}..{end_s:.2f} s failed '
-                           f'({type(exc).__name__}: {exc}); the window is tested alone')
-            fitted = None
-        with self._lock:
-            self._counts['tail_fits'] += 1
-        return fitted, start_s, end_s
 
     def _refit_block(self, window: Window, hop: HopUpdate) -> HopUpdate:
         """Keep the current block's samples; fit them as one window when the pool asks.
@@ -1692,7 +1644,7 @@ class OnlineEstimator:
 
         Also the buffer: ``buffered_samples`` (complete rows held) of
         ``buffer_capacity`` steps, and ``fitting`` (a fit is running); with
-        ``accumulate``, ``driver_changes`` (changes announced), ``block_fits``, ``tail_fits``
+        ``accumulate``, ``driver_changes`` (changes announced), ``block_fits``
         and the wall time of giving the windows to the pool, block fits
         included: ``pool_wall_s`` (total) and ``pool_wall_max_s`` (the
         longest hop) [s].
@@ -1715,7 +1667,6 @@ class OnlineEstimator:
             if self.accumulator is not None:
                 result.update(driver_changes=int(self.accumulator.changes),
                               block_fits=counts['block_fits'],
-                              tail_fits=counts['tail_fits'],
                               pool_wall_s=float(self._pool_wall[0]),
                               pool_wall_max_s=float(self._pool_wall[1]))
             return result

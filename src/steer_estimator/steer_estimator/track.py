@@ -281,11 +281,6 @@ def build_parser() -> argparse.ArgumentParser:
                         help='contiguous pooled windows refitted as one window of up to this '
                              'many seconds, the pool counting that fit [s]; 0: off (the '
                              f'node\'s block_s, default {OnlineConfig.block_s:g})')
-    parser.add_argument('--tail-s', type=float, default=OnlineConfig.tail_s,
-                        help='the newest this many seconds of each window fitted alone and '
-                             'tested against the pool beside the window (one more fit per '
-                             f'hop) [s]; 0: off (the node\'s tail_s, default '
-                             f'{OnlineConfig.tail_s:g})')
     parser.add_argument('--change-alpha', type=float, default=1e-3,
                         help='false-alarm probability of one change test')
     parser.add_argument('--change-consecutive', type=int, default=2,
@@ -348,7 +343,7 @@ def main(argv=None) -> int:
                               population=args.population, generations=args.generations,
                               seed=args.seed, rate_hz=args.rate_hz, min_vaf=args.min_vaf,
                               accumulate=True, forgetting_s=args.forgetting_s,
-                              block_s=args.block_s, tail_s=args.tail_s,
+                              block_s=args.block_s,
                               change_alpha=args.change_alpha,
                               change_consecutive=args.change_consecutive)
         truth = None

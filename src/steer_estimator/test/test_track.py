@@ -221,32 +221,3 @@ def test_blocks_count_with_the_fit_of_all_their_data():
         assert last[name] == pytest.approx(fitted[name], rel=1e-9)
     with pytest.raises(ValueError):
         OnlineConfig(block_s=601.0)
-
-
-def test_tail_s_fits_the_newest_seconds_of_each_window_once_there_is_a_pool(drive):
-    """tail_s: one more fit per hop, of the window's newest tail_s, tested beside it."""
-    calls = []
-
-    def recording_fit(table, settings, **kwargs):
-        from steer_estimator.estimation import fit
-        result = fit(table, settings, **kwargs)
-        calls.append((round(float(table.t[0]), 2), round(float(table.t[-1]), 2)))
-        return result
-
-    estimator_counts = []
-    config = OnlineConfig(tail_s=12.0, block_s=0.0, **FAST_CONFIG)
-    rows = track(drive, config, fit_function=recording_fit,
-                 on_outcome=lambda outcome: estimator_counts.append(outcome.hop))
-    windows = [r for r in rows if r['kind'] == 'window']
-    # the first window has no pool to be tested against: no tail; every later one has its own
-    assert calls[0] == (0.0, 19.99) and (8.0, 19.99) not in calls
-    for end in [r['t_end'] for r in windows[1:]]:
-        assert (round(end - 11.99, 2), round(end, 2)) in calls, (end, calls)
-    hops = [h for h in estimator_counts if h is not None]
-    assert math.isnan(hops[0].tail_statistic)
-    assert all(h.tail_dof > 0 and math.isfinite(h.tail_statistic) for h in hops[1:])
-    # one driver: the tails pass
-    assert not any(r['change'] for r in rows)
-    for bad in (-1.0, 4.0, 20.0, 25.0, math.nan):      # min_duration 5 s, window_s 20 s
-        with pytest.raises(ValueError, match='tail_s'):
-            OnlineConfig(tail_s=bad, **FAST_CONFIG)
