@@ -129,6 +129,27 @@ def test_bad_input_exits_2_with_one_line(case, window, tmp_path, capsys):
     assert not out.exists()
 
 
+def test_a_four_minute_window_of_the_thesis_signals_is_fitted(tmp_path, capsys, monkeypatch):
+    # issue 18: steer-fit exited 2 with 'Array must not contain infs or NaNs' on every
+    # window longer than about 230 s of the thesis car with the lateral error alone
+    from steer_model import observer as observer_module
+    from steer_model.datasets import remnant_drive
+    run, _ = remnant_drive('smooth', 0.1, 1200.0, duration=240.0, seed=3)
+    path = tmp_path / 'four_minutes.csv'
+    write_signal_csv(path, run)
+    out = tmp_path / 'four_minutes.json'
+    assert main([str(path), *CLOSED, '--json', str(out)]) == 0, capsys.readouterr().err
+    document = json.loads(out.read_text())
+    assert document['sensors'] == ['lateral_error']
+    assert all(np.isfinite(v) for v in document['parameters'].values())
+    # an observer that breaks down is one line and exit code 2, saying what broke
+    monkeypatch.setattr(observer_module, 'YAW_RATE_FLOOR', 0.0)
+    capsys.readouterr()
+    assert main([str(path), *CLOSED]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "observer's smoother did not give finite states" in lines[0]
+
+
 def test_closed_loop_method_is_the_default_and_says_what_it_did(drive_csv, tmp_path, capsys):
     out = tmp_path / 'drive.json'
     png = tmp_path / 'drive.png'

@@ -81,6 +81,13 @@ def test_noise_model_is_minimum_phase_and_refuses_short_data():
     assert np.all(np.abs(np.roots(model.polynomial)) < 1.0)
     with pytest.raises(ValueError, match='too few'):
         NoiseModel.fit(rng.standard_normal(20), 8)
+    # a residual with NaN in it is refused in words (np.roots would raise
+    # LinAlgError('Array must not contain infs or NaNs'))
+    residual = rng.standard_normal(500)
+    residual[7] = np.nan
+    with pytest.raises(ValueError, match='1 non-finite sample') as refused:
+        NoiseModel.fit(residual, 8)
+    assert not isinstance(refused.value, np.linalg.LinAlgError)
 
 
 # --- regressors and the Jacobian ------------------------------------------------------------
@@ -171,6 +178,25 @@ def test_noise_free_closed_loop_drives_within_one_percent(driver):
     assert result.vaf['torque'] > 99.9 and result.refusal is None
     assert result.method == 'closed-loop' and result.stable
     assert {'K_p', 'K_c', 'K_r'} == set(result.identifiability.unidentifiable_names)
+
+
+def test_a_four_minute_window_with_the_lateral_error_alone_is_fitted(monkeypatch):
+    # Issue 18: the thesis car is neutral steer; with the lateral error as the only
+    # vehicle signal the observer's smoother was NaN from 234 s on at 25 m/s (140 s at
+    # 15 m/s), and every fit of such a window (the online estimator's blocks are 240 s)
+    # failed with LinAlgError('Array must not contain infs or NaNs') from the noise model
+    from steer_model import observer as observer_module
+    spec = get_driver('smooth')
+    run, _ = remnant_drive(spec, 0.0, 1200.0, duration=240.0, seed=3)
+    result = fit(run, FitSettings(disturbances=CG_WIND), truth=spec.values)
+    errors, _ = _errors_and_z(result, spec.values)
+    assert max(abs(e) for e in errors.values()) < 0.01, errors
+    assert result.refusal is None and result.vaf['torque'] > 99.9
+    # were the observer to break down all the same, the fit says why
+    monkeypatch.setattr(observer_module, 'YAW_RATE_FLOOR', 0.0)
+    with pytest.raises(ValueError, match='observer.s smoother did not give finite') as refused:
+        fit(run, FitSettings(disturbances=CG_WIND))
+    assert not isinstance(refused.value, np.linalg.LinAlgError)
 
 
 @pytest.fixture(scope='module')

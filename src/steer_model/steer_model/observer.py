@@ -64,6 +64,16 @@ the one-sample :meth:`VehicleObserver.update` are causal (a controller).
 The inputs are held by a first-order hold (continuous signals), the process
 noise is discretized exactly (Van Loan, 1978).
 
+The yaw rate's predicted variance has a floor (:data:`YAW_RATE_FLOOR`).  On a
+neutral-steer car (``C_f l_f = C_r l_r``, as the thesis's Table 2-1) with no
+yaw-moment state the model has no process noise on the yaw rate: it is a
+deterministic response to the wheel angle, its variance decays as ``exp(-2 a t)``
+(``a = 2 (C_f l_f^2 + C_r l_r^2) / (I_z V_x)``, 3 to 5 1/s) and underflows, and the
+backward pass, which runs the stable yaw dynamics backwards, amplifies the
+rounding of a yaw rate known far better than its last bit.  The floor is the
+process noise that tops the variance up to ``YAW_RATE_FLOOR ** 2`` where it is
+smaller (see :func:`_variance_floor`).
+
 Why hand-written: scipy has no Kalman smoother, and the state-space classes
 of statsmodels would add a dependency and its time-series model layer for a
 six-state linear filter; the loops below are compiled with numba.  The
@@ -117,6 +127,8 @@ YAW_MOMENT_MODELS = ('auto', 'always', 'never')
 #: Resolution [m/s] of the speeds at which the observer's model is discretized
 #: over a window whose speed changes (:func:`_model`).
 SPEED_QUANTUM = 0.01
+#: Smallest standard deviation [rad/s] of the predicted yaw rate (:func:`_variance_floor`).
+YAW_RATE_FLOOR = 1e-7
 
 
 @dataclasses.dataclass(frozen=True)
@@ -345,13 +357,17 @@ def _process_noise_batched(A: np.ndarray, intensity: np.ndarray, dt: float) -> n
 
 
 @numba.njit(cache=True)
-def _kalman_covariances(Phi, Q, index, H, R, P0, smooth, gains, smoother_gains,
+def _kalman_covariances(Phi, Q, index, H, R, P0, floor, smooth, gains, smoother_gains,
                         variances, near_variance, l_p):  # pragma: no cover - compiled
     # The data-independent half of the Kalman filter / RTS smoother: the
     # covariance recursion, the filter gains gains[k] (n, p) and the smoother
     # gains smoother_gains[k] (n, n), the variances of the estimates and of the
     # near-point angle e / l_p + 2 psi_L.  Phi[j], Q[j] of interval k: j =
     # index[k]; H[k] (p, n) of sample k.  None of it depends on the signals.
+    # floor (n,): the smallest variances of the prediction (_variance_floor); where
+    # the prediction's is smaller, the difference is process noise of that interval
+    # (the smoother uses the same predicted covariances, so it stays the exact RTS
+    # smoother of that model).
     N = H.shape[0]
     n = Phi.shape[1]
     predicted_cov = np.empty((N, n, n))
@@ -361,6 +377,9 @@ def _kalman_covariances(Phi, Q, index, H, R, P0, smooth, gains, smoother_gains,
         if k > 0:
             j = index[k - 1]
             P = Phi[j] @ P @ Phi[j].T + Q[j]
+            for i in range(n):
+                if P[i, i] < floor[i]:
+                    P[i, i] = floor[i]
         predicted_cov[k] = P
         Hk = H[k]
         S = Hk @ P @ Hk.T + R
@@ -455,6 +474,7 @@ def _covariances(model: '_Model', H: np.ndarray, R: np.ndarray, N: int, smooth: 
     online estimator's windows at a constant speed) have the same length and
     model, so the last few are kept (read-only arrays).
     """
+    key = key + (YAW_RATE_FLOOR,)
     with _COVARIANCE_LOCK:
         cached = _COVARIANCE_CACHE.get(key)
         if cached is not None:
@@ -466,8 +486,8 @@ def _covariances(model: '_Model', H: np.ndarray, R: np.ndarray, N: int, smooth: 
     smoother_gains = np.zeros((N, n, n))
     variances = np.empty((N, n))
     near_variance = np.empty(N)
-    _kalman_covariances(model.Phi, model.Q, model.index, H, R, model.P0, smooth, gains,
-                        smoother_gains, variances, near_variance, model.l_p)
+    _kalman_covariances(model.Phi, model.Q, model.index, H, R, model.P0, _variance_floor(n),
+                        smooth, gains, smoother_gains, variances, near_variance, model.l_p)
     for array in (gains, smoother_gains, variances, near_variance):
         array.setflags(write=False)
     cached = (gains, smoother_gains, variances, near_variance)
@@ -502,6 +522,53 @@ def _intensity(settings: ObserverSettings, moment: bool) -> np.ndarray:
     if moment:
         intensity[5, 5] = 2.0 * settings.yaw_moment_std ** 2 / settings.yaw_moment_time
     return intensity
+
+
+def _variance_floor(n: int) -> np.ndarray:
+    """Smallest variances of the predicted states, shape (n,): the yaw rate's only.
+
+    Why.  On a neutral-steer car (``C_f l_f = C_r l_r``: the thesis's Table
+    2-1) the yaw rate depends neither on ``V_y`` nor on the lateral force,
+    and without the yaw-moment state (no yaw-rate or heading sensor) no
+    process noise reaches it: the model makes it a deterministic response to
+    the wheel angle.  Its variance decays as ``exp(-2 a t)``, ``a = 2 (C_f
+    l_f^2 + C_r l_r^2) / (I_z V_x)`` (5 1/s at 15 m/s, 3 1/s at 25 m/s): the
+    standard deviation is below the last bit of the yaw rate (1e-17 rad/s)
+    after 7 to 13 s and the variance reaches the smallest denormal after
+    about 75 to 120 s.  The backward pass runs the stable yaw
+    dynamics backwards (a gain ``1 / Phi_rr > 1``) and so amplifies the
+    rounding of a yaw rate known far better than it can be represented.
+    Without the floor, measured against the same smoother in 120- to
+    400-digit arithmetic: windows with a measured (changing) speed had
+    errors of up to 0.8 (30 s) and 2.9 (120 s at 10 to 20 m/s) of the
+    near-point angle's standard deviation in their first two seconds, 1e-3
+    later; from 140 s (15 m/s) or 234 s (25 m/s) on the predicted covariance
+    was singular and every smoothed sample NaN.  Other states get process
+    noise directly (lateral force, yaw moment, heading) or through them.
+
+    What.  Where the predicted yaw rate's variance is below
+    ``YAW_RATE_FLOOR ** 2`` it is raised to it: a process noise added only
+    where the model has too little, 1e-7 rad/s (0.02 deg/h; the yaw-rate
+    sensor of :class:`ObserverSettings` has 2e-3 rad/s of noise).  It moves
+    the heading by 1e-9 rad a sample, a thousandth of the heading random walk
+    the model already has (``heading_rate_std`` 1e-5 rad/sqrt(s): 1e-6 rad a
+    sample at 100 Hz); as a white yaw moment it is about 1e-3 N m/sqrt(s).
+    Measured against the many-digit smoother without the floor (thesis car,
+    15 and 25 m/s, constant and measured speed, with and without a lateral
+    accelerometer, 30 s; 120 s at 10 to 20 m/s): the smoothed states within
+    1.3e-9 of their standard deviations, the near-point angle within 3e-9 of
+    its own, the standard deviations within 1e-10 (relative; the floor's own
+    effect grows as its square: 2.5e-9 at 1e-6 rad/s, while its rounding
+    error grows as it shrinks: 7e-5 at 1e-12 rad/s); windows of any length
+    finite.  A car that is clearly not neutral steer (the compact hatchback:
+    the yaw rate's standard deviation stays above 1e-3 rad/s with the
+    lateral error alone) and any window with a yaw-rate or heading sensor
+    (above 5e-4 rad/s) never reach it: their results are bit for bit those
+    without it.
+    """
+    floor = np.zeros(n)
+    floor[1] = YAW_RATE_FLOOR ** 2
+    return floor
 
 
 def _initial_covariance(settings: ObserverSettings, moment: bool) -> np.ndarray:
@@ -807,6 +874,16 @@ class VehicleObserver:
         states = np.empty((n, model.Phi.shape[1]))
         _kalman_states(model.Phi, model.B, model.B_next, model.index, H, J, gains,
                        smoother_gains, x0, u, z, smooth, states)
+        if not (np.all(np.isfinite(states)) and np.all(np.isfinite(variances))):
+            # finite signals and a regular model give finite states: what is left is a
+            # numerical breakdown, which must not reach a fit as NaN
+            bad = np.flatnonzero(~np.all(np.isfinite(states), axis=1))
+            where = (f'at {bad.size} of {n} samples (the first {bad[0]})' if bad.size
+                     else 'in their variances')
+            raise ValueError(f'the vehicle observer\'s {"smoother" if smooth else "filter"} '
+                             f'did not give finite states {where} over this window of {n} '
+                             f'samples (measurements: {", ".join(names)}); the window cannot '
+                             'be used')
         return VehicleStates(states, np.sqrt(np.maximum(variances, 0.0)), self.vehicle.l_p,
                              names, np.sqrt(np.maximum(near_variance, 0.0)))
 
@@ -987,6 +1064,8 @@ class VehicleObserver:
             Phi, B, B_next, Q, _ = self._online_model(interval)
             x = Phi @ self._x + B @ self._u_last + B_next @ u
             P = Phi @ self._P @ Phi.T + Q
+            diagonal = np.diag_indices(P.shape[0])
+            P[diagonal] = np.maximum(P[diagonal], _variance_floor(P.shape[0]))
         continuous = self._online_model(speed)[4]
         H, J = _measurement_rows(continuous, names, speed)
         S = H @ P @ H.T + np.diag([self.settings.measurement_std(k) ** 2 for k in names])

@@ -199,3 +199,109 @@ def test_observer_covariances_are_shared_by_windows_of_one_length():
     observer.filter(run.wheel_angle[first], run.curvature[first], run.lateral_error[first])
     observer.smooth(run.wheel_angle[:500], run.curvature[:500], run.lateral_error[:500])
     assert len(observer_module._COVARIANCE_CACHE) == 3
+
+
+# ------------------------------------------------------- long windows (issue 18)
+
+def _long_neutral_steer_drive(varying, duration=400.0, seed=7):
+    """Drive the thesis car (neutral steer) in its lane for minutes, with its sensors.
+
+    At 15 m/s, or at a speed that changes over 10 to 20 m/s (given to the
+    observer); the lateral error with 1 cm of white noise, the observer's only
+    measurement.
+    """
+    from steer_model.parameters import VehicleParameters
+    from steer_model.scenarios import make_scenario, speed_profile
+    vehicle = VehicleParameters(V_x=15.0)
+    speed = None
+    if varying:
+        base = make_scenario('mixed-road').sample(duration, 0.01, seed, 0.0)
+        speed = speed_profile(base.t, base.curvature, np.random.default_rng([seed, 5]),
+                              low=10.0, high=20.0)
+    run, truth = remnant_drive('smooth', 0.1, 1200.0, duration=duration, seed=seed,
+                               vehicle=vehicle, speed=speed, sensors=True)
+    measured = run.lateral_error + 0.01 * np.random.default_rng(seed).standard_normal(len(run))
+    return vehicle, run, truth, measured, speed
+
+
+@pytest.mark.parametrize('varying', [False, True], ids=['15 m/s', '10-20 m/s'])
+def test_long_windows_with_the_lateral_error_alone_are_smoothed(varying):
+    # Issue 18: on a neutral-steer car without a yaw-rate or heading sensor no process
+    # noise reaches the yaw rate; its variance decayed until the predicted covariance was
+    # singular and every smoothed sample NaN (from 140 s at 15 m/s, 137 s at 10-20 m/s, 234 s
+    # at 25 m/s), so that every fit of such a window failed.  The yaw-rate floor keeps it.
+    from steer_model import observer as observer_module
+    from steer_model.vehicles import understeer_gradient
+    vehicle, run, truth, measured, speed = _long_neutral_steer_drive(varying)
+    assert understeer_gradient(vehicle) == 0.0
+    observer = VehicleObserver(vehicle)
+    smoothed = observer.smooth(run.wheel_angle, run.curvature, measured, speed)
+    filtered = observer.filter(run.wheel_angle, run.curvature, measured, speed)
+    for states in (smoothed, filtered):
+        assert np.all(np.isfinite(states.states)) and np.all(np.isfinite(states.std))
+        assert np.all(np.isfinite(states.near_angle_std))
+    late = slice(200, None)
+    # the yaw rate is the wheel angle's response: known to about the floor, and said so
+    assert np.sqrt(np.mean((smoothed.r - run.yaw_rate)[late] ** 2)) < 1e-3 * np.std(run.yaw_rate)
+    assert np.all(smoothed.std[late, 1] >= 0.5 * observer_module.YAW_RATE_FLOOR)
+    assert np.median(smoothed.std[late, 1]) < 10 * observer_module.YAW_RATE_FLOOR
+    # the smoother removes most of the lateral error's noise
+    assert np.std((smoothed.lateral_error - run.lateral_error)[late]) < 0.3 * 0.01
+    # the near-point angle: as good over the whole drive as over its first minute
+    # (a constant offset, a crab in the steady wind, is what the lateral error cannot
+    # tell: the estimator fits it as a nuisance)
+    near = run.lateral_error / vehicle.l_p + 2.0 * run.heading_error
+    minute = observer.smooth(run.wheel_angle[:6000], run.curvature[:6000], measured[:6000],
+                             None if speed is None else speed[:6000])
+    error = np.std((smoothed.near_angle - near)[late])
+    assert error < 0.1 * np.std(near)
+    assert error < 1.05 * np.std((minute.near_angle - near[:6000])[late])
+    if not varying:
+        # the window's far end does not reach back: its first 80 s are those of a
+        # 100 s window (which the floor leaves as it was)
+        shorter = observer.smooth(run.wheel_angle[:10000], run.curvature[:10000],
+                                  measured[:10000])
+        head = slice(200, 8000)
+        np.testing.assert_allclose(smoothed.states[head], shorter.states[head], rtol=0,
+                                   atol=1e-9 * float(np.max(shorter.std[head])))
+
+
+def test_without_the_yaw_rate_floor_the_observer_says_it_broke_down(monkeypatch):
+    # what the floor prevents: the singular predicted covariance makes every smoothed
+    # sample NaN; the observer refuses the window in words rather than passing NaN on
+    from steer_model import observer as observer_module
+    vehicle, run, _, measured, _ = _long_neutral_steer_drive(False, duration=200.0)
+    monkeypatch.setattr(observer_module, 'YAW_RATE_FLOOR', 0.0)
+    with pytest.raises(ValueError, match='smoother did not give finite states at .* samples'):
+        VehicleObserver(vehicle).smooth(run.wheel_angle, run.curvature, measured)
+
+
+def test_the_yaw_rate_floor_leaves_the_cars_and_windows_it_does_not_reach(monkeypatch):
+    # bit for bit: a car that is not neutral steer, and a neutral-steer car with a yaw
+    # sensor; a short window at a constant speed of the thesis car to rounding
+    from steer_model import observer as observer_module
+    from steer_model.parameters import VehicleParameters
+    from steer_model.vehicles import load_vehicle
+    compact = load_vehicle('compact-hatchback').parameters
+    thesis = VehicleParameters()
+    cases = []
+    for vehicle, sensors in ((compact, {}), (thesis, {'yaw_rate': True}), (thesis, {})):
+        run = closed_loop_run('smooth', 'mixed-road', 60.0, seed=2, vehicle=vehicle,
+                              sensors=True)
+        cases.append((vehicle, run, {k: run.yaw_rate for k in sensors}))
+
+    def smooth_all():
+        return [VehicleObserver(v).smooth(run.wheel_angle, run.curvature, run.lateral_error,
+                                          **sensors) for v, run, sensors in cases]
+
+    floored = smooth_all()
+    monkeypatch.setattr(observer_module, 'YAW_RATE_FLOOR', 0.0)
+    bare = smooth_all()
+    for with_floor, without in zip(floored[:2], bare[:2]):
+        np.testing.assert_array_equal(with_floor.states, without.states)
+        np.testing.assert_array_equal(with_floor.std, without.std)
+    with_floor, without = floored[2], bare[2]
+    others = [0, 2, 3, 4]          # the yaw rate's std is the floor's by construction
+    change = np.abs(with_floor.states[:, others] - without.states[:, others])
+    assert np.max(change / without.std[:, others]) < 1e-8
+    np.testing.assert_allclose(with_floor.std[:, others], without.std[:, others], rtol=1e-8)
