@@ -47,7 +47,10 @@ SETS = {
 SET_LABEL = {'a': 'a: thesis 3', 'a0': 'a, moment_std 0', 'b': 'b: +yaw rate',
              'c': 'c: +heading', 'd': 'd: +yaw+head+a_y',
              'e': 'e: +a_y only'}
-SPEED = 15.0
+import os
+
+#: The constant speed [m/s] of the drives (``STEER_SPEED`` in the environment; 15 by default).
+SPEED = float(os.environ.get('STEER_SPEED', '15'))
 SHARE = 0.10
 GUSTS = 1200.0
 CONST_Q = ('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L', 'tau_p')
@@ -163,7 +166,7 @@ def run_drive(label, driver, duration, seed, varying, sets, noise=True, bound=Tr
         values = dict(get_driver(driver).values)
     noisy, clean, truth, torque_noise = make_drive(driver, duration, seed, varying, noise)
     row = dict(driver=label, duration=duration, seed=seed,
-               speed='10-20' if varying else 'const 15',
+               speed='10-20' if varying else f'const {SPEED:g}',
                remnant_share=truth.remnant_share, truth=values, fits=[])
     if bound:
         try:
@@ -249,7 +252,7 @@ def cmd_mc(args):
     rows, start = [], time.time()
     sets = args.sets.split(',')
     for duration in [float(d) for d in args.durations.split(',')]:
-        for seed in range(100, 100 + args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             for label in args.drivers.split(','):
                 if label == 'smooth':
                     driver = 'smooth'
@@ -414,6 +417,7 @@ def main(argv=None):
                    help='workaround: yaw-rate random walk in the observer [rad/s/sqrt(s)]')
     p = sub.add_parser('mc')
     p.add_argument('--seeds', type=int, default=8)
+    p.add_argument('--first-seed', type=int, default=100)
     p.add_argument('--durations', default='60,240')
     p.add_argument('--sets', default='a,a0,d')
     p.add_argument('--drivers', default='smooth')
