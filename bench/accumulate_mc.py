@@ -86,7 +86,8 @@ class WindowRecorder:
     """Record what the online core's accumulator is given, window by window (``--windows``).
 
     Wraps :meth:`steer_estimator.accumulate.Accumulator.add` (the bench only: the
-    online core offers no hook for it) and keeps each window's
+    online core offers no hook for it; :meth:`close`, or leaving a ``with`` block,
+    puts the original back) and keeps each window's
     :class:`~steer_estimator.accumulate.WindowInformation` (coordinates,
     covariance, which quantities it informs and determines), stamps, the online
     core's reason and the fit's stability and refusal -- everything the change
@@ -106,6 +107,17 @@ class WindowRecorder:
             return original(accumulator, result, start_s, end_s, reason)
 
         accumulate.Accumulator.add = add
+        self._restore = lambda: setattr(accumulate.Accumulator, 'add', original)
+
+    def close(self):
+        """Put the accumulator's own ``add`` back."""
+        self._restore()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
     @staticmethod
     def entry(accumulator, result, start_s, end_s):
@@ -148,8 +160,8 @@ def run(args):
             start = time.perf_counter()
             rows = track(drive, config)
             wall = time.perf_counter() - start
-            record = {'type': 'one', 'index': k, 'block_s': args.block_s, 'driver': spec.values, 'share': share,
-                      'wall_s': wall, 'rows': _rows(rows, [_truth(spec, speed)])}
+            record = {'type': 'one', 'index': k, 'block_s': args.block_s, 'driver': spec.values,
+                      'share': share, 'wall_s': wall, 'rows': _rows(rows, [_truth(spec, speed)])}
             if recorder is not None:
                 record['windows'] = recorder.take()
             handle.write(json.dumps(record) + '\n')
