@@ -77,14 +77,8 @@ def load(paths):
             if not line.strip():
                 continue
             record = json.loads(line)
-            windows = record.get('windows')
-            if windows is None:      # an early format: the log as the rows' last item
-                logs = [x for x in record['rows'] if x.get('kind') == 'windows_log']
-                windows = logs[0]['log'] if logs else None
-            if windows is None:
+            if record.get('windows') is None:
                 raise SystemExit(f'{path}: no recorded windows (run accumulate_mc.py --windows)')
-            record['windows'] = windows
-            record['rows'] = [x for x in record['rows'] if x.get('kind') != 'windows_log']
             record['source'] = path
             drives.append(record)
     return drives

@@ -30,11 +30,14 @@ Usage::
 
 import argparse
 import json
-import math
+import os
 import sys
 import time
 
 import numpy as np
+# the drive as a car measures it (REALISTIC_NOISE on every signal), as accuracy_sensors.py
+# (bench/ is on sys.path when a bench script runs)
+from accuracy_sensors import _noisy
 
 SETS = {
     'a': dict(sensors=(), moment=None),
@@ -47,7 +50,6 @@ SETS = {
 SET_LABEL = {'a': 'a: thesis 3', 'a0': 'a, moment_std 0', 'b': 'b: +yaw rate',
              'c': 'c: +heading', 'd': 'd: +yaw+head+a_y',
              'e': 'e: +a_y only'}
-import os
 
 #: The constant speed [m/s] of the drives (``STEER_SPEED`` in the environment; 15 by default).
 SPEED = float(os.environ.get('STEER_SPEED', '15'))
@@ -55,22 +57,6 @@ SHARE = 0.10
 GUSTS = 1200.0
 CONST_Q = ('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L', 'tau_p')
 VARY_Q = CONST_Q + ('K_p', 'K_c', 'K_r')
-
-
-def _noisy(data, rng):
-    """REALISTIC_NOISE on every signal (as bench/accuracy_sensors.py)."""
-    from steer_sim.simulation import REALISTIC_NOISE
-    changes, torque_noise = {}, None
-    for name in ('curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed', 'yaw_rate',
-                 'heading_error', 'lateral_acceleration'):
-        values = getattr(data, name, None)
-        if values is None:
-            continue
-        noise = getattr(REALISTIC_NOISE, name) * rng.standard_normal(len(values))
-        changes[name] = values + noise
-        if name == 'torque':
-            torque_noise = noise
-    return data.replace(**changes), torque_noise
 
 
 def random_spec():

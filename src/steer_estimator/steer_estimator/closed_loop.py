@@ -1385,10 +1385,6 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
         observer = VehicleObserver(vehicle, dt, settings.observer or ObserverSettings())
         states = observer.smooth(wheel_angle, curvature, lateral_error, speed, **(sensors or {}))
     near_angle = states.near_angle
-    if not np.all(np.isfinite(near_angle)):
-        raise ValueError(f'the observer\'s near-point angle is not finite at '
-                         f'{int(np.sum(~np.isfinite(near_angle)))} of {near_angle.size} samples: '
-                         'the window cannot be fitted')
     window = DriverWindow(curvature, near_angle, wheel_angle, torque, dt, settings.model,
                           vehicle, burn_in=burn_in, speed=speed)
     names = window.search_names
