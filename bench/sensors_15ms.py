@@ -54,6 +54,11 @@ SET_LABEL = {'a': 'a: thesis 3', 'a0': 'a, moment_std 0', 'b': 'b: +yaw rate',
 #: The constant speed [m/s] of the drives (``STEER_SPEED`` in the environment; 15 by default).
 SPEED = float(os.environ.get('STEER_SPEED', '15'))
 SHARE = 0.10
+#: The observer's ``lateral_force_rate_std`` [N/sqrt(s)] for every fit (``--force-rate``;
+#: ``None``: the observer's default).  Issue 18: see ``bench/bias_decomposition.py``.
+FORCE_RATE = None
+#: Extra ``FitSettings`` options for every fit (``--fit-option name=value``).
+FIT_OPTIONS = {}
 GUSTS = 1200.0
 CONST_Q = ('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L', 'tau_p')
 VARY_Q = CONST_Q + ('K_p', 'K_c', 'K_r')
@@ -111,6 +116,10 @@ def fit_set(noisy, values, set_name, repetitions=3):
     options = dict(sensors=spec['sensors'])
     if spec['moment'] is not None:
         options['disturbances'] = DisturbancePrior(moment_std=spec['moment'])
+    if FORCE_RATE is not None:
+        from steer_model.observer import ObserverSettings
+        options['observer'] = ObserverSettings(lateral_force_rate_std=FORCE_RATE)
+    options.update(FIT_OPTIONS)
     settings = FitSettings(**options)
     table, _ = prepare_window(noisy, settings)
     start = time.perf_counter()
@@ -188,6 +197,14 @@ def baseline_row():
     return row
 
 
+def _fit_globals(args):
+    global FORCE_RATE
+    FORCE_RATE = args.force_rate
+    for item in args.fit_option:
+        name, value = item.split('=', 1)
+        FIT_OPTIONS[name] = json.loads(value)
+
+
 def patch_r_noise(std):
     """Work around the observer's yaw-rate variance underflow (bench only; fixed in the observer since).
 
@@ -213,6 +230,7 @@ def cmd_cases(args):
     numba.set_num_threads(1)
     if args.r_noise:
         patch_r_noise(args.r_noise)
+    _fit_globals(args)
     rows = [baseline_row()] if args.baseline else []
     spec = random_spec()
     sets = args.sets.split(',')
@@ -235,6 +253,7 @@ def cmd_mc(args):
     from steer_model.parameters import VehicleParameters
     if args.r_noise:
         patch_r_noise(args.r_noise)
+    _fit_globals(args)
     rows, start = [], time.time()
     sets = args.sets.split(',')
     for duration in [float(d) for d in args.durations.split(',')]:
@@ -401,6 +420,10 @@ def main(argv=None):
     p.add_argument('--no-noise', dest='noise', action='store_false')
     p.add_argument('--r-noise', type=float, default=0.0,
                    help='workaround: yaw-rate random walk in the observer [rad/s/sqrt(s)]')
+    p.add_argument('--force-rate', type=float, default=None,
+                   help="the observer's lateral_force_rate_std [N/sqrt(s)] (issue 18)")
+    p.add_argument('--fit-option', action='append', default=[],
+                   help='a FitSettings option for every fit, name=JSON value')
     p = sub.add_parser('mc')
     p.add_argument('--seeds', type=int, default=8)
     p.add_argument('--first-seed', type=int, default=100)
@@ -411,6 +434,10 @@ def main(argv=None):
     p.add_argument('--no-bound', dest='bound', action='store_false')
     p.add_argument('--no-noise', dest='noise', action='store_false')
     p.add_argument('--r-noise', type=float, default=0.0)
+    p.add_argument('--force-rate', type=float, default=None,
+                   help="the observer's lateral_force_rate_std [N/sqrt(s)] (issue 18)")
+    p.add_argument('--fit-option', action='append', default=[],
+                   help='a FitSettings option for every fit, name=JSON value')
     p.add_argument('--json', default='/tmp/mc.json')
     p = sub.add_parser('report')
     p.add_argument('cases', nargs='+')
