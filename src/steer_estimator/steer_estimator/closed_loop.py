@@ -98,6 +98,8 @@ __all__ = [
     'fit_closed_loop',
     'closed_loop_response',
     'closed_loop_vaf',
+    'tune_observer',
+    'FORCE_RATE_GRID',
 ]
 
 #: The four regressors whose coefficients carry the gains (module docstring).
@@ -1333,6 +1335,69 @@ def _basin_check(window: DriverWindow, z: np.ndarray, ar: np.ndarray, info: dict
     return best[1], best[2], best[3], basin, profile
 
 
+#: Candidates of :func:`tune_observer` [N/sqrt(s)]: half-decades from 30 to 10 kN/sqrt(s)
+#: (the observer's default, 10 kN/sqrt(s), is the last).
+FORCE_RATE_GRID = (30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0)
+#: Smallest lateral-error noise [m] :func:`tune_observer` assumes from a measured floor.
+MIN_LATERAL_ERROR_STD = 1e-3
+
+
+def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
+                  wheel_angle, curvature, lateral_error, speed=None,
+                  sensors: Optional[dict] = None, skip: int = 0,
+                  grid=FORCE_RATE_GRID, measured_noise: bool = True
+                  ) -> Tuple[ObserverSettings, dict]:
+    """Choose the observer's ``lateral_force_rate_std`` by its innovation likelihood.
+
+    With ``measured_noise`` the lateral error's noise is first taken as its
+    measured white floor (:func:`steer_estimator.input_noise.white_floor`,
+    at least :data:`MIN_LATERAL_ERROR_STD`) where that is below ``base``'s.
+    Empirical Bayes (issue 18): the Kalman filter's log-likelihood of the
+    window's measurements (:meth:`VehicleObserver.log_likelihood`) on ``grid``,
+    refined by the vertex of the parabola through the best point and its
+    neighbours in ``log`` rate (clipped to the grid).  Why: the smoother's
+    near-point angle is the minimum-mean-square-error estimate only under its
+    own prior; a prior that allows far faster side-force changes than the
+    window holds explains the lateral error's sensor noise as force and
+    passes it into the near-point angle, where it is independent of the
+    driver's torque (errors in variables: the gains come out low).
+
+    Returns
+    -------
+    (ObserverSettings, dict)
+        ``base`` with the chosen rate, and ``{'lateral_force_rate_std': rate,
+        'grid': [...], 'log_likelihood': [...]}``.
+    """
+    rates = np.asarray(grid, dtype=float)
+    if measured_noise:
+        # the lateral error's white floor where it is below the assumed noise (noise-free
+        # data: a prior that tracks the gusts is what the likelihood then asks for)
+        from .input_noise import white_floor
+        floor = white_floor(lateral_error, dt)
+        base = dataclasses.replace(base, lateral_error_std=float(
+            min(base.lateral_error_std, max(floor, MIN_LATERAL_ERROR_STD))))
+    values = np.array([
+        VehicleObserver(vehicle, dt, dataclasses.replace(base, lateral_force_rate_std=float(r)))
+        .log_likelihood(wheel_angle, curvature, lateral_error, speed, skip=skip,
+                        **(sensors or {}))
+        for r in rates])
+    best = int(np.nanargmax(values))
+    log_rate = float(np.log(rates[best]))
+    if 0 < best < rates.size - 1:
+        x = np.log(rates[best - 1:best + 2])
+        y = values[best - 1:best + 2]
+        # the parabola's vertex through the three points (a maximum: y[1] is the largest)
+        numerator = (x[1] - x[0]) ** 2 * (y[1] - y[2]) - (x[1] - x[2]) ** 2 * (y[1] - y[0])
+        denominator = (x[1] - x[0]) * (y[1] - y[2]) - (x[1] - x[2]) * (y[1] - y[0])
+        if denominator != 0 and np.isfinite(numerator / denominator):
+            log_rate = float(np.clip(x[1] - 0.5 * numerator / denominator, x[0], x[2]))
+    rate = float(np.exp(log_rate))
+    return (dataclasses.replace(base, lateral_force_rate_std=rate),
+            {'lateral_force_rate_std': rate, 'lateral_error_std': base.lateral_error_std,
+             'grid': rates.tolist(),
+             'log_likelihood': values.tolist()})
+
+
 def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, settings,
                     initial: Optional[dict] = None, initial_noise: Optional[NoiseModel] = None,
                     progress: Optional[Callable[[int, int, float], None]] = None,
@@ -1381,8 +1446,13 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     """
     vehicle = settings.vehicle
     burn_in = settings.burn_in
+    observer_settings = settings.observer or ObserverSettings()
+    if states is None and getattr(settings, 'observer_tuning', 'none') == 'likelihood':
+        observer_settings, _ = tune_observer(vehicle, dt, observer_settings, wheel_angle,
+                                             curvature, lateral_error, speed, sensors,
+                                             int(round(burn_in / dt)))
     if states is None:
-        observer = VehicleObserver(vehicle, dt, settings.observer or ObserverSettings())
+        observer = VehicleObserver(vehicle, dt, observer_settings)
         states = observer.smooth(wheel_angle, curvature, lateral_error, speed, **(sensors or {}))
     near_angle = states.near_angle
     window = DriverWindow(curvature, near_angle, wheel_angle, torque, dt, settings.model,
@@ -1496,7 +1566,7 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
         observer_covariance = np.asarray(previous_observer[0]) * (
             previous_observer[1] / len(np.asarray(torque)))
     elif settings.observer_draws > 0:
-        observer = VehicleObserver(vehicle, dt, settings.observer or ObserverSettings())
+        observer = VehicleObserver(vehicle, dt, observer_settings)
         rng = np.random.default_rng([0 if settings.seed is None else int(settings.seed), 18])
         errors = observer.error_draws(states, settings.observer_draws, rng,
                                       settings.disturbances, speed)

@@ -124,6 +124,8 @@ MAX_WINDOW_SAMPLES = 360_000
 
 #: ``FitSettings.method``: the closed-loop prediction-error method (default) or the thesis's.
 METHOD_CHOICES = ('closed-loop', 'thesis')
+#: ``FitSettings.observer_tuning``: how the observer's disturbance prior is chosen per window.
+OBSERVER_TUNING_CHOICES = ('none', 'likelihood')
 #: Per method, the defaults of the settings left at ``None``: the thesis's GA
 #: searches all parameters (population 200, 100 generations); the closed-loop
 #: method's GA searches (T_I, tau_p) only, the rest is linear (see
@@ -345,6 +347,20 @@ class FitSettings:
         Closed-loop method: noise model of the vehicle-state observer
         (:class:`steer_model.observer.ObserverSettings`; ``None``: its
         defaults).
+    observer_tuning : {'none', 'likelihood'}
+        Closed-loop method: ``'likelihood'`` chooses the observer's
+        ``lateral_force_rate_std`` per window by the Kalman filter's own
+        innovation likelihood of the measurements (empirical Bayes over
+        30 N/sqrt(s) to 10 kN/sqrt(s), :func:`steer_estimator.closed_loop.tune_observer`);
+        ``'none'`` keeps ``observer``'s.  Issue 18 (``bench/README.md``,
+        "bias_decomposition.py"): the default prior of 10 kN/sqrt(s) lets the
+        smoother explain a noisy lateral error as a fast-changing side force,
+        the near-point angle then carries that noise, independent of the
+        driver's torque, and the fit attenuates the gains (errors in
+        variables, mostly through T_I and tau_p); on the thesis car at 15 m/s
+        with 1 cm of lateral-error noise the likelihood picks about 300 and
+        the gains' bias falls from -14..-20 % to -4..-6 %.  Off by default
+        until measured more widely.
     min_speed : float
         Slowest speed [m/s] the model is used at (the single-track model
         fails near standstill): of a window with a ``speed`` signal, the
@@ -445,6 +461,7 @@ class FitSettings:
     max_relative_std: float = 0.3
     burn_in: float = 1.0
     observer: Optional[ObserverSettings] = None
+    observer_tuning: str = 'none'
     max_std_inflation: float = 2.0
     min_speed: float = DEFAULT_MIN_SPEED
     sensors: Tuple[str, ...] = SENSORS
@@ -479,6 +496,9 @@ class FitSettings:
             raise ValueError(f'population must be at least 2, got {self.ga_population}')
         if self.ga_generations < 0:
             raise ValueError(f'generations must not be negative, got {self.ga_generations}')
+        if self.observer_tuning not in OBSERVER_TUNING_CHOICES:
+            raise ValueError(f'unknown observer_tuning {self.observer_tuning!r}: expected one '
+                             f'of {", ".join(OBSERVER_TUNING_CHOICES)}')
         if self.noise_order < 0:
             raise ValueError(f'noise_order must not be negative, got {self.noise_order}')
         if not (np.isfinite(self.speed_tolerance) and 0.0 <= self.speed_tolerance < 1.0):

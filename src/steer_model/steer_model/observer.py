@@ -457,6 +457,43 @@ def _kalman_states(Phi, B, B_next, index, H, Jd, gains, smoother_gains, x0, u, z
                 states[k, i] = states[k, i] + acc
 
 
+@numba.njit(cache=True)
+def _kalman_log_likelihood(Phi, Q, index, H, R, P0, floor, B, B_next, Jd, x0, u, z,
+                           skip):  # pragma: no cover - compiled
+    # The Kalman filter's prediction-error log-likelihood of the measurements,
+    # -1/2 sum_k (log det S_k + nu_k^T S_k^-1 nu_k) over k >= skip (the constant left
+    # out): the covariance and the state recursions of _kalman_covariances and
+    # _kalman_states in one pass, with the innovations nu_k and their covariance S_k.
+    N = z.shape[0]
+    n = Phi.shape[1]
+    m = u.shape[1]
+    P = P0.copy()
+    x = x0.copy()
+    total = 0.0
+    for k in range(N):
+        if k > 0:
+            j = index[k - 1]
+            P = Phi[j] @ P @ Phi[j].T + Q[j]
+            for i in range(n):
+                if P[i, i] < floor[i]:
+                    P[i, i] = floor[i]
+            x = Phi[j] @ x
+            for i in range(n):
+                for c in range(m):
+                    x[i] += B[j, i, c] * u[k - 1, c] + B_next[j, i, c] * u[k, c]
+        Hk = H[k]
+        S = Hk @ P @ Hk.T + R
+        innovation = z[k] - Hk @ x - Jd[k] @ u[k]
+        gain = np.linalg.solve(S, (P @ Hk.T).T).T
+        if k >= skip:
+            sign, logdet = np.linalg.slogdet(S)
+            total += -0.5 * (logdet + innovation @ np.linalg.solve(S, innovation))
+        x = x + gain @ innovation
+        P = P - gain @ (Hk @ P)
+        P = 0.5 * (P + P.T)
+    return total
+
+
 #: Covariance halves of recent windows (:func:`_covariances`), most recent last.
 _COVARIANCE_CACHE: 'collections.OrderedDict' = collections.OrderedDict()
 _COVARIANCE_CACHE_SIZE = 8
@@ -921,6 +958,31 @@ class VehicleObserver:
         return self._run(wheel_angle, curvature, lateral_error, True, speed,
                          yaw_rate=yaw_rate, heading_error=heading_error,
                          lateral_acceleration=lateral_acceleration)
+
+    def log_likelihood(self, wheel_angle, curvature, lateral_error, speed=None, *,
+                       yaw_rate=None, heading_error=None, lateral_acceleration=None,
+                       skip: int = 0) -> float:
+        """Prediction-error log-likelihood of the measurements under this observer's model.
+
+        ``-1/2 sum_k (log det S_k + nu_k^T S_k^-1 nu_k)`` over the samples from
+        ``skip`` on (the ``2 pi`` constant left out), ``nu_k`` the Kalman filter's
+        innovations and ``S_k`` their covariance: the marginal likelihood of the
+        noise model (:class:`ObserverSettings`) given the window, by which its
+        disturbance prior can be chosen (empirical Bayes; issue 18,
+        ``FitSettings.observer_tuning``).  Arguments as :meth:`smooth`.
+        """
+        sensors = dict(yaw_rate=yaw_rate, heading_error=heading_error,
+                       lateral_acceleration=lateral_acceleration)
+        u, z, names, speed = self._signals(wheel_angle, curvature, lateral_error, speed,
+                                           sensors)
+        n = z.shape[0]
+        moment = self.settings.models_yaw_moment(names)
+        model = _model(self.vehicle, self.dt, self.settings, speed, n, moment)
+        H, J, R = self._measurement_model(model, names, n)
+        x0 = self._initial_state(z[0], names)
+        return float(_kalman_log_likelihood(model.Phi, model.Q, model.index, H, R, model.P0,
+                                            _variance_floor(model.Phi.shape[1]), model.B,
+                                            model.B_next, J, x0, u, z, int(skip)))
 
     def filter(self, wheel_angle, curvature, lateral_error, speed=None, *, yaw_rate=None,
                heading_error=None, lateral_acceleration=None) -> VehicleStates:

@@ -1,0 +1,72 @@
+"""Issue 18: the observer's disturbance prior chosen by its own innovation likelihood."""
+
+import numpy as np
+import pytest
+from steer_model import get_driver
+from steer_model.datasets import remnant_drive
+from steer_model.observer import DisturbancePrior, ObserverSettings, VehicleObserver
+from steer_model.parameters import VehicleParameters, identifiable_combinations
+
+from steer_estimator import FitSettings, fit
+from steer_estimator.closed_loop import FORCE_RATE_GRID, tune_observer
+
+CG_WIND = DisturbancePrior(moment_std=0.0)
+
+
+def _drive(speed, duration, seed, lateral_noise):
+    vehicle = VehicleParameters(V_x=speed)
+    run, _ = remnant_drive('smooth', 0.10, 1200.0, duration=duration, seed=seed,
+                           vehicle=vehicle, speed=speed)
+    noise = lateral_noise * np.random.default_rng([seed, 19]).standard_normal(len(run))
+    return run.replace(lateral_error=run.lateral_error + noise), vehicle
+
+
+def test_log_likelihood_is_the_filters_innovation_likelihood():
+    # one measurement: the filtered residual z - e_filtered = (R / S) nu and the filtered
+    # variance f = a R / (a + R) of the predicted one a = S - R give nu and S from filter()
+    run, vehicle = _drive(15.0, 20.0, 4, 0.01)
+    settings = ObserverSettings(lateral_force_rate_std=500.0)
+    observer = VehicleObserver(vehicle, 0.01, settings)
+    value = observer.log_likelihood(run.wheel_angle, run.curvature, run.lateral_error,
+                                    skip=100)
+    states = observer.filter(run.wheel_angle, run.curvature, run.lateral_error)
+    R = settings.lateral_error_std ** 2
+    f = states.std[:, 3] ** 2
+    S = f * R / (R - f) + R
+    nu = (S / R) * (np.asarray(run.lateral_error) - states.states[:, 3])
+    expected = -0.5 * np.sum((np.log(S) + nu ** 2 / S)[100:])
+    assert value == pytest.approx(expected, rel=1e-6)
+
+
+def test_a_noisy_lateral_error_asks_for_a_slower_side_force_than_the_default():
+    run, vehicle = _drive(15.0, 60.0, 5, 0.01)
+    tuned, info = tune_observer(vehicle, 0.01, ObserverSettings(), run.wheel_angle,
+                                run.curvature, run.lateral_error, skip=100)
+    assert info['grid'] == list(FORCE_RATE_GRID) and len(info['log_likelihood']) == 6
+    rate = info['lateral_force_rate_std']
+    assert tuned.lateral_force_rate_std == rate
+    assert 100.0 < rate < 3000.0, info
+    # the other settings are kept, the lateral error's noise is the measured one
+    assert tuned.lateral_error_std == pytest.approx(0.01, rel=0.05)    # its measured floor
+
+
+def test_observer_tuning_is_validated_and_recorded():
+    with pytest.raises(ValueError, match='observer_tuning'):
+        FitSettings(observer_tuning='magic')
+    assert FitSettings().observer_tuning == 'none'
+    assert FitSettings(observer_tuning='likelihood').to_json_dict()['observer_tuning'] == \
+        'likelihood'
+
+
+def test_a_noise_free_drive_is_fitted_as_well_with_the_tuned_observer():
+    # the default's noise-free accuracy (test_closed_loop: within 1 %) is kept
+    spec = get_driver('smooth')
+    run, _ = remnant_drive(spec, 0.0, 1200.0, duration=60.0, seed=3)
+    result = fit(run, FitSettings(disturbances=CG_WIND, observer_tuning='likelihood'),
+                 truth=spec.values)
+    estimate = dict(identifiable_combinations(result.parameters, 25.0))
+    true = dict(identifiable_combinations(spec.values, 25.0))
+    errors = {n: estimate[n] / true[n] - 1 for n in ('G*K_p', 'G*K_c', 'K_t')}
+    errors.update({n: result.parameters[n] / spec.values[n] - 1 for n in ('T_I', 'T_L')})
+    assert max(abs(e) for e in errors.values()) < 0.01, errors
+    assert result.refusal is None
