@@ -12,9 +12,10 @@ from steer_controller import ControllerSettings, HumanLikeController, check_assi
 from steer_estimator.metrics import vaf
 from steer_sim.simulation import ClosedLoopSimulation, SimulationConfig
 
-#: Timing-sensitive (a closed loop in lockstep with the controller): ``make test`` runs the tests
-#: marked ``serial`` alone, after the others (pytest.ini).
-pytestmark = pytest.mark.serial
+#: The tests over topics are timing-sensitive (a closed loop of nodes in lockstep, whose
+#: timeouts are counted): ``make test`` runs the tests marked ``serial`` alone, after the others
+#: (pytest.ini).  The core loops (no ROS) run with the others.
+serial = pytest.mark.serial
 
 DRIVER = 'smooth'
 
@@ -226,6 +227,7 @@ def topic_loop(ctx, sim_parameters, controller_parameters, timeout=120.0):
         timeouts, counters
 
 
+@serial
 def test_over_topics_in_lockstep_the_loop_is_the_cores_loop(context):
     # automated, hands off from the start, the true profile: the ROS loop (simulator and
     # controller nodes, lockstep) is sample for sample the core loop of the first test
@@ -245,6 +247,7 @@ def test_over_topics_in_lockstep_the_loop_is_the_cores_loop(context):
     assert np.max(np.abs(signals['lateral_error'])) < 0.5          # in lane
 
 
+@serial
 def test_over_topics_shared_mode_takes_about_authority_of_the_humans_torque(context):
     duration = 20.0
     sim = {'driver': DRIVER, 'scenario': 'mixed-road', 'seed': 3, 'remnant_std': 0.0,
@@ -257,6 +260,7 @@ def test_over_topics_shared_mode_takes_about_authority_of_the_humans_torque(cont
     assert ratio == pytest.approx(1.0 / 1.5, abs=0.03)
 
 
+@serial
 def test_the_control_demo_learns_shares_and_then_steers(context):
     # steer-demo --control, short: 20 s windows, remnant 10 % of the torque variance; the
     # controller takes the accumulated profiles (accumulate, the estimator's default and

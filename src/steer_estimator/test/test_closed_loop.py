@@ -521,8 +521,15 @@ print(json.dumps([v.hex() for v in result.parameters.values()]))
 
 
 def test_a_seed_reproduces_the_closed_loop_fit_in_other_processes():
-    runs = [subprocess.run([sys.executable, '-c', _REPRODUCE], capture_output=True,
-                           text=True, timeout=300) for _ in range(2)]
-    for run in runs:
-        assert run.returncode == 0, run.stderr
-    assert runs[0].stdout == runs[1].stdout
+    # side by side (each its own memory layout), not one after another
+    children = [subprocess.Popen([sys.executable, '-c', _REPRODUCE], stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    try:
+        runs = [(child.communicate(timeout=300), child.returncode) for child in children]
+    finally:
+        for child in children:
+            child.kill()
+            child.wait()
+    for (_, stderr), returncode in runs:
+        assert returncode == 0, stderr
+    assert runs[0][0][0] == runs[1][0][0]

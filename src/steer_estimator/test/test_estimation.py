@@ -379,11 +379,18 @@ def test_a_seed_reproduces_the_fit_in_other_processes():
     # memory alignment sent half of the processes to another minimum (G*K_p 16.2 vs 16.6).
     import subprocess
     import sys
-    runs = [subprocess.run([sys.executable, '-c', _REPRODUCE], capture_output=True,
-                           text=True, timeout=300) for _ in range(3)]
-    for run in runs:
-        assert run.returncode == 0, run.stderr
-    assert runs[0].stdout == runs[1].stdout == runs[2].stdout
+    # the processes run side by side (each its own memory layout), not one after another
+    children = [subprocess.Popen([sys.executable, '-c', _REPRODUCE], stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True) for _ in range(3)]
+    try:
+        runs = [(child.communicate(timeout=300), child.returncode) for child in children]
+    finally:
+        for child in children:
+            child.kill()
+            child.wait()
+    for (_, stderr), returncode in runs:
+        assert returncode == 0, stderr
+    assert runs[0][0][0] == runs[1][0][0] == runs[2][0][0]
 
 
 def test_a_window_over_max_window_samples_is_refused_before_the_fit():
