@@ -25,11 +25,23 @@ published ones (not refused):
   (0 within about two for an unbiased estimator): a bias that pooling drives
   would expose.
 
+``--sensor-noise`` fits each drive as a car measures it (the simulator's
+realistic white sensor noise on every signal, the speed too; the thesis's
+signals only unless ``--fit-option sensors=...``), against the bound of a fit
+that knew the vehicle states.  ``--observer-tuning none,likelihood`` fits
+every drive once per choice of :attr:`FitSettings.observer_tuning`, and
+``--fit-option KEY=VALUE`` (repeatable; VALUE as JSON, else a string) sets
+any other :class:`FitSettings` field; a last table compares the settings per
+quantity: the mean signed error, the median ``|e|/bound``, the median stated
+sigma over the bound and the 2-sigma coverage.
+
 Example (the run in ``bench/README.md``; about 4 min on 2 cores)::
 
     .venv/bin/python bench/efficiency.py --shares 0.11,0.2 --seeds 100 --drivers random
     .venv/bin/python bench/efficiency.py --shares 0.05,0.2,0.35 --seeds 40
     .venv/bin/python bench/efficiency.py --shares 0.2 --seeds 40 --duration 30   # online windows
+    .venv/bin/python bench/efficiency.py --shares 0.1 --seeds 20 --sensor-noise \
+        --observer-tuning none,likelihood --jobs 1                          # issue 18
 
 Exit codes: 0 when every drive fitted, 1 if any failed, 2 on bad usage.
 """
@@ -62,13 +74,63 @@ def _drivers(text):
     return names
 
 
+def _fit_option(text):
+    key, sep, value = text.partition('=')
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f'{text!r} is not KEY=VALUE')
+    try:
+        parsed = json.loads(value)
+    except ValueError:
+        parsed = value
+    if isinstance(parsed, list):
+        parsed = tuple(parsed)
+    return key.strip(), parsed
+
+
+def _tunings(text):
+    from steer_estimator.estimation import OBSERVER_TUNING_CHOICES
+    names = tuple(n.strip() for n in text.split(',') if n.strip())
+    unknown = [n for n in names if n not in OBSERVER_TUNING_CHOICES]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f'unknown observer tuning {", ".join(unknown) if unknown else repr(text)}: '
+            f'choose from {", ".join(OBSERVER_TUNING_CHOICES)}')
+    return names
+
+
+def _label(settings) -> str:
+    return ', '.join(f'{k}={v}' for k, v in sorted(dict(settings or {}).items())) or 'defaults'
+
+
+def format_comparison(summary) -> str:
+    """Markdown table: per settings and quantity, signed error, |e|/bound, sigma/bound, coverage."""
+    lines = ['| settings | quantity | mean error | mean e/bound | median \\|e\\|/bound | '
+             'median sigma/bound | 2-sigma coverage |', '|---|---|---|---|---|---|---|']
+    for entry in summary:
+        for q in QUANTITIES:
+            row = entry[q]
+            if 'median_bound' not in row:
+                continue
+            se = row.get('mean_error_over_bound_se')
+            stated = row['median_std_over_bound']
+            coverage = row.get('coverage')
+            lines.append(
+                f'| {_label(entry.get("settings"))} | {q} | {100 * row["mean_error"]:+.1f} % | '
+                f'{row["mean_error_over_bound"]:+.2f}' + (f' ± {se:.2f}' if se else '')
+                + f' | {row["median_abs_error_over_bound"]:.2f} | '
+                + ('-' if stated is None else f'{stated:.2f}') + ' | '
+                + ('-' if coverage is None else f'{100 * coverage:.0f} %') + ' |')
+    return '\n'.join(lines)
+
+
 def format_summary(summary) -> str:
     """Text table of :func:`steer_experiments.accuracy.summarize` entries with bounds."""
     lines = []
     for entry in summary:
         lines.append(f'share {entry["remnant_share"]:.2f}, gusts {entry["gust_amplitude"]:.0f} '
                      f'N: {entry["cases"]} drives, {entry["failed"]} failed, '
-                     f'{entry["refused"]} refused as a profile')
+                     f'{entry["refused"]} refused as a profile'
+                     + (f' [{_label(entry["settings"])}]' if entry.get('settings') else ''))
         for prefix, label in (('', 'fitted'), ('published_', 'published')):
             if f'{prefix}median_bound' not in entry[QUANTITIES[0]]:
                 continue
@@ -103,19 +165,21 @@ def format_bias(rows) -> str:
     groups = {}
     for row in rows:
         if row.get('error') is None and row['driver'] != 'random':
-            groups.setdefault((row['remnant_share'], row['driver']), []).append(row)
+            groups.setdefault((_label(row.get('settings')), row['remnant_share'],
+                               row['driver']), []).append(row)
     if not groups:
         return ''
     lines = ['mean signed error in bounds (± its standard error), per driver:']
-    for (share, driver), members in sorted(groups.items()):
+    labelled = len({key[0] for key in groups}) > 1
+    for (label, share, driver), members in sorted(groups.items()):
         parts = []
         for q in QUANTITIES:
             z = np.array([m['quantities'][q]['error_over_bound'] for m in members
                           if 'error_over_bound' in m['quantities'][q]])
             parts.append(f'{q} {z.mean():+.2f}±{z.std(ddof=1) / np.sqrt(z.size):.2f}'
                          if z.size >= 2 else f'{q} -')
-        lines.append(f'  share {share:.2f} {driver:<8} ({len(members)} drives)  '
-                     + '  '.join(parts))
+        lines.append(f'  {"[" + label + "] " if labelled else ""}share {share:.2f} '
+                     f'{driver:<8} ({len(members)} drives)  ' + '  '.join(parts))
     return '\n'.join(lines)
 
 
@@ -132,6 +196,15 @@ def main(argv=None) -> int:
     parser.add_argument('--drivers', type=_drivers, default=NAMED, metavar='NAME,...',
                         help='drivers in turn: named profiles and/or random (default: the '
                         'four named profiles)')
+    parser.add_argument('--sensor-noise', action='store_true',
+                        help='realistic white sensor noise on every signal (the bound: of a '
+                        'fit that knew the vehicle states)')
+    parser.add_argument('--observer-tuning', type=_tunings, default=None, metavar='T,...',
+                        help='fit every drive once per FitSettings.observer_tuning '
+                        '(none,likelihood; default: the default only)')
+    parser.add_argument('--fit-option', type=_fit_option, action='append', default=[],
+                        metavar='KEY=VALUE', help='one more FitSettings field (VALUE as JSON, '
+                        'else a string); repeatable')
     parser.add_argument('--jobs', type=int, default=None, help='processes (default: the CPUs)')
     parser.add_argument('--json', metavar='OUT.json', help='write the rows and the summary')
     parser.add_argument('--no-progress', action='store_true')
@@ -144,15 +217,27 @@ def main(argv=None) -> int:
         parser.error('--duration must be at least 10 s')
     if not all(0.0 < s < 1.0 for s in args.shares):
         parser.error('--shares must be in (0, 1): the bound needs a remnant')
+    extra = dict(args.fit_option)
+    try:
+        from steer_estimator.estimation import FitSettings
+        FitSettings(**extra)
+    except (TypeError, ValueError) as error:
+        parser.error(f'--fit-option: {error}')
+    variants = [dict(extra, observer_tuning=t) for t in args.observer_tuning] \
+        if args.observer_tuning else [extra]
     cases = accuracy_cases(args.shares, (args.gusts,), args.seeds, ('closed-loop',),
-                           drivers=args.drivers, duration=args.duration, bound=True)
+                           drivers=args.drivers, duration=args.duration, bound=True,
+                           settings=variants, sensor_noise=args.sensor_noise)
     rows = run_accuracy(cases, args.jobs, progress=not args.no_progress)
     summary = summarize(rows)
-    print(f'{args.duration:g} s drives of mixed-road, drivers {", ".join(args.drivers)} in turn')
+    print(f'{args.duration:g} s drives of mixed-road, drivers {", ".join(args.drivers)} in turn'
+          + (', realistic sensor noise (bound: vehicle states known)' if args.sensor_noise
+             else ''))
     print(format_summary(summary))
     bias = format_bias(rows)
     if bias:
         print(bias)
+    print(format_comparison(summary))
     if args.json:
         with open(args.json, 'w') as handle:
             json.dump({'rows': rows, 'summary': summary}, handle, indent=1, default=str)

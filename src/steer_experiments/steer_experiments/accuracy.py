@@ -28,6 +28,7 @@ import numpy as np
 __all__ = [
     'QUANTITIES',
     'AccuracyCase',
+    'noisy_drive',
     'accuracy_cases',
     'run_case',
     'run_accuracy',
@@ -73,6 +74,14 @@ class AccuracyCase:
         Cramér-Rao bound (:func:`cramer_rao_bound`, ``'joint'``, with the
         fit's settings), so that each error can be judged against what the
         drive allows (``bench/efficiency.py``).
+    sensor_noise : bool
+        Fit the drive as a car measures it: the simulator's realistic white
+        sensor noise (:data:`steer_sim.simulation.REALISTIC_NOISE`) on every
+        signal, the speed too (:func:`noisy_drive`); the fit uses the thesis's
+        signals only unless ``settings`` name ``sensors``.  The bound is then
+        that of a fit that *knew the vehicle states* (the true near-point
+        angle, curvature and wheel angle; the torque's sensor noise counted as
+        remnant), the same for every setting of the observer.
     """
 
     driver: str
@@ -87,6 +96,28 @@ class AccuracyCase:
     basin_check: bool = True
     settings: Tuple[Tuple[str, Any], ...] = ()
     bound: bool = False
+    sensor_noise: bool = False
+
+
+def noisy_drive(data, rng):
+    """Return ``(data as a car measures it, the torque's noise)``.
+
+    :data:`steer_sim.simulation.REALISTIC_NOISE` (white) on every signal the
+    table has: curvature, lateral error, torque, wheel angle, speed, yaw rate,
+    heading error, lateral acceleration (as ``bench/accuracy_sensors.py``).
+    """
+    from steer_sim.simulation import REALISTIC_NOISE
+    changes, torque_noise = {}, None
+    for name in ('curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed', 'yaw_rate',
+                 'heading_error', 'lateral_acceleration'):
+        values = getattr(data, name, None)
+        if values is None:
+            continue
+        noise = getattr(REALISTIC_NOISE, name) * rng.standard_normal(len(values))
+        changes[name] = np.asarray(values, dtype=float) + noise
+        if name == 'torque':
+            torque_noise = noise
+    return data.replace(**changes), torque_noise
 
 
 def _settings_key(settings) -> Tuple[Tuple[str, Any], ...]:
@@ -103,12 +134,13 @@ def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
                    remnant_bandwidths: Sequence[float] = (2.0,),
                    basin_checks: Sequence[bool] = (True,),
                    settings: Sequence[Mapping[str, Any]] = ({},),
-                   bound: bool = False) -> List[AccuracyCase]:
+                   bound: bool = False, sensor_noise: bool = False) -> List[AccuracyCase]:
     """Return the grid of cases: ``seeds`` drives per (share, gusts, bandwidth), drivers in turn.
 
     Every drive is fitted once per method and, for the closed-loop method,
     once per entry of ``basin_checks`` and of ``settings`` (mappings of more
-    :class:`FitSettings` fields); ``bound``: :attr:`AccuracyCase.bound`.
+    :class:`FitSettings` fields); ``bound``, ``sensor_noise``: those of
+    :class:`AccuracyCase`.
     """
     cases = []
     for bandwidth in remnant_bandwidths:
@@ -123,7 +155,8 @@ def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
                                 cases.append(AccuracyCase(
                                     driver, float(share), float(gust), seed, method, duration,
                                     population, generations, float(bandwidth), bool(check),
-                                    _settings_key(dict(extra).items()), bool(bound)))
+                                    _settings_key(dict(extra).items()), bool(bound),
+                                    bool(sensor_noise)))
     return cases
 
 
@@ -164,10 +197,12 @@ def run_case(case: AccuracyCase) -> dict:
     try:
         rng = np.random.default_rng([case.seed, 17])
         driver = random_driver(rng) if case.driver == 'random' else get_driver(case.driver)
+        noisy = bool(getattr(case, 'sensor_noise', False))
         try:
             data, truth = remnant_drive(driver, case.remnant_share, case.gust_amplitude,
                                         duration=case.duration, seed=case.seed,
-                                        remnant_bandwidth=case.remnant_bandwidth)
+                                        remnant_bandwidth=case.remnant_bandwidth,
+                                        sensors=noisy)
         except ValueError as error:
             if 'caps the remnant share' not in str(error):
                 raise
@@ -175,13 +210,23 @@ def run_case(case: AccuracyCase) -> dict:
             cap = float(str(error).rsplit('at most ', 1)[1].rstrip(')'))
             data, truth = remnant_drive(driver, 0.95 * cap, case.gust_amplitude,
                                         duration=case.duration, seed=case.seed,
-                                        remnant_bandwidth=case.remnant_bandwidth)
+                                        remnant_bandwidth=case.remnant_bandwidth,
+                                        sensors=noisy)
+        clean = torque_noise = None
+        if noisy:
+            clean = data
+            if clean.speed is None:     # a car measures its speed too
+                from steer_model.parameters import VehicleParameters
+                clean = clean.replace(speed=np.full(len(clean), VehicleParameters().V_x))
+            data, torque_noise = noisy_drive(clean, np.random.default_rng([case.seed, 19]))
         fields = dict(method=case.method, model='full', output='both',
                       population=case.population, generations=case.generations,
                       seed=case.seed, basin_check=case.basin_check,
                       initial_state='estimate' if case.method == 'thesis' else 'zero',
                       # remnant_drive's gusts act at the centre of gravity: no yaw moment
                       disturbances=DisturbancePrior(moment_std=0.0))
+        if noisy:
+            fields['sensors'] = ()      # the thesis's signals, unless the settings say
         fields.update(case.settings)
         settings = FitSettings(**fields)
         result = fit(data, settings, truth=driver.values)
@@ -199,7 +244,16 @@ def run_case(case: AccuracyCase) -> dict:
         bound_error = None
         if case.bound and case.method == 'closed-loop' and case.remnant_share > 0:
             try:
-                bound = cramer_rao_bound(data, truth, settings)['joint']
+                if noisy:
+                    # the bound of a fit that knew the vehicle states (the same for every
+                    # observer setting); the torque sensor's noise is remnant to it
+                    near = clean.lateral_error / settings.vehicle.l_p \
+                        + 2.0 * clean.heading_error
+                    bound = cramer_rao_bound(
+                        clean.replace(torque=data.torque, speed=None), truth, settings,
+                        near_angle=near, remnant=truth.remnant + torque_noise)['joint']
+                else:
+                    bound = cramer_rao_bound(data, truth, settings)['joint']
             except (ValueError, np.linalg.LinAlgError) as error:
                 # the fit stands; only its yardstick is missing
                 bound, bound_error = {}, ' '.join(str(error).split())
@@ -266,8 +320,10 @@ def summarize(rows: Sequence[dict]) -> List[dict]:
         ``within_2_bounds`` (0.95 for one), ``within_tolerance`` (share
         within 15 %), ``tolerance_reachable`` (share of drives whose bound
         makes 15 % two sigma or more: where any unbiased estimator is
-        within 15 % in 95 % of repetitions) and ``median_std_over_bound``
-        (stated standard error over the bound); the same of the published
+        within 15 % in 95 % of repetitions), ``median_std_over_bound``
+        (stated standard error over the bound), ``mean_error`` (signed,
+        relative) and ``mean_error_over_bound`` (signed, with its standard
+        error ``mean_error_over_bound_se``); the same of the published
         fits with the prefix ``published_``.
     """
     groups: Dict[tuple, List[dict]] = {}
@@ -322,7 +378,12 @@ def _bound_summary(quantities: Sequence[dict], tolerance: float = 0.15) -> dict:
     stated = np.array([q['std'] / abs(q['estimate']) if q['std'] else np.nan
                        for q in quantities]) / bound
     error = np.abs([q['estimate'] / q['truth'] - 1.0 for q in quantities])
+    signed = np.array([q['error_over_bound'] for q in quantities])
     return {
+        'mean_error': float(np.mean([q['estimate'] / q['truth'] - 1.0 for q in quantities])),
+        'mean_error_over_bound': float(np.mean(signed)),
+        'mean_error_over_bound_se': (float(np.std(signed, ddof=1) / np.sqrt(signed.size))
+                                     if signed.size > 1 else None),
         'median_bound': float(np.median(bound)),
         'median_abs_error_over_bound': float(np.median(ratio)),
         'within_2_bounds': float(np.mean(ratio <= 2.0)),
