@@ -106,7 +106,8 @@ def run_case(case):
         row = dict(case, sensors=label, reference_speed=reference,
                    remnant_share=float(truth.remnant_share))
         try:
-            result = fit(noisy, FitSettings(vehicle=vehicle, sensors=sensors))
+            result = fit(noisy, FitSettings(vehicle=vehicle, sensors=sensors,
+                                            **dict(case.get('fit_options') or {})))
         except Exception as error:  # noqa: B902
             rows.append(dict(row, error=f'{type(error).__name__}: {error}'))
             continue
@@ -128,6 +129,7 @@ def run_case(case):
                 'z': (value - true[name]) / std, 'determined': determined.get(name, False)}
         growth = result.observer_growth or {}
         rows.append(dict(row, refusal=result.refusal, wall_time=result.wall_time,
+                         observer_tuning=result.observer_tuning,
                          quantities=quantities, input_noise=result.input_noise,
                          observer_growth=max([g for g in growth.values() if g] or [1.0])))
     return rows
@@ -233,6 +235,9 @@ def main(argv=None) -> int:
     parser.add_argument('--vehicle', default='compact-hatchback', help='vehicle name or file')
     parser.add_argument('--no-noise', action='store_true',
                         help='noise-free sensors (what the sensor noise costs, by difference)')
+    parser.add_argument('--fit-option', action='append', default=[], metavar='KEY=VALUE',
+                        help='one more FitSettings field for every fit (VALUE as JSON, else '
+                        'a string; repeatable), e.g. observer_tuning=likelihood')
     parser.add_argument('--workers', type=int, default=2, help='processes (default 2)')
     parser.add_argument('--json', metavar='FILE', help='write the rows and the summary')
     parser.add_argument('--from-json', metavar='FILE',
@@ -259,8 +264,17 @@ def main(argv=None) -> int:
         parser.error(f'--shares: {error}')
     if not set(speeds) <= {'constant', 'varying'} or args.drives < 1 or args.workers < 1:
         parser.error('--speeds takes constant,varying; --drives and --workers at least 1')
+    options = {}
+    for text in args.fit_option:
+        key, sep, value = text.partition('=')
+        if not sep or not key.strip():
+            parser.error(f'--fit-option {text!r} is not KEY=VALUE')
+        try:
+            options[key.strip()] = json.loads(value)
+        except ValueError:
+            options[key.strip()] = value
     cases = [dict(seed=seed, share=share, speed=speed, duration=args.duration,
-                  vehicle=args.vehicle, noise=not args.no_noise)
+                  vehicle=args.vehicle, noise=not args.no_noise, fit_options=options)
              for speed in speeds for share in shares for seed in range(args.drives)]
     start = time.perf_counter()
     rows = []

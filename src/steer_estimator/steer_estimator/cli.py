@@ -8,6 +8,7 @@
               [--truth K_p=..,...|SETNAME] [--json OUT.json] [--plot OUT.png]
               [--initial-state zero|estimate] [--topic NAME=TOPIC ...] [--jobs J]
               [--vehicle NAME|FILE] [--speed V] [--sensors LIST|none] [--min-speed V]
+              [--observer-tuning none|likelihood]
               [--no-progress]
 
 INPUT is a CSV with the columns ``t, curvature, lateral_error, torque,
@@ -60,8 +61,8 @@ from steer_model.profiles import get_driver
 from steer_model.vehicles import VehicleFileError, load_vehicle
 
 from .estimation import (INITIAL_STATE_CHOICES, METHOD_CHOICES, METHOD_DEFAULTS, MODEL_CHOICES,
-                         OUTPUT_CHOICES, EstimateResult, FitSettings, estimate, predict,
-                         prepare_window, truth_for_model, vaf_summary)
+                         OBSERVER_TUNING_CHOICES, OUTPUT_CHOICES, EstimateResult, FitSettings,
+                         estimate, predict, prepare_window, truth_for_model, vaf_summary)
 
 __all__ = [
     'INPUT_LOADERS',
@@ -199,7 +200,8 @@ def add_vehicle_arguments(parser) -> None:
     """Add the car, speed and sensor options (shared by ``steer-fit`` and ``steer-fleet``).
 
     ``--vehicle``, ``--speed``, ``--sensors``, ``--yaw-moment-std``,
-    ``--min-speed``, ``--sensor-noise``; :func:`vehicle_options` reads them.
+    ``--observer-tuning``, ``--min-speed``, ``--sensor-noise``;
+    :func:`vehicle_options` reads them.
     """
     parser.add_argument('--vehicle', metavar='NAME|FILE', default=None,
                         help='the car: a shipped vehicle (thesis-sedan, compact-hatchback) or '
@@ -219,6 +221,13 @@ def add_vehicle_arguments(parser) -> None:
                         'without a yaw-rate or heading sensor goes into the standard errors; '
                         '0: every disturbance acts at the centre of gravity (default '
                         f'{DisturbancePrior.moment_std:g})')
+    parser.add_argument('--observer-tuning', choices=OBSERVER_TUNING_CHOICES,
+                        default=FitSettings.observer_tuning,
+                        help='how the observer\'s side-force prior is chosen per window: '
+                        'likelihood (by the Kalman filter\'s innovation likelihood, with the '
+                        'lateral error\'s noise from its measured floor; issue 18) or none '
+                        '(the observer\'s settings as given) (default '
+                        f'{FitSettings.observer_tuning})')
     parser.add_argument('--min-speed', type=float, default=DEFAULT_MIN_SPEED, metavar='V',
                         help='slower samples are left out (the single-track model fails '
                         f'near standstill) [m/s] (default {DEFAULT_MIN_SPEED:g})')
@@ -289,7 +298,7 @@ def vehicle_options(args, prog: str = PROG) -> Dict[str, object]:
     Returns
     -------
     dict
-        ``sensors``, ``min_speed``, ``disturbances``, (with ``--vehicle``)
+        ``sensors``, ``min_speed``, ``disturbances``, ``observer_tuning``, (with ``--vehicle``)
         ``vehicle`` and (with ``--sensor-noise``) ``observer``; the
         defaulted-fields note of a vehicle file is printed on stderr.
 
@@ -317,6 +326,9 @@ def vehicle_options(args, prog: str = PROG) -> Dict[str, object]:
     options: Dict[str, object] = dict(
         sensors=sensors, min_speed=args.min_speed,
         disturbances=DisturbancePrior(moment_std=args.yaw_moment_std))
+    tuning = getattr(args, 'observer_tuning', None)
+    if tuning is not None:
+        options['observer_tuning'] = tuning
     if getattr(args, 'sensor_noise', None):
         options['observer'] = ObserverSettings(**{
             f'{n}_std': v for n, v in parse_sensor_noise(args.sensor_noise).items()})

@@ -1001,6 +1001,11 @@ class ClosedLoopOutcome:
         :attr:`DriverWindow.search_names`, NaN where a coefficient has the
         wrong sign) and ``samples``, the innovations per cost; ``None`` when
         the check did not run.
+    observer_log_covariance : ndarray or None
+        The observer's part of the log-parameters' covariance (draws).
+    observer_tuning : dict or None
+        What :func:`tune_observer` chose (``FitSettings.observer_tuning``
+        ``'likelihood'``); ``None`` when the observer was not tuned.
     """
 
     z: np.ndarray
@@ -1021,6 +1026,7 @@ class ClosedLoopOutcome:
     reference_speed: Optional[float] = None
     nuisance_names: tuple = NUISANCE_NAMES
     observer_log_covariance: Optional[np.ndarray] = None
+    observer_tuning: Optional[dict] = None
 
 
 def _observer_covariance(window: DriverWindow, z, ar, jac_noise: np.ndarray,
@@ -1340,6 +1346,14 @@ def _basin_check(window: DriverWindow, z: np.ndarray, ar: np.ndarray, info: dict
 FORCE_RATE_GRID = (30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0)
 #: Smallest lateral-error noise [m] :func:`tune_observer` assumes from a measured floor.
 MIN_LATERAL_ERROR_STD = 1e-3
+#: :func:`tune_observer` rounds the chosen rate and the measured noise to this step in
+#: ``log10`` (a fortieth of a decade, 6 %): the fit does not notice, and the windows of
+#: a drive then share the observer's cached models and covariances.
+TUNING_LOG10_STEP = 0.025
+
+
+def _quantized(value: float) -> float:
+    return float(10.0 ** (round(np.log10(value) / TUNING_LOG10_STEP) * TUNING_LOG10_STEP))
 
 
 def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
@@ -1362,11 +1376,17 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
     passes it into the near-point angle, where it is independent of the
     driver's torque (errors in variables: the gains come out low).
 
+    The rate and the measured noise are rounded to :data:`TUNING_LOG10_STEP`
+    in ``log10``.  At a constant speed each candidate costs a few ms (the
+    filter's covariance recursion stops at its steady state,
+    :meth:`VehicleObserver.log_likelihood`).
+
     Returns
     -------
     (ObserverSettings, dict)
         ``base`` with the chosen rate, and ``{'lateral_force_rate_std': rate,
-        'grid': [...], 'log_likelihood': [...]}``.
+        'lateral_error_std': the lateral error's noise used, 'grid': [...],
+        'log_likelihood': [...]}``.
     """
     rates = np.asarray(grid, dtype=float)
     if measured_noise:
@@ -1374,8 +1394,9 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
         # data: a prior that tracks the gusts is what the likelihood then asks for)
         from .input_noise import white_floor
         floor = white_floor(lateral_error, dt)
+        measured = _quantized(max(floor, MIN_LATERAL_ERROR_STD))
         base = dataclasses.replace(base, lateral_error_std=float(
-            min(base.lateral_error_std, max(floor, MIN_LATERAL_ERROR_STD))))
+            min(base.lateral_error_std, measured)))
     values = np.array([
         VehicleObserver(vehicle, dt, dataclasses.replace(base, lateral_force_rate_std=float(r)))
         .log_likelihood(wheel_angle, curvature, lateral_error, speed, skip=skip,
@@ -1391,7 +1412,7 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
         denominator = (x[1] - x[0]) * (y[1] - y[2]) - (x[1] - x[2]) * (y[1] - y[0])
         if denominator != 0 and np.isfinite(numerator / denominator):
             log_rate = float(np.clip(x[1] - 0.5 * numerator / denominator, x[0], x[2]))
-    rate = float(np.exp(log_rate))
+    rate = _quantized(float(np.exp(log_rate)))
     return (dataclasses.replace(base, lateral_force_rate_std=rate),
             {'lateral_force_rate_std': rate, 'lateral_error_std': base.lateral_error_std,
              'grid': rates.tolist(),
@@ -1447,10 +1468,11 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     vehicle = settings.vehicle
     burn_in = settings.burn_in
     observer_settings = settings.observer or ObserverSettings()
+    tuning = None
     if states is None and getattr(settings, 'observer_tuning', 'none') == 'likelihood':
-        observer_settings, _ = tune_observer(vehicle, dt, observer_settings, wheel_angle,
-                                             curvature, lateral_error, speed, sensors,
-                                             int(round(burn_in / dt)))
+        observer_settings, tuning = tune_observer(vehicle, dt, observer_settings, wheel_angle,
+                                                  curvature, lateral_error, speed, sensors,
+                                                  int(round(burn_in / dt)))
     if states is None:
         observer = VehicleObserver(vehicle, dt, observer_settings)
         states = observer.smooth(wheel_angle, curvature, lateral_error, speed, **(sensors or {}))
@@ -1576,7 +1598,7 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
                              model_jacobian, nuisance,
                              window.simulate_torque(z, nuisance), states, info, ga,
                              window.skip, screening, basin, profile, window.reference_speed,
-                             window.nuisance_names, observer_covariance)
+                             window.nuisance_names, observer_covariance, tuning)
 
 
 def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,

@@ -762,6 +762,13 @@ class FitResult:
         the wheel angle [rad] and the speed [m/s] (0: none measurable) and
         smoothed away (:attr:`FitSettings.smooth_inputs`); ``None`` when not
         looked for.
+    observer_tuning : dict or None
+        Closed-loop method with :attr:`FitSettings.observer_tuning`
+        ``'likelihood'``: the observer's side-force rate it chose,
+        ``lateral_force_rate_std`` [N/sqrt(s)], the lateral error's noise it
+        assumed, ``lateral_error_std`` [m], and the candidates' ``grid`` and
+        ``log_likelihood`` (:func:`steer_estimator.closed_loop.tune_observer`);
+        ``None`` when the observer's settings were used as given.
     observer_covariance : ndarray or None
         Closed-loop method: the observer's part of the model log-parameters'
         covariance (engine step 8; not in the JSON).  A warm start from this
@@ -813,6 +820,7 @@ class FitResult:
     observer_growth: Optional[Dict[str, Optional[float]]] = None
     input_noise: Optional[Dict[str, float]] = None
     observer_covariance: Optional[np.ndarray] = dataclasses.field(default=None, repr=False)
+    observer_tuning: Optional[dict] = None
 
     @property
     def vector(self) -> np.ndarray:
@@ -881,6 +889,7 @@ class FitResult:
             'sensors': list(self.sensors),
             'observer_growth': self.observer_growth,
             'input_noise': self.input_noise,
+            'observer_tuning': self.observer_tuning,
             'identifiability': self.identifiability.to_json_dict(),
             'residual_variance': self.uncertainty.residual_variance,
             'residual_whiteness': self.uncertainty.residual_whiteness,
@@ -1271,7 +1280,14 @@ def _predict_closed_loop(parameters: dict, data: SignalTable, settings: FitSetti
     speed = None if data.speed is None else np.asarray(data.speed, dtype=float)
     sensors = {n: np.asarray(getattr(data, n), dtype=float) for n in settings.sensors
                if getattr(data, n, None) is not None}
-    states = VehicleObserver(settings.vehicle, dt, settings.observer).smooth(
+    observer = settings.observer or ObserverSettings()
+    if settings.observer_tuning == 'likelihood':
+        # the fit's observer: the same window gives the same rate
+        from .closed_loop import tune_observer
+        observer, _ = tune_observer(settings.vehicle, dt, observer, signals['wheel_angle'],
+                                    signals['curvature'], signals['lateral_error'], speed,
+                                    sensors, int(round(settings.burn_in / dt)))
+    states = VehicleObserver(settings.vehicle, dt, observer).smooth(
         signals['wheel_angle'], signals['curvature'], signals['lateral_error'], speed,
         **sensors)
     window = DriverWindow(signals['curvature'], states.near_angle, signals['wheel_angle'],
@@ -1771,7 +1787,8 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
         basin_check=basin, reference_speed=reference_speed,
         speed_range=None if speed is None else (float(speed.min()), float(speed.max())),
         sensors=tuple(outcome.states.measurements), vehicle=settings.vehicle.label,
-        observer_growth=observer_growth, observer_covariance=outcome.observer_log_covariance)
+        observer_growth=observer_growth, observer_covariance=outcome.observer_log_covariance,
+        observer_tuning=outcome.observer_tuning)
 
 
 def _progress_bars(repetitions: int, generations: int):

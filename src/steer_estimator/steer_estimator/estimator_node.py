@@ -258,6 +258,11 @@ _PARAMETERS = {
                        'cannot see of them (no yaw-rate or heading sensor) goes into the '
                        'standard errors; 0: every disturbance acts at the centre of gravity',
                        {'floating_point_range': float_range(0.0, 1.0e5)}, True),
+    'observer_tuning': (_D.observer_tuning,
+                        'how the observer\'s side-force prior is chosen per window: '
+                        'likelihood (its innovation likelihood, the lateral error\'s noise '
+                        'from its measured floor) or none (as configured)',
+                        {'additional_constraints': 'none or likelihood'}, True),
     'topic_timeout_s': (_D.topic_timeout_s,
                         'a signal topic silent this long (wall time) is reported '
                         'missing by name [s]',

@@ -94,7 +94,7 @@ ENGINE_OPTION_FIELDS = tuple(
     f.name for f in dataclasses.fields(FitSettings)
     if f.name not in ('method', 'model', 'output', 'population', 'generations', 'seed', 'dt',
                       'vehicle', 'bounds', 'check_excitation', 'initial_state', 'observer',
-                      'min_speed', 'sensors', 'disturbances'))
+                      'min_speed', 'sensors', 'disturbances', 'observer_tuning'))
 
 #: What happened to a sample that was not kept (:class:`~steer_estimator.window.Outcome`);
 #: ``{value!r}`` is the sample's value.
@@ -383,6 +383,10 @@ class OnlineConfig:
     yaw_moment_std : float
         Yaw moments the car may meet [N m] (:class:`steer_model.observer.DisturbancePrior`);
         0: every disturbance acts at the centre of gravity.
+    observer_tuning : str
+        :attr:`FitSettings.observer_tuning`: ``likelihood`` (the observer's
+        side-force prior chosen per window by its innovation likelihood) or
+        ``none``.
     """
 
     method: str = 'closed-loop'
@@ -418,6 +422,7 @@ class OnlineConfig:
     heading_error_std: float = ObserverSettings.heading_error_std
     lateral_acceleration_std: float = ObserverSettings.lateral_acceleration_std
     yaw_moment_std: float = DisturbancePrior.moment_std
+    observer_tuning: str = FitSettings.observer_tuning
     _built: tuple = dataclasses.field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -518,7 +523,7 @@ class OnlineConfig:
                                    observer=observer,
                                    disturbances=DisturbancePrior(
                                        moment_std=float(self.yaw_moment_std)),
-                                   **options)
+                                   observer_tuning=str(self.observer_tuning), **options)
         except TypeError as exc:
             raise ValueError(f'engine_options: {exc}') from None
         if window_s < settings.min_duration:

@@ -70,3 +70,69 @@ def test_a_noise_free_drive_is_fitted_as_well_with_the_tuned_observer():
     errors.update({n: result.parameters[n] / spec.values[n] - 1 for n in ('T_I', 'T_L')})
     assert max(abs(e) for e in errors.values()) < 0.01, errors
     assert result.refusal is None
+
+
+def test_the_steady_state_likelihood_is_the_full_filters():
+    # at a constant speed the covariance recursion stops at the filter's steady state:
+    # the same log-likelihood (to 1e-8 relative) as running it to the end, at every rate
+    run, vehicle = _drive(25.0, 30.0, 6, 0.01)
+    for rate in FORCE_RATE_GRID:
+        observer = VehicleObserver(vehicle, 0.01, ObserverSettings(lateral_force_rate_std=rate))
+        args = (run.wheel_angle, run.curvature, run.lateral_error)
+        steady = observer.log_likelihood(*args, skip=100)
+        full = observer.log_likelihood(*args, skip=100, steady_rtol=0.0)
+        assert steady == pytest.approx(full, rel=1e-8, abs=1e-3), rate
+    # a varying speed has no steady state: the filter runs to the end either way
+    speed = np.linspace(20.0, 26.0, len(run))
+    observer = VehicleObserver(vehicle, 0.01, ObserverSettings(lateral_force_rate_std=300.0))
+    args = (run.wheel_angle, run.curvature, run.lateral_error, speed)
+    assert observer.log_likelihood(*args, skip=100) == \
+        observer.log_likelihood(*args, skip=100, steady_rtol=0.0)
+
+
+def test_the_chosen_rate_and_noise_are_recorded_in_the_result_and_its_json():
+    run, vehicle = _drive(25.0, 30.0, 7, 0.01)
+    common = dict(vehicle=vehicle, disturbances=CG_WIND, sensors=(), population=20,
+                  generations=4, seed=1)
+    tuned = fit(run, FitSettings(observer_tuning='likelihood', **common))
+    plain = fit(run, FitSettings(observer_tuning='none', **common))
+    info = tuned.observer_tuning
+    assert info is not None and plain.observer_tuning is None
+    assert FORCE_RATE_GRID[0] <= info['lateral_force_rate_std'] <= FORCE_RATE_GRID[-1]
+    assert info['lateral_force_rate_std'] < 3000.0, info          # a noisy lateral error
+    # rounded to a fortieth of a decade, like the measured noise (about the 1 cm added)
+    from steer_estimator.closed_loop import TUNING_LOG10_STEP
+    for key in ('lateral_force_rate_std', 'lateral_error_std'):
+        steps = np.log10(info[key]) / TUNING_LOG10_STEP
+        assert steps == pytest.approx(round(steps), abs=1e-9), (key, info)
+    assert info['lateral_error_std'] == pytest.approx(0.01, rel=0.1)
+    assert len(info['log_likelihood']) == len(info['grid']) == len(FORCE_RATE_GRID)
+    document = tuned.to_json_dict()
+    assert document['observer_tuning']['lateral_force_rate_std'] == \
+        info['lateral_force_rate_std']
+    assert plain.to_json_dict()['observer_tuning'] is None
+
+
+def test_steer_fit_has_an_observer_tuning_flag_and_writes_the_choice(tmp_path, capsys):
+    import json
+
+    from steer_model.io import write_signal_csv
+
+    from steer_estimator.cli import main
+    run, _ = _drive(25.0, 30.0, 8, 0.01)
+    path = tmp_path / 'drive.csv'
+    write_signal_csv(path, run)
+    fast = ['--population', '20', '--generations', '4', '--repetitions', '1', '--no-progress',
+            '--yaw-moment-std', '0']
+    documents = {}
+    for tuning in ('none', 'likelihood'):
+        out = tmp_path / f'{tuning}.json'
+        assert main([str(path), *fast, '--observer-tuning', tuning, '--json', str(out)]) == 0, \
+            capsys.readouterr().err
+        documents[tuning] = json.loads(out.read_text())
+        assert documents[tuning]['settings']['observer_tuning'] == tuning
+    assert documents['none']['observer_tuning'] is None
+    assert 10.0 < documents['likelihood']['observer_tuning']['lateral_force_rate_std'] < 3000.0
+    capsys.readouterr()
+    assert main([str(path), *fast, '--observer-tuning', 'magic']) == 2      # bad usage
+    assert "--observer-tuning: invalid choice: 'magic'" in capsys.readouterr().err

@@ -270,7 +270,10 @@ def run_case(case: AccuracyCase) -> dict:
                     'remnant_std': truth.remnant_std, 'quantities': quantities,
                     'vaf': result.vaf, 'vaf_closed_loop': result.vaf_closed_loop,
                     'std_inflation': result.std_inflation, 'refusal': result.refusal,
-                    'wall_time': result.wall_time, 'error': None})
+                    'wall_time': result.wall_time, 'error': None,
+                    'observer_tuning': None if result.observer_tuning is None else {
+                        k: result.observer_tuning[k]
+                        for k in ('lateral_force_rate_std', 'lateral_error_std')}})
     except (ValueError, np.linalg.LinAlgError) as error:
         row['error'] = ' '.join(str(error).split())
     return row

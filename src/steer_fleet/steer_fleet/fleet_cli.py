@@ -196,6 +196,7 @@ def _config(args, settings: FitSettings, topics) -> dict:
             'speed': args.speed, 'sensors': list(settings.sensors),
             'min_speed': settings.min_speed,
             'disturbances': dataclasses.asdict(settings.disturbances),
+            'observer_tuning': settings.observer_tuning,
             'observer': None if settings.observer is None
             else dataclasses.asdict(settings.observer)}
 

@@ -459,39 +459,93 @@ def _kalman_states(Phi, B, B_next, index, H, Jd, gains, smoother_gains, x0, u, z
 
 @numba.njit(cache=True)
 def _kalman_log_likelihood(Phi, Q, index, H, R, P0, floor, B, B_next, Jd, x0, u, z,
-                           skip):  # pragma: no cover - compiled
+                           skip, steady_rtol):  # pragma: no cover - compiled
     # The Kalman filter's prediction-error log-likelihood of the measurements,
     # -1/2 sum_k (log det S_k + nu_k^T S_k^-1 nu_k) over k >= skip (the constant left
     # out): the covariance and the state recursions of _kalman_covariances and
     # _kalman_states in one pass, with the innovations nu_k and their covariance S_k.
+    # steady_rtol > 0 (a time-invariant model: one Phi, Q and H for the whole window):
+    # once a sample changes log det S by at most steady_rtol and no gain element by
+    # more than steady_rtol sqrt(P_ii / S_cc), the filter is at its steady state and
+    # the gain, S^-1 and log det S are frozen (the state recursion alone is a fraction
+    # of the cost).
     N = z.shape[0]
     n = Phi.shape[1]
     m = u.shape[1]
+    p = z.shape[1]
     P = P0.copy()
     x = x0.copy()
     total = 0.0
+    steady = False
+    gain = np.zeros((n, p))
+    S_inv = np.zeros((p, p))
+    logdet = 0.0
+    t1 = np.empty(n)
+    innovation = np.empty(p)
     for k in range(N):
         if k > 0:
             j = index[k - 1]
-            P = Phi[j] @ P @ Phi[j].T + Q[j]
+            if not steady:
+                P = Phi[j] @ P @ Phi[j].T + Q[j]
+                for i in range(n):
+                    if P[i, i] < floor[i]:
+                        P[i, i] = floor[i]
             for i in range(n):
-                if P[i, i] < floor[i]:
-                    P[i, i] = floor[i]
-            x = Phi[j] @ x
-            for i in range(n):
+                acc = 0.0
+                for c in range(n):
+                    acc += Phi[j, i, c] * x[c]
                 for c in range(m):
-                    x[i] += B[j, i, c] * u[k - 1, c] + B_next[j, i, c] * u[k, c]
+                    acc += B[j, i, c] * u[k - 1, c] + B_next[j, i, c] * u[k, c]
+                t1[i] = acc
+            for i in range(n):
+                x[i] = t1[i]
         Hk = H[k]
-        S = Hk @ P @ Hk.T + R
-        innovation = z[k] - Hk @ x - Jd[k] @ u[k]
-        gain = np.linalg.solve(S, (P @ Hk.T).T).T
+        if not steady:
+            S = Hk @ P @ Hk.T + R
+            previous_gain = gain
+            gain = np.linalg.solve(S, (P @ Hk.T).T).T
+            previous_logdet = logdet
+            S_inv = np.linalg.inv(S)
+            logdet = np.linalg.slogdet(S)[1]
+            if steady_rtol > 0.0 and k > 1:
+                # the gain and S settled (the covariance itself may still grow along
+                # what the measurements cannot see, which no longer reaches either)
+                # (each gain element in units of its state's and its measurement's
+                # standard deviations: a correction of sigma_i per sigma of innovation)
+                steady = abs(logdet - previous_logdet) <= steady_rtol
+                for i in range(n):
+                    for c in range(p):
+                        change = abs(gain[i, c] - previous_gain[i, c]) * np.sqrt(S[c, c])
+                        if change > steady_rtol * np.sqrt(P[i, i]):
+                            steady = False
+        for r in range(p):
+            acc = z[k, r]
+            for c in range(n):
+                acc -= Hk[r, c] * x[c]
+            for c in range(m):
+                acc -= Jd[k, r, c] * u[k, c]
+            innovation[r] = acc
         if k >= skip:
-            sign, logdet = np.linalg.slogdet(S)
-            total += -0.5 * (logdet + innovation @ np.linalg.solve(S, innovation))
-        x = x + gain @ innovation
-        P = P - gain @ (Hk @ P)
-        P = 0.5 * (P + P.T)
+            quadratic = 0.0
+            for r in range(p):
+                for c in range(p):
+                    quadratic += innovation[r] * S_inv[r, c] * innovation[c]
+            total += -0.5 * (logdet + quadratic)
+        for i in range(n):
+            acc = x[i]
+            for r in range(p):
+                acc += gain[i, r] * innovation[r]
+            x[i] = acc
+        if not steady:
+            P = P - gain @ (Hk @ P)
+            P = 0.5 * (P + P.T)
     return total
+
+
+#: Relative change of the Kalman gain (and of log det S) below which
+#: :meth:`VehicleObserver.log_likelihood` freezes a time-invariant filter at its
+#: steady state.
+STEADY_RTOL = 1e-10
 
 
 #: Covariance halves of recent windows (:func:`_covariances`), most recent last.
@@ -961,7 +1015,7 @@ class VehicleObserver:
 
     def log_likelihood(self, wheel_angle, curvature, lateral_error, speed=None, *,
                        yaw_rate=None, heading_error=None, lateral_acceleration=None,
-                       skip: int = 0) -> float:
+                       skip: int = 0, steady_rtol: float = STEADY_RTOL) -> float:
         """Prediction-error log-likelihood of the measurements under this observer's model.
 
         ``-1/2 sum_k (log det S_k + nu_k^T S_k^-1 nu_k)`` over the samples from
@@ -969,7 +1023,11 @@ class VehicleObserver:
         innovations and ``S_k`` their covariance: the marginal likelihood of the
         noise model (:class:`ObserverSettings`) given the window, by which its
         disturbance prior can be chosen (empirical Bayes; issue 18,
-        ``FitSettings.observer_tuning``).  Arguments as :meth:`smooth`.
+        ``FitSettings.observer_tuning``).  Arguments as :meth:`smooth`;
+        ``steady_rtol``: at a constant speed the covariance recursion stops
+        once the filter is at its steady state (its gain and ``log det S``
+        change by less than ``steady_rtol`` relative in a sample; 0: never),
+        which makes the likelihood of a window several times cheaper.
         """
         sensors = dict(yaw_rate=yaw_rate, heading_error=heading_error,
                        lateral_acceleration=lateral_acceleration)
@@ -980,9 +1038,13 @@ class VehicleObserver:
         model = _model(self.vehicle, self.dt, self.settings, speed, n, moment)
         H, J, R = self._measurement_model(model, names, n)
         x0 = self._initial_state(z[0], names)
+        # a steady state exists for one model over the window (a constant speed) and one
+        # measurement matrix (a lateral accelerometer's row follows the speed)
+        invariant = model.Phi.shape[0] == 1 and (n < 2 or bool(np.all(H == H[:1])))
         return float(_kalman_log_likelihood(model.Phi, model.Q, model.index, H, R, model.P0,
                                             _variance_floor(model.Phi.shape[1]), model.B,
-                                            model.B_next, J, x0, u, z, int(skip)))
+                                            model.B_next, J, x0, u, z, int(skip),
+                                            float(steady_rtol) if invariant else 0.0))
 
     def filter(self, wheel_angle, curvature, lateral_error, speed=None, *, yaw_rate=None,
                heading_error=None, lateral_acceleration=None) -> VehicleStates:
