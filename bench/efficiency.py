@@ -103,7 +103,7 @@ def _label(settings) -> str:
 
 
 def format_comparison(summary) -> str:
-    """Markdown table: per settings and quantity, signed error, |e|/bound, sigma/bound, coverage."""
+    """Return a Markdown table: per settings and quantity, the errors against the bounds."""
     lines = ['| settings | quantity | mean error | mean e/bound | median \\|e\\|/bound | '
              'median sigma/bound | 2-sigma coverage |', '|---|---|---|---|---|---|---|']
     for entry in summary:

@@ -1,0 +1,68 @@
+#!/usr/bin/env python3
+r"""What ``FitSettings.observer_tuning='likelihood'`` costs a fit (issue 18).
+
+One drive per window length (``smooth``, thesis car at 25 m/s, remnant 10 %,
+1.2 kN gusts at the centre of gravity), noise-free and with the simulator's
+realistic sensor noise; each fitted ``--repeats`` times with the tuning off
+and on, alternately (so a busy machine slows both alike), with the defaults
+otherwise.  Prints the median wall time of each and their ratio, and the
+median time of :func:`steer_estimator.closed_loop.tune_observer` alone::
+
+    .venv/bin/python bench/tuning_cost.py [--repeats 8] [--durations 60,30]
+"""
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    """Time the fits; 0."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--repeats', type=int, default=8)
+    parser.add_argument('--durations', default='60,30')
+    args = parser.parse_args(argv)
+    import numba
+    numba.set_num_threads(1)
+    from steer_model.datasets import remnant_drive
+    from steer_model.observer import DisturbancePrior, ObserverSettings
+
+    from steer_estimator.closed_loop import tune_observer
+    from steer_estimator.estimation import FitSettings, fit, steady_speed
+    from steer_estimator.input_noise import smooth_inputs
+    from steer_experiments.accuracy import noisy_drive
+
+    print('| window | signals | fit, tuning none | fit, likelihood | ratio | '
+          'tune_observer alone |')
+    print('|---|---|---|---|---|---|')
+    for duration in (float(v) for v in args.durations.split(',')):
+        clean, _ = remnant_drive('smooth', 0.1, 1200.0, duration=duration, seed=1, sensors=True)
+        noisy, _ = noisy_drive(clean, np.random.default_rng([1, 19]))
+        for label, data in (('noise-free', clean), ('realistic noise', noisy)):
+            data = data.replace(yaw_rate=None, heading_error=None, lateral_acceleration=None)
+            common = dict(disturbances=DisturbancePrior(moment_std=0.0), sensors=(), seed=1)
+            times = {'none': [], 'likelihood': []}
+            fit(data, FitSettings(observer_tuning='likelihood', **common))   # compile, caches
+            for _ in range(args.repeats):
+                for tuning in times:
+                    times[tuning].append(
+                        fit(data, FitSettings(observer_tuning=tuning, **common)).wall_time)
+            # the window as the fit sees it (inputs smoothed, a steady speed made constant)
+            window = steady_speed(smooth_inputs(data, data.dt)[0], FitSettings(**common))
+            alone = []
+            for _ in range(args.repeats):
+                start = time.perf_counter()
+                tune_observer(FitSettings().vehicle, window.dt, ObserverSettings(),
+                              window.wheel_angle, window.curvature, window.lateral_error,
+                              window.speed, None, 100)
+                alone.append(time.perf_counter() - start)
+            off, on = np.median(times['none']), np.median(times['likelihood'])
+            print(f'| {duration:g} s | {label} | {off:.3f} s | {on:.3f} s | {on / off:.2f} | '
+                  f'{1e3 * np.median(alone):.0f} ms |', flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
