@@ -106,3 +106,44 @@ def test_the_bench_prints_the_table_and_refuses_bad_usage(capsys):
         with pytest.raises(SystemExit) as usage:
             bench.main(argv)
         assert usage.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_a_noisy_case_is_fitted_as_a_car_measures_it_against_the_states_known_bound():
+    from steer_experiments.accuracy import noisy_drive
+    case = AccuracyCase('smooth', 0.1, 1200.0, 2, 'closed-loop', duration=30.0, bound=True,
+                        sensor_noise=True,
+                        settings=(('observer_tuning', 'likelihood'),))
+    row = run_case(case)
+    assert row['error'] is None and row['sensor_noise'] is True
+    assert row['observer_tuning']['lateral_error_std'] == pytest.approx(0.01, rel=0.1)
+    clean, truth = remnant_drive('smooth', 0.1, 1200.0, duration=30.0, seed=2, sensors=True)
+    noisy, torque_noise = noisy_drive(clean, np.random.default_rng([2, 19]))
+    assert np.std(noisy.lateral_error - clean.lateral_error) == pytest.approx(0.01, rel=0.1)
+    near = clean.lateral_error / _l_p() + 2.0 * clean.heading_error     # the true angle
+    bound = cramer_rao_bound(clean.replace(torque=noisy.torque, speed=None), truth,
+                             near_angle=near, remnant=truth.remnant + torque_noise)['joint']
+    for name in QUANTITIES:
+        assert row['quantities'][name]['bound'] == pytest.approx(bound[name], rel=1e-6)
+
+
+def _l_p():
+    from steer_model.parameters import VehicleParameters
+    return VehicleParameters().l_p
+
+
+def test_the_bench_compares_observer_tunings_on_noisy_drives(capsys):
+    bench = _bench()
+    assert bench.main(['--seeds', '1', '--drivers', 'smooth', '--duration', '30',
+                       '--shares', '0.1', '--sensor-noise', '--observer-tuning',
+                       'none,likelihood', '--jobs', '1', '--no-progress']) == 0
+    out = capsys.readouterr().out
+    assert 'realistic sensor noise' in out
+    for tuning in ('none', 'likelihood'):
+        assert f'refused as a profile [observer_tuning={tuning}]' in out
+        assert re.search(rf'\| observer_tuning={tuning} \| G\*K_p \| [+-]\d+\.\d % \|', out), out
+    for argv, message in ((['--observer-tuning', 'magic'], 'unknown observer tuning magic'),
+                          (['--fit-option', 'noise_order'], 'is not KEY=VALUE'),
+                          (['--fit-option', 'bogus_field=1'], '--fit-option')):
+        with pytest.raises(SystemExit) as usage:
+            bench.main(argv)
+        assert usage.value.code == 2 and message in capsys.readouterr().err

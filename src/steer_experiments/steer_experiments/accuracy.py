@@ -511,7 +511,8 @@ def cramer_rao_bound(data, truth, settings=None,
     near_angle : array_like, shape (N,), optional
         The true near-point angle [rad] (``e / l_p + 2 psi_L`` of the
         noise-free drive): the bound of a fit that knew the vehicle states.
-        Default: the observer's estimate from ``data``, as in a fit.
+        Default: the observer's estimate from ``data``, as in a fit (its
+        prior tuned when ``settings.observer_tuning`` says so).
     remnant : array_like, shape (N,), optional
         What the driver model does not explain [N m], if more than
         ``truth.remnant`` (e.g. plus the torque sensor's noise).
@@ -537,8 +538,14 @@ def cramer_rao_bound(data, truth, settings=None,
     settings = settings or FitSettings()
     speed = getattr(data, 'speed', None)
     if near_angle is None:
-        near_angle = VehicleObserver(settings.vehicle, data.dt,
-                                     settings.observer or ObserverSettings()).smooth(
+        observer = settings.observer or ObserverSettings()
+        if settings.observer_tuning == 'likelihood':
+            # as in a fit: the side-force prior chosen by the filter's likelihood
+            from steer_estimator.closed_loop import tune_observer
+            observer, _ = tune_observer(settings.vehicle, data.dt, observer, data.wheel_angle,
+                                        data.curvature, data.lateral_error, speed, None,
+                                        int(round(settings.burn_in / data.dt)))
+        near_angle = VehicleObserver(settings.vehicle, data.dt, observer).smooth(
             data.wheel_angle, data.curvature, data.lateral_error, speed).near_angle
     window = DriverWindow(data.curvature, np.asarray(near_angle, dtype=float), data.wheel_angle,
                           data.torque, data.dt, settings.model, settings.vehicle,
