@@ -1345,7 +1345,13 @@ def _basin_check(window: DriverWindow, z: np.ndarray, ar: np.ndarray, info: dict
 #: (the observer's default, 10 kN/sqrt(s), is the last).
 FORCE_RATE_GRID = (30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0)
 #: Smallest lateral-error noise [m] :func:`tune_observer` assumes from a measured floor.
-MIN_LATERAL_ERROR_STD = 1e-3
+#: 0.1 mm: on noise-free drives without remnant (the torque all model) 1 mm let the
+#: filter lag the gusts (a 200 N/sqrt(s) prior) and moved the gains by 4-8 %; 0.1 mm
+#: keeps them within 0.3 % (test_speed_and_sensors.py).
+MIN_LATERAL_ERROR_STD = 1e-4
+#: The vehicle sensors' smallest noise :func:`tune_observer` assumes from a measured
+#: floor, as a share of the observer's default (the lateral error's is 1 % of 1 cm too).
+MIN_NOISE_SHARE = 0.01
 #: :func:`tune_observer` rounds the chosen rate and the measured noise to this step in
 #: ``log10`` (a fortieth of a decade, 6 %): the fit does not notice, and the windows of
 #: a drive then share the observer's cached models and covariances.
@@ -1363,9 +1369,11 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
                   ) -> Tuple[ObserverSettings, dict]:
     """Choose the observer's ``lateral_force_rate_std`` by its innovation likelihood.
 
-    With ``measured_noise`` the lateral error's noise is first taken as its
-    measured white floor (:func:`steer_estimator.input_noise.white_floor`,
-    at least :data:`MIN_LATERAL_ERROR_STD`) where that is below ``base``'s.
+    With ``measured_noise`` the lateral error's noise (and each vehicle
+    sensor's in ``sensors``) is first taken as its measured white floor
+    (:func:`steer_estimator.input_noise.white_floor`, at least
+    :data:`MIN_LATERAL_ERROR_STD`, a sensor's at least :data:`MIN_NOISE_SHARE`
+    of its default) where that is below ``base``'s.
     Empirical Bayes (issue 18): the Kalman filter's log-likelihood of the
     window's measurements (:meth:`VehicleObserver.log_likelihood`) on ``grid``,
     refined by the vertex of the parabola through the best point and its
@@ -1385,18 +1393,23 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
     -------
     (ObserverSettings, dict)
         ``base`` with the chosen rate, and ``{'lateral_force_rate_std': rate,
-        'lateral_error_std': the lateral error's noise used, 'grid': [...],
-        'log_likelihood': [...]}``.
+        'lateral_error_std': the lateral error's noise used, (each sensor's)
+        'yaw_rate_std': ..., 'grid': [...], 'log_likelihood': [...]}``.
     """
     rates = np.asarray(grid, dtype=float)
     if measured_noise:
-        # the lateral error's white floor where it is below the assumed noise (noise-free
+        # each measurement's white floor where it is below the assumed noise (noise-free
         # data: a prior that tracks the gusts is what the likelihood then asks for)
         from .input_noise import white_floor
-        floor = white_floor(lateral_error, dt)
-        measured = _quantized(max(floor, MIN_LATERAL_ERROR_STD))
-        base = dataclasses.replace(base, lateral_error_std=float(
-            min(base.lateral_error_std, measured)))
+        changes = {}
+        for name, values in (('lateral_error', lateral_error),) + tuple(
+                (n, v) for n, v in (sensors or {}).items() if v is not None):
+            assumed = getattr(base, f'{name}_std')
+            smallest = MIN_LATERAL_ERROR_STD if name == 'lateral_error' \
+                else MIN_NOISE_SHARE * getattr(ObserverSettings, f'{name}_std')
+            measured = _quantized(max(white_floor(values, dt), smallest))
+            changes[f'{name}_std'] = float(min(assumed, measured))
+        base = dataclasses.replace(base, **changes)
     values = np.array([
         VehicleObserver(vehicle, dt, dataclasses.replace(base, lateral_force_rate_std=float(r)))
         .log_likelihood(wheel_angle, curvature, lateral_error, speed, skip=skip,
@@ -1413,10 +1426,12 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
         if denominator != 0 and np.isfinite(numerator / denominator):
             log_rate = float(np.clip(x[1] - 0.5 * numerator / denominator, x[0], x[2]))
     rate = _quantized(float(np.exp(log_rate)))
+    noise = {f'{name}_std': getattr(base, f'{name}_std')
+             for name in ('lateral_error',) + tuple(n for n, v in (sensors or {}).items()
+                                                    if v is not None)}
     return (dataclasses.replace(base, lateral_force_rate_std=rate),
-            {'lateral_force_rate_std': rate, 'lateral_error_std': base.lateral_error_std,
-             'grid': rates.tolist(),
-             'log_likelihood': values.tolist()})
+            dict({'lateral_force_rate_std': rate}, **noise, grid=rates.tolist(),
+                 log_likelihood=values.tolist()))
 
 
 def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, settings,

@@ -359,8 +359,12 @@ class FitSettings:
         driver's torque, and the fit attenuates the gains (errors in
         variables, mostly through T_I and tau_p); on the thesis car at 15 m/s
         with 1 cm of lateral-error noise the likelihood picks about 300 and
-        the gains' bias falls from -14..-20 % to -4..-6 %.  Off by default
-        until measured more widely.
+        the gains' bias falls from -14..-20 % to -4..-6 %.  The default since
+        it was measured widely (``bench/README.md``, "observer tuning as the
+        default"): noise-free drives are fitted as before (the estimates
+        within 0.1 %), drives with realistic sensor noise have half the gain
+        bias and 2-sigma coverage of 88-98 % instead of 72-92 %; about 20 ms
+        per 60 s window at a constant speed.
     min_speed : float
         Slowest speed [m/s] the model is used at (the single-track model
         fails near standstill): of a window with a ``speed`` signal, the
@@ -461,7 +465,7 @@ class FitSettings:
     max_relative_std: float = 0.3
     burn_in: float = 1.0
     observer: Optional[ObserverSettings] = None
-    observer_tuning: str = 'none'
+    observer_tuning: str = 'likelihood'
     max_std_inflation: float = 2.0
     min_speed: float = DEFAULT_MIN_SPEED
     sensors: Tuple[str, ...] = SENSORS
