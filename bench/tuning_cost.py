@@ -8,7 +8,10 @@ and on, alternately (so a busy machine slows both alike), with the defaults
 otherwise.  Prints the median wall time of each and their ratio, and the
 median time of :func:`steer_estimator.closed_loop.tune_observer` alone::
 
-    .venv/bin/python bench/tuning_cost.py [--repeats 8] [--durations 60,30]
+    .venv/bin/python bench/tuning_cost.py [--repeats 8] [--durations 60,30] [--full-filter]
+
+``--full-filter`` runs the likelihood's covariance recursion to the end of
+the window (as before the steady-state stop).
 """
 
 import argparse
@@ -23,6 +26,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--repeats', type=int, default=8)
     parser.add_argument('--durations', default='60,30')
+    parser.add_argument('--full-filter', action='store_true',
+                        help='the likelihood without the steady-state stop (as before it)')
     args = parser.parse_args(argv)
     import numba
     numba.set_num_threads(1)
@@ -33,6 +38,13 @@ def main(argv=None) -> int:
     from steer_estimator.estimation import FitSettings, fit, steady_speed
     from steer_estimator.input_noise import smooth_inputs
     from steer_experiments.accuracy import noisy_drive
+
+    if args.full_filter:
+        import functools
+
+        from steer_model.observer import VehicleObserver
+        VehicleObserver.log_likelihood = functools.partialmethod(
+            VehicleObserver.log_likelihood, steady_rtol=0.0)
 
     print('| window | signals | fit, tuning none | fit, likelihood | ratio | '
           'tune_observer alone |')

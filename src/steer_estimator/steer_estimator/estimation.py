@@ -359,12 +359,16 @@ class FitSettings:
         driver's torque, and the fit attenuates the gains (errors in
         variables, mostly through T_I and tau_p); on the thesis car at 15 m/s
         with 1 cm of lateral-error noise the likelihood picks about 300 and
-        the gains' bias falls from -14..-20 % to -4..-6 %.  The default since
-        it was measured widely (``bench/README.md``, "observer tuning as the
-        default"): noise-free drives are fitted as before (the estimates
-        within 0.1 %), drives with realistic sensor noise have half the gain
-        bias and 2-sigma coverage of 88-98 % instead of 72-92 %; about 20 ms
-        per 60 s window at a constant speed.
+        the gains' bias falls from -14..-20 % to -4..-6 %.  Measured widely
+        (``bench/README.md``, "Observer tuning, measured widely"): noise-free
+        drives are fitted as before (within 0.1 %), drives with realistic
+        sensor noise and gusts at the centre of gravity have half the gain
+        bias and 2-sigma coverage of 85-98 % instead of 72-92 %, with a yaw
+        rate or heading sensor it is neutral; but with the lateral error
+        alone and gusts ahead of the centre of gravity (a yaw moment it
+        cannot see) K_t's error grows by 0.2 bounds and fewer windows are
+        published, so it stays off by default.  About 20 ms per 60 s window
+        at a constant speed.
     min_speed : float
         Slowest speed [m/s] the model is used at (the single-track model
         fails near standstill): of a window with a ``speed`` signal, the
@@ -465,7 +469,7 @@ class FitSettings:
     max_relative_std: float = 0.3
     burn_in: float = 1.0
     observer: Optional[ObserverSettings] = None
-    observer_tuning: str = 'likelihood'
+    observer_tuning: str = 'none'
     max_std_inflation: float = 2.0
     min_speed: float = DEFAULT_MIN_SPEED
     sensors: Tuple[str, ...] = SENSORS
@@ -770,7 +774,8 @@ class FitResult:
         Closed-loop method with :attr:`FitSettings.observer_tuning`
         ``'likelihood'``: the observer's side-force rate it chose,
         ``lateral_force_rate_std`` [N/sqrt(s)], the lateral error's noise it
-        assumed, ``lateral_error_std`` [m], and the candidates' ``grid`` and
+        assumed, ``lateral_error_std`` [m] (and each fused sensor's,
+        ``yaw_rate_std`` ...), and the candidates' ``grid`` and
         ``log_likelihood`` (:func:`steer_estimator.closed_loop.tune_observer`);
         ``None`` when the observer's settings were used as given.
     observer_covariance : ndarray or None

@@ -53,7 +53,7 @@ def test_a_noisy_lateral_error_asks_for_a_slower_side_force_than_the_default():
 def test_observer_tuning_is_validated_and_recorded():
     with pytest.raises(ValueError, match='observer_tuning'):
         FitSettings(observer_tuning='magic')
-    assert FitSettings().observer_tuning == 'likelihood'      # the default since issue 18
+    assert FitSettings().observer_tuning == 'none'     # worse with a yaw moment unseen
     assert FitSettings(observer_tuning='likelihood').to_json_dict()['observer_tuning'] == \
         'likelihood'
 
@@ -136,3 +136,47 @@ def test_steer_fit_has_an_observer_tuning_flag_and_writes_the_choice(tmp_path, c
     capsys.readouterr()
     assert main([str(path), *fast, '--observer-tuning', 'magic']) == 2      # bad usage
     assert "--observer-tuning: invalid choice: 'magic'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('speed', [12.0, 30.0])
+def test_a_noise_free_drive_without_remnant_is_fitted_as_well_with_the_tuned_observer(speed):
+    # the compact car, no remnant, no sensor noise (test_speed_and_sensors): with the
+    # lateral error's noise assumed at 1 mm the tuned prior (~200 N/sqrt(s)) lagged the
+    # gusts and the gains came out 4-8 % high; at its measured floor (0, so 0.1 mm) the
+    # identifiable quantities are within 1 %, as with the fixed 10 kN/sqrt(s)
+    from steer_model.datasets import closed_loop_run, random_driver
+    from steer_model.scenarios import make_scenario
+    from steer_model.vehicles import load_vehicle
+    compact = load_vehicle('compact-hatchback').parameters
+    driver = random_driver(np.random.default_rng([1, 18]), compact, speeds=(10.0, 30.0))
+    run = closed_loop_run(driver, signals=make_scenario('mixed-road').sample(60.0, 0.01, 3),
+                          vehicle=compact, sensors=False, speed=speed)
+    result = fit(run, FitSettings(vehicle=compact, observer_draws=0,
+                                  observer_tuning='likelihood'), truth=driver.values)
+    assert result.refusal is None
+    assert result.observer_tuning['lateral_error_std'] < 2e-4
+    errors = dict(result.combination_relative_error)
+    errors.update({n: result.relative_error[n] for n in ('T_I', 'T_L')})
+    assert max(abs(e) for e in errors.values()) < 0.01, errors
+
+
+def test_a_fused_sensor_s_noise_is_taken_from_its_measured_floor_too():
+    # noise-free, 10 to 30 m/s with the yaw rate (test_speed_and_sensors, seed 6): with
+    # the yaw rate's noise assumed at 2 mrad/s the likelihood asked for a 100 N/sqrt(s)
+    # prior and the window was refused (T_L to 87 %); at its floor all seven are within 2 %
+    from steer_model.datasets import closed_loop_run, random_driver
+    from steer_model.scenarios import make_scenario
+    from steer_model.vehicles import load_vehicle
+    compact = load_vehicle('compact-hatchback').parameters
+    driver = random_driver(np.random.default_rng([6, 18]), compact, speeds=(10.0, 30.0))
+    t = np.arange(6000) * 0.01
+    run = closed_loop_run(driver, signals=make_scenario('mixed-road').sample(60.0, 0.01, 3),
+                          vehicle=compact, sensors=True,
+                          speed=20.0 + 9.5 * np.sin(2 * np.pi * t / 45.0))
+    result = fit(run, FitSettings(vehicle=compact, sensors=('yaw_rate',), observer_draws=0,
+                                  observer_tuning='likelihood'), truth=driver.values)
+    info = result.observer_tuning
+    assert set(info) >= {'lateral_error_std', 'yaw_rate_std'} and 'heading_error_std' not in info
+    assert info['yaw_rate_std'] < 1e-4 < ObserverSettings.yaw_rate_std
+    assert result.refusal is None
+    assert max(abs(e) for e in result.relative_error.values()) < 0.02, result.relative_error
