@@ -180,3 +180,13 @@ def test_a_fused_sensor_s_noise_is_taken_from_its_measured_floor_too():
     assert info['yaw_rate_std'] < 1e-4 < ObserverSettings.yaw_rate_std
     assert result.refusal is None
     assert max(abs(e) for e in result.relative_error.values()) < 0.02, result.relative_error
+
+
+def test_the_online_estimator_has_an_observer_tuning_parameter():
+    from steer_estimator.online import ENGINE_OPTION_FIELDS, OnlineConfig
+    assert OnlineConfig().fit_settings.observer_tuning == FitSettings().observer_tuning
+    assert OnlineConfig(observer_tuning='likelihood').fit_settings.observer_tuning == \
+        'likelihood'
+    assert 'observer_tuning' not in ENGINE_OPTION_FIELDS      # a parameter of its own
+    with pytest.raises(ValueError, match='observer_tuning'):
+        OnlineConfig(observer_tuning='magic')
