@@ -1001,6 +1001,11 @@ class ClosedLoopOutcome:
         :attr:`DriverWindow.search_names`, NaN where a coefficient has the
         wrong sign) and ``samples``, the innovations per cost; ``None`` when
         the check did not run.
+    observer_log_covariance : ndarray or None
+        The observer's part of the log-parameters' covariance (draws).
+    observer_tuning : dict or None
+        What :func:`tune_observer` chose (``FitSettings.observer_tuning``
+        ``'likelihood'``); ``None`` when the observer was not tuned.
     """
 
     z: np.ndarray
@@ -1021,6 +1026,7 @@ class ClosedLoopOutcome:
     reference_speed: Optional[float] = None
     nuisance_names: tuple = NUISANCE_NAMES
     observer_log_covariance: Optional[np.ndarray] = None
+    observer_tuning: Optional[dict] = None
 
 
 def _observer_covariance(window: DriverWindow, z, ar, jac_noise: np.ndarray,
@@ -1339,7 +1345,21 @@ def _basin_check(window: DriverWindow, z: np.ndarray, ar: np.ndarray, info: dict
 #: (the observer's default, 10 kN/sqrt(s), is the last).
 FORCE_RATE_GRID = (30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0)
 #: Smallest lateral-error noise [m] :func:`tune_observer` assumes from a measured floor.
-MIN_LATERAL_ERROR_STD = 1e-3
+#: 0.1 mm: on noise-free drives without remnant (the torque all model) 1 mm let the
+#: filter lag the gusts (a 200 N/sqrt(s) prior) and moved the gains by 4-8 %; 0.1 mm
+#: keeps them within 0.3 % (test_speed_and_sensors.py).
+MIN_LATERAL_ERROR_STD = 1e-4
+#: The vehicle sensors' smallest noise :func:`tune_observer` assumes from a measured
+#: floor, as a share of the observer's default (the lateral error's is 1 % of 1 cm too).
+MIN_NOISE_SHARE = 0.01
+#: :func:`tune_observer` rounds the chosen rate and the measured noise to this step in
+#: ``log10`` (a fortieth of a decade, 6 %): the fit does not notice, and the windows of
+#: a drive then share the observer's cached models and covariances.
+TUNING_LOG10_STEP = 0.025
+
+
+def _quantized(value: float) -> float:
+    return float(10.0 ** (round(np.log10(value) / TUNING_LOG10_STEP) * TUNING_LOG10_STEP))
 
 
 def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
@@ -1349,9 +1369,11 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
                   ) -> Tuple[ObserverSettings, dict]:
     """Choose the observer's ``lateral_force_rate_std`` by its innovation likelihood.
 
-    With ``measured_noise`` the lateral error's noise is first taken as its
-    measured white floor (:func:`steer_estimator.input_noise.white_floor`,
-    at least :data:`MIN_LATERAL_ERROR_STD`) where that is below ``base``'s.
+    With ``measured_noise`` the lateral error's noise (and each vehicle
+    sensor's in ``sensors``) is first taken as its measured white floor
+    (:func:`steer_estimator.input_noise.white_floor`, at least
+    :data:`MIN_LATERAL_ERROR_STD`, a sensor's at least :data:`MIN_NOISE_SHARE`
+    of its default) where that is below ``base``'s.
     Empirical Bayes (issue 18): the Kalman filter's log-likelihood of the
     window's measurements (:meth:`VehicleObserver.log_likelihood`) on ``grid``,
     refined by the vertex of the parabola through the best point and its
@@ -1362,20 +1384,32 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
     passes it into the near-point angle, where it is independent of the
     driver's torque (errors in variables: the gains come out low).
 
+    The rate and the measured noise are rounded to :data:`TUNING_LOG10_STEP`
+    in ``log10``.  At a constant speed each candidate costs a few ms (the
+    filter's covariance recursion stops at its steady state,
+    :meth:`VehicleObserver.log_likelihood`).
+
     Returns
     -------
     (ObserverSettings, dict)
         ``base`` with the chosen rate, and ``{'lateral_force_rate_std': rate,
-        'grid': [...], 'log_likelihood': [...]}``.
+        'lateral_error_std': the lateral error's noise used, (each sensor's)
+        'yaw_rate_std': ..., 'grid': [...], 'log_likelihood': [...]}``.
     """
     rates = np.asarray(grid, dtype=float)
     if measured_noise:
-        # the lateral error's white floor where it is below the assumed noise (noise-free
+        # each measurement's white floor where it is below the assumed noise (noise-free
         # data: a prior that tracks the gusts is what the likelihood then asks for)
         from .input_noise import white_floor
-        floor = white_floor(lateral_error, dt)
-        base = dataclasses.replace(base, lateral_error_std=float(
-            min(base.lateral_error_std, max(floor, MIN_LATERAL_ERROR_STD))))
+        changes = {}
+        for name, values in (('lateral_error', lateral_error),) + tuple(
+                (n, v) for n, v in (sensors or {}).items() if v is not None):
+            assumed = getattr(base, f'{name}_std')
+            smallest = MIN_LATERAL_ERROR_STD if name == 'lateral_error' \
+                else MIN_NOISE_SHARE * getattr(ObserverSettings, f'{name}_std')
+            measured = _quantized(max(white_floor(values, dt), smallest))
+            changes[f'{name}_std'] = float(min(assumed, measured))
+        base = dataclasses.replace(base, **changes)
     values = np.array([
         VehicleObserver(vehicle, dt, dataclasses.replace(base, lateral_force_rate_std=float(r)))
         .log_likelihood(wheel_angle, curvature, lateral_error, speed, skip=skip,
@@ -1391,11 +1425,13 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
         denominator = (x[1] - x[0]) * (y[1] - y[2]) - (x[1] - x[2]) * (y[1] - y[0])
         if denominator != 0 and np.isfinite(numerator / denominator):
             log_rate = float(np.clip(x[1] - 0.5 * numerator / denominator, x[0], x[2]))
-    rate = float(np.exp(log_rate))
+    rate = _quantized(float(np.exp(log_rate)))
+    noise = {f'{name}_std': getattr(base, f'{name}_std')
+             for name in ('lateral_error',) + tuple(n for n, v in (sensors or {}).items()
+                                                    if v is not None)}
     return (dataclasses.replace(base, lateral_force_rate_std=rate),
-            {'lateral_force_rate_std': rate, 'lateral_error_std': base.lateral_error_std,
-             'grid': rates.tolist(),
-             'log_likelihood': values.tolist()})
+            dict({'lateral_force_rate_std': rate}, **noise, grid=rates.tolist(),
+                 log_likelihood=values.tolist()))
 
 
 def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, settings,
@@ -1447,10 +1483,11 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     vehicle = settings.vehicle
     burn_in = settings.burn_in
     observer_settings = settings.observer or ObserverSettings()
+    tuning = None
     if states is None and getattr(settings, 'observer_tuning', 'none') == 'likelihood':
-        observer_settings, _ = tune_observer(vehicle, dt, observer_settings, wheel_angle,
-                                             curvature, lateral_error, speed, sensors,
-                                             int(round(burn_in / dt)))
+        observer_settings, tuning = tune_observer(vehicle, dt, observer_settings, wheel_angle,
+                                                  curvature, lateral_error, speed, sensors,
+                                                  int(round(burn_in / dt)))
     if states is None:
         observer = VehicleObserver(vehicle, dt, observer_settings)
         states = observer.smooth(wheel_angle, curvature, lateral_error, speed, **(sensors or {}))
@@ -1576,7 +1613,7 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
                              model_jacobian, nuisance,
                              window.simulate_torque(z, nuisance), states, info, ga,
                              window.skip, screening, basin, profile, window.reference_speed,
-                             window.nuisance_names, observer_covariance)
+                             window.nuisance_names, observer_covariance, tuning)
 
 
 def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,

@@ -53,7 +53,7 @@ def test_a_noisy_lateral_error_asks_for_a_slower_side_force_than_the_default():
 def test_observer_tuning_is_validated_and_recorded():
     with pytest.raises(ValueError, match='observer_tuning'):
         FitSettings(observer_tuning='magic')
-    assert FitSettings().observer_tuning == 'none'
+    assert FitSettings().observer_tuning == 'none'     # worse with a yaw moment unseen
     assert FitSettings(observer_tuning='likelihood').to_json_dict()['observer_tuning'] == \
         'likelihood'
 
@@ -70,3 +70,123 @@ def test_a_noise_free_drive_is_fitted_as_well_with_the_tuned_observer():
     errors.update({n: result.parameters[n] / spec.values[n] - 1 for n in ('T_I', 'T_L')})
     assert max(abs(e) for e in errors.values()) < 0.01, errors
     assert result.refusal is None
+
+
+def test_the_steady_state_likelihood_is_the_full_filters():
+    # at a constant speed the covariance recursion stops at the filter's steady state:
+    # the same log-likelihood (to 1e-8 relative) as running it to the end, at every rate
+    run, vehicle = _drive(25.0, 30.0, 6, 0.01)
+    for rate in FORCE_RATE_GRID:
+        observer = VehicleObserver(vehicle, 0.01, ObserverSettings(lateral_force_rate_std=rate))
+        args = (run.wheel_angle, run.curvature, run.lateral_error)
+        steady = observer.log_likelihood(*args, skip=100)
+        full = observer.log_likelihood(*args, skip=100, steady_rtol=0.0)
+        assert steady == pytest.approx(full, rel=1e-8, abs=1e-3), rate
+    # a varying speed has no steady state: the filter runs to the end either way
+    speed = np.linspace(20.0, 26.0, len(run))
+    observer = VehicleObserver(vehicle, 0.01, ObserverSettings(lateral_force_rate_std=300.0))
+    args = (run.wheel_angle, run.curvature, run.lateral_error, speed)
+    assert observer.log_likelihood(*args, skip=100) == \
+        observer.log_likelihood(*args, skip=100, steady_rtol=0.0)
+
+
+def test_the_chosen_rate_and_noise_are_recorded_in_the_result_and_its_json():
+    run, vehicle = _drive(25.0, 30.0, 7, 0.01)
+    common = dict(vehicle=vehicle, disturbances=CG_WIND, sensors=(), population=20,
+                  generations=4, seed=1)
+    tuned = fit(run, FitSettings(observer_tuning='likelihood', **common))
+    plain = fit(run, FitSettings(observer_tuning='none', **common))
+    info = tuned.observer_tuning
+    assert info is not None and plain.observer_tuning is None
+    assert FORCE_RATE_GRID[0] <= info['lateral_force_rate_std'] <= FORCE_RATE_GRID[-1]
+    assert info['lateral_force_rate_std'] < 3000.0, info          # a noisy lateral error
+    # rounded to a fortieth of a decade, like the measured noise (about the 1 cm added)
+    from steer_estimator.closed_loop import TUNING_LOG10_STEP
+    for key in ('lateral_force_rate_std', 'lateral_error_std'):
+        steps = np.log10(info[key]) / TUNING_LOG10_STEP
+        assert steps == pytest.approx(round(steps), abs=1e-9), (key, info)
+    assert info['lateral_error_std'] == pytest.approx(0.01, rel=0.1)
+    assert len(info['log_likelihood']) == len(info['grid']) == len(FORCE_RATE_GRID)
+    document = tuned.to_json_dict()
+    assert document['observer_tuning']['lateral_force_rate_std'] == \
+        info['lateral_force_rate_std']
+    assert plain.to_json_dict()['observer_tuning'] is None
+
+
+def test_steer_fit_has_an_observer_tuning_flag_and_writes_the_choice(tmp_path, capsys):
+    import json
+
+    from steer_model.io import write_signal_csv
+
+    from steer_estimator.cli import main
+    run, _ = _drive(25.0, 30.0, 8, 0.01)
+    path = tmp_path / 'drive.csv'
+    write_signal_csv(path, run)
+    fast = ['--population', '20', '--generations', '4', '--repetitions', '1', '--no-progress',
+            '--yaw-moment-std', '0']
+    documents = {}
+    for tuning in ('none', 'likelihood'):
+        out = tmp_path / f'{tuning}.json'
+        assert main([str(path), *fast, '--observer-tuning', tuning, '--json', str(out)]) == 0, \
+            capsys.readouterr().err
+        documents[tuning] = json.loads(out.read_text())
+        assert documents[tuning]['settings']['observer_tuning'] == tuning
+    assert documents['none']['observer_tuning'] is None
+    assert 10.0 < documents['likelihood']['observer_tuning']['lateral_force_rate_std'] < 3000.0
+    capsys.readouterr()
+    assert main([str(path), *fast, '--observer-tuning', 'magic']) == 2      # bad usage
+    assert "--observer-tuning: invalid choice: 'magic'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('speed', [12.0, 30.0])
+def test_a_noise_free_drive_without_remnant_is_fitted_as_well_with_the_tuned_observer(speed):
+    # the compact car, no remnant, no sensor noise (test_speed_and_sensors): with the
+    # lateral error's noise assumed at 1 mm the tuned prior (~200 N/sqrt(s)) lagged the
+    # gusts and the gains came out 4-8 % high; at its measured floor (0, so 0.1 mm) the
+    # identifiable quantities are within 1 %, as with the fixed 10 kN/sqrt(s)
+    from steer_model.datasets import closed_loop_run, random_driver
+    from steer_model.scenarios import make_scenario
+    from steer_model.vehicles import load_vehicle
+    compact = load_vehicle('compact-hatchback').parameters
+    driver = random_driver(np.random.default_rng([1, 18]), compact, speeds=(10.0, 30.0))
+    run = closed_loop_run(driver, signals=make_scenario('mixed-road').sample(60.0, 0.01, 3),
+                          vehicle=compact, sensors=False, speed=speed)
+    result = fit(run, FitSettings(vehicle=compact, observer_draws=0,
+                                  observer_tuning='likelihood'), truth=driver.values)
+    assert result.refusal is None
+    assert result.observer_tuning['lateral_error_std'] < 2e-4
+    errors = dict(result.combination_relative_error)
+    errors.update({n: result.relative_error[n] for n in ('T_I', 'T_L')})
+    assert max(abs(e) for e in errors.values()) < 0.01, errors
+
+
+def test_a_fused_sensor_s_noise_is_taken_from_its_measured_floor_too():
+    # noise-free, 10 to 30 m/s with the yaw rate (test_speed_and_sensors, seed 6): with
+    # the yaw rate's noise assumed at 2 mrad/s the likelihood asked for a 100 N/sqrt(s)
+    # prior and the window was refused (T_L to 87 %); at its floor all seven are within 2 %
+    from steer_model.datasets import closed_loop_run, random_driver
+    from steer_model.scenarios import make_scenario
+    from steer_model.vehicles import load_vehicle
+    compact = load_vehicle('compact-hatchback').parameters
+    driver = random_driver(np.random.default_rng([6, 18]), compact, speeds=(10.0, 30.0))
+    t = np.arange(6000) * 0.01
+    run = closed_loop_run(driver, signals=make_scenario('mixed-road').sample(60.0, 0.01, 3),
+                          vehicle=compact, sensors=True,
+                          speed=20.0 + 9.5 * np.sin(2 * np.pi * t / 45.0))
+    result = fit(run, FitSettings(vehicle=compact, sensors=('yaw_rate',), observer_draws=0,
+                                  observer_tuning='likelihood'), truth=driver.values)
+    info = result.observer_tuning
+    assert set(info) >= {'lateral_error_std', 'yaw_rate_std'} and 'heading_error_std' not in info
+    assert info['yaw_rate_std'] < 1e-4 < ObserverSettings.yaw_rate_std
+    assert result.refusal is None
+    assert max(abs(e) for e in result.relative_error.values()) < 0.02, result.relative_error
+
+
+def test_the_online_estimator_has_an_observer_tuning_parameter():
+    from steer_estimator.online import ENGINE_OPTION_FIELDS, OnlineConfig
+    assert OnlineConfig().fit_settings.observer_tuning == FitSettings().observer_tuning
+    assert OnlineConfig(observer_tuning='likelihood').fit_settings.observer_tuning == \
+        'likelihood'
+    assert 'observer_tuning' not in ENGINE_OPTION_FIELDS      # a parameter of its own
+    with pytest.raises(ValueError, match='observer_tuning'):
+        OnlineConfig(observer_tuning='magic')
