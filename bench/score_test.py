@@ -152,8 +152,232 @@ def main():
         replay_main(args)
 
 
+NAMES = ('G*K_p', 'G*K_c', 'K_t', 'T_I', 'T_L', 'tau_p')
+LINEAR = ('T_I', 'T_L', 'tau_p')
+TAILS = (None, 20.0, 15.0)
+
+
+def _load(path):
+    """Return the drives of a ``record`` file, each with its table's path."""
+    records = [json.loads(line) for line in open(path) if line.strip()]
+    ones = [r for r in records if r['type'] == 'one']
+    switches = [r for r in records if r['type'] == 'switch']
+    tables = path[:-len('.jsonl')] if path.endswith('.jsonl') else path
+    tables = os.path.join(os.path.dirname(path), 't' + os.path.basename(tables)[1:])
+    for k, r in enumerate(ones + switches):
+        r['table'] = os.path.join(tables, f'drive{k:03d}.npz')
+        r['source'] = path
+    return ones + switches
+
+
+def _pools(drive):
+    """Return, per window, the (profile, windows' pool) the score is evaluated at.
+
+    Before the committed rule announces a change after the switch, the pool it had
+    when the window came; from then on the pool it had before that announcement
+    (frozen: the old driver's, which a slower score rule would still hold).
+    """
+    switch = drive.get('switch_t', math.inf)
+    changes = [x['t_end'] for x in drive['rows'] if x['kind'] == 'accumulated' and x['change']]
+    after = [t for t in changes if t >= switch]
+    first_change = after[0] if after else math.inf
+    out, frozen = [], None
+    for entry in drive['windows']:
+        pools = (entry['profile'], entry['wpool'])
+        if entry['end'] <= first_change + 1e-6:
+            frozen = pools
+        out.append(pools if entry['end'] <= first_change + 1e-6 else frozen)
+    return out
+
+
+def _quantities(values):
+    return dict(zip(NAMES, values))
+
+
+def scores(drive, settings):
+    """Return per window, per pool kind ('P' profile, 'W' windows' pool), per tail: the score."""
+    from steer_estimator.estimation import pool_score
+    from steer_model.io import SignalTable
+    table = SignalTable(**dict(np.load(drive['table'])))
+    out = []
+    for entry, (profile, wpool) in zip(drive['windows'], _pools(drive)):
+        item = {}
+        index = np.flatnonzero((table.t >= entry['start'] - 1e-6)
+                               & (table.t <= entry['end'] + 1e-6))
+        window = table.slice(int(index[0]), int(index[-1]) + 1)
+        for kind, pool in (('P', profile), ('W', wpool)):
+            if pool is None:
+                continue
+            values = pool['values'] if kind == 'P' else [
+                v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, pool['x'])]
+            if not all(np.isfinite(values)) or min(values) <= 0:
+                continue
+            try:
+                results = pool_score(window, settings, _quantities(values), TAILS)
+            except Exception as exc:  # noqa: B902 -- a bench: say it and go on
+                print(f'score failed at {entry["end"]:.1f} s: {exc}', file=sys.stderr)
+                continue
+            item[kind] = {'values': list(values), 'pool': pool, 'tails': [
+                None if r is None else {'g': r.score.tolist(), 'I': r.information.tolist(),
+                                        's2': r.innovation_variance, 'M': r.samples}
+                for r in results]}
+        out.append(item)
+    return out
+
+
+def _statistic(item, kind, tail, use_pool=True, max_relative_std=0.3, dof_all=False):
+    """Return (statistic, dof) of one window's score (module docstring)."""
+    if kind not in item:
+        return math.nan, 0
+    tails = item[kind]['tails']
+    score = tails[TAILS.index(tail)]
+    if score is None:
+        return math.nan, 0
+    values = np.array(item[kind]['values'])
+    g, info = np.array(score['g']), np.array(score['I'])
+    inverse = np.linalg.pinv(info, rcond=1e-10, hermitian=True)
+    delta_z = inverse @ g
+    unit = np.array([v if n in LINEAR else 1.0 for n, v in zip(NAMES, values)])
+    delta = unit * delta_z
+    window_cov = inverse * np.outer(unit, unit)
+    pool = item[kind]['pool']
+    pool_cov = np.array(pool['cov'] if kind == 'P' else pool['C'])
+    relative = np.sqrt(np.clip(np.diag(window_cov), 0, None)) / unit
+    informed = np.diag(pool_cov) > 0
+    use = informed & (np.ones(len(NAMES), bool) if dof_all else relative <= max_relative_std)
+    idx = np.flatnonzero(use)
+    if not idx.size:
+        return math.nan, 0
+    S = window_cov[np.ix_(idx, idx)] + (pool_cov[np.ix_(idx, idx)] if use_pool else 0.0)
+    return float(delta[idx] @ np.linalg.solve(S, delta[idx])), int(idx.size)
+
+
+def _lr(item, kind, entry):
+    """Return ``M log(s_pool^2 / s_fit^2)`` of the whole window (the fit's own optimum)."""
+    if kind not in item or item[kind]['tails'][0] is None or 'fit' not in entry:
+        return math.nan
+    score = item[kind]['tails'][0]
+    return float(score['M'] * math.log(score['s2'] / entry['fit']['innovation_variance']))
+
+
 def replay_main(args):
-    raise SystemExit('replay: not yet')
+    """Compute (or load) the scores of every recorded window and print the comparison."""
+    from steer_estimator.online import OnlineConfig
+    settings = OnlineConfig().fit_settings
+    drives = []
+    for path in args.files:
+        cache = path + '.scores.json'
+        loaded = _load(path)
+        cached = json.load(open(cache)) if os.path.exists(cache) else []
+        for drive in loaded[len(cached):]:
+            cached.append(scores(drive, settings))
+            print(f'{path}: drive {len(cached)} of {len(loaded)} scored', file=sys.stderr,
+                  flush=True)
+            json.dump(cached, open(cache, 'w'))
+        for drive, items in zip(loaded, cached):
+            drive['scores'] = items
+            drives.append(drive)
+    report(drives)
+
+
+def _fresh(drive):
+    """Return per window whether it overlaps none of the pool's windows (the profile's).
+
+    A window pooled shows as the profile's window count growing at the next entry.
+    """
+    entries = drive['windows']
+    pooled_end = -math.inf
+    out = []
+    for k, entry in enumerate(entries):
+        out.append(entry['start'] > pooled_end)
+        count = (entry['profile'] or {}).get('windows', 0)
+        following = entries[k + 1]['profile'] if k + 1 < len(entries) else None
+        if following is None:
+            pooled_end = -math.inf
+        elif following['windows'] > count:
+            pooled_end = entry['end']
+    return out
+
+
+def _series(drive, kind, tail, fresh_only=False, **options):
+    """Return [(end, statistic, dof, null)] of a drive's windows."""
+    switch = drive.get('switch_t', math.inf)
+    out = []
+    fresh = _fresh(drive)
+    for entry, item, new in zip(drive['windows'], drive['scores'], fresh):
+        if fresh_only and not new:
+            out.append((entry['end'], math.nan, 0, entry['end'] < switch))
+            continue
+        if kind == 'LR':
+            statistic, dof = _lr(item, 'P', entry), 6
+        else:
+            statistic, dof = _statistic(item, kind, tail, **options)
+        out.append((entry['end'], statistic, dof, entry['end'] < switch))
+    return out
+
+
+def _rule(series, alpha, consecutive, strong=1e-8, switch=math.inf):
+    """Return (false changes before the switch, delay after it or None) of a rule."""
+    import scipy.stats
+    run, false, delay = 0, 0, None
+    for end, statistic, dof, _ in series:
+        if dof == 0 or not math.isfinite(statistic):
+            continue
+        p = float(scipy.stats.chi2.sf(statistic, dof))
+        if p < alpha:
+            run += 1
+            if run >= consecutive or p < strong:
+                run = 0
+                if end < switch:
+                    false += 1
+                elif delay is None:
+                    delay = round(end - switch)
+        else:
+            run = 0
+    return false, delay
+
+
+def report(drives):
+    """Print the null quantiles and the rules' detections (bench/README.md)."""
+    import scipy.stats
+    minutes = sum((d['windows'][-1]['end'] if d['type'] == 'one' else d['switch_t']) / 60
+                  for d in drives)
+    variants = [('P', None, {}), ('P', 20.0, {}), ('P', 15.0, {}),
+                ('W', None, {}), ('W', 20.0, {}), ('W', 15.0, {}),
+                ('P', None, {'use_pool': False}), ('P', 20.0, {'use_pool': False}),
+                ('P', None, {'dof_all': True}), ('P', 20.0, {'dof_all': True})]
+    print(f'{len(drives)} drives, {minutes:.0f} min of one driver')
+    print('\nnull (one driver): quantiles of chi2.cdf(statistic, dof) -- uniform if chi-square')
+    print('| variant | tests | mean dof | median p | P(p<1e-2) | P(p<1e-3) | P(p<1e-5) | '
+          'P(p<1e-8) | median stat/dof |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    for kind, tail, options in variants + [('LR', None, {}), ('P', None, {'fresh_only': True}),
+                                           ('P', 20.0, {'fresh_only': True}),
+                                           ('W', None, {'fresh_only': True})]:
+        null = [(s, k) for d in drives for _, s, k, n in _series(d, kind, tail, **options)
+                if n and k > 0 and math.isfinite(s)]
+        p = np.array([scipy.stats.chi2.sf(s, k) for s, k in null])
+        label = f'{kind} tail {tail or 30:g} s {options or ""}'
+        print(f'| {label} | {len(p)} | {np.mean([k for _, k in null]):.1f} | '
+              f'{np.median(p):.2f} | {np.mean(p < 1e-2):.4f} | {np.mean(p < 1e-3):.4f} | '
+              f'{np.mean(p < 1e-5):.4f} | {np.mean(p < 1e-8):.4f} | '
+              f'{np.median([s / k for s, k in null]):.2f} |')
+    print('\n| variant, rule | false changes | switch delays [s] | within 20 s |')
+    print('|---|---|---|---|')
+    for kind, tail, options in variants + [('LR', None, {})]:
+        for alpha in (1e-3, 1e-4, 1e-5, 1e-6):
+            for consecutive in (1, 2):
+                false, delays = 0, []
+                for d in drives:
+                    f, delay = _rule(_series(d, kind, tail, **options), alpha, consecutive,
+                                     switch=d.get('switch_t', math.inf))
+                    false += f
+                    if d['type'] == 'switch':
+                        delays.append(delay)
+                within = sum(1 for x in delays if x is not None and x <= 20)
+                print(f'| {kind} tail {tail or 30:g} {options or ""}, alpha {alpha:g}, '
+                      f'{consecutive} | {false} | {", ".join(str(x) for x in delays)} | '
+                      f'{within} of {len(delays)} |')
 
 
 if __name__ == '__main__':

@@ -67,6 +67,7 @@ autocorrelation time and the result says so (:func:`innovation_whiteness`).
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, Optional, Tuple
 
 import numpy as np
@@ -98,6 +99,8 @@ __all__ = [
     'fit_closed_loop',
     'closed_loop_response',
     'closed_loop_vaf',
+    'PoolScore',
+    'score_at',
 ]
 
 #: The four regressors whose coefficients carry the gains (module docstring).
@@ -1507,6 +1510,109 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
                              window.simulate_torque(z, nuisance), states, info, ga,
                              window.skip, screening, basin, profile, window.reference_speed,
                              window.nuisance_names, observer_covariance)
+
+
+@dataclasses.dataclass(frozen=True)
+class PoolScore:
+    """The score of one window's data at given parameters (:func:`score_at`).
+
+    Attributes
+    ----------
+    names : tuple of str
+        The log-quantities of the score (:attr:`DriverWindow.search_names`
+        without ``K_r``).
+    score : ndarray, shape (n,)
+        ``g = J' e / s^2``: the gradient of the log-likelihood of the
+        window's innovations in the log-quantities (the AR polynomial, the
+        nuisance and, at a changing speed, ``K_r`` projected out).
+    information : ndarray, shape (n, n)
+        ``J' J / s^2``: its covariance when the parameters are the driver's.
+    innovation_variance : float
+        ``s^2 = e' e / M`` of the innovations at the parameters [N^2 m^2]
+        (as :attr:`NoiseModel.innovation_variance`).
+    samples : int
+        ``M``, the number of innovations.
+    noise : NoiseModel
+        The AR model fitted to the window's residual at the parameters.
+    """
+
+    names: tuple
+    score: np.ndarray
+    information: np.ndarray
+    innovation_variance: float
+    samples: int
+    noise: NoiseModel
+
+
+def score_at(window: DriverWindow, quantities: dict, order: int, floor_variance: float = 0.0,
+             rounds: int = 2, step: float = 1e-4, K_r: Optional[float] = None
+             ) -> Optional[PoolScore]:
+    """Score and information of a window's data at fixed parameters (no fit).
+
+    The closed-loop method's whitened residual (:meth:`DriverWindow.evaluate`)
+    at ``quantities`` -- the nuisance coefficients solved by least squares as
+    in every evaluation, the AR(``order``) noise model fitted to the
+    residual (``rounds`` of iterated generalized least squares at the fixed
+    parameters) -- and its Jacobian; the AR columns (and ``K_r`` at a changing
+    speed) are projected out of the quantities' columns, as
+    :func:`fit_closed_loop` does for the covariance.  The score's covariance
+    under the hypothesis that ``quantities`` are the window's driver is the
+    information (Rao's score test; Ljung 1999, section 9.2).
+
+    Parameters
+    ----------
+    window : DriverWindow
+    quantities : dict
+        :attr:`DriverWindow.search_names` (without ``K_r``) -> value (SI).
+    order : int
+        AR order of the noise model (the fit's ``noise_order``).
+    floor_variance : float
+        White floor of the AR fit [N^2 m^2] (:meth:`NoiseModel.fit`).
+    rounds : int
+        Noise-model rounds at the fixed parameters.
+    step : float
+        Forward-difference step of the Jacobian (``covariance_step``).
+    K_r : float, optional
+        At a changing speed: the point on ``K_r`` (default the simplified
+        model's reference); it is then a nuisance of the score.
+
+    Returns
+    -------
+    PoolScore or None
+        ``None`` where the model is not finite at ``quantities``.
+    """
+    names = tuple(n for n in window.search_names if n != 'K_r')
+    values = [float(quantities[n]) for n in names]
+    if not all(math.isfinite(v) and v > 0 for v in values):
+        return None
+    z = np.log(values)
+    if 'K_r' in window.search_names:
+        z = np.append(z, math.log(window.reference['K_r'] if K_r is None else float(K_r)))
+    ar = np.zeros(0)
+    evaluation = window.evaluate(z, ar)
+    for _ in range(max(1, int(rounds)) if order else 0):
+        if not evaluation.valid:
+            return None
+        ar = np.asarray(NoiseModel.fit(evaluation.error[window.skip:], order,
+                                       floor_variance).coefficients, dtype=float)
+        evaluation = window.evaluate(z, ar)
+    final = window.evaluate(z, ar, jacobian=True, step=step)
+    if final.jacobian is None:
+        return None
+    innovations, jacobian = final.innovations, final.jacobian
+    n = len(names)
+    jac_z, nuisance = jacobian[:, :n], jacobian[:, n:]
+    if nuisance.shape[1]:
+        basis = _orthonormal_basis(nuisance)
+        jac_z = jac_z - basis @ (basis.T @ jac_z)
+    samples = int(innovations.size)
+    variance = float(innovations @ innovations) / samples
+    if not variance > 0:
+        return None
+    score = jac_z.T @ innovations / variance
+    information = jac_z.T @ jac_z / variance
+    noise = NoiseModel(tuple(float(a) for a in ar), variance)
+    return PoolScore(names, score, information, variance, samples, noise)
 
 
 def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,

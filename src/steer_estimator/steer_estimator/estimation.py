@@ -77,7 +77,8 @@ from .ga import FITNESS_TRANSFORMS, SPACES, run_ga
 from .identifiability import (DEFAULT_LOADING_THRESHOLD, DEFAULT_UNIDENTIFIABLE_RTOL,
                               DEFAULT_WEAK_RTOL, IdentifiabilityReport, Uncertainty,
                               add_log_covariance, analyze_jacobian)
-from .closed_loop import NoiseModel, closed_loop_vaf, fit_closed_loop, innovation_whiteness
+from .closed_loop import (DriverWindow, NoiseModel, closed_loop_vaf, fit_closed_loop,
+                          innovation_whiteness, score_at)
 from .lm import LMResult, refine_lm
 from .metrics import euclidean_distance, relative_error, vaf
 from .initial_state import InitialStateObjective
@@ -106,6 +107,7 @@ __all__ = [
     'MAX_WINDOW_SAMPLES',
     'truth_for_model',
     'fit',
+    'pool_score',
     'estimate',
     'cross_validate',
     'predict',
@@ -1752,6 +1754,63 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
         speed_range=None if speed is None else (float(speed.min()), float(speed.max())),
         sensors=tuple(outcome.states.measurements), vehicle=settings.vehicle.label,
         observer_growth=observer_growth, observer_covariance=outcome.observer_log_covariance)
+
+
+def pool_score(data: SignalTable, settings: FitSettings, quantities: Mapping,
+               tails: Tuple[Optional[float], ...] = (None,)) -> list:
+    """Score of a window's data at given quantities, prepared as :func:`fit` prepares it.
+
+    The closed-loop method's change test without a fit
+    (:func:`steer_estimator.closed_loop.score_at`): the window is checked,
+    cut to its usable stretch, its inputs smoothed and its speed made steady
+    as for a fit, the observer run once over all of it, and the score taken
+    over the last ``tail`` seconds of each of ``tails`` (``None``: the whole
+    window).
+
+    Parameters
+    ----------
+    data : SignalTable
+    settings : FitSettings
+        ``method='closed-loop'``, ``model='full'`` or ``'simplified'``.
+    quantities : mapping
+        The search quantities (``G*K_p``, ``G*K_c``, ``K_t``, ``T_I``, ``T_L``,
+        ``tau_p``; simplified ``K_p``, ``K_c``, ``T_I``, ``T_L``, ``tau_p``) [SI].
+    tails : tuple of float or None
+
+    Returns
+    -------
+    list of PoolScore or None
+        One per tail (``None`` where the model is not finite there).
+    """
+    from steer_model.observer import VehicleObserver
+    if settings.method != 'closed-loop':
+        raise ValueError('the pool score is the closed-loop method\'s')
+    validate_window(data, settings.replace(min_duration=1e-9))
+    data, _ = usable_stretch(data, settings)
+    dt = validate_window(data, settings)
+    if settings.smooth_inputs:
+        data, _ = smooth_inputs(data, dt)
+    data = steady_speed(data, settings)
+    columns = [np.asarray(getattr(data, n), dtype=float)
+               for n in ('curvature', 'lateral_error', 'wheel_angle', 'torque')]
+    curvature, lateral_error, wheel_angle, torque = columns
+    speed = None if data.speed is None else np.asarray(data.speed, dtype=float)
+    sensors = {n: np.asarray(getattr(data, n), dtype=float) for n in settings.sensors
+               if getattr(data, n, None) is not None}
+    floor_variance = (settings.noise_floor * float(np.std(torque))) ** 2
+    out = []
+    with single_threaded_blas():
+        observer = VehicleObserver(settings.vehicle, dt, settings.observer or ObserverSettings())
+        states = observer.smooth(wheel_angle, curvature, lateral_error, speed, **sensors)
+        for tail in tails:
+            first = 0 if tail is None else max(0, len(torque) - int(round(tail / dt)))
+            window = DriverWindow(curvature[first:], states.near_angle[first:],
+                                  wheel_angle[first:], torque[first:], dt, settings.model,
+                                  settings.vehicle, burn_in=settings.burn_in,
+                                  speed=None if speed is None else speed[first:])
+            out.append(score_at(window, quantities, settings.noise_order, floor_variance,
+                                step=settings.covariance_step))
+    return out
 
 
 def _progress_bars(repetitions: int, generations: int):
