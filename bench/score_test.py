@@ -132,6 +132,103 @@ def record(args):
         track_module.track = original
 
 
+def seamless_drive(drivers, shares, duration, seed, dt=0.01):
+    """Return a drive on one road in which the second driver takes over at half time.
+
+    ``accumulate_mc``'s switch drives join two drives (a jump in the road, the car's
+    state and the wind at the switch); here one road, one wind and one remnant
+    sequence run through, the car's and the driver's states carry over (the second
+    driver starts from the first one's states), and each driver's remnant is scaled
+    to its share over its own half (as :func:`steer_model.datasets.remnant_drive`).
+    """
+    import dataclasses
+    from steer_model.datasets import (closed_loop_simulation, closed_loop_system_for,
+                                      gust_series, sensor_signals)
+    from steer_model.io import SignalTable
+    from steer_model.parameters import VehicleParameters
+    from steer_model.profiles import DriverSpec
+    from steer_model.scenarios import ScenarioSignals, make_scenario, remnant_torque
+    from steer_model.simulate import discretize, lsim
+    from steer_model.statespace import CLOSED_INPUT_HOLD
+    vehicle = VehicleParameters()
+    base = make_scenario('mixed-road').sample(duration, dt, seed, 0.0)
+    t = base.t
+    k = t.size // 2
+    force = gust_series(t, 1200.0, np.random.default_rng([seed, 4]))
+    unit = remnant_torque(t, 1.0, 2.0, np.random.default_rng([seed, 3]))
+    specs = [DriverSpec(f'driver{i}', 'full', dict(v), '', True) for i, v in enumerate(drivers)]
+    zeros = np.zeros_like(t)
+    scales = []
+    for spec, share, part in zip(specs, shares, (slice(0, k), slice(k, None))):
+        forced = closed_loop_simulation(spec, np.column_stack(
+            [base.curvature[part], force[part], zeros[part], zeros[part]]), dt)[0][:, 0]
+        response = closed_loop_simulation(spec, np.column_stack(
+            [zeros[part], zeros[part], unit[part], zeros[part]]), dt)[0][:, 0]
+        f, r = forced - forced.mean(), response - response.mean()
+        a = np.var(unit[part]) - share * np.var(response)
+        b = -2.0 * share * float(np.mean(f * r))
+        c = -share * np.var(forced)
+        if not a > 0:
+            raise ValueError('the remnant share is capped for this driver')
+        scales.append((-b + np.sqrt(b * b - 4.0 * a * c)) / (2.0 * a))
+    remnant = np.concatenate([scales[0] * unit[:k], scales[1] * unit[k:]])
+    inputs = ScenarioSignals(t, base.curvature, force, remnant, base.speed).closed_loop_inputs()
+    outputs, states = [], []
+    x0 = None
+    for spec, part in zip(specs, (slice(0, k + 1), slice(k, None))):
+        system = discretize(closed_loop_system_for(spec, vehicle), dt, CLOSED_INPUT_HOLD)
+        n = system.A.shape[0]
+        full = dataclasses.replace(system, C=np.eye(n), D=np.zeros((n, system.B.shape[1])))
+        y = lsim(system, inputs[part], x0)
+        x = lsim(full, inputs[part], x0)
+        if x0 is None:          # the first driver: up to the switch; its state there
+            x0 = x[-1]
+            y, x = y[:-1], x[:-1]
+        outputs.append(y)
+        states.append(x)
+    y, x = np.concatenate(outputs), np.concatenate(states)
+    speed = np.full(t.size, vehicle.V_x)
+    table = SignalTable(t.copy(), base.curvature.copy(), y[:, 2].copy(), y[:, 0].copy(),
+                        y[:, 1].copy())
+    table = table.replace(**sensor_signals(x, speed, inputs, vehicle))
+    return table, float(t[k])
+
+
+def seamless(args):
+    """Track seamless switch drives of the drivers of an earlier ``record`` file's switches."""
+    from steer_estimator import track as track_module
+    from steer_estimator.online import OnlineConfig
+    os.makedirs(args.tables, exist_ok=True)
+    records = [json.loads(line) for line in open(args.source) if line.strip()]
+    switches = [r for r in records if r['type'] == 'switch']
+    recorder = ScoreRecorder()
+    config = OnlineConfig(window_s=30.0, hop_s=5.0, block_s=240.0)
+    with open(args.out, 'a') as handle:
+        for k, r in enumerate(switches):
+            drive, switch_t = seamless_drive(r['drivers'], r['shares'], args.duration,
+                                             6000 + r['index'])
+            np.savez_compressed(os.path.join(args.tables, f'drive{k:03d}.npz'), **{
+                n: getattr(drive, n) for n in ('t', 'curvature', 'lateral_error', 'torque',
+                                               'wheel_angle', 'speed', 'yaw_rate',
+                                               'heading_error', 'lateral_acceleration')})
+            rows = track_module.track(drive, config)
+            speed = float(np.mean(drive.speed))
+            from steer_model.profiles import DriverSpec
+            truths = [accumulate_mc._truth(DriverSpec('d', 'full', dict(v), '', True), speed)
+                      for v in r['drivers']]
+            record_ = {'type': 'switch', 'index': r['index'], 'drivers': r['drivers'],
+                       'shares': r['shares'], 'switch_t': switch_t, 'seamless': True,
+                       'rows': accumulate_mc._rows(rows, truths, switch_t),
+                       'windows': recorder.take()}
+            handle.write(json.dumps(record_) + '\n')
+            handle.flush()
+            changes = [x['t_end'] - switch_t for x in rows
+                       if x['kind'] == 'accumulated' and x['change']]
+            print(f'seamless switch {k}: changes at {["%+.0f s" % c for c in changes]}',
+                  file=sys.stderr, flush=True)
+    recorder.close()
+
+
 def main():
     """Record or replay (module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -143,11 +240,21 @@ def main():
     rec.add_argument('--duration', type=float, default=300.0)
     rec.add_argument('--out', required=True)
     rec.add_argument('--tables', required=True)
+    sea = sub.add_parser('seamless')
+    sea.add_argument('source', help='a record file: its switch drives\' drivers and shares')
+    sea.add_argument('--duration', type=float, default=300.0)
+    sea.add_argument('--out', required=True)
+    sea.add_argument('--tables', required=True)
     rep = sub.add_parser('replay')
     rep.add_argument('files', nargs='+')
+    rep.add_argument('--control', action='store_true',
+                     help='also score a control per switch drive: its first half, then the '
+                          'same driver again after the same kind of seam')
     args = parser.parse_args()
     if args.command == 'record':
         record(args)
+    elif args.command == 'seamless':
+        seamless(args)
     else:
         replay_main(args)
 
@@ -208,8 +315,11 @@ def scores(drive, settings):
         for kind, pool in (('P', profile), ('W', wpool)):
             if pool is None:
                 continue
-            values = pool['values'] if kind == 'P' else [
-                v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, pool['x'])]
+            values = [v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, wpool['x'])]
+            if kind == 'P':
+                # a quantity the block fits give no error for (tau_p at times): the
+                # windows' pool's value, untested (its pool variance is 0)
+                values = [p if math.isfinite(p) else w for p, w in zip(pool['values'], values)]
             if not all(np.isfinite(values)) or min(values) <= 0:
                 continue
             try:
@@ -225,7 +335,8 @@ def scores(drive, settings):
     return out
 
 
-def _statistic(item, kind, tail, use_pool=True, max_relative_std=0.3, dof_all=False):
+def _statistic(item, kind, tail, use_pool=True, max_relative_std=0.3, dof_all=False,
+               floor=True):
     """Return (statistic, dof) of one window's score (module docstring)."""
     if kind not in item:
         return math.nan, 0
@@ -242,6 +353,13 @@ def _statistic(item, kind, tail, use_pool=True, max_relative_std=0.3, dof_all=Fa
     window_cov = inverse * np.outer(unit, unit)
     pool = item[kind]['pool']
     pool_cov = np.array(pool['cov'] if kind == 'P' else pool['C'])
+    if kind == 'P' and not floor:
+        # the profile's systematic floor (AccumulatorConfig.systematic) taken out again
+        informed = np.diag(pool_cov) > 0
+        pool_cov[np.diag_indices_from(pool_cov)] -= np.where(
+            informed, (0.05 * np.where([n in LINEAR for n in NAMES], np.abs(values), 1.0)) ** 2, 0.0)
+        pool_cov[np.diag_indices_from(pool_cov)] = np.where(
+            informed, np.maximum(np.diag(pool_cov), 1e-12), 0.0)
     relative = np.sqrt(np.clip(np.diag(window_cov), 0, None)) / unit
     informed = np.diag(pool_cov) > 0
     use = informed & (np.ones(len(NAMES), bool) if dof_all else relative <= max_relative_std)
@@ -258,6 +376,73 @@ def _lr(item, kind, entry):
         return math.nan
     score = item[kind]['tails'][0]
     return float(score['M'] * math.log(score['s2'] / entry['fit']['innovation_variance']))
+
+
+def _control_table(drive, seed):
+    """Return the switch drive's first half followed by a new drive of the *same* driver.
+
+    The seam is the same kind of jump (road, car state) as the switch drive's, without a
+    change of driver: what a test finds there is the seam, not the driver.
+    """
+    from steer_model.datasets import remnant_drive
+    from steer_model.io import SignalTable
+    from steer_model.profiles import DriverSpec
+    first = dict(np.load(drive['table']))
+    keep = first['t'] < drive['switch_t'] - 1e-9
+    spec = DriverSpec('control', 'full', dict(drive['drivers'][0]), '', True)
+    half = float(first['t'][keep][-1] - first['t'][0]) + float(first['t'][1] - first['t'][0])
+    for attempt in range(20):     # as accumulate_mc: a seed whose remnant caps the share
+        try:
+            b, _ = remnant_drive(spec, float(drive['shares'][0]) * 0.98 ** attempt, 1200.0,
+                                 'mixed-road', half, seed=seed + 100 * attempt, sensors=True)
+            break
+        except ValueError:
+            continue
+    columns = {n: np.concatenate([first[n][keep], getattr(b, n)]) for n in first if n != 't'}
+    t = np.concatenate([first['t'][keep], b.t + drive['switch_t']])
+    return SignalTable(t, **columns)
+
+
+def control_scores(drive, settings, seed):
+    """Score the control drive's windows after the seam at the pool frozen before it."""
+    from steer_estimator.estimation import pool_score
+    table = _control_table(drive, seed)
+    switch = drive['switch_t']
+    entries = drive['windows']
+    frozen = next(e for e in entries if e['end'] > switch)
+    out = []
+    for entry in entries:
+        item = {}
+        if entry['end'] > switch:
+            index = np.flatnonzero((table.t >= entry['start'] - 1e-6)
+                                   & (table.t <= entry['end'] + 1e-6))
+            window = table.slice(int(index[0]), int(index[-1]) + 1)
+            item = _score_item(window, settings, frozen['profile'], frozen['wpool'])
+        out.append(item)
+    return out
+
+
+def _score_item(window, settings, profile, wpool):
+    from steer_estimator.estimation import pool_score
+    item = {}
+    for kind, pool in (('P', profile), ('W', wpool)):
+        if pool is None or wpool is None:
+            continue
+        values = [v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, wpool['x'])]
+        if kind == 'P':
+            values = [p if math.isfinite(p) else w for p, w in zip(pool['values'], values)]
+        if not all(np.isfinite(values)) or min(values) <= 0:
+            continue
+        try:
+            results = pool_score(window, settings, _quantities(values), TAILS)
+        except Exception as exc:  # noqa: B902 -- a bench: say it and go on
+            print(f'score failed: {exc}', file=sys.stderr)
+            continue
+        item[kind] = {'values': list(values), 'pool': pool, 'tails': [
+            None if r is None else {'g': r.score.tolist(), 'I': r.information.tolist(),
+                                    's2': r.innovation_variance, 'M': r.samples}
+            for r in results]}
+    return item
 
 
 def replay_main(args):
@@ -277,6 +462,18 @@ def replay_main(args):
         for drive, items in zip(loaded, cached):
             drive['scores'] = items
             drives.append(drive)
+        if args.control:
+            cache = path + '.control.json'
+            switches = [d for d in loaded if d['type'] == 'switch']
+            controls = json.load(open(cache)) if os.path.exists(cache) else []
+            for drive in switches[len(controls):]:
+                controls.append(control_scores(drive, settings, 5000 + drive['index']))
+                print(f'{path}: control {len(controls)} of {len(switches)} scored',
+                      file=sys.stderr, flush=True)
+                json.dump(controls, open(cache, 'w'))
+            for drive, items in zip(switches, controls):
+                control = dict(drive, scores=items, type='control')
+                drives.append(control)
     report(drives)
 
 
@@ -340,44 +537,55 @@ def _rule(series, alpha, consecutive, strong=1e-8, switch=math.inf):
 def report(drives):
     """Print the null quantiles and the rules' detections (bench/README.md)."""
     import scipy.stats
+    real = [d for d in drives if d['type'] != 'control']
+    controls = [d for d in drives if d['type'] == 'control']
     minutes = sum((d['windows'][-1]['end'] if d['type'] == 'one' else d['switch_t']) / 60
-                  for d in drives)
-    variants = [('P', None, {}), ('P', 20.0, {}), ('P', 15.0, {}),
+                  for d in real)
+    variants = [('P', None, {}), ('P', 20.0, {}),
+                ('P', None, {'floor': False}), ('P', 20.0, {'floor': False}),
                 ('W', None, {}), ('W', 20.0, {}), ('W', 15.0, {}),
-                ('P', None, {'use_pool': False}), ('P', 20.0, {'use_pool': False}),
-                ('P', None, {'dof_all': True}), ('P', 20.0, {'dof_all': True})]
-    print(f'{len(drives)} drives, {minutes:.0f} min of one driver')
-    print('\nnull (one driver): quantiles of chi2.cdf(statistic, dof) -- uniform if chi-square')
+                ('P', 20.0, {'use_pool': False}), ('P', 20.0, {'dof_all': True}),
+                ('W', 20.0, {'dof_all': True})]
+    print(f'{len(real)} drives, {minutes:.0f} min of one driver; {len(controls)} seam controls')
+    print('\nnull (one driver): p = chi2.sf(statistic, dof) -- uniform if chi-square')
     print('| variant | tests | mean dof | median p | P(p<1e-2) | P(p<1e-3) | P(p<1e-5) | '
-          'P(p<1e-8) | median stat/dof |')
-    print('|---|---|---|---|---|---|---|---|---|')
+          'P(p<1e-8) | median stat/dof | controls after the seam: tests, P(p<1e-3) |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     for kind, tail, options in variants + [('LR', None, {}), ('P', None, {'fresh_only': True}),
-                                           ('P', 20.0, {'fresh_only': True}),
-                                           ('W', None, {'fresh_only': True})]:
-        null = [(s, k) for d in drives for _, s, k, n in _series(d, kind, tail, **options)
+                                           ('W', 20.0, {'fresh_only': True})]:
+        null = [(s, k) for d in real for _, s, k, n in _series(d, kind, tail, **options)
                 if n and k > 0 and math.isfinite(s)]
+        seam = [(s, k) for d in controls for _, s, k, n in _series(d, kind, tail, **options)
+                if not n and k > 0 and math.isfinite(s)]
         p = np.array([scipy.stats.chi2.sf(s, k) for s, k in null])
+        q = np.array([scipy.stats.chi2.sf(s, k) for s, k in seam]) if seam else np.zeros(0)
         label = f'{kind} tail {tail or 30:g} s {options or ""}'
         print(f'| {label} | {len(p)} | {np.mean([k for _, k in null]):.1f} | '
               f'{np.median(p):.2f} | {np.mean(p < 1e-2):.4f} | {np.mean(p < 1e-3):.4f} | '
               f'{np.mean(p < 1e-5):.4f} | {np.mean(p < 1e-8):.4f} | '
-              f'{np.median([s / k for s, k in null]):.2f} |')
-    print('\n| variant, rule | false changes | switch delays [s] | within 20 s |')
-    print('|---|---|---|---|')
-    for kind, tail, options in variants + [('LR', None, {})]:
-        for alpha in (1e-3, 1e-4, 1e-5, 1e-6):
+              f'{np.median([s / k for s, k in null]):.2f} | '
+              f'{len(q)}, {np.mean(q < 1e-3) if len(q) else math.nan:.4f} |')
+    print('\n| variant, rule | false changes | switch delays [s] | within 20 s | '
+          'seam controls: false changes (delays) |')
+    print('|---|---|---|---|---|')
+    for kind, tail, options in variants:
+        for alpha in (1e-3, 1e-4, 1e-5):
             for consecutive in (1, 2):
-                false, delays = 0, []
+                false, delays, seams = 0, [], []
                 for d in drives:
                     f, delay = _rule(_series(d, kind, tail, **options), alpha, consecutive,
                                      switch=d.get('switch_t', math.inf))
+                    if d['type'] == 'control':
+                        if delay is not None:
+                            seams.append(delay)
+                        continue
                     false += f
                     if d['type'] == 'switch':
                         delays.append(delay)
                 within = sum(1 for x in delays if x is not None and x <= 20)
                 print(f'| {kind} tail {tail or 30:g} {options or ""}, alpha {alpha:g}, '
                       f'{consecutive} | {false} | {", ".join(str(x) for x in delays)} | '
-                      f'{within} of {len(delays)} |')
+                      f'{within} of {len(delays)} | {len(seams)} ({", ".join(map(str, seams))}) |')
 
 
 if __name__ == '__main__':
