@@ -269,8 +269,10 @@ def _load(path):
     records = [json.loads(line) for line in open(path) if line.strip()]
     ones = [r for r in records if r['type'] == 'one']
     switches = [r for r in records if r['type'] == 'switch']
-    tables = path[:-len('.jsonl')] if path.endswith('.jsonl') else path
-    tables = os.path.join(os.path.dirname(path), 't' + os.path.basename(tables)[1:])
+    # s19.jsonl: tables in t19/ (record); q19.jsonl: in t19-q/ (seamless)
+    name = os.path.basename(path)[:-len('.jsonl')]
+    tables = os.path.join(os.path.dirname(path),
+                          't' + name[1:] + ('-q' if name.startswith('q') else ''))
     for k, r in enumerate(ones + switches):
         r['table'] = os.path.join(tables, f'drive{k:03d}.npz')
         r['source'] = path
@@ -352,7 +354,7 @@ def _statistic(item, kind, tail, use_pool=True, max_relative_std=0.3, dof_all=Fa
     delta = unit * delta_z
     window_cov = inverse * np.outer(unit, unit)
     pool = item[kind]['pool']
-    pool_cov = np.array(pool['cov'] if kind == 'P' else pool['C'])
+    pool_cov = np.array(pool['cov'] if kind == 'P' else pool['C'])  # 'W', 'F': windows' pool
     if kind == 'P' and not floor:
         # the profile's systematic floor (AccumulatorConfig.systematic) taken out again
         informed = np.diag(pool_cov) > 0
@@ -410,15 +412,91 @@ def control_scores(drive, settings, seed):
     switch = drive['switch_t']
     entries = drive['windows']
     frozen = next(e for e in entries if e['end'] > switch)
+    pooled = _pooled_flags(entries)
+    reference = max((k for k, e in enumerate(entries) if pooled[k] and e['end'] < switch),
+                    default=None)
+    wpool = frozen['wpool']
+    noise = None
+    if reference is not None and wpool is not None and all(wpool['informed']):
+        values = [v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, wpool['x'])]
+        first = pool_score(_slice(table, entries[reference]), settings, _quantities(values),
+                           (None,))[0]
+        noise = None if first is None else first.noise
     out = []
     for entry in entries:
         item = {}
         if entry['end'] > switch:
-            index = np.flatnonzero((table.t >= entry['start'] - 1e-6)
-                                   & (table.t <= entry['end'] + 1e-6))
-            window = table.slice(int(index[0]), int(index[-1]) + 1)
-            item = _score_item(window, settings, frozen['profile'], frozen['wpool'])
+            window = _slice(table, entry)
+            item = _score_item(window, settings, frozen['profile'], wpool)
+            if noise is not None:
+                results = pool_score(window, settings, _quantities(values), TAILS, noise=noise)
+                item['F'] = {'values': values, 'pool': wpool, 'tails': [
+                    None if r is None else {'g': r.score.tolist(), 'I': r.information.tolist(),
+                                            's2': r.innovation_variance, 'M': r.samples}
+                    for r in results]}
         out.append(item)
+    return out
+
+
+def _pooled_flags(entries):
+    """Return per window whether the committed rule pooled it (the profile grew after it)."""
+    out = []
+    for k, entry in enumerate(entries):
+        count = (entry['profile'] or {}).get('windows', 0)
+        following = entries[k + 1]['profile'] if k + 1 < len(entries) else None
+        out.append(following is not None and following['windows'] > count)
+    return out
+
+
+def _slice(table, entry):
+    index = np.flatnonzero((table.t >= entry['start'] - 1e-6) & (table.t <= entry['end'] + 1e-6))
+    return table.slice(int(index[0]), int(index[-1]) + 1)
+
+
+def fixed_noise_scores(drive, settings, table=None):
+    """Score every window at the windows' pool with the pool's noise model (not re-fitted).
+
+    The pool's noise model: the AR polynomial fitted, at the pool's point, to the
+    residual of the last window the pool took (what the online core would keep:
+    one window's samples); the tested window is whitened by it (its ``s^2`` its own).
+    """
+    from steer_estimator.estimation import pool_score
+    from steer_model.io import SignalTable
+    if table is None:
+        table = SignalTable(**dict(np.load(drive['table'])))
+    entries = drive['windows']
+    pooled = _pooled_flags(entries)
+    switch = drive.get('switch_t', math.inf)
+    changes = [x['t_end'] for x in drive['rows'] if x['kind'] == 'accumulated' and x['change']]
+    first_change = next((t for t in changes if t >= switch), math.inf)
+    out, reference, frozen = [], None, None
+    for k, entry in enumerate(entries):
+        live = entry['end'] <= first_change + 1e-6
+        if live:
+            frozen = (entry['wpool'], reference)
+        wpool, ref = frozen if not live else (entry['wpool'], reference)
+        item = {}
+        if wpool is not None and ref is not None:
+            values = [v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, wpool['x'])]
+            if all(np.isfinite(values)) and min(values) > 0 and all(wpool['informed']):
+                try:
+                    first = pool_score(_slice(table, entries[ref]), settings,
+                                       _quantities(values), (None,))[0]
+                    if first is None:
+                        raise ValueError('the model is not finite at the pool')
+                    results = pool_score(_slice(table, entry), settings, _quantities(values),
+                                         TAILS, noise=first.noise)
+                    item['W'] = {'values': values, 'pool': wpool, 'tails': [
+                        None if r is None else {'g': r.score.tolist(), 'I': r.information.tolist(),
+                                                's2': r.innovation_variance, 'M': r.samples}
+                        for r in results]}
+                except Exception as exc:  # noqa: B902 -- a bench: say it and go on
+                    print(f'score failed at {entry["end"]:.1f} s: {exc}', file=sys.stderr)
+        out.append(item)
+        if live and pooled[k]:
+            reference = k
+        if live and entry['profile'] is None:
+            reference = None
     return out
 
 
@@ -459,12 +537,22 @@ def replay_main(args):
             print(f'{path}: drive {len(cached)} of {len(loaded)} scored', file=sys.stderr,
                   flush=True)
             json.dump(cached, open(cache, 'w'))
-        for drive, items in zip(loaded, cached):
+        cache = path + '.fixed.json'
+        fixed = json.load(open(cache)) if os.path.exists(cache) else []
+        for drive in loaded[len(fixed):]:
+            fixed.append(fixed_noise_scores(drive, settings))
+            print(f'{path}: drive {len(fixed)} of {len(loaded)} scored (fixed noise)',
+                  file=sys.stderr, flush=True)
+            json.dump(fixed, open(cache, 'w'))
+        for drive, items, more in zip(loaded, cached, fixed):
+            for item, extra in zip(items, more):
+                if 'W' in extra:
+                    item['F'] = extra['W']
             drive['scores'] = items
             drives.append(drive)
         if args.control:
             cache = path + '.control.json'
-            switches = [d for d in loaded if d['type'] == 'switch']
+            switches = [d for d in loaded if d['type'] == 'switch' and not d.get('seamless')]
             controls = json.load(open(cache)) if os.path.exists(cache) else []
             for drive in switches[len(controls):]:
                 controls.append(control_scores(drive, settings, 5000 + drive['index']))
@@ -541,7 +629,9 @@ def report(drives):
     controls = [d for d in drives if d['type'] == 'control']
     minutes = sum((d['windows'][-1]['end'] if d['type'] == 'one' else d['switch_t']) / 60
                   for d in real)
-    variants = [('P', None, {}), ('P', 20.0, {}),
+    variants = [('F', None, {}), ('F', 20.0, {}), ('F', 15.0, {}),
+                ('F', 20.0, {'dof_all': True}),
+                ('P', None, {}), ('P', 20.0, {}),
                 ('P', None, {'floor': False}), ('P', 20.0, {'floor': False}),
                 ('W', None, {}), ('W', 20.0, {}), ('W', 15.0, {}),
                 ('P', 20.0, {'use_pool': False}), ('P', 20.0, {'dof_all': True}),

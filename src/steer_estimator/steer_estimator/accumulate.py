@@ -141,7 +141,12 @@ __all__ = [
     'AccumulatedProfile',
     'HopUpdate',
     'Accumulator',
+    'CHANGE_TESTS',
+    'score_statistic',
 ]
+
+#: Values of :attr:`AccumulatorConfig.change_test`.
+CHANGE_TESTS = ('window', 'score')
 
 #: How the engine's refusal of a window that does not determine the driver begins
 #: (:func:`steer_estimator.estimation._closed_loop_refusal`); such windows may be pooled.
@@ -323,6 +328,55 @@ def window_information(result, start_s: float, end_s: float, max_relative_std: f
                              float(start_s), float(end_s))
 
 
+def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
+                    linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p'),
+                    max_relative_std: float = 0.3) -> Tuple[float, int]:
+    """Return the score test of new data against a pool, and its degrees of freedom.
+
+    ``score`` (:class:`~steer_estimator.closed_loop.PoolScore`) is the score
+    ``g`` and information ``I`` of the new data in the log-quantities at the
+    pool's ``values``.  The one-step estimate ``delta = I^-1 g`` (Rao's score
+    test as a Wald form: the distance of the new data's likelihood optimum
+    from the pool, to first order, without fitting it) is expressed in the
+    pool's coordinates (``linear`` quantities as values) and tested against
+    ``I^-1 + C_pool`` over the quantities the new data's information
+    determines to ``max_relative_std`` and the pool informs:
+    ``delta' (I^-1 + C_pool)^-1 delta``, chi-square with that many degrees
+    of freedom when the pool's driver drove the new data.
+
+    Parameters
+    ----------
+    score : PoolScore
+    values : dict
+        The pool's quantities (SI) by :attr:`PoolScore.names`.
+    covariance : ndarray, shape (n, n)
+        The pool's covariance in its coordinates (:func:`quantity_names`
+        order, zero rows where uninformed).
+    linear : tuple of str
+    max_relative_std : float
+
+    Returns
+    -------
+    (float, int)
+        ``(nan, 0)`` when no quantity is determined.
+    """
+    names = tuple(score.names)
+    value = np.array([float(values[n]) for n in names])
+    information = np.asarray(score.information, dtype=float)
+    inverse = np.linalg.pinv(0.5 * (information + information.T), rcond=1e-10, hermitian=True)
+    unit = np.array([v if n in linear else 1.0 for n, v in zip(names, value)])
+    delta = unit * (inverse @ np.asarray(score.score, dtype=float))
+    own = inverse * np.outer(unit, unit)
+    pool = np.asarray(covariance, dtype=float)
+    relative = np.sqrt(np.clip(np.diag(own), 0.0, None)) / np.abs(unit)
+    use = (np.diag(pool) > 0) & (relative <= max_relative_std) & np.isfinite(delta)
+    idx = np.flatnonzero(use)
+    if not idx.size:
+        return math.nan, 0
+    S = own[np.ix_(idx, idx)] + pool[np.ix_(idx, idx)]
+    return float(delta[idx] @ np.linalg.solve(S, delta[idx])), int(idx.size)
+
+
 @dataclasses.dataclass(frozen=True)
 class AccumulatorConfig:
     """Settings of an :class:`Accumulator`.
@@ -383,6 +437,23 @@ class AccumulatorConfig:
         fit of all its data as one window (:meth:`Accumulator.add_block`,
         made by the caller) instead of its windows' estimates; 0: off
         (every window counts with its own fit).
+    change_test : {'window', 'score'}
+        What a new window is tested with (module docstring, "Change
+        detection"): ``'window'`` its fit against the windows' pool (the
+        default); ``'score'`` the score of its newest :attr:`score_tail_s`
+        of data at the windows' pool, no fit (:func:`score_statistic`; the
+        caller computes the score, :meth:`Accumulator.score_point`,
+        :func:`steer_estimator.estimation.pool_score`).  With ``'score'``
+        the test uses :attr:`score_alpha` and :attr:`score_consecutive`
+        instead of ``alpha`` and ``consecutive``, and a window the online
+        estimator refused is not counted as unexplained
+        (:attr:`count_unexplained`): the score test is that judgement.
+    score_tail_s : float
+        Seconds of the newest data the score is taken over (0: the whole window).
+    score_alpha : float
+        False-alarm probability of one score test.
+    score_consecutive : int
+        Consecutive score exceedances that announce a change.
     """
 
     forgetting_s: float = 0.0
@@ -397,6 +468,10 @@ class AccumulatorConfig:
     systematic: float = 0.05
     strong_alpha: float = 1e-8
     block_s: float = 0.0
+    change_test: str = 'window'
+    score_tail_s: float = 20.0
+    score_alpha: float = 1e-3
+    score_consecutive: int = 1
 
     def __post_init__(self):
         forgetting = float(self.forgetting_s)
@@ -418,6 +493,18 @@ class AccumulatorConfig:
         block = float(self.block_s)
         if math.isnan(block) or block < 0:
             raise ValueError(f'block_s must be 0 (off) or positive, got {block!r}')
+        if self.change_test not in CHANGE_TESTS:
+            raise ValueError(f'change_test must be one of {", ".join(CHANGE_TESTS)}, got '
+                             f'{self.change_test!r}')
+        tail = float(self.score_tail_s)
+        if math.isnan(tail) or tail < 0:
+            raise ValueError(f'score_tail_s must be 0 (the whole window) or positive, got '
+                             f'{tail!r}')
+        if not 0.0 < float(self.score_alpha) < 1.0:
+            raise ValueError(f'score_alpha must be in (0, 1), got {self.score_alpha!r}')
+        if int(self.score_consecutive) < 1:
+            raise ValueError(f'score_consecutive must be at least 1, got '
+                             f'{self.score_consecutive!r}')
 
     @property
     def strong(self) -> float:
@@ -645,6 +732,34 @@ class Accumulator:
         """Return the accumulated profile now (``None`` before the first pooled window)."""
         return self._profile
 
+    def score_point(self) -> Optional[Tuple[Dict[str, float], np.ndarray]]:
+        """Return where the score test evaluates new data: the windows' pool.
+
+        Returns
+        -------
+        (dict, ndarray) or None
+            The quantities (SI) of the information-weighted mean of the
+            stint's pooled windows -- what the window test compares with --
+            and its covariance in the pool's coordinates (scaled by the
+            windows' scatter ratio where it exceeds 1, no systematic floor);
+            ``None`` before :attr:`AccumulatorConfig.min_windows_for_test`
+            windows are pooled or while a quantity is uninformed (its value
+            would be a guess).
+        """
+        if self._names is None or self._windows < self.config.min_windows_for_test:
+            return None
+        estimate, covariance, informed = self._pooled(self._windows_sums)
+        if not informed.all():
+            return None
+        _, scale = self._scatter(estimate, informed, self._windows_sums)
+        values = {}
+        for i, name in enumerate(self._names):
+            values[name] = float(estimate[i] if name in self.config.linear
+                                 else math.exp(estimate[i]))
+        if not all(math.isfinite(v) and v > 0 for v in values.values()):
+            return None
+        return values, covariance * scale
+
     @property
     def block_start_s(self) -> float:
         """First stamp [s] of the current block's data (``nan``: no block)."""
@@ -855,6 +970,20 @@ class Accumulator:
         threshold = float(scipy.stats.chi2.ppf(1.0 - self.config.alpha, dof))
         return statistic, dof, threshold, float(scipy.stats.chi2.sf(statistic, dof))
 
+    def _score_test(self, score, point) -> Tuple[float, int, float, float]:
+        """Return (statistic, dof, threshold, p-value) of a window's score (:func:`score_statistic`)."""
+        import scipy.stats
+
+        values, covariance = point
+        if tuple(score.names) != tuple(self._names):
+            return math.nan, 0, math.nan, math.nan
+        statistic, dof = score_statistic(score, values, covariance, tuple(self.config.linear),
+                                         self.config.max_relative_std)
+        if not dof or not math.isfinite(statistic):
+            return math.nan, 0, math.nan, math.nan
+        threshold = float(scipy.stats.chi2.ppf(1.0 - self.config.score_alpha, dof))
+        return statistic, dof, threshold, float(scipy.stats.chi2.sf(statistic, dof))
+
     # ------------------------------------------------------------------ update
     def poolable(self, result, reason: Optional[str]) -> Tuple[bool, str]:
         """Return whether a window's fit may be pooled, and why not.
@@ -876,7 +1005,7 @@ class Accumulator:
         return False, f'rejected: {reason}'
 
     def add(self, result, start_s: float, end_s: float,
-            reason: Optional[str] = None) -> HopUpdate:
+            reason: Optional[str] = None, score=None) -> HopUpdate:
         """Take one window's fit: test it against the pool, pool it if it may be.
 
         Parameters
@@ -887,6 +1016,12 @@ class Accumulator:
             Stamps of the window's first and last sample [s].
         reason : str or None
             Why the online estimator rejected the window (``None``: accepted).
+        score : PoolScore, optional
+            With :attr:`AccumulatorConfig.change_test` ``'score'``: the score
+            of the window's newest data at :meth:`score_point` (made by the
+            caller, :func:`steer_estimator.estimation.pool_score`); the window
+            is tested with it (:func:`score_statistic`).  Without it such a
+            window is not tested.
 
         Returns
         -------
@@ -909,13 +1044,19 @@ class Accumulator:
         statistic, dof, threshold, p_value = math.nan, 0, math.nan, math.nan
         stable = result is not None and bool(getattr(result, 'stable', False))
         refusal = getattr(result, 'refusal', None) if result is not None else None
-        unexplained = (self.config.count_unexplained and result is not None
+        by_score = self.config.change_test == 'score'
+        unexplained = (self.config.count_unexplained and not by_score and result is not None
                        and reason is not None
                        and not (reason == refusal and refusal.startswith(NOT_DETERMINED_PREFIX)))
+        consecutive = self.config.score_consecutive if by_score else self.config.consecutive
+        point = self.score_point() if by_score and score is not None else None
         if self._windows >= self.config.min_windows_for_test and (
-                unexplained or (window is not None and stable)):
+                unexplained or (window is not None and stable) or point is not None):
             self._decay(end_s)
-            if window is not None and stable:
+            if by_score:
+                if point is not None:
+                    statistic, dof, threshold, p_value = self._score_test(score, point)
+            elif window is not None and stable:
                 statistic, dof, threshold, p_value = self._test(window)
             tested = dof > 0 or unexplained
             exceeded = unexplained or (tested and statistic > threshold)
@@ -925,7 +1066,7 @@ class Accumulator:
             elif exceeded:
                 self._exceedances += 1
                 strong = dof > 0 and p_value < self.config.strong
-                if self._exceedances >= self.config.consecutive or strong:
+                if self._exceedances >= consecutive or strong:
                     change = True
         if change:
             self.changes += 1

@@ -1545,8 +1545,8 @@ class PoolScore:
 
 
 def score_at(window: DriverWindow, quantities: dict, order: int, floor_variance: float = 0.0,
-             rounds: int = 2, step: float = 1e-4, K_r: Optional[float] = None
-             ) -> Optional[PoolScore]:
+             rounds: int = 2, step: float = 1e-4, K_r: Optional[float] = None,
+             noise: Optional[NoiseModel] = None) -> Optional[PoolScore]:
     """Score and information of a window's data at fixed parameters (no fit).
 
     The closed-loop method's whitened residual (:meth:`DriverWindow.evaluate`)
@@ -1575,6 +1575,12 @@ def score_at(window: DriverWindow, quantities: dict, order: int, floor_variance:
     K_r : float, optional
         At a changing speed: the point on ``K_r`` (default the simplified
         model's reference); it is then a nuisance of the score.
+    noise : NoiseModel, optional
+        The pool's noise model: its AR polynomial whitens the residual (not
+        re-fitted to it, so another driver's misfit is not whitened away;
+        the AR columns are then not projected out: they are known); ``s^2``
+        is still the window's own innovations' (robust to a remnant whose
+        level changes).
 
     Returns
     -------
@@ -1590,7 +1596,9 @@ def score_at(window: DriverWindow, quantities: dict, order: int, floor_variance:
         z = np.append(z, math.log(window.reference['K_r'] if K_r is None else float(K_r)))
     ar = np.zeros(0)
     evaluation = window.evaluate(z, ar)
-    for _ in range(max(1, int(rounds)) if order else 0):
+    if noise is not None:
+        ar = np.asarray(noise.coefficients, dtype=float)
+    for _ in range(max(1, int(rounds)) if order and noise is None else 0):
         if not evaluation.valid:
             return None
         ar = np.asarray(NoiseModel.fit(evaluation.error[window.skip:], order,
@@ -1602,6 +1610,8 @@ def score_at(window: DriverWindow, quantities: dict, order: int, floor_variance:
     innovations, jacobian = final.innovations, final.jacobian
     n = len(names)
     jac_z, nuisance = jacobian[:, :n], jacobian[:, n:]
+    if noise is not None:
+        nuisance = nuisance[:, :len(window.search_names) - n]      # K_r only
     if nuisance.shape[1]:
         basis = _orthonormal_basis(nuisance)
         jac_z = jac_z - basis @ (basis.T @ jac_z)
@@ -1611,8 +1621,8 @@ def score_at(window: DriverWindow, quantities: dict, order: int, floor_variance:
         return None
     score = jac_z.T @ innovations / variance
     information = jac_z.T @ jac_z / variance
-    noise = NoiseModel(tuple(float(a) for a in ar), variance)
-    return PoolScore(names, score, information, variance, samples, noise)
+    model = NoiseModel(tuple(float(a) for a in ar), variance)
+    return PoolScore(names, score, information, variance, samples, model)
 
 
 def closed_loop_response(parameters: dict, curvature, wheel_angle, torque,

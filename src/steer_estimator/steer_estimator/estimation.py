@@ -1757,7 +1757,7 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
 
 
 def pool_score(data: SignalTable, settings: FitSettings, quantities: Mapping,
-               tails: Tuple[Optional[float], ...] = (None,)) -> list:
+               tails: Tuple[Optional[float], ...] = (None,), noise=None) -> list:
     """Score of a window's data at given quantities, prepared as :func:`fit` prepares it.
 
     The closed-loop method's change test without a fit
@@ -1776,6 +1776,8 @@ def pool_score(data: SignalTable, settings: FitSettings, quantities: Mapping,
         The search quantities (``G*K_p``, ``G*K_c``, ``K_t``, ``T_I``, ``T_L``,
         ``tau_p``; simplified ``K_p``, ``K_c``, ``T_I``, ``T_L``, ``tau_p``) [SI].
     tails : tuple of float or None
+    noise : NoiseModel, optional
+        A fixed noise model (:func:`~steer_estimator.closed_loop.score_at`).
 
     Returns
     -------
@@ -1809,7 +1811,7 @@ def pool_score(data: SignalTable, settings: FitSettings, quantities: Mapping,
                                   settings.vehicle, burn_in=settings.burn_in,
                                   speed=None if speed is None else speed[first:])
             out.append(score_at(window, quantities, settings.noise_order, floor_variance,
-                                step=settings.covariance_step))
+                                step=settings.covariance_step, noise=noise))
     return out
 
 

@@ -41,7 +41,7 @@ from steer_model.vehicles import VehicleFileError, load_vehicle
 
 from .accumulate import Accumulator, AccumulatorConfig, HopUpdate
 from .estimation import (FitResult, FitSettings, METHOD_CHOICES, MODEL_CHOICES, OUTPUT_CHOICES,
-                         fit, vaf_summary)
+                         fit, pool_score, vaf_summary)
 from .excitation import ExcitationError
 from .metrics import relative_error
 from .window import ALL_SIGNALS, OPTIONAL_SIGNALS, Outcome, SignalWindow, Window, WindowConfig
@@ -357,6 +357,19 @@ class OnlineConfig:
         Default 240 s (measured on simulated drives of random drivers: mean
         error after 3-4 minutes 8.6 % against 13 %, 2-sigma coverage 98 %
         against 89 %; bench/README.md); 0: off.
+    change_test : {'window', 'score'}
+        With :attr:`accumulate`: how a new window is tested against the
+        pool (:attr:`~steer_estimator.accumulate.AccumulatorConfig.change_test`):
+        ``'window'`` (the default) its fit; ``'score'`` the score of its
+        newest :attr:`score_tail_s` of data at the windows' pool, no fit
+        (:func:`steer_estimator.estimation.pool_score`, an observer and one
+        Jacobian per hop), at :attr:`score_alpha`, :attr:`score_consecutive`.
+    score_tail_s : float
+        Seconds of the newest data the score test reads (0: the whole window).
+    score_alpha : float
+        False-alarm probability of one score test.
+    score_consecutive : int
+        Consecutive score exceedances that announce a driver change.
     fit_strategy : {'auto', 'warm_start', 'global'}
         Fits after the first: warm-started, global with the last estimate as
         one more start, or auto (global for the closed-loop method).
@@ -404,6 +417,10 @@ class OnlineConfig:
     change_alpha: float = 1e-3
     change_consecutive: int = 2
     block_s: float = 240.0
+    change_test: str = 'window'
+    score_tail_s: float = 20.0
+    score_alpha: float = 1e-3
+    score_consecutive: int = 1
     engine_options: str = ''
     tolerance_s: float = 0.5
     restart_threshold_s: float = 1.0
@@ -548,7 +565,11 @@ class OnlineConfig:
                                             alpha=float(self.change_alpha),
                                             consecutive=int(self.change_consecutive),
                                             block_s=float(self.block_s),
-                                            max_relative_std=float(settings.max_relative_std))
+                                            max_relative_std=float(settings.max_relative_std),
+                                            change_test=str(self.change_test),
+                                            score_tail_s=float(self.score_tail_s),
+                                            score_alpha=float(self.score_alpha),
+                                            score_consecutive=int(self.score_consecutive))
         except ValueError as exc:
             raise ValueError(f'accumulation: {exc}') from None
         return window, settings, strategy == 'warm_start', accumulator
@@ -985,6 +1006,7 @@ class OnlineEstimator:
             Accumulator(self._config.accumulator_config) if self._config.accumulate else None)
         self._last_accumulated: Optional[ProfileRecord] = None
         self._block_tables: List = []            # the current block's windows (tables)
+        self._score_reference = None              # the last pooled window's table (score test)
         self._block_result: Optional[FitResult] = None    # the current block's last fit
         # a driver change announced, not yet carried by an accumulated record
         self._change_pending = False
@@ -1142,6 +1164,7 @@ class OnlineEstimator:
                 if self.accumulator is not None:
                     self.accumulator.reset()
                     self._last_accumulated = None
+                    self._score_reference = None
         try:
             return self._fit_window(window, settings)
         finally:
@@ -1295,9 +1318,14 @@ class OnlineEstimator:
               record: Optional[ProfileRecord]
               ) -> Tuple[HopUpdate, Optional[ProfileRecord]]:
         """Do :meth:`_accumulate`'s work (the accumulator is on)."""
+        score = self._pool_score(window)
         with self._lock:
             hop = self.accumulator.add(result, window.start_ns * 1e-9, window.end_ns * 1e-9,
-                                       reason)
+                                       reason, score=score)
+            if hop.pooled:
+                self._score_reference = window.table
+            elif hop.profile is None:
+                self._score_reference = None
         hop = self._refit_block(window, hop)
         if hop.change:
             with self._lock:
@@ -1325,6 +1353,37 @@ class OnlineEstimator:
             self._change_pending = False
             self._last_accumulated = pooled
         return hop, pooled
+
+    def _pool_score(self, window: Window):
+        """Return the score of the window's newest data at the pool (``change_test='score'``).
+
+        At :meth:`~steer_estimator.accumulate.Accumulator.score_point`, the
+        residual whitened by the pool's noise model (the AR polynomial of the
+        last pooled window's residual there; one more evaluation of that
+        window's samples, which are kept).  ``None`` when the score test is
+        off, the pool has no point yet, the method is not closed-loop, or the
+        model is not finite there (the window is then not tested).
+        """
+        accumulator = self.accumulator
+        if accumulator.config.change_test != 'score':
+            return None
+        with self._lock:
+            point = accumulator.score_point()
+            settings = self.settings
+            reference = self._score_reference
+        if point is None or reference is None or settings.method != 'closed-loop':
+            return None
+        tail = float(accumulator.config.score_tail_s)
+        try:
+            # the pool's noise model: the AR polynomial of the last pooled window's residual
+            # at the pool's point; the new data are whitened by it, not by their own
+            noise = pool_score(reference, settings, point[0], (None,))[0].noise
+            return pool_score(window.table, settings, point[0], (tail or None,), noise=noise)[0]
+        except Exception as exc:  # noqa: B902 -- a failed score leaves the window untested
+            self._log.warning(f'score test of {_seconds(window.start_ns)}..'
+                              f'{_seconds(window.end_ns)} s failed ({type(exc).__name__}: '
+                              f'{exc}); the window is not tested')
+            return None
 
     def _refit_block(self, window: Window, hop: HopUpdate) -> HopUpdate:
         """Keep the current block's samples; fit them as one window when the pool asks.

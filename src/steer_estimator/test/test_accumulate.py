@@ -441,3 +441,94 @@ def test_with_blocks_windows_are_tested_against_the_windows_pool():
     assert with_blocks.tested and not with_blocks.exceeded
     assert with_blocks.statistic == pytest.approx(without.statistic, rel=1e-12)
     assert with_blocks.dof == without.dof
+
+
+# ---------------------------------------------------------------------------- the score test
+
+def test_score_test_config_is_validated():
+    with pytest.raises(ValueError, match='change_test'):
+        AccumulatorConfig(change_test='fit')
+    with pytest.raises(ValueError, match='score_alpha'):
+        AccumulatorConfig(score_alpha=0.0)
+    with pytest.raises(ValueError, match='score_consecutive'):
+        AccumulatorConfig(score_consecutive=0)
+    with pytest.raises(ValueError, match='score_tail_s'):
+        AccumulatorConfig(score_tail_s=-1.0)
+
+
+def _pool_quantities(spec, speed):
+    from steer_model.parameters import identifiable_combinations
+    values = dict(spec.values)
+    values.update(identifiable_combinations(spec.values, speed))
+    return {n: float(values[n]) for n in quantity_names('full')}
+
+
+def _pool_covariance(values, relative=0.03):
+    """A pool known to ``relative`` (one sigma) in the accumulator's coordinates."""
+    linear = AccumulatorConfig().linear
+    unit = np.array([values[n] if n in linear else 1.0 for n in quantity_names('full')])
+    return np.diag((relative * unit) ** 2)
+
+
+def test_the_score_statistic_is_chi_square_sized_on_one_driver_and_large_after_a_switch():
+    """The score of 20 s of data at the driver's own profile is chi-square, another's is not.
+
+    No fit: the window's whitened residual at the pool's parameters (the AR model and
+    the nuisance re-solved), against the pool's covariance.  Six windows of ``smooth``
+    at its own (known) profile stay below chi2.ppf(1 - 1e-3) and are chi-square sized
+    on average; ``tight``'s windows at ``smooth``'s profile are far beyond.
+    """
+    from steer_estimator.accumulate import score_statistic
+    from steer_estimator.estimation import pool_score
+    from steer_estimator.online import OnlineConfig
+    from steer_model.profiles import get_driver
+    settings = OnlineConfig().fit_settings
+    smooth = get_driver('smooth')
+    ratios, alien = [], []
+    for seed in range(6):
+        for name, into in (('smooth', ratios), ('tight', alien)):
+            drive, _ = remnant_drive(name, 0.15, duration=30.0, seed=40 + seed, sensors=True)
+            values = _pool_quantities(smooth, float(np.mean(drive.speed)))
+            score = pool_score(drive, settings, values, (20.0,))[0]
+            statistic, dof = score_statistic(score, values, _pool_covariance(values))
+            assert dof >= (3 if name == 'smooth' else 1), (name, seed)
+            into.append((statistic, dof))
+    for statistic, dof in ratios:
+        assert scipy.stats.chi2.sf(statistic, dof) > 1e-3
+    mean_ratio = np.mean([s / k for s, k in ratios])
+    assert 0.2 < mean_ratio < 3.0, mean_ratio
+    for statistic, dof in alien:
+        assert scipy.stats.chi2.sf(statistic, dof) < 1e-8
+
+
+def test_the_accumulator_announces_a_change_from_the_score():
+    """With change_test='score' the window's score, not its fit, decides (one exceedance)."""
+    from steer_estimator.closed_loop import NoiseModel, PoolScore
+    accumulator = Accumulator(plain_config(change_test='score'))
+    names = quantity_names('simplified')
+    rng = np.random.default_rng(5)
+    feed(accumulator, [fake_fit(rng=rng) for _ in range(4)])
+    values, covariance = accumulator.score_point()
+    assert set(values) == set(names)
+    information = np.linalg.inv(LOG_COV)
+
+    def score(shift):
+        # the score of data whose optimum is ``shift`` (logs) from the pool: I shift
+        return PoolScore(names, information @ shift, information, 1.0, 2000, NoiseModel())
+
+    start = 4 * 30.0
+    quiet = accumulator.add(fake_fit(rng=rng), start, start + 29.99,
+                            score=score(np.zeros(len(names))))
+    assert quiet.tested and not quiet.exceeded and quiet.statistic == pytest.approx(0.0)
+    # a window whose fit is far off but whose score is quiet: no exceedance
+    off = accumulator.add(fake_fit(dict(TRUTH, K_p=6.0)), start + 30, start + 59.99,
+                          score=score(0.1 * RELATIVE * rng.standard_normal(len(names))))
+    assert off.tested and not off.exceeded and not off.change
+    # the score of another driver: a change at once (score_consecutive 1)
+    shift = np.log([1.5, 1.5, 0.7, 0.6, 1.0])
+    loud = accumulator.add(fake_fit(rng=rng), start + 60, start + 89.99, score=score(shift))
+    assert loud.exceeded and loud.change and loud.dof == len(names)
+    # without a score such a window is not tested
+    fresh = Accumulator(plain_config(change_test='score'))
+    feed(fresh, [fake_fit(rng=rng) for _ in range(2)])
+    assert not fresh.add(fake_fit(dict(TRUTH, K_p=6.0)), 60.0, 89.99).tested
