@@ -100,11 +100,11 @@ class WindowRecorder:
         original = accumulate.Accumulator.add
         recorder = self
 
-        def add(accumulator, result, start_s, end_s, reason=None):
+        def add(accumulator, result, start_s, end_s, reason=None, **options):
             entry = recorder.entry(accumulator, result, start_s, end_s)
             entry['reason'] = reason
             recorder.log.append(entry)
-            return original(accumulator, result, start_s, end_s, reason)
+            return original(accumulator, result, start_s, end_s, reason, **options)
 
         accumulate.Accumulator.add = add
         self._restore = lambda: setattr(accumulate.Accumulator, 'add', original)

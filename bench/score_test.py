@@ -199,10 +199,22 @@ def seamless(args):
     from steer_estimator import track as track_module
     from steer_estimator.online import OnlineConfig
     os.makedirs(args.tables, exist_ok=True)
-    records = [json.loads(line) for line in open(args.source) if line.strip()]
-    switches = [r for r in records if r['type'] == 'switch']
+    if args.source.isdigit():
+        # new drivers, drawn as accumulate_mc draws its switch drives' (seed = the source)
+        rng = np.random.default_rng(int(args.source))
+        switches = []
+        for k in range(args.count):
+            first, _, share_a = accumulate_mc._driver_and_drive(rng, 2000 + k, args.duration / 2)
+            second, _, share_b = accumulate_mc._driver_and_drive(rng, 3000 + k,
+                                                                 args.duration / 2)
+            switches.append({'index': k, 'drivers': [first.values, second.values],
+                             'shares': [share_a, share_b]})
+    else:
+        records = [json.loads(line) for line in open(args.source) if line.strip()]
+        switches = [r for r in records if r['type'] == 'switch']
     recorder = ScoreRecorder()
-    config = OnlineConfig(window_s=30.0, hop_s=5.0, block_s=240.0)
+    config = OnlineConfig(window_s=30.0, hop_s=5.0, block_s=240.0,
+                          change_test=args.change_test)
     with open(args.out, 'a') as handle:
         for k, r in enumerate(switches):
             drive, switch_t = seamless_drive(r['drivers'], r['shares'], args.duration,
@@ -218,6 +230,7 @@ def seamless(args):
                       for v in r['drivers']]
             record_ = {'type': 'switch', 'index': r['index'], 'drivers': r['drivers'],
                        'shares': r['shares'], 'switch_t': switch_t, 'seamless': True,
+                       'change_test': args.change_test,
                        'rows': accumulate_mc._rows(rows, truths, switch_t),
                        'windows': recorder.take()}
             handle.write(json.dumps(record_) + '\n')
@@ -241,7 +254,12 @@ def main():
     rec.add_argument('--out', required=True)
     rec.add_argument('--tables', required=True)
     sea = sub.add_parser('seamless')
-    sea.add_argument('source', help='a record file: its switch drives\' drivers and shares')
+    sea.add_argument('source', help='a record file (its switch drives\' drivers and shares), '
+                                    'or a seed: new drivers')
+    sea.add_argument('--count', type=int, default=6, help='with a seed: switch drives')
+    sea.add_argument('--change-test', default='window', choices=('window', 'score'),
+                     help='OnlineConfig.change_test of the online core (the score rule run '
+                          'online, not replayed)')
     sea.add_argument('--duration', type=float, default=300.0)
     sea.add_argument('--out', required=True)
     sea.add_argument('--tables', required=True)
@@ -417,8 +435,8 @@ def control_scores(drive, settings, seed):
                     default=None)
     wpool = frozen['wpool']
     noise = None
-    if reference is not None and wpool is not None and all(wpool['informed']):
-        values = [v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, wpool['x'])]
+    values = _point(wpool, frozen['profile'])
+    if reference is not None and values is not None:
         first = pool_score(_slice(table, entries[reference]), settings, _quantities(values),
                            (None,))[0]
         noise = None if first is None else first.noise
@@ -436,6 +454,29 @@ def control_scores(drive, settings, seed):
                     for r in results]}
         out.append(item)
     return out
+
+
+def _point(wpool, profile):
+    """Return the windows' pool's quantities as the score test's point (or None).
+
+    A quantity the windows' pool does not inform takes the profile's value; a value
+    pooled linearly that came out at or below 0 (tau_p near the engine's floor: the
+    information-weighted mean of values) is taken at 1 ms.
+    """
+    if wpool is None:
+        return None
+    values = []
+    for i, (n, v) in enumerate(zip(NAMES, wpool['x'])):
+        if not wpool['informed'][i]:
+            v = (profile or {}).get('values', [math.nan] * 6)[i]
+            if not math.isfinite(v):
+                return None
+            values.append(v)
+        elif n in LINEAR:
+            values.append(max(v, 1e-3))
+        else:
+            values.append(math.exp(v))
+    return values
 
 
 def _pooled_flags(entries):
@@ -469,16 +510,18 @@ def fixed_noise_scores(drive, settings, table=None):
     switch = drive.get('switch_t', math.inf)
     changes = [x['t_end'] for x in drive['rows'] if x['kind'] == 'accumulated' and x['change']]
     first_change = next((t for t in changes if t >= switch), math.inf)
-    out, reference, frozen = [], None, None
+    out, reference, frozen, frozen_profile = [], None, None, None
     for k, entry in enumerate(entries):
         live = entry['end'] <= first_change + 1e-6
         if live:
             frozen = (entry['wpool'], reference)
         wpool, ref = frozen if not live else (entry['wpool'], reference)
         item = {}
-        if wpool is not None and ref is not None:
-            values = [v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, wpool['x'])]
-            if all(np.isfinite(values)) and min(values) > 0 and all(wpool['informed']):
+        values = _point(wpool, entry['profile'] if live else frozen_profile)
+        if live:
+            frozen_profile = entry['profile']
+        if values is not None and ref is not None:
+            if all(np.isfinite(values)) and min(values) > 0:
                 try:
                     first = pool_score(_slice(table, entries[ref]), settings,
                                        _quantities(values), (None,))[0]

@@ -330,7 +330,7 @@ def window_information(result, start_s: float, end_s: float, max_relative_std: f
 
 def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
                     linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p'),
-                    max_relative_std: float = 0.3) -> Tuple[float, int]:
+                    max_relative_std: Optional[float] = None) -> Tuple[float, int]:
     """Return the score test of new data against a pool, and its degrees of freedom.
 
     ``score`` (:class:`~steer_estimator.closed_loop.PoolScore`) is the score
@@ -339,10 +339,11 @@ def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
     test as a Wald form: the distance of the new data's likelihood optimum
     from the pool, to first order, without fitting it) is expressed in the
     pool's coordinates (``linear`` quantities as values) and tested against
-    ``I^-1 + C_pool`` over the quantities the new data's information
-    determines to ``max_relative_std`` and the pool informs:
+    ``I^-1 + C_pool`` over the quantities the pool informs (and, with
+    ``max_relative_std``, the new data's information determines to that):
     ``delta' (I^-1 + C_pool)^-1 delta``, chi-square with that many degrees
-    of freedom when the pool's driver drove the new data.
+    of freedom when the pool's driver drove the new data and the noise model
+    is right (measured: heavier tails, bench/README.md, "score_test.py").
 
     Parameters
     ----------
@@ -353,12 +354,15 @@ def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
         The pool's covariance in its coordinates (:func:`quantity_names`
         order, zero rows where uninformed).
     linear : tuple of str
-    max_relative_std : float
+    max_relative_std : float, optional
+        Test only the quantities the new data determine to this relative
+        one-sigma error (``None``: every quantity the pool informs -- what
+        :class:`Accumulator` does; measured the more powerful).
 
     Returns
     -------
     (float, int)
-        ``(nan, 0)`` when no quantity is determined.
+        ``(nan, 0)`` when no quantity is tested.
     """
     names = tuple(score.names)
     value = np.array([float(values[n]) for n in names])
@@ -369,7 +373,9 @@ def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
     own = inverse * np.outer(unit, unit)
     pool = np.asarray(covariance, dtype=float)
     relative = np.sqrt(np.clip(np.diag(own), 0.0, None)) / np.abs(unit)
-    use = (np.diag(pool) > 0) & (relative <= max_relative_std) & np.isfinite(delta)
+    use = (np.diag(pool) > 0) & np.isfinite(delta)
+    if max_relative_std is not None:
+        use &= relative <= max_relative_std
     idx = np.flatnonzero(use)
     if not idx.size:
         return math.nan, 0
@@ -470,7 +476,7 @@ class AccumulatorConfig:
     block_s: float = 0.0
     change_test: str = 'window'
     score_tail_s: float = 20.0
-    score_alpha: float = 1e-3
+    score_alpha: float = 1e-5
     score_consecutive: int = 1
 
     def __post_init__(self):
@@ -743,22 +749,27 @@ class Accumulator:
             and its covariance in the pool's coordinates (scaled by the
             windows' scatter ratio where it exceeds 1, no systematic floor);
             ``None`` before :attr:`AccumulatorConfig.min_windows_for_test`
-            windows are pooled or while a quantity is uninformed (its value
-            would be a guess).
+            windows are pooled.  A quantity no pooled window informs takes
+            the profile's value (and is not tested: its pool variance is 0);
+            a quantity pooled as a value that came out at or below 0 (a delay
+            near the engine's floor) is taken at 1 ms.
         """
         if self._names is None or self._windows < self.config.min_windows_for_test:
             return None
         estimate, covariance, informed = self._pooled(self._windows_sums)
-        if not informed.all():
-            return None
         _, scale = self._scatter(estimate, informed, self._windows_sums)
+        profile = self._profile.values if self._profile is not None else {}
         values = {}
         for i, name in enumerate(self._names):
-            values[name] = float(estimate[i] if name in self.config.linear
-                                 else math.exp(estimate[i]))
+            if not informed[i]:
+                values[name] = float(profile.get(name, math.nan))
+            elif name in self.config.linear:
+                values[name] = max(float(estimate[i]), 1e-3)
+            else:
+                values[name] = float(math.exp(estimate[i]))
         if not all(math.isfinite(v) and v > 0 for v in values.values()):
             return None
-        return values, covariance * scale
+        return values, np.nan_to_num(covariance * scale)
 
     @property
     def block_start_s(self) -> float:
@@ -977,8 +988,7 @@ class Accumulator:
         values, covariance = point
         if tuple(score.names) != tuple(self._names):
             return math.nan, 0, math.nan, math.nan
-        statistic, dof = score_statistic(score, values, covariance, tuple(self.config.linear),
-                                         self.config.max_relative_std)
+        statistic, dof = score_statistic(score, values, covariance, tuple(self.config.linear))
         if not dof or not math.isfinite(statistic):
             return math.nan, 0, math.nan, math.nan
         threshold = float(scipy.stats.chi2.ppf(1.0 - self.config.score_alpha, dof))

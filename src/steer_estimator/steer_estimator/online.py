@@ -419,7 +419,7 @@ class OnlineConfig:
     block_s: float = 240.0
     change_test: str = 'window'
     score_tail_s: float = 20.0
-    score_alpha: float = 1e-3
+    score_alpha: float = 1e-5
     score_consecutive: int = 1
     engine_options: str = ''
     tolerance_s: float = 0.5

@@ -471,12 +471,15 @@ def _pool_covariance(values, relative=0.03):
 
 
 def test_the_score_statistic_is_chi_square_sized_on_one_driver_and_large_after_a_switch():
-    """The score of 20 s of data at the driver's own profile is chi-square, another's is not.
+    """The score of 20 s of data at the driver's own profile is chi-square sized, another's is not.
 
-    No fit: the window's whitened residual at the pool's parameters (the AR model and
-    the nuisance re-solved), against the pool's covariance.  Six windows of ``smooth``
-    at its own (known) profile stay below chi2.ppf(1 - 1e-3) and are chi-square sized
-    on average; ``tight``'s windows at ``smooth``'s profile are far beyond.
+    No fit: the window's residual at the pool's parameters, whitened by the pool's
+    noise model (the AR polynomial of another window of the pool's driver there, as
+    the online core keeps it), against the pool's covariance.  Six windows of
+    ``smooth`` at its own (known) profile stay below chi2.ppf(1 - 1e-4) and are
+    chi-square sized on average; ``tight``'s windows at ``smooth``'s profile are far
+    beyond (p < 1e-8).  With the AR polynomial re-fitted to the new residual instead,
+    another driver's misfit is whitened away (p 1e-2 .. 1e-5 here).
     """
     from steer_estimator.accumulate import score_statistic
     from steer_estimator.estimation import pool_score
@@ -484,21 +487,28 @@ def test_the_score_statistic_is_chi_square_sized_on_one_driver_and_large_after_a
     from steer_model.profiles import get_driver
     settings = OnlineConfig().fit_settings
     smooth = get_driver('smooth')
-    ratios, alien = [], []
+    reference, _ = remnant_drive('smooth', 0.15, duration=30.0, seed=39, sensors=True)
+    values = _pool_quantities(smooth, float(np.mean(reference.speed)))
+    noise = pool_score(reference, settings, values, (None,))[0].noise
+    assert noise.order == settings.noise_order
+    own, alien, refitted = [], [], []
     for seed in range(6):
-        for name, into in (('smooth', ratios), ('tight', alien)):
+        for name, into in (('smooth', own), ('tight', alien)):
             drive, _ = remnant_drive(name, 0.15, duration=30.0, seed=40 + seed, sensors=True)
-            values = _pool_quantities(smooth, float(np.mean(drive.speed)))
-            score = pool_score(drive, settings, values, (20.0,))[0]
+            score = pool_score(drive, settings, values, (20.0,), noise=noise)[0]
+            assert score.samples == 1900 and score.noise.coefficients == noise.coefficients
             statistic, dof = score_statistic(score, values, _pool_covariance(values))
-            assert dof >= (3 if name == 'smooth' else 1), (name, seed)
-            into.append((statistic, dof))
-    for statistic, dof in ratios:
-        assert scipy.stats.chi2.sf(statistic, dof) > 1e-3
-    mean_ratio = np.mean([s / k for s, k in ratios])
-    assert 0.2 < mean_ratio < 3.0, mean_ratio
-    for statistic, dof in alien:
-        assert scipy.stats.chi2.sf(statistic, dof) < 1e-8
+            assert dof == 6, (name, seed)
+            into.append(statistic)
+            if name == 'tight':
+                score = pool_score(drive, settings, values, (20.0,))[0]
+                refitted.append(score_statistic(score, values, _pool_covariance(values))[0])
+    for statistic in own:
+        assert scipy.stats.chi2.sf(statistic, 6) > 1e-4
+    assert 0.3 < np.mean(own) / 6 < 3.0, own
+    for statistic in alien:
+        assert scipy.stats.chi2.sf(statistic, 6) < 1e-8
+    assert np.median(refitted) < 0.2 * np.median(alien)
 
 
 def test_the_accumulator_announces_a_change_from_the_score():
@@ -525,7 +535,7 @@ def test_the_accumulator_announces_a_change_from_the_score():
                           score=score(0.1 * RELATIVE * rng.standard_normal(len(names))))
     assert off.tested and not off.exceeded and not off.change
     # the score of another driver: a change at once (score_consecutive 1)
-    shift = np.log([1.5, 1.5, 0.7, 0.6, 1.0])
+    shift = np.log([3.0, 3.0, 0.4, 0.4, 1.0])
     loud = accumulator.add(fake_fit(rng=rng), start + 60, start + 89.99, score=score(shift))
     assert loud.exceeded and loud.change and loud.dof == len(names)
     # without a score such a window is not tested
