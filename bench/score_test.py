@@ -376,8 +376,9 @@ def _statistic(item, kind, tail, use_pool=True, max_relative_std=0.3, dof_all=Fa
     if kind == 'P' and not floor:
         # the profile's systematic floor (AccumulatorConfig.systematic) taken out again
         informed = np.diag(pool_cov) > 0
+        unit_floor = np.where([n in LINEAR for n in NAMES], np.abs(values), 1.0)
         pool_cov[np.diag_indices_from(pool_cov)] -= np.where(
-            informed, (0.05 * np.where([n in LINEAR for n in NAMES], np.abs(values), 1.0)) ** 2, 0.0)
+            informed, (0.05 * unit_floor) ** 2, 0.0)
         pool_cov[np.diag_indices_from(pool_cov)] = np.where(
             informed, np.maximum(np.diag(pool_cov), 1e-12), 0.0)
     relative = np.sqrt(np.clip(np.diag(window_cov), 0, None)) / unit

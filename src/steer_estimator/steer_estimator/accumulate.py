@@ -111,6 +111,26 @@ of the stint's test statistics was tried and removed: in a young stint a
 change's first exceedances soon made half of its history, and the demo's
 switch was never announced; bench/README.md.)
 
+The score test (:attr:`AccumulatorConfig.change_test` ``'score'``, off by
+default).  Instead of the new window's fit, the closed-loop method's
+residual of its newest :attr:`AccumulatorConfig.score_tail_s` of data is
+evaluated *at the pool* (:meth:`Accumulator.score_point`: the windows'
+pool; the nuisance re-solved, the residual whitened by the pool's noise
+model -- the AR polynomial of the last pooled window's residual at that
+point, kept by the caller), with its gradient ``g`` and information ``I``
+in the log-quantities (:func:`~steer_estimator.closed_loop.score_at`);
+the one-step estimate ``I^-1 g`` is tested against ``I^-1 + C_pool`` over
+every quantity the pool informs (:func:`score_statistic`), and one p-value
+below :attr:`AccumulatorConfig.score_alpha` (1e-5) announces a change.  Nothing
+is fitted, so the fits' heavy tails (an estimate landing somewhere odd) do
+not enter, and the 20 s tail holds only the new driver 20 s after a switch.
+Its statistic is not chi-square either (the pool's noise model is another
+window's): measured on 110 minutes of one driver, p < 1e-3 in 3 % of the
+tests, none below 1e-5 (bench/README.md, "score_test.py", with the detection
+delays).  Re-fitting the AR polynomial to the new residual instead gives a
+well-calibrated but powerless test: another driver's misfit is whitened away.
+A window refused for its VAF is then not counted as unexplained.
+
 A change restarts the pool:
 the new driver's stint is taken to begin at the end of the last window that
 passed the test (the switch came after it, or near its end), and only
@@ -982,7 +1002,7 @@ class Accumulator:
         return statistic, dof, threshold, float(scipy.stats.chi2.sf(statistic, dof))
 
     def _score_test(self, score, point) -> Tuple[float, int, float, float]:
-        """Return (statistic, dof, threshold, p-value) of a window's score (:func:`score_statistic`)."""
+        """Return (statistic, dof, threshold, p-value) of a window's score (score_statistic)."""
         import scipy.stats
 
         values, covariance = point

@@ -464,7 +464,7 @@ def _pool_quantities(spec, speed):
 
 
 def _pool_covariance(values, relative=0.03):
-    """A pool known to ``relative`` (one sigma) in the accumulator's coordinates."""
+    """Return a pool known to ``relative`` (one sigma) in the accumulator's coordinates."""
     linear = AccumulatorConfig().linear
     unit = np.array([values[n] if n in linear else 1.0 for n in quantity_names('full')])
     return np.diag((relative * unit) ** 2)
