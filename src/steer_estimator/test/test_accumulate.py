@@ -542,3 +542,34 @@ def test_the_accumulator_announces_a_change_from_the_score():
     fresh = Accumulator(plain_config(change_test='score'))
     feed(fresh, [fake_fit(rng=rng) for _ in range(2)])
     assert not fresh.add(fake_fit(dict(TRUTH, K_p=6.0)), 60.0, 89.99).tested
+
+
+def test_the_online_core_runs_the_score_test():
+    """OnlineEstimator with change_test='score': windows tested by their score, a switch found.
+
+    ``smooth`` for 90 s, then ``tight`` (two drives joined, as bench/accumulate_mc.py's
+    switch drives): the windows of one driver are tested (6 quantities) and pass, a change
+    is announced within 30 s after the switch and none before.
+    """
+    from steer_estimator.online import OnlineConfig
+    from steer_estimator.track import track
+    from steer_model.io import SignalTable
+    a, _ = remnant_drive('smooth', 0.15, duration=90.0, seed=11, sensors=True)
+    b, _ = remnant_drive('tight', 0.15, duration=60.0, seed=12, sensors=True)
+    names = ('curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed', 'yaw_rate',
+             'heading_error', 'lateral_acceleration')
+    columns = {n: np.concatenate([getattr(a, n), getattr(b, n)]) for n in names}
+    dt = float(a.t[1] - a.t[0])
+    drive = SignalTable(np.concatenate([a.t, b.t + a.t[-1] + dt]), **columns)
+    switch = float(a.t[-1] + dt)
+    config = OnlineConfig(change_test='score', hop_s=10.0, block_s=0.0, population=30,
+                          generations=5)
+    assert config.accumulator_config.change_test == 'score'
+    rows = [r for r in track(drive, config) if r['kind'] == 'accumulated']
+    before = [r for r in rows if r['t_end'] < switch]
+    tested = [r for r in before if r['dof'] > 0]
+    assert len(tested) >= 4
+    assert all(r['dof'] == 6 and r['statistic'] < r['threshold'] for r in tested)
+    assert not any(r['change'] for r in before)
+    changes = [r['t_end'] - switch for r in rows if r['change']]
+    assert changes and 0 < changes[0] <= 30.0, changes
