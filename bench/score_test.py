@@ -118,7 +118,7 @@ def record(args):
         np.savez_compressed(path, **{n: getattr(drive, n) for n in (
             't', 'curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed', 'yaw_rate',
             'heading_error', 'lateral_acceleration')})
-        return original(drive, config)
+        return original(drive, config.replace(change_test=args.change_test))
 
     track_module.track = track
     accumulate_mc.WindowRecorder = ScoreRecorder
@@ -253,6 +253,8 @@ def main():
     rec.add_argument('--duration', type=float, default=300.0)
     rec.add_argument('--out', required=True)
     rec.add_argument('--tables', required=True)
+    rec.add_argument('--change-test', default='window', choices=('window', 'score'),
+                     help='OnlineConfig.change_test of the online core')
     sea = sub.add_parser('seamless')
     sea.add_argument('source', help='a record file (its switch drives\' drivers and shares), '
                                     'or a seed: new drivers')

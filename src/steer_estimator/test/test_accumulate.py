@@ -545,7 +545,7 @@ def test_the_accumulator_announces_a_change_from_the_score():
 
 
 def test_the_online_core_runs_the_score_test():
-    """OnlineEstimator with change_test='score': windows tested by their score, a switch found.
+    """Run the online core with change_test='score': windows tested by their score, a switch found.
 
     ``smooth`` for 90 s, then ``tight`` (two drives joined, as bench/accumulate_mc.py's
     switch drives): the windows of one driver are tested (6 quantities) and pass, a change
