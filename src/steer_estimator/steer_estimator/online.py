@@ -362,8 +362,13 @@ class OnlineConfig:
         pool (:attr:`~steer_estimator.accumulate.AccumulatorConfig.change_test`):
         ``'window'`` (the default) its fit; ``'score'`` the score of its
         newest :attr:`score_tail_s` of data at the windows' pool, no fit
-        (:func:`steer_estimator.estimation.pool_score`, an observer and one
-        Jacobian per hop), at :attr:`score_alpha`, :attr:`score_consecutive`.
+        (:func:`steer_estimator.estimation.pool_score`: two observer runs and
+        one Jacobian per hop, about 16 ms), at :attr:`score_alpha` and
+        :attr:`score_consecutive`.  Measured on simulated switches (no seam):
+        11 of 12 announced within 20 s against 5 of 12, no false change over
+        110 + 45 + 30 minutes of one driver; off by default because its
+        statistic is not chi-square and a transient the pool cannot explain
+        counts as a change (bench/README.md, "score_test.py").
     score_tail_s : float
         Seconds of the newest data the score test reads (0: the whole window).
     score_alpha : float
