@@ -366,7 +366,7 @@ class OnlineConfig:
         one Jacobian per hop, about 16 ms), at :attr:`score_alpha` and
         :attr:`score_consecutive`.  Measured on simulated switches (no seam):
         11 of 12 announced within 20 s against 5 of 12, no false change over
-        110 + 45 + 30 minutes of one driver; off by default because its
+        110 minutes of one driver online; off by default because its
         statistic is not chi-square and a transient the pool cannot explain
         counts as a change (bench/README.md, "score_test.py").
     score_tail_s : float
