@@ -441,3 +441,135 @@ def test_with_blocks_windows_are_tested_against_the_windows_pool():
     assert with_blocks.tested and not with_blocks.exceeded
     assert with_blocks.statistic == pytest.approx(without.statistic, rel=1e-12)
     assert with_blocks.dof == without.dof
+
+
+# ---------------------------------------------------------------------------- the score test
+
+def test_score_test_config_is_validated():
+    with pytest.raises(ValueError, match='change_test'):
+        AccumulatorConfig(change_test='fit')
+    with pytest.raises(ValueError, match='score_alpha'):
+        AccumulatorConfig(score_alpha=0.0)
+    with pytest.raises(ValueError, match='score_consecutive'):
+        AccumulatorConfig(score_consecutive=0)
+    with pytest.raises(ValueError, match='score_tail_s'):
+        AccumulatorConfig(score_tail_s=-1.0)
+
+
+def _pool_quantities(spec, speed):
+    from steer_model.parameters import identifiable_combinations
+    values = dict(spec.values)
+    values.update(identifiable_combinations(spec.values, speed))
+    return {n: float(values[n]) for n in quantity_names('full')}
+
+
+def _pool_covariance(values, relative=0.03):
+    """Return a pool known to ``relative`` (one sigma) in the accumulator's coordinates."""
+    linear = AccumulatorConfig().linear
+    unit = np.array([values[n] if n in linear else 1.0 for n in quantity_names('full')])
+    return np.diag((relative * unit) ** 2)
+
+
+def test_the_score_statistic_is_chi_square_sized_on_one_driver_and_large_after_a_switch():
+    """The score of 20 s of data at the driver's own profile is chi-square sized, another's is not.
+
+    No fit: the window's residual at the pool's parameters, whitened by the pool's
+    noise model (the AR polynomial of another window of the pool's driver there, as
+    the online core keeps it), against the pool's covariance.  Six windows of
+    ``smooth`` at its own (known) profile stay below chi2.ppf(1 - 1e-4) and are
+    chi-square sized on average; ``tight``'s windows at ``smooth``'s profile are far
+    beyond (p < 1e-8).  With the AR polynomial re-fitted to the new residual instead,
+    another driver's misfit is whitened away (p 1e-2 .. 1e-5 here).
+    """
+    from steer_estimator.accumulate import score_statistic
+    from steer_estimator.estimation import pool_score
+    from steer_estimator.online import OnlineConfig
+    from steer_model.profiles import get_driver
+    settings = OnlineConfig().fit_settings
+    smooth = get_driver('smooth')
+    reference, _ = remnant_drive('smooth', 0.15, duration=30.0, seed=39, sensors=True)
+    values = _pool_quantities(smooth, float(np.mean(reference.speed)))
+    noise = pool_score(reference, settings, values, (None,))[0].noise
+    assert noise.order == settings.noise_order
+    own, alien, refitted = [], [], []
+    for seed in range(6):
+        for name, into in (('smooth', own), ('tight', alien)):
+            drive, _ = remnant_drive(name, 0.15, duration=30.0, seed=40 + seed, sensors=True)
+            score = pool_score(drive, settings, values, (20.0,), noise=noise)[0]
+            assert score.samples == 1900 and score.noise.coefficients == noise.coefficients
+            statistic, dof = score_statistic(score, values, _pool_covariance(values))
+            assert dof == 6, (name, seed)
+            into.append(statistic)
+            if name == 'tight':
+                score = pool_score(drive, settings, values, (20.0,))[0]
+                refitted.append(score_statistic(score, values, _pool_covariance(values))[0])
+    for statistic in own:
+        assert scipy.stats.chi2.sf(statistic, 6) > 1e-4
+    assert 0.3 < np.mean(own) / 6 < 3.0, own
+    for statistic in alien:
+        assert scipy.stats.chi2.sf(statistic, 6) < 1e-8
+    assert np.median(refitted) < 0.2 * np.median(alien)
+
+
+def test_the_accumulator_announces_a_change_from_the_score():
+    """With change_test='score' the window's score, not its fit, decides (one exceedance)."""
+    from steer_estimator.closed_loop import NoiseModel, PoolScore
+    accumulator = Accumulator(plain_config(change_test='score'))
+    names = quantity_names('simplified')
+    rng = np.random.default_rng(5)
+    feed(accumulator, [fake_fit(rng=rng) for _ in range(4)])
+    values, covariance = accumulator.score_point()
+    assert set(values) == set(names)
+    information = np.linalg.inv(LOG_COV)
+
+    def score(shift):
+        # the score of data whose optimum is ``shift`` (logs) from the pool: I shift
+        return PoolScore(names, information @ shift, information, 1.0, 2000, NoiseModel())
+
+    start = 4 * 30.0
+    quiet = accumulator.add(fake_fit(rng=rng), start, start + 29.99,
+                            score=score(np.zeros(len(names))))
+    assert quiet.tested and not quiet.exceeded and quiet.statistic == pytest.approx(0.0)
+    # a window whose fit is far off but whose score is quiet: no exceedance
+    off = accumulator.add(fake_fit(dict(TRUTH, K_p=6.0)), start + 30, start + 59.99,
+                          score=score(0.1 * RELATIVE * rng.standard_normal(len(names))))
+    assert off.tested and not off.exceeded and not off.change
+    # the score of another driver: a change at once (score_consecutive 1)
+    shift = np.log([3.0, 3.0, 0.4, 0.4, 1.0])
+    loud = accumulator.add(fake_fit(rng=rng), start + 60, start + 89.99, score=score(shift))
+    assert loud.exceeded and loud.change and loud.dof == len(names)
+    # without a score such a window is not tested
+    fresh = Accumulator(plain_config(change_test='score'))
+    feed(fresh, [fake_fit(rng=rng) for _ in range(2)])
+    assert not fresh.add(fake_fit(dict(TRUTH, K_p=6.0)), 60.0, 89.99).tested
+
+
+def test_the_online_core_runs_the_score_test():
+    """Run the online core with change_test='score': windows tested by their score, a switch found.
+
+    ``smooth`` for 90 s, then ``tight`` (two drives joined, as bench/accumulate_mc.py's
+    switch drives): the windows of one driver are tested (6 quantities) and pass, a change
+    is announced within 30 s after the switch and none before.
+    """
+    from steer_estimator.online import OnlineConfig
+    from steer_estimator.track import track
+    from steer_model.io import SignalTable
+    a, _ = remnant_drive('smooth', 0.15, duration=90.0, seed=11, sensors=True)
+    b, _ = remnant_drive('tight', 0.15, duration=60.0, seed=12, sensors=True)
+    names = ('curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed', 'yaw_rate',
+             'heading_error', 'lateral_acceleration')
+    columns = {n: np.concatenate([getattr(a, n), getattr(b, n)]) for n in names}
+    dt = float(a.t[1] - a.t[0])
+    drive = SignalTable(np.concatenate([a.t, b.t + a.t[-1] + dt]), **columns)
+    switch = float(a.t[-1] + dt)
+    config = OnlineConfig(change_test='score', hop_s=10.0, block_s=0.0, population=30,
+                          generations=5)
+    assert config.accumulator_config.change_test == 'score'
+    rows = [r for r in track(drive, config) if r['kind'] == 'accumulated']
+    before = [r for r in rows if r['t_end'] < switch]
+    tested = [r for r in before if r['dof'] > 0]
+    assert len(tested) >= 4
+    assert all(r['dof'] == 6 and r['statistic'] < r['threshold'] for r in tested)
+    assert not any(r['change'] for r in before)
+    changes = [r['t_end'] - switch for r in rows if r['change']]
+    assert changes and 0 < changes[0] <= 30.0, changes
