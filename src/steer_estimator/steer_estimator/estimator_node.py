@@ -211,6 +211,11 @@ _PARAMETERS = {
                            'consecutive windows inconsistent with the accumulated profile '
                            'that announce a driver change',
                            {'integer_range': int_range(1, 100)}, True),
+    'change_test': (_D.change_test,
+                    'what a driver-change test tests against the accumulated profile: '
+                    'window (each window\'s fit, change_alpha, change_consecutive) or score '
+                    '(the newest 20 s of data at the pooled profile, no fit, alpha 1e-5)',
+                    {'additional_constraints': 'window or score'}, True),
     'engine_options': (_D.engine_options,
                        'further FitSettings of the engine as key=value pairs separated '
                        'by commas (e.g. ga_decimation=2,lm_starts=3); validated by the '

@@ -285,6 +285,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help='false-alarm probability of one change test')
     parser.add_argument('--change-consecutive', type=int, default=2,
                         help='consecutive exceedances that announce a change')
+    parser.add_argument('--change-test', choices=('window', 'score'),
+                        default=OnlineConfig.change_test,
+                        help="what is tested against the pool: each window's fit (window, "
+                        "--change-alpha, --change-consecutive) or the score of the newest "
+                        "20 s at the pooled profile (score: no fit, alpha 1e-5; "
+                        "bench/README.md, score_test.py) (default: %(default)s)")
     parser.add_argument('--min-vaf', type=float, default=50.0,
                         help='publish a window only from this VAF [%%]')
     parser.add_argument('--model', choices=('full', 'simplified'), default='full')
@@ -345,7 +351,8 @@ def main(argv=None) -> int:
                               accumulate=True, forgetting_s=args.forgetting_s,
                               block_s=args.block_s,
                               change_alpha=args.change_alpha,
-                              change_consecutive=args.change_consecutive)
+                              change_consecutive=args.change_consecutive,
+                              change_test=args.change_test)
         truth = None
         if args.truth:
             from .cli import parse_truth

@@ -83,15 +83,18 @@ def test_parquet_output(drive_csv, tmp_path):
     pq = pytest.importorskip('pyarrow.parquet')
     out = tmp_path / 'track.parquet'
     assert main([drive_csv, '--out', str(out), '--window-s', '25', '--hop-s', '25',
-                 '--population', '20', '--generations', '3', '--no-progress']) == 0
+                 '--population', '20', '--generations', '3', '--no-progress',
+                 '--change-test', 'score']) == 0
     table = pq.read_table(out)
     assert table.column_names == list(COLUMNS)
     assert table.num_rows == 4          # windows ending at 24.99, 49.99: two kinds each
     assert table.schema.field('published').type == 'bool'
     assert set(table.column('kind').to_pylist()) == {'window', 'accumulated'}
+    assert not any(table.column('change').to_pylist())      # one driver: no change
 
 
-@pytest.mark.parametrize('case', ['missing', 'columns', 'suffix', 'short', 'option', 'block'])
+@pytest.mark.parametrize('case', ['missing', 'columns', 'suffix', 'short', 'option', 'block',
+                                  'test'])
 def test_bad_input_exits_2_with_one_line(case, drive_csv, tmp_path, capsys):
     out = str(tmp_path / 'track.csv')
     path = drive_csv
@@ -110,6 +113,8 @@ def test_bad_input_exits_2_with_one_line(case, drive_csv, tmp_path, capsys):
         extra = ['--hop-s', '-1']
     elif case == 'block':
         extra = ['--block-s', '700']
+    elif case == 'test':
+        extra = ['--change-test', 'fit']
     rc = main([path, '--out', out, '--no-progress', *extra])
     err = capsys.readouterr().err.strip()
     assert rc == 2
