@@ -56,6 +56,13 @@ from steer_experiments.accuracy import EFFICIENT_MEDIAN, QUANTITIES, accuracy_ca
 NAMED = ('smooth', 'tight', 'relaxed', 'stiff')
 
 
+def _realistic():
+    """The simulator's realistic sensor noise, per signal [SI]."""
+    import dataclasses
+    from steer_sim.simulation import REALISTIC_NOISE
+    return dataclasses.asdict(REALISTIC_NOISE)
+
+
 def _floats(text):
     try:
         values = tuple(float(v) for v in text.split(','))
@@ -227,7 +234,8 @@ def main(argv=None) -> int:
         if args.observer_tuning else [extra]
     cases = accuracy_cases(args.shares, (args.gusts,), args.seeds, ('closed-loop',),
                            drivers=args.drivers, duration=args.duration, bound=True,
-                           settings=variants, sensor_noise=args.sensor_noise)
+                           settings=variants, sensor_noise=_realistic() if args.sensor_noise
+                           else None)
     rows = run_accuracy(cases, args.jobs, progress=not args.no_progress)
     summary = summarize(rows)
     print(f'{args.duration:g} s drives of mixed-road, drivers {", ".join(args.drivers)} in turn'

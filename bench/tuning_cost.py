@@ -15,6 +15,7 @@ the window (as before the steady-state stop).
 """
 
 import argparse
+import dataclasses
 import sys
 import time
 
@@ -38,6 +39,7 @@ def main(argv=None) -> int:
     from steer_estimator.estimation import FitSettings, fit, steady_speed
     from steer_estimator.input_noise import smooth_inputs
     from steer_experiments.accuracy import noisy_drive
+    from steer_sim.simulation import REALISTIC_NOISE
 
     if args.full_filter:
         import functools
@@ -51,7 +53,8 @@ def main(argv=None) -> int:
     print('|---|---|---|---|---|---|')
     for duration in (float(v) for v in args.durations.split(',')):
         clean, _ = remnant_drive('smooth', 0.1, 1200.0, duration=duration, seed=1, sensors=True)
-        noisy, _ = noisy_drive(clean, np.random.default_rng([1, 19]))
+        noisy, _ = noisy_drive(clean, np.random.default_rng([1, 19]),
+                               dataclasses.asdict(REALISTIC_NOISE))
         for label, data in (('noise-free', clean), ('realistic noise', noisy)):
             data = data.replace(yaw_rate=None, heading_error=None, lateral_acceleration=None)
             common = dict(disturbances=DisturbancePrior(moment_std=0.0), sensors=(), seed=1)

@@ -110,14 +110,17 @@ def test_the_bench_prints_the_table_and_refuses_bad_usage(capsys):
 
 def test_a_noisy_case_is_fitted_as_a_car_measures_it_against_the_states_known_bound():
     from steer_experiments.accuracy import noisy_drive
+    import dataclasses
+    from steer_sim.simulation import REALISTIC_NOISE
+    realistic = dataclasses.asdict(REALISTIC_NOISE)
     case = AccuracyCase('smooth', 0.1, 1200.0, 2, 'closed-loop', duration=30.0, bound=True,
-                        sensor_noise=True,
+                        sensor_noise=tuple(sorted(realistic.items())),
                         settings=(('observer_tuning', 'likelihood'),))
     row = run_case(case)
-    assert row['error'] is None and row['sensor_noise'] is True
+    assert row['error'] is None and dict(row['sensor_noise']) == realistic
     assert row['observer_tuning']['lateral_error_std'] == pytest.approx(0.01, rel=0.1)
     clean, truth = remnant_drive('smooth', 0.1, 1200.0, duration=30.0, seed=2, sensors=True)
-    noisy, torque_noise = noisy_drive(clean, np.random.default_rng([2, 19]))
+    noisy, torque_noise = noisy_drive(clean, np.random.default_rng([2, 19]), realistic)
     assert np.std(noisy.lateral_error - clean.lateral_error) == pytest.approx(0.01, rel=0.1)
     near = clean.lateral_error / _l_p() + 2.0 * clean.heading_error     # the true angle
     bound = cramer_rao_bound(clean.replace(torque=noisy.torque, speed=None), truth,

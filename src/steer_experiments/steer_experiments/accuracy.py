@@ -29,6 +29,7 @@ __all__ = [
     'QUANTITIES',
     'AccuracyCase',
     'noisy_drive',
+    'NOISY_SIGNALS',
     'accuracy_cases',
     'run_case',
     'run_accuracy',
@@ -74,10 +75,12 @@ class AccuracyCase:
         Cramér-Rao bound (:func:`cramer_rao_bound`, ``'joint'``, with the
         fit's settings), so that each error can be judged against what the
         drive allows (``bench/efficiency.py``).
-    sensor_noise : bool
-        Fit the drive as a car measures it: the simulator's realistic white
-        sensor noise (:data:`steer_sim.simulation.REALISTIC_NOISE`) on every
-        signal, the speed too (:func:`noisy_drive`); the fit uses the thesis's
+    sensor_noise : tuple of (str, float)
+        ``(signal, standard deviation)`` pairs (SI; empty: noise-free): fit the
+        drive as a car measures it, white noise of these levels on its signals,
+        the speed too (:func:`noisy_drive`; ``bench/efficiency.py
+        --sensor-noise`` passes the simulator's realistic levels,
+        ``steer_sim.simulation.REALISTIC_NOISE``); the fit uses the thesis's
         signals only unless ``settings`` name ``sensors``.  The bound is then
         that of a fit that *knew the vehicle states* (the true near-point
         angle, curvature and wheel angle; the torque's sensor noise counted as
@@ -96,24 +99,39 @@ class AccuracyCase:
     basin_check: bool = True
     settings: Tuple[Tuple[str, Any], ...] = ()
     bound: bool = False
-    sensor_noise: bool = False
+    sensor_noise: Tuple[Tuple[str, float], ...] = ()
 
 
-def noisy_drive(data, rng):
+#: The signals :func:`noisy_drive` may put noise on.
+NOISY_SIGNALS = ('curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed', 'yaw_rate',
+                 'heading_error', 'lateral_acceleration')
+
+
+def noisy_drive(data, rng, noise: Mapping[str, float]):
     """Return ``(data as a car measures it, the torque's noise)``.
 
-    :data:`steer_sim.simulation.REALISTIC_NOISE` (white) on every signal the
-    table has: curvature, lateral error, torque, wheel angle, speed, yaw rate,
-    heading error, lateral acceleration (as ``bench/accuracy_sensors.py``).
+    White noise of standard deviation ``noise[name]`` (SI; e.g. the
+    simulator's ``steer_sim.simulation.REALISTIC_NOISE`` as a dict) on every
+    signal of :data:`NOISY_SIGNALS` the table has (as
+    ``bench/accuracy_sensors.py``); a signal ``noise`` does not name is
+    exact.  Raises ``ValueError`` for a name that is not a signal or a
+    negative or non-finite level.
     """
-    from steer_sim.simulation import REALISTIC_NOISE
+    levels = dict(noise)
+    unknown = sorted(set(levels) - set(NOISY_SIGNALS))
+    if unknown:
+        raise ValueError(f'no signal {", ".join(unknown)}: sensor noise is for '
+                         f'{", ".join(NOISY_SIGNALS)}')
+    for name, level in levels.items():
+        if not (np.isfinite(level) and level >= 0):
+            raise ValueError(f'{name} noise must be a finite standard deviation >= 0, '
+                             f'got {level!r}')
     changes, torque_noise = {}, None
-    for name in ('curvature', 'lateral_error', 'torque', 'wheel_angle', 'speed', 'yaw_rate',
-                 'heading_error', 'lateral_acceleration'):
+    for name in NOISY_SIGNALS:
         values = getattr(data, name, None)
         if values is None:
             continue
-        noise = getattr(REALISTIC_NOISE, name) * rng.standard_normal(len(values))
+        noise = float(levels.get(name, 0.0)) * rng.standard_normal(len(values))
         changes[name] = np.asarray(values, dtype=float) + noise
         if name == 'torque':
             torque_noise = noise
@@ -134,7 +152,8 @@ def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
                    remnant_bandwidths: Sequence[float] = (2.0,),
                    basin_checks: Sequence[bool] = (True,),
                    settings: Sequence[Mapping[str, Any]] = ({},),
-                   bound: bool = False, sensor_noise: bool = False) -> List[AccuracyCase]:
+                   bound: bool = False,
+                   sensor_noise: Optional[Mapping[str, float]] = None) -> List[AccuracyCase]:
     """Return the grid of cases: ``seeds`` drives per (share, gusts, bandwidth), drivers in turn.
 
     Every drive is fitted once per method and, for the closed-loop method,
@@ -156,7 +175,7 @@ def accuracy_cases(shares: Sequence[float] = (0.0, 0.05, 0.10, 0.20, 0.35),
                                     driver, float(share), float(gust), seed, method, duration,
                                     population, generations, float(bandwidth), bool(check),
                                     _settings_key(dict(extra).items()), bool(bound),
-                                    bool(sensor_noise)))
+                                    tuple(sorted(dict(sensor_noise or {}).items()))))
     return cases
 
 
@@ -197,7 +216,7 @@ def run_case(case: AccuracyCase) -> dict:
     try:
         rng = np.random.default_rng([case.seed, 17])
         driver = random_driver(rng) if case.driver == 'random' else get_driver(case.driver)
-        noisy = bool(getattr(case, 'sensor_noise', False))
+        noisy = bool(getattr(case, 'sensor_noise', ()))
         try:
             data, truth = remnant_drive(driver, case.remnant_share, case.gust_amplitude,
                                         duration=case.duration, seed=case.seed,
@@ -218,7 +237,8 @@ def run_case(case: AccuracyCase) -> dict:
             if clean.speed is None:     # a car measures its speed too
                 from steer_model.parameters import VehicleParameters
                 clean = clean.replace(speed=np.full(len(clean), VehicleParameters().V_x))
-            data, torque_noise = noisy_drive(clean, np.random.default_rng([case.seed, 19]))
+            data, torque_noise = noisy_drive(clean, np.random.default_rng([case.seed, 19]),
+                                             dict(case.sensor_noise))
         fields = dict(method=case.method, model='full', output='both',
                       population=case.population, generations=case.generations,
                       seed=case.seed, basin_check=case.basin_check,
