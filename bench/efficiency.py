@@ -57,7 +57,7 @@ NAMED = ('smooth', 'tight', 'relaxed', 'stiff')
 
 
 def _realistic():
-    """The simulator's realistic sensor noise, per signal [SI]."""
+    """Return the simulator's realistic sensor noise, per signal [SI]."""
     import dataclasses
     from steer_sim.simulation import REALISTIC_NOISE
     return dataclasses.asdict(REALISTIC_NOISE)
