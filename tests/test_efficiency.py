@@ -150,3 +150,21 @@ def test_the_bench_compares_observer_tunings_on_noisy_drives(capsys):
         with pytest.raises(SystemExit) as usage:
             bench.main(argv)
         assert usage.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_noisy_drive_puts_the_levels_asked_for_on_the_signals_named_and_refuses_others():
+    from steer_experiments.accuracy import noisy_drive
+    from steer_model.io import SignalTable
+    n = 20_000
+    t = np.arange(n) * 0.01
+    clean = SignalTable(t, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
+    noisy, torque_noise = noisy_drive(clean, np.random.default_rng(1),
+                                      {'lateral_error': 0.01, 'torque': 0.02})
+    assert np.std(noisy.lateral_error) == pytest.approx(0.01, rel=0.03)
+    assert np.std(noisy.torque) == pytest.approx(0.02, rel=0.03)
+    np.testing.assert_array_equal(noisy.torque, torque_noise)
+    assert np.all(noisy.wheel_angle == 0.0) and np.all(noisy.curvature == 0.0)
+    with pytest.raises(ValueError, match='no signal steering'):
+        noisy_drive(clean, np.random.default_rng(1), {'steering': 0.1})
+    with pytest.raises(ValueError, match='torque noise must be a finite'):
+        noisy_drive(clean, np.random.default_rng(1), {'torque': -1.0})
