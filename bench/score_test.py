@@ -325,36 +325,11 @@ def _quantities(values):
 
 def scores(drive, settings):
     """Return per window, per pool kind ('P' profile, 'W' windows' pool), per tail: the score."""
-    from steer_estimator.estimation import pool_score
     from steer_model.io import SignalTable
     table = SignalTable(**dict(np.load(drive['table'])))
-    out = []
-    for entry, (profile, wpool) in zip(drive['windows'], _pools(drive)):
-        item = {}
-        index = np.flatnonzero((table.t >= entry['start'] - 1e-6)
-                               & (table.t <= entry['end'] + 1e-6))
-        window = table.slice(int(index[0]), int(index[-1]) + 1)
-        for kind, pool in (('P', profile), ('W', wpool)):
-            if pool is None:
-                continue
-            values = [v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, wpool['x'])]
-            if kind == 'P':
-                # a quantity the block fits give no error for (tau_p at times): the
-                # windows' pool's value, untested (its pool variance is 0)
-                values = [p if math.isfinite(p) else w for p, w in zip(pool['values'], values)]
-            if not all(np.isfinite(values)) or min(values) <= 0:
-                continue
-            try:
-                results = pool_score(window, settings, _quantities(values), TAILS)
-            except Exception as exc:  # noqa: B902 -- a bench: say it and go on
-                print(f'score failed at {entry["end"]:.1f} s: {exc}', file=sys.stderr)
-                continue
-            item[kind] = {'values': list(values), 'pool': pool, 'tails': [
-                None if r is None else {'g': r.score.tolist(), 'I': r.information.tolist(),
-                                        's2': r.innovation_variance, 'M': r.samples}
-                for r in results]}
-        out.append(item)
-    return out
+    return [_score_item(_slice(table, entry), settings, profile, wpool,
+                        f' at {entry["end"]:.1f} s')
+            for entry, (profile, wpool) in zip(drive['windows'], _pools(drive))]
 
 
 def _statistic(item, kind, tail, use_pool=True, max_relative_std=0.3, dof_all=False,
@@ -546,7 +521,8 @@ def fixed_noise_scores(drive, settings, table=None):
     return out
 
 
-def _score_item(window, settings, profile, wpool):
+def _score_item(window, settings, profile, wpool, where=''):
+    """Score ``window`` at the block pool ``P`` and the windows' pool ``W`` (``TAILS``)."""
     from steer_estimator.estimation import pool_score
     item = {}
     for kind, pool in (('P', profile), ('W', wpool)):
@@ -554,13 +530,15 @@ def _score_item(window, settings, profile, wpool):
             continue
         values = [v if n in LINEAR else math.exp(v) for n, v in zip(NAMES, wpool['x'])]
         if kind == 'P':
+            # a quantity the block fits give no error for (tau_p at times): the
+            # windows' pool's value, untested (its pool variance is 0)
             values = [p if math.isfinite(p) else w for p, w in zip(pool['values'], values)]
         if not all(np.isfinite(values)) or min(values) <= 0:
             continue
         try:
             results = pool_score(window, settings, _quantities(values), TAILS)
         except Exception as exc:  # noqa: B902 -- a bench: say it and go on
-            print(f'score failed: {exc}', file=sys.stderr)
+            print(f'score failed{where}: {exc}', file=sys.stderr)
             continue
         item[kind] = {'values': list(values), 'pool': pool, 'tails': [
             None if r is None else {'g': r.score.tolist(), 'I': r.information.tolist(),
