@@ -357,6 +357,55 @@ def _process_noise_batched(A: np.ndarray, intensity: np.ndarray, dt: float) -> n
 
 
 @numba.njit(cache=True)
+def _predict_covariance(Phi_j, Q_j, P, floor):  # pragma: no cover - compiled
+    # One interval of the covariance recursion, Phi P Phi^T + Q, each variance at least
+    # floor (n,) (_variance_floor: where the prediction's is smaller, the difference is
+    # process noise of that interval).
+    P = Phi_j @ P @ Phi_j.T + Q_j
+    for i in range(P.shape[0]):
+        if P[i, i] < floor[i]:
+            P[i, i] = floor[i]
+    return P
+
+
+@numba.njit(cache=True)
+def _predict_state(Phi_j, B_j, B_next_j, u_now, u_next, x, buffer):  # pragma: no cover
+    # x <- Phi x + B u_now + B_next u_next (first-order hold), in place (buffer (n,)).
+    n = x.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for c in range(n):
+            acc += Phi_j[i, c] * x[c]
+        for c in range(u_now.shape[0]):
+            acc += B_j[i, c] * u_now[c] + B_next_j[i, c] * u_next[c]
+        buffer[i] = acc
+    for i in range(n):
+        x[i] = buffer[i]
+
+
+@numba.njit(cache=True)
+def _innovation(z_k, H_k, Jd_k, u_k, x, innovation):  # pragma: no cover - compiled
+    # innovation <- z - H x - Jd u (in place).
+    for r in range(z_k.shape[0]):
+        acc = z_k[r]
+        for c in range(x.shape[0]):
+            acc -= H_k[r, c] * x[c]
+        for c in range(u_k.shape[0]):
+            acc -= Jd_k[r, c] * u_k[c]
+        innovation[r] = acc
+
+
+@numba.njit(cache=True)
+def _correct_state(x, gain, innovation):  # pragma: no cover - compiled
+    # x <- x + gain innovation (in place).
+    for i in range(x.shape[0]):
+        acc = x[i]
+        for r in range(innovation.shape[0]):
+            acc += gain[i, r] * innovation[r]
+        x[i] = acc
+
+
+@numba.njit(cache=True)
 def _kalman_covariances(Phi, Q, index, H, R, P0, floor, smooth, gains, smoother_gains,
                         variances, near_variance, l_p):  # pragma: no cover - compiled
     # The data-independent half of the Kalman filter / RTS smoother: the
@@ -364,9 +413,8 @@ def _kalman_covariances(Phi, Q, index, H, R, P0, floor, smooth, gains, smoother_
     # gains smoother_gains[k] (n, n), the variances of the estimates and of the
     # near-point angle e / l_p + 2 psi_L.  Phi[j], Q[j] of interval k: j =
     # index[k]; H[k] (p, n) of sample k.  None of it depends on the signals.
-    # floor (n,): the smallest variances of the prediction (_variance_floor); where
-    # the prediction's is smaller, the difference is process noise of that interval
-    # (the smoother uses the same predicted covariances, so it stays the exact RTS
+    # floor (n,): the smallest variances of the prediction (_predict_covariance; the
+    # smoother uses the same predicted covariances, so it stays the exact RTS
     # smoother of that model).
     N = H.shape[0]
     n = Phi.shape[1]
@@ -376,10 +424,7 @@ def _kalman_covariances(Phi, Q, index, H, R, P0, floor, smooth, gains, smoother_
     for k in range(N):
         if k > 0:
             j = index[k - 1]
-            P = Phi[j] @ P @ Phi[j].T + Q[j]
-            for i in range(n):
-                if P[i, i] < floor[i]:
-                    P[i, i] = floor[i]
+            P = _predict_covariance(Phi[j], Q[j], P, floor)
         predicted_cov[k] = P
         Hk = H[k]
         S = Hk @ P @ Hk.T + R
@@ -414,7 +459,6 @@ def _kalman_states(Phi, B, B_next, index, H, Jd, gains, smoother_gains, x0, u, z
     N = z.shape[0]
     n = Phi.shape[1]
     p = z.shape[1]
-    m = u.shape[1]
     predicted = np.empty((N, n))
     x = x0.copy()
     t1 = np.empty(n)
@@ -423,28 +467,10 @@ def _kalman_states(Phi, B, B_next, index, H, Jd, gains, smoother_gains, x0, u, z
     for k in range(N):
         if k > 0:
             j = index[k - 1]
-            for i in range(n):
-                acc = 0.0
-                for c in range(n):
-                    acc += Phi[j, i, c] * x[c]
-                for c in range(m):
-                    acc += B[j, i, c] * u[k - 1, c] + B_next[j, i, c] * u[k, c]
-                t1[i] = acc
-            for i in range(n):
-                x[i] = t1[i]
+            _predict_state(Phi[j], B[j], B_next[j], u[k - 1], u[k], x, t1)
         predicted[k] = x
-        for r in range(p):
-            acc = z[k, r]
-            for c in range(n):
-                acc -= H[k, r, c] * x[c]
-            for c in range(m):
-                acc -= Jd[k, r, c] * u[k, c]
-            innovation[r] = acc
-        for i in range(n):
-            acc = x[i]
-            for r in range(p):
-                acc += gains[k, i, r] * innovation[r]
-            x[i] = acc
+        _innovation(z[k], H[k], Jd[k], u[k], x, innovation)
+        _correct_state(x, gains[k], innovation)
         states[k] = x
     if smooth:
         for k in range(N - 2, -1, -1):
@@ -471,7 +497,6 @@ def _kalman_log_likelihood(Phi, Q, index, H, R, P0, floor, B, B_next, Jd, x0, u,
     # of the cost).
     N = z.shape[0]
     n = Phi.shape[1]
-    m = u.shape[1]
     p = z.shape[1]
     P = P0.copy()
     x = x0.copy()
@@ -486,19 +511,8 @@ def _kalman_log_likelihood(Phi, Q, index, H, R, P0, floor, B, B_next, Jd, x0, u,
         if k > 0:
             j = index[k - 1]
             if not steady:
-                P = Phi[j] @ P @ Phi[j].T + Q[j]
-                for i in range(n):
-                    if P[i, i] < floor[i]:
-                        P[i, i] = floor[i]
-            for i in range(n):
-                acc = 0.0
-                for c in range(n):
-                    acc += Phi[j, i, c] * x[c]
-                for c in range(m):
-                    acc += B[j, i, c] * u[k - 1, c] + B_next[j, i, c] * u[k, c]
-                t1[i] = acc
-            for i in range(n):
-                x[i] = t1[i]
+                P = _predict_covariance(Phi[j], Q[j], P, floor)
+            _predict_state(Phi[j], B[j], B_next[j], u[k - 1], u[k], x, t1)
         Hk = H[k]
         if not steady:
             S = Hk @ P @ Hk.T + R
@@ -518,24 +532,14 @@ def _kalman_log_likelihood(Phi, Q, index, H, R, P0, floor, B, B_next, Jd, x0, u,
                         change = abs(gain[i, c] - previous_gain[i, c]) * np.sqrt(S[c, c])
                         if change > steady_rtol * np.sqrt(P[i, i]):
                             steady = False
-        for r in range(p):
-            acc = z[k, r]
-            for c in range(n):
-                acc -= Hk[r, c] * x[c]
-            for c in range(m):
-                acc -= Jd[k, r, c] * u[k, c]
-            innovation[r] = acc
+        _innovation(z[k], Hk, Jd[k], u[k], x, innovation)
         if k >= skip:
             quadratic = 0.0
             for r in range(p):
                 for c in range(p):
                     quadratic += innovation[r] * S_inv[r, c] * innovation[c]
             total += -0.5 * (logdet + quadratic)
-        for i in range(n):
-            acc = x[i]
-            for r in range(p):
-                acc += gain[i, r] * innovation[r]
-            x[i] = acc
+        _correct_state(x, gain, innovation)
         if not steady:
             P = P - gain @ (Hk @ P)
             P = 0.5 * (P + P.T)
