@@ -1,8 +1,6 @@
 """The closed-loop method: noise model, regressors, recovery, honest uncertainty, refusals."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -520,16 +518,6 @@ print(json.dumps([v.hex() for v in result.parameters.values()]))
 """
 
 
-def test_a_seed_reproduces_the_closed_loop_fit_in_other_processes():
-    # side by side (each its own memory layout), not one after another
-    children = [subprocess.Popen([sys.executable, '-c', _REPRODUCE], stdout=subprocess.PIPE,
-                                 stderr=subprocess.PIPE, text=True) for _ in range(2)]
-    try:
-        runs = [(child.communicate(timeout=300), child.returncode) for child in children]
-    finally:
-        for child in children:
-            child.kill()
-            child.wait()
-    for (_, stderr), returncode in runs:
-        assert returncode == 0, stderr
-    assert runs[0][0][0] == runs[1][0][0]
+def test_a_seed_reproduces_the_closed_loop_fit_in_other_processes(outputs_side_by_side):
+    outputs = outputs_side_by_side(_REPRODUCE, 2)
+    assert outputs[0] == outputs[1]

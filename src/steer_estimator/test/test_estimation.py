@@ -373,24 +373,12 @@ print(json.dumps([v.hex() for v in result.parameters.values()]))
 """
 
 
-def test_a_seed_reproduces_the_fit_in_other_processes():
+def test_a_seed_reproduces_the_fit_in_other_processes(outputs_side_by_side):
     # The full model on data of a different driver model: a flat valley.  Before the
     # unknowns were rounded to a grid (steer_estimator.lm.GRID), MINPACK's dependence on
     # memory alignment sent half of the processes to another minimum (G*K_p 16.2 vs 16.6).
-    import subprocess
-    import sys
-    # the processes run side by side (each its own memory layout), not one after another
-    children = [subprocess.Popen([sys.executable, '-c', _REPRODUCE], stdout=subprocess.PIPE,
-                                 stderr=subprocess.PIPE, text=True) for _ in range(3)]
-    try:
-        runs = [(child.communicate(timeout=300), child.returncode) for child in children]
-    finally:
-        for child in children:
-            child.kill()
-            child.wait()
-    for (_, stderr), returncode in runs:
-        assert returncode == 0, stderr
-    assert runs[0][0][0] == runs[1][0][0] == runs[2][0][0]
+    outputs = outputs_side_by_side(_REPRODUCE, 3)
+    assert outputs[0] == outputs[1] == outputs[2]
 
 
 def test_a_window_over_max_window_samples_is_refused_before_the_fit():
