@@ -102,7 +102,10 @@ def test_the_bench_prints_the_table_and_refuses_bad_usage(capsys):
                           (['--drivers', 'bogus'], 'unknown driver(s) bogus'),
                           (['--seeds', '0'], '--seeds must be at least 1'),
                           (['--duration', '5'], '--duration must be at least 10 s'),
-                          (['--shares', 'x'], 'not a comma-separated list')):
+                          (['--shares', 'x'], 'not a comma-separated list'),
+                          (['--observer-tuning', 'magic'], 'unknown observer tuning magic'),
+                          (['--fit-option', 'noise_order'], 'is not KEY=VALUE'),
+                          (['--fit-option', 'bogus_field=1'], '--fit-option')):
         with pytest.raises(SystemExit) as usage:
             bench.main(argv)
         assert usage.value.code == 2 and message in capsys.readouterr().err
@@ -144,12 +147,6 @@ def test_the_bench_compares_observer_tunings_on_noisy_drives(capsys):
     for tuning in ('none', 'likelihood'):
         assert f'refused as a profile [observer_tuning={tuning}]' in out
         assert re.search(rf'\| observer_tuning={tuning} \| G\*K_p \| [+-]\d+\.\d % \|', out), out
-    for argv, message in ((['--observer-tuning', 'magic'], 'unknown observer tuning magic'),
-                          (['--fit-option', 'noise_order'], 'is not KEY=VALUE'),
-                          (['--fit-option', 'bogus_field=1'], '--fit-option')):
-        with pytest.raises(SystemExit) as usage:
-            bench.main(argv)
-        assert usage.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_noisy_drive_puts_the_levels_asked_for_on_the_signals_named_and_refuses_others():
