@@ -1702,15 +1702,14 @@ def score_at(window: DriverWindow, quantities: dict, order: int, floor_variance:
     if 'K_r' in window.search_names:
         z = np.append(z, math.log(window.reference['K_r'] if K_r is None else float(K_r)))
     ar = np.zeros(0)
-    evaluation = window.evaluate(z, ar)
     if noise is not None:
         ar = np.asarray(noise.coefficients, dtype=float)
     for _ in range(max(1, int(rounds)) if order and noise is None else 0):
+        evaluation = window.evaluate(z, ar)
         if not evaluation.valid:
             return None
         ar = np.asarray(NoiseModel.fit(evaluation.error[window.skip:], order,
                                        floor_variance).coefficients, dtype=float)
-        evaluation = window.evaluate(z, ar)
     final = window.evaluate(z, ar, jacobian=True, step=step)
     if final.jacobian is None:
         return None

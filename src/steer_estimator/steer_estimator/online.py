@@ -1017,6 +1017,9 @@ class OnlineEstimator:
         self._last_accumulated: Optional[ProfileRecord] = None
         self._block_tables: List = []            # the current block's windows (tables)
         self._score_reference = None              # the last pooled window's table (score test)
+        # (reference, pool point, settings) -> the pool's noise model: the same until a
+        # window is pooled, so the hops in between do not refit it
+        self._score_noise: Optional[tuple] = None
         self._block_result: Optional[FitResult] = None    # the current block's last fit
         # a driver change announced, not yet carried by an accumulated record
         self._change_pending = False
@@ -1387,7 +1390,13 @@ class OnlineEstimator:
         try:
             # the pool's noise model: the AR polynomial of the last pooled window's residual
             # at the pool's point; the new data are whitened by it, not by their own
-            noise = pool_score(reference, settings, point[0], (None,))[0].noise
+            cached = self._score_noise
+            if (cached is not None and cached[0] is reference and cached[1] == point[0]
+                    and cached[2] is settings):
+                noise = cached[3]
+            else:
+                noise = pool_score(reference, settings, point[0], (None,))[0].noise
+                self._score_noise = (reference, dict(point[0]), settings, noise)
             return pool_score(window.table, settings, point[0], (tail or None,), noise=noise)[0]
         except Exception as exc:  # noqa: B902 -- a failed score leaves the window untested
             self._log.warning(f'score test of {_seconds(window.start_ns)}..'
