@@ -403,6 +403,14 @@ def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
     return float(delta[idx] @ np.linalg.solve(S, delta[idx])), int(idx.size)
 
 
+def _chi2_threshold_and_p(statistic: float, dof: int, alpha: float) -> Tuple[float, float]:
+    """Return the chi-square test's threshold at ``alpha`` and the statistic's p-value."""
+    import scipy.stats
+
+    return (float(scipy.stats.chi2.ppf(1.0 - alpha, dof)),
+            float(scipy.stats.chi2.sf(statistic, dof)))
+
+
 @dataclasses.dataclass(frozen=True)
 class AccumulatorConfig:
     """Settings of an :class:`Accumulator`.
@@ -985,8 +993,6 @@ class Accumulator:
     # ------------------------------------------------------------------ test
     def _test(self, window: WindowInformation) -> Tuple[float, int, float, float]:
         """Return (statistic, dof, threshold, p-value) of the window against the windows' pool."""
-        import scipy.stats
-
         # against the windows' own pool (module docstring): with blocks off it is the pool
         estimate, covariance, informed = self._pooled(self._windows_sums)
         _, scale = self._scatter(estimate, informed, self._windows_sums)
@@ -998,21 +1004,17 @@ class Accumulator:
         S = scale * (window.covariance[np.ix_(idx, idx)] + covariance[np.ix_(idx, idx)])
         statistic = float(d @ np.linalg.solve(S, d))
         dof = int(idx.size)
-        threshold = float(scipy.stats.chi2.ppf(1.0 - self.config.alpha, dof))
-        return statistic, dof, threshold, float(scipy.stats.chi2.sf(statistic, dof))
+        return (statistic, dof) + _chi2_threshold_and_p(statistic, dof, self.config.alpha)
 
     def _score_test(self, score, point) -> Tuple[float, int, float, float]:
         """Return (statistic, dof, threshold, p-value) of a window's score (score_statistic)."""
-        import scipy.stats
-
         values, covariance = point
         if tuple(score.names) != tuple(self._names):
             return math.nan, 0, math.nan, math.nan
         statistic, dof = score_statistic(score, values, covariance, tuple(self.config.linear))
         if not dof or not math.isfinite(statistic):
             return math.nan, 0, math.nan, math.nan
-        threshold = float(scipy.stats.chi2.ppf(1.0 - self.config.score_alpha, dof))
-        return statistic, dof, threshold, float(scipy.stats.chi2.sf(statistic, dof))
+        return (statistic, dof) + _chi2_threshold_and_p(statistic, dof, self.config.score_alpha)
 
     # ------------------------------------------------------------------ update
     def poolable(self, result, reason: Optional[str]) -> Tuple[bool, str]:
