@@ -100,6 +100,7 @@ __all__ = [
     'closed_loop_response',
     'closed_loop_vaf',
     'tune_observer',
+    'tuned_observer_settings',
     'FORCE_RATE_GRID',
     'PoolScore',
     'score_at',
@@ -1437,6 +1438,24 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
                  log_likelihood=values.tolist()))
 
 
+def tuned_observer_settings(settings, dt: float, wheel_angle, curvature, lateral_error,
+                            speed=None, sensors: Optional[dict] = None
+                            ) -> Tuple[ObserverSettings, Optional[dict]]:
+    """Return the observer settings of a window, and what tuning chose (or ``None``).
+
+    ``settings.observer`` (its defaults when ``None``), with the side-force
+    rate chosen on this window by :func:`tune_observer` when
+    ``settings.observer_tuning`` is ``'likelihood'`` (the burn-in left out of
+    the likelihood): the one place the fit, its prediction and the score test
+    take their observer from, so that the same window gets the same one.
+    """
+    base = settings.observer or ObserverSettings()
+    if getattr(settings, 'observer_tuning', 'none') != 'likelihood':
+        return base, None
+    return tune_observer(settings.vehicle, dt, base, wheel_angle, curvature, lateral_error,
+                         speed, sensors, int(round(settings.burn_in / dt)))
+
+
 def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, settings,
                     initial: Optional[dict] = None, initial_noise: Optional[NoiseModel] = None,
                     progress: Optional[Callable[[int, int, float], None]] = None,
@@ -1485,13 +1504,10 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     """
     vehicle = settings.vehicle
     burn_in = settings.burn_in
-    observer_settings = settings.observer or ObserverSettings()
-    tuning = None
-    if states is None and getattr(settings, 'observer_tuning', 'none') == 'likelihood':
-        observer_settings, tuning = tune_observer(vehicle, dt, observer_settings, wheel_angle,
-                                                  curvature, lateral_error, speed, sensors,
-                                                  int(round(burn_in / dt)))
+    observer_settings, tuning = settings.observer or ObserverSettings(), None
     if states is None:
+        observer_settings, tuning = tuned_observer_settings(settings, dt, wheel_angle, curvature,
+                                                            lateral_error, speed, sensors)
         observer = VehicleObserver(vehicle, dt, observer_settings)
         states = observer.smooth(wheel_angle, curvature, lateral_error, speed, **(sensors or {}))
     near_angle = states.near_angle

@@ -78,7 +78,7 @@ from .identifiability import (DEFAULT_LOADING_THRESHOLD, DEFAULT_UNIDENTIFIABLE_
                               DEFAULT_WEAK_RTOL, IdentifiabilityReport, Uncertainty,
                               add_log_covariance, analyze_jacobian)
 from .closed_loop import (DriverWindow, NoiseModel, closed_loop_vaf, fit_closed_loop,
-                          innovation_whiteness, score_at)
+                          innovation_whiteness, score_at, tuned_observer_settings)
 from .lm import LMResult, refine_lm
 from .metrics import euclidean_distance, relative_error, vaf
 from .initial_state import InitialStateObjective
@@ -1291,13 +1291,10 @@ def _predict_closed_loop(parameters: dict, data: SignalTable, settings: FitSetti
     speed = None if data.speed is None else np.asarray(data.speed, dtype=float)
     sensors = {n: np.asarray(getattr(data, n), dtype=float) for n in settings.sensors
                if getattr(data, n, None) is not None}
-    observer = settings.observer or ObserverSettings()
-    if settings.observer_tuning == 'likelihood':
-        # the fit's observer: the same window gives the same rate
-        from .closed_loop import tune_observer
-        observer, _ = tune_observer(settings.vehicle, dt, observer, signals['wheel_angle'],
-                                    signals['curvature'], signals['lateral_error'], speed,
-                                    sensors, int(round(settings.burn_in / dt)))
+    # the fit's observer: the same window gives the same rate
+    observer, _ = tuned_observer_settings(settings, dt, signals['wheel_angle'],
+                                          signals['curvature'], signals['lateral_error'],
+                                          speed, sensors)
     states = VehicleObserver(settings.vehicle, dt, observer).smooth(
         signals['wheel_angle'], signals['curvature'], signals['lateral_error'], speed,
         **sensors)
@@ -1848,13 +1845,9 @@ def pool_score(data: SignalTable, settings: FitSettings, quantities: Mapping,
     floor_variance = (settings.noise_floor * float(np.std(torque))) ** 2
     out = []
     with single_threaded_blas():
-        observer_settings = settings.observer or ObserverSettings()
-        if settings.observer_tuning == 'likelihood':
-            # the observer the pool's fits used: tuned on this window as fit_closed_loop does
-            from .closed_loop import tune_observer
-            observer_settings, _ = tune_observer(settings.vehicle, dt, observer_settings,
-                                                 wheel_angle, curvature, lateral_error, speed,
-                                                 sensors, int(round(settings.burn_in / dt)))
+        # the observer the pool's fits used: tuned on this window as fit_closed_loop does
+        observer_settings, _ = tuned_observer_settings(settings, dt, wheel_angle, curvature,
+                                                       lateral_error, speed, sensors)
         observer = VehicleObserver(settings.vehicle, dt, observer_settings)
         states = observer.smooth(wheel_angle, curvature, lateral_error, speed, **sensors)
         for tail in tails:
