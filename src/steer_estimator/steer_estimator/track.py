@@ -33,6 +33,7 @@ import numpy as np
 from steer_model.io import InputDataError, SignalTable
 from steer_model.parameters import COMBINATION_NAMES, FULL_PARAMETER_NAMES
 
+from .accumulate import CHANGE_TESTS
 from .online import FitOutcome, OnlineConfig, OnlineEstimator
 
 __all__ = ['PROG', 'BASE_COLUMNS', 'QUANTITY_COLUMNS', 'COLUMNS', 'track', 'outcome_rows',
@@ -285,7 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='false-alarm probability of one change test')
     parser.add_argument('--change-consecutive', type=int, default=2,
                         help='consecutive exceedances that announce a change')
-    parser.add_argument('--change-test', choices=('window', 'score'),
+    parser.add_argument('--change-test', choices=CHANGE_TESTS,
                         default=OnlineConfig.change_test,
                         help="what is tested against the pool: each window's fit (window, "
                         "--change-alpha, --change-consecutive) or the score of the newest "
