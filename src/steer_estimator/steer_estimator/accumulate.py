@@ -488,6 +488,17 @@ class AccumulatorConfig:
         False-alarm probability of one score test.
     score_consecutive : int
         Consecutive score exceedances that announce a change.
+    score_min_pool_s : float
+        Seconds of pooled windows' data [s] the stint's windows' pool must
+        hold before the score test speaks; until then (a young pool: after
+        the first window, after a change) windows are tested by their fit,
+        as with ``change_test='window'`` (:attr:`alpha`,
+        :attr:`consecutive`, :attr:`count_unexplained`).  0: the score test
+        from the first pooled window.  A pool of one or two short, weakly
+        determined windows is where the score statistic meets data its
+        point was not estimated from with the least to go on (measured:
+        a false change in a young pool of two 20 s windows; bench/README.md,
+        "The score test's young pools").
     """
 
     forgetting_s: float = 0.0
@@ -506,6 +517,7 @@ class AccumulatorConfig:
     score_tail_s: float = 20.0
     score_alpha: float = 1e-5
     score_consecutive: int = 1
+    score_min_pool_s: float = 60.0
 
     def __post_init__(self):
         forgetting = float(self.forgetting_s)
@@ -539,6 +551,9 @@ class AccumulatorConfig:
         if int(self.score_consecutive) < 1:
             raise ValueError(f'score_consecutive must be at least 1, got '
                              f'{self.score_consecutive!r}')
+        young = float(self.score_min_pool_s)
+        if not (math.isfinite(young) and young >= 0):
+            raise ValueError(f'score_min_pool_s must be 0 or positive, got {young!r}')
 
     @property
     def strong(self) -> float:
@@ -646,6 +661,11 @@ class HopUpdate:
     profile : AccumulatedProfile or None
         The pool after this window (``None``: nothing pooled for the current
         driver yet).
+    test : {'window', 'score', ''}
+        Which test the window had: its fit (``'window'``, also with
+        ``change_test='score'`` while the pool is young,
+        :attr:`AccumulatorConfig.score_min_pool_s`), its score
+        (``'score'``), or none (``''``).
     """
 
     window: Optional[WindowInformation]
@@ -659,6 +679,7 @@ class HopUpdate:
     pooled: bool
     note: str
     profile: Optional[AccumulatedProfile]
+    test: str = ''
 
 
 class _Sums:
@@ -798,6 +819,21 @@ class Accumulator:
         if not all(math.isfinite(v) and v > 0 for v in values.values()):
             return None
         return values, np.nan_to_num(covariance * scale)
+
+    @property
+    def score_speaks(self) -> bool:
+        """Whether the next window is tested by its score (``change_test='score'``).
+
+        True once the stint's pool holds
+        :attr:`AccumulatorConfig.min_windows_for_test` windows and
+        :attr:`AccumulatorConfig.score_min_pool_s` seconds of their data (to
+        1 %: a window's stamps span one sample less than its length); before
+        that, and with ``change_test='window'``, windows are tested by their
+        fit.
+        """
+        return (self.config.change_test == 'score' and self._names is not None
+                and self._windows >= self.config.min_windows_for_test
+                and self._data_s >= (1.0 - _BLOCK_GAP) * float(self.config.score_min_pool_s))
 
     @property
     def block_start_s(self) -> float:
@@ -1076,7 +1112,7 @@ class Accumulator:
         statistic, dof, threshold, p_value = math.nan, 0, math.nan, math.nan
         stable = result is not None and bool(getattr(result, 'stable', False))
         refusal = getattr(result, 'refusal', None) if result is not None else None
-        by_score = self.config.change_test == 'score'
+        by_score = self.score_speaks      # a young pool: the window test (score_min_pool_s)
         unexplained = (self.config.count_unexplained and not by_score and result is not None
                        and reason is not None
                        and not (reason == refusal and refusal.startswith(NOT_DETERMINED_PREFIX)))
@@ -1145,4 +1181,5 @@ class Accumulator:
         elif self._profile is not None and self.config.forgetting:
             self._profile = self._make_profile()
         return HopUpdate(window, tested, statistic, dof, threshold, p_value, exceeded, change,
-                         pooled, note, self._profile)
+                         pooled, note, self._profile,
+                         ('score' if by_score else 'window') if tested else '')

@@ -375,6 +375,11 @@ class OnlineConfig:
         False-alarm probability of one score test.
     score_consecutive : int
         Consecutive score exceedances that announce a driver change.
+    score_min_pool_s : float
+        Seconds of pooled data [s] the stint needs before the score test
+        speaks; until then windows are tested by their fit (``change_alpha``,
+        ``change_consecutive``;
+        :attr:`~steer_estimator.accumulate.AccumulatorConfig.score_min_pool_s`).
     fit_strategy : {'auto', 'warm_start', 'global'}
         Fits after the first: warm-started, global with the last estimate as
         one more start, or auto (global for the closed-loop method).
@@ -430,6 +435,7 @@ class OnlineConfig:
     score_tail_s: float = 20.0
     score_alpha: float = 1e-5
     score_consecutive: int = 1
+    score_min_pool_s: float = 60.0
     engine_options: str = ''
     tolerance_s: float = 0.5
     restart_threshold_s: float = 1.0
@@ -579,7 +585,8 @@ class OnlineConfig:
                                             change_test=str(self.change_test),
                                             score_tail_s=float(self.score_tail_s),
                                             score_alpha=float(self.score_alpha),
-                                            score_consecutive=int(self.score_consecutive))
+                                            score_consecutive=int(self.score_consecutive),
+                                            score_min_pool_s=float(self.score_min_pool_s))
         except ValueError as exc:
             raise ValueError(f'accumulation: {exc}') from None
         return window, settings, strategy == 'warm_start', accumulator
@@ -1381,7 +1388,7 @@ class OnlineEstimator:
         if accumulator.config.change_test != 'score':
             return None
         with self._lock:
-            point = accumulator.score_point()
+            point = accumulator.score_point() if accumulator.score_speaks else None
             settings = self.settings
             reference = self._score_reference
         if point is None or reference is None or settings.method != 'closed-loop':
@@ -1457,14 +1464,19 @@ class OnlineEstimator:
     def _change_text(self, hop: HopUpdate, window: Window, reason: Optional[str]) -> str:
         """Say that a driver change was detected at ``window`` and why."""
         exceeded = bool(hop.dof) and hop.statistic > hop.threshold
-        why = (f'chi2 {hop.statistic:.1f} > {hop.threshold:.1f}, {hop.dof} dof, alpha '
-               f'{self._config.change_alpha:g}' if exceeded
+        by_score = hop.test == 'score'
+        alpha = self._config.score_alpha if by_score else self._config.change_alpha
+        what = 'score chi2' if by_score else 'chi2'
+        why = (f'{what} {hop.statistic:.1f} > {hop.threshold:.1f}, {hop.dof} dof, alpha '
+               f'{alpha:g}' if exceeded
                else f'the pooled driver does not explain it: {reason}')
         strong = self._config.accumulator_config.strong
         if exceeded and hop.p_value < strong:
             rule = f'p = {hop.p_value:.1g} < {strong:g}: at once'
         else:
-            rule = f'{self._config.change_consecutive} in a row'
+            count = (self._config.score_consecutive if by_score
+                     else self._config.change_consecutive)
+            rule = f'{count} in a row'
         return (f'driver change detected at {_seconds(window.end_ns)} s: window '
                 f'{_seconds(window.start_ns)}..{_seconds(window.end_ns)} s is inconsistent '
                 f'with the accumulated profile ({why}; {rule}): {hop.note}')

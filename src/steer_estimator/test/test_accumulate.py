@@ -454,6 +454,10 @@ def test_score_test_config_is_validated():
         AccumulatorConfig(score_consecutive=0)
     with pytest.raises(ValueError, match='score_tail_s'):
         AccumulatorConfig(score_tail_s=-1.0)
+    with pytest.raises(ValueError, match='score_min_pool_s'):
+        AccumulatorConfig(score_min_pool_s=-1.0)
+    with pytest.raises(ValueError, match='score_min_pool_s'):
+        AccumulatorConfig(score_min_pool_s=math.inf)
 
 
 def _pool_quantities(spec, speed):
@@ -544,6 +548,41 @@ def test_the_accumulator_announces_a_change_from_the_score():
     assert not fresh.add(fake_fit(dict(TRUTH, K_p=6.0)), 60.0, 89.99).tested
 
 
+def test_a_young_pool_is_tested_by_the_windows_fits_until_score_min_pool_s():
+    """Until the pool holds score_min_pool_s of data the window rule decides, then the score."""
+    from steer_estimator.closed_loop import NoiseModel, PoolScore
+    names = quantity_names('simplified')
+    information = np.linalg.inv(LOG_COV)
+    far = PoolScore(names, information @ np.log([3.0, 3.0, 0.4, 0.4, 1.0]), information, 1.0,
+                    2000, NoiseModel())
+    rng = np.random.default_rng(8)
+    accumulator = Accumulator(plain_config(change_test='score'))
+    assert accumulator.config.score_min_pool_s == 60.0
+    assert not accumulator.score_speaks
+    feed(accumulator, [fake_fit(rng=rng)])
+    assert not accumulator.score_speaks            # 30 s pooled
+    # a young pool: a loud score is not heard, the window's fit (consistent) passes
+    young = accumulator.add(fake_fit(rng=rng), 30.0, 59.99, score=far)
+    assert young.tested and young.test == 'window' and not young.exceeded and young.pooled
+    assert accumulator.score_speaks                # 60 s pooled (to 1 %)
+    loud = accumulator.add(fake_fit(rng=rng), 60.0, 89.99, score=far)
+    assert loud.test == 'score' and loud.exceeded and loud.change
+    # after the change the new stint is young again: the window rule, two in a row
+    feed(accumulator, [fake_fit(rng=rng)], t0=90.0)
+    assert not accumulator.score_speaks
+    off = [accumulator.add(fake_fit(dict(TRUTH, K_p=4.0)), 120.0 + 30 * k, 149.99 + 30 * k,
+                           score=far) for k in range(2)]       # p ~ 5e-5: not strong
+    assert [h.test for h in off] == ['window', 'window']
+    assert [h.exceeded for h in off] == [True, True] and [h.change for h in off] == [False, True]
+    # score_min_pool_s 0: the score from the first pooled window
+    eager = Accumulator(plain_config(change_test='score', score_min_pool_s=0.0))
+    feed(eager, [fake_fit(rng=rng)])
+    assert eager.score_speaks
+    assert eager.add(fake_fit(rng=rng), 30.0, 59.99, score=far).change
+    # the window rule never asks for a score
+    assert not Accumulator(plain_config()).score_speaks
+
+
 def test_the_online_core_runs_the_score_test():
     """Run the online core with change_test='score': windows tested by their score, a switch found.
 
@@ -568,8 +607,13 @@ def test_the_online_core_runs_the_score_test():
     rows = [r for r in track(drive, config) if r['kind'] == 'accumulated']
     before = [r for r in rows if r['t_end'] < switch]
     tested = [r for r in before if r['dof'] > 0]
-    assert len(tested) >= 4
-    assert all(r['dof'] == 6 and r['statistic'] < r['threshold'] for r in tested)
+    assert len(tested) >= 4 and all(r['statistic'] < r['threshold'] for r in tested)
+    # the score speaks once the pool holds 60 s (score_min_pool_s; the window rule before):
+    # every quantity the pool informs, at alpha 1e-5
+    scored = [r for r in tested if r['t_end'] > 65.0]
+    assert len(scored) >= 2
+    assert all(r['dof'] == 6 and r['threshold'] == pytest.approx(scipy.stats.chi2.ppf(1 - 1e-5, 6))
+               for r in scored)
     assert not any(r['change'] for r in before)
     changes = [r['t_end'] - switch for r in rows if r['change']]
     assert changes and 0 < changes[0] <= 30.0, changes
