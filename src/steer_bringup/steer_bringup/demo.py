@@ -182,10 +182,22 @@ def truth_at(truths: List[dict], t: float) -> Optional[dict]:
     return current
 
 
+#: An accumulated profile's ``start`` after a driver change is the stamp of the last sample
+#: before the new driver's stint (the end of the last window that passed the change test);
+#: its data begin one sample (10 ms at the simulator's 100 Hz) later.
+STINT_SLACK_S = 0.015
+
+
+def _data_start(profile: dict) -> float:
+    """Return the first stamp [s] a profile's data may hold (see :data:`STINT_SLACK_S`)."""
+    slack = STINT_SLACK_S if profile.get('profile_kind') == 'accumulated' else 0.0
+    return profile['start'] + slack
+
+
 def format_row(profile: dict, truths: List[dict], origin: float = 0.0) -> str:
     """Format a table line: time, kind, VAF, each quantity and its error against the truth."""
     truth = truth_at(truths, profile['t'])
-    changed = truth is not None and truth['since'] > profile['start'] + 1e-9
+    changed = truth is not None and truth['since'] > _data_start(profile) + 1e-9
     vaf = [v for v in (profile['vaf_torque'], profile['vaf_wheel_angle']) if math.isfinite(v)]
     cells = []
     for name, (value, std) in profile['quantities'].items():
@@ -779,7 +791,7 @@ def _summary(result: LoopResult, switch_time: float, profiles: Optional[List[dic
     profiles = result.profiles if profiles is None else profiles
     if switch_time > 0:
         phases = [('before the switch', lambda p: p['t'] - origin <= switch_time),
-                  ('after the switch', lambda p: p['start'] - origin >= switch_time)]
+                  ('after the switch', lambda p: _data_start(p) - origin >= switch_time)]
     else:
         phases = [('last profile', lambda p: True)]
     for label, keep in phases:

@@ -111,25 +111,37 @@ of the stint's test statistics was tried and removed: in a young stint a
 change's first exceedances soon made half of its history, and the demo's
 switch was never announced; bench/README.md.)
 
-The score test (:attr:`AccumulatorConfig.change_test` ``'score'``, off by
-default).  Instead of the new window's fit, the closed-loop method's
-residual of its newest :attr:`AccumulatorConfig.score_tail_s` of data is
+The score test (:attr:`AccumulatorConfig.change_test` ``'score'``).
+Instead of the new window's fit, the closed-loop method's residual of its newest :attr:`AccumulatorConfig.score_tail_s` of data is
 evaluated *at the pool* (:meth:`Accumulator.score_point`: the windows'
 pool; the nuisance re-solved, the residual whitened by the pool's noise
 model -- the AR polynomial of the last pooled window's residual at that
 point, kept by the caller), with its gradient ``g`` and information ``I``
 in the log-quantities (:func:`~steer_estimator.closed_loop.score_at`);
-the one-step estimate ``I^-1 g`` is tested against ``I^-1 + C_pool`` over
-every quantity the pool informs (:func:`score_statistic`), and one p-value
-below :attr:`AccumulatorConfig.score_alpha` (1e-5) announces a change.  Nothing
+the one-step estimate ``I^-1 g`` is tested against
+``c I^-1 + C_pool`` over every quantity the pool informs
+(:func:`score_statistic`), and one p-value below
+:attr:`AccumulatorConfig.score_alpha` (1e-4) announces a change.  Nothing
 is fitted, so the fits' heavy tails (an estimate landing somewhere odd) do
 not enter, and the 20 s tail holds only the new driver 20 s after a switch.
-Its statistic is not chi-square either (the pool's noise model is another
-window's): measured on 110 minutes of one driver, p < 1e-3 in 3 % of the
-tests, none below 1e-5 (bench/README.md, "score_test.py", with the detection
-delays).  Re-fitting the AR polynomial to the new residual instead gives a
-well-calibrated but powerless test: another driver's misfit is whitened away.
-A window refused for its VAF is then not counted as unexplained.
+
+Calibration.  Taken at its word (``c = 1``) the score's information is
+optimistic -- the pool's noise model is another window's, and the pool's
+point an estimate: over 1,502 tests of one driver the median p-value was
+0.29 and 3.3 % were below 1e-3.  :attr:`AccumulatorConfig.score_inflation`
+``c = 1.5`` puts that median at 0.50 (flat in the pool's size from 120 s
+on), 2.5 % below 1e-2 and none below 1e-3, so ``score_alpha`` is about the
+per-test false-alarm probability (conservatively in the far tail).  A
+young pool (less than :attr:`AccumulatorConfig.score_min_pool_s`, 60 s, of
+pooled windows: after the first window, after a change) is tested by the
+window rule instead: a pool of one or two short, weakly determined windows
+is where the score met data its point was not made from with too little
+to go on (a false change on a pool of two 20 s windows; bench/README.md,
+"score_test.py", "The score test calibrated").  Re-fitting the AR
+polynomial to the new residual instead gives a well-calibrated but
+powerless test: another driver's misfit is whitened away.  While the
+score test speaks, a window refused for its VAF is not counted as
+unexplained.
 
 A change restarts the pool:
 the new driver's stint is taken to begin at the end of the last window that
@@ -350,7 +362,8 @@ def window_information(result, start_s: float, end_s: float, max_relative_std: f
 
 def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
                     linear: Tuple[str, ...] = ('T_I', 'T_L', 'tau_p'),
-                    max_relative_std: Optional[float] = None) -> Tuple[float, int]:
+                    max_relative_std: Optional[float] = None,
+                    inflation: float = 1.0) -> Tuple[float, int]:
     """Return the score test of new data against a pool, and its degrees of freedom.
 
     ``score`` (:class:`~steer_estimator.closed_loop.PoolScore`) is the score
@@ -361,9 +374,12 @@ def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
     pool's coordinates (``linear`` quantities as values) and tested against
     ``I^-1 + C_pool`` over the quantities the pool informs (and, with
     ``max_relative_std``, the new data's information determines to that):
-    ``delta' (I^-1 + C_pool)^-1 delta``, chi-square with that many degrees
-    of freedom when the pool's driver drove the new data and the noise model
-    is right (measured: heavier tails, bench/README.md, "score_test.py").
+    ``delta' (c I^-1 + C_pool)^-1 delta``, chi-square with that many degrees
+    of freedom when the pool's driver drove the new data and ``c I^-1`` is
+    the one-step estimate's covariance.  With ``c = 1`` (the information
+    taken at its word) one driver's statistics are about 1.5 times too large
+    -- the noise model is another window's and the point an estimate --
+    hence ``inflation`` (bench/README.md, "The score test calibrated").
 
     Parameters
     ----------
@@ -378,6 +394,9 @@ def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
         Test only the quantities the new data determine to this relative
         one-sigma error (``None``: every quantity the pool informs -- what
         :class:`Accumulator` does; measured the more powerful).
+    inflation : float
+        ``c`` [-], the factor on the new data's own covariance ``I^-1``
+        (:attr:`AccumulatorConfig.score_inflation`; 1: none).
 
     Returns
     -------
@@ -399,7 +418,7 @@ def score_statistic(score, values: Dict[str, float], covariance: np.ndarray,
     idx = np.flatnonzero(use)
     if not idx.size:
         return math.nan, 0
-    S = own[np.ix_(idx, idx)] + pool[np.ix_(idx, idx)]
+    S = float(inflation) * own[np.ix_(idx, idx)] + pool[np.ix_(idx, idx)]
     return float(delta[idx] @ np.linalg.solve(S, delta[idx])), int(idx.size)
 
 
@@ -474,7 +493,8 @@ class AccumulatorConfig:
     change_test : {'window', 'score'}
         What a new window is tested with (module docstring, "Change
         detection"): ``'window'`` its fit against the windows' pool (the
-        default); ``'score'`` the score of its newest :attr:`score_tail_s`
+        default here: the score needs a caller that computes it);
+        ``'score'`` the score of its newest :attr:`score_tail_s`
         of data at the windows' pool, no fit (:func:`score_statistic`; the
         caller computes the score, :meth:`Accumulator.score_point`,
         :func:`steer_estimator.estimation.pool_score`).  With ``'score'``
@@ -485,9 +505,18 @@ class AccumulatorConfig:
     score_tail_s : float
         Seconds of the newest data the score is taken over (0: the whole window).
     score_alpha : float
-        False-alarm probability of one score test.
+        False-alarm probability of one score test (with
+        :attr:`score_inflation` calibrated: measured at or below it).
     score_consecutive : int
         Consecutive score exceedances that announce a change.
+    score_inflation : float
+        Factor [-] on the new data's own covariance ``I^-1`` in the score
+        test (:func:`score_statistic`): the score's information is
+        optimistic (the new data are whitened by another window's noise
+        model, at a point that is itself an estimate).  1.5, measured: it
+        puts the median p-value of one driver's 1,502 score tests at 0.50
+        (at 1: 0.29, p < 1e-3 in 3.3 % of them; at 1.5: p < 1e-2 in 2.5 %,
+        none below 1e-3; bench/README.md, "The score test calibrated").
     score_min_pool_s : float
         Seconds of pooled windows' data [s] the stint's windows' pool must
         hold before the score test speaks; until then (a young pool: after
@@ -515,8 +544,9 @@ class AccumulatorConfig:
     block_s: float = 0.0
     change_test: str = 'window'
     score_tail_s: float = 20.0
-    score_alpha: float = 1e-5
+    score_alpha: float = 1e-4
     score_consecutive: int = 1
+    score_inflation: float = 1.5
     score_min_pool_s: float = 60.0
 
     def __post_init__(self):
@@ -551,6 +581,9 @@ class AccumulatorConfig:
         if int(self.score_consecutive) < 1:
             raise ValueError(f'score_consecutive must be at least 1, got '
                              f'{self.score_consecutive!r}')
+        inflation = float(self.score_inflation)
+        if not (math.isfinite(inflation) and inflation > 0):
+            raise ValueError(f'score_inflation must be positive, got {inflation!r}')
         young = float(self.score_min_pool_s)
         if not (math.isfinite(young) and young >= 0):
             raise ValueError(f'score_min_pool_s must be 0 or positive, got {young!r}')
@@ -1047,7 +1080,8 @@ class Accumulator:
         values, covariance = point
         if tuple(score.names) != tuple(self._names):
             return math.nan, 0, math.nan, math.nan
-        statistic, dof = score_statistic(score, values, covariance, tuple(self.config.linear))
+        statistic, dof = score_statistic(score, values, covariance, tuple(self.config.linear),
+                                         inflation=float(self.config.score_inflation))
         if not dof or not math.isfinite(statistic):
             return math.nan, 0, math.nan, math.nan
         return (statistic, dof) + _chi2_threshold_and_p(statistic, dof, self.config.score_alpha)

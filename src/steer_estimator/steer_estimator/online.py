@@ -375,6 +375,10 @@ class OnlineConfig:
         False-alarm probability of one score test.
     score_consecutive : int
         Consecutive score exceedances that announce a driver change.
+    score_inflation : float
+        Factor [-] on the new data's own covariance in the score test
+        (:attr:`~steer_estimator.accumulate.AccumulatorConfig.score_inflation`:
+        1.5 calibrates one driver's statistics to chi-square).
     score_min_pool_s : float
         Seconds of pooled data [s] the stint needs before the score test
         speaks; until then windows are tested by their fit (``change_alpha``,
@@ -433,8 +437,9 @@ class OnlineConfig:
     block_s: float = 240.0
     change_test: str = 'window'
     score_tail_s: float = 20.0
-    score_alpha: float = 1e-5
+    score_alpha: float = 1e-4
     score_consecutive: int = 1
+    score_inflation: float = 1.5
     score_min_pool_s: float = 60.0
     engine_options: str = ''
     tolerance_s: float = 0.5
@@ -586,6 +591,7 @@ class OnlineConfig:
                                             score_tail_s=float(self.score_tail_s),
                                             score_alpha=float(self.score_alpha),
                                             score_consecutive=int(self.score_consecutive),
+                                            score_inflation=float(self.score_inflation),
                                             score_min_pool_s=float(self.score_min_pool_s))
         except ValueError as exc:
             raise ValueError(f'accumulation: {exc}') from None

@@ -458,6 +458,32 @@ def test_score_test_config_is_validated():
         AccumulatorConfig(score_min_pool_s=-1.0)
     with pytest.raises(ValueError, match='score_min_pool_s'):
         AccumulatorConfig(score_min_pool_s=math.inf)
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match='score_inflation'):
+            AccumulatorConfig(score_inflation=bad)
+
+
+def test_the_score_inflation_scales_the_new_data_s_own_covariance():
+    """delta' (c I^-1 + C_pool)^-1 delta: with no pool 1/c of the plain statistic, with one less."""
+    from steer_estimator.accumulate import score_statistic
+    from steer_estimator.closed_loop import NoiseModel, PoolScore
+    names = quantity_names('simplified')
+    information = np.linalg.inv(LOG_COV)
+    shift = 2.0 * RELATIVE
+    score = PoolScore(names, information @ shift, information, 1.0, 2000, NoiseModel())
+    values = dict(TRUTH)
+    plain, dof = score_statistic(score, values, np.diag(np.full(5, 1e-300)), ())
+    assert dof == 5 and plain == pytest.approx(shift @ information @ shift, rel=1e-9)
+    inflated, _ = score_statistic(score, values, np.diag(np.full(5, 1e-300)), (), inflation=1.5)
+    assert inflated == pytest.approx(plain / 1.5, rel=1e-9)
+    pool = 0.5 * LOG_COV
+    a, _ = score_statistic(score, values, pool, ())
+    b, _ = score_statistic(score, values, pool, (), inflation=1.5)
+    assert a == pytest.approx(shift @ np.linalg.solve(LOG_COV + pool, shift), rel=1e-9)
+    assert b == pytest.approx(shift @ np.linalg.solve(1.5 * LOG_COV + pool, shift), rel=1e-9)
+    assert b < min(a, plain / 1.5) and a < plain
+    # the accumulator uses its config's inflation (1.5 by default)
+    assert AccumulatorConfig().score_inflation == 1.5
 
 
 def _pool_quantities(spec, speed):
@@ -609,10 +635,10 @@ def test_the_online_core_runs_the_score_test():
     tested = [r for r in before if r['dof'] > 0]
     assert len(tested) >= 4 and all(r['statistic'] < r['threshold'] for r in tested)
     # the score speaks once the pool holds 60 s (score_min_pool_s; the window rule before):
-    # every quantity the pool informs, at alpha 1e-5
+    # every quantity the pool informs, at score_alpha
     scored = [r for r in tested if r['t_end'] > 65.0]
     assert len(scored) >= 2
-    assert all(r['dof'] == 6 and r['threshold'] == pytest.approx(scipy.stats.chi2.ppf(1 - 1e-5, 6))
+    assert all(r['dof'] == 6 and r['threshold'] == pytest.approx(scipy.stats.chi2.ppf(1 - 1e-4, 6))
                for r in scored)
     assert not any(r['change'] for r in before)
     changes = [r['t_end'] - switch for r in rows if r['change']]
