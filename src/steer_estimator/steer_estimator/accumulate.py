@@ -111,19 +111,19 @@ of the stint's test statistics was tried and removed: in a young stint a
 change's first exceedances soon made half of its history, and the demo's
 switch was never announced; bench/README.md.)
 
-The score test (:attr:`AccumulatorConfig.change_test` ``'score'``).
-Instead of the new window's fit, the closed-loop method's residual of its newest :attr:`AccumulatorConfig.score_tail_s` of data is
-evaluated *at the pool* (:meth:`Accumulator.score_point`: the windows'
-pool; the nuisance re-solved, the residual whitened by the pool's noise
-model -- the AR polynomial of the last pooled window's residual at that
-point, kept by the caller), with its gradient ``g`` and information ``I``
-in the log-quantities (:func:`~steer_estimator.closed_loop.score_at`);
-the one-step estimate ``I^-1 g`` is tested against
-``c I^-1 + C_pool`` over every quantity the pool informs
-(:func:`score_statistic`), and one p-value below
-:attr:`AccumulatorConfig.score_alpha` (1e-4) announces a change.  Nothing
-is fitted, so the fits' heavy tails (an estimate landing somewhere odd) do
-not enter, and the 20 s tail holds only the new driver 20 s after a switch.
+The score test (:attr:`AccumulatorConfig.change_test` ``'score'``). Instead of
+the new window's fit, the closed-loop method's residual of its newest
+:attr:`AccumulatorConfig.score_tail_s` of data is evaluated *at the pool*
+(:meth:`Accumulator.score_point`: the windows' pool; the nuisance re-solved,
+the residual whitened by the pool's noise model -- the AR polynomial of the
+last pooled window's residual at that point, kept by the caller), with its
+gradient ``g`` and information ``I`` in the log-quantities
+(:func:`~steer_estimator.closed_loop.score_at`); the one-step estimate
+``I^-1 g`` is tested against ``c I^-1 + C_pool`` over every quantity the pool
+informs (:func:`score_statistic`), and one p-value below
+:attr:`AccumulatorConfig.score_alpha` (1e-4) announces a change. Nothing is
+fitted, so the fits' heavy tails (an estimate landing somewhere odd) do not
+enter, and the 20 s tail holds only the new driver 20 s after a switch.
 
 Calibration.  Taken at its word (``c = 1``) the score's information is
 optimistic -- the pool's noise model is another window's, and the pool's

@@ -464,7 +464,7 @@ def test_score_test_config_is_validated():
 
 
 def test_the_score_inflation_scales_the_new_data_s_own_covariance():
-    """delta' (c I^-1 + C_pool)^-1 delta: with no pool 1/c of the plain statistic, with one less."""
+    """The statistic delta' (c I^-1 + C_pool)^-1 delta: 1/c of the plain one without a pool."""
     from steer_estimator.accumulate import score_statistic
     from steer_estimator.closed_loop import NoiseModel, PoolScore
     names = quantity_names('simplified')
