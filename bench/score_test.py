@@ -25,8 +25,15 @@ Two steps:
             one Jacobian per window) and prints the detections, false changes and the
             null distribution beside the committed rule's.
 
+``calibrate`` reads ``replay``'s caches (the scores with the pool's noise model) and
+            prints the null of the statistic with the new data's own covariance
+            inflated by ``c`` (``AccumulatorConfig.score_inflation``), the ``c``
+            that puts one driver's median p-value at 0.5, and the rules
+            (``c``, alpha, exceedances in a row, ``score_min_pool_s``) replayed.
+
     .venv/bin/python bench/score_test.py record --seed 19 --out /tmp/s19.jsonl --tables /tmp/s19
     .venv/bin/python bench/score_test.py replay /tmp/s19.jsonl /tmp/s29.jsonl
+    .venv/bin/python bench/score_test.py calibrate /tmp/s19.jsonl --seamless /tmp/q19.jsonl
 """
 
 import argparse
@@ -270,11 +277,18 @@ def main():
     rep.add_argument('--control', action='store_true',
                      help='also score a control per switch drive: its first half, then the '
                           'same driver again after the same kind of seam')
+    cal = sub.add_parser('calibrate')
+    cal.add_argument('files', nargs='+', help='record files (one driver; switch drives: '
+                                              'their first halves), replayed before')
+    cal.add_argument('--seamless', nargs='*', default=[],
+                     help='seamless files (replayed before): switch delays and first halves')
     args = parser.parse_args()
     if args.command == 'record':
         record(args)
     elif args.command == 'seamless':
         seamless(args)
+    elif args.command == 'calibrate':
+        calibrate_main(args)
     else:
         replay_main(args)
 
@@ -700,6 +714,143 @@ def report(drives):
                 print(f'| {kind} tail {tail or 30:g} {options or ""}, alpha {alpha:g}, '
                       f'{consecutive} | {false} | {", ".join(str(x) for x in delays)} | '
                       f'{within} of {len(delays)} | {len(seams)} ({", ".join(map(str, seams))}) |')
+
+
+def _inflated(item, inflation, tail=20.0):
+    """Return (statistic, dof) of a window's score at the windows' pool (noise: the pool's).
+
+    ``delta' (c I^-1 + C_pool)^-1 delta`` over every quantity the pool informs, as
+    :func:`steer_estimator.accumulate.score_statistic` with ``inflation = c``.
+    """
+    if 'F' not in item:
+        return math.nan, 0
+    score = item['F']['tails'][TAILS.index(tail)]
+    if score is None:
+        return math.nan, 0
+    values = np.array(item['F']['values'])
+    g, info = np.array(score['g']), np.array(score['I'])
+    inverse = np.linalg.pinv(0.5 * (info + info.T), rcond=1e-10, hermitian=True)
+    unit = np.array([v if n in LINEAR else 1.0 for n, v in zip(NAMES, values)])
+    delta = unit * (inverse @ g)
+    own = inverse * np.outer(unit, unit)
+    pool = np.array(item['F']['pool']['C'])
+    idx = np.flatnonzero((np.diag(pool) > 0) & np.isfinite(delta))
+    if not idx.size:
+        return math.nan, 0
+    S = inflation * own[np.ix_(idx, idx)] + pool[np.ix_(idx, idx)]
+    return float(delta[idx] @ np.linalg.solve(S, delta[idx])), int(idx.size)
+
+
+def _calibration_drives(paths):
+    """Return the drives of record/seamless files with their cached fixed-noise scores."""
+    drives = []
+    for path in paths:
+        cache = path + '.fixed.json'
+        if not os.path.exists(cache):
+            raise SystemExit(f'{cache} missing: run `score_test.py replay {path}` first')
+        for drive, items in zip(_load(path), json.load(open(cache))):
+            for item in items:
+                if 'W' in item:
+                    item['F'] = item.pop('W')
+            drive['scores'] = items
+            drives.append(drive)
+    return drives
+
+
+def _null_tests(drives, inflation, low_s=60.0, high_s=math.inf):
+    """Return the p-values of one driver's windows whose pool held [low_s, high_s) seconds."""
+    import scipy.stats
+    out = []
+    for drive in drives:
+        switch = drive.get('switch_t', math.inf)
+        for entry, item in zip(drive['windows'], drive['scores']):
+            pool = entry.get('wpool')
+            held = 0.0 if pool is None else 30.0 * pool['windows']
+            if entry['end'] >= switch or not 0.99 * low_s <= held < 0.99 * high_s:
+                continue
+            statistic, dof = _inflated(item, inflation)
+            if dof:
+                out.append(float(scipy.stats.chi2.sf(statistic, dof)))
+    return np.array(out)
+
+
+def _hybrid_rule(drive, inflation, alpha, consecutive, young_s, strong=1e-8):
+    """Return (false changes before the switch, delay after it or None) of a score rule.
+
+    While the pool holds less than ``young_s`` of windows the committed window rule's
+    own test (the drive's recorded rows: exceeded or not, two in a row) decides, as
+    ``AccumulatorConfig.score_min_pool_s`` does online; from then on the score.
+    """
+    import scipy.stats
+    switch = drive.get('switch_t', math.inf)
+    rows = [x for x in drive['rows'] if x['kind'] == 'accumulated']
+    run, false, delay = 0, 0, None
+    for k, (entry, item) in enumerate(zip(drive['windows'], drive['scores'])):
+        pool = entry.get('wpool')
+        held = 0.0 if pool is None else 30.0 * pool['windows']
+        if held < 0.99 * young_s:
+            row = rows[k] if k < len(rows) else None
+            if row is None or not (math.isfinite(row['statistic'])
+                                   and math.isfinite(row['threshold'])):
+                continue
+            exceeded, need, at_once = row['statistic'] > row['threshold'], 2, False
+        else:
+            statistic, dof = _inflated(item, inflation)
+            if not dof:
+                continue
+            p = float(scipy.stats.chi2.sf(statistic, dof))
+            exceeded, need, at_once = p < alpha, consecutive, p < strong
+        if not exceeded:
+            run = 0
+            continue
+        run += 1
+        if run >= need or at_once:
+            run = 0
+            if entry['end'] < switch:
+                false += 1
+            elif delay is None:
+                delay = round(entry['end'] - switch)
+    return false, delay
+
+
+def calibrate_main(args):
+    """Print the inflated statistic's null, the calibrating ``c`` and the rules replayed."""
+    import scipy.optimize
+    nulls = _calibration_drives(args.files)
+    seams = _calibration_drives(args.seamless)
+    minutes = sum((d['windows'][-1]['end'] if d['type'] == 'one' else d['switch_t']) / 60
+                  for d in nulls + seams)
+    c_half = scipy.optimize.brentq(
+        lambda c: np.median(_null_tests(nulls + seams, c)) - 0.5, 1.0, 4.0)
+    print(f'{len(nulls)} recorded drives, {len(seams)} seamless; {minutes:.0f} min of one '
+          f'driver; c with median p 0.5 (pools >= 60 s): {c_half:.3f}')
+    print('\n| c | pool [s] | tests | median p | p < 1e-2 | p < 1e-3 | p < 1e-4 | smallest p |')
+    print('|---|---|---|---|---|---|---|---|')
+    for c in (1.0, 1.3, 1.5, 2.0):
+        for low, high in ((60.0, math.inf), (60.0, 120.0), (120.0, 180.0), (180.0, 240.0),
+                          (240.0, math.inf)):
+            p = _null_tests(nulls + seams, c, low, high)
+            if not p.size:
+                continue
+            print(f'| {c:g} | {low:.0f}-{high:.0f} | {p.size} | {np.median(p):.2f} | '
+                  f'{np.mean(p < 1e-2):.3f} | {np.mean(p < 1e-3):.4f} | {int(np.sum(p < 1e-4))} | '
+                  f'{p.min():.1e} |')
+    print('\n| c | alpha | in a row | score_min_pool_s | false changes | seamless delays [s] '
+          '| within 20 s |')
+    print('|---|---|---|---|---|---|---|')
+    for c in (1.0, 1.5, 2.0):
+        for alpha in (1e-5, 1e-4, 1e-3):
+            for consecutive in (1, 2):
+                for young in (0.0, 60.0):
+                    false, delays = 0, []
+                    for drive in nulls + seams:
+                        f, delay = _hybrid_rule(drive, c, alpha, consecutive, young)
+                        false += f
+                        if drive in seams:
+                            delays.append(delay)
+                    within = sum(1 for x in delays if x is not None and x <= 20)
+                    print(f'| {c:g} | {alpha:g} | {consecutive} | {young:g} | {false} | '
+                          f'{", ".join(str(x) for x in delays)} | {within} of {len(delays)} |')
 
 
 if __name__ == '__main__':
