@@ -148,7 +148,9 @@ def run(args):
     from steer_estimator.online import OnlineConfig
     from steer_estimator.track import track
     recorder = WindowRecorder() if args.windows else None
-    config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s, block_s=args.block_s)
+    config = OnlineConfig(window_s=args.window_s, hop_s=args.hop_s, block_s=args.block_s,
+                          change_test=getattr(args, 'change_test', None)
+                          or OnlineConfig.change_test)
     only = None if not args.only else {int(i) for i in args.only.split(',')}
     rng = np.random.default_rng(args.seed)
     with open(args.out, 'a') as handle:
@@ -323,6 +325,9 @@ def main():
     parser.add_argument('--block-s', type=float, default=240.0,
                         help='OnlineConfig.block_s: refit blocks of up to this many seconds '
                              '(0: off; default 240, its default)')
+    parser.add_argument('--change-test', default=None, choices=('window', 'score'),
+                        help="OnlineConfig.change_test (default: OnlineConfig's; the numbers "
+                             "in bench/README.md before 2026-12-22 are the window rule's)")
     parser.add_argument('--only', default='', metavar='I,J,...',
                         help='simulate all one-driver drives but track only these (the same '
                              'drives as a full run)')

@@ -214,7 +214,8 @@ _PARAMETERS = {
     'change_test': (_D.change_test,
                     'what a driver-change test tests against the accumulated profile: '
                     'window (each window\'s fit, change_alpha, change_consecutive) or score '
-                    '(the newest 20 s of data at the pooled profile, no fit, alpha 1e-5)',
+                    '(the newest 20 s of data at the pooled profile, no fit, alpha 1e-4; '
+                    'the window test while the pool holds less than 60 s)',
                     {'additional_constraints': 'window or score'}, True),
     'engine_options': (_D.engine_options,
                        'further FitSettings of the engine as key=value pairs separated '

@@ -290,7 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
                         default=OnlineConfig.change_test,
                         help="what is tested against the pool: each window's fit (window, "
                         "--change-alpha, --change-consecutive) or the score of the newest "
-                        "20 s at the pooled profile (score: no fit, alpha 1e-5; "
+                        "20 s at the pooled profile (score: no fit, alpha 1e-4, the window "
+                        "test while the pool holds less than 60 s; "
                         "bench/README.md, score_test.py) (default: %(default)s)")
     parser.add_argument('--min-vaf', type=float, default=50.0,
                         help='publish a window only from this VAF [%%]')
