@@ -36,7 +36,9 @@ def recorded_switch_drive():
                         columns.pop('lateral_error'), columns.pop('torque'),
                         columns.pop('wheel_angle'), **columns)
     original = Accumulator.add
-    config = OnlineConfig(window_s=20.0, hop_s=5.0, population=20, generations=3, block_s=0.0)
+    # the window rule, which change_rules.py replays (OnlineConfig's default is the score test)
+    config = OnlineConfig(window_s=20.0, hop_s=5.0, population=20, generations=3, block_s=0.0,
+                          change_test='window')
     with mc.WindowRecorder() as recorder:
         rows = track(drive, config)
         windows = recorder.take()

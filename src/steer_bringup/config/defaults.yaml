@@ -23,7 +23,7 @@ estimator:
     forgetting_s: 0.0             # its forgetting time constant [s]; 0 = none
     change_alpha: 0.001           # false-alarm probability of one driver-change test
     change_consecutive: 2         # inconsistent windows in a row that announce a change
-    change_test: window           # or score: the newest 20 s at the pooled profile (no fit)
+    change_test: score            # the newest 20 s at the pooled profile, no fit (or window: each window's fit)
     block_s: 240.0                # pooled windows refitted as blocks of up to this [s]; 0 = off
     engine_options: ''            # further engine settings key=value,...
     tolerance_s: 0.5

@@ -111,7 +111,8 @@ of the stint's test statistics was tried and removed: in a young stint a
 change's first exceedances soon made half of its history, and the demo's
 switch was never announced; bench/README.md.)
 
-The score test (:attr:`AccumulatorConfig.change_test` ``'score'``). Instead of
+The score test (:attr:`AccumulatorConfig.change_test` ``'score'``; the online
+core's default, :attr:`~steer_estimator.online.OnlineConfig.change_test`). Instead of
 the new window's fit, the closed-loop method's residual of its newest
 :attr:`AccumulatorConfig.score_tail_s` of data is evaluated *at the pool*
 (:meth:`Accumulator.score_point`: the windows' pool; the nuisance re-solved,

@@ -360,15 +360,18 @@ class OnlineConfig:
     change_test : {'window', 'score'}
         With :attr:`accumulate`: how a new window is tested against the
         pool (:attr:`~steer_estimator.accumulate.AccumulatorConfig.change_test`):
-        ``'window'`` (the default) its fit; ``'score'`` the score of its
-        newest :attr:`score_tail_s` of data at the windows' pool, no fit
+        ``'score'`` (the default) the score of its newest
+        :attr:`score_tail_s` of data at the windows' pool, no fit
         (:func:`steer_estimator.estimation.pool_score`: two observer runs and
         one Jacobian per hop, about 16 ms), at :attr:`score_alpha` and
-        :attr:`score_consecutive`.  Measured on simulated switches (no seam):
-        11 of 12 announced within 20 s against 5 of 12, no false change over
-        110 minutes of one driver online; off by default because its
-        statistic is not chi-square and a transient the pool cannot explain
-        counts as a change (bench/README.md, "score_test.py").
+        :attr:`score_consecutive`, its own covariance inflated by
+        :attr:`score_inflation`, once the pool holds :attr:`score_min_pool_s`
+        (the window test before); ``'window'`` its fit.  Measured on
+        simulated switches (no seam): 19 of 20 announced within 20 s against
+        7 of 20 by the window test, no false change over 80 minutes of one
+        driver and 50 minutes of switch drives' first halves online; a
+        transient the pool cannot explain counts as a change (bench/README.md,
+        "The score test calibrated").
     score_tail_s : float
         Seconds of the newest data the score test reads (0: the whole window).
     score_alpha : float
@@ -435,7 +438,7 @@ class OnlineConfig:
     change_alpha: float = 1e-3
     change_consecutive: int = 2
     block_s: float = 240.0
-    change_test: str = 'window'
+    change_test: str = 'score'
     score_tail_s: float = 20.0
     score_alpha: float = 1e-4
     score_consecutive: int = 1
