@@ -559,12 +559,11 @@ def cramer_rao_bound(data, truth, settings=None,
     speed = getattr(data, 'speed', None)
     if near_angle is None:
         observer = settings.observer or ObserverSettings()
-        if settings.observer_tuning == 'likelihood':
-            # as in a fit: the side-force prior chosen by the filter's likelihood
-            from steer_estimator.closed_loop import tune_observer
-            observer, _ = tune_observer(settings.vehicle, data.dt, observer, data.wheel_angle,
-                                        data.curvature, data.lateral_error, speed, None,
-                                        int(round(settings.burn_in / data.dt)))
+        if settings.observer_tuning != 'none':
+            # as in a fit: the observer chosen by the filter's likelihood
+            from steer_estimator.closed_loop import tuned_observer_settings
+            observer, _ = tuned_observer_settings(settings, data.dt, data.wheel_angle,
+                                                  data.curvature, data.lateral_error, speed)
         near_angle = VehicleObserver(settings.vehicle, data.dt, observer).smooth(
             data.wheel_angle, data.curvature, data.lateral_error, speed).near_angle
     window = DriverWindow(data.curvature, np.asarray(near_angle, dtype=float), data.wheel_angle,
