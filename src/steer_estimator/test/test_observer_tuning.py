@@ -190,3 +190,57 @@ def test_the_online_estimator_has_an_observer_tuning_parameter():
     assert 'observer_tuning' not in ENGINE_OPTION_FIELDS      # a parameter of its own
     with pytest.raises(ValueError, match='observer_tuning'):
         OnlineConfig(observer_tuning='magic')
+
+
+def _compact_drive(seed, wind_lever_arm):
+    # a random driver of the compact car at 20 m/s, 10 % remnant, 1.2 kN gusts, with
+    # 1 cm of lateral-error and 1 mrad of wheel-angle noise (bench/accuracy_sensors.py)
+    from steer_model.datasets import random_driver
+    from steer_model.vehicles import load_vehicle
+    compact = load_vehicle('compact-hatchback').parameters
+    driver = random_driver(np.random.default_rng([seed, 18]), compact, speeds=(10.0, 30.0))
+    run, _ = remnant_drive(driver, 0.1, 1200.0, 'mixed-road', duration=60.0, seed=seed,
+                           vehicle=compact, wind_lever_arm=wind_lever_arm, speed=20.0,
+                           sensors=True)
+    rng = np.random.default_rng([seed, 19])
+    run = run.replace(lateral_error=run.lateral_error + 0.01 * rng.standard_normal(len(run)),
+                      wheel_angle=run.wheel_angle + 1e-3 * rng.standard_normal(len(run)))
+    return run, compact
+
+
+def test_the_likelihood_sees_a_yaw_moment_the_lateral_error_cannot_place():
+    # 'likelihood-select': gusts 0.3 m ahead of the centre of gravity give the yaw-moment
+    # state a log-likelihood gain of 24-34 (measured, 10 drives), so the untuned prior is
+    # kept; the same gusts at the centre of gravity give -15..+10, so the rate is tuned
+    from steer_estimator.closed_loop import MOMENT_EVIDENCE, tuned_observer_settings
+    choices = {}
+    for arm in (0.3, 0.0):
+        run, compact = _compact_drive(0, arm)
+        settings = FitSettings(vehicle=compact, observer_tuning='likelihood-select')
+        observer, info = tuned_observer_settings(settings, 0.01, run.wheel_angle,
+                                                 run.curvature, run.lateral_error)
+        choices[arm] = info['selected']
+        if arm:
+            assert info['yaw_moment_evidence'] > 2 * MOMENT_EVIDENCE, info
+            assert observer == ObserverSettings()          # the untuned prior
+            assert info['lateral_force_rate_std'] == ObserverSettings.lateral_force_rate_std
+        else:
+            assert info['yaw_moment_evidence'] < MOMENT_EVIDENCE / 2, info
+            assert observer.lateral_force_rate_std < 3000.0
+            assert observer.yaw_moment_model == 'auto'     # no moment state in the fit
+        # with a yaw rate fused the moment is a state already: tuned, nothing to select
+        sensed, sensed_info = tuned_observer_settings(
+            settings, 0.01, run.wheel_angle, run.curvature, run.lateral_error,
+            sensors={'yaw_rate': run.yaw_rate})
+        assert 'selected' not in sensed_info and sensed.lateral_force_rate_std < 3000.0
+    assert choices == {0.3: 'prior', 0.0: 'tuned'}
+
+
+def test_a_window_judged_to_hold_a_yaw_moment_is_fitted_as_without_tuning():
+    run, compact = _compact_drive(0, 0.3)
+    common = dict(vehicle=compact, observer_draws=0, sensors=())     # the thesis's signals
+    selected = fit(run, FitSettings(observer_tuning='likelihood-select', **common))
+    plain = fit(run, FitSettings(observer_tuning='none', **common))
+    assert selected.observer_tuning['selected'] == 'prior'
+    assert selected.to_json_dict()['observer_tuning']['selected'] == 'prior'
+    assert selected.parameters == pytest.approx(plain.parameters, rel=1e-9)
