@@ -83,7 +83,7 @@ def run_case(case):
         clean, truth = remnant_drive(
             driver, share, GUSTS, 'mixed-road-speed' if varying else 'mixed-road',
             duration=case['duration'], seed=seed, vehicle=vehicle,
-            wind_lever_arm=WIND_LEVER_ARM, speed=None if varying else CONSTANT_SPEED,
+            wind_lever_arm=case.get('wind_lever_arm', WIND_LEVER_ARM), speed=None if varying else CONSTANT_SPEED,
             sensors=True)
         if clean.speed is None:
             clean = clean.replace(speed=np.full(len(clean), CONSTANT_SPEED))
@@ -233,6 +233,9 @@ def main(argv=None) -> int:
                         help='constant (20 m/s) and/or varying (10-30 m/s)')
     parser.add_argument('--duration', type=float, default=60.0, help='drive length [s]')
     parser.add_argument('--vehicle', default='compact-hatchback', help='vehicle name or file')
+    parser.add_argument('--wind-lever-arm', type=float, default=WIND_LEVER_ARM, metavar='M',
+                        help='where the gusts act, ahead of the centre of gravity [m] (default '
+                        f'{WIND_LEVER_ARM}; 0: at the centre of gravity, no yaw moment)')
     parser.add_argument('--no-noise', action='store_true',
                         help='noise-free sensors (what the sensor noise costs, by difference)')
     parser.add_argument('--fit-option', action='append', default=[], metavar='KEY=VALUE',
@@ -274,7 +277,8 @@ def main(argv=None) -> int:
         except ValueError:
             options[key.strip()] = value
     cases = [dict(seed=seed, share=share, speed=speed, duration=args.duration,
-                  vehicle=args.vehicle, noise=not args.no_noise, fit_options=options)
+                  vehicle=args.vehicle, noise=not args.no_noise, fit_options=options,
+                  wind_lever_arm=args.wind_lever_arm)
              for speed in speeds for share in shares for seed in range(args.drives)]
     start = time.perf_counter()
     rows = []

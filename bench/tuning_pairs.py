@@ -3,7 +3,7 @@ r"""Paired comparison of two ``accuracy_sensors.py`` runs (issue 18, observer tu
 
 Both runs must have fitted the same drives (the same ``--drives``,
 ``--shares``, ``--speeds``), e.g. with ``--fit-option observer_tuning=none``
-and ``--fit-option observer_tuning=likelihood-moment``.  Every fit is scored
+and ``--fit-option observer_tuning=likelihood``.  Every fit is scored
 (published or not), per (speed, sensor set) and quantity (G*K_p, G*K_c,
 K_t, T_I, T_L): the mean signed ``log(estimate/truth)/bound``, the median
 ``|e|/bound``, the median stated sigma over the bound, the 2-sigma coverage,

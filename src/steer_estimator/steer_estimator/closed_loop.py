@@ -101,7 +101,6 @@ __all__ = [
     'closed_loop_vaf',
     'tune_observer',
     'tuned_observer_settings',
-    'TUNING_YAW_MOMENT_STD',
     'MOMENT_EVIDENCE',
     'FORCE_RATE_GRID',
     'PoolScore',
@@ -1440,19 +1439,14 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
                  log_likelihood=values.tolist()))
 
 
-#: Stationary standard deviation [N m] of the small yaw-moment state that
-#: ``observer_tuning='likelihood-moment'`` adds to the tuned observer when no yaw
-#: sensor is fused (with the lateral error alone).  Not tuned: the likelihood cannot
-#: tell an unseen yaw moment from a side force (it prefers 300 N m and a side force of
-#: 30 N/sqrt(s) on gusts ahead of the centre of gravity, which misplaces the near-point
-#: angle), but a small moment state keeps the tuned filter from the failures a
-#: five-state model with a slow force has there (bench/README.md, "Observer tuning
-#: with a yaw moment it cannot see").
-TUNING_YAW_MOMENT_STD = 30.0
-#: ``observer_tuning='likelihood-select'``: the log-likelihood gain [log-units] a
-#: yaw-moment state (``ObserverSettings.yaw_moment_std``) must bring over the tuned
-#: five-state model for the window to be judged to hold a yaw moment the lateral
-#: error alone cannot place (the untuned prior is then kept).
+#: ``observer_tuning='likelihood'`` without a yaw sensor: the log-likelihood gain
+#: [log-units] that a yaw-moment state (``ObserverSettings.yaw_moment_std``, with the
+#: tuned rate) must bring over the tuned five-state model for the window to be judged
+#: to hold a yaw moment the lateral error alone cannot place; the untuned observer is
+#: then kept.  Measured (bench/README.md, "Observer tuning with a yaw moment it cannot
+#: see"): 1.2 kN gusts 0.3 m ahead of the centre of gravity give +24 to +34 on the
+#: compact car with 1 cm of lateral-error noise, the same gusts at the centre of gravity
+#: -15 to +10 there and below 10 on every noisy thesis-car drive.
 MOMENT_EVIDENCE = 10.0
 
 
@@ -1467,57 +1461,53 @@ def tuned_observer_settings(settings, dt: float, wheel_angle, curvature, lateral
     """Return the observer settings of a window, and what tuning chose (or ``None``).
 
     ``settings.observer`` (its defaults when ``None``), with the side-force
-    rate chosen on this window by :func:`tune_observer` as
-    ``settings.observer_tuning`` says (the burn-in left out of the
-    likelihood): the one place the fit, its prediction and the score test
+    rate chosen on this window by :func:`tune_observer` when
+    ``settings.observer_tuning`` is ``'likelihood'`` (the burn-in left out of
+    the likelihood): the one place the fit, its prediction and the score test
     take their observer from, so that the same window gets the same one.
 
-    - ``'likelihood'``: the rate of ``settings.observer``'s model.
-    - ``'likelihood-moment'``: where that model has no yaw-moment state (no
-      yaw rate or heading fused, ``yaw_moment_model='auto'``), the tuned
-      observer gets one of :data:`TUNING_YAW_MOMENT_STD`; otherwise as
-      ``'likelihood'``.
-    - ``'likelihood-select'``: where that model has no yaw-moment state, the
-      rate is tuned with and without one (``yaw_moment_std`` of
-      ``settings.observer``); a gain of more than :data:`MOMENT_EVIDENCE` in
-      log-likelihood for the moment keeps the untuned observer (its fast
-      side-force prior absorbs part of a yaw moment it cannot place),
-      otherwise the tuned five-state one.  ``info['yaw_moment_evidence']``
-      holds the gain, ``info['selected']`` ``'tuned'`` or ``'prior'``.
+    Where the observer's model has no yaw-moment state (no yaw rate or
+    heading fused, ``yaw_moment_model='auto'``), the rate is tuned with one
+    too (``yaw_moment_std`` of the settings): a model selection.  If the
+    moment state raises the best log-likelihood by more than
+    :data:`MOMENT_EVIDENCE`, the window holds a yaw moment the lateral error
+    alone cannot place (side wind ahead of the centre of gravity); the tuned
+    slow side force would then carry its effect into the near-point angle,
+    while the untuned fast one absorbs part of it, so the untuned observer
+    is kept.  Neither tuned model places the moment well: with a yaw-moment
+    state the likelihood prefers a side force of about 30 N/sqrt(s) and a
+    near-point angle that is further off (bench/README.md).
 
     Returns
     -------
     (ObserverSettings, dict or None)
         The settings, and :func:`tune_observer`'s record of the choice
-        (``None`` for ``'none'``; ``'prior'`` selected: the record with the
-        untuned rate).
+        (``None`` when not tuned).  Without a yaw sensor the record also has
+        ``yaw_moment_evidence`` (the gain [log-units]),
+        ``moment_log_likelihood`` (on the same grid) and ``selected``:
+        ``'tuned'``, or ``'prior'`` with the untuned ``lateral_force_rate_std``
+        and ``lateral_error_std`` (the five-state candidate's as
+        ``tuned_lateral_force_rate_std``, ``tuned_lateral_error_std``).
     """
     base = settings.observer or ObserverSettings()
-    tuning = getattr(settings, 'observer_tuning', 'none')
-    if tuning == 'none':
+    if getattr(settings, 'observer_tuning', 'none') != 'likelihood':
         return base, None
     skip = int(round(settings.burn_in / dt))
     arguments = (wheel_angle, curvature, lateral_error, speed, sensors, skip)
-    unseen = base.yaw_moment_model == 'auto' and not _sees_yaw_moment(base, sensors)
-    if tuning == 'likelihood-moment' and unseen:
-        with_moment = dataclasses.replace(base, yaw_moment_model='always',
-                                          yaw_moment_std=TUNING_YAW_MOMENT_STD)
-        chosen, info = tune_observer(settings.vehicle, dt, with_moment, *arguments)
-        return chosen, dict(info, yaw_moment_model='always',
-                            yaw_moment_std=TUNING_YAW_MOMENT_STD)
     chosen, info = tune_observer(settings.vehicle, dt, base, *arguments)
-    if tuning == 'likelihood-select' and unseen:
-        _, moment_info = tune_observer(
-            settings.vehicle, dt, dataclasses.replace(base, yaw_moment_model='always'),
-            *arguments)
-        evidence = float(np.nanmax(moment_info['log_likelihood'])
-                         - np.nanmax(info['log_likelihood']))
-        info = dict(info, yaw_moment_evidence=evidence,
-                    moment_log_likelihood=moment_info['log_likelihood'],
-                    selected='prior' if evidence > MOMENT_EVIDENCE else 'tuned')
-        if info['selected'] == 'prior':
-            return base, dict(info, lateral_force_rate_std=base.lateral_force_rate_std,
-                              lateral_error_std=base.lateral_error_std)
+    if base.yaw_moment_model != 'auto' or _sees_yaw_moment(base, sensors):
+        return chosen, info
+    _, moment = tune_observer(settings.vehicle, dt,
+                              dataclasses.replace(base, yaw_moment_model='always'), *arguments)
+    evidence = float(np.nanmax(moment['log_likelihood']) - np.nanmax(info['log_likelihood']))
+    info = dict(info, yaw_moment_evidence=evidence,
+                moment_log_likelihood=moment['log_likelihood'],
+                selected='prior' if evidence > MOMENT_EVIDENCE else 'tuned')
+    if info['selected'] == 'prior':
+        return base, dict(info, lateral_force_rate_std=base.lateral_force_rate_std,
+                          lateral_error_std=base.lateral_error_std,
+                          tuned_lateral_force_rate_std=info['lateral_force_rate_std'],
+                          tuned_lateral_error_std=info['lateral_error_std'])
     return chosen, info
 
 

@@ -127,7 +127,7 @@ MAX_WINDOW_SAMPLES = 360_000
 #: ``FitSettings.method``: the closed-loop prediction-error method (default) or the thesis's.
 METHOD_CHOICES = ('closed-loop', 'thesis')
 #: ``FitSettings.observer_tuning``: how the observer's disturbance prior is chosen per window.
-OBSERVER_TUNING_CHOICES = ('none', 'likelihood', 'likelihood-moment', 'likelihood-select')
+OBSERVER_TUNING_CHOICES = ('none', 'likelihood')
 #: Per method, the defaults of the settings left at ``None``: the thesis's GA
 #: searches all parameters (population 200, 100 generations); the closed-loop
 #: method's GA searches (T_I, tau_p) only, the rest is linear (see

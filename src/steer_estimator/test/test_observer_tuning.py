@@ -154,7 +154,10 @@ def test_a_noise_free_drive_without_remnant_is_fitted_as_well_with_the_tuned_obs
     result = fit(run, FitSettings(vehicle=compact, observer_draws=0,
                                   observer_tuning='likelihood'), truth=driver.values)
     assert result.refusal is None
-    assert result.observer_tuning['lateral_error_std'] < 2e-4
+    # the floor measured (a noise-free lateral error punishes any misfit of the model,
+    # so the yaw-moment state may win the selection and the untuned prior be kept)
+    info = result.observer_tuning
+    assert info.get('tuned_lateral_error_std', info['lateral_error_std']) < 2e-4
     errors = dict(result.combination_relative_error)
     errors.update({n: result.relative_error[n] for n in ('T_I', 'T_L')})
     assert max(abs(e) for e in errors.values()) < 0.01, errors
@@ -209,14 +212,15 @@ def _compact_drive(seed, wind_lever_arm):
 
 
 def test_the_likelihood_sees_a_yaw_moment_the_lateral_error_cannot_place():
-    # 'likelihood-select': gusts 0.3 m ahead of the centre of gravity give the yaw-moment
-    # state a log-likelihood gain of 24-34 (measured, 10 drives), so the untuned prior is
-    # kept; the same gusts at the centre of gravity give -15..+10, so the rate is tuned
+    # the model selection of 'likelihood': gusts 0.3 m ahead of the centre of gravity
+    # give the yaw-moment state a log-likelihood gain of 24-34 (measured, 10 drives), so
+    # the untuned prior is kept; the same gusts at the centre of gravity give -15..+10
+    # (with noise), so the rate is tuned
     from steer_estimator.closed_loop import MOMENT_EVIDENCE, tuned_observer_settings
     choices = {}
     for arm in (0.3, 0.0):
         run, compact = _compact_drive(0, arm)
-        settings = FitSettings(vehicle=compact, observer_tuning='likelihood-select')
+        settings = FitSettings(vehicle=compact, observer_tuning='likelihood')
         observer, info = tuned_observer_settings(settings, 0.01, run.wheel_angle,
                                                  run.curvature, run.lateral_error)
         choices[arm] = info['selected']
@@ -239,7 +243,7 @@ def test_the_likelihood_sees_a_yaw_moment_the_lateral_error_cannot_place():
 def test_a_window_judged_to_hold_a_yaw_moment_is_fitted_as_without_tuning():
     run, compact = _compact_drive(0, 0.3)
     common = dict(vehicle=compact, observer_draws=0, sensors=())     # the thesis's signals
-    selected = fit(run, FitSettings(observer_tuning='likelihood-select', **common))
+    selected = fit(run, FitSettings(observer_tuning='likelihood', **common))
     plain = fit(run, FitSettings(observer_tuning='none', **common))
     assert selected.observer_tuning['selected'] == 'prior'
     assert selected.to_json_dict()['observer_tuning']['selected'] == 'prior'

@@ -293,7 +293,8 @@ def run_case(case: AccuracyCase) -> dict:
                     'wall_time': result.wall_time, 'error': None,
                     'observer_tuning': None if result.observer_tuning is None else {
                         k: result.observer_tuning[k]
-                        for k in ('lateral_force_rate_std', 'lateral_error_std')}})
+                        for k in ('lateral_force_rate_std', 'lateral_error_std', 'selected',
+                                  'yaw_moment_evidence') if k in result.observer_tuning}})
     except (ValueError, np.linalg.LinAlgError) as error:
         row['error'] = ' '.join(str(error).split())
     return row
