@@ -6,7 +6,9 @@ One drive per window length (``smooth``, thesis car at 25 m/s, remnant 10 %,
 realistic sensor noise; each fitted ``--repeats`` times with the tuning off
 and on, alternately (so a busy machine slows both alike), with the defaults
 otherwise.  Prints the median wall time of each and their ratio, and the
-median time of :func:`steer_estimator.closed_loop.tune_observer` alone::
+median time of choosing the observer alone
+(:func:`steer_estimator.closed_loop.tuned_observer_settings`: the rate tuned and,
+without a yaw sensor, the yaw-moment model selection)::
 
     .venv/bin/python bench/tuning_cost.py [--repeats 8] [--durations 60,30] [--full-filter]
 
@@ -33,9 +35,9 @@ def main(argv=None) -> int:
     import numba
     numba.set_num_threads(1)
     from steer_model.datasets import remnant_drive
-    from steer_model.observer import DisturbancePrior, ObserverSettings
+    from steer_model.observer import DisturbancePrior
 
-    from steer_estimator.closed_loop import tune_observer
+    from steer_estimator.closed_loop import tuned_observer_settings
     from steer_estimator.estimation import FitSettings, fit, steady_speed
     from steer_estimator.input_noise import smooth_inputs
     from steer_experiments.accuracy import noisy_drive
@@ -49,7 +51,7 @@ def main(argv=None) -> int:
             VehicleObserver.log_likelihood, steady_rtol=0.0)
 
     print('| window | signals | fit, tuning none | fit, likelihood | ratio | '
-          'tune_observer alone |')
+          'tuned_observer_settings alone |')
     print('|---|---|---|---|---|---|')
     for duration in (float(v) for v in args.durations.split(',')):
         clean, _ = remnant_drive('smooth', 0.1, 1200.0, duration=duration, seed=1, sensors=True)
@@ -69,9 +71,9 @@ def main(argv=None) -> int:
             alone = []
             for _ in range(args.repeats):
                 start = time.perf_counter()
-                tune_observer(FitSettings().vehicle, window.dt, ObserverSettings(),
-                              window.wheel_angle, window.curvature, window.lateral_error,
-                              window.speed, None, 100)
+                tuned_observer_settings(FitSettings(observer_tuning='likelihood', **common),
+                                        window.dt, window.wheel_angle, window.curvature,
+                                        window.lateral_error, window.speed)
                 alone.append(time.perf_counter() - start)
             off, on = np.median(times['none']), np.median(times['likelihood'])
             print(f'| {duration:g} s | {label} | {off:.3f} s | {on:.3f} s | {on / off:.2f} | '

@@ -366,11 +366,18 @@ class FitSettings:
         drives are fitted as before (within 0.1 %), drives with realistic
         sensor noise and gusts at the centre of gravity have half the gain
         bias and 2-sigma coverage of 85-98 % instead of 72-92 %, with a yaw
-        rate or heading sensor it is neutral; but with the lateral error
-        alone and gusts ahead of the centre of gravity (a yaw moment it
-        cannot see) K_t's error grows by 0.2 bounds and fewer windows are
-        published, so it stays off by default.  About 20 ms per 60 s window
-        at a constant speed.
+        rate or heading sensor it is neutral.  With the lateral error alone a
+        yaw moment it cannot see (gusts ahead of the centre of gravity) made
+        the tuned fits worse (K_t's error +0.2 bounds, fewer published), so
+        without a yaw sensor the tuning is also a model selection
+        (:func:`steer_estimator.closed_loop.tuned_observer_settings`): where a
+        yaw-moment state raises the likelihood by more than
+        :data:`steer_estimator.closed_loop.MOMENT_EVIDENCE` the untuned
+        observer is kept (``bench/README.md``, "Observer tuning with a yaw
+        moment it cannot see": every such compact-car drive kept it, fitted as
+        with ``'none'``; the thesis car with gusts at the centre of gravity
+        kept the tuned rate on all 40).  Off by default.  About 20 ms per
+        60 s window at a constant speed (the selection adds as much).
     min_speed : float
         Slowest speed [m/s] the model is used at (the single-track model
         fails near standstill): of a window with a ``speed`` signal, the
@@ -779,6 +786,12 @@ class FitResult:
         assumed, ``lateral_error_std`` [m] (and each fused sensor's,
         ``yaw_rate_std`` ...), and the candidates' ``grid`` and
         ``log_likelihood`` (:func:`steer_estimator.closed_loop.tune_observer`);
+        without a yaw sensor also the model selection's
+        ``yaw_moment_evidence`` [log-units], ``moment_log_likelihood`` and
+        ``selected`` (``'tuned'``, or ``'prior'``: the untuned observer kept,
+        the tuned candidate's as ``tuned_lateral_force_rate_std``,
+        ``tuned_lateral_error_std``;
+        :func:`steer_estimator.closed_loop.tuned_observer_settings`);
         ``None`` when the observer's settings were used as given.
     observer_covariance : ndarray or None
         Closed-loop method: the observer's part of the model log-parameters'
