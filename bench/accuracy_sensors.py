@@ -83,8 +83,8 @@ def run_case(case):
         clean, truth = remnant_drive(
             driver, share, GUSTS, 'mixed-road-speed' if varying else 'mixed-road',
             duration=case['duration'], seed=seed, vehicle=vehicle,
-            wind_lever_arm=case.get('wind_lever_arm', WIND_LEVER_ARM), speed=None if varying else CONSTANT_SPEED,
-            sensors=True)
+            wind_lever_arm=case.get('wind_lever_arm', WIND_LEVER_ARM),
+            speed=None if varying else CONSTANT_SPEED, sensors=True)
         if clean.speed is None:
             clean = clean.replace(speed=np.full(len(clean), CONSTANT_SPEED))
         noisy, torque_noise = _noisy(clean, np.random.default_rng([seed, 19]))

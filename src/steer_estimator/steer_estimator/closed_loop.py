@@ -1444,9 +1444,11 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
 #: tuned rate) must bring over the tuned five-state model for the window to be judged
 #: to hold a yaw moment the lateral error alone cannot place; the untuned observer is
 #: then kept.  Measured (bench/README.md, "Observer tuning with a yaw moment it cannot
-#: see"): 1.2 kN gusts 0.3 m ahead of the centre of gravity give +24 to +34 on the
-#: compact car with 1 cm of lateral-error noise, the same gusts at the centre of gravity
-#: -15 to +10 there and below 10 on every noisy thesis-car drive.
+#: see"): 1.2 kN gusts 0.3 m ahead of the centre of gravity give +18 to +34 on the
+#: compact car with realistic sensor noise (64 drives), the same gusts at the centre of
+#: gravity -16 to +27 there (6 of 32 above 10, fitted as untuned: harmless) and -82 to
+#: -26 on the thesis car (40 drives); noise-free drives +260 to +330 even at the centre
+#: of gravity (any misfit of the gusts' shape), where the tuning changes nothing.
 MOMENT_EVIDENCE = 10.0
 
 
