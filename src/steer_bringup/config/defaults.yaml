@@ -38,7 +38,7 @@ estimator:
     heading_error_std: 0.002      # [rad]
     lateral_acceleration_std: 0.05  # [m/s^2]
     yaw_moment_std: 180.0         # yaw moments the car may meet [N m]; 0 = all at the CG
-    observer_tuning: none         # or likelihood: the side-force prior chosen per window
+    observer_tuning: likelihood   # or none: the side-force prior chosen per window
     topic_timeout_s: 5.0
     fit_isolation: process        # process or thread (run time: no)
     use_ground_truth: true        # subscribe driver_profile/ground_truth (run time: no)

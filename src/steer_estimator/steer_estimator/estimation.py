@@ -376,7 +376,7 @@ class FitSettings:
         observer is kept (``bench/README.md``, "Observer tuning with a yaw
         moment it cannot see": every such compact-car drive kept it, fitted as
         with ``'none'``; the thesis car with gusts at the centre of gravity
-        kept the tuned rate on all 40).  Off by default.  About 20 ms per
+        kept the tuned rate on all 40).  The default.  About 20 ms per
         60 s window at a constant speed (the selection adds as much).
     min_speed : float
         Slowest speed [m/s] the model is used at (the single-track model
@@ -478,7 +478,7 @@ class FitSettings:
     max_relative_std: float = 0.3
     burn_in: float = 1.0
     observer: Optional[ObserverSettings] = None
-    observer_tuning: str = 'none'
+    observer_tuning: str = 'likelihood'
     max_std_inflation: float = 2.0
     min_speed: float = DEFAULT_MIN_SPEED
     sensors: Tuple[str, ...] = SENSORS

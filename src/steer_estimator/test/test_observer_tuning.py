@@ -53,7 +53,7 @@ def test_a_noisy_lateral_error_asks_for_a_slower_side_force_than_the_default():
 def test_observer_tuning_is_validated_and_recorded():
     with pytest.raises(ValueError, match='observer_tuning'):
         FitSettings(observer_tuning='magic')
-    assert FitSettings().observer_tuning == 'none'     # worse with a yaw moment unseen
+    assert FitSettings().observer_tuning == 'likelihood'   # with the yaw-moment selection
     assert FitSettings(observer_tuning='likelihood').to_json_dict()['observer_tuning'] == \
         'likelihood'
 
