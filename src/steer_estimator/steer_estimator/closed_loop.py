@@ -101,6 +101,7 @@ __all__ = [
     'closed_loop_vaf',
     'tune_observer',
     'tuned_observer_settings',
+    'MOMENT_EVIDENCE',
     'FORCE_RATE_GRID',
     'PoolScore',
     'score_at',
@@ -1438,6 +1439,24 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
                  log_likelihood=values.tolist()))
 
 
+#: ``observer_tuning='likelihood'`` without a yaw sensor: the log-likelihood gain
+#: [log-units] that a yaw-moment state (``ObserverSettings.yaw_moment_std``, with the
+#: tuned rate) must bring over the tuned five-state model for the window to be judged
+#: to hold a yaw moment the lateral error alone cannot place; the untuned observer is
+#: then kept.  Measured (bench/README.md, "Observer tuning with a yaw moment it cannot
+#: see"): 1.2 kN gusts 0.3 m ahead of the centre of gravity give +18 to +34 on the
+#: compact car with realistic sensor noise (64 drives), the same gusts at the centre of
+#: gravity -16 to +27 there (6 of 32 above 10, fitted as untuned: harmless) and -82 to
+#: -26 on the thesis car (40 drives); noise-free drives +260 to +330 even at the centre
+#: of gravity (any misfit of the gusts' shape), where the tuning changes nothing.
+MOMENT_EVIDENCE = 10.0
+
+
+def _sees_yaw_moment(base: ObserverSettings, sensors: Optional[dict]) -> bool:
+    names = ('lateral_error',) + tuple(n for n, v in (sensors or {}).items() if v is not None)
+    return base.models_yaw_moment(names)
+
+
 def tuned_observer_settings(settings, dt: float, wheel_angle, curvature, lateral_error,
                             speed=None, sensors: Optional[dict] = None
                             ) -> Tuple[ObserverSettings, Optional[dict]]:
@@ -1448,12 +1467,50 @@ def tuned_observer_settings(settings, dt: float, wheel_angle, curvature, lateral
     ``settings.observer_tuning`` is ``'likelihood'`` (the burn-in left out of
     the likelihood): the one place the fit, its prediction and the score test
     take their observer from, so that the same window gets the same one.
+
+    Where the observer's model has no yaw-moment state (no yaw rate or
+    heading fused, ``yaw_moment_model='auto'``), the rate is tuned with one
+    too (``yaw_moment_std`` of the settings): a model selection.  If the
+    moment state raises the best log-likelihood by more than
+    :data:`MOMENT_EVIDENCE`, the window holds a yaw moment the lateral error
+    alone cannot place (side wind ahead of the centre of gravity); the tuned
+    slow side force would then carry its effect into the near-point angle,
+    while the untuned fast one absorbs part of it, so the untuned observer
+    is kept.  Neither tuned model places the moment well: with a yaw-moment
+    state the likelihood prefers a side force of about 30 N/sqrt(s) and a
+    near-point angle that is further off (bench/README.md).
+
+    Returns
+    -------
+    (ObserverSettings, dict or None)
+        The settings, and :func:`tune_observer`'s record of the choice
+        (``None`` when not tuned).  Without a yaw sensor the record also has
+        ``yaw_moment_evidence`` (the gain [log-units]),
+        ``moment_log_likelihood`` (on the same grid) and ``selected``:
+        ``'tuned'``, or ``'prior'`` with the untuned ``lateral_force_rate_std``
+        and ``lateral_error_std`` (the five-state candidate's as
+        ``tuned_lateral_force_rate_std``, ``tuned_lateral_error_std``).
     """
     base = settings.observer or ObserverSettings()
     if getattr(settings, 'observer_tuning', 'none') != 'likelihood':
         return base, None
-    return tune_observer(settings.vehicle, dt, base, wheel_angle, curvature, lateral_error,
-                         speed, sensors, int(round(settings.burn_in / dt)))
+    skip = int(round(settings.burn_in / dt))
+    arguments = (wheel_angle, curvature, lateral_error, speed, sensors, skip)
+    chosen, info = tune_observer(settings.vehicle, dt, base, *arguments)
+    if base.yaw_moment_model != 'auto' or _sees_yaw_moment(base, sensors):
+        return chosen, info
+    _, moment = tune_observer(settings.vehicle, dt,
+                              dataclasses.replace(base, yaw_moment_model='always'), *arguments)
+    evidence = float(np.nanmax(moment['log_likelihood']) - np.nanmax(info['log_likelihood']))
+    info = dict(info, yaw_moment_evidence=evidence,
+                moment_log_likelihood=moment['log_likelihood'],
+                selected='prior' if evidence > MOMENT_EVIDENCE else 'tuned')
+    if info['selected'] == 'prior':
+        return base, dict(info, lateral_force_rate_std=base.lateral_force_rate_std,
+                          lateral_error_std=base.lateral_error_std,
+                          tuned_lateral_force_rate_std=info['lateral_force_rate_std'],
+                          tuned_lateral_error_std=info['lateral_error_std'])
+    return chosen, info
 
 
 def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, settings,

@@ -293,7 +293,8 @@ def run_case(case: AccuracyCase) -> dict:
                     'wall_time': result.wall_time, 'error': None,
                     'observer_tuning': None if result.observer_tuning is None else {
                         k: result.observer_tuning[k]
-                        for k in ('lateral_force_rate_std', 'lateral_error_std')}})
+                        for k in ('lateral_force_rate_std', 'lateral_error_std', 'selected',
+                                  'yaw_moment_evidence') if k in result.observer_tuning}})
     except (ValueError, np.linalg.LinAlgError) as error:
         row['error'] = ' '.join(str(error).split())
     return row
@@ -559,12 +560,11 @@ def cramer_rao_bound(data, truth, settings=None,
     speed = getattr(data, 'speed', None)
     if near_angle is None:
         observer = settings.observer or ObserverSettings()
-        if settings.observer_tuning == 'likelihood':
-            # as in a fit: the side-force prior chosen by the filter's likelihood
-            from steer_estimator.closed_loop import tune_observer
-            observer, _ = tune_observer(settings.vehicle, data.dt, observer, data.wheel_angle,
-                                        data.curvature, data.lateral_error, speed, None,
-                                        int(round(settings.burn_in / data.dt)))
+        if settings.observer_tuning != 'none':
+            # as in a fit: the observer chosen by the filter's likelihood
+            from steer_estimator.closed_loop import tuned_observer_settings
+            observer, _ = tuned_observer_settings(settings, data.dt, data.wheel_angle,
+                                                  data.curvature, data.lateral_error, speed)
         near_angle = VehicleObserver(settings.vehicle, data.dt, observer).smooth(
             data.wheel_angle, data.curvature, data.lateral_error, speed).near_angle
     window = DriverWindow(data.curvature, np.asarray(near_angle, dtype=float), data.wheel_angle,
