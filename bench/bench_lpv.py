@@ -41,6 +41,7 @@ from steer_sim.record import simulate_closed_loop
 from steer_sim.simulation import REALISTIC_NOISE
 
 from steer_estimator import FitSettings, fit
+from steer_estimator.estimation import OBSERVER_TUNING_CHOICES
 from steer_estimator import closed_loop
 from steer_estimator.closed_loop import regressor_system
 from steer_estimator.lpv_regressors import lpv_regressors
@@ -111,6 +112,9 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     parser.add_argument('--repeats', type=int, default=3, help='timed repeats (median)')
     parser.add_argument('--json', help='also write the numbers to this JSON file')
+    parser.add_argument('--observer-tuning', choices=OBSERVER_TUNING_CHOICES,
+                        default=FitSettings().observer_tuning,
+                        help="FitSettings.observer_tuning of every fit (default: the engine's)")
     args = parser.parse_args(argv)
 
     vehicle = load_vehicle('compact-hatchback').parameters
@@ -120,7 +124,8 @@ def main(argv=None):
     window = drive.slice(0, 6000)
     shifted = drive.slice(1000, 7000)
     constant = window.replace(speed=np.full(len(window), float(np.mean(window.speed))))
-    settings = FitSettings(vehicle=vehicle, sensors=('yaw_rate',))
+    settings = FitSettings(vehicle=vehicle, sensors=('yaw_rate',),
+                           observer_tuning=args.observer_tuning)
     load_start = os.getloadavg()[0]
     print(f'window: {len(window)} samples at 0.01 s, {window.speed.min():.1f} to '
           f'{window.speed.max():.1f} m/s; {os.cpu_count()} CPU(s), '

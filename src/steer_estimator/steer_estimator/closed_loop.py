@@ -1452,13 +1452,35 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
 MOMENT_EVIDENCE = 10.0
 
 
+def _reused_tuning(base: ObserverSettings, previous: Optional[dict],
+                   sensors: Optional[dict]) -> Optional[ObserverSettings]:
+    """Return ``base`` with the noise levels of a tuning record, or ``None``.
+
+    ``None`` when there is no record or it was made for other measurements
+    (its ``*_std`` entries name the lateral error and each fused sensor).
+    """
+    if not isinstance(previous, dict) or 'lateral_force_rate_std' not in previous:
+        return None
+    names = ('lateral_error',) + tuple(n for n, v in (sensors or {}).items() if v is not None)
+    measured = {k for k in previous
+                if k.endswith('_std') and k != 'lateral_force_rate_std'
+                and not k.startswith('tuned_')}
+    if measured != {f'{n}_std' for n in names}:
+        return None
+    if previous.get('selected') == 'prior':
+        return base
+    changes = {k: float(previous[k]) for k in measured | {'lateral_force_rate_std'}}
+    return dataclasses.replace(base, **changes)
+
+
 def _sees_yaw_moment(base: ObserverSettings, sensors: Optional[dict]) -> bool:
     names = ('lateral_error',) + tuple(n for n, v in (sensors or {}).items() if v is not None)
     return base.models_yaw_moment(names)
 
 
 def tuned_observer_settings(settings, dt: float, wheel_angle, curvature, lateral_error,
-                            speed=None, sensors: Optional[dict] = None
+                            speed=None, sensors: Optional[dict] = None,
+                            previous: Optional[dict] = None
                             ) -> Tuple[ObserverSettings, Optional[dict]]:
     """Return the observer settings of a window, and what tuning chose (or ``None``).
 
@@ -1480,6 +1502,12 @@ def tuned_observer_settings(settings, dt: float, wheel_angle, curvature, lateral
     state the likelihood prefers a side force of about 30 N/sqrt(s) and a
     near-point angle that is further off (bench/README.md).
 
+    ``previous`` (a warm refit: the record of the fit it starts from) is
+    taken as it is when it was made for the same measurements: the window of
+    a warm refit is its predecessor's moved on by a hop, and choosing again
+    would cost a warm refit at a changing speed about twice its fit (no
+    steady-state shortcut; bench/bench_lpv.py).
+
     Returns
     -------
     (ObserverSettings, dict or None)
@@ -1489,11 +1517,15 @@ def tuned_observer_settings(settings, dt: float, wheel_angle, curvature, lateral
         ``moment_log_likelihood`` (on the same grid) and ``selected``:
         ``'tuned'``, or ``'prior'`` with the untuned ``lateral_force_rate_std``
         and ``lateral_error_std`` (the five-state candidate's as
-        ``tuned_lateral_force_rate_std``, ``tuned_lateral_error_std``).
+        ``tuned_lateral_force_rate_std``, ``tuned_lateral_error_std``).  A
+        record taken from ``previous`` has ``reused: True``.
     """
     base = settings.observer or ObserverSettings()
     if getattr(settings, 'observer_tuning', 'none') != 'likelihood':
         return base, None
+    reused = _reused_tuning(base, previous, sensors)
+    if reused is not None:
+        return reused, dict(previous, reused=True)
     skip = int(round(settings.burn_in / dt))
     arguments = (wheel_angle, curvature, lateral_error, speed, sensors, skip)
     chosen, info = tune_observer(settings.vehicle, dt, base, *arguments)
@@ -1519,7 +1551,8 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
                     states: Optional[VehicleStates] = None,
                     hint: Optional[dict] = None, speed=None,
                     sensors: Optional[dict] = None,
-                    previous_observer: Optional[tuple] = None) -> ClosedLoopOutcome:
+                    previous_observer: Optional[tuple] = None,
+                    previous_tuning: Optional[dict] = None) -> ClosedLoopOutcome:
     """Fit the driver alone by prediction error (see the module docstring).
 
     Parameters
@@ -1554,6 +1587,9 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
         Warm start: ``(covariance, n_samples, measurements)`` of the previous
         fit's observer draws; with the same measurements it is reused, scaled
         by ``n_samples / N`` (the draws' cost is the global fit's).
+    previous_tuning : dict, optional
+        Warm start: the previous fit's ``observer_tuning`` record, reused
+        for the same measurements (:func:`tuned_observer_settings`).
 
     Returns
     -------
@@ -1563,8 +1599,9 @@ def fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt: float, se
     burn_in = settings.burn_in
     observer_settings, tuning = settings.observer or ObserverSettings(), None
     if states is None:
-        observer_settings, tuning = tuned_observer_settings(settings, dt, wheel_angle, curvature,
-                                                            lateral_error, speed, sensors)
+        observer_settings, tuning = tuned_observer_settings(
+            settings, dt, wheel_angle, curvature, lateral_error, speed, sensors,
+            previous_tuning if initial is not None else None)
         observer = VehicleObserver(vehicle, dt, observer_settings)
         states = observer.smooth(wheel_angle, curvature, lateral_error, speed, **(sensors or {}))
     near_angle = states.near_angle

@@ -791,7 +791,8 @@ class FitResult:
         ``selected`` (``'tuned'``, or ``'prior'``: the untuned observer kept,
         the tuned candidate's as ``tuned_lateral_force_rate_std``,
         ``tuned_lateral_error_std``;
-        :func:`steer_estimator.closed_loop.tuned_observer_settings`);
+        :func:`steer_estimator.closed_loop.tuned_observer_settings`); a warm
+        refit's is its start's, with ``reused: True``;
         ``None`` when the observer's settings were used as given.
     observer_covariance : ndarray or None
         Closed-loop method: the observer's part of the model log-parameters'
@@ -1756,7 +1757,9 @@ def _fit_closed_loop(data: SignalTable, settings: FitSettings, dt: float, initia
     outcome = fit_closed_loop(curvature, lateral_error, wheel_angle, torque, dt, settings,
                               initial_parameters, initial_noise,
                               progress if initial is None else None, hint=hint_parameters,
-                              speed=speed, sensors=sensors, previous_observer=previous_observer)
+                              speed=speed, sensors=sensors, previous_observer=previous_observer,
+                              previous_tuning=(initial.observer_tuning
+                                               if isinstance(initial, FitResult) else None))
     reference_speed = float(outcome.reference_speed)
     parameters = {n: float(outcome.parameters[n]) for n in names}
     theta = np.array([parameters[n] for n in names])

@@ -1,5 +1,7 @@
 """Issue 18: the observer's disturbance prior chosen by its own innovation likelihood."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from steer_model import get_driver
@@ -248,3 +250,32 @@ def test_a_window_judged_to_hold_a_yaw_moment_is_fitted_as_without_tuning():
     assert selected.observer_tuning['selected'] == 'prior'
     assert selected.to_json_dict()['observer_tuning']['selected'] == 'prior'
     assert selected.parameters == pytest.approx(plain.parameters, rel=1e-9)
+
+
+def test_a_warm_refit_takes_the_tuning_of_the_fit_it_starts_from():
+    # the window moved on by a hop is observed as its predecessor was (no second choice:
+    # at a changing speed it would cost a warm refit about twice its fit, bench_lpv.py)
+    from steer_estimator.closed_loop import tuned_observer_settings
+    run, vehicle = _drive(25.0, 40.0, 7, 0.01)
+    settings = FitSettings(vehicle=vehicle, disturbances=CG_WIND, sensors=(), population=20,
+                           generations=4, seed=1)
+    first = fit(run.slice(0, 3000), settings)
+    shifted = run.slice(1000, 4000)
+    warm = fit(shifted, settings, initial=first)
+    chosen = dict(first.observer_tuning)
+    assert warm.observer_tuning == dict(chosen, reused=True)
+    # ... and fitted with that observer: the same as a warm refit told those settings
+    observer = settings.observer or ObserverSettings()
+    told = settings.replace(observer_tuning='none', observer=dataclasses.replace(
+        observer, lateral_force_rate_std=chosen['lateral_force_rate_std'],
+        lateral_error_std=chosen['lateral_error_std']))
+    assert warm.parameters == pytest.approx(fit(shifted, told, initial=first).parameters,
+                                            rel=1e-9)
+    # a record made for other measurements is not taken: the window is tuned anew
+    data = {n: getattr(shifted, n) for n in ('wheel_angle', 'curvature', 'lateral_error')}
+    _, own = tuned_observer_settings(settings, 0.01, data['wheel_angle'], data['curvature'],
+                                     data['lateral_error'])
+    _, other = tuned_observer_settings(
+        settings, 0.01, data['wheel_angle'], data['curvature'], data['lateral_error'],
+        previous=dict(chosen, yaw_rate_std=2e-3))
+    assert 'reused' not in other and other == own
