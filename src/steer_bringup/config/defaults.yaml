@@ -24,6 +24,8 @@ estimator:
     change_alpha: 0.001           # false-alarm probability of one driver-change test
     change_consecutive: 2         # inconsistent windows in a row that announce a change
     change_test: score            # the newest 20 s at the pooled profile, no fit (or window: each window's fit)
+    score_alpha: 0.0001           # false-alarm probability of one score test
+    score_min_pool_s: 60.0        # pooled seconds before the score test decides (the window test before)
     block_s: 240.0                # pooled windows refitted as blocks of up to this [s]; 0 = off
     engine_options: ''            # further engine settings key=value,...
     tolerance_s: 0.5

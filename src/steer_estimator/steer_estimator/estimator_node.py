@@ -217,6 +217,16 @@ _PARAMETERS = {
                     '(the newest 20 s of data at the pooled profile, no fit, alpha 1e-4; '
                     'the window test while the pool holds less than 60 s)',
                     {'additional_constraints': 'window or score'}, True),
+    'score_alpha': (_D.score_alpha,
+                    'with change_test score: false-alarm probability of one score test '
+                    '(calibrated so that it bounds the rate per test on simulated drives of '
+                    'one driver)',
+                    {'floating_point_range': float_range(1.0e-12, 0.5)}, True),
+    'score_min_pool_s': (_D.score_min_pool_s,
+                         'with change_test score: seconds of pooled data the current driver '
+                         'needs before the score test decides; until then each window\'s fit '
+                         'is tested (change_alpha, change_consecutive) [s]',
+                         {'floating_point_range': float_range(0.0, 1.0e6)}, True),
     'engine_options': (_D.engine_options,
                        'further FitSettings of the engine as key=value pairs separated '
                        'by commas (e.g. ga_decimation=2,lm_starts=3); validated by the '

@@ -293,6 +293,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "20 s at the pooled profile (score: no fit, alpha 1e-4, the window "
                         "test while the pool holds less than 60 s; "
                         "bench/README.md, score_test.py) (default: %(default)s)")
+    parser.add_argument('--score-alpha', type=float, default=OnlineConfig.score_alpha,
+                        help='with --change-test score: false-alarm probability of one score '
+                             'test (default: %(default)g)')
+    parser.add_argument('--score-min-pool-s', type=float, default=OnlineConfig.score_min_pool_s,
+                        help='with --change-test score: pooled seconds of the current driver '
+                             'before the score test decides, the window test until then [s] '
+                             '(default: %(default)g)')
     parser.add_argument('--min-vaf', type=float, default=50.0,
                         help='publish a window only from this VAF [%%]')
     parser.add_argument('--model', choices=('full', 'simplified'), default='full')
@@ -354,7 +361,9 @@ def main(argv=None) -> int:
                               block_s=args.block_s,
                               change_alpha=args.change_alpha,
                               change_consecutive=args.change_consecutive,
-                              change_test=args.change_test)
+                              change_test=args.change_test,
+                              score_alpha=args.score_alpha,
+                              score_min_pool_s=args.score_min_pool_s)
         truth = None
         if args.truth:
             from .cli import parse_truth

@@ -437,6 +437,8 @@ def test_min_vaf_rejects_and_nothing_is_published(context):
     (Parameter('engine_options', value='initial_state=zero'), 'unknown or reserved'),
     (Parameter('refit_residual_ratio', value=-1.0), 'out of range'),
     (Parameter('block_s', value=700.0), 'out of range'),
+    (Parameter('score_alpha', value=0.9), 'out of range'),
+    (Parameter('score_min_pool_s', value=-1.0), 'out of range'),
 ])
 def test_parameter_validation_rejects_bad_values(context, param, reason):
     node = EstimatorNode(context=context)
@@ -451,6 +453,20 @@ def test_parameter_validation_rejects_bad_values(context, param, reason):
                                                  Parameter('hop_s', value=1.0)])
         assert not result.successful and 'min_duration' in result.reason
         assert node._window.config.window_s == 30.0 and node._window.config.hop_s == 5.0
+    finally:
+        node.destroy_node()
+
+
+def test_the_score_test_s_alpha_and_young_pool_are_parameters(context):
+    node = EstimatorNode(context=context)
+    try:
+        from steer_estimator.online import OnlineConfig
+        assert node._core.config.score_alpha == OnlineConfig().score_alpha
+        result = node.set_parameters_atomically([Parameter('score_alpha', value=1e-6),
+                                                 Parameter('score_min_pool_s', value=120.0)])
+        assert result.successful, result.reason
+        accumulator = node._core.config.accumulator_config
+        assert (accumulator.score_alpha, accumulator.score_min_pool_s) == (1e-6, 120.0)
     finally:
         node.destroy_node()
 

@@ -94,7 +94,7 @@ def test_parquet_output(drive_csv, tmp_path):
 
 
 @pytest.mark.parametrize('case', ['missing', 'columns', 'suffix', 'short', 'option', 'block',
-                                  'test'])
+                                  'test', 'alpha', 'young'])
 def test_bad_input_exits_2_with_one_line(case, drive_csv, tmp_path, capsys):
     out = str(tmp_path / 'track.csv')
     path = drive_csv
@@ -115,6 +115,10 @@ def test_bad_input_exits_2_with_one_line(case, drive_csv, tmp_path, capsys):
         extra = ['--block-s', '700']
     elif case == 'test':
         extra = ['--change-test', 'fit']
+    elif case == 'alpha':
+        extra = ['--score-alpha', '2']
+    elif case == 'young':
+        extra = ['--score-min-pool-s', '-1']
     rc = main([path, '--out', out, '--no-progress', *extra])
     err = capsys.readouterr().err.strip()
     assert rc == 2
