@@ -282,7 +282,8 @@ def check_profile(profile: Profile, vehicle: Optional[VehicleParameters] = None,
     except KeyError as error:
         return f'the profile has no value for {error.args[0]}'
     if not np.all(np.isfinite(values)):
-        return 'the profile has non-finite parameters'
+        names = [n for n, v in zip(parameter_names(profile.model), values) if not np.isfinite(v)]
+        return f'the profile has non-finite parameters: {", ".join(names)}'
     try:
         validate_driver_parameters(values[None, :], parameter_names(profile.model))
     except ValueError as error:

@@ -26,6 +26,16 @@ def test_an_unstable_profile_is_refused_and_the_last_good_one_kept():
         HumanLikeController(ControllerSettings(), thesis)
 
 
+def test_a_profile_with_a_non_finite_parameter_is_refused_naming_it():
+    import dataclasses
+    good = profile_from_text(DRIVER)
+    broken = dataclasses.replace(good, parameters=dict(good.parameters, tau_p=math.nan))
+    assert check_profile(broken) == 'the profile has non-finite parameters: tau_p'
+    controller = HumanLikeController(ControllerSettings(), good)
+    assert 'non-finite parameters: tau_p' in controller.set_profile(broken)
+    assert controller.profile is good
+
+
 def test_shared_control_is_refused_where_driver_and_assist_together_are_unstable():
     stiff = profile_from_text('stiff')
     unstable_from = shared_authority_limit(stiff)                 # stability alone
