@@ -812,23 +812,38 @@ class ProfileRecord:
         K_p, K_c follow from the pooled combinations with ``G = K_r V + K_t``
         so that the parameters reproduce them.  Simplified model: every
         parameter is the pool's.
+
+        A quantity no pooled window informs (the pool's value is ``nan``:
+        e.g. a delay near the engine's floor in every window so far) keeps
+        this record's value and standard error and is flagged not
+        determined: a consumer gets a profile it can steer with, not a
+        ``nan`` that makes it keep the previous driver's (soak run 10).
         """
         pool = hop.profile
         values = dict(zip(self.parameter_names, self.values))
         stds = dict(zip(self.parameter_names, self.standard_errors))
+        determined = dict(zip(self.parameter_names, self.determined))
         for name in pool.names:
-            if name in values:
+            if name not in values:
+                continue
+            if math.isnan(pool.values[name]):
+                determined[name] = False
+            else:
                 values[name] = pool.values[name]
                 stds[name] = pool.std[name]
         combination_values = list(self.combination_values)
         combination_stds = list(self.combination_standard_errors)
         for i, name in enumerate(self.combination_names):
-            combination_values[i] = pool.values.get(name, math.nan)
-            combination_stds[i] = pool.std.get(name, math.nan)
+            if not math.isnan(pool.values.get(name, math.nan)):
+                combination_values[i] = pool.values[name]
+                combination_stds[i] = pool.std.get(name, math.nan)
         if self.model == 'full' and 'K_r' in values and self.reference_speed:
             gain = values['K_r'] * self.reference_speed + values['K_t']
-            values['K_p'] = pool.values['G*K_p'] / gain
-            values['K_c'] = pool.values['G*K_c'] / gain
+            for name, combination in (('K_p', 'G*K_p'), ('K_c', 'G*K_c')):
+                if math.isnan(pool.values.get(combination, math.nan)):
+                    determined[name] = False
+                else:
+                    values[name] = pool.values[combination] / gain
         quantities = {name: (pool.values[name], None if math.isnan(pool.std[name])
                              else pool.std[name], False)
                       for name in pool.names if not math.isnan(pool.values[name])}
@@ -836,6 +851,7 @@ class ProfileRecord:
         return dataclasses.replace(
             self, values=tuple(values[n] for n in self.parameter_names),
             standard_errors=tuple(stds[n] for n in self.parameter_names),
+            determined=tuple(bool(determined[n]) for n in self.parameter_names),
             combination_values=tuple(combination_values),
             combination_standard_errors=tuple(combination_stds),
             quantities=quantities, errors=dict(errors or {}),

@@ -643,3 +643,31 @@ def test_the_online_core_runs_the_score_test():
     assert not any(r['change'] for r in before)
     changes = [r['t_end'] - switch for r in rows if r['change']]
     assert changes and 0 < changes[0] <= 30.0, changes
+
+
+def test_a_quantity_the_pool_has_no_value_for_keeps_the_window_s_flagged_not_determined(
+        real_fit):
+    # soak run 10: in tight's stints no window informed tau_p (its delay at the engine's
+    # floor), the published profile said tau_p = nan and the controller kept the previous
+    # driver's profile for minutes
+    import dataclasses
+    from steer_estimator.online import ProfileRecord
+    window = types.SimpleNamespace(start_ns=0, end_ns=29_990_000_000, sample_count=3000)
+    record = ProfileRecord.from_result(real_fit, window)
+    hop = Accumulator(AccumulatorConfig()).add(real_fit, 0.0, 29.99)
+    pooled = hop.profile
+    hole = dataclasses.replace(pooled, values=dict(pooled.values, tau_p=math.nan),
+                               std=dict(pooled.std, tau_p=math.nan))
+    published = record.accumulated(dataclasses.replace(hop, profile=hole))
+    names = list(published.parameter_names)
+    values = dict(zip(names, published.values))
+    determined = dict(zip(names, published.determined))
+    assert values['tau_p'] == real_fit.parameters['tau_p'] and not determined['tau_p']
+    assert dict(zip(names, published.standard_errors))['tau_p'] == \
+        dict(zip(names, record.standard_errors))['tau_p']
+    assert values['T_I'] == pooled.values['T_I']
+    assert determined['T_I'] == dict(zip(names, record.determined))['T_I']
+    assert np.all(np.isfinite(published.values))
+    # with the value pooled, it is the pool's
+    whole = record.accumulated(hop)
+    assert dict(zip(names, whole.values))['tau_p'] == pooled.values['tau_p']
