@@ -528,7 +528,7 @@ class AccumulatorConfig:
         determined windows is where the score statistic meets data its
         point was not estimated from with the least to go on (measured:
         a false change in a young pool of two 20 s windows; bench/README.md,
-        "The score test's young pools").
+        "The score test calibrated").
     """
 
     forgetting_s: float = 0.0

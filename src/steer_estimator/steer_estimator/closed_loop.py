@@ -1431,9 +1431,7 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
         if denominator != 0 and np.isfinite(numerator / denominator):
             log_rate = float(np.clip(x[1] - 0.5 * numerator / denominator, x[0], x[2]))
     rate = _quantized(float(np.exp(log_rate)))
-    noise = {f'{name}_std': getattr(base, f'{name}_std')
-             for name in ('lateral_error',) + tuple(n for n, v in (sensors or {}).items()
-                                                    if v is not None)}
+    noise = {f'{name}_std': getattr(base, f'{name}_std') for name in _measured_names(sensors)}
     return (dataclasses.replace(base, lateral_force_rate_std=rate),
             dict({'lateral_force_rate_std': rate}, **noise, grid=rates.tolist(),
                  log_likelihood=values.tolist()))
@@ -1452,6 +1450,11 @@ def tune_observer(vehicle: VehicleParameters, dt: float, base: ObserverSettings,
 MOMENT_EVIDENCE = 10.0
 
 
+def _measured_names(sensors: Optional[dict]) -> Tuple[str, ...]:
+    """Return the observer's measurements: the lateral error and each sensor given."""
+    return ('lateral_error',) + tuple(n for n, v in (sensors or {}).items() if v is not None)
+
+
 def _reused_tuning(base: ObserverSettings, previous: Optional[dict],
                    sensors: Optional[dict]) -> Optional[ObserverSettings]:
     """Return ``base`` with the noise levels of a tuning record, or ``None``.
@@ -1461,7 +1464,7 @@ def _reused_tuning(base: ObserverSettings, previous: Optional[dict],
     """
     if not isinstance(previous, dict) or 'lateral_force_rate_std' not in previous:
         return None
-    names = ('lateral_error',) + tuple(n for n, v in (sensors or {}).items() if v is not None)
+    names = _measured_names(sensors)
     measured = {k for k in previous
                 if k.endswith('_std') and k != 'lateral_force_rate_std'
                 and not k.startswith('tuned_')}
@@ -1474,8 +1477,7 @@ def _reused_tuning(base: ObserverSettings, previous: Optional[dict],
 
 
 def _sees_yaw_moment(base: ObserverSettings, sensors: Optional[dict]) -> bool:
-    names = ('lateral_error',) + tuple(n for n, v in (sensors or {}).items() if v is not None)
-    return base.models_yaw_moment(names)
+    return base.models_yaw_moment(_measured_names(sensors))
 
 
 def tuned_observer_settings(settings, dt: float, wheel_angle, curvature, lateral_error,

@@ -214,8 +214,8 @@ _PARAMETERS = {
     'change_test': (_D.change_test,
                     'what a driver-change test tests against the accumulated profile: '
                     'window (each window\'s fit, change_alpha, change_consecutive) or score '
-                    '(the newest 20 s of data at the pooled profile, no fit, alpha 1e-4; '
-                    'the window test while the pool holds less than 60 s)',
+                    '(the newest 20 s of data at the pooled profile, no fit, score_alpha; '
+                    'the window test while the pool holds less than score_min_pool_s)',
                     {'additional_constraints': 'window or score'}, True),
     'score_alpha': (_D.score_alpha,
                     'with change_test score: false-alarm probability of one score test '

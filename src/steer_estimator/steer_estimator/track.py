@@ -290,8 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
                         default=OnlineConfig.change_test,
                         help="what is tested against the pool: each window's fit (window, "
                         "--change-alpha, --change-consecutive) or the score of the newest "
-                        "20 s at the pooled profile (score: no fit, alpha 1e-4, the window "
-                        "test while the pool holds less than 60 s; "
+                        "20 s at the pooled profile (score: no fit, --score-alpha, the window "
+                        "test while the pool holds less than --score-min-pool-s; "
                         "bench/README.md, score_test.py) (default: %(default)s)")
     parser.add_argument('--score-alpha', type=float, default=OnlineConfig.score_alpha,
                         help='with --change-test score: false-alarm probability of one score '
